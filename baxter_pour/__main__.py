@@ -1,0 +1,5 @@
+import sys
+
+from baxter_pour.cli import main
+
+sys.exit(main())

@@ -1,0 +1,22 @@
+"""``baxter-pour bench ...``: benchmarks that print medians and ratios.
+
+Each benchmark module exposes ``register(subparsers)`` and is listed in
+:data:`BENCH_MODULES`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+from typing import Any
+
+BENCH_MODULES: tuple[str, ...] = ("baxter_pour.bench.learner",)
+
+
+def register(subparsers: Any) -> None:
+    parser: argparse.ArgumentParser = subparsers.add_parser(
+        "bench", help="run a benchmark and print its figures"
+    )
+    sub = parser.add_subparsers(dest="bench", metavar="BENCH", required=True)
+    for name in BENCH_MODULES:
+        importlib.import_module(name).register(sub)

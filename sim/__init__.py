@@ -1,0 +1,1 @@
+"""The MuJoCo stand-in for the pouring cell."""

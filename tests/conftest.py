@@ -1,0 +1,60 @@
+"""Suite-wide fixtures.
+
+``no_leaks`` runs around every test: a test that leaves a thread running or a
+registered resource (Zenoh session, CAN bus, simulator) open fails, naming what leaked.
+Threads get a short grace period to finish (joined, not slept on).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Iterator
+
+import pytest
+
+from baxter_pour.resources import open_resources
+
+_GRACE_S = 2.0
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption(
+        "--socketcan",
+        action="store_true",
+        default=False,
+        help="also run tests on a real SocketCAN interface (BAXTER_POUR_CAN_CHANNEL)",
+    )
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    if config.getoption("--socketcan"):
+        return
+    skip = pytest.mark.skip(reason="needs a SocketCAN interface; opt in with --socketcan")
+    for item in items:
+        if "socketcan" in item.keywords:
+            item.add_marker(skip)
+
+
+def _leaked_threads(before: set[threading.Thread]) -> list[threading.Thread]:
+    leaked = [t for t in threading.enumerate() if t not in before and t.is_alive()]
+    for t in leaked:
+        t.join(timeout=_GRACE_S / max(len(leaked), 1))
+    return [t for t in leaked if t.is_alive()]
+
+
+@pytest.fixture(autouse=True)
+def no_leaks() -> Iterator[None]:
+    before_threads = set(threading.enumerate())
+    before_resources = set(open_resources())
+    yield
+    threads = _leaked_threads(before_threads)
+    resources = [r for r in open_resources() if r not in before_resources]
+    problems = []
+    if threads:
+        problems.append("threads still running: " + ", ".join(t.name for t in threads))
+    if resources:
+        problems.append(
+            "resources still open: " + ", ".join(f"{r.kind} ({r.description})" for r in resources)
+        )
+    if problems:
+        pytest.fail("test leaked " + "; ".join(problems), pytrace=False)

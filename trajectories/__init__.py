@@ -1,0 +1,1 @@
+"""Pour planning: tilt parameters to time-optimal Baxter joint trajectories."""
