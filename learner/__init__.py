@@ -1,6 +1,10 @@
-"""Rapid learning of a task parameter set from local models (Langsfeld, Kaipa, Gupta 2015).
+"""Rapid learning of task parameters from local models (Langsfeld, Kaipa, Gupta 2015).
 
-Pure numpy/scipy/clarabel; knows nothing of robots. See :class:`LocalModelLearner`.
+Pure numpy/scipy/clarabel (and scikit-learn for the GP baselines); knows nothing of
+robots.
+
+>>> from learner import LocalModelLearner, search
+>>> from learner.functions import schwefel
 """
 
 from learner.errors import (
@@ -12,13 +16,24 @@ from learner.errors import (
     ShapeMismatchError,
     TargetOutOfRangeError,
 )
+from learner.gpr import GreedyGPRLearner, SingleParameterGPRLearner
+from learner.local import LocalModelLearner, Move, NoMoveError
+from learner.search import Learner, SearchResult, search
 
 __all__ = [
     "BoundsError",
     "DegenerateSamplesError",
+    "GreedyGPRLearner",
     "InsufficientSamplesError",
+    "Learner",
     "LearnerError",
+    "LocalModelLearner",
+    "Move",
+    "NoMoveError",
     "NonFiniteInputError",
+    "SearchResult",
     "ShapeMismatchError",
+    "SingleParameterGPRLearner",
     "TargetOutOfRangeError",
+    "search",
 ]

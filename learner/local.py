@@ -1,0 +1,319 @@
+"""Model exploration (paper section III-C): single-parameter moves from local models."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from learner._validate import check_bounds, check_samples, check_target
+from learner.errors import LearnerError
+from learner.local_models import Divergence, EmptyAnnulus, LooFitness, ModelOptions, ModelSet
+
+FloatArray = NDArray[np.float64]
+
+Selection = Literal["bound", "bound_plus_miss", "bound_plus_miss_slope"]
+LineSlope = Literal["lstsq", "nearest", "bracket", "quadratic"]
+
+__all__ = ["LocalModelLearner", "Move", "NoMoveError"]
+
+
+class NoMoveError(LearnerError):
+    """Every single-parameter move is blocked (zero slope, at a bound, or already evaluated)."""
+
+
+@dataclass(frozen=True)
+class Move:
+    """The chosen move: from base sample ``base`` along parameter ``axis``.
+
+    Attributes:
+        x: the proposed point in the caller's units.
+        base: index of the base sample.
+        axis: the parameter changed.
+        delta_u: the change in normalised units.
+        predicted: the model's predicted score at ``x``.
+        error_bound: ``E(Δx)`` of eq. (6) at the move.
+        saturated: eq. (9)'s saturation at ``sqrt(e_max / ω_j)`` (or a bound) shortened it.
+        line_set: the slope came from a line-set fit (eq. 10) rather than the plane.
+    """
+
+    x: FloatArray
+    base: int
+    axis: int
+    delta_u: float
+    predicted: float
+    error_bound: float
+    saturated: bool
+    line_set: bool
+
+
+class LocalModelLearner:
+    """The paper's learner: local linear models in adaptive neighbourhoods, divergence
+    models, and single-parameter moves from any earlier sample (eq. 9, line-sets eq. 10).
+
+    Args:
+        bounds: (n, 2) array of [low, high] per parameter, low < high.
+        e_max: the error-bound threshold of eq. (9), in score units; a move is saturated
+            where ``E(Δx)`` would exceed it. None means ``e_max_fraction`` of the span of
+            the scores seen.
+        e_max_fraction: see ``e_max``.
+        loo_fitness: Algorithm 2's neighbourhood score, ``"mean"`` or the paper's ``"sum"``
+            of squared leave-one-out errors (see :class:`~learner.local_models.ModelOptions`).
+        annulus_factor: β of eq. (4) as a multiple of the neighbourhood size (> 1).
+        empty_annulus: ``"expand"``, ``"loo"`` or ``"zero"`` (see ModelOptions).
+        selection: how the best move over all bases and axes is chosen.
+            ``"bound"`` is the paper's literal rule: the smallest error bound ``E(Δx)``.
+            ``"bound_plus_miss"`` minimises ``E(Δx) + |y_d - F(x)|``, the bound plus the
+            miss the model still predicts after saturation: a pessimistic estimate of the
+            distance to the target. Default ``"bound_plus_miss"`` (measured below).
+        line_slope: how a line-set's slope ``b`` is fitted: ``"lstsq"`` (the paper's best-fit
+            line through the base and its line-set) or ``"nearest"`` (the secant through
+            the base and the nearest line-set point, a local estimate) or ``"bracket"``
+            (the secant to the nearest line-set point whose score lies across the target
+            from the base's, else the nearest: regula falsi along the line).
+        target_margin: targets beyond the seen scores' range by more than this many spans
+            are rejected as implausible.
+        incremental: reuse models across calls whose data extend earlier data, rebuilding
+            only what new samples touch (identical results; much cheaper).
+
+    Defaults were chosen with ``baxter-pour bench learner`` on 5-D Schwefel (see the
+    README's learner section for the figures that decided them).
+    """
+
+    def __init__(
+        self,
+        bounds: ArrayLike,
+        e_max: float | None = None,
+        *,
+        e_max_fraction: float = 0.05,
+        loo_fitness: LooFitness = "mean",
+        annulus_factor: float = 3.0,
+        empty_annulus: EmptyAnnulus = "expand",
+        divergence: Divergence = "affine",
+        selection: Selection = "bound_plus_miss",
+        line_slope: LineSlope = "quadratic",
+        target_margin: float = 1.0,
+        incremental: bool = True,
+        slope_z: float = 1.0,
+    ) -> None:
+        self.bounds = check_bounds(bounds)
+        if e_max is not None and not (np.isfinite(e_max) and e_max > 0):
+            raise LearnerError(f"e_max must be a finite positive number, got {e_max!r}")
+        if not (np.isfinite(e_max_fraction) and e_max_fraction > 0):
+            raise LearnerError(f"e_max_fraction must be positive, got {e_max_fraction!r}")
+        if selection not in ("bound", "bound_plus_miss", "bound_plus_miss_slope"):
+            raise LearnerError(
+                "selection must be 'bound', 'bound_plus_miss' or 'bound_plus_miss_slope', "
+                f"got {selection!r}"
+            )
+        if line_slope not in ("lstsq", "nearest", "bracket", "quadratic"):
+            raise LearnerError(
+                "line_slope must be 'lstsq', 'nearest', 'bracket' or 'quadratic', "
+                f"got {line_slope!r}"
+            )
+        if not (np.isfinite(target_margin) and target_margin >= 0):
+            raise LearnerError(f"target_margin must be >= 0, got {target_margin!r}")
+        try:
+            self.options = ModelOptions(loo_fitness, annulus_factor, empty_annulus, divergence)
+        except ValueError as exc:
+            raise LearnerError(str(exc)) from exc
+        self.e_max = e_max
+        self.e_max_fraction = e_max_fraction
+        self.selection: Selection = selection
+        self.line_slope: LineSlope = line_slope
+        self.target_margin = target_margin
+        self.incremental = incremental
+        self.slope_z = slope_z
+        self._cache: list[ModelSet] = []
+        self.last_move: Move | None = None
+
+    @property
+    def n(self) -> int:
+        return int(self.bounds.shape[0])
+
+    def __repr__(self) -> str:
+        return (
+            f"LocalModelLearner(n={self.n}, e_max={self.e_max}, options={self.options}, "
+            f"selection={self.selection!r}, line_slope={self.line_slope!r})"
+        )
+
+    # -- coordinates ---------------------------------------------------------------
+    def to_unit(self, X: FloatArray) -> FloatArray:
+        lo, hi = self.bounds[:, 0], self.bounds[:, 1]
+        return (X - lo) / (hi - lo)
+
+    # -- models --------------------------------------------------------------------
+    def models(self, X: ArrayLike, y: ArrayLike) -> ModelSet:
+        """The local models of the samples (cached and extended incrementally)."""
+        Xa, ya = check_samples(X, y, self.bounds)
+        return self._models(Xa, ya)
+
+    def _models(self, X: FloatArray, y: FloatArray) -> ModelSet:
+        m = y.size
+        best: ModelSet | None = None
+        if self.incremental:
+            for ms in self._cache:
+                if ms.m <= m and (best is None or ms.m > best.m):
+                    if np.array_equal(ms.y, y[: ms.m]) and np.array_equal(ms.X, X[: ms.m]):
+                        best = ms
+        if best is None:
+            result = ModelSet.build(X, self.to_unit(X), y, self.options)
+        elif best.m == m:
+            result = best
+        else:
+            Xn = X[best.m :]
+            result = best.extended(Xn, self.to_unit(Xn), y[best.m :])
+        if self.incremental and result not in self._cache:
+            self._cache.append(result)
+            if len(self._cache) > 3:
+                # Keep the smallest set (the library searches share) and the newest two.
+                root = min(self._cache, key=lambda ms: ms.m)
+                self._cache = [root, *[ms for ms in self._cache[-2:] if ms is not root]]
+        return result
+
+    def clear_cache(self) -> None:
+        self._cache.clear()
+
+    # -- exploration ---------------------------------------------------------------
+    def line_slopes(self, ms: ModelSet, target: float) -> tuple[FloatArray, FloatArray]:
+        """Slopes ``b`` of eq. (10)'s line-sets and their curvature weights, both (m, n).
+
+        ``b`` is NaN where a line-set is empty. Where a line holds the base and at least two
+        more points, the second divided difference through the base and its two nearest
+        line points measures the curvature ``f''`` along the line; ``|f''| / 2`` is the
+        divergence weight of a line move (the secant's error grows as ``f''/2 Δ²``), used
+        where it exceeds the plane model's ω. Elsewhere the weight is 0.
+        """
+        B = np.full(ms.U.shape, np.nan)
+        Wl = np.zeros(ms.U.shape)
+        for (i, j), members in ms.lines.items():
+            idx = np.asarray(members, dtype=np.intp)
+            du = ms.U[idx, j] - ms.U[i, j]
+            dy = ms.y[idx] - ms.y[i]
+            dist = np.abs(du)
+            if len(idx) >= 2:
+                a, c = np.argsort(dist, kind="stable")[:2]
+                s1, s2 = dy[a] / du[a], dy[c] / du[c]
+                if du[a] != du[c]:
+                    Wl[i, j] = abs((s2 - s1) / (du[c] - du[a]))
+            if self.line_slope == "lstsq":
+                pts_u = np.append(ms.U[idx, j], ms.U[i, j])
+                pts_y = np.append(ms.y[idx], ms.y[i])
+                cu = pts_u - pts_u.mean()
+                B[i, j] = float(cu @ (pts_y - pts_y.mean()) / (cu @ cu))
+                continue
+            if self.line_slope == "quadratic" and len(idx) >= 2:
+                b = self._quadratic_slope(ms.U[i, j], ms.y[i], ms.U[idx, j], ms.y[idx], target)
+                if b is not None:
+                    B[i, j] = b
+                    continue
+            if self.line_slope in ("bracket", "quadratic"):
+                # Points across the target from the base bracket a root: prefer them.
+                across = (ms.y[idx] - target) * (ms.y[i] - target) < 0
+                dist = np.where(across, dist, dist + 2.0)
+            k = int(np.argmin(dist))
+            B[i, j] = dy[k] / du[k]
+        return B, Wl
+
+    @staticmethod
+    def _quadratic_slope(
+        u0: float, y0: float, us: FloatArray, ys: FloatArray, target: float
+    ) -> float | None:
+        """Slope from the base to where the parabola through the base and its two nearest
+        line points meets the target (the root nearest the base inside [0, 1])."""
+        order = np.argsort(np.abs(us - u0), kind="stable")[:2]
+        pu = np.append(us[order], u0) - u0
+        py = np.append(ys[order], y0) - y0
+        c2, c1, _ = np.polyfit(pu, py, 2)
+        need = target - y0
+        roots = np.roots([c2, c1, -need]) if c2 != 0 else np.array([need / c1]) if c1 else []
+        real = [float(r.real) for r in roots if abs(r.imag) < 1e-12 and r.real != 0.0]
+        real = [r for r in real if 0.0 <= u0 + r <= 1.0]
+        if not real:
+            return None
+        r = min(real, key=abs)
+        return need / r
+
+    def propose(self, X: ArrayLike, y: ArrayLike, target: float) -> FloatArray:
+        """The next point to evaluate for ``target``: shape (n,), inside the bounds, never
+        one of ``X``. The chosen move is kept in :attr:`last_move`."""
+        Xa, ya = check_samples(X, y, self.bounds)
+        yd = check_target(target, ya, margin=self.target_margin)
+        move = self.best_move(self._models(Xa, ya), yd)
+        self.last_move = move
+        return move.x
+
+    def best_move(self, ms: ModelSet, target: float) -> Move:
+        """Eq. (9) from every base along every axis, then the selection rule."""
+        U, y = ms.U, ms.y
+        A = ms.slopes()
+        W = ms.weights()
+        B, W_line = self.line_slopes(ms, target)
+        use_line = np.isfinite(B)
+        C = np.where(use_line, B, A)
+        W = np.maximum(W, W_line)
+        V = np.where(use_line, 0.0, ms.linear_weights())
+        e_max = self.e_max
+        if e_max is None:
+            e_max = self.e_max_fraction * float(np.ptp(y)) or 1.0
+        need = (target - y)[:, None]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            full = need / C
+            # Saturation where E along the axis reaches e_max: ν|Δ| + ωΔ² = e_max.
+            limit = np.where(
+                W > 0,
+                (np.sqrt(V**2 + 4.0 * W * e_max) - V) / (2.0 * W),
+                np.where(V > 0, e_max / V, np.inf),
+            )
+        delta = np.sign(full) * np.minimum(np.abs(full), limit)
+        delta = np.clip(U + delta, 0.0, 1.0) - U
+        ok = np.isfinite(delta) & (delta != 0.0) & (C != 0.0)
+        delta = np.where(ok, delta, 0.0)
+        predicted = y[:, None] + C * delta
+        miss = np.abs(target - predicted)
+        bound = V * np.abs(delta) + W * delta**2
+        if self.selection == "bound":
+            score = bound
+        elif self.selection == "bound_plus_miss":
+            score = bound + miss
+        else:
+            slope_se = np.where(use_line, 0.0, ms.slope_errors())
+            score = bound + miss + self.slope_z * slope_se * np.abs(delta)
+        score = np.where(ok, score, np.inf)
+        # Tie-break by the predicted miss, then by the smaller move.
+        order = np.lexsort((np.abs(delta).ravel(), miss.ravel(), score.ravel()))
+        lo, hi = self.bounds[:, 0], self.bounds[:, 1]
+        n = self.n
+        for flat in order:
+            if not np.isfinite(score.flat[flat]):
+                break
+            i, j = divmod(int(flat), n)
+            x = ms.X[i].copy()
+            x[j] = float(np.clip(lo[j] + (U[i, j] + delta[i, j]) * (hi[j] - lo[j]), lo[j], hi[j]))
+            if x[j] == ms.X[i, j] or self._evaluated(ms, i, j, x[j]):
+                continue
+            return Move(
+                x=x,
+                base=i,
+                axis=j,
+                delta_u=float(delta[i, j]),
+                predicted=float(predicted[i, j]),
+                error_bound=float(bound[i, j]),
+                saturated=bool(abs(delta[i, j]) < abs(full[i, j]) - 1e-15),
+                line_set=bool(use_line[i, j]),
+            )
+        raise NoMoveError(
+            f"no single-parameter move from any of the {ms.m} samples towards target "
+            f"{target!r}: every move has zero slope, sits at a bound or was evaluated"
+        )
+
+    @staticmethod
+    def _evaluated(ms: ModelSet, i: int, j: int, xj: float) -> bool:
+        """Whether the point ``X[i]`` with coordinate ``j`` set to ``xj`` is a sample.
+
+        Such a sample differs from ``X[i]`` only in ``j``: it is in the line-set ``L_j^(i)``.
+        """
+        members = ms.lines.get((i, j), ())
+        return any(ms.X[k, j] == xj for k in members)
