@@ -1,0 +1,55 @@
+"""The drivers' exceptions: one root, one subclass per kind of failure.
+
+Every message names the offending value (a frame, a joint, a limit) so that the operator
+sees what went wrong without a debugger.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "ArmError",
+    "CommandRejected",
+    "DriverError",
+    "FrameError",
+    "JumpTooLarge",
+    "LimitViolation",
+    "NotConnected",
+    "ScaleError",
+    "TareRefused",
+]
+
+
+class DriverError(Exception):
+    """Root of every error a hardware driver raises."""
+
+
+class NotConnected(DriverError):
+    """An operation needs ``connect()`` first (or the device was closed)."""
+
+
+class ScaleError(DriverError):
+    """The CAN scale failed (bus error, no confirmation, refused command)."""
+
+
+class FrameError(ScaleError):
+    """A CAN frame that does not match the scale's frame profile (id, length, fields)."""
+
+
+class TareRefused(ScaleError):
+    """A tare or zero was refused (scale unstable, faulted, or no confirmation)."""
+
+
+class ArmError(DriverError):
+    """An arm endpoint failed (not enabled, no state, bridge unreachable)."""
+
+
+class CommandRejected(ArmError):
+    """A joint command was rejected, not clipped: the message says which joint and why."""
+
+
+class LimitViolation(CommandRejected):
+    """A commanded position outside the joint's limits."""
+
+
+class JumpTooLarge(CommandRejected):
+    """A commanded position further than the configured step from the previous command."""

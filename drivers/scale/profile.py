@@ -1,0 +1,321 @@
+"""The CAN scale's frame profile: the ONE place that knows the bytes on the bus.
+
+Default profile (DESIGN.md, modelled on CiA 461-style weighing transmitters such as the
+Flintec PC6D's TPDO1), every parameter configurable through :class:`ScaleProfile`:
+
+- weight frame, COB-ID ``0x180 + node_id``, 8 data bytes, little-endian by default:
+  ``int32`` weight in counts (default 1 count = 0.01 g), ``uint16`` status, ``uint8``
+  channel, ``uint8`` sequence (wraps at 256);
+- status bits (:class:`StatusBits`): 0x0001 underload, 0x0002 overload, 0x0008 at zero,
+  0x0010 stable (no motion), 0x0020 tare active, 0x0080 invalid (e.g. broken wire),
+  0x8000 cold start;
+- command frame, COB-ID ``0x200 + node_id``, 2 data bytes ``[channel, command]``:
+  0x02 set zero, 0x08 set tare, 0x04 clear tare (:class:`ScaleCommand`);
+- stream start/stop through the standard CANopen NMT frame, COB-ID 0x000,
+  ``[command specifier, node_id]`` (0x01 start, 0x02 stop; node 0 = all nodes).
+
+Both directions live here: the driver decodes weight frames and encodes commands, the
+emulated scale (``drivers.scale.device`` and the MuJoCo cell) encodes weight frames and
+decodes commands. Decoders never raise anything but :class:`~drivers.errors.FrameError`.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass, field
+from enum import IntEnum
+from typing import Literal
+
+import can
+
+from drivers.errors import FrameError
+
+__all__ = [
+    "DEFAULT_PROFILE",
+    "CommandFrame",
+    "FrameError",
+    "NmtCommand",
+    "NmtFrame",
+    "ScaleCommand",
+    "ScaleProfile",
+    "StatusBits",
+    "WeightFrame",
+    "decode_command",
+    "decode_nmt",
+    "decode_weight",
+    "encode_command",
+    "encode_nmt",
+    "encode_weight",
+    "grams_to_counts",
+]
+
+WEIGHT_FRAME_LENGTH = 8
+COMMAND_FRAME_LENGTH = 2
+NMT_FRAME_LENGTH = 2
+_INT32_MIN, _INT32_MAX = -(2**31), 2**31 - 1
+
+
+class ScaleCommand(IntEnum):
+    """Command byte of the command frame (``[channel, command]``)."""
+
+    SET_ZERO = 0x02
+    CLEAR_TARE = 0x04
+    SET_TARE = 0x08
+
+
+class NmtCommand(IntEnum):
+    """CANopen NMT command specifiers used by the scale (start/stop the weight stream)."""
+
+    START = 0x01
+    STOP = 0x02
+    PRE_OPERATIONAL = 0x80
+    RESET_NODE = 0x81
+    RESET_COMMUNICATION = 0x82
+
+
+@dataclass(frozen=True)
+class StatusBits:
+    """Bit masks of the 16-bit status word; each configurable for another transmitter."""
+
+    underload: int = 0x0001
+    overload: int = 0x0002
+    at_zero: int = 0x0008
+    stable: int = 0x0010
+    tare_active: int = 0x0020
+    invalid: int = 0x0080
+    cold_start: int = 0x8000
+
+    def __post_init__(self) -> None:
+        for name in ("underload", "overload", "at_zero", "stable", "tare_active", "invalid",
+                     "cold_start"):
+            mask = getattr(self, name)
+            if not isinstance(mask, int) or not 0 < mask <= 0xFFFF:
+                raise FrameError(f"status bit {name}={mask!r} is not a 16-bit mask")
+
+    def word(
+        self,
+        *,
+        underload: bool = False,
+        overload: bool = False,
+        at_zero: bool = False,
+        stable: bool = False,
+        tare_active: bool = False,
+        invalid: bool = False,
+        cold_start: bool = False,
+    ) -> int:
+        """The status word with the named flags set."""
+        value = 0
+        for name, on in (("underload", underload), ("overload", overload),
+                         ("at_zero", at_zero), ("stable", stable),
+                         ("tare_active", tare_active), ("invalid", invalid),
+                         ("cold_start", cold_start)):
+            if on:
+                value |= getattr(self, name)
+        return value
+
+
+@dataclass(frozen=True)
+class ScaleProfile:
+    """Everything about the scale's frames that differs between transmitters.
+
+    ``counts_per_gram``: weight counts per gram (default 100, i.e. 1 count = 0.01 g).
+    ``byteorder``: of the multi-byte fields of the weight frame.
+    ``weight_base``/``command_base``: COB-ID bases, the node id is added.
+    ``nmt_cob_id``: the NMT frame's COB-ID (CANopen: 0x000).
+    """
+
+    node_id: int = 1
+    counts_per_gram: float = 100.0
+    byteorder: Literal["little", "big"] = "little"
+    weight_base: int = 0x180
+    command_base: int = 0x200
+    nmt_cob_id: int = 0x000
+    status_bits: StatusBits = field(default_factory=StatusBits)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.node_id, int) or not 1 <= self.node_id <= 127:
+            raise FrameError(f"node_id={self.node_id!r} is not a CANopen node id (1..127)")
+        if not math.isfinite(self.counts_per_gram) or self.counts_per_gram <= 0:
+            raise FrameError(f"counts_per_gram={self.counts_per_gram!r} must be finite and > 0")
+        if self.byteorder not in ("little", "big"):
+            raise FrameError(f"byteorder={self.byteorder!r} is not 'little' or 'big'")
+        for name in ("weight_cob_id", "command_cob_id", "nmt_cob_id"):
+            cob = getattr(self, name)
+            if not 0 <= cob <= 0x7FF:
+                raise FrameError(f"{name}=0x{cob:X} is not an 11-bit CAN id")
+
+    @property
+    def weight_cob_id(self) -> int:
+        """COB-ID of the weight frame (scale → driver)."""
+        return self.weight_base + self.node_id
+
+    @property
+    def command_cob_id(self) -> int:
+        """COB-ID of the command frame (driver → scale)."""
+        return self.command_base + self.node_id
+
+    @property
+    def _weight_struct(self) -> struct.Struct:
+        return struct.Struct(("<" if self.byteorder == "little" else ">") + "iHBB")
+
+
+DEFAULT_PROFILE = ScaleProfile()
+
+
+@dataclass(frozen=True)
+class WeightFrame:
+    """One decoded weight frame. ``grams`` is counts / counts_per_gram (gross or net, as the
+    transmitter reports it: net when ``tare_active``)."""
+
+    counts: int
+    grams: float
+    status: int
+    channel: int
+    seq: int
+    underload: bool
+    overload: bool
+    at_zero: bool
+    stable: bool
+    tare_active: bool
+    invalid: bool
+    cold_start: bool
+    timestamp: float = 0.0
+    """python-can's receive timestamp, seconds (``can.Message.timestamp``)."""
+
+
+@dataclass(frozen=True)
+class CommandFrame:
+    """One decoded command frame."""
+
+    channel: int
+    command: ScaleCommand
+
+
+@dataclass(frozen=True)
+class NmtFrame:
+    """One decoded NMT frame; ``node_id`` 0 addresses every node."""
+
+    command: NmtCommand
+    node_id: int
+
+    def addresses(self, node_id: int) -> bool:
+        return self.node_id in (0, node_id)
+
+
+def grams_to_counts(grams: float, profile: ScaleProfile = DEFAULT_PROFILE) -> int:
+    """Weight in grams → int32 counts (rounded), raising FrameError outside int32."""
+    if not math.isfinite(grams):
+        raise FrameError(f"weight {grams!r} g is not finite")
+    counts = round(grams * profile.counts_per_gram)
+    if not _INT32_MIN <= counts <= _INT32_MAX:
+        raise FrameError(f"weight {grams!r} g = {counts} counts does not fit an int32")
+    return counts
+
+
+def _byte(name: str, value: int) -> int:
+    if not isinstance(value, int) or not 0 <= value <= 0xFF:
+        raise FrameError(f"{name}={value!r} is not a byte (0..255)")
+    return value
+
+
+def encode_weight(
+    grams: float,
+    *,
+    status: int,
+    seq: int,
+    channel: int = 0,
+    profile: ScaleProfile = DEFAULT_PROFILE,
+    timestamp: float = 0.0,
+) -> can.Message:
+    """A weight frame for ``grams`` with the raw 16-bit ``status`` word (see
+    :meth:`StatusBits.word`) and sequence byte ``seq`` (0..255; the sender wraps it)."""
+    if not isinstance(status, int) or not 0 <= status <= 0xFFFF:
+        raise FrameError(f"status=0x{status:X} is not a 16-bit word")
+    data = profile._weight_struct.pack(
+        grams_to_counts(grams, profile), status, _byte("channel", channel), _byte("seq", seq)
+    )
+    return can.Message(
+        arbitration_id=profile.weight_cob_id,
+        is_extended_id=False,
+        data=data,
+        timestamp=timestamp,
+    )
+
+
+def _check_standard(msg: can.Message, cob_id: int, length: int, what: str) -> bytes:
+    if msg.is_error_frame or msg.is_remote_frame:
+        raise FrameError(f"{what}: got an error/remote frame {msg!r}")
+    if msg.is_extended_id:
+        raise FrameError(f"{what}: extended id 0x{msg.arbitration_id:X}, expected standard")
+    if msg.arbitration_id != cob_id:
+        raise FrameError(f"{what}: id 0x{msg.arbitration_id:X}, expected 0x{cob_id:X}")
+    data = bytes(msg.data)
+    if len(data) != length:
+        raise FrameError(f"{what}: {len(data)} data bytes {data.hex()}, expected {length}")
+    return data
+
+
+def decode_weight(msg: can.Message, profile: ScaleProfile = DEFAULT_PROFILE) -> WeightFrame:
+    """Decode a weight frame; anything else raises :class:`FrameError`."""
+    data = _check_standard(msg, profile.weight_cob_id, WEIGHT_FRAME_LENGTH, "weight frame")
+    counts, status, channel, seq = profile._weight_struct.unpack(data)
+    bits = profile.status_bits
+    return WeightFrame(
+        counts=counts,
+        grams=counts / profile.counts_per_gram,
+        status=status,
+        channel=channel,
+        seq=seq,
+        underload=bool(status & bits.underload),
+        overload=bool(status & bits.overload),
+        at_zero=bool(status & bits.at_zero),
+        stable=bool(status & bits.stable),
+        tare_active=bool(status & bits.tare_active),
+        invalid=bool(status & bits.invalid),
+        cold_start=bool(status & bits.cold_start),
+        timestamp=float(msg.timestamp),
+    )
+
+
+def encode_command(
+    command: ScaleCommand, *, channel: int = 0, profile: ScaleProfile = DEFAULT_PROFILE
+) -> can.Message:
+    """A command frame ``[channel, command]``."""
+    return can.Message(
+        arbitration_id=profile.command_cob_id,
+        is_extended_id=False,
+        data=bytes([_byte("channel", channel), int(ScaleCommand(command))]),
+    )
+
+
+def decode_command(msg: can.Message, profile: ScaleProfile = DEFAULT_PROFILE) -> CommandFrame:
+    """Decode a command frame; anything else (unknown command byte too) raises FrameError."""
+    data = _check_standard(msg, profile.command_cob_id, COMMAND_FRAME_LENGTH, "command frame")
+    try:
+        command = ScaleCommand(data[1])
+    except ValueError:
+        raise FrameError(f"command frame: unknown command byte 0x{data[1]:02X}") from None
+    return CommandFrame(channel=data[0], command=command)
+
+
+def encode_nmt(
+    command: NmtCommand, *, node_id: int | None = None, profile: ScaleProfile = DEFAULT_PROFILE
+) -> can.Message:
+    """An NMT frame for ``node_id`` (default: the profile's node; 0 = all nodes)."""
+    node = profile.node_id if node_id is None else _byte("node_id", node_id)
+    return can.Message(
+        arbitration_id=profile.nmt_cob_id,
+        is_extended_id=False,
+        data=bytes([int(NmtCommand(command)), node]),
+    )
+
+
+def decode_nmt(msg: can.Message, profile: ScaleProfile = DEFAULT_PROFILE) -> NmtFrame:
+    """Decode an NMT frame; anything else raises FrameError."""
+    data = _check_standard(msg, profile.nmt_cob_id, NMT_FRAME_LENGTH, "NMT frame")
+    try:
+        command = NmtCommand(data[0])
+    except ValueError:
+        raise FrameError(f"NMT frame: unknown command specifier 0x{data[0]:02X}") from None
+    return NmtFrame(command=command, node_id=data[1])
