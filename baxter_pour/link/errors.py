@@ -1,0 +1,25 @@
+"""The link's exceptions: one root, one subclass per kind of failure."""
+
+from __future__ import annotations
+
+__all__ = ["KeyError_", "LinkError", "MessageError", "SessionError", "VersionError"]
+
+
+class LinkError(Exception):
+    """Root of every error the Zenoh link raises."""
+
+
+class KeyError_(LinkError, ValueError):
+    """A cell, limb or node name that cannot be part of a key expression."""
+
+
+class MessageError(LinkError, ValueError):
+    """A payload that does not decode to a valid message (type, lengths, finite numbers)."""
+
+
+class VersionError(MessageError):
+    """A payload whose envelope carries a major version this reader does not speak."""
+
+
+class SessionError(LinkError):
+    """A Zenoh session that cannot be configured or opened, or a query that timed out."""

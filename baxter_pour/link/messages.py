@@ -1,0 +1,366 @@
+"""The link's message types and their codec (msgspec).
+
+Streams (commands, states, readings) are msgpack: an envelope ``[major, minor, kind,
+body]`` whose body is the message as a msgpack array (field order = declaration order).
+The trial service is JSON, ``{"v": [major, minor], "kind": ..., "body": {...}}``, so that
+any Zenoh client can drive it.
+
+A reader rejects an envelope whose major version differs from :data:`MAJOR` with a
+:class:`~.errors.VersionError`; minor versions only add trailing optional fields, so a
+newer minor decodes. Every message validates itself (on decode and on construction):
+names non-empty and unique, array lengths consistent, every number finite.
+
+Units are in the field names: ``_rad``, ``_rad_s``, ``_nm``, ``_g``, ``_ns`` (stamps are
+``time.time_ns()`` of the sender unless a field says otherwise).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from enum import StrEnum
+from typing import Any, ClassVar, TypeVar
+
+import msgspec
+
+from baxter_pour.link.errors import MessageError, VersionError
+
+__all__ = [
+    "MAJOR",
+    "MINOR",
+    "ArmStatus",
+    "JointCommand",
+    "JointState",
+    "ScaleState",
+    "TareReply",
+    "TareRequest",
+    "TrialRequest",
+    "TrialResult",
+    "TurntableState",
+    "WeightReading",
+    "decode",
+    "decode_json",
+    "encode",
+    "encode_json",
+]
+
+MAJOR = 1
+MINOR = 0
+
+
+def _finite(field: str, values: Sequence[float]) -> None:
+    for i, v in enumerate(values):
+        if not math.isfinite(v):
+            raise MessageError(f"{field}[{i}] = {v!r} is not finite")
+
+
+def _names(names: Sequence[str]) -> None:
+    if not names:
+        raise MessageError("names is empty")
+    if len(set(names)) != len(names):
+        raise MessageError(f"names {list(names)!r} are not unique")
+    for n in names:
+        if not n:
+            raise MessageError(f"names {list(names)!r} contain an empty name")
+
+
+def _same_length(names: Sequence[str], **arrays: Sequence[float]) -> None:
+    for field, values in arrays.items():
+        if len(values) != len(names):
+            raise MessageError(
+                f"{field} has {len(values)} values for {len(names)} names {list(names)!r}"
+            )
+
+
+def _nonneg(field: str, value: int) -> None:
+    if value < 0:
+        raise MessageError(f"{field} = {value!r} is negative")
+
+
+class _Message(msgspec.Struct, array_like=True, frozen=True):
+    """Base of the stream messages: a kind tag for the envelope."""
+
+    KIND: ClassVar[str] = ""
+
+
+class JointCommand(_Message, frozen=True):
+    """A joint-space set point for one arm (controller → arm).
+
+    ``positions_rad``: target joint angles, radians, one per name. ``velocities_rad_s``:
+    feed-forward joint velocities, rad/s, either one per name or empty (none).
+    ``seq`` increases by one per command of a stream; ``stamp_ns`` is the sender's clock.
+    """
+
+    KIND = "joint_command"
+    seq: int
+    stamp_ns: int
+    names: list[str]
+    positions_rad: list[float]
+    velocities_rad_s: list[float] = []
+
+    def __post_init__(self) -> None:
+        _nonneg("seq", self.seq)
+        _names(self.names)
+        _same_length(self.names, positions_rad=self.positions_rad)
+        if self.velocities_rad_s:
+            _same_length(self.names, velocities_rad_s=self.velocities_rad_s)
+        _finite("positions_rad", self.positions_rad)
+        _finite("velocities_rad_s", self.velocities_rad_s)
+
+
+class ArmStatus(StrEnum):
+    """What an arm endpoint is doing, reported with every state."""
+
+    DISABLED = "disabled"
+    """Motors off (not enabled yet, or disabled)."""
+    IDLE = "idle"
+    """Enabled and holding, waiting for a first command."""
+    TRACKING = "tracking"
+    """Following the command stream."""
+    HOLDING = "holding"
+    """Stopped tracking and holding position: see ``JointState.reason``."""
+
+
+class JointState(_Message, frozen=True):
+    """Measured joint state of one arm (arm → anyone).
+
+    ``positions_rad`` (rad), ``velocities_rad_s`` (rad/s), ``efforts_nm`` (N·m, may be
+    empty), one per name. ``status`` is an :class:`ArmStatus` value; ``reason`` explains a
+    HOLDING status (watchdog timeout, controller gone, rejected command). ``command_seq``
+    is the seq of the last accepted command (-1: none).
+    """
+
+    KIND = "joint_state"
+    seq: int
+    stamp_ns: int
+    names: list[str]
+    positions_rad: list[float]
+    velocities_rad_s: list[float]
+    efforts_nm: list[float] = []
+    status: str = ArmStatus.DISABLED.value
+    reason: str = ""
+    command_seq: int = -1
+
+    def __post_init__(self) -> None:
+        _nonneg("seq", self.seq)
+        _names(self.names)
+        _same_length(self.names, positions_rad=self.positions_rad,
+                     velocities_rad_s=self.velocities_rad_s)
+        if self.efforts_nm:
+            _same_length(self.names, efforts_nm=self.efforts_nm)
+        _finite("positions_rad", self.positions_rad)
+        _finite("velocities_rad_s", self.velocities_rad_s)
+        _finite("efforts_nm", self.efforts_nm)
+        if self.status not in ArmStatus.__members__.values():
+            raise MessageError(
+                f"status {self.status!r} is not one of {[s.value for s in ArmStatus]}"
+            )
+
+
+class ScaleState(StrEnum):
+    """The scale driver's state, one per reading: faults are states, never a silent number."""
+
+    OK = "ok"
+    """A valid reading, stable."""
+    UNSTABLE = "unstable"
+    """A valid reading while the load moves (no-motion bit clear)."""
+    STALE = "stale"
+    """No weight frame for 3 periods: ``grams`` is the last value seen."""
+    OVERLOAD = "overload"
+    UNDERLOAD = "underload"
+    INVALID = "invalid"
+    """The transmitter flags the value invalid (e.g. broken wire)."""
+    BUS_ERROR = "bus_error"
+    """python-can raised a CanError; ``detail`` has its message."""
+    COUNTER_GAP = "counter_gap"
+    """One or more frames were lost (sequence byte skipped); ``detail`` says how many."""
+
+
+class WeightReading(_Message, frozen=True):
+    """One scale reading (scale → anyone). ``grams``: net weight when ``tared``, else gross.
+
+    ``source_seq``: the CAN frame's sequence byte (0..255; -1 when there is no frame, e.g.
+    stale or bus error). ``state`` is a :class:`ScaleState` value.
+    """
+
+    KIND = "weight_reading"
+    seq: int
+    stamp_ns: int
+    grams: float
+    state: str
+    stable: bool = False
+    overload: bool = False
+    underload: bool = False
+    invalid: bool = False
+    tared: bool = False
+    stale: bool = False
+    source_seq: int = -1
+    detail: str = ""
+
+    def __post_init__(self) -> None:
+        _nonneg("seq", self.seq)
+        _finite("grams", [self.grams])
+        if self.state not in ScaleState.__members__.values():
+            raise MessageError(
+                f"state {self.state!r} is not one of {[s.value for s in ScaleState]}"
+            )
+        if not -1 <= self.source_seq <= 255:
+            raise MessageError(f"source_seq = {self.source_seq!r} is not -1..255")
+
+    @property
+    def usable(self) -> bool:
+        """True when ``grams`` is a trustworthy measurement (ok or merely unstable)."""
+        return self.state in (ScaleState.OK, ScaleState.UNSTABLE)
+
+
+class TurntableState(_Message, frozen=True):
+    """Turntable angle (rad, about the vertical axis, wrapped to [-π, π]) and speed (rad/s)."""
+
+    KIND = "turntable_state"
+    seq: int
+    stamp_ns: int
+    angle_rad: float
+    speed_rad_s: float
+
+    def __post_init__(self) -> None:
+        _nonneg("seq", self.seq)
+        _finite("angle_rad/speed_rad_s", [self.angle_rad, self.speed_rad_s])
+
+
+class TareRequest(_Message, frozen=True):
+    """A request to the scale's tare queryable: ``action`` is "tare", "zero" or "clear"."""
+
+    KIND = "tare_request"
+    action: str
+    timeout_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.action not in ("tare", "zero", "clear"):
+            raise MessageError(f"tare action {self.action!r} is not tare, zero or clear")
+        _finite("timeout_s", [self.timeout_s])
+
+
+class TareReply(_Message, frozen=True):
+    """The scale's answer to a :class:`TareRequest`: confirmed or not, and why."""
+
+    KIND = "tare_reply"
+    action: str
+    ok: bool
+    detail: str = ""
+
+
+class TrialRequest(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """A pour to execute (JSON). ``tilt``: the 5 tilt parameters in the learner's order
+    (forward tilt time s, forward tilt rate rad/s, steady time s, reverse tilt time s,
+    reverse tilt rate rad/s); ``target_g``: requested mass, grams; ``options``: free-form
+    scalar options of the executor."""
+
+    KIND: ClassVar[str] = "trial_request"
+    trial_id: str
+    tilt: list[float]
+    target_g: float
+    options: dict[str, str | float | int | bool] = {}
+
+    def __post_init__(self) -> None:
+        if len(self.tilt) != 5:
+            raise MessageError(f"tilt has {len(self.tilt)} parameters, expected 5")
+        _finite("tilt", self.tilt)
+        _finite("target_g", [self.target_g])
+
+
+class TrialResult(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The outcome of a trial (JSON). ``status``: "ok", "failed" or "aborted";
+    ``measured_g``: poured mass, grams (NaN not allowed: None when unknown)."""
+
+    KIND: ClassVar[str] = "trial_result"
+    trial_id: str
+    status: str
+    measured_g: float | None = None
+    started_ns: int = 0
+    finished_ns: int = 0
+    timings_s: dict[str, float] = {}
+    detail: str = ""
+
+    def __post_init__(self) -> None:
+        if self.status not in ("ok", "failed", "aborted"):
+            raise MessageError(f"trial status {self.status!r} is not ok, failed or aborted")
+        if self.measured_g is not None:
+            _finite("measured_g", [self.measured_g])
+
+
+class _Envelope(msgspec.Struct, array_like=True, frozen=True):
+    major: int
+    minor: int
+    kind: str
+    body: msgspec.Raw
+
+
+class _JsonEnvelope(msgspec.Struct, frozen=True):
+    v: tuple[int, int]
+    kind: str
+    body: msgspec.Raw
+
+
+T = TypeVar("T", bound=msgspec.Struct)
+
+_mp_encoder = msgspec.msgpack.Encoder()
+_mp_envelope = msgspec.msgpack.Decoder(_Envelope)
+_mp_decoders: dict[type[Any], msgspec.msgpack.Decoder[Any]] = {}
+_json_encoder = msgspec.json.Encoder()
+_json_envelope = msgspec.json.Decoder(_JsonEnvelope)
+_json_decoders: dict[type[Any], msgspec.json.Decoder[Any]] = {}
+
+
+def encode(msg: _Message) -> bytes:
+    """A stream message → msgpack bytes in the versioned envelope."""
+    return _mp_encoder.encode(
+        _Envelope(MAJOR, MINOR, msg.KIND, msgspec.Raw(_mp_encoder.encode(msg)))
+    )
+
+
+def _check_envelope(major: int, minor: int, kind: str, expected: str) -> None:
+    if major != MAJOR:
+        raise VersionError(
+            f"payload version {major}.{minor} is not readable by this reader (speaks {MAJOR}.x)"
+        )
+    if kind != expected:
+        raise MessageError(f"payload is a {kind!r}, expected a {expected!r}")
+
+
+def decode(data: bytes | bytearray | memoryview, cls: type[T]) -> T:
+    """msgpack bytes → a validated ``cls``; :class:`MessageError`/:class:`VersionError`."""
+    try:
+        env = _mp_envelope.decode(data)
+    except msgspec.MsgspecError as exc:
+        raise MessageError(f"not a link envelope ({len(data)} bytes): {exc}") from None
+    _check_envelope(env.major, env.minor, env.kind, cls.KIND)  # type: ignore[attr-defined]
+    dec = _mp_decoders.get(cls)
+    if dec is None:
+        dec = _mp_decoders[cls] = msgspec.msgpack.Decoder(cls)
+    try:
+        return dec.decode(env.body)
+    except msgspec.MsgspecError as exc:
+        raise MessageError(f"invalid {env.kind}: {exc}") from None
+
+
+def encode_json(msg: TrialRequest | TrialResult) -> bytes:
+    """A service message → JSON bytes in the versioned envelope."""
+    return _json_encoder.encode(
+        _JsonEnvelope((MAJOR, MINOR), msg.KIND, msgspec.Raw(_json_encoder.encode(msg)))
+    )
+
+
+def decode_json(data: bytes | bytearray | memoryview | str, cls: type[T]) -> T:
+    """JSON bytes → a validated ``cls``; :class:`MessageError`/:class:`VersionError`."""
+    try:
+        env = _json_envelope.decode(data)
+    except msgspec.MsgspecError as exc:
+        raise MessageError(f"not a JSON link envelope: {exc}") from None
+    _check_envelope(env.v[0], env.v[1], env.kind, cls.KIND)  # type: ignore[attr-defined]
+    dec = _json_decoders.get(cls)
+    if dec is None:
+        dec = _json_decoders[cls] = msgspec.json.Decoder(cls)
+    try:
+        return dec.decode(env.body)
+    except msgspec.MsgspecError as exc:
+        raise MessageError(f"invalid {env.kind}: {exc}") from None

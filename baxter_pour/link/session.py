@@ -1,0 +1,383 @@
+"""Zenoh session setup from configuration, QoS classes, liveliness.
+
+Default (embedded) profile: peer mode, listen on loopback only, multicast scouting off,
+peers found through explicit ``connect`` endpoints. Lab-network profile
+(:func:`lab_profile`): the same plus username/password authentication
+(``transport/auth/usrpwd``, a dictionary file of ``user:password`` lines) and access
+control (``access_control``) so that only the controller's identity may publish on the arm
+command keys; non-loopback endpoints are allowed there.
+
+:class:`LinkSession` is the one way the project opens a Zenoh session: a context manager
+that declares the node's liveliness token, tracks itself in :mod:`baxter_pour.resources`
+and undeclares everything it declared on close.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Self
+
+import zenoh
+
+from baxter_pour import resources
+from baxter_pour.link import keys
+from baxter_pour.link.errors import SessionError
+
+__all__ = [
+    "COMMAND_QOS",
+    "SERVICE_QOS",
+    "STATE_QOS",
+    "AccessControl",
+    "Credentials",
+    "LinkSession",
+    "Qos",
+    "SessionConfig",
+    "free_port",
+    "lab_profile",
+    "loopback_endpoint",
+    "wait_matching",
+]
+
+_LOOPBACK_HOSTS = ("127.0.0.1", "[::1]", "localhost")
+
+
+@dataclass(frozen=True)
+class Qos:
+    """Quality of service of one publisher."""
+
+    priority: zenoh.Priority
+    congestion_control: zenoh.CongestionControl
+    express: bool
+
+
+#: Arm commands: no batching, highest data priority, a late command is worth nothing.
+COMMAND_QOS = Qos(zenoh.Priority.REAL_TIME, zenoh.CongestionControl.DROP, express=True)
+#: States and readings: likewise, one notch below commands.
+STATE_QOS = Qos(zenoh.Priority.INTERACTIVE_HIGH, zenoh.CongestionControl.DROP, express=True)
+#: Services (trial, tare): must not be dropped.
+SERVICE_QOS = Qos(zenoh.Priority.DATA, zenoh.CongestionControl.BLOCK, express=False)
+
+
+@dataclass(frozen=True)
+class Credentials:
+    """This node's identity for ``transport/auth/usrpwd``."""
+
+    user: str
+    password: str
+
+    def __repr__(self) -> str:  # never print the password
+        return f"Credentials(user={self.user!r}, password='***')"
+
+
+_ALL_MESSAGES = [
+    "put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
+    "liveliness_token", "liveliness_query", "declare_liveliness_subscriber",
+]
+
+
+@dataclass(frozen=True)
+class AccessControl:
+    """Access-control rules of the lab profile (Zenoh ``access_control``, default deny),
+    for the node that receives arm commands (see :func:`lab_profile`).
+
+    ``controller_users`` may do everything on ``pour/**`` (they alone may put arm
+    commands). ``node_users`` may subscribe to everything and publish, query and serve
+    everything *but* arm commands (states, readings, tare, trial, turntable, liveliness).
+    A peer that does not authenticate cannot connect at all (usrpwd); one that
+    authenticates as anything else is denied everything.
+    """
+
+    controller_users: tuple[str, ...] = ("controller",)
+    node_users: tuple[str, ...] = ()
+
+    def to_json(self) -> dict[str, Any]:
+        cell_keys = ["arm/*/state", "scale/**", "turntable/**", "trial", "alive/**"]
+        rules: list[dict[str, Any]] = [
+            {"id": "controller", "permission": "allow", "messages": _ALL_MESSAGES,
+             "flows": ["ingress", "egress"], "key_exprs": [f"{keys.PREFIX}/**"]},
+            {"id": "node-publish", "permission": "allow",
+             "messages": [m for m in _ALL_MESSAGES if m != "declare_subscriber"],
+             "flows": ["ingress", "egress"],
+             "key_exprs": [f"{keys.PREFIX}/*/{k}" for k in cell_keys]},
+            {"id": "node-subscribe", "permission": "allow", "messages": ["declare_subscriber"],
+             "flows": ["ingress", "egress"], "key_exprs": [f"{keys.PREFIX}/**"]},
+        ]
+        subjects: list[dict[str, Any]] = [
+            {"id": "controllers", "usernames": list(self.controller_users)}
+        ]
+        policies: list[dict[str, Any]] = [{"rules": ["controller"], "subjects": ["controllers"]}]
+        if self.node_users:
+            subjects.append({"id": "nodes", "usernames": list(self.node_users)})
+            policies.append({"rules": ["node-publish", "node-subscribe"], "subjects": ["nodes"]})
+        return {"enabled": True, "default_permission": "deny", "rules": rules,
+                "subjects": subjects, "policies": policies}
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """How to open a node's Zenoh session.
+
+    ``listen``/``connect``: Zenoh endpoints (``tcp/127.0.0.1:7447``). With
+    ``loopback_only`` (the default) every endpoint must be on the loopback interface.
+    ``credentials`` + ``dictionary_file`` (the ``user:password`` lines this node accepts
+    from its peers) turn on usrpwd authentication; ``access_control`` adds ACL rules.
+    ``extra`` is merged last: Zenoh config paths (``"transport/unicast/lowlatency"``) to
+    JSON values, for what this dataclass does not name.
+    """
+
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    connect: tuple[str, ...] = ()
+    mode: str = "peer"
+    multicast_scouting: bool = False
+    loopback_only: bool = True
+    credentials: Credentials | None = None
+    dictionary_file: Path | None = None
+    access_control: AccessControl | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.mode not in ("peer", "client", "router"):
+            raise SessionError(f"mode {self.mode!r} is not peer, client or router")
+        if self.loopback_only:
+            for ep in (*self.listen, *self.connect):
+                host = ep.split("/", 1)[-1].rsplit(":", 1)[0]
+                if host not in _LOOPBACK_HOSTS:
+                    raise SessionError(
+                        f"endpoint {ep!r} is not on loopback; use lab_profile() (or "
+                        "loopback_only=False) for a lab network"
+                    )
+        if self.access_control is not None and self.dictionary_file is None:
+            raise SessionError(
+                "access_control needs a usrpwd dictionary_file to identify connecting peers"
+            )
+
+    def to_zenoh(self) -> zenoh.Config:
+        """The equivalent :class:`zenoh.Config`."""
+        cfg = zenoh.Config()
+        entries: dict[str, Any] = {
+            "mode": self.mode,
+            "listen/endpoints": list(self.listen),
+            "connect/endpoints": list(self.connect),
+            "scouting/multicast/enabled": self.multicast_scouting,
+        }
+        if self.credentials is not None:
+            auth: dict[str, str] = {
+                "user": self.credentials.user, "password": self.credentials.password
+            }
+            if self.dictionary_file is not None:
+                auth["dictionary_file"] = str(Path(self.dictionary_file).resolve())
+            entries["transport/auth/usrpwd"] = auth
+        if self.access_control is not None:
+            entries["access_control"] = self.access_control.to_json()
+        entries.update(self.extra)
+        for path, value in entries.items():
+            try:
+                cfg.insert_json5(path, json.dumps(value))
+            except zenoh.ZError as exc:
+                raise SessionError(f"zenoh rejects config {path}={value!r}: {exc}") from None
+        return cfg
+
+
+def lab_profile(
+    *,
+    listen: tuple[str, ...],
+    connect: tuple[str, ...] = (),
+    credentials: Credentials,
+    dictionary_file: Path | None = None,
+    access_control: AccessControl | None = None,
+) -> SessionConfig:
+    """The lab-network profile: usrpwd authentication, optional ACL, any interface.
+
+    Zenoh's usrpwd authenticates the *connecting* peer to the *listening* one, so access
+    control is enforced where commands are received: the arm endpoint listens with
+    ``dictionary_file`` and ``access_control``; the controller and the other nodes
+    ``connect`` to it with their ``credentials``. A peer without credentials cannot open
+    a link to a listener that has a dictionary; links whose remote identity is unknown
+    (e.g. opened by the enforcing node itself) fall to the default: deny.
+    """
+    return SessionConfig(
+        listen=listen,
+        connect=connect,
+        loopback_only=False,
+        credentials=credentials,
+        dictionary_file=dictionary_file,
+        access_control=access_control,
+    )
+
+
+def free_port() -> int:
+    """A TCP port free on loopback right now (for tests and benchmarks)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def loopback_endpoint(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+class LinkSession:
+    """A node's Zenoh session: ``with LinkSession(config, cell=..., node=...) as s: ...``.
+
+    Opening declares the liveliness token ``pour/<cell>/alive/<node>``. Everything
+    declared through this object is undeclared on :meth:`close`.
+    """
+
+    def __init__(self, config: SessionConfig, *, cell: str, node: str) -> None:
+        self.config = config
+        self.cell = keys.validate_name(cell, "cell")
+        self.node = keys.validate_name(node, "node")
+        self._session: zenoh.Session | None = None
+        self._declared: list[Any] = []
+        self._lock = threading.Lock()
+
+    # -- lifecycle -----------------------------------------------------------------------
+    def open(self) -> Self:
+        if self._session is not None:
+            return self
+        try:
+            self._session = zenoh.open(self.config.to_zenoh())
+        except zenoh.ZError as exc:
+            raise SessionError(f"cannot open the Zenoh session of {self.node!r}: {exc}") from None
+        resources.track(self, "zenoh-session", f"{self.cell}/{self.node}")
+        try:
+            token = self._session.liveliness().declare_token(keys.alive(self.cell, self.node))
+            self._declare(token)
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def close(self) -> None:
+        with self._lock:
+            declared, self._declared = self._declared, []
+            session, self._session = self._session, None
+        for entity in reversed(declared):
+            entity.undeclare()
+        if session is not None:
+            session.close()
+        resources.untrack(self)
+
+    def __enter__(self) -> Self:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def raw(self) -> zenoh.Session:
+        """The underlying session (opened)."""
+        if self._session is None:
+            raise SessionError(f"session of {self.node!r} is not open (call open())")
+        return self._session
+
+    @property
+    def is_open(self) -> bool:
+        return self._session is not None
+
+    def _declare(self, entity: Any) -> Any:
+        with self._lock:
+            self._declared.append(entity)
+        return entity
+
+    # -- pub/sub -------------------------------------------------------------------------
+    def publisher(self, key: str, qos: Qos = STATE_QOS) -> zenoh.Publisher:
+        return self._declare(
+            self.raw.declare_publisher(
+                key,
+                priority=qos.priority,
+                congestion_control=qos.congestion_control,
+                express=qos.express,
+            )
+        )
+
+    def subscribe(self, key: str, callback: Callable[[zenoh.Sample], Any]) -> zenoh.Subscriber:
+        """``callback(sample)`` runs on a Zenoh thread: keep it short, never block."""
+        return self._declare(self.raw.declare_subscriber(key, callback))
+
+    def queryable(self, key: str, callback: Callable[[zenoh.Query], Any]) -> zenoh.Queryable:
+        return self._declare(self.raw.declare_queryable(key, callback))
+
+    def undeclare(self, entity: Any) -> None:
+        with self._lock:
+            if entity in self._declared:
+                self._declared.remove(entity)
+        entity.undeclare()
+
+    def query(self, key: str, payload: bytes | None = None, *, timeout_s: float = 2.0) -> bytes:
+        """One reply's payload to a query on ``key``; SessionError on timeout or error reply."""
+        replies = self.raw.get(
+            key, payload=payload, timeout=timeout_s,
+            priority=SERVICE_QOS.priority, congestion_control=SERVICE_QOS.congestion_control,
+        )
+        for reply in replies:
+            if reply.ok is not None:
+                return bytes(reply.ok.payload.to_bytes())
+            err = reply.err
+            raise SessionError(
+                f"query {key!r} failed: {err.payload.to_string() if err is not None else '?'}"
+            )
+        raise SessionError(f"query {key!r}: no reply within {timeout_s} s")
+
+    # -- liveliness ----------------------------------------------------------------------
+    def watch_liveliness(
+        self, key_expr: str, callback: Callable[[str, bool], Any], *, history: bool = True
+    ) -> zenoh.Subscriber:
+        """``callback(key, alive)`` for every token appearing (True) or vanishing (False)."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            callback(str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT)
+
+        return self._declare(
+            self.raw.liveliness().declare_subscriber(key_expr, on_sample, history=history)
+        )
+
+    def live_nodes(self, cell: str, *, timeout_s: float = 1.0) -> list[str]:
+        """The nodes of ``cell`` whose liveliness token is alive, sorted."""
+        found: set[str] = set()
+        for reply in self.raw.liveliness().get(keys.alive_all(cell), timeout=timeout_s):
+            if reply.ok is not None:
+                found.add(keys.node_of_alive(str(reply.ok.key_expr)))
+        return sorted(found)
+
+
+def _is_matching(publisher: zenoh.Publisher) -> bool:
+    # zenoh 1.10's stub says bool; at runtime it is a MatchingStatus.
+    status: Any = publisher.matching_status
+    return bool(status.matching)
+
+
+def wait_matching(publisher: zenoh.Publisher, timeout_s: float) -> bool:
+    """Block until ``publisher`` has a matching subscriber (True) or ``timeout_s`` passes."""
+    if _is_matching(publisher):
+        return True
+    events: queue.Queue[bool] = queue.Queue()
+    listener = publisher.declare_matching_listener(lambda status: events.put(status.matching))
+    try:
+        if _is_matching(publisher):
+            return True
+        deadline = time.monotonic() + timeout_s
+        try:
+            while not events.get(timeout=max(deadline - time.monotonic(), 0.0)):
+                pass
+        except queue.Empty:
+            return False
+        return True
+    finally:
+        listener.undeclare()
+
+
+def drain(q: queue.Queue[Any]) -> Iterator[Any]:
+    """Everything currently in ``q``, without blocking."""
+    while True:
+        try:
+            yield q.get_nowait()
+        except queue.Empty:
+            return
