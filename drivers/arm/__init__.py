@@ -1,0 +1,1 @@
+"""Arm endpoints: the interface, the watchdog, the link endpoint, implementations."""

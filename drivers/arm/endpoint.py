@@ -1,0 +1,179 @@
+"""Serve an :class:`~drivers.arm.interface.ArmInterface` on the link, behind the watchdog.
+
+Subscribes to ``pour/<cell>/arm/<limb>/command``, watches the controller's liveliness
+token ``pour/<cell>/alive/<controller>``, forwards accepted commands to the arm, and
+publishes :class:`~baxter_pour.link.messages.JointState` on ``.../state`` at
+``state_rate_hz`` with the watchdog's status and reason. Every arm (the Baxter bridge, the
+simulated arm) is served by this one class, so the contract tests cover them all.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Self
+
+import zenoh
+
+from baxter_pour import resources
+from baxter_pour.link import MessageError, keys
+from baxter_pour.link.messages import ArmStatus, JointCommand, JointState, decode, encode
+from baxter_pour.link.session import STATE_QOS, LinkSession
+from drivers.arm.interface import ArmInterface
+from drivers.arm.watchdog import Watchdog, WatchdogConfig
+from drivers.errors import ArmError, CommandRejected, DriverError
+from drivers.limits import JointLimits
+
+__all__ = ["ArmEndpoint", "ArmEndpointConfig"]
+
+
+@dataclass(frozen=True)
+class ArmEndpointConfig:
+    """Which arm of which cell, who commands it, how often states go out."""
+
+    cell: str
+    limb: str = "left"
+    controller_node: str = "controller"
+    state_rate_hz: float = 100.0
+    enable_timeout_s: float = 2.0
+    watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
+
+
+class ArmEndpoint:
+    """``with ArmEndpoint(config, session, arm, limits): ...`` serves the arm until closed."""
+
+    def __init__(
+        self,
+        config: ArmEndpointConfig,
+        session: LinkSession,
+        arm: ArmInterface,
+        limits: JointLimits,
+    ) -> None:
+        self.config = config
+        self.session = session
+        self.arm = arm
+        self.watchdog = Watchdog(config.watchdog, limits, arm.joint_names)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._seq = 0
+        self._pub_lock = threading.Lock()
+        self._last_state: JointState | None = None
+        self._entities: list[object] = []
+        self.rejected = 0
+        self.last_error: DriverError | MessageError | None = None
+
+    def start(self) -> Self:
+        if self._thread is not None:
+            return self
+        cfg = self.config
+        self.arm.connect()
+        self.arm.enable(cfg.enable_timeout_s)
+        self._last_state = self.arm.read_state(cfg.enable_timeout_s)
+        self._state_pub = self.session.publisher(keys.arm_state(cfg.cell, cfg.limb), STATE_QOS)
+        self._entities.append(self._state_pub)
+        self._entities.append(self.session.watch_liveliness(
+            keys.alive(cfg.cell, cfg.controller_node),
+            lambda _key, alive: self._on_controller(alive),
+        ))
+        self._entities.append(
+            self.session.subscribe(keys.arm_command(cfg.cell, cfg.limb), self._on_command)
+        )
+        self._stop.clear()
+        self._thread = threading.Thread(
+            target=self._run, name=f"arm-endpoint-{cfg.cell}-{cfg.limb}", daemon=True
+        )
+        resources.track(self, "arm-endpoint", f"{cfg.cell}/{cfg.limb}")
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        for entity in reversed(self._entities):
+            if self.session.is_open:
+                self.session.undeclare(entity)
+        self._entities.clear()
+        try:
+            self.arm.hold()
+            self.arm.disable()
+        finally:
+            self.arm.close()
+            resources.untrack(self)
+
+    def __enter__(self) -> Self:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- callbacks (Zenoh threads: short, never raise) -------------------------------------
+    def _on_controller(self, alive: bool) -> None:
+        was = self.watchdog.status
+        self.watchdog.controller_alive(alive)
+        if was == ArmStatus.TRACKING and self.watchdog.status == ArmStatus.HOLDING:
+            self.arm.hold()
+            self._publish_state()
+
+    def _on_command(self, sample: zenoh.Sample) -> None:
+        try:
+            cmd = decode(sample.payload.to_bytes(), JointCommand)
+            measured = self._last_state.positions_rad if self._last_state else None
+            positions = self.watchdog.accept(cmd, self._measured_in_order(measured))
+            velocities = None
+            if cmd.velocities_rad_s:
+                by_name = dict(zip(cmd.names, cmd.velocities_rad_s, strict=True))
+                velocities = [by_name[n] for n in self.arm.joint_names]
+            self.arm.send(positions, velocities)
+        except (MessageError, CommandRejected) as exc:
+            # Reported, not swallowed: the next state carries status HOLDING and the reason.
+            self.rejected += 1
+            self.last_error = exc
+            if isinstance(exc, MessageError):
+                self.watchdog.hold(f"malformed command: {exc}")
+            self.arm.hold()
+            self._publish_state()
+
+    def _measured_in_order(self, measured: list[float] | None) -> list[float] | None:
+        if measured is None or self._last_state is None:
+            return None
+        by_name = dict(zip(self._last_state.names, measured, strict=True))
+        return [by_name[n] for n in self.arm.joint_names] if all(
+            n in by_name for n in self.arm.joint_names) else None
+
+    # -- state loop ----------------------------------------------------------------------
+    def _publish_state(self) -> None:
+        st = self._last_state
+        if st is None:
+            return
+        with self._pub_lock:
+            self._seq += 1
+            seq = self._seq
+        out = JointState(
+            seq=seq,
+            stamp_ns=time.time_ns(),
+            names=st.names,
+            positions_rad=st.positions_rad,
+            velocities_rad_s=st.velocities_rad_s,
+            efforts_nm=st.efforts_nm,
+            status=self.watchdog.status.value,
+            reason=self.watchdog.reason,
+            command_seq=self.watchdog.last_seq,
+        )
+        self._state_pub.put(encode(out))
+
+    def _run(self) -> None:
+        period = 1.0 / self.config.state_rate_hz
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            if self.watchdog.poll():
+                self.arm.hold()
+            try:
+                self._last_state = self.arm.read_state(timeout_s=period)
+            except ArmError as exc:
+                self.last_error = exc
+            self._publish_state()
+            next_t += period
+            self._stop.wait(max(0.0, next_t - time.monotonic()))

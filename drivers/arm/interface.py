@@ -1,0 +1,59 @@
+"""The arm interface every arm implementation offers (real Baxter, in-process, simulated).
+
+Lifecycle: construct (no side effects) → :meth:`ArmInterface.connect` → :meth:`enable` →
+:meth:`send` set points at the control rate / :meth:`read_state` → :meth:`hold` or
+:meth:`disable` → :meth:`close`. Implementations are context managers.
+"""
+
+from __future__ import annotations
+
+import abc
+from collections.abc import Sequence
+from typing import Self
+
+from baxter_pour.link.messages import JointState
+
+__all__ = ["ArmInterface"]
+
+
+class ArmInterface(abc.ABC):
+    """A joint-position-controlled arm. Positions in rad, velocities in rad/s."""
+
+    #: The joints this arm commands, in command order.
+    joint_names: tuple[str, ...]
+
+    @abc.abstractmethod
+    def connect(self) -> None:
+        """Open the connection to the arm (idempotent)."""
+
+    @abc.abstractmethod
+    def enable(self, timeout_s: float = 2.0) -> None:
+        """Enable the motors, confirmed by the arm; ArmError if not confirmed in time."""
+
+    @abc.abstractmethod
+    def disable(self) -> None:
+        """Disable the motors."""
+
+    @abc.abstractmethod
+    def send(self, positions_rad: Sequence[float],
+             velocities_rad_s: Sequence[float] | None = None) -> None:
+        """Stream one set point, one value per :attr:`joint_names` (already validated)."""
+
+    @abc.abstractmethod
+    def hold(self) -> None:
+        """Stop tracking and hold the current position."""
+
+    @abc.abstractmethod
+    def read_state(self, timeout_s: float = 1.0) -> JointState:
+        """The latest measured state (ArmError if none within ``timeout_s``)."""
+
+    @abc.abstractmethod
+    def close(self) -> None:
+        """Release everything (idempotent)."""
+
+    def __enter__(self) -> Self:
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,139 @@
+"""The command watchdog every arm endpoint runs (real Baxter bridge, simulated arm).
+
+Mirrors Baxter's own safety behaviour: no command for ``timeout_s`` (0.2 s, Baxter's
+default ``joint_command_timeout``) or the controller's liveliness token gone → stop
+tracking, hold position, report why. A command outside the joint limits, naming unknown
+joints, or further than ``max_step_rad`` from the reference (last accepted command while
+tracking; measured position after a hold) is rejected with a typed error — never clipped —
+and the arm holds.
+
+The watchdog is pure logic with an injectable clock; the endpoint calls :meth:`accept` for
+each command and :meth:`poll` periodically.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+from baxter_pour.link.messages import ArmStatus, JointCommand
+from drivers.errors import CommandRejected, JumpTooLarge
+from drivers.limits import JointLimits
+
+__all__ = ["Watchdog", "WatchdogConfig"]
+
+
+@dataclass(frozen=True)
+class WatchdogConfig:
+    """``timeout_s``: longest silence between commands; ``max_step_rad``: largest allowed
+    change of any joint between consecutive commands (rad)."""
+
+    timeout_s: float = 0.2
+    max_step_rad: float = 0.05
+
+    def __post_init__(self) -> None:
+        if not self.timeout_s > 0 or not self.max_step_rad > 0:
+            raise ValueError(f"WatchdogConfig needs positive values, got {self}")
+
+
+class Watchdog:
+    """Decides, per command and per poll, whether the arm tracks or holds."""
+
+    def __init__(
+        self,
+        config: WatchdogConfig,
+        limits: JointLimits,
+        joint_names: Sequence[str],
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.config = config
+        self.limits = limits
+        self.joint_names = tuple(joint_names)
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._status = ArmStatus.IDLE
+        self._reason = ""
+        self._last_command_t: float | None = None
+        self._reference: list[float] | None = None
+        self._controller_alive = True
+        self.last_seq = -1
+
+    @property
+    def status(self) -> ArmStatus:
+        return self._status
+
+    @property
+    def reason(self) -> str:
+        return self._reason
+
+    def _hold_locked(self, reason: str) -> None:
+        self._status = ArmStatus.HOLDING
+        self._reason = reason
+        self._reference = None
+
+    def hold(self, reason: str) -> None:
+        """Hold for an outside ``reason`` (e.g. a malformed payload)."""
+        with self._lock:
+            self._hold_locked(reason)
+
+    def accept(self, cmd: JointCommand, measured_rad: Sequence[float] | None) -> list[float]:
+        """Validate ``cmd``; the positions to send, in :attr:`joint_names` order.
+
+        ``measured_rad``: current measured positions (the reference after a hold).
+        Raises :class:`CommandRejected` (and holds) on a bad command.
+        """
+        with self._lock:
+            try:
+                positions = self._validate(cmd, measured_rad)
+            except CommandRejected as exc:
+                self._hold_locked(f"rejected command seq {cmd.seq}: {exc}")
+                raise
+            if not self._controller_alive:
+                self._hold_locked("controller liveliness token gone")
+                raise CommandRejected(
+                    f"command seq {cmd.seq} while the controller's liveliness token is gone"
+                )
+            self._reference = positions
+            self._last_command_t = self._clock()
+            self._status = ArmStatus.TRACKING
+            self._reason = ""
+            self.last_seq = cmd.seq
+            return positions
+
+    def _validate(self, cmd: JointCommand, measured: Sequence[float] | None) -> list[float]:
+        if sorted(cmd.names) != sorted(self.joint_names):
+            raise CommandRejected(f"command names {cmd.names} are not the arm's {self.joint_names}")
+        by_name = dict(zip(cmd.names, cmd.positions_rad, strict=True))
+        positions = [by_name[n] for n in self.joint_names]
+        self.limits.check(self.joint_names, positions)
+        ref = self._reference if self._status == ArmStatus.TRACKING else measured
+        if ref is not None:
+            for name, q, r in zip(self.joint_names, positions, ref, strict=True):
+                if abs(q - r) > self.config.max_step_rad:
+                    raise JumpTooLarge(
+                        f"joint {name} jumps {q - r:+.4f} rad (from {r:.4f} to {q:.4f}), more "
+                        f"than the {self.config.max_step_rad} rad step allowed"
+                    )
+        return positions
+
+    def controller_alive(self, alive: bool) -> None:
+        """The controller's liveliness token appeared (True) or vanished (False)."""
+        with self._lock:
+            self._controller_alive = alive
+            if not alive and self._status == ArmStatus.TRACKING:
+                self._hold_locked("controller liveliness token gone")
+
+    def poll(self) -> bool:
+        """Check the command timeout; True when this call started a hold."""
+        with self._lock:
+            if self._status != ArmStatus.TRACKING or self._last_command_t is None:
+                return False
+            silence = self._clock() - self._last_command_t
+            if silence > self.config.timeout_s:
+                self._hold_locked(
+                    f"watchdog: no command for {silence:.3f} s (> {self.config.timeout_s} s)"
+                )
+                return True
+            return False
