@@ -75,7 +75,7 @@ def fake_baxter_endpoint() -> Iterator[Target]:
 
 ENDPOINTS: dict[str, Callable[[], contextlib.AbstractContextManager[Target]]] = {
     "kinematic": kinematic_endpoint,
-    # "fake-baxter": fake_baxter_endpoint,
+    "fake-baxter": fake_baxter_endpoint,
 }
 
 

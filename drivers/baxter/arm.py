@@ -1,0 +1,196 @@
+"""Baxter's arm through zenoh-bridge-ros1 (the :class:`~drivers.arm.interface.ArmInterface`).
+
+- commands: ``baxter_core_msgs/JointCommand`` on ``robot/limb/<limb>/joint_command``, one
+  per :meth:`BaxterArm.send` (the caller streams at the control rate, 100 Hz default);
+- state: ``sensor_msgs/JointState`` from ``robot/joint_states`` (all of Baxter's joints;
+  this arm's are picked out by name);
+- enable: ``std_msgs/Bool`` on ``robot/set_super_enable``, confirmed by
+  ``baxter_core_msgs/AssemblyState.enabled`` on ``robot/state``;
+- on connect: ``std_msgs/Float64`` ``robot/limb/<limb>/joint_command_timeout`` (s) and
+  ``robot/limb/<limb>/set_speed_ratio`` (0–1, POSITION_MODE only).
+
+Hold = stop streaming: Baxter itself leaves command mode and holds position after its
+``joint_command_timeout`` (set to the watchdog's 0.2 s by default).
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import zenoh
+
+from baxter_pour.link.messages import JointState
+from baxter_pour.link.session import COMMAND_QOS, SERVICE_QOS, LinkSession, wait_matching
+from drivers.arm.interface import ArmInterface
+from drivers.baxter import ros1
+from drivers.errors import ArmError, NotConnected
+from drivers.limits import BAXTER_LEFT_JOINTS
+
+__all__ = ["POSITION_MODE", "RAW_POSITION_MODE", "BaxterArm", "BaxterConfig"]
+
+POSITION_MODE = 1
+VELOCITY_MODE = 2
+TORQUE_MODE = 3
+RAW_POSITION_MODE = 4
+
+
+@dataclass(frozen=True)
+class BaxterConfig:
+    """``namespace``: zenoh-bridge-ros1's namespace (``*`` unless it was started with one).
+    ``command_timeout_s``: Baxter's joint_command_timeout. ``speed_ratio``: POSITION_MODE
+    speed (0–1; Baxter's default 0.3 is too slow for a time-optimal trajectory)."""
+
+    limb: str = "left"
+    joint_names: tuple[str, ...] = BAXTER_LEFT_JOINTS
+    namespace: str = "*"
+    mode: int = POSITION_MODE
+    command_timeout_s: float = 0.2
+    speed_ratio: float = 1.0
+    connect_timeout_s: float = 5.0
+
+    def __post_init__(self) -> None:
+        if self.limb not in ("left", "right"):
+            raise ArmError(f"limb {self.limb!r} is not left or right")
+        if self.mode not in (POSITION_MODE, RAW_POSITION_MODE):
+            raise ArmError(f"mode {self.mode} is not POSITION_MODE (1) or RAW_POSITION_MODE (4)")
+        if not 0.0 < self.speed_ratio <= 1.0:
+            raise ArmError(f"speed_ratio {self.speed_ratio} is not in (0, 1]")
+        if not self.command_timeout_s > 0:
+            raise ArmError(f"command_timeout_s {self.command_timeout_s} must be > 0")
+
+    def key(self, ros_type: ros1.RosType, topic: str) -> str:
+        return ros1.bridge_key(ros_type, topic, self.namespace)
+
+
+class BaxterArm(ArmInterface):
+    """One of Baxter's arms over a :class:`LinkSession` connected to the bridge."""
+
+    def __init__(self, config: BaxterConfig, session: LinkSession) -> None:
+        self.config = config
+        self.session = session
+        self.joint_names = config.joint_names
+        self._connected = False
+        self._state_lock = threading.Condition()
+        self._state: JointState | None = None
+        self._state_seq = 0
+        self._enabled_cond = threading.Condition()
+        self._enabled: bool | None = None
+        self._entities: list[object] = []
+
+    def connect(self) -> None:
+        if self._connected:
+            return
+        c = self.config
+        limb = f"robot/limb/{c.limb}"
+        s = self.session
+        self._cmd_pub = s.publisher(c.key(ros1.JOINT_COMMAND, f"{limb}/joint_command"),
+                                    COMMAND_QOS)
+        self._enable_pub = s.publisher(c.key(ros1.BOOL, "robot/set_super_enable"), SERVICE_QOS)
+        self._entities += [self._cmd_pub, self._enable_pub]
+        self._entities.append(s.subscribe(c.key(ros1.JOINT_STATE, "robot/joint_states"),
+                                          self._on_joint_states))
+        self._entities.append(s.subscribe(c.key(ros1.ASSEMBLY_STATE, "robot/state"),
+                                          self._on_robot_state))
+        f64 = ros1.FLOAT64.cls()
+        for topic, value in (("joint_command_timeout", c.command_timeout_s),
+                             ("set_speed_ratio", c.speed_ratio)):
+            pub = s.publisher(c.key(ros1.FLOAT64, f"{limb}/{topic}"), SERVICE_QOS)
+            self._entities.append(pub)
+            if not wait_matching(pub, c.connect_timeout_s):
+                raise ArmError(f"nobody subscribes to {limb}/{topic} on the bridge within "
+                               f"{c.connect_timeout_s} s: is zenoh-bridge-ros1 reachable?")
+            pub.put(ros1.serialize(ros1.FLOAT64, f64(data=value)))
+        if not wait_matching(self._enable_pub, c.connect_timeout_s):
+            raise ArmError(f"nobody subscribes to robot/set_super_enable within "
+                           f"{c.connect_timeout_s} s")
+        self._connected = True
+
+    def _need(self) -> None:
+        if not self._connected:
+            raise NotConnected("BaxterArm: call connect() first")
+
+    # -- callbacks ------------------------------------------------------------------------
+    def _on_joint_states(self, sample: zenoh.Sample) -> None:
+        try:
+            msg = ros1.deserialize(ros1.JOINT_STATE, sample.payload.to_bytes())
+        except ArmError:
+            return  # a garbled state is not a state; read_state times out if none arrive
+        by_name = {n: i for i, n in enumerate(msg.name)}
+        if not all(n in by_name for n in self.joint_names):
+            return  # e.g. a gripper-only JointState: not this arm's
+        idx = [by_name[n] for n in self.joint_names]
+
+        def pick(arr: np.ndarray) -> list[float]:
+            return [float(arr[i]) for i in idx] if len(arr) == len(msg.name) else []
+
+        pos = pick(msg.position)
+        vel = pick(msg.velocity) or [0.0] * len(idx)
+        stamp_ns = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        with self._state_lock:
+            self._state_seq += 1
+            self._state = JointState(self._state_seq, stamp_ns, list(self.joint_names), pos, vel,
+                                     pick(msg.effort), "idle")
+            self._state_lock.notify_all()
+
+    def _on_robot_state(self, sample: zenoh.Sample) -> None:
+        try:
+            msg = ros1.deserialize(ros1.ASSEMBLY_STATE, sample.payload.to_bytes())
+        except ArmError:
+            return
+        with self._enabled_cond:
+            self._enabled = bool(msg.enabled)
+            self._enabled_cond.notify_all()
+
+    # -- interface ------------------------------------------------------------------------
+    def _set_enable(self, on: bool, timeout_s: float) -> None:
+        self._need()
+        self._enable_pub.put(ros1.serialize(ros1.BOOL, ros1.BOOL.cls()(data=on)))
+        with self._enabled_cond:
+            if not self._enabled_cond.wait_for(lambda: self._enabled is on, timeout_s):
+                raise ArmError(
+                    f"Baxter did not confirm enabled={on} on robot/state within {timeout_s} s "
+                    f"(last AssemblyState.enabled: {self._enabled})"
+                )
+
+    def enable(self, timeout_s: float = 2.0) -> None:
+        self._set_enable(True, timeout_s)
+
+    def disable(self) -> None:
+        if self._connected:
+            self._enable_pub.put(ros1.serialize(ros1.BOOL, ros1.BOOL.cls()(data=False)))
+
+    def send(self, positions_rad: Sequence[float],
+             velocities_rad_s: Sequence[float] | None = None) -> None:
+        self._need()
+        if len(positions_rad) != len(self.joint_names):
+            raise ArmError(f"{len(positions_rad)} positions for joints {self.joint_names}")
+        msg = ros1.JOINT_COMMAND.cls()(
+            mode=self.config.mode,
+            command=np.asarray(positions_rad, dtype=np.float64),
+            names=list(self.joint_names),
+        )
+        self._cmd_pub.put(ros1.serialize(ros1.JOINT_COMMAND, msg))
+
+    def hold(self) -> None:
+        """Stop streaming; Baxter holds after its joint_command_timeout."""
+
+    def read_state(self, timeout_s: float = 1.0) -> JointState:
+        self._need()
+        with self._state_lock:
+            seen = self._state_seq
+            if self._state is None or timeout_s > 0:
+                self._state_lock.wait_for(lambda: self._state_seq != seen, timeout_s)
+            if self._state is None:
+                raise ArmError(f"no sensor_msgs/JointState on robot/joint_states in {timeout_s} s")
+            return self._state
+
+    def close(self) -> None:
+        for e in reversed(self._entities):
+            if self.session.is_open:
+                self.session.undeclare(e)
+        self._entities.clear()
+        self._connected = False
+
