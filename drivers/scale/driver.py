@@ -1,0 +1,274 @@
+"""The CAN scale driver: python-can bus → :class:`~baxter_pour.link.messages.WeightReading`.
+
+Faults are explicit states (:class:`~baxter_pour.link.messages.ScaleState`), never a
+silent number: no frame for ``stale_periods`` periods → STALE; the transmitter's invalid /
+overload / underload bits → INVALID / OVERLOAD / UNDERLOAD; a python-can ``CanError`` →
+BUS_ERROR; a skipped sequence byte → COUNTER_GAP (for that reading); a frame on the
+weight COB-ID that does not decode → INVALID with the decoder's message.
+
+Tare, zero and clear-tare are confirmed by the transmitter's status bits in the frames
+that follow the command (tare active / at zero / tare inactive); a tare or zero is refused
+while the scale is unstable or faulted (:class:`~drivers.errors.TareRefused`).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Self
+
+import can
+
+from baxter_pour import resources
+from baxter_pour.link.messages import ScaleState, WeightReading
+from drivers.errors import FrameError, NotConnected, ScaleError, TareRefused
+from drivers.scale.profile import (
+    DEFAULT_PROFILE,
+    NmtCommand,
+    ScaleCommand,
+    ScaleProfile,
+    WeightFrame,
+    decode_weight,
+    encode_command,
+    encode_nmt,
+)
+
+__all__ = ["ScaleConfig", "ScaleDriver", "reading_state"]
+
+
+@dataclass(frozen=True)
+class ScaleConfig:
+    """The bus and the transmitter.
+
+    ``interface``/``channel``/``bitrate``: python-can's; any left ``None`` is taken from
+    python-can's own configuration (``~/.canrc``, ``can.ini``, ``CAN_INTERFACE``,
+    ``CAN_CHANNEL``, ``CAN_BITRATE``…), since they go to ``can.Bus(**kwargs)`` only when
+    set. ``bus_kwargs``: further python-can arguments. ``period_s``: the transmitter's
+    frame period (s); a reading is STALE after ``stale_periods`` periods without a frame.
+    """
+
+    interface: str | None = None
+    channel: str | int | None = None
+    bitrate: int | None = None
+    bus_kwargs: dict[str, Any] = field(default_factory=dict)
+    profile: ScaleProfile = DEFAULT_PROFILE
+    period_s: float = 0.02
+    stale_periods: int = 3
+    confirm_timeout_s: float = 1.0
+    send_nmt_start: bool = True
+
+    def can_kwargs(self) -> dict[str, Any]:
+        kw = {k: v for k, v in (("interface", self.interface), ("channel", self.channel),
+                                ("bitrate", self.bitrate)) if v is not None}
+        kw.update(self.bus_kwargs)
+        return kw
+
+
+def reading_state(frame: WeightFrame, gap: int) -> tuple[ScaleState, str]:
+    """The state of a decoded frame (faults first), and a detail string."""
+    if frame.invalid:
+        return ScaleState.INVALID, f"invalid bit set (status 0x{frame.status:04X})"
+    if frame.overload:
+        return ScaleState.OVERLOAD, f"overload bit set (status 0x{frame.status:04X})"
+    if frame.underload:
+        return ScaleState.UNDERLOAD, f"underload bit set (status 0x{frame.status:04X})"
+    if gap:
+        return ScaleState.COUNTER_GAP, f"{gap} frame(s) lost before seq {frame.seq}"
+    if not frame.stable:
+        return ScaleState.UNSTABLE, ""
+    return ScaleState.OK, ""
+
+
+class ScaleDriver:
+    """``with ScaleDriver(config, on_reading=...) as scale: scale.tare()``.
+
+    ``on_reading`` is called from the receive thread for every reading (including fault
+    readings). ``bus``: an already open python-can bus to use instead of opening one
+    (not closed by the driver).
+    """
+
+    def __init__(
+        self,
+        config: ScaleConfig,
+        on_reading: Callable[[WeightReading], None] | None = None,
+        bus: can.BusABC | None = None,
+    ) -> None:
+        self.config = config
+        self.on_reading = on_reading
+        self._given_bus = bus
+        self._bus: can.BusABC | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._cond = threading.Condition()
+        self._latest: WeightReading | None = None
+        self._latest_frame: WeightFrame | None = None
+        self._seq = 0
+        self._last_src: int | None = None
+        self._last_frame_t = 0.0
+        self._last_stale_t = 0.0
+
+    # -- lifecycle -----------------------------------------------------------------------
+    def connect(self) -> Self:
+        if self._thread is not None:
+            return self
+        if self._given_bus is not None:
+            self._bus = self._given_bus
+        else:
+            try:
+                self._bus = can.Bus(**self.config.can_kwargs())
+            except (can.CanError, OSError, ValueError, ImportError) as exc:
+                raise ScaleError(
+                    f"cannot open CAN bus {self.config.can_kwargs()!r}: {exc}"
+                ) from exc
+            resources.track(self._bus, "can-bus", f"scale {self._bus.channel_info}")
+        p = self.config.profile
+        if self._given_bus is None:  # a shared bus keeps its own filters
+            self._bus.set_filters([
+                {"can_id": p.weight_cob_id, "can_mask": 0x7FF, "extended": False},
+            ])
+        self._last_frame_t = self._last_stale_t = time.monotonic()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="scale-driver", daemon=True)
+        resources.track(self, "scale-driver", f"node {p.node_id}")
+        self._thread.start()
+        if self.config.send_nmt_start:
+            self._send(encode_nmt(NmtCommand.START, profile=p))
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        if self._bus is not None and self._given_bus is None:
+            self._bus.shutdown()
+            resources.untrack(self._bus)
+        self._bus = None
+        resources.untrack(self)
+
+    def __enter__(self) -> Self:
+        return self.connect()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- readings ------------------------------------------------------------------------
+    def latest(self) -> WeightReading | None:
+        with self._cond:
+            return self._latest
+
+    def wait_reading(self, pred: Callable[[WeightReading], bool],
+                     timeout_s: float) -> WeightReading | None:
+        """The first reading *after this call* satisfying ``pred``, or None on timeout."""
+        with self._cond:
+            start = self._seq
+            ok = self._cond.wait_for(
+                lambda: self._latest is not None and self._seq > start and pred(self._latest),
+                timeout_s,
+            )
+            return self._latest if ok else None
+
+    def _emit(self, grams: float, state: ScaleState, frame: WeightFrame | None,
+              detail: str = "") -> None:
+        with self._cond:
+            self._seq += 1
+            reading = WeightReading(
+                seq=self._seq,
+                stamp_ns=time.time_ns(),
+                grams=grams,
+                state=state.value,
+                stable=bool(frame and frame.stable),
+                overload=bool(frame and frame.overload),
+                underload=bool(frame and frame.underload),
+                invalid=bool(frame and frame.invalid) or state == ScaleState.INVALID,
+                tared=bool(frame and frame.tare_active),
+                stale=state == ScaleState.STALE,
+                source_seq=frame.seq if frame else -1,
+                detail=detail,
+            )
+            self._latest = reading
+            self._latest_frame = frame
+            self._cond.notify_all()
+        if self.on_reading is not None:
+            self.on_reading(reading)
+
+    def _last_grams(self) -> float:
+        return self._latest.grams if self._latest is not None else 0.0
+
+    def _run(self) -> None:
+        cfg = self.config
+        assert self._bus is not None
+        stale_after = cfg.period_s * cfg.stale_periods
+        while not self._stop.is_set():
+            try:
+                msg = self._bus.recv(timeout=cfg.period_s)
+            except can.CanError as exc:
+                self._emit(self._last_grams(), ScaleState.BUS_ERROR, None, f"CanError: {exc}")
+                self._stop.wait(cfg.period_s)
+                continue
+            now = time.monotonic()
+            if msg is None or msg.arbitration_id != cfg.profile.weight_cob_id:
+                silent = now - self._last_frame_t
+                if silent > stale_after and now - self._last_stale_t >= cfg.period_s:
+                    self._last_stale_t = now  # one STALE reading per period while silent
+                    self._emit(self._last_grams(), ScaleState.STALE, None,
+                               f"no weight frame for {silent:.3f} s "
+                               f"(> {cfg.stale_periods} periods of {cfg.period_s} s)")
+                continue
+            self._last_frame_t = now
+            try:
+                frame = decode_weight(msg, cfg.profile)
+            except FrameError as exc:
+                self._emit(self._last_grams(), ScaleState.INVALID, None, str(exc))
+                continue
+            gap = 0 if self._last_src is None else (frame.seq - self._last_src - 1) % 256
+            self._last_src = frame.seq
+            state, detail = reading_state(frame, gap)
+            self._emit(frame.grams, state, frame, detail)
+
+    # -- commands ------------------------------------------------------------------------
+    def _send(self, msg: can.Message) -> None:
+        if self._bus is None:
+            raise NotConnected("ScaleDriver: call connect() first")
+        try:
+            self._bus.send(msg)
+        except can.CanError as exc:
+            raise ScaleError(f"cannot send {msg}: {exc}") from exc
+
+    def _command(self, command: ScaleCommand, confirmed: Callable[[WeightReading], bool],
+                 needs_stable: bool, timeout_s: float | None) -> WeightReading:
+        timeout = self.config.confirm_timeout_s if timeout_s is None else timeout_s
+        last = self.latest()
+        if needs_stable and (last is None or last.state != ScaleState.OK):
+            raise TareRefused(
+                f"{command.name} refused: scale is "
+                f"{last.state if last else 'silent'}, not ok and stable"
+                + (f" ({last.detail})" if last and last.detail else "")
+            )
+        self._send(encode_command(command, profile=self.config.profile))
+        reading = self.wait_reading(lambda r: r.usable and confirmed(r), timeout)
+        if reading is None:
+            now = self.latest()
+            raise TareRefused(
+                f"{command.name} not confirmed by the scale within {timeout} s "
+                f"(last reading: {now.state if now else 'none'})"
+            )
+        return reading
+
+    def tare(self, timeout_s: float | None = None) -> WeightReading:
+        """Tare (net = 0 from now); the confirming reading. Refused while unstable."""
+        return self._command(ScaleCommand.SET_TARE, lambda r: r.tared, True, timeout_s)
+
+    def zero(self, timeout_s: float | None = None) -> WeightReading:
+        """Set zero (gross); confirmed by the at-zero bit. Refused while unstable."""
+        return self._command(
+            ScaleCommand.SET_ZERO,
+            lambda r: bool(self._latest_frame is not None and self._latest_frame.at_zero),
+            True, timeout_s,
+        )
+
+    def clear_tare(self, timeout_s: float | None = None) -> WeightReading:
+        """Back to gross weight; confirmed by the tare bit clearing."""
+        return self._command(ScaleCommand.CLEAR_TARE, lambda r: not r.tared, False, timeout_s)

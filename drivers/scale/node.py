@@ -1,0 +1,64 @@
+"""The scale as a link node: readings on ``pour/<cell>/scale/weight`` (every reading,
+faults included, with its state), tare/zero/clear on the ``pour/<cell>/scale/tare``
+queryable (:class:`~baxter_pour.link.messages.TareRequest` →
+:class:`~baxter_pour.link.messages.TareReply`)."""
+
+from __future__ import annotations
+
+from typing import Self
+
+import zenoh
+
+from baxter_pour.link import MessageError, keys
+from baxter_pour.link.messages import TareReply, TareRequest, WeightReading, decode, encode
+from baxter_pour.link.session import STATE_QOS, LinkSession
+from drivers.errors import ScaleError
+from drivers.scale.driver import ScaleConfig, ScaleDriver
+
+__all__ = ["ScaleNode"]
+
+
+class ScaleNode:
+    def __init__(self, config: ScaleConfig, session: LinkSession, cell: str) -> None:
+        self.session = session
+        self.cell = keys.validate_name(cell, "cell")
+        self.driver = ScaleDriver(config, on_reading=self._publish)
+        self.published = 0
+
+    def start(self) -> Self:
+        self._pub = self.session.publisher(keys.scale_weight(self.cell), STATE_QOS)
+        self._qbl = self.session.queryable(keys.scale_tare(self.cell), self._on_tare)
+        self.driver.connect()
+        return self
+
+    def close(self) -> None:
+        self.driver.close()
+        if self.session.is_open:
+            self.session.undeclare(self._qbl)
+            self.session.undeclare(self._pub)
+
+    def __enter__(self) -> Self:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _publish(self, reading: WeightReading) -> None:
+        self._pub.put(encode(reading))
+        self.published += 1
+
+    def _on_tare(self, query: zenoh.Query) -> None:
+        payload = query.payload
+        try:
+            req = decode(payload.to_bytes() if payload is not None else b"", TareRequest)
+        except MessageError as exc:
+            query.reply_err(str(exc).encode())
+            return
+        action = {"tare": self.driver.tare, "zero": self.driver.zero,
+                  "clear": self.driver.clear_tare}[req.action]
+        try:
+            r = action(req.timeout_s)
+            reply = TareReply(req.action, True, f"confirmed at {r.grams:.2f} g (seq {r.seq})")
+        except ScaleError as exc:
+            reply = TareReply(req.action, False, str(exc))
+        query.reply(query.key_expr, encode(reply))

@@ -1,0 +1,251 @@
+"""The CAN scale driver on python-can's virtual bus against the emulated transmitter."""
+
+from __future__ import annotations
+
+import itertools
+import queue
+from collections.abc import Iterator
+
+import can
+import pytest
+
+from baxter_pour.link import keys
+from baxter_pour.link.messages import (
+    ScaleState,
+    TareReply,
+    TareRequest,
+    WeightReading,
+    decode,
+    encode,
+)
+from baxter_pour.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
+from drivers.errors import ScaleError, TareRefused
+from drivers.scale.device import VirtualScaleConfig, VirtualScaleDevice
+from drivers.scale.driver import ScaleConfig, ScaleDriver
+from drivers.scale.node import ScaleNode
+from drivers.scale.profile import ScaleProfile
+
+_channels = itertools.count()
+PERIOD = 0.01
+
+
+@pytest.fixture
+def channel() -> str:
+    return f"scale-test-{next(_channels)}"
+
+
+@pytest.fixture
+def device(channel: str) -> Iterator[VirtualScaleDevice]:
+    with VirtualScaleDevice(VirtualScaleConfig(channel=channel, period_s=PERIOD)) as d:
+        yield d
+
+
+@pytest.fixture
+def readings() -> queue.Queue[WeightReading]:
+    return queue.Queue()
+
+
+@pytest.fixture
+def scale(channel: str, device: VirtualScaleDevice,
+          readings: queue.Queue[WeightReading]) -> Iterator[ScaleDriver]:
+    cfg = ScaleConfig(interface="virtual", channel=channel, period_s=PERIOD,
+                      confirm_timeout_s=1.0)
+    with ScaleDriver(cfg, on_reading=readings.put) as s:
+        yield s
+
+
+def _wait_state(scale: ScaleDriver, state: ScaleState, timeout_s: float = 2.0) -> WeightReading:
+    r = scale.wait_reading(lambda r: r.state == state, timeout_s)
+    assert r is not None, f"no {state} reading within {timeout_s} s; last {scale.latest()}"
+    return r
+
+
+def test_nmt_start_then_ok_readings_with_grams(device: VirtualScaleDevice,
+                                               scale: ScaleDriver) -> None:
+    device.set_load(123.45)
+    r = scale.wait_reading(lambda r: r.grams == pytest.approx(123.45), 2.0)
+    assert r is not None
+    assert r.state == ScaleState.OK
+    assert r.stable
+    assert 0 <= r.source_seq <= 255
+
+
+def test_unstable_load_is_its_own_state(device: VirtualScaleDevice, scale: ScaleDriver) -> None:
+    device.set_load(10.0, stable=False)
+    assert not _wait_state(scale, ScaleState.UNSTABLE).stable
+
+
+@pytest.mark.parametrize(("attr", "state"), [("overload", ScaleState.OVERLOAD),
+                                             ("underload", ScaleState.UNDERLOAD),
+                                             ("invalid", ScaleState.INVALID)])
+def test_fault_bits_are_states(device: VirtualScaleDevice, scale: ScaleDriver, attr: str,
+                               state: ScaleState) -> None:
+    _wait_state(scale, ScaleState.OK)
+    setattr(device, attr, True)
+    r = _wait_state(scale, state)
+    assert getattr(r, attr)
+    assert not r.usable
+
+
+def test_silence_is_stale_after_three_periods(device: VirtualScaleDevice,
+                                              scale: ScaleDriver) -> None:
+    device.set_load(50.0)
+    _wait_state(scale, ScaleState.OK)
+    device.silent = True
+    r = _wait_state(scale, ScaleState.STALE)
+    assert r.stale
+    assert r.grams == pytest.approx(50.0)  # the last value, flagged
+    assert r.source_seq == -1
+    assert "no weight frame" in r.detail
+    device.silent = False
+    _wait_state(scale, ScaleState.OK)
+
+
+def test_lost_frames_are_a_counter_gap(device: VirtualScaleDevice, scale: ScaleDriver) -> None:
+    _wait_state(scale, ScaleState.OK)
+    device.skip_next = 3
+    r = _wait_state(scale, ScaleState.COUNTER_GAP)
+    assert "3 frame(s) lost" in r.detail
+
+
+def test_tare_zero_and_clear_are_confirmed(device: VirtualScaleDevice, scale: ScaleDriver) -> None:
+    device.set_load(200.0)
+    _wait_state(scale, ScaleState.OK)
+    r = scale.tare()
+    assert r.tared
+    assert r.grams == pytest.approx(0.0)
+    device.set_load(250.0)
+    assert scale.wait_reading(lambda r: r.grams == pytest.approx(50.0), 2.0) is not None
+    r = scale.clear_tare()
+    assert not r.tared
+    device.set_load(3.0)
+    scale.wait_reading(lambda r: r.grams == pytest.approx(3.0), 2.0)
+    scale.zero()
+    assert scale.wait_reading(lambda r: r.grams == pytest.approx(0.0), 2.0) is not None
+
+
+def test_tare_is_refused_while_unstable(device: VirtualScaleDevice, scale: ScaleDriver) -> None:
+    device.set_load(80.0, stable=False)
+    _wait_state(scale, ScaleState.UNSTABLE)
+    with pytest.raises(TareRefused, match="unstable"):
+        scale.tare()
+    assert device.commands == []  # refused before anything went on the bus
+
+
+def test_tare_without_confirmation_is_refused(device: VirtualScaleDevice,
+                                              scale: ScaleDriver) -> None:
+    _wait_state(scale, ScaleState.OK)
+    device.invalid = False
+    device.stable = True
+    # the transmitter turns unstable after the driver checked: it refuses, no bit follows
+    real = device._handle
+
+    def refuse(msg: can.Message) -> None:
+        device.stable = False
+        real(msg)
+
+    device._handle = refuse  # type: ignore[method-assign]
+    with pytest.raises(TareRefused, match="not confirmed"):
+        scale.tare(timeout_s=0.2)
+
+
+def test_bus_error_is_a_state(channel: str) -> None:
+    class FailingBus(can.BusABC):
+        def __init__(self) -> None:
+            super().__init__(channel="failing")
+            self.failures = 0
+
+        def send(self, msg: can.Message, timeout: float | None = None) -> None:
+            pass
+
+        def _recv_internal(self, timeout: float | None) -> tuple[None, bool]:
+            self.failures += 1
+            raise can.CanOperationError("bus off")
+
+    bus = FailingBus()
+    try:
+        with ScaleDriver(ScaleConfig(period_s=PERIOD), bus=bus) as s:
+            r = _wait_state(s, ScaleState.BUS_ERROR)
+            assert "bus off" in r.detail
+    finally:
+        bus.shutdown()
+
+
+def test_malformed_frame_on_the_weight_id_is_invalid(channel: str, scale: ScaleDriver) -> None:
+    with can.Bus(interface="virtual", channel=channel) as bus:
+        bus.send(can.Message(arbitration_id=0x181, is_extended_id=False, data=b"\x01\x02"))
+        r = _wait_state(scale, ScaleState.INVALID)
+    assert "2 data bytes" in r.detail
+
+
+def test_config_passes_only_what_is_set_to_python_can() -> None:
+    assert ScaleConfig().can_kwargs() == {}  # python-can's config files / env decide
+    assert ScaleConfig(interface="socketcan", channel="can0", bitrate=500_000).can_kwargs() == {
+        "interface": "socketcan", "channel": "can0", "bitrate": 500_000}
+    with pytest.raises(ScaleError, match="cannot open CAN bus"):
+        ScaleDriver(ScaleConfig(interface="no-such-interface")).connect()
+
+
+def test_env_vars_choose_the_bus(monkeypatch: pytest.MonkeyPatch, channel: str) -> None:
+    monkeypatch.setenv("CAN_INTERFACE", "virtual")
+    monkeypatch.setenv("CAN_CHANNEL", channel)
+    with VirtualScaleDevice(VirtualScaleConfig(channel=channel, period_s=PERIOD)) as dev, \
+            ScaleDriver(ScaleConfig(period_s=PERIOD)) as s:
+        dev.set_load(7.0)
+        assert s.wait_reading(lambda r: r.grams == pytest.approx(7.0), 2.0) is not None
+
+
+def test_other_node_id_and_profile(channel: str) -> None:
+    prof = ScaleProfile(node_id=7, counts_per_gram=10.0, byteorder="big")
+    with VirtualScaleDevice(VirtualScaleConfig(channel=channel, profile=prof,
+                                               period_s=PERIOD)) as dev, \
+            ScaleDriver(ScaleConfig(interface="virtual", channel=channel, profile=prof,
+                                    period_s=PERIOD)) as s:
+        dev.set_load(12.3)
+        assert s.wait_reading(lambda r: r.grams == pytest.approx(12.3), 2.0) is not None
+
+
+def test_node_publishes_readings_and_serves_tare(channel: str,
+                                                 device: VirtualScaleDevice) -> None:
+    port = free_port()
+    got: queue.Queue[WeightReading] = queue.Queue()
+    cfg = ScaleConfig(interface="virtual", channel=channel, period_s=PERIOD)
+    with LinkSession(SessionConfig(listen=(loopback_endpoint(port),)), cell="sc",
+                     node="scale") as s_node, LinkSession(
+        SessionConfig(listen=(loopback_endpoint(free_port()),),
+                      connect=(loopback_endpoint(port),)), cell="sc", node="client"
+    ) as client:
+        client.subscribe(keys.scale_weight("sc"),
+                         lambda smp: got.put(decode(smp.payload.to_bytes(), WeightReading)))
+        with ScaleNode(cfg, s_node, "sc"):
+            device.set_load(42.0)
+            while True:
+                r = got.get(timeout=5.0)
+                if r.state == ScaleState.OK and r.grams == pytest.approx(42.0):
+                    break
+            reply = decode(client.query(keys.scale_tare("sc"), encode(TareRequest("tare")),
+                                        timeout_s=5.0), TareReply)
+            assert reply.ok, reply.detail
+            device.set_load(42.0, stable=False)
+            while got.get(timeout=5.0).state != ScaleState.UNSTABLE:
+                pass
+            reply = decode(client.query(keys.scale_tare("sc"), encode(TareRequest("zero")),
+                                        timeout_s=5.0), TareReply)
+            assert not reply.ok
+            assert "unstable" in reply.detail
+
+
+@pytest.mark.socketcan
+def test_real_socketcan_round_trip() -> None:
+    """Opt-in (--socketcan): a vcan/can interface in BAXTER_POUR_CAN_CHANNEL (default vcan0),
+    the emulated transmitter and the driver on two socketcan buses of it."""
+    import os
+
+    chan = os.environ.get("BAXTER_POUR_CAN_CHANNEL", "vcan0")
+    with VirtualScaleDevice(VirtualScaleConfig(interface="socketcan", channel=chan,
+                                               period_s=PERIOD)) as dev, \
+            ScaleDriver(ScaleConfig(interface="socketcan", channel=chan,
+                                    period_s=PERIOD)) as s:
+        dev.set_load(99.0)
+        assert s.wait_reading(lambda r: r.grams == pytest.approx(99.0), 2.0) is not None
+        assert s.tare().tared
