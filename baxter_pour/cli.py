@@ -15,7 +15,11 @@ from collections.abc import Sequence
 from baxter_pour import __version__
 
 #: Modules that contribute top-level commands, in help order.
-COMMAND_MODULES: tuple[str, ...] = ("baxter_pour.bench",)
+COMMAND_MODULES: tuple[str, ...] = (
+    "baxter_pour.bench",
+    "baxter_pour.link.cli",
+    "drivers.scale.cli",
+)
 
 
 class CommandError(Exception):
@@ -39,9 +43,11 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 
     Anything else is a bug and keeps its traceback.
     """
+    from baxter_pour.link import LinkError
+    from drivers import DriverError
     from learner import LearnerError
 
-    return (LearnerError, CommandError, FileNotFoundError)
+    return (LearnerError, LinkError, DriverError, CommandError, FileNotFoundError)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

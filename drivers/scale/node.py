@@ -5,6 +5,7 @@ queryable (:class:`~baxter_pour.link.messages.TareRequest` →
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Self
 
 import zenoh
@@ -19,8 +20,11 @@ __all__ = ["ScaleNode"]
 
 
 class ScaleNode:
-    def __init__(self, config: ScaleConfig, session: LinkSession, cell: str) -> None:
+    def __init__(self, config: ScaleConfig, session: LinkSession, cell: str,
+                 on_reading: Callable[[WeightReading], None] | None = None) -> None:
+        """``on_reading``: also called (receive thread) with every reading published."""
         self.session = session
+        self.on_reading = on_reading
         self.cell = keys.validate_name(cell, "cell")
         self.driver = ScaleDriver(config, on_reading=self._publish)
         self.published = 0
@@ -46,6 +50,8 @@ class ScaleNode:
     def _publish(self, reading: WeightReading) -> None:
         self._pub.put(encode(reading))
         self.published += 1
+        if self.on_reading is not None:
+            self.on_reading(reading)
 
     def _on_tare(self, query: zenoh.Query) -> None:
         payload = query.payload

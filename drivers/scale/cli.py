@@ -1,0 +1,68 @@
+"""``baxter-pour scale``: run the CAN scale as a node of a cell."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import threading
+from typing import Any
+
+from baxter_pour.link.cli import add_session_arguments, session_config_from_args
+from baxter_pour.link.messages import WeightReading
+from baxter_pour.link.session import LinkSession
+from drivers.errors import ScaleError
+from drivers.scale.device import VirtualScaleConfig, VirtualScaleDevice
+from drivers.scale.driver import ScaleConfig
+from drivers.scale.node import ScaleNode
+from drivers.scale.profile import ScaleProfile
+
+__all__ = ["register"]
+
+
+def run_scale(args: argparse.Namespace) -> int:
+    profile = ScaleProfile(node_id=args.node_id, counts_per_gram=args.counts_per_gram,
+                           byteorder=args.byteorder)
+    config = ScaleConfig(interface=args.interface, channel=args.channel, bitrate=args.bitrate,
+                         profile=profile, period_s=args.period)
+    if args.emulate is not None and args.interface != "virtual":
+        raise ScaleError("--emulate needs --interface virtual")
+    stop = threading.Event()
+    last_state: list[str] = []
+
+    def report(r: WeightReading) -> None:
+        if not last_state or last_state[0] != r.state:
+            print(f"scale: {r.state} {r.grams:.2f} g {r.detail}".rstrip(), flush=True)
+            last_state[:] = [r.state]
+
+    with contextlib.ExitStack() as stack:
+        if args.emulate is not None:
+            dev = stack.enter_context(VirtualScaleDevice(VirtualScaleConfig(
+                channel=args.channel or "baxter-pour-scale", profile=profile,
+                period_s=args.period)))
+            dev.set_load(args.emulate)
+        session = stack.enter_context(LinkSession(
+            session_config_from_args(args, "tcp/127.0.0.1:7448"), cell=args.cell, node="scale"))
+        node = stack.enter_context(ScaleNode(config, session, args.cell, on_reading=report))
+        with contextlib.suppress(KeyboardInterrupt):
+            stop.wait(args.duration)
+        print(f"scale: published {node.published} readings")
+    return 0
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser("scale", help="run the CAN scale driver as a node of a cell")
+    p.add_argument("--interface", default=None,
+                   help="python-can interface (socketcan, virtual, ...; default: python-can's "
+                        "config/env)")
+    p.add_argument("--channel", default=None, help="python-can channel (can0, ...)")
+    p.add_argument("--bitrate", type=int, default=None)
+    p.add_argument("--node-id", type=int, default=1, help="CANopen node id (default 1)")
+    p.add_argument("--counts-per-gram", type=float, default=100.0)
+    p.add_argument("--byteorder", choices=("little", "big"), default="little")
+    p.add_argument("--period", type=float, default=0.02,
+                   help="transmitter frame period, s (stale after 3; default 0.02)")
+    p.add_argument("--emulate", type=float, default=None, metavar="GRAMS",
+                   help="with --interface virtual: also run an emulated scale with this load")
+    p.add_argument("--duration", type=float, default=None, help="seconds to run (default: ever)")
+    add_session_arguments(p, listen_default="tcp/127.0.0.1:7448")
+    p.set_defaults(func=run_scale)

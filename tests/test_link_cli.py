@@ -1,0 +1,51 @@
+"""``baxter-pour status`` and ``baxter-pour scale`` end to end (real sessions, virtual CAN)."""
+
+from __future__ import annotations
+
+import queue
+import threading
+
+import pytest
+
+from baxter_pour.cli import main
+from baxter_pour.link import keys
+from baxter_pour.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
+
+
+def test_scale_node_and_status(capsys: pytest.CaptureFixture[str]) -> None:
+    port = free_port()
+    done = threading.Event()
+    rc: list[int] = []
+
+    def run_scale() -> None:
+        rc.append(main(["scale", "--interface", "virtual", "--channel", "cli-scale",
+                        "--emulate", "123.4", "--duration", "4", "--period", "0.01",
+                        "--cell", "clicell", "--listen", loopback_endpoint(port)]))
+        done.set()
+
+    t = threading.Thread(target=run_scale, name="cli-scale")
+    t.start()
+    up: queue.Queue[str] = queue.Queue()
+    try:
+        with LinkSession(SessionConfig(listen=(loopback_endpoint(free_port()),),
+                                       connect=(loopback_endpoint(port),)),
+                         cell="clicell", node="probe") as probe:
+            probe.watch_liveliness(keys.alive("clicell", "scale"), lambda k, a: up.put(k))
+            up.get(timeout=10.0)  # the scale node is up
+        assert main(["status", "--cell", "clicell", "--connect", loopback_endpoint(port),
+                     "--timeout", "1"]) == 0
+    finally:
+        assert done.wait(10.0)
+        t.join()
+    out = capsys.readouterr().out
+    assert rc == [0]
+    assert "live nodes: scale" in out
+    assert "scale weight:" in out
+    assert "123.40 g, ok" in out
+    assert "arm left state: none seen" in out
+    assert "scale: ok 123.40 g" in out
+
+
+def test_bad_cell_name_is_a_user_error(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["status", "--cell", "a/b"]) == 2
+    assert "cell 'a/b'" in capsys.readouterr().err
