@@ -84,7 +84,7 @@ def bench_codec(repeats: int = 15, number: int = 2000) -> tuple[float, float]:
 
 # -- child (the receiving process) -------------------------------------------------------
 
-def _child(port: int) -> int:
+def _child(port: int, extra: dict[str, Any]) -> int:
     records: list[tuple[int, int, int]] = []
     lock = threading.Condition()
     done = threading.Event()
@@ -109,7 +109,7 @@ def _child(port: int) -> int:
         if query.parameters.get("final") == "1":
             done.set()
 
-    cfg = SessionConfig(listen=(loopback_endpoint(port),))
+    cfg = SessionConfig(listen=(loopback_endpoint(port),), extra=extra)
     with LinkSession(cfg, cell=CELL, node=SINK) as s:
         s.subscribe(keys.arm_command(CELL, "left"), on_cmd)
         s.queryable(RESULTS_KEY, on_results)
@@ -197,10 +197,14 @@ def _run_rate(session: LinkSession, pub: zenoh.Publisher, rate_hz: float, durati
     )
 
 
-def run_link_bench(rates: list[float], duration_s: float) -> list[LinkRun]:
+def run_link_bench(rates: list[float], duration_s: float,
+                   extra: dict[str, Any] | None = None) -> list[LinkRun]:
+    """``extra``: Zenoh config entries for both sessions (see ``SessionConfig.extra``)."""
+    extra = extra or {}
     port = free_port()
     child = subprocess.Popen(
-        [sys.executable, "-m", "baxter_pour.bench.link", "--child", str(port)],
+        [sys.executable, "-m", "baxter_pour.bench.link", "--child", str(port),
+         json.dumps(extra)],
         stdout=subprocess.PIPE, text=True,
     )
     resources.track(child, "process", f"bench link child pid {child.pid}")
@@ -210,7 +214,7 @@ def run_link_bench(rates: list[float], duration_s: float) -> list[LinkRun]:
         if child.stdout.readline().strip() != "ready":
             raise RuntimeError("bench link: the receiving process did not start")
         cfg = SessionConfig(listen=(loopback_endpoint(free_port()),),
-                            connect=(loopback_endpoint(port),))
+                            connect=(loopback_endpoint(port),), extra=extra)
         with LinkSession(cfg, cell=CELL, node="controller") as s:
             pub = s.publisher(keys.arm_command(CELL, "left"), COMMAND_QOS)
             if not wait_matching(pub, 10.0):
@@ -234,12 +238,17 @@ def run_link_bench(rates: list[float], duration_s: float) -> list[LinkRun]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from baxter_pour.cli import CommandError
+
     ours, base = bench_codec()
     print(f"codec: encode+decode of a 7-joint JointCommand (msgpack, validated): median "
           f"{ours:.2f} µs; stdlib-json baseline (no validation) {base:.2f} µs; "
           f"ratio {base / ours:.1f}x")
     rates = [float(r) for r in args.rates.split(",")]
-    runs = run_link_bench(rates, args.duration)
+    extra = json.loads(args.zenoh_config) if args.zenoh_config else {}
+    if not isinstance(extra, dict):
+        raise CommandError(f"--zenoh-config {args.zenoh_config!r} is not a JSON object")
+    runs = run_link_bench(rates, args.duration, extra)
     for r in runs:
         print(r.line())
     verdicts = [f"codec <= 20 µs: {'PASS' if ours <= 20 else 'FAIL'}"]
@@ -260,10 +269,13 @@ def register(subparsers: Any) -> None:
     p.add_argument("--duration", type=float, default=10.0,
                    help="seconds streamed at each rate (default 10)")
     p.add_argument("--rates", default="100,1000", help="comma-separated rates, Hz")
+    p.add_argument("--zenoh-config", default="", metavar="JSON",
+                   help='extra Zenoh config for both sessions, e.g. '
+                        '\'{"transport/link/tx/queue/size/real_time": 8}\'')
     p.set_defaults(func=run)
 
 
 if __name__ == "__main__":  # the child process
-    if len(sys.argv) == 3 and sys.argv[1] == "--child":
-        sys.exit(_child(int(sys.argv[2])))
-    sys.exit("usage: python -m baxter_pour.bench.link --child PORT")
+    if len(sys.argv) == 4 and sys.argv[1] == "--child":
+        sys.exit(_child(int(sys.argv[2]), json.loads(sys.argv[3])))
+    sys.exit("usage: python -m baxter_pour.bench.link --child PORT EXTRA_JSON")
