@@ -98,6 +98,8 @@ class Controller:
         self.pub = self.session.publisher(keys.arm_command(self.t.cell, self.t.limb),
                                           COMMAND_QOS)
         assert wait_matching(self.pub, 5.0), "the endpoint does not subscribe to commands"
+        if self.session.node == "controller":  # the endpoint has seen our token
+            self.wait(lambda s: "waiting for the controller" not in s.reason)
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -153,6 +155,27 @@ def controller(target: Target) -> Iterator[Controller]:
 def _positions(state: JointState, names: tuple[str, ...]) -> list[float]:
     by = dict(zip(state.names, state.positions_rad, strict=True))
     return [by[n] for n in names]
+
+
+def test_refuses_commands_until_the_controller_token_is_seen(target: Target) -> None:
+    impostor = Controller(target)
+    impostor.session = LinkSession(
+        SessionConfig(listen=(loopback_endpoint(free_port()),),
+                      connect=(loopback_endpoint(target.port),)),
+        cell=target.cell, node="not-the-controller",
+    )
+    with impostor:
+        s = impostor.wait(lambda s: True)
+        assert s.status == ArmStatus.IDLE
+        assert "waiting for the controller" in s.reason
+        q = list(target.home_rad)
+        q[0] += 0.01
+        seq = impostor.send(q)
+        s = impostor.wait(lambda s: True)
+        s = impostor.wait(lambda s: True)  # a full state period after the command
+        assert s.command_seq != seq
+        assert _near(_positions(s, target.joint_names), target.home_rad, 1e-3)
+        assert "waiting for the controller" in s.reason
 
 
 def test_publishes_states_of_its_joints_before_any_command(controller: Controller) -> None:

@@ -32,6 +32,8 @@ class WatchdogConfig:
 
     timeout_s: float = 0.2
     max_step_rad: float = 0.05
+    require_controller_token: bool = True
+    """Refuse commands until the controller's liveliness token has been seen."""
 
     def __post_init__(self) -> None:
         if not self.timeout_s > 0 or not self.max_step_rad > 0:
@@ -57,7 +59,8 @@ class Watchdog:
         self._reason = ""
         self._last_command_t: float | None = None
         self._reference: list[float] | None = None
-        self._controller_alive = True
+        self._controller_alive = not config.require_controller_token
+        self._waiting_reason = "waiting for the controller's liveliness token"
         self.last_seq = -1
 
     @property
@@ -66,6 +69,8 @@ class Watchdog:
 
     @property
     def reason(self) -> str:
+        if self._status == ArmStatus.IDLE and not self._controller_alive:
+            return self._waiting_reason
         return self._reason
 
     def _hold_locked(self, reason: str) -> None:
@@ -91,9 +96,10 @@ class Watchdog:
                 self._hold_locked(f"rejected command seq {cmd.seq}: {exc}")
                 raise
             if not self._controller_alive:
-                self._hold_locked("controller liveliness token gone")
+                if self._status != ArmStatus.IDLE:
+                    self._hold_locked("controller liveliness token gone")
                 raise CommandRejected(
-                    f"command seq {cmd.seq} while the controller's liveliness token is gone"
+                    f"command seq {cmd.seq} without the controller's liveliness token"
                 )
             self._reference = positions
             self._last_command_t = self._clock()

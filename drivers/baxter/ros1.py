@@ -48,6 +48,11 @@ def typestore() -> Any:
     return store
 
 
+@cache
+def _md5(store_name: str) -> str:
+    return str(typestore().generate_msgdef(store_name, ros_version=1)[1])
+
+
 @dataclass(frozen=True)
 class RosType:
     """A ROS1 message type as the bridge names it: ``pkg/Name`` (no ``/msg/``)."""
@@ -65,7 +70,7 @@ class RosType:
 
     @property
     def md5(self) -> str:
-        return str(typestore().generate_msgdef(self.store_name, ros_version=1)[1])
+        return _md5(self.store_name)
 
     def cls(self) -> Any:
         return typestore().types[self.store_name]
