@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from baxter_pour.link import KeyError_, MessageError, VersionError, keys
+from baxter_pour.link import KeyNameError, MessageError, VersionError, keys
 from baxter_pour.link.messages import (
     MAJOR,
     JointCommand,
@@ -42,14 +42,14 @@ def test_keys_spell_the_design_key_space() -> None:
 
 @pytest.mark.parametrize("bad", ["", "a/b", "*", "a*", "x$", "-lead", "a b", "é", "a" * 65])
 def test_bad_names_are_rejected_with_the_name(bad: str) -> None:
-    with pytest.raises(KeyError_, match="cell"):
+    with pytest.raises(KeyNameError, match="cell"):
         keys.arm_command(bad, "left")
-    with pytest.raises(KeyError_, match="node"):
+    with pytest.raises(KeyNameError, match="node"):
         keys.alive("lab", bad)
 
 
 def test_bad_limb_is_rejected() -> None:
-    with pytest.raises(KeyError_, match="'middle'"):
+    with pytest.raises(KeyNameError, match="'middle'"):
         keys.arm_state("lab", "middle")
 
 

@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-__all__ = ["KeyError_", "LinkError", "MessageError", "SessionError", "VersionError"]
+__all__ = ["KeyNameError", "LinkError", "MessageError", "SessionError", "VersionError"]
 
 
 class LinkError(Exception):
     """Root of every error the Zenoh link raises."""
 
 
-class KeyError_(LinkError, ValueError):
+class KeyNameError(LinkError, ValueError):
     """A cell, limb or node name that cannot be part of a key expression."""
 
 

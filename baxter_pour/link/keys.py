@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import re
 
-from baxter_pour.link.errors import KeyError_
+from baxter_pour.link.errors import KeyNameError
 
 __all__ = [
     "LIMBS",
@@ -44,9 +44,9 @@ _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
 
 
 def validate_name(name: str, what: str = "name") -> str:
-    """``name`` if it is a valid cell/node name, else :class:`KeyError_` naming it."""
+    """``name`` if it is a valid cell/node name, else :class:`KeyNameError` naming it."""
     if not isinstance(name, str) or _NAME.fullmatch(name) is None:
-        raise KeyError_(
+        raise KeyNameError(
             f"{what} {name!r} is not 1-64 characters of [A-Za-z0-9_-] starting with a letter "
             "or digit"
         )
@@ -55,7 +55,7 @@ def validate_name(name: str, what: str = "name") -> str:
 
 def _limb(limb: str) -> str:
     if limb not in LIMBS:
-        raise KeyError_(f"limb {limb!r} is not one of {', '.join(LIMBS)}")
+        raise KeyNameError(f"limb {limb!r} is not one of {', '.join(LIMBS)}")
     return limb
 
 
@@ -118,5 +118,5 @@ def node_of_alive(key: str) -> str:
     """The node name of a liveliness key ``pour/<cell>/alive/<node>``."""
     parts = str(key).split("/")
     if len(parts) != 4 or parts[0] != PREFIX or parts[2] != "alive":
-        raise KeyError_(f"{key!r} is not a liveliness key pour/<cell>/alive/<node>")
+        raise KeyNameError(f"{key!r} is not a liveliness key pour/<cell>/alive/<node>")
     return validate_name(parts[3], "node")
