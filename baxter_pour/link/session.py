@@ -140,6 +140,10 @@ class SessionConfig:
     credentials: Credentials | None = None
     dictionary_file: Path | None = None
     access_control: AccessControl | None = None
+    realtime_queue_batches: int = 16
+    """Depth of the tx queue of the REAL_TIME priority (arm commands); Zenoh's default 2
+    drops commands when the sender catches up after a scheduling stall (measured with
+    ``baxter-pour bench link`` at 1 kHz). Commands still drop on real congestion."""
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -166,6 +170,7 @@ class SessionConfig:
             "listen/endpoints": list(self.listen),
             "connect/endpoints": list(self.connect),
             "scouting/multicast/enabled": self.multicast_scouting,
+            "transport/link/tx/queue/size/real_time": self.realtime_queue_batches,
         }
         if self.credentials is not None:
             auth: dict[str, str] = {
