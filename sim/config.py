@@ -1,0 +1,348 @@
+"""Configuration of the simulated pouring cell: frozen, validated dataclasses.
+
+Frames and units: every position is in the robot's ``base`` frame (the URDF root,
+x forward, y to the robot's left, z up), metres; angles in radians; masses in grams
+where the name says ``_g`` and kilograms where it says ``_kg``; times in seconds.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+from sim.errors import SimConfigError
+
+__all__ = [
+    "LEFT_ARM_JOINTS",
+    "ArmConfig",
+    "BottleConfig",
+    "CellConfig",
+    "LiquidConfig",
+    "NoiseConfig",
+    "ScaleConfig",
+    "SimConfig",
+]
+
+#: The seven left-arm joints, in the order of every ``q`` array of this package.
+LEFT_ARM_JOINTS: tuple[str, ...] = (
+    "left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2",
+)
+
+
+def _finite(name: str, value: float) -> None:
+    if not isinstance(value, int | float) or not math.isfinite(value):
+        raise SimConfigError(f"{name}={value!r} must be a finite number")
+
+
+def _positive(name: str, value: float) -> None:
+    _finite(name, value)
+    if value <= 0:
+        raise SimConfigError(f"{name}={value!r} must be > 0")
+
+
+def _non_negative(name: str, value: float) -> None:
+    _finite(name, value)
+    if value < 0:
+        raise SimConfigError(f"{name}={value!r} must be >= 0")
+
+
+def _vector(name: str, value: Sequence[float], n: int) -> None:
+    if len(value) != n:
+        raise SimConfigError(f"{name}={tuple(value)!r} must have {n} entries, has {len(value)}")
+    for i, v in enumerate(value):
+        _finite(f"{name}[{i}]", v)
+
+
+@dataclass(frozen=True)
+class ArmConfig:
+    """Baxter's joint position controllers (left arm) and the still parts.
+
+    Each left-arm joint is a PD position servo with gravity compensation (MuJoCo's
+    ``gravcomp`` on every robot body, the bottle and its liquid included, like Baxter's
+    own gravity model with a configured payload). Gains per joint in the order of
+    :data:`LEFT_ARM_JOINTS`; torques are clipped to Baxter's effort limits.
+    """
+
+    kp_nm_per_rad: tuple[float, ...] = (1200.0, 1200.0, 800.0, 800.0, 200.0, 200.0, 100.0)
+    kd_nms_per_rad: tuple[float, ...] = (60.0, 60.0, 30.0, 30.0, 6.0, 6.0, 3.0)
+    #: Reflected rotor inertia (Baxter's series-elastic actuators are geared ~100:1).
+    armature_kgm2: tuple[float, ...] = (0.4, 0.4, 0.2, 0.2, 0.05, 0.05, 0.03)
+    effort_limit_nm: tuple[float, ...] = (50.0, 50.0, 50.0, 50.0, 15.0, 15.0, 15.0)
+    #: Baxter's default ``joint_command_timeout``: no command for this long → hold.
+    command_timeout_s: float = 0.2
+    #: Between two commands the servo target moves on with the commanded velocity for at
+    #: most this long (then it stays put until the next command or the timeout).
+    extrapolate_max_s: float = 0.02
+    #: Pose of the left arm when the simulator opens (rad).
+    initial_q_rad: tuple[float, ...] = (0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0)
+    #: Pose the right arm is held at (rad), order s0 s1 e0 e1 w0 w1 w2.
+    right_arm_q_rad: tuple[float, ...] = (0.3, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0)
+    #: Gains of the hold servos of the right arm, head and grippers.
+    hold_kp_nm_per_rad: float = 500.0
+    hold_kd_nms_per_rad: float = 20.0
+
+    def __post_init__(self) -> None:
+        for name in ("kp_nm_per_rad", "kd_nms_per_rad", "armature_kgm2", "effort_limit_nm",
+                     "initial_q_rad", "right_arm_q_rad"):
+            _vector(name, getattr(self, name), 7)
+        for name in ("kp_nm_per_rad", "effort_limit_nm"):
+            for i, v in enumerate(getattr(self, name)):
+                _positive(f"{name}[{i}]", v)
+        for name in ("kd_nms_per_rad", "armature_kgm2"):
+            for i, v in enumerate(getattr(self, name)):
+                _non_negative(f"{name}[{i}]", v)
+        _positive("command_timeout_s", self.command_timeout_s)
+        _non_negative("extrapolate_max_s", self.extrapolate_max_s)
+        _positive("hold_kp_nm_per_rad", self.hold_kp_nm_per_rad)
+        _non_negative("hold_kd_nms_per_rad", self.hold_kd_nms_per_rad)
+
+
+@dataclass(frozen=True)
+class BottleConfig:
+    """The bottle: a cylinder (body) with a narrower neck on its axis.
+
+    Bottle frame: origin at the centre of the bottom, +z along the axis towards the mouth.
+    ``grasp_pos_m``/``grasp_quat_wxyz`` place the bottle frame in the ``left_gripper``
+    frame (the URDF's fingertip frame; its +z points out of the gripper).
+    """
+
+    body_radius_m: float = 0.035
+    body_height_m: float = 0.20
+    neck_radius_m: float = 0.010
+    neck_length_m: float = 0.04
+    empty_mass_kg: float = 0.20
+    #: Default: the bottle's axis along the gripper's +x, grasped 8 cm above its bottom.
+    grasp_pos_m: tuple[float, float, float] = (-0.08, 0.0, 0.0)
+    grasp_quat_wxyz: tuple[float, float, float, float] = (
+        math.sqrt(0.5), 0.0, math.sqrt(0.5), 0.0,
+    )
+
+    def __post_init__(self) -> None:
+        for name in ("body_radius_m", "body_height_m", "neck_radius_m", "neck_length_m",
+                     "empty_mass_kg"):
+            _positive(name, getattr(self, name))
+        if self.neck_radius_m >= self.body_radius_m:
+            raise SimConfigError(
+                f"neck_radius_m={self.neck_radius_m!r} must be smaller than "
+                f"body_radius_m={self.body_radius_m!r}"
+            )
+        _vector("grasp_pos_m", self.grasp_pos_m, 3)
+        _vector("grasp_quat_wxyz", self.grasp_quat_wxyz, 4)
+        if abs(math.hypot(*self.grasp_quat_wxyz) - 1.0) > 1e-6:
+            raise SimConfigError(f"grasp_quat_wxyz={self.grasp_quat_wxyz!r} is not a unit quaternion")
+
+    @property
+    def volume_m3(self) -> float:
+        """Volume of the body (the cylinder) in m³; the neck's small volume is ignored."""
+        return math.pi * self.body_radius_m**2 * self.body_height_m
+
+    @property
+    def mouth_height_m(self) -> float:
+        """Distance from the bottom to the mouth along the axis (m)."""
+        return self.body_height_m + self.neck_length_m
+
+
+@dataclass(frozen=True)
+class LiquidConfig:
+    """The liquid and its reduced-order outflow model (see ``sim.liquid``)."""
+
+    fill_g: float = 450.0
+    density_kg_m3: float = 1000.0
+    #: Mass of one emitted particle (the resolution of the poured mass), grams.
+    particle_mass_g: float = 2.0
+    #: Number of particle bodies in the pool (recycled once they land or spill).
+    pool_size: int = 48
+    #: Orifice discharge coefficient of the mouth (flow = Cd · ideal Torricelli flow).
+    discharge_coefficient: float = 0.6
+    #: First-order lag of the liquid surface behind the bottle's tilt (slosh), s.
+    surface_lag_s: float = 0.08
+    #: A particle inside the cup is merged into the cup's liquid after this long, s.
+    settle_time_s: float = 0.12
+    #: Collision radius of a particle, m (particles touch only the cup).
+    particle_radius_m: float = 0.004
+    #: ``False`` removes the liquid: nothing flows (used by the benchmark's baseline).
+    enabled: bool = True
+
+    def __post_init__(self) -> None:
+        _non_negative("fill_g", self.fill_g)
+        _positive("density_kg_m3", self.density_kg_m3)
+        _positive("particle_mass_g", self.particle_mass_g)
+        if self.particle_mass_g > 2.0:
+            raise SimConfigError(
+                f"particle_mass_g={self.particle_mass_g!r} exceeds the 2 g resolution"
+            )
+        if not isinstance(self.pool_size, int) or self.pool_size < 1:
+            raise SimConfigError(f"pool_size={self.pool_size!r} must be an integer >= 1")
+        _positive("discharge_coefficient", self.discharge_coefficient)
+        if self.discharge_coefficient > 1.0:
+            raise SimConfigError(
+                f"discharge_coefficient={self.discharge_coefficient!r} must be <= 1"
+            )
+        _non_negative("surface_lag_s", self.surface_lag_s)
+        _positive("settle_time_s", self.settle_time_s)
+        _positive("particle_radius_m", self.particle_radius_m)
+
+    @property
+    def particle_count(self) -> int:
+        """Particles the whole fill makes (the last one may be lighter)."""
+        return math.ceil(self.fill_g / self.particle_mass_g - 1e-9)
+
+
+@dataclass(frozen=True)
+class CellConfig:
+    """Turntable and cup. The cup rides on the turntable at ``cup_circle_radius_m`` from
+    its centre; its angle at sim time t is ``phase_rad + angular_speed_rad_s * t``
+    (about +z of the base frame, measured from +x)."""
+
+    turntable_centre_m: tuple[float, float, float] = (0.80, 0.35, -0.22)
+    turntable_radius_m: float = 0.25
+    cup_circle_radius_m: float = 0.12
+    angular_speed_rad_s: float = 0.3
+    phase_rad: float = 0.0
+    cup_inner_radius_m: float = 0.045
+    cup_height_m: float = 0.10
+    cup_wall_m: float = 0.004
+    cup_mass_kg: float = 0.12
+    #: Height of the scale platform between turntable top and cup bottom, m.
+    scale_height_m: float = 0.03
+
+    def __post_init__(self) -> None:
+        _vector("turntable_centre_m", self.turntable_centre_m, 3)
+        for name in ("turntable_radius_m", "cup_inner_radius_m", "cup_height_m", "cup_wall_m",
+                     "cup_mass_kg", "scale_height_m"):
+            _positive(name, getattr(self, name))
+        _non_negative("cup_circle_radius_m", self.cup_circle_radius_m)
+        _finite("angular_speed_rad_s", self.angular_speed_rad_s)
+        _finite("phase_rad", self.phase_rad)
+        if self.cup_circle_radius_m + self.cup_inner_radius_m > self.turntable_radius_m:
+            raise SimConfigError(
+                f"cup_circle_radius_m={self.cup_circle_radius_m!r} + cup_inner_radius_m="
+                f"{self.cup_inner_radius_m!r} puts the cup off the turntable "
+                f"(turntable_radius_m={self.turntable_radius_m!r})"
+            )
+
+    @property
+    def cup_bottom_z_m(self) -> float:
+        """Height of the cup's inner bottom in the base frame, m."""
+        return self.turntable_centre_m[2] + self.scale_height_m + self.cup_wall_m
+
+    @property
+    def cup_rim_z_m(self) -> float:
+        """Height of the cup's rim in the base frame, m."""
+        return self.turntable_centre_m[2] + self.scale_height_m + self.cup_height_m
+
+    def cup_angle_rad(self, t_s: float) -> float:
+        """Angle of the cup on the turntable at sim time ``t_s``."""
+        return self.phase_rad + self.angular_speed_rad_s * t_s
+
+    def cup_centre_m(self, t_s: float) -> tuple[float, float, float]:
+        """Centre of the cup's rim circle in the base frame at sim time ``t_s``."""
+        a = self.cup_angle_rad(t_s)
+        cx, cy, _ = self.turntable_centre_m
+        r = self.cup_circle_radius_m
+        return (cx + r * math.cos(a), cy + r * math.sin(a), self.cup_rim_z_m)
+
+
+@dataclass(frozen=True)
+class ScaleConfig:
+    """The emulated CAN weighing transmitter under the cup.
+
+    Pipeline per device period: mean of the force sensor over the period → grams (gross)
+    → + Gaussian noise → first-order low-pass → quantised to ``resolution_g`` → minus
+    zero and tare. Stable when the filtered value stayed within ``stable_band_g`` for
+    ``stable_window_s``. Frames go on a python-can bus with the ``drivers.scale.profile``
+    encoder (``interface="virtual"`` in one process, ``"udp_multicast"`` across them;
+    ``interface=None`` sends nothing).
+    """
+
+    rate_hz: float = 50.0
+    noise_std_g: float = 0.05
+    filter_time_constant_s: float = 0.05
+    resolution_g: float = 0.1
+    stable_window_s: float = 0.3
+    stable_band_g: float = 0.5
+    capacity_g: float = 3000.0
+    node_id: int = 1
+    channel_number: int = 0
+    interface: Literal["virtual", "udp_multicast"] | None = "virtual"
+    can_channel: str = "baxter-pour-scale"
+    #: Stream from the start (a CANopen node that boots straight to operational).
+    autostart: bool = True
+    #: Tare the empty cup when the simulator opens.
+    tare_on_open: bool = True
+
+    def __post_init__(self) -> None:
+        _positive("rate_hz", self.rate_hz)
+        if not 20.0 <= self.rate_hz <= 100.0:
+            raise SimConfigError(f"rate_hz={self.rate_hz!r} is outside the device's 20–100 Hz")
+        _non_negative("noise_std_g", self.noise_std_g)
+        _non_negative("filter_time_constant_s", self.filter_time_constant_s)
+        _positive("resolution_g", self.resolution_g)
+        _positive("stable_window_s", self.stable_window_s)
+        _positive("stable_band_g", self.stable_band_g)
+        _positive("capacity_g", self.capacity_g)
+        if self.interface not in (None, "virtual", "udp_multicast"):
+            raise SimConfigError(
+                f"interface={self.interface!r} must be 'virtual', 'udp_multicast' or None"
+            )
+
+
+@dataclass(frozen=True)
+class NoiseConfig:
+    """Trial-to-trial variation, all drawn from the simulator's seed (zero = none).
+
+    ``discharge_rel_std``: relative spread of the discharge coefficient per trial;
+    ``jet_angle_std_rad``: per-particle spread of the jet direction;
+    ``jet_speed_rel_std``: per-particle relative spread of the jet speed;
+    ``phase_std_rad``: spread of the turntable's phase per trial.
+    """
+
+    discharge_rel_std: float = 0.0
+    jet_angle_std_rad: float = 0.0
+    jet_speed_rel_std: float = 0.0
+    phase_std_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("discharge_rel_std", "jet_angle_std_rad", "jet_speed_rel_std",
+                     "phase_std_rad"):
+            _non_negative(name, getattr(self, name))
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Everything about the simulated cell."""
+
+    timestep_s: float = 0.002
+    arm: ArmConfig = field(default_factory=ArmConfig)
+    bottle: BottleConfig = field(default_factory=BottleConfig)
+    liquid: LiquidConfig = field(default_factory=LiquidConfig)
+    cell: CellConfig = field(default_factory=CellConfig)
+    scale: ScaleConfig = field(default_factory=ScaleConfig)
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    #: Rate at which :meth:`PourSim.run` streams a plan's samples as commands, Hz.
+    command_rate_hz: float = 100.0
+    #: After a plan ends: settle at least this long, at most ``settle_max_s``.
+    settle_min_s: float = 1.0
+    settle_max_s: float = 6.0
+    #: Rate of the recorded time series, Hz.
+    record_rate_hz: float = 50.0
+
+    def __post_init__(self) -> None:
+        _positive("timestep_s", self.timestep_s)
+        if self.timestep_s > 0.005:
+            raise SimConfigError(f"timestep_s={self.timestep_s!r} is above the stable 0.005 s")
+        _positive("command_rate_hz", self.command_rate_hz)
+        if self.command_rate_hz > 1.0 / self.timestep_s + 1e-9:
+            raise SimConfigError(
+                f"command_rate_hz={self.command_rate_hz!r} is faster than the physics "
+                f"rate 1/timestep_s={1.0 / self.timestep_s:g} Hz"
+            )
+        _non_negative("settle_min_s", self.settle_min_s)
+        _positive("settle_max_s", self.settle_max_s)
+        if self.settle_max_s < self.settle_min_s:
+            raise SimConfigError(
+                f"settle_max_s={self.settle_max_s!r} < settle_min_s={self.settle_min_s!r}"
+            )
+        _positive("record_rate_hz", self.record_rate_hz)
