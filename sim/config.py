@@ -12,6 +12,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
+import numpy as np
+
 from sim.errors import SimConfigError
 
 __all__ = [
@@ -76,7 +78,7 @@ class ArmConfig:
     #: most this long (then it stays put until the next command or the timeout).
     extrapolate_max_s: float = 0.02
     #: Pose of the left arm when the simulator opens (rad).
-    initial_q_rad: tuple[float, ...] = (0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0)
+    initial_q_rad: tuple[float, ...] = (-0.69, 0.49, 0.32, 0.87, -3.03, 1.41, -0.30)
     #: Pose the right arm is held at (rad), order s0 s1 e0 e1 w0 w1 w2.
     right_arm_q_rad: tuple[float, ...] = (0.3, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0)
     #: Gains of the hold servos of the right arm, head and grippers.
@@ -101,7 +103,10 @@ class ArmConfig:
 
 @dataclass(frozen=True)
 class BottleConfig:
-    """The bottle: a cylinder (body) with a narrower neck on its axis.
+    """The bottle: a cylinder (body) narrowing through a conical shoulder to a neck.
+
+    ``body_height_m`` runs from the bottom to the top of the shoulder (where the neck
+    starts); the last ``shoulder_length_m`` of it is the cone.
 
     Bottle frame: origin at the centre of the bottom, +z along the axis towards the mouth.
     ``grasp_pos_m``/``grasp_quat_wxyz`` place the bottle frame in the ``left_gripper``
@@ -112,6 +117,7 @@ class BottleConfig:
     body_height_m: float = 0.20
     neck_radius_m: float = 0.010
     neck_length_m: float = 0.04
+    shoulder_length_m: float = 0.06
     empty_mass_kg: float = 0.20
     #: Default: the bottle's axis along the gripper's +x, grasped 8 cm above its bottom.
     grasp_pos_m: tuple[float, float, float] = (-0.08, 0.0, 0.0)
@@ -123,6 +129,12 @@ class BottleConfig:
         for name in ("body_radius_m", "body_height_m", "neck_radius_m", "neck_length_m",
                      "empty_mass_kg"):
             _positive(name, getattr(self, name))
+        _non_negative("shoulder_length_m", self.shoulder_length_m)
+        if self.shoulder_length_m >= self.body_height_m:
+            raise SimConfigError(
+                f"shoulder_length_m={self.shoulder_length_m!r} must be shorter than "
+                f"body_height_m={self.body_height_m!r}"
+            )
         if self.neck_radius_m >= self.body_radius_m:
             raise SimConfigError(
                 f"neck_radius_m={self.neck_radius_m!r} must be smaller than "
@@ -131,12 +143,22 @@ class BottleConfig:
         _vector("grasp_pos_m", self.grasp_pos_m, 3)
         _vector("grasp_quat_wxyz", self.grasp_quat_wxyz, 4)
         if abs(math.hypot(*self.grasp_quat_wxyz) - 1.0) > 1e-6:
-            raise SimConfigError(f"grasp_quat_wxyz={self.grasp_quat_wxyz!r} is not a unit quaternion")
+            raise SimConfigError(
+                f"grasp_quat_wxyz={self.grasp_quat_wxyz!r} is not a unit quaternion"
+            )
 
     @property
     def volume_m3(self) -> float:
-        """Volume of the body (the cylinder) in m³; the neck's small volume is ignored."""
-        return math.pi * self.body_radius_m**2 * self.body_height_m
+        """Volume of the body (cylinder + shoulder cone) in m³; the neck's is ignored."""
+        big, small, ls = self.body_radius_m, self.neck_radius_m, self.shoulder_length_m
+        cylinder = math.pi * big**2 * (self.body_height_m - ls)
+        return cylinder + math.pi * ls * (big * big + big * small + small * small) / 3
+
+    def radius_at(self, z_m: np.ndarray) -> np.ndarray:
+        """Inner radius of the body at heights ``z_m`` above the bottom (array), m."""
+        start = self.body_height_m - self.shoulder_length_m
+        frac = np.clip((np.asarray(z_m) - start) / max(self.shoulder_length_m, 1e-12), 0, 1)
+        return np.asarray(self.body_radius_m + (self.neck_radius_m - self.body_radius_m) * frac)
 
     @property
     def mouth_height_m(self) -> float:

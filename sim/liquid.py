@@ -1,13 +1,14 @@
 """Reduced-order outflow model of the bottle: how much liquid leaves the mouth, and how fast.
 
-The bottle is a cylinder of radius R and height H (bottom at z'=0 of the bottle frame)
-with a neck of radius r and length l on its axis; the mouth is the disc at z'=H+l.
+The bottle is a cylinder of radius R (bottom at z'=0 of the bottle frame) whose last
+``shoulder_length_m`` narrows as a cone to the neck's radius r at z'=H; the neck of
+length l follows on the axis; the mouth is the disc at z'=H+l.
 Tilted by θ (the angle between the bottle's axis and the world's up), the liquid's
 surface is horizontal (quasi-static; a first-order lag ``surface_lag_s`` on θ stands
 in for slosh). With x' the coordinate across the axis pointing downhill, the height of
 a point above the bottom centre is ``h = z' cos θ − x' sin θ``. The liquid fills
 ``h < s``; the level s solves ``V(s, θ) = volume`` (slices of the cylinder are circular
-segments). The neck is assumed full up to s (its volume is neglected).
+segments of each slice's radius). The neck is assumed full up to s (its volume is neglected).
 
 Flow through the part of the mouth that lies below the surface, Torricelli-like:
 ``Q = Cd ∫_{mouth, h<s} sqrt(2 g (s − h)) dA``. Nothing flows while the surface is
@@ -42,7 +43,7 @@ _N_LEVEL = 600
 _AIR_ENTRY = 0.5
 
 
-def _segment_area(c: np.ndarray, radius: float) -> np.ndarray:
+def _segment_area(c: np.ndarray, radius: np.ndarray | float) -> np.ndarray:
     """Area of the part x' > c of a disc of the given radius (vectorised in c)."""
     u = np.clip(c / radius, -1.0, 1.0)
     return radius * radius * (np.arccos(u) - u * np.sqrt(1.0 - u * u))
@@ -84,6 +85,7 @@ class OutflowModel:
         big_r, height, r = b.body_radius_m, b.body_height_m, b.neck_radius_m
         z = (np.arange(_N_SLICE) + 0.5) / _N_SLICE * height
         dz = height / _N_SLICE
+        radius = b.radius_at(z)
         xm = (np.arange(_N_MOUTH) + 0.5) / _N_MOUTH * 2 * r - r
         width = 2 * np.sqrt(np.maximum(r * r - xm * xm, 0.0)) * (2 * r / _N_MOUTH)
         mouth_area = float(width.sum())
@@ -98,10 +100,10 @@ class OutflowModel:
             hi = max(0.0, height * cos_t) + big_r * sin_t
             s_grid = np.linspace(lo, hi, _N_LEVEL)
             if sin_t < 1e-9:
-                below = (z[None, :] * cos_t < s_grid[:, None]) * (math.pi * big_r**2)
+                below = (z[None, :] * cos_t < s_grid[:, None]) * (math.pi * radius**2)[None, :]
             else:
                 c = (z[None, :] * cos_t - s_grid[:, None]) / sin_t
-                below = _segment_area(c, big_r)
+                below = _segment_area(c, radius[None, :])
             v_curve = np.maximum.accumulate(below.sum(axis=1) * dz)
             s = np.interp(volumes, v_curve, s_grid)
             s[0] = lo
@@ -134,7 +136,9 @@ class OutflowModel:
             + a * ((1 - b) * table[i0 + 1, j0] + b * table[i0 + 1, j0 + 1])
         )
 
-    def sample(self, volume_m3: float, tilt_rad: float, discharge_coefficient: float) -> OutflowSample:
+    def sample(
+        self, volume_m3: float, tilt_rad: float, discharge_coefficient: float
+    ) -> OutflowSample:
         """Outflow with ``volume_m3`` of liquid in the bottle tilted by ``tilt_rad``."""
         fill = volume_m3 / self.volume_m3
         if fill <= 0.0:

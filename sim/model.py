@@ -17,6 +17,7 @@ that touch only the cup: particles have ``contype=0, conaffinity=2``, the cup's 
 
 from __future__ import annotations
 
+import importlib
 import math
 import sys
 import xml.etree.ElementTree as ET
@@ -52,11 +53,11 @@ def baxter_urdf_path() -> Path:
     to example-robot-data's install location (the ``cmeel.prefix`` of this environment).
     """
     try:
-        from trajectories.robot import baxter_urdf_path as planner_path  # type: ignore[attr-defined]
-
-        return Path(planner_path())
+        planner = importlib.import_module("trajectories.robot")
     except ImportError:
-        pass
+        planner = None
+    if planner is not None and hasattr(planner, "baxter_urdf_path"):
+        return Path(planner.baxter_urdf_path())
     candidates = [Path(p) / "cmeel.prefix" / _URDF_RELATIVE for p in sys.path if p]
     candidates.append(Path(sys.prefix) / _URDF_RELATIVE)
     for path in candidates:
