@@ -290,7 +290,7 @@ class PourSim:
         if len(bad):
             j = int(bad[0])
             raise PlanError(
-                f"joint command {LEFT_ARM_JOINTS[j]}={q[j]!r} rad is outside its limits "
+                f"joint command {LEFT_ARM_JOINTS[j]}={float(q[j])!r} rad is outside its limits "
                 f"[{self._lo[j]:.4f}, {self._hi[j]:.4f}]"
             )
         if qd_rad_s is None:

@@ -1,0 +1,64 @@
+"""Liquid: the outflow model's shape, mass conservation, determinism per seed."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sim.config import BottleConfig, NoiseConfig, ScaleConfig, SimConfig
+from sim.liquid import OutflowModel
+from sim.pour import PourSim
+from sim.synthetic import TiltProfile, synthetic_pour_plan
+
+_CFG = SimConfig(scale=ScaleConfig(interface=None))
+_PROFILE = TiltProfile(t_f=1.5, rate_f=1.2, t_s=1.0, t_r=1.2, rate_r=1.5)
+
+
+def test_outflow_is_zero_below_a_critical_tilt_that_rises_as_the_bottle_empties() -> None:
+    model = OutflowModel(BottleConfig())
+    full, half, low = (model.critical_tilt_rad(g * 1e-6) for g in (450, 225, 30))
+    assert math.radians(60) < full < half < low < math.radians(115)
+    for grams, crit in ((450, full), (225, half), (30, low)):
+        assert model.sample(grams * 1e-6, crit - 0.02, 0.6).flow_m3_s == 0.0
+        assert model.sample(grams * 1e-6, crit + 0.1, 0.6).flow_m3_s > 0.0
+    # Steeper and fuller pours faster (smoothly increasing in both).
+    flows = [model.sample(300e-6, math.radians(a), 0.6).flow_m3_s for a in range(95, 150, 5)]
+    assert all(b > a for a, b in zip(flows, flows[1:], strict=False))
+
+
+def test_mass_is_conserved_at_every_instant_of_a_pour() -> None:
+    plan = synthetic_pour_plan(_CFG, _PROFILE)
+    with PourSim(_CFG) as sim:
+        sim.set_joint_positions(plan.q[0])
+        fill = _CFG.liquid.fill_g
+        for k in range(len(plan.t)):
+            sim.command(plan.q[k], plan.qd[k])
+            sim.step(0.01)
+            s = sim.state()
+            total = s.bottle_g + s.in_flight_g + s.cup_g + s.spilled_g
+            assert total == pytest.approx(fill, abs=1e-6), f"t={s.t_s}"
+        sim.step(1.5)
+        s = sim.state()
+    assert s.in_flight_g == 0.0
+    assert s.cup_g > 20.0
+    assert s.bottle_g + s.cup_g + s.spilled_g == pytest.approx(fill, abs=1e-6)
+
+
+def _pour(seed: int, noise: NoiseConfig) -> tuple[float, float, np.ndarray]:
+    cfg = SimConfig(scale=ScaleConfig(interface=None), noise=noise)
+    plan = synthetic_pour_plan(cfg, _PROFILE)
+    with PourSim(cfg, seed=seed) as sim:
+        o = sim.run(plan)
+    return o.cup_g, o.spilled_g, o.series.scale_g
+
+
+def test_deterministic_per_seed_and_varied_by_the_noise_source() -> None:
+    noise = NoiseConfig(discharge_rel_std=0.1, jet_angle_std_rad=0.05, jet_speed_rel_std=0.05)
+    a = _pour(3, noise)
+    b = _pour(3, noise)
+    c = _pour(4, noise)
+    assert a[0] == b[0] and a[1] == b[1]
+    np.testing.assert_array_equal(a[2], b[2])
+    assert (a[0], a[1]) != (c[0], c[1])

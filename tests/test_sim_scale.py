@@ -1,0 +1,79 @@
+"""The emulated scale: real CAN frames that the profile's decoder reads unchanged."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import can
+import pytest
+
+from baxter_pour.resources import track, untrack
+from drivers.scale.profile import (
+    ScaleCommand,
+    ScaleProfile,
+    decode_weight,
+    encode_command,
+)
+from sim.config import ScaleConfig, SimConfig
+from sim.pour import PourSim
+from sim.synthetic import TiltProfile, synthetic_pour_plan
+
+_CHANNEL = "test-sim-scale"
+
+
+@pytest.fixture
+def listener() -> Iterator[can.BusABC]:
+    bus = can.Bus(interface="virtual", channel=_CHANNEL, receive_own_messages=False)
+    track(bus, "can-bus", "test listener")
+    try:
+        yield bus
+    finally:
+        bus.shutdown()
+        untrack(bus)
+
+
+def _drain(bus: can.BusABC) -> list[can.Message]:
+    out = []
+    while (msg := bus.recv(timeout=0.0)) is not None:
+        out.append(msg)
+    return out
+
+
+def test_frames_decode_to_the_simulated_weight_within_noise(listener: can.BusABC) -> None:
+    cfg = SimConfig(scale=ScaleConfig(can_channel=_CHANNEL, rate_hz=50.0, noise_std_g=0.2))
+    plan = synthetic_pour_plan(cfg, TiltProfile(t_f=1.5, rate_f=1.2, t_s=1.0))
+    profile = ScaleProfile(node_id=cfg.scale.node_id)
+    with PourSim(cfg, seed=1) as sim:
+        _drain(listener)
+        outcome = sim.run(plan)
+        frames = [decode_weight(m, profile) for m in _drain(listener)]
+        state = sim.state()
+    assert len(frames) == pytest.approx(outcome.duration_s * 50.0, abs=3)
+    seqs = [f.seq for f in frames]
+    assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:], strict=False))
+    last = frames[-1]
+    assert last.tare_active and last.stable
+    assert last.grams == pytest.approx(state.scale.net_g if state.scale else 0.0, abs=1e-9)
+    # The settled reading is the liquid in the cup, within the noise and quantisation.
+    assert last.grams == pytest.approx(outcome.cup_true_g, abs=1.0)
+    assert outcome.cup_true_g > 20.0
+
+
+def test_tare_and_zero_commands_over_can(listener: can.BusABC) -> None:
+    cfg = SimConfig(scale=ScaleConfig(can_channel=_CHANNEL, tare_on_open=False))
+    profile = ScaleProfile(node_id=cfg.scale.node_id)
+    with PourSim(cfg) as sim:
+        sim.step(0.5)
+        gross = decode_weight(_drain(listener)[-1], profile)
+        assert not gross.tare_active
+        assert gross.grams == pytest.approx(cfg.cell.cup_mass_kg * 1000.0, abs=0.5)
+        listener.send(encode_command(ScaleCommand.SET_TARE, profile=profile))
+        sim.step(0.1)
+        net = decode_weight(_drain(listener)[-1], profile)
+        assert net.tare_active
+        assert net.grams == pytest.approx(0.0, abs=0.3)
+        listener.send(encode_command(ScaleCommand.CLEAR_TARE, profile=profile))
+        sim.step(0.1)
+        back = decode_weight(_drain(listener)[-1], profile)
+        assert not back.tare_active
+        assert back.grams == pytest.approx(gross.grams, abs=0.5)
