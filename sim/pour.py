@@ -24,6 +24,7 @@ inside the cup not yet merged; the scale weighs all of it through the force sens
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any, Protocol
@@ -535,11 +536,19 @@ class PourSim:
         return self._need()[0]
 
     # -- a whole plan ----------------------------------------------------------------
-    def run(self, plan: JointPlan | tuple[Any, Any], *, start_at_plan: bool = True) -> PourOutcome:
+    def run(
+        self,
+        plan: JointPlan | tuple[Any, Any],
+        *,
+        start_at_plan: bool = True,
+        callback: Callable[[PourSim], None] | None = None,
+        callback_period_s: float = 0.04,
+    ) -> PourOutcome:
         """Stream ``plan`` (``t (N,)`` s from 0, ``q (N, 7)`` rad in
         :data:`LEFT_ARM_JOINTS` order; ``qd`` used when present) at ``command_rate_hz``,
         then stop commanding (the arm holds after the timeout) and let the liquid and the
-        scale settle. ``start_at_plan`` places the arm at rest at ``q[0]`` first."""
+        scale settle. ``start_at_plan`` places the arm at rest at ``q[0]`` first.
+        ``callback(sim)`` runs every ``callback_period_s`` of sim time (e.g. to render)."""
         cm, d, scale = self._need()
         t, q, qd = _plan_arrays(plan)
         if start_at_plan:
@@ -548,18 +557,28 @@ class PourSim:
         rate = self.config.command_rate_hz
         n_cmd = math.floor((t[-1] - t[0]) * rate + 1e-9) + 1
         errors = np.zeros(7)
+        next_cb = [float(d.time)]
+
+        def maybe_callback() -> None:
+            if callback is not None and d.time >= next_cb[0] - 1e-9:
+                callback(self)
+                next_cb[0] += callback_period_s
+
         for k in range(n_cmd):
             tk = t[0] + k / rate
             qk = np.array([np.interp(tk, t, q[:, j]) for j in range(7)])
             qdk = np.array([np.interp(tk, t, qd[:, j]) for j in range(7)])
             self.advance_to(t0 + k / rate)
+            maybe_callback()
             errors = np.maximum(errors, np.abs(d.qpos[cm.arm_qpos] - qk))
             self.command(qk, qdk)
         self.advance_to(t0 + (n_cmd - 1) / rate + 1.0 / rate)
         end = float(d.time)
         cfg = self.config
+        chunk = min(_SETTLE_CHUNK_S, callback_period_s) if callback else _SETTLE_CHUNK_S
         while True:
-            self.step(_SETTLE_CHUNK_S)
+            self.step(chunk)
+            maybe_callback()
             waited = d.time - end
             reading = scale.reading
             quiet = (not self._active.any() and self._flow_g_s == 0.0

@@ -53,7 +53,7 @@ def test_commands_beyond_limits_or_malformed_are_rejected() -> None:
         q = sim.state().q_rad
         bad = q.copy()
         bad[3] = 3.5
-        with pytest.raises(PlanError, match="left_e1=3.5"):
+        with pytest.raises(PlanError, match=r"left_e1=3\.5"):
             sim.command(bad)
         with pytest.raises(PlanError, match="7 finite"):
             sim.command(q[:6])

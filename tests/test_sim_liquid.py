@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -25,7 +26,7 @@ def test_outflow_is_zero_below_a_critical_tilt_that_rises_as_the_bottle_empties(
         assert model.sample(grams * 1e-6, crit + 0.1, 0.6).flow_m3_s > 0.0
     # Steeper and fuller pours faster (smoothly increasing in both).
     flows = [model.sample(300e-6, math.radians(a), 0.6).flow_m3_s for a in range(95, 150, 5)]
-    assert all(b > a for a, b in zip(flows, flows[1:], strict=False))
+    assert all(b > a for a, b in itertools.pairwise(flows))
 
 
 def test_mass_is_conserved_at_every_instant_of_a_pour() -> None:
@@ -59,6 +60,7 @@ def test_deterministic_per_seed_and_varied_by_the_noise_source() -> None:
     a = _pour(3, noise)
     b = _pour(3, noise)
     c = _pour(4, noise)
-    assert a[0] == b[0] and a[1] == b[1]
+    assert a[0] == b[0]
+    assert a[1] == b[1]
     np.testing.assert_array_equal(a[2], b[2])
     assert (a[0], a[1]) != (c[0], c[1])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterator
 
 import can
@@ -50,9 +51,10 @@ def test_frames_decode_to_the_simulated_weight_within_noise(listener: can.BusABC
         state = sim.state()
     assert len(frames) == pytest.approx(outcome.duration_s * 50.0, abs=3)
     seqs = [f.seq for f in frames]
-    assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:], strict=False))
+    assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(seqs))
     last = frames[-1]
-    assert last.tare_active and last.stable
+    assert last.tare_active
+    assert last.stable
     assert last.grams == pytest.approx(state.scale.net_g if state.scale else 0.0, abs=1e-9)
     # The settled reading is the liquid in the cup, within the noise and quantisation.
     assert last.grams == pytest.approx(outcome.cup_true_g, abs=1.0)

@@ -1,0 +1,77 @@
+"""``baxter-pour bench sim``: how fast the simulated cell runs a default pour.
+
+Prints the real-time factor (sim seconds per wall second) and milliseconds per physics
+step of a default pour at 2 g resolution, and the same pour with the liquid off (the
+arm, turntable and scale only) as the in-process baseline, with their ratio. Each figure
+is the median of ``--repeats`` pours; one process, one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from dataclasses import replace
+from typing import Any
+
+
+def _time_pour(config: Any, plan: Any) -> tuple[float, float, int, Any]:
+    from sim.pour import PourSim
+
+    with PourSim(config, seed=0) as sim:
+        t0_sim = sim.state().t_s
+        start = time.perf_counter()
+        outcome = sim.run(plan)
+        wall = time.perf_counter() - start
+        sim_s = sim.state().t_s - t0_sim
+    steps = round(sim_s / config.timestep_s)
+    return wall, sim_s, steps, outcome
+
+
+def run_bench(repeats: int = 3) -> dict[str, float]:
+    """The figures :func:`main` prints, as a dict."""
+    from sim.config import LiquidConfig, ScaleConfig, SimConfig
+    from sim.synthetic import TiltProfile, synthetic_pour_plan
+
+    config = SimConfig(scale=ScaleConfig(interface="virtual", can_channel="bench-sim"))
+    baseline = replace(config, liquid=LiquidConfig(enabled=False))
+    plan = synthetic_pour_plan(config, TiltProfile())
+    _time_pour(config, plan)  # warm-up: outflow tables, imports
+    liquid = [_time_pour(config, plan) for _ in range(repeats)]
+    dry = [_time_pour(baseline, plan) for _ in range(repeats)]
+    wall = statistics.median(r[0] for r in liquid)
+    wall_dry = statistics.median(r[0] for r in dry)
+    sim_s, steps, outcome = liquid[0][1], liquid[0][2], liquid[0][3]
+    return {
+        "sim_s": sim_s,
+        "steps": float(steps),
+        "wall_s": wall,
+        "rtf": sim_s / wall,
+        "ms_per_step": wall / steps * 1000.0,
+        "rtf_dry": dry[0][1] / wall_dry,
+        "ms_per_step_dry": wall_dry / dry[0][2] * 1000.0,
+        "ratio": wall / wall_dry,
+        "cup_g": outcome.cup_g,
+        "spilled_g": outcome.spilled_g,
+        "particle_g": config.liquid.particle_mass_g,
+    }
+
+
+def _main(args: argparse.Namespace) -> int:
+    r = run_bench(args.repeats)
+    print(f"default pour: {r['sim_s']:.2f} s sim, {r['steps']:.0f} steps of 2 ms, "
+          f"{r['particle_g']:g} g particles; cup {r['cup_g']:.1f} g, spilled "
+          f"{r['spilled_g']:.1f} g (median of {args.repeats})")
+    print(f"with liquid:  real-time factor {r['rtf']:.1f}x, {r['ms_per_step']:.3f} ms/step")
+    print(f"liquid off:   real-time factor {r['rtf_dry']:.1f}x, "
+          f"{r['ms_per_step_dry']:.3f} ms/step (baseline)")
+    print(f"ratio with/without liquid (wall time): {r['ratio']:.2f}")
+    return 0
+
+
+def register(subparsers: Any) -> None:
+    parser = subparsers.add_parser(
+        "sim", help="real-time factor and ms/step of a default simulated pour"
+    )
+    parser.add_argument("--repeats", type=int, default=3, help="pours per figure (median)")
+    parser.set_defaults(func=_main)
