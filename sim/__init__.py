@@ -1,1 +1,36 @@
-"""The MuJoCo stand-in for the pouring cell."""
+"""The MuJoCo stand-in for the pouring cell (see the README's "The simulated cell")."""
+
+from sim.config import (
+    LEFT_ARM_JOINTS,
+    ArmConfig,
+    BottleConfig,
+    CellConfig,
+    LiquidConfig,
+    NoiseConfig,
+    ScaleConfig,
+    SimConfig,
+)
+from sim.errors import SimConfigError, SimError
+
+__all__ = [
+    "LEFT_ARM_JOINTS",
+    "ArmConfig",
+    "BottleConfig",
+    "CellConfig",
+    "LiquidConfig",
+    "NoiseConfig",
+    "PourSim",
+    "ScaleConfig",
+    "SimConfig",
+    "SimConfigError",
+    "SimError",
+]
+
+
+def __getattr__(name: str) -> object:
+    # PourSim imports mujoco; keep `import sim` light (the CLI sets MUJOCO_GL first).
+    if name == "PourSim":
+        from sim.pour import PourSim
+
+        return PourSim
+    raise AttributeError(name)
