@@ -1,0 +1,111 @@
+"""Every joint limit of Baxter's left arm, in one place.
+
+Position and velocity limits come from the ``baxter_description`` URDF (read through
+Pinocchio, see :func:`trajectories.robot.load_arm`); acceleration and jerk limits have no
+official source (Baxter's SDK publishes none; MoveIt configurations use 1 rad/s² as a
+blanket default), so they are configurable with conservative defaults chosen well below
+what Baxter's series-elastic actuators track in practice.
+
+Tilt-space limits (the bottle's tilt angle θ, rad) shape the corners of the tilt profile;
+they are kept low enough that the resulting joint motion stays inside the joint limits for
+every parameter set in :data:`trajectories.tilt.TILT_PARAM_BOUNDS` (checked by tests).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = [
+    "DEFAULT_ACCEL_LIMITS_RAD_S2",
+    "DEFAULT_JERK_LIMITS_RAD_S3",
+    "LEFT_ARM_JOINTS",
+    "JointLimits",
+]
+
+#: Baxter's left-arm joints, in kinematic order (and the order of every q array here).
+LEFT_ARM_JOINTS: tuple[str, ...] = (
+    "left_s0",
+    "left_s1",
+    "left_e0",
+    "left_e1",
+    "left_w0",
+    "left_w1",
+    "left_w2",
+)
+
+#: Conservative acceleration limits (rad/s²): shoulder/elbow, then wrist.
+DEFAULT_ACCEL_LIMITS_RAD_S2: tuple[float, ...] = (3.0, 3.0, 3.0, 3.0, 6.0, 6.0, 6.0)
+#: Conservative jerk limits (rad/s³): shoulder/elbow, then wrist.
+DEFAULT_JERK_LIMITS_RAD_S3: tuple[float, ...] = (30.0, 30.0, 30.0, 30.0, 60.0, 60.0, 60.0)
+
+
+def _vec(values: tuple[float, ...] | npt.ArrayLike) -> npt.NDArray[np.float64]:
+    return np.asarray(values, dtype=np.float64).copy()
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """Limits of the 7 left-arm joints (order :data:`LEFT_ARM_JOINTS`) and of the tilt.
+
+    Arrays are (7,) float64; ``position_margin_rad`` is kept free at both ends of every
+    position range (the plan must stay inside ``[lower + margin, upper - margin]``).
+    """
+
+    joint_names: tuple[str, ...]
+    lower_rad: npt.NDArray[np.float64]
+    upper_rad: npt.NDArray[np.float64]
+    velocity_rad_s: npt.NDArray[np.float64]
+    acceleration_rad_s2: npt.NDArray[np.float64] = field(
+        default_factory=lambda: _vec(DEFAULT_ACCEL_LIMITS_RAD_S2)
+    )
+    jerk_rad_s3: npt.NDArray[np.float64] = field(
+        default_factory=lambda: _vec(DEFAULT_JERK_LIMITS_RAD_S3)
+    )
+    position_margin_rad: float = 0.02
+    #: Limits of the bottle's tilt angle θ used to round the tilt profile's corners.
+    tilt_accel_rad_s2: float = 5.0
+    tilt_jerk_rad_s3: float = 50.0
+
+    def __post_init__(self) -> None:
+        n = len(self.joint_names)
+        for name in ("lower_rad", "upper_rad", "velocity_rad_s", "acceleration_rad_s2",
+                     "jerk_rad_s3"):
+            arr = np.asarray(getattr(self, name), dtype=np.float64)
+            if arr.shape != (n,):
+                raise ValueError(f"JointLimits.{name} must have shape ({n},), got {arr.shape}")
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"JointLimits.{name} must be finite, got {arr.tolist()}")
+            if name not in ("lower_rad", "upper_rad") and np.any(arr <= 0):
+                raise ValueError(f"JointLimits.{name} must be positive, got {arr.tolist()}")
+            object.__setattr__(self, name, arr)
+        if np.any(self.upper_rad - self.lower_rad <= 2 * self.position_margin_rad):
+            raise ValueError(
+                f"JointLimits: empty position range with margin {self.position_margin_rad}: "
+                f"lower {self.lower_rad.tolist()}, upper {self.upper_rad.tolist()}"
+            )
+        for name in ("tilt_accel_rad_s2", "tilt_jerk_rad_s3"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"JointLimits.{name} must be positive and finite, got {value}")
+
+    @property
+    def lower_safe_rad(self) -> npt.NDArray[np.float64]:
+        """Lower position limits with the margin applied (rad)."""
+        return self.lower_rad + self.position_margin_rad
+
+    @property
+    def upper_safe_rad(self) -> npt.NDArray[np.float64]:
+        """Upper position limits with the margin applied (rad)."""
+        return self.upper_rad - self.position_margin_rad
+
+    def scaled(self, *, acceleration: float = 1.0, jerk: float = 1.0) -> JointLimits:
+        """A copy with acceleration and jerk limits scaled (e.g. 0.5 for a gentler arm)."""
+        return replace(
+            self,
+            acceleration_rad_s2=self.acceleration_rad_s2 * acceleration,
+            jerk_rad_s3=self.jerk_rad_s3 * jerk,
+        )
