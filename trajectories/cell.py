@@ -44,6 +44,14 @@ Vec7 = tuple[float, float, float, float, float, float, float]
 
 #: Baxter's "neutral" left-arm pose (baxter_interface's move_to_neutral), rad.
 NEUTRAL_LEFT_Q: Vec7 = (0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0)
+#: Default home: the bottle upright, its spout 0.3 m above the turntable's centre (+0.1 m
+#: in y), on the same IK branch as the pour (found by IK from the pre-pour pose).
+DEFAULT_HOME_Q: Vec7 = (0.454, -0.1064, -0.2589, 1.8924, -1.9813, 1.411, 0.2919)
+#: Default pre-pour pose: the pour's start (spout over the cup at phase 0, tilt 0.5 rad);
+#: the planner seeds its IK here, which picks the arm's elbow/wrist branch. Chosen by a
+#: search for the branch that keeps the largest joint-limit margin over full tilts at
+#: every turntable angle, tilting from 0.5 up to 2.5 rad and back to upright.
+DEFAULT_PRE_POUR_Q: Vec7 = (0.1759, 0.2681, -0.2824, 1.2602, -2.1134, 1.3206, 0.6126)
 
 
 def _finite(owner: str, name: str, value: Any) -> float:
@@ -124,7 +132,7 @@ class BottleGeometry:
 class CellGeometry:
     """Everything about the cell that the planner needs; see the module doc for frames."""
 
-    turntable_centre_in_world_m: Vec3 = (0.78, 0.30, -0.20)
+    turntable_centre_in_world_m: Vec3 = (0.70, 0.45, -0.15)
     cup_circle_radius_m: float = 0.12
     turntable_speed_rad_s: float = 0.3
     turntable_phase_rad: float = 0.0
@@ -139,8 +147,8 @@ class CellGeometry:
     min_tilt_rad: float = 0.0
     track_before_tilt_s: float = 0.3
     track_after_tilt_s: float = 0.3
-    home_q_rad: Vec7 = NEUTRAL_LEFT_Q
-    pre_pour_q_rad: Vec7 = NEUTRAL_LEFT_Q
+    home_q_rad: Vec7 = DEFAULT_HOME_Q
+    pre_pour_q_rad: Vec7 = DEFAULT_PRE_POUR_Q
     bottle: BottleGeometry = field(default_factory=BottleGeometry)
 
     def __post_init__(self) -> None:

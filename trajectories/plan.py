@@ -1,0 +1,474 @@
+"""Five tilt parameters + the cell → a time-stamped Baxter left-arm joint trajectory.
+
+Phases (absolute time ``t`` in s from the start of the plan = the start of the trial):
+
+1. **approach** — Ruckig, time-optimal and jerk-limited in joint space, from the cell's home
+   pose at rest to the exact state (position, velocity, acceleration) at which the arm is
+   already tracking the moving cup with the bottle at its start tilt. Its end time is the
+   tracking start; the cup keeps moving meanwhile, so it is found by a short fixed-point
+   iteration and rounded up to the sample grid.
+2. **tracking** — the spout is held at the cell's fixed offset above the moving cup while
+   the bottle's axis follows the tilt profile (:mod:`trajectories.tilt`): lead-in, forward
+   tilt, steady, reverse tilt, lead-out. IK: exact warm-started solves at knots every
+   ``knot_dt_s``, cubic interpolation to every output sample, then a batched Gauss–Newton
+   polish at every output sample (so the accuracy holds at every sample, not only at
+   knots). Joint velocities and accelerations are central differences of the solved
+   positions (their consistency with the positions is what a position-controlled arm
+   needs).
+3. **return** — Ruckig from the tracking end state back to home at rest.
+
+Every sample is checked against every joint limit (position with margin, velocity,
+acceleration and jerk — the jerk as the difference of consecutive accelerations);
+the first violation raises :class:`InfeasiblePour` naming time, joint and limit.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from ruckig import InputParameter, Result, Ruckig, Trajectory
+from scipy.interpolate import CubicSpline
+
+from trajectories.cell import CellGeometry
+from trajectories.errors import InfeasiblePour
+from trajectories.ik import refine_ik_batch, solve_ik
+from trajectories.limits import JointLimits
+from trajectories.robot import ArmModel, load_arm
+from trajectories.tilt import TiltParams, TiltProfile, tilt_profile
+
+__all__ = ["PourPlan", "plan_pour"]
+
+FloatArray = npt.NDArray[np.float64]
+
+#: Tolerances of the limit checks: relative slack for round-off in Ruckig's own samples and
+#: in the finite differences of the tracking phase.
+_LIMIT_RTOL = 1e-6
+#: How many times the tilt corners may be made gentler to respect joint limits.
+_MAX_GENTLER_ROUNDS = 4
+
+
+@dataclass(frozen=True)
+class PourPlan:
+    """A planned pour sampled at ``rate_hz``. Arrays share their first axis (N samples).
+
+    ``q, qd, qdd`` are (N, 7) rad, rad/s, rad/s² in ``joint_names`` order; ``tilt`` (N,) is
+    the bottle's tilt measured by FK (rad, signed towards the pour direction);
+    ``spout_in_world`` the spout by FK and ``cup_in_world`` the cup opening's centre (N, 3),
+    m. ``phases_s`` maps each phase name to its [start, end] time (s). ``deviations``
+    lists every place the plan departs from the learner's parameters.
+    """
+
+    t: FloatArray
+    q: FloatArray
+    qd: FloatArray
+    qdd: FloatArray
+    joint_names: tuple[str, ...]
+    tilt: FloatArray
+    tilt_desired: FloatArray
+    spout_in_world: FloatArray
+    spout_desired_in_world: FloatArray
+    cup_in_world: FloatArray
+    tracking: npt.NDArray[np.bool_]
+    phases_s: dict[str, tuple[float, float]]
+    params: TiltParams
+    rate_hz: float
+    limits: JointLimits
+    deviations: tuple[str, ...]
+    max_spout_error_m: float
+    max_tilt_error_rad: float
+    max_orientation_error_rad: float
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t[-1] - self.t[0])
+
+    @property
+    def jerk(self) -> FloatArray:
+        """(N-1, 7) jerk between consecutive samples, rad/s³."""
+        return np.diff(self.qdd, axis=0) * self.rate_hz
+
+    def peak_velocity_fraction(self) -> dict[str, float]:
+        """Peak |qd| of each joint as a fraction of its velocity limit."""
+        frac = np.max(np.abs(self.qd), axis=0) / self.limits.velocity_rad_s
+        return dict(zip(self.joint_names, (float(f) for f in frac), strict=True))
+
+    def digest(self) -> str:
+        """sha256 (hex) of the joint names and the t, q, qd, qdd arrays (float64, C order)."""
+        h = hashlib.sha256()
+        h.update(",".join(self.joint_names).encode())
+        for arr in (self.t, self.q, self.qd, self.qdd):
+            h.update(np.ascontiguousarray(arr, dtype="<f8").tobytes())
+        return h.hexdigest()
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "duration_s": self.duration_s,
+            "samples": int(self.t.shape[0]),
+            "rate_hz": self.rate_hz,
+            "phases_s": {k: list(v) for k, v in self.phases_s.items()},
+            "peak_velocity_fraction": self.peak_velocity_fraction(),
+            "max_spout_error_m": self.max_spout_error_m,
+            "max_tilt_error_rad": self.max_tilt_error_rad,
+            "max_orientation_error_rad": self.max_orientation_error_rad,
+            "deviations": list(self.deviations),
+            "digest": self.digest(),
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "params": dict(zip(("t_f_s", "rate_f_rad_s", "t_s_s", "t_r_s", "rate_r_rad_s"),
+                               self.params.to_array().tolist(), strict=True)),
+            "joint_names": list(self.joint_names),
+            **self.summary(),
+            "t": self.t.tolist(),
+            "q": self.q.tolist(),
+            "qd": self.qd.tolist(),
+            "qdd": self.qdd.tolist(),
+            "tilt": self.tilt.tolist(),
+            "spout_in_world": self.spout_in_world.tolist(),
+            "cup_in_world": self.cup_in_world.tolist(),
+        }
+
+    def to_json(self, path: str | Path) -> Path:
+        p = Path(path)
+        p.write_text(json.dumps(self.to_dict(), indent=1))
+        return p
+
+    def to_csv(self, path: str | Path) -> Path:
+        """One row per sample: t, q_*, qd_*, qdd_*, tilt, spout xyz, cup xyz."""
+        p = Path(path)
+        header = (["t_s"] + [f"q_{n}" for n in self.joint_names]
+                  + [f"qd_{n}" for n in self.joint_names]
+                  + [f"qdd_{n}" for n in self.joint_names]
+                  + ["tilt_rad", "spout_x_m", "spout_y_m", "spout_z_m",
+                     "cup_x_m", "cup_y_m", "cup_z_m"])
+        table = np.column_stack([self.t, self.q, self.qd, self.qdd, self.tilt,
+                                 self.spout_in_world, self.cup_in_world])
+        with p.open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(header)
+            w.writerows(table.tolist())
+        return p
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _ruckig(limits: JointLimits, q0: FloatArray, v0: FloatArray, a0: FloatArray,
+            q1: FloatArray, v1: FloatArray, a1: FloatArray, min_duration: float = 0.0,
+            what: str = "") -> Trajectory:
+    otg = Ruckig(7)
+    inp = InputParameter(7)
+    inp.current_position = q0.tolist()
+    inp.current_velocity = v0.tolist()
+    inp.current_acceleration = a0.tolist()
+    inp.target_position = q1.tolist()
+    inp.target_velocity = v1.tolist()
+    inp.target_acceleration = a1.tolist()
+    inp.max_velocity = limits.velocity_rad_s.tolist()
+    inp.max_acceleration = limits.acceleration_rad_s2.tolist()
+    inp.max_jerk = limits.jerk_rad_s3.tolist()
+    inp.min_position = limits.lower_safe_rad.tolist()
+    inp.max_position = limits.upper_safe_rad.tolist()
+    if min_duration > 0:
+        inp.minimum_duration = min_duration
+    traj = Trajectory(7)
+    result = otg.calculate(inp, traj)
+    if result not in (Result.Working, Result.Finished):
+        raise InfeasiblePour(f"Ruckig found no {what} trajectory within the joint limits "
+                             f"({result})")
+    return traj
+
+
+def _sample_ruckig(traj: Trajectory, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    out = [traj.at_time(float(x)) for x in t]
+    if not out:
+        empty = np.empty((0, 7))
+        return empty, empty.copy(), empty.copy()
+    q = np.array([o[0] for o in out])
+    qd = np.array([o[1] for o in out])
+    qdd = np.array([o[2] for o in out])
+    return q, qd, qdd
+
+
+def _signed_tilt(R: FloatArray, d: FloatArray) -> FloatArray:
+    z = R[:, :, 2]
+    return np.asarray(np.arctan2(z @ d, z[:, 2]), dtype=np.float64)
+
+
+def _check_limits(t: FloatArray, q: FloatArray, qd: FloatArray, qdd: FloatArray,
+                  rate_hz: float, limits: JointLimits, names: tuple[str, ...]) -> None:
+    lo, hi = limits.lower_safe_rad, limits.upper_safe_rad
+    checks: list[tuple[str, FloatArray, FloatArray, FloatArray, str]] = [
+        ("position", q, lo - 1e-9, hi + 1e-9, "rad"),
+        ("velocity", qd, -limits.velocity_rad_s * (1 + _LIMIT_RTOL),
+         limits.velocity_rad_s * (1 + _LIMIT_RTOL), "rad/s"),
+        ("acceleration", qdd, -limits.acceleration_rad_s2 * (1 + _LIMIT_RTOL),
+         limits.acceleration_rad_s2 * (1 + _LIMIT_RTOL), "rad/s²"),
+    ]
+    jerk = np.diff(qdd, axis=0) * rate_hz
+    checks.append(("jerk", jerk, -limits.jerk_rad_s3 * (1 + _LIMIT_RTOL) - 1e-6,
+                   limits.jerk_rad_s3 * (1 + _LIMIT_RTOL) + 1e-6, "rad/s³"))
+    for kind, arr, low, high, unit in checks:
+        bad = (arr < low) | (arr > high)
+        if np.any(bad):
+            k, j = np.argwhere(bad)[0]
+            value = arr[k, j]
+            limit = high[j] if value > high[j] else low[j]
+            raise InfeasiblePour(
+                f"t = {t[k]:.3f} s: joint {names[j]} {kind} {value:.4g} {unit} breaks its "
+                f"{kind} limit {limit:.4g} {unit}"
+            )
+
+
+# ----------------------------------------------------------------------------- planner
+
+
+def plan_pour(
+    params: TiltParams,
+    cell: CellGeometry | None = None,
+    *,
+    rate_hz: float = 100.0,
+    arm: ArmModel | None = None,
+    knot_dt_s: float = 0.04,
+) -> PourPlan:
+    """Plan the pour of ``params`` in ``cell`` (default geometry if None), sampled at
+    ``rate_hz`` (10 … 1000 Hz). ``arm`` (from :func:`load_arm` with ``cell.bottle``) may
+    be passed to reuse a loaded model; it fixes the joint limits.
+
+    Raises :class:`InfeasiblePour` (unreachable pose, joint limit) before anything moves.
+    """
+    t_start = time.perf_counter()
+    cell = cell if cell is not None else CellGeometry()
+    if not isinstance(params, TiltParams):
+        raise TypeError(f"params must be TiltParams, got {type(params).__name__}")
+    if not (math.isfinite(rate_hz) and 10.0 <= rate_hz <= 1000.0):
+        raise InfeasiblePour(f"rate_hz must be within [10, 1000] Hz, got {rate_hz}")
+    if arm is None:
+        arm = load_arm(cell.bottle)
+    elif arm.bottle != cell.bottle:
+        raise InfeasiblePour("arm was loaded with a different bottle than the cell's")
+    limits = arm.limits
+    names = arm.joint_names
+    dt = 1.0 / rate_hz
+    home = np.asarray(cell.home_q_rad)
+    for j, name in enumerate(names):
+        if not limits.lower_safe_rad[j] <= home[j] <= limits.upper_safe_rad[j]:
+            raise InfeasiblePour(
+                f"t = 0.000 s: home pose joint {name} = {home[j]:.4g} rad is outside its "
+                f"position limits [{limits.lower_safe_rad[j]:.4g}, "
+                f"{limits.upper_safe_rad[j]:.4g}] rad (with margin)"
+            )
+    d = cell.pour_direction_in_world
+    zeros = np.zeros(7)
+
+    def start_pose_ik(t_abs: float, seed: FloatArray) -> FloatArray:
+        R = cell.bottle_rotation_in_world(cell.start_tilt_rad)
+        p = cell.desired_spout_in_world(t_abs)
+        res = solve_ik(arm, R, p, seed)
+        if not res.converged:
+            raise InfeasiblePour(
+                f"t = {t_abs:.3f} s: the pour start pose (spout at {np.round(p, 4).tolist()} m "
+                f"in world, tilt {cell.start_tilt_rad:.4g} rad) is out of reach: IK stopped "
+                f"{res.position_error_m * 1e3:.3g} mm / {math.degrees(res.rotation_error_rad):.3g}"
+                f"° away, joints {np.round(res.q, 3).tolist()}"
+            )
+        return res.q
+
+    # --- 1. estimate the approach duration (fixed point: the cup moves meanwhile)
+    t_ik = 0.0
+    t_timing = 0.0
+    t0 = time.perf_counter()
+    seed = np.asarray(cell.pre_pour_q_rad)
+    T = 0.0
+    for _ in range(6):
+        q_s = start_pose_ik(T, seed)
+        seed = q_s
+        J = arm.frame_jacobian(q_s)
+        twist = np.concatenate([cell.cup_velocity_in_world(T), np.zeros(3)])
+        qd_s = np.linalg.lstsq(J, twist, rcond=None)[0]
+        T_new = _ruckig(limits, home, zeros, zeros, q_s, qd_s, zeros,
+                        what="approach").duration
+        if abs(T_new - T) < 0.25 * dt:
+            T = T_new
+            break
+        T = T_new
+    t_ik += time.perf_counter() - t0
+
+    t_approach = math.ceil(T * rate_hz - 1e-9) * dt + dt
+    # --- 2./3. tracking and the approach into it; if the tilt corners ask a joint for more
+    # acceleration or jerk than it has, round them more gently (reported) and replan.
+    scale = 1.0
+    deviations: list[str] = []
+    for _round in range(_MAX_GENTLER_ROUNDS + 1):
+        profile = tilt_profile_of(params, cell, limits, scale=scale)
+        m = math.ceil(profile.duration_s * rate_hz - 1e-9)  # samples 0..m of tracking
+        approach_traj: Trajectory | None = None
+        for _attempt in range(4):
+            t0 = time.perf_counter()
+            trk = _track(arm, cell, profile, t_approach, m, dt, knot_dt_s, seed,
+                         start_pose_ik)
+            t_ik += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            approach_traj = _ruckig(limits, home, zeros, zeros, trk.q[0], trk.qd[0],
+                                    trk.qdd[0], min_duration=t_approach, what="approach")
+            t_timing += time.perf_counter() - t0
+            if approach_traj.duration <= t_approach + 1e-9:
+                break
+            t_approach = math.ceil(approach_traj.duration * rate_hz - 1e-9) * dt
+        else:
+            raise InfeasiblePour("the approach could not be synchronised with the moving cup")
+        jerk = np.diff(trk.qdd, axis=0) * rate_hz
+        ratio = max(float(np.max(np.abs(trk.qdd) / limits.acceleration_rad_s2)),
+                    float(np.max(np.abs(jerk) / limits.jerk_rad_s3)))
+        if ratio <= 1.0 or _round == _MAX_GENTLER_ROUNDS:
+            break  # the full check below names any violation that is left
+        scale *= 0.97 / ratio
+    if scale < 1.0:
+        deviations.append(
+            f"tilt corners rounded at {limits.tilt_accel_rad_s2 * scale:.4g} rad/s² and "
+            f"{limits.tilt_jerk_rad_s3 * scale:.4g} rad/s³ (limits "
+            f"{limits.tilt_accel_rad_s2:.4g}, {limits.tilt_jerk_rad_s3:.4g}) to keep the "
+            f"joints within their acceleration and jerk limits"
+        )
+    deviations.extend(profile.deviations)
+    assert approach_traj is not None
+    Q, Qd, Qdd, E = trk.q, trk.qd, trk.qdd, trk.error
+    theta, R_des, p_des = trk.theta, trk.R_des, trk.p_des
+    t0 = time.perf_counter()
+    return_traj = _ruckig(limits, Q[-1], Qd[-1], Qdd[-1], home, zeros, zeros, what="return")
+    k_a = round(t_approach * rate_hz)
+    k_r = math.ceil(return_traj.duration * rate_hz - 1e-9)
+    qa, qda, qdda = _sample_ruckig(approach_traj, np.arange(k_a, dtype=np.float64) * dt)
+    qr, qdr, qddr = _sample_ruckig(return_traj, np.arange(1, k_r + 1, dtype=np.float64) * dt)
+    t_timing += time.perf_counter() - t0
+
+    q = np.concatenate([qa, Q, qr])
+    qd = np.concatenate([qda, Qd, qdr])
+    qdd = np.concatenate([qdda, Qdd, qddr])
+    n = q.shape[0]
+    t = np.arange(n, dtype=np.float64) * dt
+    tracking = np.zeros(n, dtype=bool)
+    tracking[k_a:k_a + m + 1] = True
+    _check_limits(t, q, qd, qdd, rate_hz, limits, names)
+
+    R_all, p_all = arm.spout_fk_batch(q)
+    tilt = _signed_tilt(R_all, d)
+    tilt_des = np.full(n, np.nan)
+    tilt_des[tracking] = theta
+    spout_des = np.full((n, 3), np.nan)
+    spout_des[tracking] = p_des
+    axis_des = R_des[:, :, 2]
+    axis_err = np.arccos(np.clip(np.sum(R_all[tracking, :, 2] * axis_des, axis=1), -1, 1))
+    t_end_track = (k_a + m) * dt
+    pt = profile.phase_times_s
+    phases = {
+        "approach": (0.0, t_approach),
+        "lead_in": (t_approach, t_approach + pt["tilt_start"]),
+        "forward_tilt": (t_approach + pt["tilt_start"], t_approach + pt["forward_end"]),
+        "steady": (t_approach + pt["forward_end"], t_approach + pt["reverse_start"]),
+        "reverse_tilt": (t_approach + pt["reverse_start"], t_approach + pt["reverse_end"]),
+        "lead_out": (t_approach + pt["reverse_end"], t_end_track),
+        "return": (t_end_track, float(t[-1])),
+    }
+    t_total = time.perf_counter() - t_start
+    return PourPlan(
+        t=t,
+        q=q,
+        qd=qd,
+        qdd=qdd,
+        joint_names=names,
+        tilt=tilt,
+        tilt_desired=tilt_des,
+        spout_in_world=p_all,
+        spout_desired_in_world=spout_des,
+        cup_in_world=cell.cup_in_world(t),
+        tracking=tracking,
+        phases_s=phases,
+        params=params,
+        rate_hz=rate_hz,
+        limits=limits,
+        deviations=tuple(deviations),
+        max_spout_error_m=float(np.max(np.linalg.norm(E[:, :3], axis=1))),
+        max_tilt_error_rad=float(np.max(axis_err)),
+        max_orientation_error_rad=float(np.max(np.linalg.norm(E[:, 3:], axis=1))),
+        timings_s={"ik_s": t_ik, "timing_s": t_timing, "total_s": t_total},
+    )
+
+
+def tilt_profile_of(params: TiltParams, cell: CellGeometry, limits: JointLimits, *,
+                    scale: float = 1.0) -> TiltProfile:
+    """The tilt profile for ``params`` in ``cell``, corners rounded within ``scale`` times
+    the tilt acceleration and jerk limits."""
+    return tilt_profile(
+        params,
+        start_tilt_rad=cell.start_tilt_rad,
+        max_tilt_rad=cell.max_tilt_rad,
+        min_tilt_rad=cell.min_tilt_rad,
+        track_before_s=cell.track_before_tilt_s,
+        track_after_s=cell.track_after_tilt_s,
+        tilt_accel_rad_s2=limits.tilt_accel_rad_s2 * scale,
+        tilt_jerk_rad_s3=limits.tilt_jerk_rad_s3 * scale,
+    )
+
+
+@dataclass(frozen=True)
+class _Tracking:
+    """Tracking-phase samples 0..m: joints, their differences, IK errors, targets."""
+
+    q: FloatArray
+    qd: FloatArray
+    qdd: FloatArray
+    error: FloatArray
+    theta: FloatArray
+    R_des: FloatArray
+    p_des: FloatArray
+
+
+def _track(arm: ArmModel, cell: CellGeometry, profile: TiltProfile, t_approach: float,
+           m: int, dt: float, knot_dt_s: float, seed: FloatArray,
+           start_pose_ik: Callable[[float, FloatArray], FloatArray]) -> _Tracking:
+    """IK of the tracking phase at samples -2..m+2 (the extra ones make every velocity
+    and acceleration a central difference); returns samples 0..m."""
+    tau = np.arange(-2, m + 3) * dt
+    theta = profile.evaluate(tau)[0]
+    R_des = cell.bottle_rotation_in_world(theta)
+    p_des = cell.desired_spout_in_world(t_approach + tau)
+    n_knots = max(math.ceil((tau[-1] - tau[0]) / knot_dt_s), 3)
+    tau_k = np.linspace(tau[0], tau[-1], n_knots + 1)
+    th_k = profile.evaluate(tau_k)[0]
+    R_k = cell.bottle_rotation_in_world(th_k)
+    p_k = cell.desired_spout_in_world(t_approach + tau_k)
+    Qk = np.empty((len(tau_k), 7))
+    q_prev = start_pose_ik(t_approach + tau_k[0], seed)
+    for i in range(len(tau_k)):
+        guess = q_prev if i < 2 else 2 * Qk[i - 1] - Qk[i - 2]
+        res = solve_ik(arm, R_k[i], p_k[i], guess, tol=1e-7)
+        if not res.converged or np.max(np.abs(res.q - q_prev)) > 0.5:
+            raise InfeasiblePour(
+                f"t = {t_approach + tau_k[i]:.3f} s: the spout pose at tilt "
+                f"{th_k[i]:.4g} rad over the cup at {np.round(p_k[i], 4).tolist()} m is "
+                f"out of reach from the previous pose (IK error "
+                f"{res.position_error_m * 1e3:.3g} mm, "
+                f"{math.degrees(res.rotation_error_rad):.3g}°, joints "
+                f"{np.round(res.q, 3).tolist()})"
+            )
+        Qk[i] = q_prev = res.q
+    guess_all = CubicSpline(tau_k, Qk, axis=0)(tau)
+    Q, E = refine_ik_batch(arm, R_des, p_des, guess_all)
+    Qd = (Q[2:] - Q[:-2]) / (2 * dt)
+    Qdd = (Q[2:] - 2 * Q[1:-1] + Q[:-2]) / dt**2
+    s = slice(2, -2)
+    return _Tracking(q=Q[s], qd=Qd[1:-1], qdd=Qdd[1:-1], error=E[s], theta=theta[s],
+                     R_des=R_des[s], p_des=p_des[s])
