@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from baxter_pour import __version__
 
 #: Modules that contribute top-level commands, in help order.
-COMMAND_MODULES: tuple[str, ...] = ("baxter_pour.bench",)
+COMMAND_MODULES: tuple[str, ...] = ("baxter_pour.bench", "baxter_pour.plan_cmd")
 
 
 class CommandError(Exception):
@@ -40,8 +40,9 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     Anything else is a bug and keeps its traceback.
     """
     from learner import LearnerError
+    from trajectories.errors import PlanningError
 
-    return (LearnerError, CommandError, FileNotFoundError)
+    return (LearnerError, PlanningError, CommandError, FileNotFoundError)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

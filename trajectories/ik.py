@@ -23,7 +23,14 @@ from scipy import sparse
 
 from trajectories.robot import ArmModel
 
-__all__ = ["IkResult", "pose_error", "pose_error_batch", "refine_ik_batch", "solve_ik"]
+__all__ = [
+    "IkResult",
+    "newton_step_ik",
+    "pose_error",
+    "pose_error_batch",
+    "refine_ik_batch",
+    "solve_ik",
+]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -143,6 +150,39 @@ def solve_ik(
         position_error_m=float(np.linalg.norm(e[:3])),
         rotation_error_rad=float(np.linalg.norm(e[3:])),
     )
+
+
+def newton_step_ik(
+    arm: ArmModel,
+    R_des: FloatArray,
+    p_des: FloatArray,
+    q_guess: FloatArray,
+    *,
+    steps: int = 2,
+    tol: float = 1e-7,
+) -> FloatArray | None:
+    """The warm-start fast path: ``steps`` plain Gauss–Newton steps from a guess that is
+    already close (the previous solution extrapolated along the path).
+
+    Returns the solution if it is within ``tol`` (m and rad) and inside the joint
+    limits, else None (the caller falls back to :func:`solve_ik`).
+    """
+    model, data, fid = arm.model, arm.data, arm.spout_frame_id
+    q = q_guess
+    tol2 = tol * tol
+    for _ in range(steps + 1):
+        J = pin.computeFrameJacobian(model, data, q, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        pin.updateFramePlacement(model, data, fid)
+        oMf = data.oMf[fid]
+        e = pose_error(oMf.rotation, oMf.translation, R_des, p_des)
+        ep, er = e[:3], e[3:]
+        if ep @ ep < tol2 and er @ er < tol2:
+            lim = arm.limits
+            if np.all(q >= lim.lower_safe_rad) and np.all(q <= lim.upper_safe_rad):
+                return q
+            return None
+        q = q + J.T @ np.linalg.solve(J @ J.T, e)
+    return None
 
 
 def refine_ik_batch(

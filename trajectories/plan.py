@@ -41,7 +41,7 @@ from scipy.interpolate import CubicSpline
 
 from trajectories.cell import CellGeometry
 from trajectories.errors import InfeasiblePour
-from trajectories.ik import refine_ik_batch, solve_ik
+from trajectories.ik import newton_step_ik, refine_ik_batch, solve_ik
 from trajectories.limits import JointLimits
 from trajectories.robot import ArmModel, load_arm
 from trajectories.tilt import TiltParams, TiltProfile, tilt_profile
@@ -241,7 +241,7 @@ def plan_pour(
     *,
     rate_hz: float = 100.0,
     arm: ArmModel | None = None,
-    knot_dt_s: float = 0.04,
+    knot_dt_s: float = 0.1,
 ) -> PourPlan:
     """Plan the pour of ``params`` in ``cell`` (default geometry if None), sampled at
     ``rate_hz`` (10 … 1000 Hz). ``arm`` (from :func:`load_arm` with ``cell.bottle``) may
@@ -454,6 +454,10 @@ def _track(arm: ArmModel, cell: CellGeometry, profile: TiltProfile, t_approach: 
     q_prev = start_pose_ik(t_approach + tau_k[0], seed)
     for i in range(len(tau_k)):
         guess = q_prev if i < 2 else 2 * Qk[i - 1] - Qk[i - 2]
+        fast = newton_step_ik(arm, R_k[i], p_k[i], guess)
+        if fast is not None and np.max(np.abs(fast - q_prev)) <= 0.5:
+            Qk[i] = q_prev = fast
+            continue
         res = solve_ik(arm, R_k[i], p_k[i], guess, tol=1e-7)
         if not res.converged or np.max(np.abs(res.q - q_prev)) > 0.5:
             raise InfeasiblePour(

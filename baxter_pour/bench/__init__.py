@@ -10,7 +10,7 @@ import argparse
 import importlib
 from typing import Any
 
-BENCH_MODULES: tuple[str, ...] = ("baxter_pour.bench.learner",)
+BENCH_MODULES: tuple[str, ...] = ("baxter_pour.bench.learner", "baxter_pour.bench.plan")
 
 
 def register(subparsers: Any) -> None:
