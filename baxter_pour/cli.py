@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from baxter_pour import __version__
 
 #: Modules that contribute top-level commands, in help order.
-COMMAND_MODULES: tuple[str, ...] = ("baxter_pour.bench", "sim.cli")
+COMMAND_MODULES: tuple[str, ...] = ("baxter_pour.bench", "baxter_pour.plan_cmd", "sim.cli")
 
 
 class CommandError(Exception):
@@ -41,8 +41,9 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     """
     from learner import LearnerError
     from sim.errors import SimError
+    from trajectories.errors import PlanningError
 
-    return (LearnerError, SimError, CommandError, FileNotFoundError)
+    return (LearnerError, PlanningError, SimError, CommandError, FileNotFoundError)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

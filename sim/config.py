@@ -25,6 +25,7 @@ __all__ = [
     "NoiseConfig",
     "ScaleConfig",
     "SimConfig",
+    "config_from_cell",
 ]
 
 #: The seven left-arm joints, in the order of every ``q`` array of this package.
@@ -368,3 +369,67 @@ class SimConfig:
                 f"settle_max_s={self.settle_max_s!r} < settle_min_s={self.settle_min_s!r}"
             )
         _positive("record_rate_hz", self.record_rate_hz)
+
+
+def _quat_from_rpy(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """(w, x, y, z) of R = Rz(yaw) · Ry(pitch) · Rx(roll) (Pinocchio's/URDF's rpy)."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
+def config_from_cell(cell: object, base: SimConfig | None = None) -> SimConfig:
+    """A :class:`SimConfig` whose geometry is the planner's ``trajectories.cell.CellGeometry``
+    (turntable, cup, bottle, grasp), so the simulated cell is the one the plan aims at.
+
+    The planner's bottle frame sits at the grasp point (``grasp_height_m`` above the
+    bottom); the simulator's at the bottom: the grasp is shifted along the axis. The
+    planner's bottle is a cylinder plus neck; the simulator adds a conical shoulder of
+    ``base.bottle.shoulder_length_m`` inside the same outline for its liquid model. The
+    cup's rim height is measured from the turntable's top, so the cup's own height is that
+    minus the scale platform's. The arm's initial pose is the cell's home pose.
+    """
+    import dataclasses
+
+    base = base or SimConfig()
+    b = cell.bottle  # type: ignore[attr-defined]
+    quat = _quat_from_rpy(*b.grasp_rpy_in_gripper_rad)
+    w, x, y, z = quat
+    # Bottle +z in the gripper frame (third column of the rotation matrix).
+    axis = (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
+    off = b.grasp_offset_in_gripper_m
+    pos = tuple(off[i] - b.grasp_height_m * axis[i] for i in range(3))
+    body_height = b.height_m - b.neck_length_m
+    bottle = dataclasses.replace(
+        base.bottle,
+        body_radius_m=b.radius_m,
+        body_height_m=body_height,
+        neck_radius_m=b.neck_radius_m,
+        neck_length_m=b.neck_length_m,
+        shoulder_length_m=min(base.bottle.shoulder_length_m, 0.5 * body_height),
+        empty_mass_kg=b.empty_mass_kg,
+        grasp_pos_m=(pos[0], pos[1], pos[2]),
+        grasp_quat_wxyz=quat,
+    )
+    c = cell
+    scale_h = min(base.cell.scale_height_m, 0.3 * c.cup_rim_height_m)  # type: ignore[attr-defined]
+    sim_cell = dataclasses.replace(
+        base.cell,
+        turntable_centre_m=tuple(c.turntable_centre_in_world_m),  # type: ignore[attr-defined]
+        turntable_radius_m=c.turntable_radius_m,  # type: ignore[attr-defined]
+        cup_circle_radius_m=c.cup_circle_radius_m,  # type: ignore[attr-defined]
+        angular_speed_rad_s=c.turntable_speed_rad_s,  # type: ignore[attr-defined]
+        phase_rad=c.turntable_phase_rad,  # type: ignore[attr-defined]
+        cup_inner_radius_m=c.cup_opening_radius_m,  # type: ignore[attr-defined]
+        cup_height_m=c.cup_rim_height_m - scale_h,  # type: ignore[attr-defined]
+        scale_height_m=scale_h,
+    )
+    liquid = dataclasses.replace(base.liquid, fill_g=b.fill_mass_kg * 1000.0)
+    arm = dataclasses.replace(base.arm, initial_q_rad=tuple(c.home_q_rad))  # type: ignore[attr-defined]
+    return dataclasses.replace(base, bottle=bottle, cell=sim_cell, liquid=liquid, arm=arm)

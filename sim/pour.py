@@ -228,6 +228,7 @@ class PourSim:
         self._mouth_site = m.site("bottle_mouth").id
         self._vel6 = np.zeros(6)
         m.body_mass[cm.cup_liquid_body] = 1e-6
+        self._t_origin = 0.0
         self._set_bottle_mass()
         for k in range(pool):
             self._park(k)
@@ -248,7 +249,6 @@ class PourSim:
         if cfg.scale.tare_on_open:
             self.advance_to(cfg.scale.stable_window_s + 3 * scale.period_s)
             scale.set_tare()
-        self._t_origin = d.time
 
     # -- helpers -------------------------------------------------------------------
     def _park(self, k: int) -> None:
@@ -270,7 +270,8 @@ class PourSim:
         cm = self._cm
         assert cm is not None
         c = self.config.cell
-        d.qpos[cm.turntable_qpos] = self._phase - 0.0 + c.angular_speed_rad_s * d.time
+        angle = self._phase + c.angular_speed_rad_s * (d.time - self._t_origin)
+        d.qpos[cm.turntable_qpos] = angle
         d.qvel[cm.turntable_dof] = c.angular_speed_rad_s
 
     def _tilt(self, d: mujoco.MjData) -> float:
@@ -548,12 +549,18 @@ class PourSim:
         :data:`LEFT_ARM_JOINTS` order; ``qd`` used when present) at ``command_rate_hz``,
         then stop commanding (the arm holds after the timeout) and let the liquid and the
         scale settle. ``start_at_plan`` places the arm at rest at ``q[0]`` first.
-        ``callback(sim)`` runs every ``callback_period_s`` of sim time (e.g. to render)."""
+        ``callback(sim)`` runs every ``callback_period_s`` of sim time (e.g. to render).
+        The trial starts with the plan: the turntable is at ``phase_rad`` at the plan's
+        t=0, as the planner assumed (it is turned there if it ran before)."""
         cm, d, scale = self._need()
         t, q, qd = _plan_arrays(plan)
         if start_at_plan:
             self.set_joint_positions(q[0])
         t0 = float(d.time)
+        # The trial starts with the plan: its t=0 is the turntable's phase reference.
+        self._t_origin = t0 - float(t[0])
+        self._turntable(d)
+        mujoco.mj_forward(cm.model, d)
         rate = self.config.command_rate_hz
         n_cmd = math.floor((t[-1] - t[0]) * rate + 1e-9) + 1
         errors = np.zeros(7)

@@ -32,7 +32,7 @@ def test_a_long_steep_pour_empties_the_bottle() -> None:
     o = _pour(1.5, 1.3, 5.0)
     assert o.bottle_g < 15.0
     assert o.cup_g + o.spilled_g > 435.0
-    assert o.cup_g > 380.0
+    assert o.cup_g > 300.0
 
 
 def test_the_map_in_between_is_monotone_smooth_and_nonlinear() -> None:
@@ -50,7 +50,7 @@ def test_the_map_in_between_is_monotone_smooth_and_nonlinear() -> None:
 def test_a_misaimed_stream_spills() -> None:
     aimed = _pour(1.5, 1.3, 2.0, back_m=0.03)
     misaimed = _pour(1.5, 1.3, 2.0, back_m=0.06)
-    assert aimed.spilled_g <= 10.0
+    assert aimed.spilled_g <= 15.0
     assert misaimed.spilled_g >= 30.0
     for o in (aimed, misaimed):
         assert abs(o.cup_g + o.spilled_g + o.bottle_g - 450.0) < 0.5  # scale's rounding

@@ -10,7 +10,11 @@ import argparse
 import importlib
 from typing import Any
 
-BENCH_MODULES: tuple[str, ...] = ("baxter_pour.bench.learner", "baxter_pour.bench.sim")
+BENCH_MODULES: tuple[str, ...] = (
+    "baxter_pour.bench.learner",
+    "baxter_pour.bench.plan",
+    "baxter_pour.bench.sim",
+)
 
 
 def register(subparsers: Any) -> None:
