@@ -191,20 +191,27 @@ def refine_ik_batch(
     p_des: FloatArray,
     Q0: FloatArray,
     *,
-    iterations: int = 3,
+    tol: float = 1e-12,
+    max_iterations: int = 6,
     damping: float = 1e-12,
 ) -> tuple[FloatArray, FloatArray]:
     """Gauss–Newton polish of N initial guesses ``Q0`` (N, 7) towards N spout poses.
 
-    Returns the joint angles (N, 7) and the final errors (N, 6). Minimum-norm steps keep
-    each solution's self-motion (elbow) where its guess put it; the guesses must already
-    be close (the planner interpolates exact IK solutions at knots).
+    Iterates until every pose error component (m and rad) is below ``tol``, at most
+    ``max_iterations`` times (quadratic convergence from close guesses takes two or
+    three; the default ``tol`` keeps the finite-differenced jerk free of IK noise even at
+    1 kHz). Returns the joint angles (N, 7) and the final errors (N, 6);
+    callers check the errors. Minimum-norm steps keep each solution's self-motion (elbow)
+    where its guess put it; the guesses must already be close (the planner interpolates
+    exact IK solutions at knots).
     """
     Q = np.array(Q0, dtype=np.float64, copy=True)
     eye = damping * np.eye(6)
     R, p, J = arm.spout_fk_jacobian_batch(Q)
     E = pose_error_batch(R, p, R_des, p_des)
-    for _ in range(iterations):
+    for _ in range(max_iterations):
+        if float(np.max(np.abs(E))) < tol:
+            break
         JJt = J @ np.swapaxes(J, 1, 2) + eye
         Q += np.einsum("nji,nj->ni", J, np.linalg.solve(JJt, E[:, :, None])[:, :, 0])
         R, p, J = arm.spout_fk_jacobian_batch(Q)

@@ -153,17 +153,21 @@ class ArmModel:
         axes = np.empty((n, 7, 3))
         origins = np.empty((n, 7, 3))
         c, s = np.cos(Q), np.sin(Q)
+        # R @ M for every configuration at once as one (3N, 3) @ (3, 3) product: one BLAS
+        # call instead of N tiny batched matmuls (the planner calls this on ~1000 rows).
         for i in range(7):
-            p = p + R @ self._joint_pos[i]
-            R = R @ self._joint_rot[i]
+            R2 = R.reshape(3 * n, 3)
+            p = p + (R2 @ self._joint_pos[i]).reshape(n, 3)
+            R = (R2 @ self._joint_rot[i]).reshape(n, 3, 3)
             axes[:, i] = R[:, :, 2]
             origins[:, i] = p
             x = R[:, :, 0] * c[:, i, None] + R[:, :, 1] * s[:, i, None]
             y = R[:, :, 1] * c[:, i, None] - R[:, :, 0] * s[:, i, None]
             R[:, :, 0] = x
             R[:, :, 1] = y
-        p = p + R @ self._tool_pos
-        R = R @ self._tool_rot
+        R2 = R.reshape(3 * n, 3)
+        p = p + (R2 @ self._tool_pos).reshape(n, 3)
+        R = (R2 @ self._tool_rot).reshape(n, 3, 3)
         return R, p, axes, origins
 
 
