@@ -17,6 +17,8 @@ from baxter_pour import __version__
 #: Modules that contribute top-level commands, in help order.
 COMMAND_MODULES: tuple[str, ...] = (
     "baxter_pour.bench",
+    "baxter_pour.plan_cmd",
+    "sim.cli",
     "baxter_pour.link.cli",
     "drivers.scale.cli",
 )
@@ -46,8 +48,18 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     from baxter_pour.link import LinkError
     from drivers import DriverError
     from learner import LearnerError
+    from sim.errors import SimError
+    from trajectories.errors import PlanningError
 
-    return (LearnerError, LinkError, DriverError, CommandError, FileNotFoundError)
+    return (
+        LearnerError,
+        PlanningError,
+        SimError,
+        LinkError,
+        DriverError,
+        CommandError,
+        FileNotFoundError,
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:

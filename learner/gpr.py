@@ -91,7 +91,7 @@ class _GPRBase:
 
     @staticmethod
     def _is_new(x: FloatArray, X: FloatArray) -> bool:
-        return not bool(np.any(np.all(X == x, axis=1)))
+        return not bool(np.any(np.all(x == X, axis=1)))
 
 
 class GreedyGPRLearner(_GPRBase):

@@ -155,9 +155,9 @@ class LocalModelLearner:
         best: ModelSet | None = None
         if self.incremental:
             for ms in self._cache:
-                if ms.m <= m and (best is None or ms.m > best.m):
-                    if np.array_equal(ms.y, y[: ms.m]) and np.array_equal(ms.X, X[: ms.m]):
-                        best = ms
+                longer = ms.m <= m and (best is None or ms.m > best.m)
+                if longer and np.array_equal(ms.y, y[: ms.m]) and np.array_equal(ms.X, X[: ms.m]):
+                    best = ms
         if best is None:
             result = ModelSet.build(X, self.to_unit(X), y, self.options)
         elif best.m == m:
@@ -228,7 +228,12 @@ class LocalModelLearner:
         py = np.append(ys[order], y0) - y0
         c2, c1, _ = np.polyfit(pu, py, 2)
         need = target - y0
-        roots = np.roots([c2, c1, -need]) if c2 != 0 else np.array([need / c1]) if c1 else []
+        if c2 != 0:
+            roots: NDArray[np.complex128] = np.roots([c2, c1, -need]).astype(complex)
+        elif c1 != 0:
+            roots = np.array([need / c1], dtype=complex)
+        else:
+            return None
         real = [float(r.real) for r in roots if abs(r.imag) < 1e-12 and r.real != 0.0]
         real = [r for r in real if 0.0 <= u0 + r <= 1.0]
         if not real:

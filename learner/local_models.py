@@ -90,7 +90,9 @@ class ModelOptions:
         if self.loo_fitness not in ("mean", "sum"):
             raise ValueError(f"loo_fitness must be 'mean' or 'sum', got {self.loo_fitness!r}")
         if not (np.isfinite(self.annulus_factor) and self.annulus_factor > 1.0):
-            raise ValueError(f"annulus_factor must be a finite number > 1, got {self.annulus_factor!r}")
+            raise ValueError(
+                f"annulus_factor must be a finite number > 1, got {self.annulus_factor!r}"
+            )
         if self.divergence not in ("quadratic", "affine"):
             raise ValueError(
                 f"divergence must be 'quadratic' or 'affine', got {self.divergence!r}"
@@ -218,8 +220,8 @@ def divergence_weights_batch(problems: list[tuple[FloatArray, FloatArray]]) -> l
     solution is theirs), which pays clarabel's per-call set-up once.
     """
     out: list[FloatArray] = [np.zeros(D.shape[1]) for D, _ in problems]
-    rows: list[FloatArray] = []
-    cols: list[FloatArray] = []
+    rows: list[IntArray] = []
+    cols: list[IntArray] = []
     vals: list[FloatArray] = []
     blocks: list[tuple[int, int, FloatArray, FloatArray]] = []  # (index, offset, Dk, ek)
     n_var = 0
@@ -236,12 +238,12 @@ def divergence_weights_batch(problems: list[tuple[FloatArray, FloatArray]]) -> l
             )
         mk, pk = Dk.shape
         # Each constraint divided by its error: (D_j / e_j) · ω >= 1, rows of like size.
-        r, c = np.nonzero(Dk)
+        r, c = (a.astype(np.intp) for a in np.nonzero(Dk))
         rows.append(n_con + r)
         cols.append(n_var + c)
         vals.append(-(Dk / ek[:, None])[r, c])
-        rows.append(n_con + mk + np.arange(pk))
-        cols.append(n_var + np.arange(pk))
+        rows.append(n_con + mk + np.arange(pk, dtype=np.intp))
+        cols.append(n_var + np.arange(pk, dtype=np.intp))
         vals.append(-np.ones(pk))
         blocks.append((idx, n_var, Dk, ek))
         n_var += pk
@@ -467,7 +469,7 @@ def build_models(
 
 def _line_members(X: FloatArray, p: FloatArray) -> tuple[IntArray, IntArray]:
     """Rows of ``X`` that differ from ``p`` in exactly one coordinate (eq. 10), and which."""
-    differs = X != p
+    differs = p != X
     one = np.flatnonzero(differs.sum(axis=1) == 1)
     return one.astype(np.intp), np.argmax(differs[one], axis=1).astype(np.intp)
 

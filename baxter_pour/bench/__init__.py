@@ -10,7 +10,12 @@ import argparse
 import importlib
 from typing import Any
 
-BENCH_MODULES: tuple[str, ...] = ("baxter_pour.bench.learner", "baxter_pour.bench.link")
+BENCH_MODULES: tuple[str, ...] = (
+    "baxter_pour.bench.learner",
+    "baxter_pour.bench.plan",
+    "baxter_pour.bench.sim",
+    "baxter_pour.bench.link",
+)
 
 
 def register(subparsers: Any) -> None:
