@@ -145,12 +145,24 @@ class GreedyGPRLearner(_GPRBase):
         scores = self._score(gp, cand, t)
         starts = cand[np.argsort(scores, kind="stable")[: self.n_starts]]
         results = []
+        n = self.n
+        h = 1e-6
+
+        def fun_and_grad(u: FloatArray) -> tuple[float, FloatArray]:
+            # Value and forward-difference gradient from one batched GP prediction
+            # (steps taken inwards at the upper bound).
+            step = np.where(u + h <= 1.0, h, -h)
+            pts = np.vstack([u, u + np.diag(step)])
+            v = self._score(gp, pts, t)
+            return float(v[0]), (v[1:] - v[0]) / step
+
         for u0 in starts:
             res = minimize(
-                lambda u: float(self._score(gp, u, t)[0]),
+                fun_and_grad,
                 u0,
+                jac=True,
                 method="L-BFGS-B",
-                bounds=[(0.0, 1.0)] * self.n,
+                bounds=[(0.0, 1.0)] * n,
                 options={"maxiter": 50},
             )
             results.append((float(res.fun), res.x))

@@ -14,14 +14,41 @@ from learner.local_models import Divergence, EmptyAnnulus, LooFitness, ModelOpti
 
 FloatArray = NDArray[np.float64]
 
-Selection = Literal["bound", "bound_plus_miss", "bound_plus_miss_slope"]
+Selection = Literal["bound", "bound_plus_miss"]
 LineSlope = Literal["lstsq", "nearest", "bracket", "quadratic"]
 
-__all__ = ["LocalModelLearner", "Move", "NoMoveError"]
+__all__ = ["Candidates", "LocalModelLearner", "Move", "NoMoveError"]
 
 
 class NoMoveError(LearnerError):
     """Every single-parameter move is blocked (zero slope, at a bound, or already evaluated)."""
+
+
+@dataclass(frozen=True)
+class Candidates:
+    """Every single-parameter move of eq. (9), as (m, n) arrays (normalised units).
+
+    Attributes:
+        delta_u: the move from base i along axis j, after saturation and the bounds.
+        full_u: the unsaturated move ``(y_d - y_i) / c_ij`` (inf where c = 0).
+        limit_u: eq. (9)'s saturation, where ``E`` along the axis reaches ``e_max``.
+        slope: the slope used, ``b`` of a line-set where one exists, else the plane's ``a``.
+        line_set: whether the slope came from a line-set.
+        predicted: the model's score at the move.
+        error_bound: ``E(Δ)`` at the move.
+        valid: a real move (finite, non-zero, non-zero slope).
+        e_max: the threshold used.
+    """
+
+    delta_u: FloatArray
+    full_u: FloatArray
+    limit_u: FloatArray
+    slope: FloatArray
+    line_set: NDArray[np.bool_]
+    predicted: FloatArray
+    error_bound: FloatArray
+    valid: NDArray[np.bool_]
+    e_max: float
 
 
 @dataclass(frozen=True)
@@ -55,31 +82,44 @@ class LocalModelLearner:
 
     Args:
         bounds: (n, 2) array of [low, high] per parameter, low < high.
-        e_max: the error-bound threshold of eq. (9), in score units; a move is saturated
-            where ``E(Δx)`` would exceed it. None means ``e_max_fraction`` of the span of
-            the scores seen.
+        e_max: the error-bound threshold of eq. (9), in score units: a move is saturated
+            where ``E(Δx)`` would exceed it. The success tolerance is a good value (a move
+            is then never longer than the model can vouch for to within the tolerance);
+            None means ``e_max_fraction`` of the span of the scores seen.
         e_max_fraction: see ``e_max``.
         loo_fitness: Algorithm 2's neighbourhood score, ``"mean"`` or the paper's ``"sum"``
             of squared leave-one-out errors (see :class:`~learner.local_models.ModelOptions`).
         annulus_factor: β of eq. (4) as a multiple of the neighbourhood size (> 1).
         empty_annulus: ``"expand"``, ``"loo"`` or ``"zero"`` (see ModelOptions).
+        divergence: ``"affine"`` (ν|Δ| + ωΔ²) or the paper's ``"quadratic"`` (ωΔ²).
         selection: how the best move over all bases and axes is chosen.
             ``"bound"`` is the paper's literal rule: the smallest error bound ``E(Δx)``.
             ``"bound_plus_miss"`` minimises ``E(Δx) + |y_d - F(x)|``, the bound plus the
             miss the model still predicts after saturation: a pessimistic estimate of the
-            distance to the target. Default ``"bound_plus_miss"`` (measured below).
+            distance to the target.
         line_slope: how a line-set's slope ``b`` is fitted: ``"lstsq"`` (the paper's best-fit
-            line through the base and its line-set) or ``"nearest"`` (the secant through
-            the base and the nearest line-set point, a local estimate) or ``"bracket"``
-            (the secant to the nearest line-set point whose score lies across the target
-            from the base's, else the nearest: regula falsi along the line).
+            line through the base and its line-set), ``"nearest"`` (the secant through the
+            base and the nearest line-set point), ``"bracket"`` (the secant to the nearest
+            line-set point whose score lies across the target from the base's, else the
+            nearest: regula falsi along the line) or ``"quadratic"`` (the slope from the
+            base to where the parabola through the base and its two nearest line points
+            meets the target; with one line point, ``"bracket"``).
         target_margin: targets beyond the seen scores' range by more than this many spans
             are rejected as implausible.
         incremental: reuse models across calls whose data extend earlier data, rebuilding
-            only what new samples touch (identical results; much cheaper).
+            only what new samples touch (the same models; much cheaper).
 
-    Defaults were chosen with ``baxter-pour bench learner`` on 5-D Schwefel (see the
-    README's learner section for the figures that decided them).
+    Defaults, measured with ``baxter-pour bench learner`` on 5-D Schwefel (mean iterations
+    over 51 targets × 3 seeds at sizes 25 / 50 / 200, e_max = tol = 0.005): the paper's
+    literal choices (``"sum"``, ``"quadratic"``, ``"bound"``, ``"lstsq"``) need several
+    times more pours — ``"bound"`` alone took 3.7 / 6.8 (5 failures) against 2.3 / 2.6 for
+    ``"bound_plus_miss"``; the quadratic bound underestimates the error of small moves by
+    two orders of magnitude where neighbourhoods are wider than the function's features
+    (the plane's slope is itself wrong, so the error grows linearly), and the affine bound
+    cut 200 samples from 1.80 to 1.38; line slopes ``"nearest"``/``"bracket"`` beat
+    ``"lstsq"`` (2.8 vs 3.1 at 50) and ``"quadratic"`` trims the tail; ``"mean"`` and
+    ``"sum"`` and β ∈ [2, 3] differ by less than the seed-to-seed spread; e_max = tol
+    beat 0.5·tol (tail failures) and 3·tol.
     """
 
     def __init__(
@@ -96,17 +136,15 @@ class LocalModelLearner:
         line_slope: LineSlope = "quadratic",
         target_margin: float = 1.0,
         incremental: bool = True,
-        slope_z: float = 1.0,
     ) -> None:
         self.bounds = check_bounds(bounds)
         if e_max is not None and not (np.isfinite(e_max) and e_max > 0):
             raise LearnerError(f"e_max must be a finite positive number, got {e_max!r}")
         if not (np.isfinite(e_max_fraction) and e_max_fraction > 0):
             raise LearnerError(f"e_max_fraction must be positive, got {e_max_fraction!r}")
-        if selection not in ("bound", "bound_plus_miss", "bound_plus_miss_slope"):
+        if selection not in ("bound", "bound_plus_miss"):
             raise LearnerError(
-                "selection must be 'bound', 'bound_plus_miss' or 'bound_plus_miss_slope', "
-                f"got {selection!r}"
+                f"selection must be 'bound' or 'bound_plus_miss', got {selection!r}"
             )
         if line_slope not in ("lstsq", "nearest", "bracket", "quadratic"):
             raise LearnerError(
@@ -125,7 +163,6 @@ class LocalModelLearner:
         self.line_slope: LineSlope = line_slope
         self.target_margin = target_margin
         self.incremental = incremental
-        self.slope_z = slope_z
         self._cache: list[ModelSet] = []
         self.last_move: Move | None = None
 
@@ -250,16 +287,14 @@ class LocalModelLearner:
         self.last_move = move
         return move.x
 
-    def best_move(self, ms: ModelSet, target: float) -> Move:
-        """Eq. (9) from every base along every axis, then the selection rule."""
+    def candidates(self, ms: ModelSet, target: float) -> Candidates:
+        """Eq. (9) from every base along every axis, (m, n) arrays of the moves."""
         U, y = ms.U, ms.y
-        A = ms.slopes()
-        W = ms.weights()
         B, W_line = self.line_slopes(ms, target)
         use_line = np.isfinite(B)
-        C = np.where(use_line, B, A)
-        W = np.maximum(W, W_line)
-        V = np.where(use_line, 0.0, ms.linear_weights())
+        C = np.where(use_line, B, ms.slope)
+        W = np.maximum(ms.weights, W_line)
+        V = np.where(use_line, 0.0, ms.linear_weights)
         e_max = self.e_max
         if e_max is None:
             e_max = self.e_max_fraction * float(np.ptp(y)) or 1.0
@@ -277,18 +312,27 @@ class LocalModelLearner:
         ok = np.isfinite(delta) & (delta != 0.0) & (C != 0.0)
         delta = np.where(ok, delta, 0.0)
         predicted = y[:, None] + C * delta
-        miss = np.abs(target - predicted)
         bound = V * np.abs(delta) + W * delta**2
-        if self.selection == "bound":
-            score = bound
-        elif self.selection == "bound_plus_miss":
-            score = bound + miss
-        else:
-            slope_se = np.where(use_line, 0.0, ms.slope_errors())
-            score = bound + miss + self.slope_z * slope_se * np.abs(delta)
-        score = np.where(ok, score, np.inf)
+        return Candidates(
+            delta_u=delta,
+            full_u=np.where(np.isfinite(full), full, np.inf),
+            limit_u=limit,
+            slope=C,
+            line_set=use_line,
+            predicted=predicted,
+            error_bound=bound,
+            valid=ok,
+            e_max=float(e_max),
+        )
+
+    def best_move(self, ms: ModelSet, target: float) -> Move:
+        """The candidate move chosen by the selection rule that is not yet evaluated."""
+        c = self.candidates(ms, target)
+        miss = np.abs(target - c.predicted)
+        score = c.error_bound if self.selection == "bound" else c.error_bound + miss
+        score = np.where(c.valid, score, np.inf)
         # Tie-break by the predicted miss, then by the smaller move.
-        order = np.lexsort((np.abs(delta).ravel(), miss.ravel(), score.ravel()))
+        order = np.lexsort((np.abs(c.delta_u).ravel(), miss.ravel(), score.ravel()))
         lo, hi = self.bounds[:, 0], self.bounds[:, 1]
         n = self.n
         for flat in order:
@@ -296,18 +340,19 @@ class LocalModelLearner:
                 break
             i, j = divmod(int(flat), n)
             x = ms.X[i].copy()
-            x[j] = float(np.clip(lo[j] + (U[i, j] + delta[i, j]) * (hi[j] - lo[j]), lo[j], hi[j]))
+            uj = ms.U[i, j] + c.delta_u[i, j]
+            x[j] = float(np.clip(lo[j] + uj * (hi[j] - lo[j]), lo[j], hi[j]))
             if x[j] == ms.X[i, j] or self._evaluated(ms, i, j, x[j]):
                 continue
             return Move(
                 x=x,
                 base=i,
                 axis=j,
-                delta_u=float(delta[i, j]),
-                predicted=float(predicted[i, j]),
-                error_bound=float(bound[i, j]),
-                saturated=bool(abs(delta[i, j]) < abs(full[i, j]) - 1e-15),
-                line_set=bool(use_line[i, j]),
+                delta_u=float(c.delta_u[i, j]),
+                predicted=float(c.predicted[i, j]),
+                error_bound=float(c.error_bound[i, j]),
+                saturated=bool(abs(c.delta_u[i, j]) < abs(c.full_u[i, j])),
+                line_set=bool(c.line_set[i, j]),
             )
         raise NoMoveError(
             f"no single-parameter move from any of the {ms.m} samples towards target "

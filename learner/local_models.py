@@ -22,8 +22,8 @@ optimum unchanged, so no re-solve is needed).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
-from typing import Literal
+from dataclasses import dataclass, field
+from typing import Any, Literal
 
 import clarabel
 import numpy as np
@@ -105,7 +105,7 @@ class ModelOptions:
 
 @dataclass(frozen=True)
 class LocalModel:
-    """The local model of one base sample (normalised coordinates).
+    """A read-only view of the local model of one base sample (normalised coordinates).
 
     Attributes:
         index: the base sample.
@@ -116,8 +116,7 @@ class LocalModel:
         examined_all: Algorithm 2 ran out of samples (any new sample may change it).
         slope: the plane's coefficients ``a`` of eq. (3), score per normalised unit.
         slope_se: their standard errors from the fit's residuals (same units).
-        loo: leave-one-out errors of the neighbourhood's points at k* (signed).
-        annulus_radius: the radius of the annulus actually used (β, or wider if expanded).
+        annulus_radius: the radius of the annulus used (β, or wider if expanded).
         annulus: indices of the annulus samples ``M``.
         annulus_errors: ``e_j = |y_j - F(x_j)|`` for the annulus samples.
         weights: ω of eq. (6), score per normalised unit squared, ≥ 0.
@@ -133,7 +132,6 @@ class LocalModel:
     examined_all: bool
     slope: FloatArray
     slope_se: FloatArray
-    loo: FloatArray
     annulus_radius: float
     annulus: IntArray
     annulus_errors: FloatArray
@@ -145,10 +143,6 @@ class LocalModel:
     def k(self) -> int:
         """Number of samples in the neighbourhood, the base included."""
         return int(self.neighbours.size)
-
-    def predict(self, u: FloatArray, y_base: float, u_base: FloatArray) -> FloatArray:
-        """Plane prediction ``F(u) = a·(u - u_base) + y_base`` for rows of ``u``."""
-        return y_base + (np.atleast_2d(u) - u_base) @ self.slope
 
     def error_bound(self, delta_u: FloatArray) -> FloatArray:
         """``E(Δu) = Σ_j ν_j |Δu_j| + ω_j Δu_j²`` for rows of ``delta_u``."""
@@ -177,27 +171,24 @@ def loo_errors(Z: FloatArray, y: FloatArray) -> FloatArray | None:
     return r / (1.0 - h)
 
 
-_QP_SETTINGS: clarabel.DefaultSettings | None = None
 _SOLVED = (clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved)
-_IDENTITY: dict[int, sp.csc_matrix] = {}
+_SETTINGS: dict[bool, clarabel.DefaultSettings] = {}
 
 
-def _identity(n: int) -> sp.csc_matrix:
-    if n not in _IDENTITY:
-        _IDENTITY[n] = sp.identity(n, format="csc")
-    return _IDENTITY[n]
-
-
-def _qp_settings() -> clarabel.DefaultSettings:
-    global _QP_SETTINGS
-    if _QP_SETTINGS is None:
+def _qp_settings(robust: bool = False) -> clarabel.DefaultSettings:
+    if robust not in _SETTINGS:
         s = clarabel.DefaultSettings()
         s.verbose = False
+        s.max_threads = 1
         # Rows are pre-scaled; clarabel's own equilibration was seen to stall on these
-        # tiny degenerate QPs (MaxIterations), so it is off.
-        s.equilibrate_enable = False
-        _QP_SETTINGS = s
-    return _QP_SETTINGS
+        # tiny degenerate QPs (MaxIterations). Feasibility is restored exactly after the
+        # solve, so iterative refinement buys nothing in the fast path (it cost ~30%).
+        s.equilibrate_enable = robust
+        s.iterative_refinement_enable = robust
+        if robust:
+            s.max_step_fraction = 0.9
+        _SETTINGS[robust] = s
+    return _SETTINGS[robust]
 
 
 def divergence_weights(D: FloatArray, e: FloatArray) -> FloatArray:
@@ -213,19 +204,132 @@ def divergence_weights(D: FloatArray, e: FloatArray) -> FloatArray:
     return divergence_weights_batch([(D, e)])[0]
 
 
-def divergence_weights_batch(problems: list[tuple[FloatArray, FloatArray]]) -> list[FloatArray]:
-    """:func:`divergence_weights` for many independent problems in one clarabel solve.
+def _batch_qp(
+    blocks: list[tuple[FloatArray, FloatArray]], *, scale_variables: bool = False
+) -> list[FloatArray]:
+    """One clarabel solve of block-diagonal ``min ||w||² s.t. D w >= e, w >= 0``.
 
-    The problems are stacked block-diagonally into one QP (they share no variable, so its
-    solution is theirs), which pays clarabel's per-call set-up once.
+    Each constraint is divided by its error (rows of like size). With
+    ``scale_variables`` each variable is also divided by ``s_j = max_k e_k / D_kj``, an
+    upper bound of the optimal ``w_j`` (with ``w_j >= s_j`` every constraint it enters is
+    met), so the solver sees ``v = w / s`` in [0, 1]: robust when the optimum spans many
+    orders of magnitude, but its tolerances then favour the large components, so it is the
+    fallback, not the default. The constraint matrix is assembled directly in CSC order
+    (per column: the block's constraint rows, then the row of ``v_j >= 0``).
+    """
+    data: list[FloatArray] = []
+    indices: list[IntArray] = []
+    counts: list[IntArray] = []
+    b_parts: list[FloatArray] = []
+    scales: list[FloatArray] = []
+    offsets: list[int] = []
+    n_var = n_con = 0
+    for Dk, ek in blocks:
+        mk, pk = Dk.shape
+        R = Dk / ek[:, None]
+        with np.errstate(divide="ignore"):
+            scale = 1.0 / R.max(axis=0)
+        scale = np.where(np.isfinite(scale), scale, 1.0)  # unused column: any scale
+        if not scale_variables:
+            scale = np.ones(pk)
+        St = (R * scale).T  # (pk, mk): column j of A is row j of St
+        mask = St != 0.0
+        nz = mask.sum(axis=1)
+        block_data = np.empty(int(nz.sum()) + pk)
+        block_idx = np.empty(block_data.size, dtype=np.intp)
+        ends = np.cumsum(nz + 1)
+        c_idx, r_idx = np.nonzero(mask)
+        pos = np.arange(c_idx.size) + c_idx  # skip one slot per earlier column
+        block_data[pos] = -St[c_idx, r_idx]
+        block_idx[pos] = n_con + r_idx
+        block_data[ends - 1] = -1.0
+        block_idx[ends - 1] = n_con + mk + np.arange(pk)
+        data.append(block_data)
+        indices.append(block_idx)
+        counts.append(nz + 1)
+        b_parts += [-np.ones(mk), np.zeros(pk)]
+        scales.append(scale)
+        offsets.append(n_var)
+        n_var += pk
+        n_con += mk + pk
+    indptr = np.concatenate([[0], np.cumsum(np.concatenate(counts))])
+    A = sp.csc_matrix(
+        (np.concatenate(data), np.concatenate(indices), indptr), shape=(n_con, n_var)
+    )
+    s_all = np.concatenate(scales)
+    P = sp.diags(s_all**2 / np.max(s_all) ** 2, format="csc")
+    b = np.concatenate(b_parts)
+    cones = [clarabel.NonnegativeConeT(n_con)]
+    sol = clarabel.DefaultSolver(
+        P, np.zeros(n_var), A, b, cones, _qp_settings(robust=scale_variables)
+    ).solve()
+    if sol.status not in _SOLVED and not scale_variables:
+        # Rare stalls when the optimum spans many orders of magnitude (a sample almost on
+        # top of its base with a real error): solve again scaled, with safeguards on.
+        return _batch_qp(blocks, scale_variables=True)
+    if sol.status not in _SOLVED:
+        raise DegenerateSamplesError(
+            f"divergence QP ({len(blocks)} blocks, {n_con} constraints) not solved: {sol.status}"
+        )
+    v = np.maximum(np.asarray(sol.x), 0.0)
+    return [
+        v[o : o + Dk.shape[1]] * sc
+        for o, sc, (Dk, _) in zip(offsets, scales, blocks, strict=True)
+    ]
+
+
+#: Constraints per variable in a problem's first round of constraint generation.
+_INITIAL_ACTIVE = 2
+#: Feasibility slack accepted from the interior-point solver before rescaling.
+_FEAS_RTOL = 1e-6
+
+
+def _polish(D: FloatArray, e: FloatArray, w: FloatArray) -> FloatArray:
+    """The exact optimum from the interior point's approximate one, when it verifies.
+
+    With ``D >= 0`` the optimum is ``w = Dᵀλ`` with ``λ >= 0`` on the active constraints
+    (KKT; ``w >= 0`` then holds by itself). Taking the constraints the approximate solution
+    leaves tight as active, ``λ_A`` solves ``D_A D_Aᵀ λ_A = e_A``; if ``λ_A >= 0`` and the
+    resulting ``w`` meets every constraint, KKT holds and it is the optimum to rounding.
+    Constraints are dropped from the guess while their ``λ`` is negative and added while
+    ``w`` violates them (a few active-set steps from a near-optimal start). If this does
+    not settle, the (feasible) approximate solution is returned as it is.
+    """
+    Dw = D @ w
+    active = set(np.flatnonzero(Dw <= e * (1.0 + 1e-4)).tolist())
+    for _ in range(4 * D.shape[1] + 4):
+        if not active:
+            return w
+        idx = np.fromiter(sorted(active), dtype=np.intp)
+        DA = D[idx]
+        lam, *_ = np.linalg.lstsq(DA @ DA.T, e[idx], rcond=None)
+        if np.any(lam < 0.0):
+            active.discard(int(idx[np.argmin(lam)]))  # not truly active: drop it
+            continue
+        exact = DA.T @ lam
+        ratio = (D @ exact) / e
+        if np.all(ratio >= 1.0 - 1e-10):
+            if exact @ exact <= w @ w * (1.0 + 1e-7):
+                return np.asarray(exact * max(1.0, float(np.max(1.0 / ratio))))
+            return w
+        active.add(int(np.argmin(ratio)))  # a constraint the guess missed: take it in
+    return w
+
+
+def divergence_weights_batch(problems: list[tuple[FloatArray, FloatArray]]) -> list[FloatArray]:
+    """:func:`divergence_weights` for many independent problems, solved together.
+
+    The problems are stacked block-diagonally into one clarabel QP per round (they share
+    no variable, so its solution is theirs), paying the set-up once. Rounds generate
+    constraints: each problem starts from its most demanding constraints (largest
+    ``e_j / ||D_j||``, the norm any feasible ω must have for that constraint alone);
+    after a solve, constraints the solution violates join and the problem is solved
+    again. A relaxation's optimum that satisfies every constraint is the optimum, so the
+    answer is the full QP's; usually one or two rounds of ~2p constraints instead of
+    hundreds.
     """
     out: list[FloatArray] = [np.zeros(D.shape[1]) for D, _ in problems]
-    rows: list[IntArray] = []
-    cols: list[IntArray] = []
-    vals: list[FloatArray] = []
-    blocks: list[tuple[int, int, FloatArray, FloatArray]] = []  # (index, offset, Dk, ek)
-    n_var = 0
-    n_con = 0
+    pending: dict[int, tuple[FloatArray, FloatArray, NDArray[np.bool_]]] = {}
     for idx, (D, e) in enumerate(problems):
         keep = e > 0.0
         if not np.any(keep):
@@ -236,44 +340,24 @@ def divergence_weights_batch(problems: list[tuple[FloatArray, FloatArray]]) -> l
             raise DegenerateSamplesError(
                 f"an annulus point coincides with its base sample but has error {ek[bad]!r}"
             )
-        mk, pk = Dk.shape
-        # Each constraint divided by its error: (D_j / e_j) · ω >= 1, rows of like size.
-        r, c = (a.astype(np.intp) for a in np.nonzero(Dk))
-        rows.append(n_con + r)
-        cols.append(n_var + c)
-        vals.append(-(Dk / ek[:, None])[r, c])
-        rows.append(n_con + mk + np.arange(pk, dtype=np.intp))
-        cols.append(n_var + np.arange(pk, dtype=np.intp))
-        vals.append(-np.ones(pk))
-        blocks.append((idx, n_var, Dk, ek))
-        n_var += pk
-        n_con += mk + pk
-    if not blocks:
-        return out
-    A = sp.csc_matrix(
-        (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-        shape=(n_con, n_var),
-    )
-    b = np.zeros(n_con)
-    off = 0
-    for _, _, Dk, _ in blocks:
-        b[off : off + Dk.shape[0]] = -1.0
-        off += Dk.shape[0] + Dk.shape[1]
-    solver = clarabel.DefaultSolver(
-        _identity(n_var), np.zeros(n_var), A, b, [clarabel.NonnegativeConeT(n_con)],
-        _qp_settings(),
-    )
-    sol = solver.solve()
-    if sol.status not in _SOLVED:
-        raise DegenerateSamplesError(
-            f"divergence QP ({len(blocks)} blocks, {n_con} constraints) not solved: {sol.status}"
-        )
-    x = np.maximum(np.asarray(sol.x), 0.0)
-    for idx, offset, Dk, ek in blocks:
-        w = x[offset : offset + Dk.shape[1]]
-        # Restore exact feasibility lost to the solver's tolerance (a factor < 1 + 1e-7).
-        short = ek / np.maximum(Dk @ w, 1e-300)
-        out[idx] = w * max(1.0, float(short.max()))
+        demand = ek / np.linalg.norm(Dk, axis=1)
+        active = np.zeros(ek.size, dtype=bool)
+        active[np.argsort(-demand, kind="stable")[: _INITIAL_ACTIVE * Dk.shape[1]]] = True
+        pending[idx] = (Dk, ek, active)
+    while pending:
+        keys = list(pending)
+        sols = _batch_qp([(D[act], e[act]) for D, e, act in (pending[k] for k in keys)])
+        for k, w in zip(keys, sols, strict=True):
+            Dk, ek, active = pending[k]
+            short = ek / np.maximum(Dk @ w, 1e-300)
+            violated = ~active & (short > 1.0 + _FEAS_RTOL)
+            if np.any(violated):
+                # Add the worst violations (up to p at a time) and solve again.
+                worst = np.argsort(-np.where(violated, short, 0.0), kind="stable")
+                active[worst[: max(1, min(int(violated.sum()), Dk.shape[1]))]] = True
+                continue
+            out[k] = _polish(Dk, ek, w * max(1.0, float(short.max())))
+            del pending[k]
     return out
 
 
@@ -291,180 +375,189 @@ def _split(w: FloatArray, n: int) -> tuple[FloatArray, FloatArray]:
     return w[:n], w[n:]
 
 
-@dataclass
-class _Neighbourhood:
-    neighbours: IntArray
-    radius: float
-    examined_radius: float
-    examined_all: bool
-    loo: FloatArray
-
-
 def loo_fitness_profile(
     Z: FloatArray, y: FloatArray, k_lo: int, k_hi: int, fitness: LooFitness
 ) -> FloatArray:
-    """Algorithm 2's fitness ``η_k`` for every k in ``[k_lo, k_hi]`` at once, (K,).
+    """Algorithm 2's fitness ``η_k`` for every k in ``[k_lo, k_hi]`` at once.
 
-    ``η_k`` is the sum (or mean) of squared leave-one-out residuals of the affine fit to
-    the first k rows of ``Z`` (rows ordered by distance), from the hat matrix of each
-    prefix: prefix Gram matrices by cumulative sums, then ``h_jj`` and residuals for all
-    prefixes in a few batched products. NaN where the fit or a leave-one-out fit is not
-    unique. Equal to :func:`loo_errors` on each prefix (tested).
+    ``Z`` (B, K, p) holds, per base, the affine design rows ``[1, u_j - u_i]`` of the
+    samples in order of distance, ``y`` (B, K) their scores. ``η_k`` is the sum (or mean)
+    of squared leave-one-out residuals of the affine fit to the first k rows, from the
+    hat matrix of each prefix: prefix Gram matrices by cumulative sums, then ``h_jj`` and
+    the residuals for all prefixes in a few batched products. Returns (B, k_hi - k_lo + 1),
+    NaN where the fit or a leave-one-out fit is not unique. Equal to :func:`loo_errors` on
+    each prefix (tested).
     """
-    Zk, yk = Z[:k_hi], y[:k_hi]
-    p = Zk.shape[1]
-    G = np.cumsum(Zk[:, :, None] * Zk[:, None, :], axis=0)[k_lo - 1 : k_hi]
-    zy = np.cumsum(Zk * yk[:, None], axis=0)[k_lo - 1 : k_hi]
-    ev = np.linalg.eigvalsh(G)
-    valid = ev[:, 0] > _RANK_RTOL * np.maximum(ev[:, -1], 1.0)
-    Ginv = np.linalg.inv(np.where(valid[:, None, None], G, np.eye(p)))
-    beta = np.einsum("kab,kb->ka", Ginv, zy)
-    H = np.einsum("ja,kab,jb->kj", Zk, Ginv, Zk)
-    R = yk[None, :] - beta @ Zk.T
+    Zk, yk = Z[:, :k_hi], y[:, :k_hi]
     ks = np.arange(k_lo, k_hi + 1)
-    inside = np.arange(k_hi)[None, :] < ks[:, None]
-    Hin = np.where(inside, H, 0.0)
-    valid &= Hin.max(axis=1) < 1.0 - _LEVERAGE_MARGIN
+    inside = (np.arange(k_hi)[None, :] < ks[:, None]).astype(float)  # (Kb, k_hi)
+    # Each prefix as a zero-padded matrix: padding rows change neither R nor the fit.
+    Zp = Zk[:, None, :, :] * inside[None, :, :, None]  # (B, Kb, k_hi, p)
+    Q, R = np.linalg.qr(Zp)
+    diag = np.abs(np.diagonal(R, axis1=-2, axis2=-1))
+    valid = diag.min(axis=-1) > _RANK_RTOL * np.maximum(diag.max(axis=-1), 1.0)
+    h = np.einsum("bkjp,bkjp->bkj", Q, Q)
+    yp = yk[:, None, :] * inside[None]
+    r = yp - np.einsum("bkjp,bkp->bkj", Q, np.einsum("bkjp,bkj->bkp", Q, yp))
+    valid &= h.max(axis=-1) < 1.0 - _LEVERAGE_MARGIN
     with np.errstate(divide="ignore", invalid="ignore"):
-        E = np.where(inside, R / np.where(inside, 1.0 - Hin, 1.0), 0.0)
-    eta = np.einsum("kj,kj->k", E, E)
+        E = np.where(inside[None] > 0, r / np.where(inside[None] > 0, 1.0 - h, 1.0), 0.0)
+    eta = np.einsum("bkj,bkj->bk", E, E)
     if fitness == "mean":
         eta = eta / ks
     return np.where(valid, eta, np.nan)
 
 
 #: How many neighbourhood sizes Algorithm 2 scores per batch.
-_K_BLOCK = 24
+_K_BLOCK = 16
 
 
-def _select_neighbourhood(
-    U: FloatArray, y: FloatArray, i: int, dist: FloatArray, options: ModelOptions
-) -> _Neighbourhood:
-    """Algorithm 2: grow k from n + 2 while the LOO fitness does not increase.
+@dataclass
+class _Geometry:
+    """Neighbourhoods, planes and annuli of a batch of base samples."""
 
-    Sizes whose plane is not unique are skipped (the neighbourhood expands); the search
-    stops at the first k whose fitness exceeds that of k - 1, keeping k - 1.
+    index: IntArray  # (B,)
+    neighbours: list[IntArray]
+    radius: FloatArray
+    examined_radius: FloatArray
+    examined_all: NDArray[np.bool_]
+    slope: FloatArray  # (B, n)
+    slope_se: FloatArray
+    annulus_radius: FloatArray
+    fallback: NDArray[np.bool_]
+    problems: list[tuple[FloatArray, FloatArray]]
+
+
+def _select_neighbourhoods(
+    U: FloatArray, y: FloatArray, idx: IntArray, dist: FloatArray, fitness: LooFitness
+) -> tuple[IntArray, FloatArray, FloatArray, NDArray[np.bool_], IntArray]:
+    """Algorithm 2 for the bases ``idx`` at once: grow k from n + 2 while η_k does not
+    increase; sizes whose plane is not unique are skipped (the neighbourhood expands).
+
+    Returns ``(k_star, radius, examined_radius, examined_all, order)``.
     """
     m, n = U.shape
-    order = np.argsort(dist, kind="stable")
-    order = np.concatenate(([i], order[order != i]))
-    Z = np.hstack([np.ones((m, 1)), U[order] - U[i]])
-    yo = y[order]
-    k_lo = n + 2
-    if k_lo > m:
-        raise DegenerateSamplesError(f"need at least n + 2 = {k_lo} samples, got {m}")
-    k_star = 0
-    eta_prev = np.nan
-    examined = m
-    examined_all = True
-    while k_lo <= m:
+    B = idx.size
+    d = dist.copy()
+    d[np.arange(B), idx] = -1.0  # the base first, whatever else lies at distance 0
+    order = np.argsort(d, axis=1, kind="stable")
+    k0 = n + 2
+    if k0 > m:
+        raise DegenerateSamplesError(f"need at least n + 2 = {k0} samples, got {m}")
+    k_star = np.zeros(B, dtype=np.intp)
+    examined = np.full(B, m, dtype=np.intp)
+    eta_prev = np.full(B, np.nan)
+    active = np.arange(B)
+    k_lo = k0
+    while active.size and k_lo <= m:
         k_hi = min(m, k_lo + _K_BLOCK - 1)
-        eta = loo_fitness_profile(Z, yo, k_lo, k_hi, options.loo_fitness)
-        stop = False
-        for off, e in enumerate(eta.tolist()):
+        rows = order[active, :k_hi]
+        base_u = U[idx[active]]
+        Z = np.concatenate(
+            [np.ones((active.size, k_hi, 1)), U[rows] - base_u[:, None, :]], axis=2
+        )
+        eta = loo_fitness_profile(Z, y[rows], k_lo, k_hi, fitness)
+        done = np.zeros(active.size, dtype=bool)
+        for off in range(eta.shape[1]):
+            e = eta[:, off]
             k = k_lo + off
-            if e != e:  # NaN: not unique yet
-                if k_star:  # adding a row never makes a unique fit non-unique
-                    raise AssertionError("leave-one-out fit lost uniqueness")  # pragma: no cover
-                continue
-            if k_star and e > eta_prev:
-                examined, examined_all, stop = k, False, True
-                break
-            k_star, eta_prev = k, e
-        if stop:
-            break
+            ok = ~np.isnan(e) & ~done
+            rising = ok & (k_star[active] > 0) & (e > eta_prev[active])
+            examined[active[rising]] = k
+            done |= rising
+            grow = ok & ~rising
+            k_star[active[grow]] = k
+            eta_prev[active[grow]] = e[grow]
+        active = active[~done]
         k_lo = k_hi + 1
-    if not k_star:
+    if np.any(k_star == 0):
+        i = int(idx[np.flatnonzero(k_star == 0)[0]])
         raise DegenerateSamplesError(
             f"the {m} samples do not determine a plane around sample {i} "
             f"(fewer than n + 2 = {n + 2} samples in general position)"
         )
-    loo = loo_errors(Z[:k_star], yo[:k_star])
-    assert loo is not None
-    return _Neighbourhood(
-        neighbours=order[:k_star].astype(np.intp),
-        radius=float(dist[order[k_star - 1]]),
-        examined_radius=float(dist[order[examined - 1]]),
-        examined_all=examined_all,
-        loo=loo,
-    )
+    b = np.arange(B)
+    radius = dist[b, order[b, k_star - 1]]
+    examined_radius = dist[b, order[b, examined - 1]]
+    examined_all = np.zeros(B, dtype=bool)
+    examined_all[active] = True
+    return k_star, radius, examined_radius, examined_all, order
 
 
-def _annulus(
-    dist: FloatArray, nb: _Neighbourhood, options: ModelOptions
+def _planes(
+    U: FloatArray, y: FloatArray, idx: IntArray, order: IntArray, k_star: IntArray
+) -> tuple[FloatArray, FloatArray]:
+    """Eq. (3): least-squares planes through each base over its neighbourhood, with the
+    slopes' standard errors. Returns (B, n) slopes and (B, n) standard errors."""
+    n = U.shape[1]
+    K = int(k_star.max())
+    rows = order[:, 1:K]
+    mask = (np.arange(1, K)[None, :] < k_star[:, None]).astype(float)
+    dU = (U[rows] - U[idx][:, None, :]) * mask[..., None]
+    dy = (y[rows] - y[idx][:, None]) * mask
+    G = np.einsum("bja,bjc->bac", dU, dU)
+    Ginv = np.linalg.inv(G)
+    slope = np.einsum("bac,bc->ba", Ginv, np.einsum("bja,bj->ba", dU, dy))
+    resid = dy - np.einsum("bja,ba->bj", dU, slope)
+    dof = k_star - 1 - n
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sigma2 = np.where(dof > 0, np.einsum("bj,bj->b", resid, resid) / dof, np.inf)
+    se = np.sqrt(sigma2[:, None] * np.diagonal(Ginv, axis1=1, axis2=2))
+    return slope, se
+
+
+def _annulus_of(
+    dist_row: FloatArray, neighbours: IntArray, radius: float, options: ModelOptions
 ) -> tuple[IntArray, float, bool]:
-    """Eq. (4): samples outside ``N`` within β; with the empty-annulus rule applied."""
-    beta = options.annulus_factor * max(nb.radius, 1e-12)
-    outside = np.ones(dist.size, dtype=bool)
-    outside[nb.neighbours] = False
-    M = np.flatnonzero(outside & (dist <= beta))
+    """Eq. (4): samples outside ``N`` within β = factor·δ, with the empty-annulus rule."""
+    beta = options.annulus_factor * max(radius, 1e-12)
+    outside = np.ones(dist_row.size, dtype=bool)
+    outside[neighbours] = False
+    M = np.flatnonzero(outside & (dist_row <= beta))
     if M.size or options.empty_annulus != "expand" or not np.any(outside):
         return M.astype(np.intp), beta, M.size == 0
-    r = float(dist[outside].min())
-    return np.flatnonzero(outside & (dist <= r)).astype(np.intp), r, True
+    r = float(dist_row[outside].min())
+    return np.flatnonzero(outside & (dist_row <= r)).astype(np.intp), r, True
 
 
-def _build_geometry(
-    U: FloatArray, y: FloatArray, i: int, options: ModelOptions
-) -> tuple[LocalModel, tuple[FloatArray, FloatArray]]:
-    """Neighbourhood, plane and annulus of sample ``i``; weights left to solve (zero)."""
+def error_floor(y: FloatArray) -> float:
+    """Plane errors at or below this are rounding, not divergence: they count as zero."""
+    return 1e-10 * max(float(np.max(np.abs(y))), float(np.ptp(y)), 1e-300)
+
+
+def _plane_errors(e: FloatArray, y: FloatArray) -> FloatArray:
+    return np.where(e > error_floor(y), e, 0.0)
+
+
+def _geometries(U: FloatArray, y: FloatArray, idx: IntArray, options: ModelOptions) -> _Geometry:
+    """Neighbourhood, plane and annulus of every base in ``idx``; weights still to solve."""
     n = U.shape[1]
-    dist = np.max(np.abs(U - U[i]), axis=1)
-    nb = _select_neighbourhood(U, y, i, dist, options)
-    others = nb.neighbours[1:]
-    dU = U[others] - U[i]
-    dy = y[others] - y[i]
-    slope, *_ = np.linalg.lstsq(dU, dy, rcond=None)
-    dof = others.size - n
-    resid = dy - dU @ slope
-    sigma2 = float(resid @ resid) / dof if dof > 0 else np.inf
-    slope_se = np.sqrt(sigma2 * np.diag(np.linalg.pinv(dU.T @ dU)))
-    M, beta, fallback = _annulus(dist, nb, options)
-    e = np.abs(y[M] - (y[i] + (U[M] - U[i]) @ slope))
-    if M.size:
-        problem = (bound_features(U[M] - U[i], options.divergence), e)
-    elif options.empty_annulus == "loo":
-        problem = (bound_features(dU, options.divergence), np.abs(nb.loo[1:]))
-    else:
-        p = n if options.divergence == "quadratic" else 2 * n
-        problem = (np.zeros((0, p)), np.zeros(0))
-    model = LocalModel(
-        index=i,
-        neighbours=nb.neighbours,
-        radius=nb.radius,
-        examined_radius=nb.examined_radius,
-        examined_all=nb.examined_all,
-        slope=slope,
-        slope_se=slope_se,
-        loo=nb.loo,
-        annulus_radius=beta,
-        annulus=M,
-        annulus_errors=e,
-        weights=np.zeros(n),
-        linear_weights=np.zeros(n),
-        fallback=fallback,
+    dist = np.max(np.abs(U[None, :, :] - U[idx][:, None, :]), axis=2)
+    k_star, radius, ex_r, ex_all, order = _select_neighbourhoods(
+        U, y, idx, dist, options.loo_fitness
     )
-    return model, problem
-
-
-def _solve_all(
-    pending: list[tuple[LocalModel, tuple[FloatArray, FloatArray]]],
-) -> list[LocalModel]:
-    """Fill in the divergence weights of models, all QPs in one solve."""
-    ws = divergence_weights_batch([prob for _, prob in pending])
-    n = pending[0][0].slope.size if pending else 0
-    out = []
-    for (mdl, _), w in zip(pending, ws, strict=True):
-        nu, omega = _split(w, n)
-        out.append(replace(mdl, weights=omega, linear_weights=nu))
-    return out
-
-
-def build_models(
-    U: FloatArray, y: FloatArray, indices: list[int], options: ModelOptions
-) -> list[LocalModel]:
-    """The local models of the samples ``indices``."""
-    return _solve_all([_build_geometry(U, y, i, options) for i in indices])
+    slope, se = _planes(U, y, idx, order, k_star)
+    neighbours = [order[b, : k_star[b]].astype(np.intp) for b in range(idx.size)]
+    ann_r = np.empty(idx.size)
+    fallback = np.zeros(idx.size, dtype=bool)
+    problems: list[tuple[FloatArray, FloatArray]] = []
+    p = n if options.divergence == "quadratic" else 2 * n
+    for b, i in enumerate(idx.tolist()):
+        M, ann_r[b], fallback[b] = _annulus_of(dist[b], neighbours[b], float(radius[b]), options)
+        if M.size:
+            dUm = U[M] - U[i]
+            e = _plane_errors(np.abs(y[M] - (y[i] + dUm @ slope[b])), y)
+            problems.append((bound_features(dUm, options.divergence), e))
+        elif options.empty_annulus == "loo":
+            nb = neighbours[b]
+            Z = np.hstack([np.ones((nb.size, 1)), U[nb] - U[i]])
+            loo = loo_errors(Z, y[nb])
+            assert loo is not None  # Algorithm 2 accepted this neighbourhood
+            feats = bound_features(U[nb[1:]] - U[i], options.divergence)
+            problems.append((feats, _plane_errors(np.abs(loo[1:]), y)))
+        else:
+            problems.append((np.zeros((0, p)), np.zeros(0)))
+    return _Geometry(idx, neighbours, radius, ex_r, ex_all, slope, se, ann_r, fallback, problems)
 
 
 def _line_members(X: FloatArray, p: FloatArray) -> tuple[IntArray, IntArray]:
@@ -485,15 +578,20 @@ class BuildStats:
 
 @dataclass(eq=False)
 class ModelSet:
-    """Local models of every sample, with their line-sets (normalised coordinates).
+    """Local models of every sample, stored as stacked arrays, with their line-sets.
 
-    Build with :meth:`build`; grow with :meth:`extended`. Treat as immutable.
+    Build with :meth:`build`; grow with :meth:`extended`; treat as immutable.
+    :meth:`model` gives a :class:`LocalModel` view of one sample's model.
 
     Attributes:
         X: samples in the caller's units (m, n); line-sets compare these exactly.
         U: the same in normalised units (m, n).
         y: scores (m,).
-        models: one :class:`LocalModel` per sample.
+        slope, slope_se: plane slopes ``a`` and their standard errors (m, n).
+        weights, linear_weights: the bound's ω and ν (m, n).
+        neighbours: per sample, the indices of its neighbourhood (base first).
+        radius, examined_radius, annulus_radius: per sample L∞ radii (m,).
+        examined_all, fallback: per sample flags (m,).
         lines: ``(i, j) -> indices`` of the line-set ``L_j^(i)`` of eq. (10).
     """
 
@@ -501,7 +599,16 @@ class ModelSet:
     U: FloatArray
     y: FloatArray
     options: ModelOptions
-    models: list[LocalModel]
+    slope: FloatArray
+    slope_se: FloatArray
+    weights: FloatArray
+    linear_weights: FloatArray
+    neighbours: list[IntArray]
+    radius: FloatArray
+    examined_radius: FloatArray
+    annulus_radius: FloatArray
+    examined_all: NDArray[np.bool_]
+    fallback: NDArray[np.bool_]
     lines: dict[tuple[int, int], tuple[int, ...]]
     stats: BuildStats = field(default_factory=BuildStats)
 
@@ -509,85 +616,152 @@ class ModelSet:
     def m(self) -> int:
         return int(self.y.size)
 
+    @property
+    def models(self) -> list[LocalModel]:
+        """Views of every model (built on demand; for inspection, not hot paths)."""
+        return [self.model(i) for i in range(self.m)]
+
+    def annulus(self, i: int) -> tuple[IntArray, FloatArray]:
+        """The annulus ``M(i)`` of eq. (4) and the plane's errors ``e`` there (eq. 5)."""
+        dist = np.max(np.abs(self.U - self.U[i]), axis=1)
+        outside = np.ones(self.m, dtype=bool)
+        outside[self.neighbours[i]] = False
+        M = np.flatnonzero(outside & (dist <= self.annulus_radius[i])).astype(np.intp)
+        e = np.abs(self.y[M] - (self.y[i] + (self.U[M] - self.U[i]) @ self.slope[i]))
+        return M, _plane_errors(e, self.y)
+
+    def model(self, i: int) -> LocalModel:
+        M, e = self.annulus(i)
+        return LocalModel(
+            index=i,
+            neighbours=self.neighbours[i],
+            radius=float(self.radius[i]),
+            examined_radius=float(self.examined_radius[i]),
+            examined_all=bool(self.examined_all[i]),
+            slope=self.slope[i],
+            slope_se=self.slope_se[i],
+            annulus_radius=float(self.annulus_radius[i]),
+            annulus=M,
+            annulus_errors=e,
+            weights=self.weights[i],
+            linear_weights=self.linear_weights[i],
+            fallback=bool(self.fallback[i]),
+        )
+
+    def error_bound(self, delta_u: FloatArray) -> FloatArray:
+        """Every model's bound at its own offset: ``delta_u`` (m, n) -> (m,)."""
+        return np.einsum("ij,ij->i", np.abs(delta_u), self.linear_weights) + np.einsum(
+            "ij,ij->i", delta_u**2, self.weights
+        )
+
     @classmethod
     def build(
         cls, X: FloatArray, U: FloatArray, y: FloatArray, options: ModelOptions
     ) -> ModelSet:
         """Build every local model from scratch."""
-        models = build_models(U, y, list(range(y.size)), options)
+        m, n = U.shape
+        g = _geometries(U, y, np.arange(m, dtype=np.intp), options)
+        nu, omega = _solve(g.problems, n)
         lines: dict[tuple[int, int], tuple[int, ...]] = {}
-        for i in range(y.size):
+        for i in range(m):
             ks, js = _line_members(X, X[i])
             for k, j in zip(ks.tolist(), js.tolist(), strict=True):
                 lines[(i, j)] = (*lines.get((i, j), ()), k)
-        stats = BuildStats(models_rebuilt=len(models), weights_resolved=len(models))
-        return cls(X, U, y, options, models, lines, stats)
+        return cls(
+            X, U, y, options, g.slope, g.slope_se, omega, nu, g.neighbours, g.radius,
+            g.examined_radius, g.annulus_radius, g.examined_all, g.fallback, lines,
+            BuildStats(models_rebuilt=m, weights_resolved=m),
+        )
 
     def extended(self, X_new: FloatArray, U_new: FloatArray, y_new: FloatArray) -> ModelSet:
         """A new set with the samples appended, rebuilding only the models they touch.
 
         A model is rebuilt when the new sample lies closer than the farthest sample its
-        neighbourhood search examined; its weights are re-solved when the sample joins its
-        annulus and the old bound does not already cover the new error (an added
-        constraint that the old optimum satisfies leaves the optimum unchanged).
+        neighbourhood search examined (or joins an annulus that was empty); its weights
+        are re-solved when the sample joins its annulus and the old bound does not
+        already cover the new error (an added constraint that the old optimum satisfies
+        leaves the optimum unchanged). Everything else is kept as it is.
         """
+        opts = self.options
         X, U, y = self.X, self.U, self.y
-        models = list(self.models)
+        n = U.shape[1]
+        arrs: dict[str, NDArray[Any]] = {
+            "slope": self.slope, "slope_se": self.slope_se, "weights": self.weights,
+            "linear_weights": self.linear_weights, "radius": self.radius,
+            "examined_radius": self.examined_radius, "annulus_radius": self.annulus_radius,
+            "examined_all": self.examined_all, "fallback": self.fallback,
+        }
+        neighbours = list(self.neighbours)
         lines = dict(self.lines)
         stats = BuildStats()
-        opts = self.options
         for xp, up, yp in zip(X_new, U_new, y_new, strict=True):
             p = y.size
-            X = np.vstack([X, xp])
-            U = np.vstack([U, up])
-            y = np.append(y, yp)
+            X, U, y = np.vstack([X, xp]), np.vstack([U, up]), np.append(y, yp)
+            arrs = {k: np.concatenate([v, v[:1]]) for k, v in arrs.items()}  # room for p
+            neighbours.append(neighbours[0])
             dist_p = np.max(np.abs(U[:p] - up), axis=1)
-            pending: list[tuple[LocalModel, tuple[FloatArray, FloatArray]]] = []
-            for i in range(p):
-                old = models[i]
-                if old.examined_all or dist_p[i] < old.examined_radius or (
-                    old.fallback and dist_p[i] <= old.annulus_radius
-                ):
-                    pending.append(_build_geometry(U, y, i, opts))
-                    stats.models_rebuilt += 1
-                elif dist_p[i] <= old.annulus_radius:
-                    stats.annulus_checks += 1
-                    du = U[p] - U[i]
-                    e_p = abs(float(y[p] - (y[i] + du @ old.slope)))
-                    grown = replace(
-                        old,
-                        annulus=np.append(old.annulus, p).astype(np.intp),
-                        annulus_errors=np.append(old.annulus_errors, e_p),
-                    )
-                    if float(old.error_bound(du)[0]) >= e_p:
-                        models[i] = grown  # old optimum satisfies the new constraint
-                    else:
-                        feats = bound_features(U[grown.annulus] - U[i], opts.divergence)
-                        pending.append((grown, (feats, grown.annulus_errors)))
-            pending.append(_build_geometry(U, y, p, opts))
-            stats.models_rebuilt += 1
-            stats.weights_resolved += len(pending)
-            models.append(models[0])  # placeholder for p, replaced below
-            for mdl in _solve_all(pending):
-                models[mdl.index] = mdl
+            rebuild = (
+                arrs["examined_all"][:p]
+                | (dist_p < arrs["examined_radius"][:p])
+                | (arrs["fallback"][:p] & (dist_p <= arrs["annulus_radius"][:p]))
+            )
+            touched = ~rebuild & (dist_p <= arrs["annulus_radius"][:p])
+            t_idx = np.flatnonzero(touched)
+            du = up - U[t_idx]
+            e_p = np.abs(yp - (y[t_idx] + np.einsum("ij,ij->i", du, arrs["slope"][t_idx])))
+            bound = np.einsum("ij,ij->i", np.abs(du), arrs["linear_weights"][t_idx])
+            bound += np.einsum("ij,ij->i", du**2, arrs["weights"][t_idx])
+            resolve = t_idx[(bound < e_p) & (e_p > error_floor(y))]
+            stats.annulus_checks += int(t_idx.size)
+            r_idx = np.append(np.flatnonzero(rebuild), p).astype(np.intp)
+            g = _geometries(U, y, r_idx, opts)
+            problems = list(g.problems)
+            for i in resolve.tolist():
+                dist_i = np.max(np.abs(U - U[i]), axis=1)
+                outside = np.ones(p + 1, dtype=bool)
+                outside[neighbours[i]] = False
+                M = np.flatnonzero(outside & (dist_i <= arrs["annulus_radius"][i]))
+                dUm = U[M] - U[i]
+                e = _plane_errors(np.abs(y[M] - (y[i] + dUm @ arrs["slope"][i])), y)
+                problems.append((bound_features(dUm, opts.divergence), e))
+            nu, omega = _solve(problems, n)
+            nr = r_idx.size
+            for key, val in (
+                ("slope", g.slope), ("slope_se", g.slope_se), ("radius", g.radius),
+                ("examined_radius", g.examined_radius), ("annulus_radius", g.annulus_radius),
+                ("examined_all", g.examined_all), ("fallback", g.fallback),
+            ):
+                arrs[key][r_idx] = val
+            both = np.concatenate([r_idx, resolve]).astype(np.intp)
+            arrs["weights"][both] = omega
+            arrs["linear_weights"][both] = nu
+            for b, i in enumerate(r_idx.tolist()):
+                neighbours[i] = g.neighbours[b]
+            stats.models_rebuilt += nr
+            stats.weights_resolved += len(problems)
             ks, js = _line_members(X[:p], xp)
             for k, j in zip(ks.tolist(), js.tolist(), strict=True):
                 lines[(k, j)] = (*lines.get((k, j), ()), p)
                 lines[(p, j)] = (*lines.get((p, j), ()), k)
-        return ModelSet(X, U, y, opts, models, lines, stats)
+        return ModelSet(
+            X, U, y, opts, arrs["slope"], arrs["slope_se"], arrs["weights"],
+            arrs["linear_weights"], neighbours, arrs["radius"], arrs["examined_radius"],
+            arrs["annulus_radius"], arrs["examined_all"], arrs["fallback"], lines, stats,
+        )
 
-    def slopes(self) -> FloatArray:
-        """Plane slopes ``a`` of every model, (m, n)."""
-        return np.array([mdl.slope for mdl in self.models])
 
-    def slope_errors(self) -> FloatArray:
-        """Standard errors of the plane slopes, (m, n)."""
-        return np.array([mdl.slope_se for mdl in self.models])
+def _solve(problems: list[tuple[FloatArray, FloatArray]], n: int) -> tuple[FloatArray, FloatArray]:
+    """Solve the divergence QPs; (ν, ω) stacked as (len(problems), n) each."""
+    ws = divergence_weights_batch(problems)
+    nu = np.zeros((len(ws), n))
+    omega = np.zeros((len(ws), n))
+    for b, w in enumerate(ws):
+        nu[b], omega[b] = _split(w, n)
+    return nu, omega
 
-    def weights(self) -> FloatArray:
-        """Divergence weights ω of every model, (m, n)."""
-        return np.array([mdl.weights for mdl in self.models])
 
-    def linear_weights(self) -> FloatArray:
-        """Linear divergence weights ν of every model, (m, n) (zero for quadratic)."""
-        return np.array([mdl.linear_weights for mdl in self.models])
+def build_models(
+    U: FloatArray, y: FloatArray, options: ModelOptions, X: FloatArray | None = None
+) -> ModelSet:
+    """All local models of the samples (``X`` defaults to ``U`` for the line-sets)."""
+    return ModelSet.build(U if X is None else X, U, y, options)

@@ -1,12 +1,198 @@
-"""``baxter-pour bench learner``: the synthetic benchmark of the paper's Fig. 1(b)."""
+"""``baxter-pour bench learner``: the synthetic benchmark of the paper's Fig. 1(b).
+
+For each method and initial-set size: mean iterations to reach each of ``--targets``
+targets on 5-D Schwefel (0 when an initial sample already hits), failures within
+``--max-iter``, and the median / p95 milliseconds per proposal; the one-shot limit (the
+fraction of targets no initial sample hits: no method can average fewer iterations).
+Then the proposal cost of the local-model learner with incremental updates against a
+full rebuild at every proposal, and against the GPR baseline, all in the same process.
+
+Writes ``DIR/learner.json`` and ``DIR/learner.png``.
+"""
 
 from __future__ import annotations
 
+import argparse
+import json
+import os
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
 from typing import Any
+
+import numpy as np
+
+
+def _int_list(text: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError as exc:
+        msg = f"expected comma-separated integers, got {text!r}"
+        raise argparse.ArgumentTypeError(msg) from exc
+    if not values or any(v <= 0 for v in values):
+        raise argparse.ArgumentTypeError(f"expected positive integers, got {text!r}")
+    return values
+
+
+def _methods(text: str) -> list[str]:
+    from learner.benchmark import METHODS
+
+    names = [v.strip() for v in text.split(",") if v.strip()]
+    unknown = [n for n in names if n not in METHODS]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(
+            f"unknown method(s) {unknown or names}; choose from {', '.join(METHODS)}"
+        )
+    return names
 
 
 def register(subparsers: Any) -> None:
-    parser = subparsers.add_parser(
-        "learner", help="paper Fig. 1(b): iterations to reach targets on Schwefel"
+    p = subparsers.add_parser(
+        "learner",
+        help="paper Fig. 1(b): iterations to reach targets on 5-D Schwefel",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.set_defaults(func=lambda args: print("not yet"))
+    p.add_argument("--sizes", type=_int_list, default=[25, 50, 100, 200, 400],
+                   help="initial-set sizes (default 25,50,100,200,400)")
+    p.add_argument("--targets", type=int, default=51, help="targets per initial set (default 51)")
+    p.add_argument("--tol", type=float, default=0.005, help="success tolerance (default 0.005)")
+    p.add_argument("--seeds", type=int, default=3, help="initial sets per size (default 3)")
+    p.add_argument("--methods", type=_methods, default=["local", "gpr"],
+                   help="comma-separated: local, local-paper, local-full, gpr, gpr-line "
+                        "(default local,gpr)")
+    p.add_argument("--max-iter", type=int, default=50, help="evaluations per target (default 50)")
+    p.add_argument("--function", default="schwefel",
+                   choices=["schwefel", "rastrigin", "sum_of_sines"])
+    p.add_argument("--dim", type=int, default=5, help="dimension (default 5)")
+    p.add_argument("--speed-sizes", type=_int_list, default=[100, 1000],
+                   help="sizes for the proposal-cost comparison (default 100,1000)")
+    p.add_argument("--speed-targets", type=int, default=10,
+                   help="targets per size in the proposal-cost comparison (default 10)")
+    p.add_argument("--no-speed", action="store_true", help="skip the proposal-cost comparison")
+    p.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
+                   help="worker processes (default: up to 2)")
+    p.add_argument("--out", type=Path, default=Path("out/learner"), help="output directory")
+    p.set_defaults(func=run)
+
+
+def _run_cells(cells: list[Any], jobs: int, desc: str) -> list[Any]:
+    from tqdm import tqdm
+
+    from learner.benchmark import run_cell
+
+    results = []
+    # Heaviest first (GPR, large sets) so the pool drains evenly.
+    order = sorted(cells, key=lambda c: (c.method.startswith("gpr"), c.size), reverse=True)
+    with tqdm(total=sum(c.n_targets for c in cells), desc=desc, unit="target") as bar:
+        if jobs <= 1:
+            for c in order:
+                results.append(run_cell(c))
+                bar.update(c.n_targets)
+        else:
+            with ProcessPoolExecutor(max_workers=jobs) as pool:
+                futs = {pool.submit(run_cell, c): c for c in order}
+                for fut in as_completed(futs):
+                    results.append(fut.result())
+                    bar.update(futs[fut].n_targets)
+    return results
+
+
+def _speed(args: argparse.Namespace) -> list[dict[str, Any]]:
+    """Proposal cost of incremental local vs full rebuild vs GPR, one process, same data."""
+    from learner.benchmark import Cell, run_cell
+
+    rows = []
+    for size in args.speed_sizes:
+        row: dict[str, Any] = {"size": size}
+        for method in ("local", "local-full", "gpr"):
+            if method == "gpr" and size > 400:
+                continue  # seconds per proposal: a few targets would take many minutes
+            n_t = args.speed_targets if method == "local" else max(2, args.speed_targets // 5)
+            cell = Cell(method, size, 0, args.targets, args.tol, args.max_iter,
+                        args.function, args.dim)
+            res = run_cell(cell, targets=slice(0, args.targets, max(1, args.targets // n_t)))
+            ps = np.asarray(res.proposal_s)
+            row[method] = float(np.median(ps) * 1e3) if ps.size else float("nan")
+        rows.append(row)
+    return rows
+
+
+def _plot(summary: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    methods = sorted({r["method"] for r in summary["results"]})
+    for method in methods:
+        rows = sorted((r for r in summary["results"] if r["method"] == method),
+                      key=lambda r: r["size"])
+        ax.plot([r["size"] for r in rows], [r["mean_iterations"] for r in rows], "o-",
+                label=method)
+    sizes = sorted(int(s) for s in summary["one_shot_limit"])
+    ax.plot(sizes, [summary["one_shot_limit"][str(s)] for s in sizes], "k--",
+            label="one-shot limit")
+    ax.set_xscale("log")
+    ax.set_xticks(sizes)
+    ax.set_xticklabels([str(s) for s in sizes])
+    ax.set_xlabel("initial random samples")
+    ax.set_ylabel("mean iterations to reach a target")
+    ax.set_title(f"Schwefel {summary['dim']}-D, tolerance {summary['tol']:g}")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _table(summary: dict[str, Any], echo: Callable[[str], None]) -> None:
+    echo(f"{'method':<12} {'size':>5} {'mean it':>8} {'fail':>5} {'ms med':>8} {'ms p95':>8}"
+         f" {'one-shot':>9}")
+    for r in sorted(summary["results"], key=lambda r: (r["method"], r["size"])):
+        echo(f"{r['method']:<12} {r['size']:>5} {r['mean_iterations']:>8.3f} {r['failures']:>5}"
+             f" {r['proposal_ms_median']:>8.2f} {r['proposal_ms_p95']:>8.2f}"
+             f" {summary['one_shot_limit'][str(r['size'])]:>9.3f}")
+    by = {(r["method"], r["size"]): r for r in summary["results"]}
+    for size in sorted({r["size"] for r in summary["results"]}):
+        loc, gpr = by.get(("local", size)), by.get(("gpr", size))
+        if loc and gpr and gpr["mean_iterations"] > 0:
+            echo(f"size {size}: local / gpr mean iterations = "
+                 f"{loc['mean_iterations'] / gpr['mean_iterations']:.2f}")
+
+
+def run(args: argparse.Namespace) -> int:
+    from baxter_pour.cli import CommandError
+    from learner.benchmark import cells, summarise
+
+    if args.targets < 1 or args.seeds < 1 or args.max_iter < 0 or not args.tol > 0:
+        raise CommandError(
+            f"--targets and --seeds must be >= 1, --max-iter >= 0 and --tol > 0 "
+            f"(got {args.targets}, {args.seeds}, {args.max_iter}, {args.tol})"
+        )
+    args.out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    todo = list(cells(args.methods, args.sizes, args.seeds, args.targets, args.tol,
+                      args.max_iter, args.function, args.dim))
+    results = _run_cells(todo, args.jobs, "bench learner")
+    summary: dict[str, Any] = summarise(results)
+    summary.update(tol=args.tol, targets=args.targets, seeds=args.seeds, dim=args.dim,
+                   function=args.function, max_iter=args.max_iter)
+    _table(summary, print)
+    if not args.no_speed:
+        speed = _speed(args)
+        summary["proposal_cost_ms_median"] = speed
+        print("proposal cost, median ms (same process, seed 0):")
+        for row in speed:
+            line = f"  size {row['size']:>5}: local {row['local']:.2f}, full rebuild " \
+                   f"{row['local-full']:.2f} ({row['local-full'] / row['local']:.1f}x)"
+            if "gpr" in row:
+                line += f", gpr {row['gpr']:.0f} ({row['gpr'] / row['local']:.0f}x)"
+            print(line)
+    (args.out / "learner.json").write_text(json.dumps(summary, indent=2))
+    _plot(summary, args.out / "learner.png")
+    print(f"wrote {args.out / 'learner.json'} and {args.out / 'learner.png'} "
+          f"in {time.perf_counter() - t0:.0f} s")
+    return 0
