@@ -99,6 +99,7 @@ def test_limits_hold_on_a_grid_of_parameter_sets(arm: ArmModel) -> None:
     for x in grid:  # the 32 corners of the box and its centre
         p = plan_pour(TiltParams.from_array(x), cell, arm=arm)
         _assert_within_limits(p)
+        assert p.timings_s["replans"] == 0, x  # the corner prediction was good enough
         assert p.max_spout_error_m <= 1e-3
         assert p.max_tilt_error_rad <= math.radians(0.5)
 
@@ -134,6 +135,28 @@ def test_gentler_corners_are_reported(arm: ArmModel) -> None:
     p = plan_pour(TiltParams(2.0, 0.9, 3.0, 2.0, 0.9), CellGeometry(), arm=arm)
     _assert_within_limits(p)
     assert any("tilt corners rounded" in d for d in p.deviations)
+
+
+def test_corner_limits_are_predicted_without_a_replan(arm: ArmModel) -> None:
+    """The bench's default pour needs gentler corners (left_w2 would pass its acceleration
+    and jerk limits): the prediction from the knots finds them in one pass, no gentler than
+    the replanning fallback would, and the tracking joints end up close to (not far below)
+    their limits."""
+    params = TiltParams(2.0, 0.9, 3.0, 2.0, 0.9)
+    predicted = plan_pour(params, CellGeometry(), arm=arm)
+    replanned = plan_pour(params, CellGeometry(), arm=arm, predict_corners=False)
+    assert predicted.timings_s["replans"] == 0
+    assert replanned.timings_s["replans"] >= 1
+    assert replanned.timings_s["corner_scale"] <= predicted.timings_s["corner_scale"] < 1.0
+    for p in (predicted, replanned):
+        _assert_within_limits(p)
+        assert p.max_spout_error_m <= 1e-3
+        assert p.max_tilt_error_rad <= math.radians(0.5)
+    trk = predicted.tracking
+    lim = predicted.limits
+    peak = max(float(np.max(np.abs(predicted.qdd[trk]) / lim.acceleration_rad_s2)),
+               float(np.max(np.abs(predicted.jerk[trk[1:] & trk[:-1]]) / lim.jerk_rad_s3)))
+    assert 0.95 <= peak <= 1.0
 
 
 def test_home_outside_limits_raises(arm: ArmModel) -> None:

@@ -242,10 +242,14 @@ def plan_pour(
     rate_hz: float = 100.0,
     arm: ArmModel | None = None,
     knot_dt_s: float = 0.1,
+    predict_corners: bool = True,
 ) -> PourPlan:
     """Plan the pour of ``params`` in ``cell`` (default geometry if None), sampled at
     ``rate_hz`` (10 … 1000 Hz). ``arm`` (from :func:`load_arm` with ``cell.bottle``) may
     be passed to reuse a loaded model; it fixes the joint limits.
+
+    ``predict_corners=False`` skips the up-front prediction of gentler tilt corners and
+    only replans after a violation (the fallback policy; kept for benchmarks and tests).
 
     Raises :class:`InfeasiblePour` (unreachable pose, joint limit) before anything moves.
     """
@@ -307,18 +311,32 @@ def plan_pour(
     t_ik += time.perf_counter() - t0
 
     t_approach = math.ceil(T * rate_hz - 1e-9) * dt + dt
-    # --- 2./3. tracking and the approach into it; if the tilt corners ask a joint for more
-    # acceleration or jerk than it has, round them more gently (reported) and replan.
+    # --- 2./3. tracking and the approach into it. If the tilt corners would ask a joint
+    # for more acceleration or jerk than it has, they are rounded more gently (reported).
+    # The feasible corner scale is predicted from the knot solutions before the per-sample
+    # IK (see _predict_corner_scale); replanning with a gentler scale only remains as the
+    # fallback for a prediction that turns out too optimistic.
     scale = 1.0
+    replans = 0
     deviations: list[str] = []
     for _round in range(_MAX_GENTLER_ROUNDS + 1):
         profile = tilt_profile_of(params, cell, limits, scale=scale)
-        m = math.ceil(profile.duration_s * rate_hz - 1e-9)  # samples 0..m of tracking
         approach_traj: Trajectory | None = None
         for _attempt in range(4):
             t0 = time.perf_counter()
-            trk = _track(arm, cell, profile, t_approach, m, dt, knot_dt_s, seed,
-                         start_pose_ik)
+            m = math.ceil(profile.duration_s * rate_hz - 1e-9)  # samples 0..m of tracking
+            knots = _solve_knots(arm, cell, profile, t_approach, m, dt, knot_dt_s, seed,
+                                 start_pose_ik)
+            if _round == 0 and predict_corners:
+                predicted = _predict_corner_scale(arm, cell, params, limits, knots,
+                                                  t_approach, m, dt)
+                if predicted < scale:
+                    scale = predicted
+                    profile = tilt_profile_of(params, cell, limits, scale=scale)
+                    m = math.ceil(profile.duration_s * rate_hz - 1e-9)
+                    knots = _resolve_knots(arm, cell, profile, t_approach, m, dt, knot_dt_s,
+                                           knots, seed, start_pose_ik)
+            trk = _polish(arm, cell, profile, t_approach, m, dt, knots)
             t_ik += time.perf_counter() - t0
             t0 = time.perf_counter()
             approach_traj = _ruckig(limits, home, zeros, zeros, trk.q[0], trk.qd[0],
@@ -335,6 +353,7 @@ def plan_pour(
         if ratio <= 1.0 or _round == _MAX_GENTLER_ROUNDS:
             break  # the full check below names any violation that is left
         scale *= 0.97 / ratio
+        replans += 1
     if scale < 1.0:
         deviations.append(
             f"tilt corners rounded at {limits.tilt_accel_rad_s2 * scale:.4g} rad/s² and "
@@ -403,7 +422,8 @@ def plan_pour(
         max_spout_error_m=float(np.max(np.linalg.norm(E[:, :3], axis=1))),
         max_tilt_error_rad=float(np.max(axis_err)),
         max_orientation_error_rad=float(np.max(np.linalg.norm(E[:, 3:], axis=1))),
-        timings_s={"ik_s": t_ik, "timing_s": t_timing, "total_s": t_total},
+        timings_s={"ik_s": t_ik, "timing_s": t_timing, "total_s": t_total,
+                   "replans": float(replans), "corner_scale": scale},
     )
 
 
@@ -436,17 +456,26 @@ class _Tracking:
     p_des: FloatArray
 
 
-def _track(arm: ArmModel, cell: CellGeometry, profile: TiltProfile, t_approach: float,
-           m: int, dt: float, knot_dt_s: float, seed: FloatArray,
-           start_pose_ik: Callable[[float, FloatArray], FloatArray]) -> _Tracking:
-    """IK of the tracking phase at samples -2..m+2 (the extra ones make every velocity
-    and acceleration a central difference); returns samples 0..m."""
-    tau = np.arange(-2, m + 3) * dt
-    theta = profile.evaluate(tau)[0]
-    R_des = cell.bottle_rotation_in_world(theta)
-    p_des = cell.desired_spout_in_world(t_approach + tau)
-    n_knots = max(math.ceil((tau[-1] - tau[0]) / knot_dt_s), 3)
-    tau_k = np.linspace(tau[0], tau[-1], n_knots + 1)
+@dataclass(frozen=True)
+class _Knots:
+    """Exact IK solutions ``q (K+1, 7)`` at knot times ``tau_s`` (s, tracking time)."""
+
+    tau_s: FloatArray
+    q: FloatArray
+
+
+def _knot_times(m: int, dt: float, knot_dt_s: float) -> FloatArray:
+    """Knots spanning the samples -2..m+2 of the tracking phase."""
+    lo, hi = -2 * dt, (m + 2) * dt
+    n_knots = max(math.ceil((hi - lo) / knot_dt_s), 3)
+    return np.linspace(lo, hi, n_knots + 1)
+
+
+def _solve_knots(arm: ArmModel, cell: CellGeometry, profile: TiltProfile, t_approach: float,
+                 m: int, dt: float, knot_dt_s: float, seed: FloatArray,
+                 start_pose_ik: Callable[[float, FloatArray], FloatArray]) -> _Knots:
+    """Warm-started IK at every knot, in order along the path (this fixes the branch)."""
+    tau_k = _knot_times(m, dt, knot_dt_s)
     th_k = profile.evaluate(tau_k)[0]
     R_k = cell.bottle_rotation_in_world(th_k)
     p_k = cell.desired_spout_in_world(t_approach + tau_k)
@@ -469,7 +498,107 @@ def _track(arm: ArmModel, cell: CellGeometry, profile: TiltProfile, t_approach: 
                 f"{np.round(res.q, 3).tolist()})"
             )
         Qk[i] = q_prev = res.q
-    guess_all = CubicSpline(tau_k, Qk, axis=0)(tau)
+    return _Knots(tau_s=tau_k, q=Qk)
+
+
+def _resolve_knots(arm: ArmModel, cell: CellGeometry, profile: TiltProfile,
+                   t_approach: float, m: int, dt: float, knot_dt_s: float, old: _Knots,
+                   seed: FloatArray,
+                   start_pose_ik: Callable[[float, FloatArray], FloatArray]) -> _Knots:
+    """Knots of a slightly changed profile (gentler corners), by one batched polish of the
+    old solutions; falls back to the sequential solve if that does not converge."""
+    tau_k = _knot_times(m, dt, knot_dt_s)
+    guess = CubicSpline(old.tau_s, old.q, axis=0)(tau_k)
+    th_k = profile.evaluate(tau_k)[0]
+    Qk, E = refine_ik_batch(arm, cell.bottle_rotation_in_world(th_k),
+                            cell.desired_spout_in_world(t_approach + tau_k), guess,
+                            tol=1e-10)
+    if float(np.max(np.abs(E))) < 1e-7 and float(np.max(np.abs(Qk - guess))) < 0.1:
+        return _Knots(tau_s=tau_k, q=Qk)
+    return _solve_knots(arm, cell, profile, t_approach, m, dt, knot_dt_s, seed,
+                        start_pose_ik)
+
+
+def _interp_rows(x: FloatArray, xp: FloatArray, fp: FloatArray) -> FloatArray:
+    """Linear interpolation of the rows of ``fp`` (K, ...) from ``xp`` (K,) to ``x``."""
+    k = np.clip(np.searchsorted(xp, x) - 1, 0, len(xp) - 2)
+    w = ((x - xp[k]) / (xp[k + 1] - xp[k])).reshape((-1,) + (1,) * (fp.ndim - 1))
+    return np.asarray(fp[k] * (1 - w) + fp[k + 1] * w, dtype=np.float64)
+
+
+#: Peak joint acceleration/jerk, as a fraction of its limit, that the corner prediction
+#: aims for (its error is well below 1 %; the margin avoids a fallback replan).
+_PREDICT_TARGET = 0.98
+
+
+def _predict_corner_scale(arm: ArmModel, cell: CellGeometry, params: TiltParams,
+                          limits: JointLimits, knots: _Knots, t_approach: float, m: int,
+                          dt: float) -> float:
+    """The largest scale (≤ 1) of the tilt acceleration/jerk limits for which the tracking
+    joints stay within ``_PREDICT_TARGET`` of their acceleration and jerk limits.
+
+    Tracking keeps the spout on the cup, so the spout twist is ``V = [v_cup; θ̇ y]`` with
+    ``y`` the tilt axis, and the minimum-norm joint rates are ``q̇ = G θ̇ + H`` with
+    ``G = J⁺ [0; y]`` and ``H = J⁺ [v_cup; 0]`` (J⁺ = Jᵀ(JJᵀ)⁻¹ at the knot solutions).
+    Differentiating, ``q̈ = G θ̈ + r`` with ``r = Ġ θ̇ + Ḣ`` and ``q⃛ ≈ G θ⃛ + 2 Ġ θ̈ + ṙ``.
+    Only θ̈ and θ⃛ change with the corner scale — mostly through ``G``'s wrist (left_w2)
+    entry, the joint the tilt axis maps onto — so the peak ratio of a candidate scale is
+    cheap to evaluate from its tilt profile; a few secant steps find the scale.
+    """
+    tau_k, Qk = knots.tau_s, knots.q
+    _, _, J = arm.spout_fk_jacobian_batch(Qk)
+    y = np.cross([0.0, 0.0, 1.0], cell.pour_direction_in_world)
+    rhs = np.zeros((len(tau_k), 6, 2))
+    rhs[:, 3:, 0] = y
+    rhs[:, :3, 1] = cell.cup_velocity_in_world(t_approach + tau_k)
+    GH = np.swapaxes(J, 1, 2) @ np.linalg.solve(J @ np.swapaxes(J, 1, 2), rhs)  # (K, 7, 2)
+    G, H = GH[:, :, 0], GH[:, :, 1]
+    G_dot = np.gradient(G, tau_k, axis=0)
+    H_dot = np.gradient(H, tau_k, axis=0)
+    tau = np.arange(m + 1) * dt
+    G_s, G_dot_s = _interp_rows(tau, tau_k, G), _interp_rows(tau, tau_k, G_dot)
+    a_lim, j_lim = limits.acceleration_rad_s2, limits.jerk_rad_s3
+
+    def peak_ratio(scale: float) -> float:
+        prof = tilt_profile_of(params, cell, limits, scale=scale)
+        rate_k = prof.evaluate(tau_k)[1]
+        r = G_dot * rate_k[:, None] + H_dot
+        r_dot = np.gradient(r, tau_k, axis=0)
+        _, _, acc, jerk = prof.evaluate(tau)
+        qdd = G_s * acc[:, None] + _interp_rows(tau, tau_k, r)
+        qddd = (G_s * jerk[:, None] + 2 * G_dot_s * acc[:, None]
+                + _interp_rows(tau, tau_k, r_dot))
+        return max(float(np.max(np.abs(qdd) / a_lim)), float(np.max(np.abs(qddd) / j_lim)))
+
+    rho = peak_ratio(1.0)
+    if rho <= _PREDICT_TARGET:
+        return 1.0
+    # Secant steps on ρ(s) = target (ρ is close to linear in s at the corners).
+    s_prev, rho_prev = 1.0, rho
+    s = _PREDICT_TARGET / rho
+    for _ in range(4):
+        rho = peak_ratio(s)
+        if abs(rho - _PREDICT_TARGET) < 2e-3:
+            break
+        slope = (rho - rho_prev) / (s - s_prev) if s != s_prev else rho / s
+        s_new = s - (rho - _PREDICT_TARGET) / slope if slope > 0 else s * _PREDICT_TARGET / rho
+        s_prev, rho_prev = s, rho
+        s = float(np.clip(s_new, 0.05, 1.0))
+    if rho > _PREDICT_TARGET:
+        s *= _PREDICT_TARGET / rho  # err on the gentle side
+    return float(s)
+
+
+def _polish(arm: ArmModel, cell: CellGeometry, profile: TiltProfile, t_approach: float,
+            m: int, dt: float, knots: _Knots) -> _Tracking:
+    """IK at the tracking samples -2..m+2 (the extra ones make every velocity and
+    acceleration a central difference): cubic interpolation of the knots, then a batched
+    Gauss–Newton polish at every sample; returns samples 0..m."""
+    tau = np.arange(-2, m + 3) * dt
+    theta = profile.evaluate(tau)[0]
+    R_des = cell.bottle_rotation_in_world(theta)
+    p_des = cell.desired_spout_in_world(t_approach + tau)
+    guess_all = CubicSpline(knots.tau_s, knots.q, axis=0)(tau)
     Q, E = refine_ik_batch(arm, R_des, p_des, guess_all)
     Qd = (Q[2:] - Q[:-2]) / (2 * dt)
     Qdd = (Q[2:] - 2 * Q[1:-1] + Q[:-2]) / dt**2
