@@ -553,17 +553,17 @@ def _predict_corner_scale(arm: ArmModel, cell: CellGeometry, params: TiltParams,
     rhs[:, :3, 1] = cell.cup_velocity_in_world(t_approach + tau_k)
     GH = np.swapaxes(J, 1, 2) @ np.linalg.solve(J @ np.swapaxes(J, 1, 2), rhs)  # (K, 7, 2)
     G, H = GH[:, :, 0], GH[:, :, 1]
-    G_dot = np.gradient(G, tau_k, axis=0)
-    H_dot = np.gradient(H, tau_k, axis=0)
-    tau = np.arange(m + 1) * dt
+    G_dot: FloatArray = np.asarray(np.gradient(G, tau_k, axis=0), dtype=np.float64)
+    H_dot: FloatArray = np.asarray(np.gradient(H, tau_k, axis=0), dtype=np.float64)
+    tau: FloatArray = np.arange(m + 1, dtype=np.float64) * dt
     G_s, G_dot_s = _interp_rows(tau, tau_k, G), _interp_rows(tau, tau_k, G_dot)
     a_lim, j_lim = limits.acceleration_rad_s2, limits.jerk_rad_s3
 
     def peak_ratio(scale: float) -> float:
         prof = tilt_profile_of(params, cell, limits, scale=scale)
         rate_k = prof.evaluate(tau_k)[1]
-        r = G_dot * rate_k[:, None] + H_dot
-        r_dot = np.gradient(r, tau_k, axis=0)
+        r: FloatArray = G_dot * rate_k[:, None] + H_dot
+        r_dot: FloatArray = np.asarray(np.gradient(r, tau_k, axis=0), dtype=np.float64)
         _, _, acc, jerk = prof.evaluate(tau)
         qdd = G_s * acc[:, None] + _interp_rows(tau, tau_k, r)
         qddd = (G_s * jerk[:, None] + 2 * G_dot_s * acc[:, None]
