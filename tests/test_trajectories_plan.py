@@ -88,7 +88,9 @@ def test_tilt_timing_in_the_plan_matches_the_params(plan: PourPlan) -> None:
     assert ph["steady"][1] - ph["steady"][0] == pytest.approx(DEFAULT.t_s_s)
     assert ph["reverse_tilt"][1] - ph["reverse_tilt"][0] == pytest.approx(DEFAULT.t_r_s)
     mid = (plan.t > ph["steady"][0] + 0.2) & (plan.t < ph["steady"][1] - 0.2)
-    np.testing.assert_allclose(plan.tilt[mid], 0.5 + 0.8 * 1.0, atol=1e-6)
+    start = CellGeometry().start_tilt_rad
+    np.testing.assert_allclose(plan.tilt[mid], start + DEFAULT.rate_f_rad_s * DEFAULT.t_f_s,
+                               atol=1e-6)
 
 
 @pytest.mark.slow

@@ -47,11 +47,18 @@ NEUTRAL_LEFT_Q: Vec7 = (0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0)
 #: Default home: the bottle upright, its spout 0.3 m above the turntable's centre (+0.1 m
 #: in y), on the same IK branch as the pour (found by IK from the pre-pour pose).
 DEFAULT_HOME_Q: Vec7 = (0.454, -0.1064, -0.2589, 1.8924, -1.9813, 1.411, 0.2919)
-#: Default pre-pour pose: the pour's start (spout over the cup at phase 0, tilt 0.5 rad);
+#: Default pre-pour pose: the pour's start (spout over the cup at phase 0, tilt 1.15 rad);
 #: the planner seeds its IK here, which picks the arm's elbow/wrist branch. Chosen by a
 #: search for the branch that keeps the largest joint-limit margin over full tilts at
-#: every turntable angle, tilting from 0.5 up to 2.5 rad and back to upright.
-DEFAULT_PRE_POUR_Q: Vec7 = (0.1759, 0.2681, -0.2824, 1.2602, -2.1134, 1.3206, 0.6126)
+#: every turntable angle, tilting from 0.5 up to 2.5 rad and back to upright (then
+#: continued by IK from tilt 0.5 to the default start tilt of 1.15 rad).
+DEFAULT_PRE_POUR_Q: Vec7 = (0.1639, 0.0572, -0.192, 1.4176, -2.1754, 1.3595, 1.1817)
+#: Default start tilt (rad): just below where the full default bottle (450 g) starts to
+#: pour in the simulated cell (~1.4 rad), so that the learner's forward tilt in
+#: :data:`trajectories.tilt.TILT_PARAM_BOUNDS` spans "nothing" to "everything" with most
+#: random parameter sets in between (the paper's 40 random pours kept 37). At 0.5 rad,
+#: 3 in 4 random pours never reached the critical tilt and poured nothing.
+DEFAULT_START_TILT_RAD = 1.15
 
 
 def _finite(owner: str, name: str, value: Any) -> float:
@@ -142,7 +149,7 @@ class CellGeometry:
     spout_height_above_rim_m: float = 0.04
     spout_back_offset_m: float = 0.015
     pour_heading_rad: float = -math.pi / 2
-    start_tilt_rad: float = 0.5
+    start_tilt_rad: float = DEFAULT_START_TILT_RAD
     max_tilt_rad: float = 2.5
     min_tilt_rad: float = 0.0
     track_before_tilt_s: float = 0.3

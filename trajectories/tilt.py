@@ -38,8 +38,9 @@ TILT_PARAM_NAMES: tuple[str, ...] = ("t_f_s", "rate_f_rad_s", "t_s_s", "t_r_s", 
 
 #: (5, 2) [low, high] of every tilt parameter, in :data:`TILT_PARAM_NAMES` order: times in
 #: s, rates in rad/s. The learner searches this box. With the default cell (start tilt
-#: 0.5 rad, max tilt 2.5 rad) no forward tilt in the box reaches the tilt limit; reverse
-#: tilts that would pass upright stop there (reported as a deviation).
+#: 1.15 rad, max tilt 2.5 rad) forward tilts with ``t_f · rate_f > 1.35 rad`` (a few
+#: percent of the box, all of them pours that empty the bottle) stop at the tilt limit,
+#: and reverse tilts that would pass upright stop there (both reported as deviations).
 TILT_PARAM_BOUNDS: FloatArray = np.array(
     [
         [0.3, 2.0],  # t_f_s: forward tilt time

@@ -2,8 +2,12 @@
 
 Prints the real-time factor (sim seconds per wall second) and milliseconds per physics
 step of a default pour at 2 g resolution, and the same pour with the liquid off (the
-arm, turntable and scale only) as the in-process baseline, with their ratio. Each figure
-is the median of ``--repeats`` pours; one process, one core.
+arm, turntable and scale only) as the in-process baseline, with their ratio. The pour is
+planned by the project's planner (:func:`trajectories.plan.plan_pour`, default cell and
+the bench's ~10 s tilt parameters) in a simulated cell built from the same
+:class:`~trajectories.cell.CellGeometry` (:func:`sim.config.config_from_cell`). Each
+figure is the median of ``--repeats`` pours; one process, one core (MuJoCo and numpy
+are single-threaded here; the wall time is what one core delivers).
 """
 
 from __future__ import annotations
@@ -28,14 +32,24 @@ def _time_pour(config: Any, plan: Any) -> tuple[float, float, int, Any]:
     return wall, sim_s, steps, outcome
 
 
-def run_bench(repeats: int = 3) -> dict[str, float]:
-    """The figures :func:`main` prints, as a dict."""
-    from sim.config import LiquidConfig, ScaleConfig, SimConfig
-    from sim.synthetic import TiltProfile, synthetic_pour_plan
+#: The bench's default pour: the same ~10 s tilt parameters as ``bench plan``.
+DEFAULT_PARAMS: tuple[float, float, float, float, float] = (2.0, 0.9, 3.0, 2.0, 0.9)
 
-    config = SimConfig(scale=ScaleConfig(interface="virtual", can_channel="bench-sim"))
+
+def run_bench(repeats: int = 3,
+              params: tuple[float, float, float, float, float] = DEFAULT_PARAMS
+              ) -> dict[str, float]:
+    """The figures :func:`main` prints, as a dict."""
+    from sim.config import LiquidConfig, ScaleConfig, config_from_cell
+    from trajectories.cell import CellGeometry
+    from trajectories.plan import plan_pour
+    from trajectories.tilt import TiltParams
+
+    cell = CellGeometry()
+    config = replace(config_from_cell(cell),
+                     scale=ScaleConfig(interface="virtual", can_channel="bench-sim"))
     baseline = replace(config, liquid=LiquidConfig(enabled=False))
-    plan = synthetic_pour_plan(config, TiltProfile())
+    plan = plan_pour(TiltParams(*params), cell)
     _time_pour(config, plan)  # warm-up: outflow tables, imports
     liquid = [_time_pour(config, plan) for _ in range(repeats)]
     dry = [_time_pour(baseline, plan) for _ in range(repeats)]
@@ -54,12 +68,14 @@ def run_bench(repeats: int = 3) -> dict[str, float]:
         "cup_g": outcome.cup_g,
         "spilled_g": outcome.spilled_g,
         "particle_g": config.liquid.particle_mass_g,
+        "plan_s": plan.duration_s,
     }
 
 
 def _main(args: argparse.Namespace) -> int:
     r = run_bench(args.repeats)
-    print(f"default pour: {r['sim_s']:.2f} s sim, {r['steps']:.0f} steps of 2 ms, "
+    print(f"default pour planned by plan_pour ({r['plan_s']:.2f} s plan + settling): "
+          f"{r['sim_s']:.2f} s sim, {r['steps']:.0f} steps of 2 ms, "
           f"{r['particle_g']:g} g particles; cup {r['cup_g']:.1f} g, spilled "
           f"{r['spilled_g']:.1f} g (median of {args.repeats})")
     print(f"with liquid:  real-time factor {r['rtf']:.1f}x, {r['ms_per_step']:.3f} ms/step")
