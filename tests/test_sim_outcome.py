@@ -1,56 +1,84 @@
-"""The pour outcome has the paper's shape: nothing below the critical tilt, everything for
-long steep pours, a smooth but strongly nonlinear map in between, spill when the stream
-misses the moving cup."""
+"""The pour outcome has the paper's shape, for pours planned by the project's planner
+(``plan_pour``) with tilt parameters inside ``TILT_PARAM_BOUNDS``, run in the simulated
+cell built from the same ``CellGeometry``: nothing below the critical tilt, everything for
+long steep pours, a smooth but strongly nonlinear map in between, with spill when the
+stream overshoots the moving cup."""
 
 from __future__ import annotations
 
+import dataclasses
 from functools import cache
 
-from sim.config import ScaleConfig, SimConfig
-from sim.pour import PourOutcome, PourSim
-from sim.synthetic import TiltProfile, synthetic_pour_plan
+import numpy as np
 
-_CFG = SimConfig(scale=ScaleConfig(interface=None))
+from sim.config import ScaleConfig, config_from_cell
+from sim.pour import PourOutcome, PourSim
+from trajectories.cell import CellGeometry
+from trajectories.plan import plan_pour
+from trajectories.robot import ArmModel, load_arm
+from trajectories.tilt import TiltParams
+
+_CELL = CellGeometry()
+_CFG = dataclasses.replace(config_from_cell(_CELL), scale=ScaleConfig(interface=None))
+_FILL_G = _CFG.liquid.fill_g
 
 
 @cache
-def _pour(t_f: float, rate_f: float, t_s: float, back_m: float = 0.03) -> PourOutcome:
-    plan = synthetic_pour_plan(_CFG, TiltProfile(t_f=t_f, rate_f=rate_f, t_s=t_s),
-                               back_m=back_m)
+def _arm() -> ArmModel:
+    return load_arm(_CELL.bottle)
+
+
+@cache
+def _pour(t_f: float, rate_f: float, t_s: float, t_r: float = 1.0,
+          rate_r: float = 0.5) -> tuple[PourOutcome, float]:
+    """Outcome and the plan's peak tilt (rad). ``TiltParams`` rejects values outside
+    ``TILT_PARAM_BOUNDS``, so every pour here is one the learner can ask for."""
+    params = TiltParams(t_f, rate_f, t_s, t_r, rate_r)
+    plan = plan_pour(params, _CELL, arm=_arm())
     with PourSim(_CFG) as sim:
-        return sim.run(plan)
+        outcome = sim.run(plan)
+    assert abs(outcome.cup_true_g + outcome.spilled_g + outcome.bottle_g
+               + outcome.in_flight_g - _FILL_G) < 1e-6
+    return outcome, float(np.max(np.abs(plan.tilt)))
 
 
 def test_nothing_pours_below_the_critical_tilt() -> None:
-    o = _pour(1.5, 0.9, 2.0)  # peaks at 1.35 rad, below the full bottle's ~1.43 rad
-    assert o.cup_g == 0.0
-    assert o.spilled_g == 0.0
-    assert o.bottle_g == 450.0
+    # The shortest, slowest forward tilt, held for the longest time; and one that stops
+    # just below the full bottle's critical tilt (~1.4 rad).
+    for x in [(0.3, 0.1, 3.0, 0.3, 0.1), (1.0, 0.2, 1.0)]:
+        o, peak = _pour(*x)
+        assert peak < 1.4
+        assert o.cup_g == 0.0, x
+        assert o.spilled_g == 0.0, x
+        assert abs(o.bottle_g - _FILL_G) < 1e-6, x
 
 
 def test_a_long_steep_pour_empties_the_bottle() -> None:
-    o = _pour(1.5, 1.3, 5.0)
-    assert o.bottle_g < 15.0
-    assert o.cup_g + o.spilled_g > 435.0
-    assert o.cup_g > 300.0
+    o, peak = _pour(2.0, 1.0, 3.0, 0.3, 0.1)
+    assert peak > 2.0
+    assert o.bottle_g < 5.0
+    assert o.cup_g + o.spilled_g > _FILL_G - 10.0
+    assert o.cup_g > 0.75 * _FILL_G
 
 
 def test_the_map_in_between_is_monotone_smooth_and_nonlinear() -> None:
-    by_time = [_pour(1.5, 1.3, t_s).cup_g for t_s in (0.5, 2.0, 2.1, 5.0)]
-    short, mid, mid_plus, long = by_time
-    assert 40.0 < short < mid < long
-    assert abs(mid_plus - mid) < 25.0  # locally smooth
+    by_time = [_pour(1.0, 0.5, t_s)[0] for t_s in (0.3, 1.0, 1.05, 3.0)]
+    short, mid, mid_plus, long = (o.cup_g for o in by_time)
+    assert 20.0 < short < mid < long < _FILL_G - 50.0
+    assert abs(mid_plus - mid) < 15.0  # locally smooth: +0.05 s of hold, a few grams
     # Diminishing returns of holding longer: the head, hence the flow, drops.
-    assert (long - mid) / 3.0 < 0.85 * (mid - short) / 1.5
-    by_rate = [_pour(1.5, rate, 1.0).cup_g for rate in (0.9, 1.2, 1.3)]
+    assert (long - mid) / 2.0 < 0.85 * (mid - short) / 0.7
+    # Strongly nonlinear in the forward rate: zero up to the critical tilt, then rising.
+    by_rate = [_pour(1.0, rate, 1.0)[0].cup_g for rate in (0.2, 0.3, 0.45)]
     assert by_rate[0] == 0.0
-    assert 50.0 < by_rate[1] < by_rate[2]
+    assert 5.0 < by_rate[1] < by_rate[2]
 
 
-def test_a_misaimed_stream_spills() -> None:
-    aimed = _pour(1.5, 1.3, 2.0, back_m=0.03)
-    misaimed = _pour(1.5, 1.3, 2.0, back_m=0.06)
-    assert aimed.spilled_g <= 15.0
-    assert misaimed.spilled_g >= 30.0
-    for o in (aimed, misaimed):
-        assert abs(o.cup_g + o.spilled_g + o.bottle_g - 450.0) < 0.5  # scale's rounding
+def test_the_stream_overshooting_the_moving_cup_spills() -> None:
+    # Between the cup's grams and the bottle's there is spill: part of the stream lands
+    # beyond the moving cup, more the longer it runs.
+    short, _ = _pour(1.0, 0.5, 0.3)
+    long, _ = _pour(1.0, 0.5, 3.0)
+    assert short.spilled_g > 5.0
+    assert long.spilled_g > short.spilled_g + 20.0
+    assert long.spilled_g < long.cup_g
