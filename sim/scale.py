@@ -92,9 +92,15 @@ class EmulatedScale:
             bus = can.Bus(interface=self.config.interface, channel=self.config.can_channel,
                           receive_own_messages=False)
         except (can.CanError, OSError, ValueError) as exc:
+            hint = ""
+            if self.config.interface == "udp_multicast":
+                hint = (" (python-can's udp_multicast needs the msgpack package and an "
+                        "interface with multicast, e.g. `ip link set lo multicast on` plus "
+                        "a route for 224.0.0.0/4; channel is an IPv4/IPv6 multicast group "
+                        "such as '239.74.163.2')")
             raise SimError(
                 f"cannot open the emulated scale's CAN bus interface="
-                f"{self.config.interface!r} channel={self.config.can_channel!r}: {exc}"
+                f"{self.config.interface!r} channel={self.config.can_channel!r}: {exc}{hint}"
             ) from exc
         self._bus = bus
         track(bus, "can-bus", f"emulated scale {self.config.interface}:{self.config.can_channel}")

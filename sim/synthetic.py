@@ -1,4 +1,4 @@
-"""A stand-in pour planner for the simulator's own tests, benchmark and renders.
+"""A stand-in pour planner, kept only as a fixture of the simulator's own tests.
 
 The project's planner is ``trajectories.plan.plan_pour``; this module only makes
 smooth joint trajectories of the same layout (``t (N,)``, ``q, qd (N, 7)``) without it:
