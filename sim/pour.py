@@ -305,6 +305,13 @@ class PourSim:
         self._cmd_q, self._cmd_qd, self._cmd_t = q, qd, float(self._data.time)
         self._holding = False
 
+    def hold(self) -> None:
+        """Stop tracking now and hold the present position (as after the command timeout)
+        until the next :meth:`command`."""
+        cm, d, _ = self._need()
+        self._holding = True
+        self._hold_q = d.qpos[cm.arm_qpos].copy()
+
     def set_joint_positions(self, q_rad: Any) -> None:
         """Place the left arm at ``q_rad`` at rest (a reset, not a motion) and hold it."""
         cm, d, _ = self._need()
