@@ -1,20 +1,23 @@
-"""Joint limits as a small injectable object.
+"""Joint limits as a small injectable object for the arm endpoints' watchdog.
 
-TEMPORARY HOME of Baxter's arm limits: ``trajectories/limits.py`` (built from the URDF in
-parallel) is meant to become the single source; the lead unifies them at merge. Code in
-``drivers/`` takes a :class:`JointLimits` argument and never reads these constants
-directly, so the swap is one import.
+The values come from one place: the URDF through :func:`trajectories.limits.urdf_joint_limits`
+(what the planner plans within). :func:`baxter_left_arm_limits` adapts them to
+:class:`JointLimits`, the watchdog's check with typed errors. Code in ``drivers/`` takes a
+:class:`JointLimits` argument; nothing here types a limit by hand.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Self
 
 from drivers.errors import LimitViolation
+from trajectories import limits as planner_limits
 
-__all__ = ["BAXTER_LEFT_ARM_LIMITS", "BAXTER_LEFT_JOINTS", "JointLimits"]
+__all__ = ["BAXTER_LEFT_JOINTS", "JointLimits", "baxter_left_arm_limits"]
 
 
 @dataclass(frozen=True)
@@ -34,6 +37,17 @@ class JointLimits:
             if not lo < hi:
                 raise ValueError(f"JointLimits: {name} lower {lo} >= upper {hi}")
 
+    @classmethod
+    def from_planner(cls, limits: planner_limits.JointLimits) -> Self:
+        """The position and velocity limits of the planner's :class:`trajectories.limits.
+        JointLimits` (the full range, not the planner's safety margin)."""
+        return cls(
+            names=tuple(limits.joint_names),
+            lower_rad=tuple(float(v) for v in limits.lower_rad),
+            upper_rad=tuple(float(v) for v in limits.upper_rad),
+            velocity_rad_s=tuple(float(v) for v in limits.velocity_rad_s),
+        )
+
     def index(self, name: str) -> int:
         try:
             return self.names.index(name)
@@ -51,12 +65,11 @@ class JointLimits:
                 )
 
 
-BAXTER_LEFT_JOINTS = tuple(f"left_{j}" for j in ("s0", "s1", "e0", "e1", "w0", "w1", "w2"))
+#: Baxter's left-arm joints in command order (the planner's order).
+BAXTER_LEFT_JOINTS: tuple[str, ...] = planner_limits.LEFT_ARM_JOINTS
 
-#: Baxter's left arm (DESIGN.md; baxter_description URDF). TEMPORARY: see module docstring.
-BAXTER_LEFT_ARM_LIMITS = JointLimits(
-    names=BAXTER_LEFT_JOINTS,
-    lower_rad=(-1.7017, -2.147, -3.0542, -0.05, -3.059, -1.5708, -3.059),
-    upper_rad=(1.7017, 1.047, 3.0542, 2.618, 3.059, 2.094, 3.059),
-    velocity_rad_s=(1.5, 1.5, 1.5, 1.5, 4.0, 4.0, 4.0),
-)
+
+@functools.lru_cache(maxsize=1)
+def baxter_left_arm_limits() -> JointLimits:
+    """Baxter's left-arm position and velocity limits, from the URDF (the planner's)."""
+    return JointLimits.from_planner(planner_limits.urdf_joint_limits())

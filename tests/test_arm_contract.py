@@ -30,7 +30,7 @@ from baxter_pour.link.session import (
 from drivers.arm.endpoint import ArmEndpoint, ArmEndpointConfig
 from drivers.arm.kinematic import KinematicArm
 from drivers.arm.watchdog import WatchdogConfig
-from drivers.limits import BAXTER_LEFT_ARM_LIMITS, BAXTER_LEFT_JOINTS, JointLimits
+from drivers.limits import BAXTER_LEFT_JOINTS, JointLimits, baxter_left_arm_limits
 
 HOME = [0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0]
 WATCHDOG = WatchdogConfig(timeout_s=0.2, max_step_rad=0.05)
@@ -45,6 +45,9 @@ class Target:
     home_rad: list[float]
     limits: JointLimits
     watchdog: WatchdogConfig
+    hold_tol_rad: float = 1e-3
+    """How near the last command a physical arm is when it holds 0.2 s after a small step
+    (an ideal arm is exactly there; the simulated servos still ring)."""
 
 
 @contextlib.contextmanager
@@ -52,14 +55,14 @@ def kinematic_endpoint() -> Iterator[Target]:
     port = free_port()
     cell = "contract-kin"
     session = LinkSession(SessionConfig(listen=(loopback_endpoint(port),)), cell=cell, node="arm")
+    limits = baxter_left_arm_limits()
     with session, ArmEndpoint(
         ArmEndpointConfig(cell=cell, watchdog=WATCHDOG),
         session,
         KinematicArm(BAXTER_LEFT_JOINTS, HOME),
-        BAXTER_LEFT_ARM_LIMITS,
+        limits,
     ):
-        yield Target(cell, "left", port, BAXTER_LEFT_JOINTS, HOME, BAXTER_LEFT_ARM_LIMITS,
-                     WATCHDOG)
+        yield Target(cell, "left", port, BAXTER_LEFT_JOINTS, HOME, limits, WATCHDOG)
 
 
 @contextlib.contextmanager
@@ -70,12 +73,36 @@ def fake_baxter_endpoint() -> Iterator[Target]:
         port, _fake
     ):
         yield Target("contract-baxter", "left", port, BAXTER_LEFT_JOINTS, HOME,
-                     BAXTER_LEFT_ARM_LIMITS, WATCHDOG)
+                     baxter_left_arm_limits(), WATCHDOG)
+
+
+@contextlib.contextmanager
+def sim_endpoint() -> Iterator[Target]:
+    """The MuJoCo cell's arm, stepped in real time, behind the same ArmEndpoint."""
+    from sim.arm import ClockMode, SimArm
+    from sim.config import ArmConfig, LiquidConfig, ScaleConfig, SimConfig
+    from sim.pour import PourSim
+
+    port = free_port()
+    cell = "contract-sim"
+    config = SimConfig(arm=ArmConfig(initial_q_rad=tuple(HOME)),
+                       liquid=LiquidConfig(enabled=False), scale=ScaleConfig(interface=None))
+    limits = baxter_left_arm_limits()
+    session = LinkSession(SessionConfig(listen=(loopback_endpoint(port),)), cell=cell, node="arm")
+    with PourSim(config) as sim, session, ArmEndpoint(
+        ArmEndpointConfig(cell=cell, watchdog=WATCHDOG),
+        session,
+        SimArm(sim, ClockMode.REAL_TIME),
+        limits,
+    ):
+        yield Target(cell, "left", port, BAXTER_LEFT_JOINTS, HOME, limits, WATCHDOG,
+                     hold_tol_rad=5e-3)
 
 
 ENDPOINTS: dict[str, Callable[[], contextlib.AbstractContextManager[Target]]] = {
     "kinematic": kinematic_endpoint,
     "fake-baxter": fake_baxter_endpoint,
+    "sim": sim_endpoint,
 }
 
 
@@ -135,6 +162,19 @@ class Controller:
             self.send(q)
             self.wait(lambda s: True, 1.0)
 
+    def keep_commanding(self, goal: list[float], pred: Callable[[JointState], bool],
+                        timeout_s: float = 3.0) -> JointState:
+        """Send ``goal`` once per state received (a steady stream, as a controller does)
+        until a state satisfies ``pred``. A physical arm (the sim) needs time to arrive."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            seq = self.send(goal)
+            s = self.wait(lambda s: True, 1.0)
+            if s.command_seq == seq and pred(s):
+                return s
+            if time.monotonic() > deadline:
+                raise AssertionError(f"no matching state within {timeout_s} s; last {s}")
+
 
 def _near(a: list[float], b: list[float], tol: float = 1e-6) -> bool:
     return all(abs(x - y) <= tol for x, y in zip(a, b, strict=True))
@@ -188,10 +228,10 @@ def test_publishes_states_of_its_joints_before_any_command(controller: Controlle
 def test_tracks_a_stream_of_commands(controller: Controller) -> None:
     goal = list(controller.t.home_rad)
     goal[0] += 0.2
-    controller.stream_towards(goal, controller.t.home_rad, steps=10)
-    seq = controller.seq
-    s = controller.wait(lambda s: s.command_seq == seq and
-                        _near(_positions(s, controller.t.joint_names), goal, 1e-3))
+    # 0.01 rad per ~10 ms: ~1 rad/s, inside Baxter's 1.5 rad/s shoulder limit
+    controller.stream_towards(goal, controller.t.home_rad, steps=20)
+    s = controller.keep_commanding(
+        goal, lambda s: _near(_positions(s, controller.t.joint_names), goal, 1e-3))
     assert s.status == ArmStatus.TRACKING
 
 
@@ -204,7 +244,7 @@ def test_silence_makes_it_hold_and_report(controller: Controller) -> None:
     held = controller.wait(lambda s: s.status == ArmStatus.HOLDING, timeout_s=2.0)
     assert "no command" in held.reason
     assert time.monotonic() - t0 < controller.t.watchdog.timeout_s + 0.5
-    assert _near(_positions(held, controller.t.joint_names), q, 1e-3)
+    assert _near(_positions(held, controller.t.joint_names), q, controller.t.hold_tol_rad)
 
 
 def test_vanished_controller_makes_it_hold(target: Target) -> None:

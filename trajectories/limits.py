@@ -6,6 +6,11 @@ official source (Baxter's SDK publishes none; MoveIt configurations use 1 rad/sÂ
 blanket default), so they are configurable with conservative defaults chosen well below
 what Baxter's series-elastic actuators track in practice.
 
+:func:`urdf_joint_limits` is the single source of the arm's position and velocity limits
+for the whole project: the planner (:func:`trajectories.robot.load_arm`), the arm
+endpoints' watchdog (``drivers.limits``) and, through the same URDF compiled by MuJoCo,
+the simulated arm. No limit value is typed by hand anywhere.
+
 Tilt-space limits (the bottle's tilt angle Î¸, rad) shape the corners of the tilt profile;
 they are kept low enough that the resulting joint motion stays inside the joint limits for
 every parameter set in :data:`trajectories.tilt.TILT_PARAM_BOUNDS` (checked by tests).
@@ -13,6 +18,7 @@ every parameter set in :data:`trajectories.tilt.TILT_PARAM_BOUNDS` (checked by t
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 
@@ -24,6 +30,7 @@ __all__ = [
     "DEFAULT_JERK_LIMITS_RAD_S3",
     "LEFT_ARM_JOINTS",
     "JointLimits",
+    "urdf_joint_limits",
 ]
 
 #: Baxter's left-arm joints, in kinematic order (and the order of every q array here).
@@ -109,3 +116,22 @@ class JointLimits:
             acceleration_rad_s2=self.acceleration_rad_s2 * acceleration,
             jerk_rad_s3=self.jerk_rad_s3 * jerk,
         )
+
+
+@functools.lru_cache(maxsize=1)
+def _urdf_limit_values() -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+    from trajectories.robot import reduced_model  # lazy: Pinocchio and the URDF
+
+    model = reduced_model()
+    return (tuple(float(v) for v in model.lowerPositionLimit),
+            tuple(float(v) for v in model.upperPositionLimit),
+            tuple(float(v) for v in model.velocityLimit))
+
+
+def urdf_joint_limits() -> JointLimits:
+    """The left arm's limits as ``baxter_description``'s URDF states them (position, rad;
+    velocity, rad/s; read through Pinocchio), with the default acceleration and jerk
+    limits. A fresh object per call (its arrays are the caller's to keep)."""
+    lower, upper, velocity = _urdf_limit_values()
+    return JointLimits(joint_names=LEFT_ARM_JOINTS, lower_rad=_vec(lower), upper_rad=_vec(upper),
+                       velocity_rad_s=_vec(velocity))

@@ -22,9 +22,9 @@ import pinocchio as pin
 
 from trajectories.cell import BottleGeometry
 from trajectories.errors import PlanningError
-from trajectories.limits import LEFT_ARM_JOINTS, JointLimits
+from trajectories.limits import LEFT_ARM_JOINTS, JointLimits, urdf_joint_limits
 
-__all__ = ["LOCKED_Q", "ArmModel", "baxter_urdf_path", "load_arm"]
+__all__ = ["LOCKED_Q", "ArmModel", "baxter_urdf_path", "load_arm", "reduced_model"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -55,7 +55,9 @@ def baxter_urdf_path() -> Path:
 
 
 @functools.lru_cache(maxsize=1)
-def _reduced_model() -> pin.Model:
+def reduced_model() -> pin.Model:
+    """The URDF's model with every joint but the 7 left-arm joints locked (cached: copy it
+    before adding frames)."""
     full = pin.buildModelFromUrdf(str(baxter_urdf_path()))
     q_ref = pin.neutral(full)
     lock = []
@@ -179,13 +181,8 @@ def load_arm(bottle: BottleGeometry | None = None, limits: JointLimits | None = 
     velocity limits must not exceed the URDF's.
     """
     bottle = bottle if bottle is not None else BottleGeometry()
-    model = _reduced_model().copy()
-    urdf_limits = JointLimits(
-        joint_names=LEFT_ARM_JOINTS,
-        lower_rad=np.array(model.lowerPositionLimit),
-        upper_rad=np.array(model.upperPositionLimit),
-        velocity_rad_s=np.array(model.velocityLimit),
-    )
+    model = reduced_model().copy()
+    urdf_limits = urdf_joint_limits()
     if limits is None:
         limits = urdf_limits
     elif (np.any(limits.lower_rad < urdf_limits.lower_rad - 1e-12)

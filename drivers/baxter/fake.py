@@ -169,7 +169,7 @@ def fake_baxter_cell(
     from drivers.arm.endpoint import ArmEndpoint, ArmEndpointConfig
     from drivers.arm.watchdog import WatchdogConfig
     from drivers.baxter.arm import BaxterArm, BaxterConfig
-    from drivers.limits import BAXTER_LEFT_ARM_LIMITS
+    from drivers.limits import baxter_left_arm_limits
 
     baxter_port, link_port = free_port(), free_port()
     with FakeBaxter(baxter_port, home_rad=home_rad) as fake:
@@ -182,6 +182,6 @@ def fake_baxter_cell(
             ArmEndpointConfig(cell=cell, watchdog=watchdog or WatchdogConfig()),
             session,
             BaxterArm(BaxterConfig(), session),
-            BAXTER_LEFT_ARM_LIMITS,
+            baxter_left_arm_limits(),
         ):
             yield link_port, fake
