@@ -29,9 +29,10 @@ import math
 import signal
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from types import FrameType
-from typing import Self
+from typing import Any, Self
 
 from baxter_pour import resources
 from baxter_pour.link import keys
@@ -216,7 +217,7 @@ def run_sim_cell(config: SimCellConfig, stop: threading.Event | None = None) -> 
     """Serve the simulated cell until ``stop`` is set, or (``stop`` None, main thread)
     until SIGINT or SIGTERM. Returns 0 (an exit status)."""
     event = stop if stop is not None else threading.Event()
-    previous: dict[int, object] = {}
+    previous: dict[signal.Signals, Callable[[int, FrameType | None], Any] | int | None] = {}
     if stop is None:
         def on_signal(signum: int, frame: FrameType | None) -> None:
             event.set()
@@ -228,6 +229,6 @@ def run_sim_cell(config: SimCellConfig, stop: threading.Event | None = None) -> 
             while not event.wait(0.5):  # a timed wait: signal handlers get to run
                 pass
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)  # type: ignore[arg-type]
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
     return 0
