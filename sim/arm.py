@@ -34,6 +34,10 @@ thread moves the sim. Every access to the sim goes through the arm's lock; use
 :meth:`SimArm.sim_state` (or :meth:`SimArm.locked`) to read the rest of the cell (liquid,
 scale, turntable) consistently with the arm while the thread runs.
 
+In process there is no link and no :class:`ArmEndpoint`; wrap the arm in
+:class:`drivers.arm.guarded.GuardedArm` (``clock=arm.sim_time_s``) for the same watchdog
+rules on sim time: limit and jump rejection, hold on 0.2 s of silence.
+
 The arm borrows the sim: the caller opens and closes the :class:`PourSim`; the arm's
 :meth:`close` stops its thread and holds, it does not close the sim.
 """

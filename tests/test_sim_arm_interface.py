@@ -13,7 +13,9 @@ import numpy as np
 import pytest
 
 from baxter_pour.link.messages import ArmStatus
-from drivers.errors import ArmError, NotConnected
+from drivers.arm.guarded import GuardedArm
+from drivers.errors import ArmError, JumpTooLarge, LimitViolation, NotConnected
+from drivers.limits import baxter_left_arm_limits
 from sim.arm import ClockMode, ClockModeError, SimArm, SimClock, WallClock
 from sim.config import LiquidConfig, ScaleConfig, SimConfig
 from sim.pour import PourSim
@@ -117,3 +119,45 @@ def test_a_failing_stepping_thread_is_reported() -> None:
                     arm.read_state()
         finally:
             sim.advance_to = real  # type: ignore[method-assign]
+
+
+def _guarded(sim: PourSim) -> tuple[SimArm, GuardedArm]:
+    arm = SimArm(sim, ClockMode.SIM_TIME)
+    return arm, GuardedArm(arm, baxter_left_arm_limits(), clock=arm.sim_time_s)
+
+
+def test_in_process_watchdog_holds_on_sim_time_silence() -> None:
+    with PourSim(_QUIET) as sim:
+        arm, guarded = _guarded(sim)
+        with guarded:
+            guarded.enable()
+            q = guarded.read_state().positions_rad
+            q[1] += 0.01
+            guarded.send(q)
+            arm.advance(0.15)
+            assert guarded.read_state().status == ArmStatus.TRACKING
+            arm.advance(0.1)  # 0.25 s of *sim* time without a command
+            s = guarded.read_state()
+            assert s.status == ArmStatus.HOLDING
+            assert "no command" in s.reason
+            assert s.command_seq == 1
+
+
+@pytest.mark.parametrize("joint", [0, 3, 6])
+def test_in_process_watchdog_rejects_limits_and_jumps(joint: int) -> None:
+    limits = baxter_left_arm_limits()
+    with PourSim(_QUIET) as sim:
+        _, guarded = _guarded(sim)
+        with guarded:
+            guarded.enable()
+            home = guarded.read_state().positions_rad
+            outside = list(home)
+            outside[joint] = limits.upper_rad[joint] + 0.01
+            with pytest.raises(LimitViolation, match=limits.names[joint]):
+                guarded.send(outside)
+            assert guarded.status == ArmStatus.HOLDING
+            jump = list(home)
+            jump[joint] += guarded.watchdog.config.max_step_rad * 3
+            with pytest.raises(JumpTooLarge, match=limits.names[joint]):
+                guarded.send(jump)
+            np.testing.assert_allclose(guarded.read_state().positions_rad, home, atol=1e-3)

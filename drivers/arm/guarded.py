@@ -1,0 +1,95 @@
+"""An arm behind the :class:`~drivers.arm.watchdog.Watchdog` without the link.
+
+For a controller in the same process as the arm — the trial executor stepping a
+``sim.arm.SimArm`` in SIM_TIME — so that it meets the same rules as a controller on the
+link: commands outside the limits or jumping further than ``max_step_rad`` are rejected
+(:class:`~drivers.errors.CommandRejected`, the arm holds), and no command for
+``timeout_s`` *on the given clock* (sim time for a SIM_TIME arm) makes it hold and report.
+There is no liveliness token in process, so ``require_controller_token`` defaults off.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from collections.abc import Callable, Sequence
+
+from baxter_pour.link.messages import ArmStatus, JointCommand, JointState
+from drivers.arm.interface import ArmInterface
+from drivers.arm.watchdog import Watchdog, WatchdogConfig
+from drivers.errors import CommandRejected
+from drivers.limits import JointLimits
+
+__all__ = ["IN_PROCESS_WATCHDOG", "GuardedArm"]
+
+#: The link's defaults, minus the liveliness token (there is none in process).
+IN_PROCESS_WATCHDOG = WatchdogConfig(require_controller_token=False)
+
+
+class GuardedArm(ArmInterface):
+    """``GuardedArm(arm, limits, clock=sim_arm.sim_time_s)``: ``arm`` with the watchdog."""
+
+    def __init__(self, arm: ArmInterface, limits: JointLimits,
+                 config: WatchdogConfig = IN_PROCESS_WATCHDOG,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.arm = arm
+        self.joint_names = arm.joint_names
+        self.watchdog = Watchdog(config, limits, arm.joint_names, clock)
+        self._seq = itertools.count(1)
+
+    @property
+    def status(self) -> ArmStatus:
+        self.poll()
+        return self.watchdog.status
+
+    @property
+    def reason(self) -> str:
+        return self.watchdog.reason
+
+    def poll(self) -> bool:
+        """Check the command timeout (True when this call started a hold)."""
+        if self.watchdog.poll():
+            self.arm.hold()
+            return True
+        return False
+
+    def connect(self) -> None:
+        self.arm.connect()
+
+    def enable(self, timeout_s: float = 2.0) -> None:
+        self.arm.enable(timeout_s)
+
+    def disable(self) -> None:
+        self.arm.disable()
+
+    def send(self, positions_rad: Sequence[float],
+             velocities_rad_s: Sequence[float] | None = None) -> None:
+        """Validate and forward one set point; :class:`CommandRejected` (and a hold) if bad."""
+        self.poll()
+        cmd = JointCommand(next(self._seq), time.time_ns(), list(self.joint_names),
+                           [float(v) for v in positions_rad],
+                           [float(v) for v in velocities_rad_s] if velocities_rad_s else [])
+        st = self.arm.read_state()
+        by_name = dict(zip(st.names, st.positions_rad, strict=True))
+        measured = [by_name[n] for n in self.joint_names]
+        try:
+            positions = self.watchdog.accept(cmd, measured)
+        except CommandRejected:
+            self.arm.hold()
+            raise
+        self.arm.send(positions, velocities_rad_s)
+
+    def hold(self) -> None:
+        self.watchdog.hold("hold requested")
+        self.arm.hold()
+
+    def read_state(self, timeout_s: float = 1.0) -> JointState:
+        """The arm's state with the watchdog's status, reason and last accepted seq."""
+        self.poll()
+        st = self.arm.read_state(timeout_s)
+        return JointState(st.seq, st.stamp_ns, st.names, st.positions_rad, st.velocities_rad_s,
+                          st.efforts_nm, self.watchdog.status.value, self.watchdog.reason,
+                          self.watchdog.last_seq)
+
+    def close(self) -> None:
+        self.arm.close()
