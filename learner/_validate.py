@@ -27,7 +27,8 @@ def check_bounds(bounds: ArrayLike) -> FloatArray:
     if bad.size:
         j = int(bad[0])
         raise BoundsError(
-            f"bounds row {j} has low >= high: [{b[j, 0]!r}, {b[j, 1]!r}]; need low < high"
+            f"bounds row {j} has low >= high: [{float(b[j, 0])!r}, {float(b[j, 1])!r}]; "
+            "need low < high"
         )
     return b
 
@@ -56,14 +57,14 @@ def check_samples(
         if not np.all(np.isfinite(arr)):
             idx = np.argwhere(~np.isfinite(arr))[0]
             raise NonFiniteInputError(
-                f"{name}{list(map(int, idx))} is {arr[tuple(idx)]!r}; samples must be finite"
+                f"{name}{list(map(int, idx))} is {float(arr[tuple(idx)])!r}; samples must be finite"
             )
     outside = (Xa < bounds[:, 0]) | (Xa > bounds[:, 1])
     if np.any(outside):
         i, j = map(int, np.argwhere(outside)[0])
         raise BoundsError(
-            f"X[{i}, {j}] = {Xa[i, j]!r} lies outside the bounds "
-            f"[{bounds[j, 0]!r}, {bounds[j, 1]!r}]"
+            f"X[{i}, {j}] = {float(Xa[i, j])!r} lies outside the bounds "
+            f"[{float(bounds[j, 0])!r}, {float(bounds[j, 1])!r}]"
         )
     return Xa, ya
 

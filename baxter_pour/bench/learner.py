@@ -78,14 +78,13 @@ def register(subparsers: Any) -> None:
 
 
 def _run_cells(cells: list[Any], jobs: int, desc: str) -> list[Any]:
-    from tqdm import tqdm
-
+    from baxter_pour.progress import progress
     from learner.benchmark import run_cell
 
     results = []
     # Heaviest first (GPR, large sets) so the pool drains evenly.
     order = sorted(cells, key=lambda c: (c.method.startswith("gpr"), c.size), reverse=True)
-    with tqdm(total=sum(c.n_targets for c in cells), desc=desc, unit="target") as bar:
+    with progress(total=sum(c.n_targets for c in cells), desc=desc, unit="target") as bar:
         if jobs <= 1:
             for c in order:
                 results.append(run_cell(c))

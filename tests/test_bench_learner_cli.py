@@ -1,0 +1,42 @@
+"""``baxter-pour bench learner`` end to end on a tiny configuration."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from baxter_pour.cli import main
+
+
+def test_bench_learner_writes_json_and_plot(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rc = main(["bench", "learner", "--sizes", "12,20", "--targets", "5", "--seeds", "1",
+               "--methods", "local", "--speed-sizes", "20", "--speed-targets", "2",
+               "--jobs", "1", "--max-iter", "15", "--out", str(tmp_path)])
+    assert rc == 0
+    doc = json.loads((tmp_path / "learner.json").read_text())
+    rows = {(r["method"], r["size"]): r for r in doc["results"]}
+    assert set(rows) == {("local", 12), ("local", 20)}
+    for r in rows.values():
+        assert r["targets"] == 5
+        assert r["mean_iterations"] >= doc["one_shot_limit"][str(r["size"])]
+        assert r["proposal_ms_p95"] >= r["proposal_ms_median"] >= 0
+    speed = doc["proposal_cost_ms_median"][0]
+    assert speed["size"] == 20
+    assert {"local", "local-full", "gpr"} <= set(speed)
+    assert (tmp_path / "learner.png").stat().st_size > 10_000
+    out = capsys.readouterr().out
+    assert "one-shot" in out
+    assert "full rebuild" in out
+
+
+def test_bench_learner_rejects_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        main(["bench", "learner", "--sizes", "0,10"])
+    assert "positive integers" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["bench", "learner", "--methods", "local,nope"])
+    assert "unknown method" in capsys.readouterr().err
