@@ -16,9 +16,22 @@ from learner.errors import (
     ShapeMismatchError,
     TargetOutOfRangeError,
 )
-from learner.gpr import GreedyGPRLearner, SingleParameterGPRLearner
 from learner.local import LocalModelLearner, Move, NoMoveError
 from learner.search import Learner, SearchResult, search
+
+TYPE_CHECKING = False
+if TYPE_CHECKING:
+    from learner.gpr import GreedyGPRLearner, SingleParameterGPRLearner
+
+
+def __getattr__(name: str) -> object:
+    # The GP baselines pull in scikit-learn (about a second to import): load on first use.
+    if name in ("GreedyGPRLearner", "SingleParameterGPRLearner"):
+        from learner import gpr
+
+        return getattr(gpr, name)
+    raise AttributeError(f"module 'learner' has no attribute {name!r}")
+
 
 __all__ = [
     "BoundsError",
