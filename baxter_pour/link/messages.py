@@ -45,7 +45,7 @@ __all__ = [
 ]
 
 MAJOR = 1
-MINOR = 0
+MINOR = 1
 
 
 def _finite(field: str, values: Sequence[float]) -> None:
@@ -270,7 +270,11 @@ class TrialRequest(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
 class TrialResult(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """The outcome of a trial (JSON). ``status``: "ok", "failed" or "aborted";
-    ``measured_g``: poured mass, grams (NaN not allowed: None when unknown)."""
+    ``measured_g``: poured mass, grams (NaN not allowed: None when unknown). Since 1.1:
+    ``scale_state`` (the settled reading's :class:`ScaleState`), ``tracking_error_rad``
+    (max |measured − planned| while streaming; None if nothing streamed),
+    ``plan_digest`` (sha256 of the planned trajectory), ``plan_duration_s``, ``simulated``
+    (the cell was simulated)."""
 
     KIND: ClassVar[str] = "trial_result"
     trial_id: str
@@ -280,12 +284,19 @@ class TrialResult(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     finished_ns: int = 0
     timings_s: dict[str, float] = {}
     detail: str = ""
+    scale_state: str = ""
+    tracking_error_rad: float | None = None
+    plan_digest: str = ""
+    plan_duration_s: float | None = None
+    simulated: bool = False
 
     def __post_init__(self) -> None:
         if self.status not in ("ok", "failed", "aborted"):
             raise MessageError(f"trial status {self.status!r} is not ok, failed or aborted")
-        if self.measured_g is not None:
-            _finite("measured_g", [self.measured_g])
+        for name in ("measured_g", "tracking_error_rad", "plan_duration_s"):
+            value = getattr(self, name)
+            if value is not None:
+                _finite(name, [value])
 
 
 class _Envelope(msgspec.Struct, array_like=True, frozen=True):

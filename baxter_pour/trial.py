@@ -1,0 +1,445 @@
+"""The trial executor: one pour, from five tilt parameters to measured grams.
+
+validate the parameters (:class:`~trajectories.tilt.TiltParams`) → plan
+(:func:`~trajectories.plan.plan_pour`, with the turntable's phase at the stream's start) →
+check the arm is enabled and at home and the scale healthy → tare → stream the plan at its
+rate while watching the arm (tracking error, a lost or holding endpoint) and the scale
+(stale, faulted) → wait for the scale to settle → a :class:`TrialOutcome`.
+
+A trial that fails for any reason is reported as ``failed`` (nothing moved) or
+``aborted`` (stopped mid-motion, the arm told to hold) with the reason, never as a
+measurement: ``measured_g`` is None then.
+
+The executor talks to an :class:`~drivers.arm.interface.ArmInterface`, a
+:class:`ScaleReader` and a :class:`Clock`. With :class:`WallClock` it paces a real cell;
+with the simulated cell's clock (:mod:`baxter_pour.cell`) each ``sleep_until`` steps the
+physics, so a simulated trial runs as fast as the simulation. All times below are on the
+clock's time line (s) unless named ``_ns`` (wall-clock ``time.time_ns()``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any, Protocol
+
+import numpy as np
+
+from baxter_pour.link.messages import ArmStatus, JointState, ScaleState, TrialResult, WeightReading
+from drivers.arm.interface import ArmInterface
+from drivers.errors import DriverError
+from trajectories.cell import CellGeometry
+from trajectories.errors import PlanningError
+from trajectories.plan import PourPlan, plan_pour
+from trajectories.tilt import TiltParams
+
+__all__ = [
+    "Clock",
+    "ExecutorConfig",
+    "ScaleReader",
+    "TrialError",
+    "TrialExecutor",
+    "TrialOutcome",
+    "TrialStatus",
+    "WallClock",
+]
+
+#: Scale states that end a trial at once (STALE included: no frames means no measurement).
+FAULT_STATES = frozenset(
+    {ScaleState.STALE, ScaleState.OVERLOAD, ScaleState.UNDERLOAD, ScaleState.INVALID,
+     ScaleState.BUS_ERROR}
+)
+
+
+class TrialError(Exception):
+    """Root of the trial executor's own errors (bad configuration, a cell not ready)."""
+
+
+class TrialStatus(StrEnum):
+    OK = "ok"
+    """Measured: ``measured_g`` is the settled net reading."""
+    FAILED = "failed"
+    """Refused or failed before anything moved (invalid parameters, infeasible plan, arm or
+    scale not ready, tare refused)."""
+    ABORTED = "aborted"
+    """Stopped during or after the motion (tracking error, lost endpoint, scale fault,
+    scale not settling); the arm was told to hold."""
+
+
+class Clock(Protocol):
+    """Pacing: seconds on a monotonic time line (the wall clock or the sim's)."""
+
+    def now_s(self) -> float: ...
+
+    def sleep_until(self, t_s: float) -> None: ...
+
+
+class WallClock:
+    """``time.monotonic()``; ``sleep_until`` waits."""
+
+    simulated = False
+
+    def __init__(self) -> None:
+        self._cancel = threading.Event()
+
+    def now_s(self) -> float:
+        return time.monotonic()
+
+    def sleep_until(self, t_s: float) -> None:
+        delay = t_s - time.monotonic()
+        if delay > 0:
+            self._cancel.wait(delay)
+
+
+class ScaleReader(Protocol):
+    """What the executor needs of the scale: the latest reading and a confirmed tare.
+
+    ``tare`` may need the clock to run (a simulated scale only answers when the sim
+    advances); it raises :class:`~drivers.errors.ScaleError` when refused.
+    """
+
+    def latest(self) -> WeightReading | None: ...
+
+    def tare(self, clock: Clock, timeout_s: float) -> WeightReading: ...
+
+
+@dataclass(frozen=True)
+class ExecutorConfig:
+    """Thresholds of the executor (units in the names; times on the clock's time line).
+
+    ``tracking_error_max_rad``: abort when any joint is further than this from the plan's
+    position at the same instant. ``home_tolerance_rad``: how far from the cell's home
+    pose the arm may be at the start. ``arm_state_timeout_s``: no new arm state for this
+    long = the endpoint is lost. ``scale_timeout_s``: no new scale reading for this long =
+    stale. ``settle_min_s``/``settle_max_s``: after the motion, wait at least the first,
+    then until the scale reads stable, at most the second (else aborted: not settled).
+    ``start_lead_s``: on a wall clock, the stream starts this long after planning
+    finished (the turntable phase is predicted for that instant).
+    """
+
+    tracking_error_max_rad: float = 0.15
+    home_tolerance_rad: float = 0.05
+    arm_state_timeout_s: float = 0.25
+    scale_timeout_s: float = 0.25
+    tare_timeout_s: float = 2.0
+    settle_min_s: float = 1.0
+    settle_max_s: float = 6.0
+    settle_poll_s: float = 0.1
+    start_lead_s: float = 0.05
+    rate_hz: float = 100.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                raise TrialError(f"ExecutorConfig.{f.name} must be a positive number, got {v!r}")
+        if self.settle_max_s < self.settle_min_s:
+            raise TrialError(
+                f"ExecutorConfig.settle_max_s ({self.settle_max_s}) < settle_min_s "
+                f"({self.settle_min_s})"
+            )
+
+
+@dataclass(frozen=True)
+class TrialOutcome:
+    """What one trial did. ``measured_g`` is set only when ``status`` is OK.
+
+    ``tracking_error_rad``: max over joints and samples of |measured − planned| while
+    streaming (NaN if nothing streamed). ``timings_s``: wall seconds of each stage
+    (``plan``, ``check``, ``tare``, ``stream``, ``settle``, ``total``). ``stream_clock_s``:
+    the streamed duration on the executor's clock.
+    """
+
+    status: TrialStatus
+    reason: str
+    params: tuple[float, ...]
+    measured_g: float | None
+    scale_state: str
+    tracking_error_rad: float
+    plan_digest: str
+    plan_duration_s: float
+    started_ns: int
+    finished_ns: int
+    timings_s: dict[str, float]
+    simulated: bool
+    samples_streamed: int = 0
+    extras: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.status is TrialStatus.OK
+
+    def to_result(self, trial_id: str) -> TrialResult:
+        return TrialResult(
+            trial_id=trial_id,
+            status=self.status.value,
+            measured_g=self.measured_g,
+            started_ns=self.started_ns,
+            finished_ns=self.finished_ns,
+            timings_s=dict(self.timings_s),
+            detail=self.reason,
+            scale_state=self.scale_state,
+            tracking_error_rad=(None if not math.isfinite(self.tracking_error_rad)
+                                else self.tracking_error_rad),
+            plan_digest=self.plan_digest,
+            plan_duration_s=(None if not math.isfinite(self.plan_duration_s)
+                             else self.plan_duration_s),
+            simulated=self.simulated,
+        )
+
+
+class _Abort(Exception):
+    def __init__(self, status: TrialStatus, reason: str) -> None:
+        super().__init__(reason)
+        self.status = status
+        self.reason = reason
+
+
+#: ``turntable_phase(t_s)``: the turntable's angle (rad) at clock time ``t_s``; None = the
+#: cell geometry's own phase is taken as the phase at the stream's start.
+TurntablePhase = Callable[[float], float]
+
+
+class TrialExecutor:
+    """Runs trials on one cell: ``executor.run(params)`` → :class:`TrialOutcome`.
+
+    ``on_step(k, state)`` is called after each streamed sample (fault injection in tests,
+    progress displays); it must not block.
+    """
+
+    def __init__(
+        self,
+        arm: ArmInterface,
+        scale: ScaleReader,
+        clock: Clock,
+        cell: CellGeometry,
+        *,
+        config: ExecutorConfig | None = None,
+        turntable_phase: TurntablePhase | None = None,
+        simulated: bool = False,
+        on_step: Callable[[int, JointState], None] | None = None,
+    ) -> None:
+        self.arm = arm
+        self.scale = scale
+        self.clock = clock
+        self.cell = cell
+        self.config = config or ExecutorConfig()
+        self.turntable_phase = turntable_phase
+        self.simulated = simulated
+        self.on_step = on_step
+
+    # ------------------------------------------------------------------ checks
+    def _arm_state(self, last: JointState | None, last_new_t: float) -> tuple[JointState, float]:
+        """The latest state, and the clock time it was last seen to change."""
+        now = self.clock.now_s()
+        try:
+            st = self.arm.read_state(timeout_s=0.0)
+        except DriverError as exc:
+            raise _Abort(TrialStatus.ABORTED, f"arm endpoint lost: {exc}") from exc
+        if last is None or st.seq != last.seq or st.stamp_ns != last.stamp_ns:
+            return st, now
+        if now - last_new_t > self.config.arm_state_timeout_s:
+            raise _Abort(
+                TrialStatus.ABORTED,
+                f"arm endpoint lost: no new joint state for {now - last_new_t:.3f} s "
+                f"(> arm_state_timeout_s = {self.config.arm_state_timeout_s} s)",
+            )
+        return st, last_new_t
+
+    def _scale_reading(self, last_seq: int, last_new_t: float,
+                       status: TrialStatus) -> tuple[WeightReading, float]:
+        now = self.clock.now_s()
+        r = self.scale.latest()
+        if r is None:
+            raise _Abort(status, "scale silent: no reading at all; is the scale node running?")
+        if r.state in FAULT_STATES:
+            raise _Abort(status, f"scale fault: {r.state}" + (f" ({r.detail})" if r.detail else ""))
+        if r.seq != last_seq:
+            return r, now
+        if now - last_new_t > self.config.scale_timeout_s:
+            raise _Abort(
+                status,
+                f"scale stale: no new reading for {now - last_new_t:.3f} s "
+                f"(> scale_timeout_s = {self.config.scale_timeout_s} s)",
+            )
+        return r, last_new_t
+
+    def _check_ready(self) -> JointState:
+        try:
+            st = self.arm.read_state(timeout_s=self.config.arm_state_timeout_s)
+        except DriverError as exc:
+            raise _Abort(TrialStatus.FAILED, f"arm not reachable: {exc}") from exc
+        if st.status == ArmStatus.DISABLED:
+            raise _Abort(TrialStatus.FAILED, "arm is disabled: enable it (the cell node "
+                                             "enables it on start) and retry")
+        by_name = dict(zip(st.names, st.positions_rad, strict=True))
+        missing = [n for n in self.arm.joint_names if n not in by_name]
+        if missing:
+            raise _Abort(TrialStatus.FAILED, f"arm state lacks joints {missing}")
+        q = np.array([by_name[n] for n in self.arm.joint_names])
+        home = np.asarray(self.cell.home_q_rad)
+        off = np.abs(q - home)
+        j = int(np.argmax(off))
+        if off[j] > self.config.home_tolerance_rad:
+            raise _Abort(
+                TrialStatus.FAILED,
+                f"arm is not at home: {self.arm.joint_names[j]} = {q[j]:.4f} rad, home "
+                f"{home[j]:.4f} rad (off by {off[j]:.4f} > home_tolerance_rad = "
+                f"{self.config.home_tolerance_rad}); move it home first",
+            )
+        r = self.scale.latest()
+        if r is None:
+            raise _Abort(TrialStatus.FAILED, "scale silent: no reading; is the scale running?")
+        if not r.usable:
+            raise _Abort(TrialStatus.FAILED, f"scale not healthy: {r.state}"
+                         + (f" ({r.detail})" if r.detail else ""))
+        return st
+
+    # ------------------------------------------------------------------ the trial
+    def plan(self, params: TiltParams, t_start_s: float) -> PourPlan:
+        """The plan of ``params`` for a stream starting at clock time ``t_start_s``."""
+        cell = self.cell
+        if self.turntable_phase is not None:
+            cell = dataclasses.replace(cell, turntable_phase_rad=float(
+                math.remainder(self.turntable_phase(t_start_s), 2 * math.pi)))
+        return plan_pour(params, cell, rate_hz=self.config.rate_hz)
+
+    def run(self, tilt: Any) -> TrialOutcome:
+        """Execute one pour of ``tilt`` (TiltParams or 5 numbers in the learner's order)."""
+        cfg = self.config
+        started_ns = time.time_ns()
+        w0 = time.perf_counter()
+        timings: dict[str, float] = {}
+        raw = tuple(float(v) for v in (tilt.to_array() if isinstance(tilt, TiltParams)
+                                       else np.asarray(tilt, dtype=float).reshape(-1)))
+        state: dict[str, Any] = {"digest": "", "duration": math.nan, "err": math.nan,
+                                 "scale_state": "", "k": 0, "moving": False}
+
+        def outcome(status: TrialStatus, reason: str, grams: float | None) -> TrialOutcome:
+            timings["total"] = time.perf_counter() - w0
+            return TrialOutcome(
+                status=status, reason=reason, params=raw, measured_g=grams,
+                scale_state=state["scale_state"], tracking_error_rad=state["err"],
+                plan_digest=state["digest"], plan_duration_s=state["duration"],
+                started_ns=started_ns, finished_ns=time.time_ns(), timings_s=timings,
+                simulated=self.simulated, samples_streamed=state["k"],
+            )
+
+        try:
+            try:
+                params = tilt if isinstance(tilt, TiltParams) else TiltParams.from_array(raw)
+            except (PlanningError, ValueError, TypeError) as exc:
+                raise _Abort(TrialStatus.FAILED, f"invalid tilt parameters: {exc}") from exc
+            t = time.perf_counter()
+            self._check_ready()
+            timings["check"] = time.perf_counter() - t
+            t = time.perf_counter()
+            try:
+                reading = self.scale.tare(self.clock, cfg.tare_timeout_s)
+            except DriverError as exc:
+                raise _Abort(TrialStatus.FAILED, f"tare refused: {exc}") from exc
+            state["scale_state"] = reading.state
+            timings["tare"] = time.perf_counter() - t
+            t = time.perf_counter()
+            lead = 0.0 if self.simulated else cfg.start_lead_s
+            # Plan for a start right after planning (the wall clock runs while we plan).
+            t_plan_est = 0.0 if self.simulated else 0.1
+            t_start = self.clock.now_s() + t_plan_est + lead
+            try:
+                plan = self.plan(params, t_start)
+            except PlanningError as exc:
+                raise _Abort(TrialStatus.FAILED, f"infeasible pour: {exc}") from exc
+            timings["plan"] = time.perf_counter() - t
+            state["digest"] = plan.digest()
+            state["duration"] = plan.duration_s
+            if not self.simulated and self.clock.now_s() > t_start:
+                t_start = self.clock.now_s() + lead  # planning overran: start late, say so
+            t = time.perf_counter()
+            state["moving"] = True
+            self._stream(plan, t_start, state)
+            timings["stream"] = time.perf_counter() - t
+            t = time.perf_counter()
+            grams, st = self._settle()
+            state["scale_state"] = st
+            timings["settle"] = time.perf_counter() - t
+            return outcome(TrialStatus.OK, "", grams)
+        except _Abort as abort:
+            if state["moving"]:
+                self._hold()
+            return outcome(abort.status, abort.reason, None)
+        except BaseException:
+            if state["moving"]:
+                self._hold()
+            raise
+
+    def _hold(self) -> None:
+        self.arm.hold()
+
+    def _stream(self, plan: PourPlan, t_start: float, state: dict[str, Any]) -> None:
+        cfg = self.config
+        names = plan.joint_names
+        if tuple(names) != tuple(self.arm.joint_names):
+            raise _Abort(TrialStatus.FAILED,
+                         f"plan joints {names} are not the arm's {self.arm.joint_names}")
+        q, qd, tt = plan.q, plan.qd, plan.t - plan.t[0]
+        last_st: JointState | None = None
+        last_st_t = self.clock.now_s()
+        r = self.scale.latest()
+        last_r_seq, last_r_t = (r.seq if r else -1), last_st_t
+        err_max = 0.0
+        clock, arm = self.clock, self.arm
+        for k in range(len(tt)):
+            clock.sleep_until(t_start + float(tt[k]))
+            last_st, last_st_t = self._arm_state(last_st, last_st_t)
+            if k > 0:
+                if last_st.status == ArmStatus.HOLDING:
+                    raise _Abort(TrialStatus.ABORTED, "arm endpoint holds"
+                                 + (f": {last_st.reason}" if last_st.reason else ""))
+                if last_st.status == ArmStatus.DISABLED:
+                    raise _Abort(TrialStatus.ABORTED, "arm disabled during the pour")
+            err = float(np.max(np.abs(np.asarray(last_st.positions_rad) - q[k])))
+            err_max = max(err_max, err)
+            state["err"] = err_max
+            if err > cfg.tracking_error_max_rad:
+                raise _Abort(
+                    TrialStatus.ABORTED,
+                    f"tracking error {err:.4f} rad at t = {tt[k]:.2f} s exceeds "
+                    f"tracking_error_max_rad = {cfg.tracking_error_max_rad}",
+                )
+            r, last_r_t = self._scale_reading(last_r_seq, last_r_t, TrialStatus.ABORTED)
+            last_r_seq = r.seq
+            try:
+                arm.send(q[k].tolist(), qd[k].tolist())
+            except DriverError as exc:
+                raise _Abort(TrialStatus.ABORTED, f"arm refused a set point: {exc}") from exc
+            state["k"] = k + 1
+            if self.on_step is not None:
+                self.on_step(k, last_st)
+        # One period after the last sample, as PourSim.run: then the arm holds on its own.
+        clock.sleep_until(t_start + float(tt[-1]) + 1.0 / cfg.rate_hz)
+
+    def _settle(self) -> tuple[float, str]:
+        cfg = self.config
+        clock = self.clock
+        end = clock.now_s()
+        r = self.scale.latest()
+        last_seq, last_t = (r.seq if r else -1), end
+        while True:
+            clock.sleep_until(clock.now_s() + cfg.settle_poll_s)
+            r, last_t = self._scale_reading(last_seq, last_t, TrialStatus.ABORTED)
+            last_seq = r.seq
+            waited = clock.now_s() - end
+            if waited >= cfg.settle_min_s and r.state == ScaleState.OK and r.tared:
+                return float(r.grams), r.state
+            if waited >= cfg.settle_max_s:
+                raise _Abort(
+                    TrialStatus.ABORTED,
+                    f"scale did not settle within settle_max_s = {cfg.settle_max_s} s after "
+                    f"the motion (last reading {r.grams:.1f} g, {r.state}"
+                    + ("" if r.tared else ", not tared") + ")",
+                )
