@@ -1,0 +1,309 @@
+"""The trial store: every trial in an embedded SQLite database (WAL, one transaction per
+write), recorded *before* anything moves.
+
+A row is inserted with status ``started`` (parameters, cell and its configuration, the
+software version, real or simulated, the owning process) before the trial request goes
+out; it is completed as ``measured`` (with the grams) or ``failed`` (with the reason)
+when the result comes back. A row left ``started`` by a process that no longer runs (a
+crash, ``kill -9``) is marked ``interrupted`` when the store is next opened: never a
+measurement, never counted as a pour of a search. Campaigns resume from the measured
+rows (see :mod:`baxter_pour.campaign`), so nothing is lost and nothing counted twice.
+
+Export: :meth:`TrialStore.export_csv`, :meth:`TrialStore.export_json`.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import socket
+import sqlite3
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Self
+
+from baxter_pour import __version__, resources
+
+__all__ = ["TRIAL_COLUMNS", "StoreError", "TrialRow", "TrialStore"]
+
+PARAM_COLUMNS = ("t_f_s", "rate_f_rad_s", "t_s_s", "t_r_s", "rate_r_rad_s")
+
+_SCHEMA = f"""
+CREATE TABLE IF NOT EXISTS trials (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    trial_id TEXT NOT NULL UNIQUE,
+    campaign TEXT,
+    role TEXT NOT NULL,
+    search TEXT,
+    target_g REAL,
+    tol_g REAL,
+    {", ".join(f"{c} REAL NOT NULL" for c in PARAM_COLUMNS)},
+    cell TEXT NOT NULL,
+    cell_config TEXT NOT NULL,
+    simulated INTEGER NOT NULL,
+    software_version TEXT NOT NULL,
+    status TEXT NOT NULL
+        CHECK (status IN ('started', 'measured', 'failed', 'interrupted')),
+    result_status TEXT,
+    reason TEXT,
+    measured_g REAL,
+    scale_state TEXT,
+    tracking_error_rad REAL,
+    plan_digest TEXT,
+    plan_duration_s REAL,
+    timings_s TEXT,
+    owner_host TEXT NOT NULL,
+    owner_pid INTEGER NOT NULL,
+    created_ns INTEGER NOT NULL,
+    trial_started_ns INTEGER,
+    trial_finished_ns INTEGER,
+    completed_ns INTEGER
+);
+CREATE INDEX IF NOT EXISTS trials_campaign ON trials (campaign, role, search, status);
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+"""
+
+TRIAL_COLUMNS: tuple[str, ...] = (
+    "id", "trial_id", "campaign", "role", "search", "target_g", "tol_g", *PARAM_COLUMNS,
+    "cell", "cell_config", "simulated", "software_version", "status", "result_status",
+    "reason", "measured_g", "scale_state", "tracking_error_rad", "plan_digest",
+    "plan_duration_s", "timings_s", "owner_host", "owner_pid", "created_ns",
+    "trial_started_ns", "trial_finished_ns", "completed_ns",
+)
+
+
+class StoreError(Exception):
+    """The trial store cannot be opened or written (path, schema, a row's state)."""
+
+
+@dataclass(frozen=True)
+class TrialRow:
+    """One stored trial (the columns of :data:`TRIAL_COLUMNS`)."""
+
+    values: dict[str, Any]
+
+    def __getitem__(self, key: str) -> Any:
+        return self.values[key]
+
+    @property
+    def params(self) -> tuple[float, ...]:
+        return tuple(float(self.values[c]) for c in PARAM_COLUMNS)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+class TrialStore:
+    """``with TrialStore(path) as store: row = store.begin(...); store.complete(row, o)``."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._db: sqlite3.Connection | None = None
+        self.recovered: list[str] = []
+        """trial_ids marked ``interrupted`` when this store was opened."""
+
+    # -- lifecycle -------------------------------------------------------------------
+    def open(self) -> Self:
+        if self._db is not None:
+            return self
+        if self.path.parent and not self.path.parent.exists():
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            db = sqlite3.connect(self.path, timeout=30.0, isolation_level=None,
+                                 check_same_thread=False)
+        except sqlite3.Error as exc:
+            raise StoreError(f"cannot open the trial store {self.path}: {exc}") from exc
+        try:
+            db.row_factory = sqlite3.Row
+            mode = db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
+            if mode != "wal":
+                raise StoreError(f"{self.path}: SQLite refused WAL mode (got {mode!r})")
+            db.execute("PRAGMA synchronous=FULL")
+            db.execute("PRAGMA foreign_keys=ON")
+            db.executescript(_SCHEMA)
+        except sqlite3.DatabaseError as exc:
+            db.close()
+            raise StoreError(f"{self.path} is not a usable trial store: {exc}") from exc
+        except BaseException:
+            db.close()
+            raise
+        self._db = db
+        resources.track(self, "trial-store", str(self.path))
+        self._recover()
+        return self
+
+    def close(self) -> None:
+        db, self._db = self._db, None
+        if db is not None:
+            db.close()
+        resources.untrack(self)
+
+    def __enter__(self) -> Self:
+        return self.open()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def db(self) -> sqlite3.Connection:
+        if self._db is None:
+            raise StoreError(f"trial store {self.path} is not open (use `with TrialStore(...)`)")
+        return self._db
+
+    class _Tx:
+        def __init__(self, db: sqlite3.Connection) -> None:
+            self.db = db
+
+        def __enter__(self) -> sqlite3.Connection:
+            self.db.execute("BEGIN IMMEDIATE")
+            return self.db
+
+        def __exit__(self, exc_type: object, *exc: object) -> None:
+            self.db.execute("COMMIT" if exc_type is None else "ROLLBACK")
+
+    @staticmethod
+    def _tx(db: sqlite3.Connection) -> TrialStore._Tx:
+        return TrialStore._Tx(db)
+
+    def _recover(self) -> None:
+        """Mark ``started`` rows of processes that are gone as ``interrupted``."""
+        host = socket.gethostname()
+        with self._tx(self.db) as db:
+            rows = db.execute(
+                "SELECT trial_id, owner_host, owner_pid FROM trials WHERE status = 'started'"
+            ).fetchall()
+            dead = [r["trial_id"] for r in rows
+                    if r["owner_host"] == host and (r["owner_pid"] == os.getpid()
+                                                    or not _pid_alive(r["owner_pid"]))]
+            for tid in dead:
+                db.execute(
+                    "UPDATE trials SET status = 'interrupted', reason = ?, completed_ns = ? "
+                    "WHERE trial_id = ? AND status = 'started'",
+                    ("interrupted: the process running it ended before the result was "
+                     "recorded", time.time_ns(), tid),
+                )
+        self.recovered = dead
+
+    # -- writes ----------------------------------------------------------------------
+    def begin(self, *, trial_id: str, params: Sequence[float], cell: dict[str, Any],
+              simulated: bool, role: str, campaign: str | None = None,
+              search: str | None = None, target_g: float | None = None,
+              tol_g: float | None = None) -> str:
+        """Insert a ``started`` row (committed before returning); its trial_id."""
+        p = [float(v) for v in params]
+        if len(p) != len(PARAM_COLUMNS):
+            raise StoreError(f"params has {len(p)} values, expected {len(PARAM_COLUMNS)}")
+        values = {
+            "trial_id": trial_id, "campaign": campaign, "role": role, "search": search,
+            "target_g": target_g, "tol_g": tol_g, **dict(zip(PARAM_COLUMNS, p, strict=True)),
+            "cell": str(cell.get("name", "")), "cell_config": json.dumps(cell, sort_keys=True),
+            "simulated": int(bool(simulated)), "software_version": __version__,
+            "status": "started", "owner_host": socket.gethostname(), "owner_pid": os.getpid(),
+            "created_ns": time.time_ns(),
+        }
+        cols = ", ".join(values)
+        marks = ", ".join("?" for _ in values)
+        try:
+            with self._tx(self.db) as db:
+                db.execute(f"INSERT INTO trials ({cols}) VALUES ({marks})", list(values.values()))
+        except sqlite3.IntegrityError as exc:
+            raise StoreError(f"trial {trial_id!r} is already in the store: {exc}") from exc
+        return trial_id
+
+    def complete(self, trial_id: str, outcome: Any) -> None:
+        """Record the :class:`~baxter_pour.trial.TrialOutcome` of a started trial."""
+        measured = outcome.ok and outcome.measured_g is not None
+        err = outcome.tracking_error_rad
+        dur = outcome.plan_duration_s
+        self._finish(trial_id, {
+            "status": "measured" if measured else "failed",
+            "result_status": str(outcome.status.value),
+            "reason": outcome.reason or None,
+            "measured_g": outcome.measured_g if measured else None,
+            "scale_state": outcome.scale_state or None,
+            "tracking_error_rad": err if err == err else None,
+            "plan_digest": outcome.plan_digest or None,
+            "plan_duration_s": dur if dur == dur else None,
+            "timings_s": json.dumps(outcome.timings_s),
+            "trial_started_ns": outcome.started_ns or None,
+            "trial_finished_ns": outcome.finished_ns or None,
+        })
+
+    def fail(self, trial_id: str, reason: str) -> None:
+        """Record that a started trial failed without an outcome (cell or link error)."""
+        self._finish(trial_id, {"status": "failed", "result_status": "failed",
+                                "reason": reason})
+
+    def _finish(self, trial_id: str, values: dict[str, Any]) -> None:
+        values = {**values, "completed_ns": time.time_ns()}
+        sets = ", ".join(f"{k} = ?" for k in values)
+        with self._tx(self.db) as db:
+            cur = db.execute(f"UPDATE trials SET {sets} WHERE trial_id = ? AND status = 'started'",
+                             [*values.values(), trial_id])
+            if cur.rowcount != 1:
+                row = db.execute("SELECT status FROM trials WHERE trial_id = ?",
+                                 (trial_id,)).fetchone()
+                raise StoreError(
+                    f"trial {trial_id!r} cannot be completed: "
+                    + ("not in the store" if row is None else f"its status is {row['status']!r}")
+                )
+
+    def set_meta(self, key: str, value: Any) -> None:
+        with self._tx(self.db) as db:
+            db.execute("INSERT INTO meta (key, value) VALUES (?, ?) "
+                       "ON CONFLICT(key) DO UPDATE SET value = excluded.value",
+                       (key, json.dumps(value)))
+
+    def get_meta(self, key: str, default: Any = None) -> Any:
+        row = self.db.execute("SELECT value FROM meta WHERE key = ?", (key,)).fetchone()
+        return default if row is None else json.loads(row["value"])
+
+    # -- reads -----------------------------------------------------------------------
+    def trials(self, *, campaign: str | None = None, role: str | None = None,
+               search: str | None = None, status: str | None = None) -> list[TrialRow]:
+        """Trials in insertion order, filtered by every argument that is not None."""
+        where, args = [], []
+        for col, val in (("campaign", campaign), ("role", role), ("search", search),
+                         ("status", status)):
+            if val is not None:
+                where.append(f"{col} = ?")
+                args.append(val)
+        sql = "SELECT * FROM trials" + (" WHERE " + " AND ".join(where) if where else "")
+        return [TrialRow(dict(r)) for r in self.db.execute(sql + " ORDER BY id", args)]
+
+    def count(self, **filters: str | None) -> int:
+        return len(self.trials(**filters))
+
+    def _rows(self) -> Iterator[dict[str, Any]]:
+        for r in self.db.execute("SELECT * FROM trials ORDER BY id"):
+            yield dict(r)
+
+    def export_csv(self, path: str | Path) -> Path:
+        p = Path(path)
+        with p.open("w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=TRIAL_COLUMNS)
+            w.writeheader()
+            for r in self._rows():
+                w.writerow(r)
+        return p
+
+    def export_json(self, path: str | Path) -> Path:
+        p = Path(path)
+        rows = []
+        for r in self._rows():
+            r["cell_config"] = json.loads(r["cell_config"])
+            r["timings_s"] = json.loads(r["timings_s"]) if r["timings_s"] else None
+            r["simulated"] = bool(r["simulated"])
+            rows.append(r)
+        p.write_text(json.dumps({"store": str(self.path), "trials": rows}, indent=1))
+        return p
