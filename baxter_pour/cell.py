@@ -26,6 +26,7 @@ from __future__ import annotations
 import abc
 import contextlib
 import dataclasses
+import json
 import queue
 import threading
 import tomllib
@@ -71,6 +72,8 @@ __all__ = [
     "RobotCell",
     "RobotCellConfig",
     "SimCell",
+    "describe_cell",
+    "outcome_from_result",
     "request_trial",
 ]
 
@@ -497,11 +500,16 @@ class CellController:
         resources.track(self, "cell-controller", self.cell.name)
         self._thread.start()
         self._qbl = self.session.queryable(keys.trial(self.cell.name), self._queue.put)
+        self._info = self.session.queryable(keys.cell_info(self.cell.name), self._on_info)
         return self
+
+    def _on_info(self, query: zenoh.Query) -> None:
+        query.reply(query.key_expr, json.dumps(self.cell.describe()).encode())
 
     def close(self) -> None:
         if self._qbl is not None and self.session.is_open:
             self.session.undeclare(self._qbl)
+            self.session.undeclare(self._info)
         self._qbl = None
         if self._thread is not None:
             self._queue.put(None)
@@ -567,6 +575,18 @@ def request_trial(session: LinkSession, cell: str, req: TrialRequest, *,
     """Ask ``cell`` for one trial over the link and wait for its result."""
     reply = session.query(keys.trial(cell), encode_json(req), timeout_s=timeout_s)
     return decode_json(reply, TrialResult)
+
+
+def describe_cell(session: LinkSession, cell: str, *, timeout_s: float = 5.0) -> dict[str, Any]:
+    """The description a running cell controller gives of itself."""
+    reply = session.query(keys.cell_info(cell), timeout_s=timeout_s)
+    try:
+        info = json.loads(reply)
+    except ValueError as exc:
+        raise CellError(f"cell {cell!r} sent an undecodable description: {exc}") from exc
+    if not isinstance(info, dict):
+        raise CellError(f"cell {cell!r} sent a description that is not an object: {info!r}")
+    return info
 
 
 def outcome_from_result(result: TrialResult, params: Any) -> TrialOutcome:

@@ -21,6 +21,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "sim.cli",
     "baxter_pour.link.cli",
     "drivers.scale.cli",
+    "baxter_pour.loop_cli",
 )
 
 
@@ -45,7 +46,10 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 
     Anything else is a bug and keeps its traceback.
     """
+    from baxter_pour.campaign import CampaignError
     from baxter_pour.link import LinkError
+    from baxter_pour.store import StoreError
+    from baxter_pour.trial import TrialError
     from drivers import DriverError
     from learner import LearnerError
     from sim.errors import SimError
@@ -57,6 +61,9 @@ def _user_errors() -> tuple[type[BaseException], ...]:
         SimError,
         LinkError,
         DriverError,
+        TrialError,
+        StoreError,
+        CampaignError,
         CommandError,
         FileNotFoundError,
     )

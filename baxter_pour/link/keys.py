@@ -8,6 +8,7 @@
 | ``pour/<cell>/scale/tare``         | queryable (tare / zero request)  | anyone → scale     |
 | ``pour/<cell>/turntable/state``    | :class:`~.messages.TurntableState` | turntable → anyone |
 | ``pour/<cell>/trial``              | queryable, JSON trial request → result | client → cell |
+| ``pour/<cell>/info``               | queryable, JSON description of the cell | client → cell |
 | ``pour/<cell>/alive/<node>``       | liveliness token                 | every node         |
 
 Cell and node names: 1–64 characters of ``[A-Za-z0-9_-]`` starting with a letter or a
@@ -30,6 +31,7 @@ __all__ = [
     "arm_command_all",
     "arm_state",
     "cell_all",
+    "cell_info",
     "node_of_alive",
     "scale_tare",
     "scale_weight",
@@ -97,6 +99,11 @@ def turntable_state(cell: str) -> str:
 def trial(cell: str) -> str:
     """The cell's trial service (queryable, JSON)."""
     return f"{_cell(cell)}/trial"
+
+
+def cell_info(cell: str) -> str:
+    """The cell controller's description queryable (JSON: name, simulated, geometry)."""
+    return f"{_cell(cell)}/info"
 
 
 def alive(cell: str, node: str) -> str:
