@@ -77,10 +77,6 @@ __all__ = [
     "request_trial",
 ]
 
-#: How long (wall s) the sim clock waits for the scale driver to see a frame the sim sent.
-_SYNC_TIMEOUT_S = 2.0
-
-
 class CellError(TrialError):
     """A cell that cannot be built or served (bad config, not started, sync lost)."""
 
@@ -160,6 +156,10 @@ class Cell(abc.ABC):
     @abc.abstractmethod
     def run_trial(self, tilt: Any) -> TrialOutcome: ...
 
+    def after_trial(self) -> None:
+        """Called by the controller after a result was sent (e.g. reset a simulated cell)."""
+        return None
+
     def describe(self) -> dict[str, Any]:
         """Cell and configuration, for the trial store."""
         return {"name": self.name, "simulated": self.simulated,
@@ -176,8 +176,9 @@ class Cell(abc.ABC):
 
 
 class _SyncedSimClock:
-    """The sim's time; ``sleep_until`` steps the sim, then waits (wall, bounded) until the
-    scale driver has received the last frame the emulated scale sent."""
+    """The sim's time; ``sleep_until`` steps the sim, then has the scale driver receive
+    every frame the emulated scale sent meanwhile (in this thread: no handoff, readings
+    exactly in step with sim time)."""
 
     simulated = True
 
@@ -221,6 +222,7 @@ class SimCell(Cell):
         self._stack: contextlib.ExitStack | None = None
         self.reader = DriverScaleReader()
         self.can_channel = ""
+        self._dirty = False
         self.on_step: Callable[[int, Any], None] | None = None
 
     @property
@@ -265,17 +267,18 @@ class SimCell(Cell):
             stack.enter_context(self._arm)
             self._arm.enable()
             period = 1.0 / cfg.scale.rate_hz
-            # Staleness is judged by the executor on sim time; the driver's wall-clock
-            # judgement is only a backstop (the sim may pause between trials).
+            # No receive thread: the clock polls the driver after each step, and the
+            # executor judges staleness on sim time.
             scfg = ScaleConfig(interface="virtual", channel=self.can_channel,
-                               period_s=period, stale_periods=int(5.0 / period))
+                               period_s=period)
             if self.session is not None:
                 node = ScaleNode(scfg, self.session, self.name,
-                                 on_reading=self.reader.on_reading)
+                                 on_reading=self.reader.on_reading, receive_thread=False)
                 stack.enter_context(node)
                 self.reader.driver = node.driver
             else:
-                driver = ScaleDriver(scfg, on_reading=self.reader.on_reading)
+                driver = ScaleDriver(scfg, on_reading=self.reader.on_reading,
+                                     receive_thread=False)
                 stack.enter_context(driver)
                 self.reader.driver = driver
             self._stack = stack
@@ -302,19 +305,11 @@ class SimCell(Cell):
             resources.untrack(self)
 
     def sync_scale(self) -> None:
-        """Wait (wall, bounded) until the driver has received the sim scale's last frame."""
-        st = self.arm.sim_state().scale
-        if st is None:
-            return
-        seq = st.seq
-        if not self.reader.wait_for(lambda r: r.source_seq == seq, _SYNC_TIMEOUT_S):
-            last = self.reader.latest()
-            raise CellError(
-                f"the scale driver did not receive the sim's frame seq {seq} within "
-                f"{_SYNC_TIMEOUT_S} s (last reading: "
-                f"{last.state if last else 'none'}, seq {last.source_seq if last else '-'}); "
-                f"CAN channel {self.can_channel!r}"
-            )
+        """Have the scale driver receive every frame waiting on the CAN bus."""
+        driver = self.reader.driver
+        if driver is None:
+            raise CellError(f"sim cell {self.name!r} is not started")
+        driver.poll()
 
     def reset(self) -> None:
         """A fresh pour: bottle refilled, cup emptied and tared, arm at home (the sim is
@@ -325,6 +320,7 @@ class SimCell(Cell):
             sim.seed = self.seed + self.trials_run
             sim.open()
         self.sync_scale()
+        self._dirty = False
 
     def executor(self) -> TrialExecutor:
         def phase(t_s: float) -> float:
@@ -337,10 +333,16 @@ class SimCell(Cell):
                              simulated=True, on_step=self.on_step)
 
     def run_trial(self, tilt: Any) -> TrialOutcome:
-        if self.trials_run > 0:
+        if self._dirty:
             self.reset()
         self.trials_run += 1
+        self._dirty = True
         return self.executor().run(tilt)
+
+    def after_trial(self) -> None:
+        """Get the next pour ready (called once the result is on its way)."""
+        if self._dirty:
+            self.reset()
 
 
 # ---------------------------------------------------------------------------- robot
@@ -548,6 +550,9 @@ class CellController:
         result = self.execute(req)
         query.reply(query.key_expr, encode_json(result))
         self.served += 1
+        # The client returns on the first reply; the cell gets ready for the next pour
+        # while the result travels.
+        self.cell.after_trial()
 
     def execute(self, req: TrialRequest) -> TrialResult:
         """Run one requested trial (recorded in the store when there is one)."""

@@ -15,6 +15,7 @@ BENCH_MODULES: tuple[str, ...] = (
     "baxter_pour.bench.plan",
     "baxter_pour.bench.sim",
     "baxter_pour.bench.link",
+    "baxter_pour.bench.trial",
 )
 
 

@@ -87,6 +87,11 @@ class ScaleDriver:
     ``on_reading`` is called from the receive thread for every reading (including fault
     readings). ``bus``: an already open python-can bus to use instead of opening one
     (not closed by the driver).
+
+    ``receive_thread=False``: no thread; the owner calls :meth:`poll` to receive every
+    frame waiting on the bus, in its own thread. The simulated cell does this after each
+    step of its simulated clock, so readings are exactly in step with sim time (and the
+    owner judges staleness on that clock: :meth:`poll` never reports STALE).
     """
 
     def __init__(
@@ -94,8 +99,11 @@ class ScaleDriver:
         config: ScaleConfig,
         on_reading: Callable[[WeightReading], None] | None = None,
         bus: can.BusABC | None = None,
+        *,
+        receive_thread: bool = True,
     ) -> None:
         self.config = config
+        self.receive_thread = receive_thread
         self.on_reading = on_reading
         self._given_bus = bus
         self._bus: can.BusABC | None = None
@@ -108,6 +116,7 @@ class ScaleDriver:
         self._last_src: int | None = None
         self._last_frame_t = 0.0
         self._last_stale_t = 0.0
+        self._polling = False
 
     # -- lifecycle -----------------------------------------------------------------------
     def connect(self) -> Self:
@@ -130,14 +139,19 @@ class ScaleDriver:
             ])
         self._last_frame_t = self._last_stale_t = time.monotonic()
         self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="scale-driver", daemon=True)
         resources.track(self, "scale-driver", f"node {p.node_id}")
-        self._thread.start()
+        if self.receive_thread:
+            self._thread = threading.Thread(target=self._run, name="scale-driver",
+                                            daemon=True)
+            self._thread.start()
+        else:
+            self._polling = True
         if self.config.send_nmt_start:
             self._send(encode_nmt(NmtCommand.START, profile=p))
         return self
 
     def close(self) -> None:
+        self._polling = False
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
@@ -218,15 +232,40 @@ class ScaleDriver:
                                f"(> {cfg.stale_periods} periods of {cfg.period_s} s)")
                 continue
             self._last_frame_t = now
+            self._handle(msg)
+
+    def _handle(self, msg: can.Message) -> None:
+        """One weight frame → one reading."""
+        cfg = self.config
+        try:
+            frame = decode_weight(msg, cfg.profile)
+        except FrameError as exc:
+            self._emit(self._last_grams(), ScaleState.INVALID, None, str(exc))
+            return
+        gap = 0 if self._last_src is None else (frame.seq - self._last_src - 1) % 256
+        self._last_src = frame.seq
+        state, detail = reading_state(frame, gap)
+        self._emit(frame.grams, state, frame, detail)
+
+    def poll(self) -> int:
+        """``receive_thread=False``: receive every frame waiting on the bus now (no
+        blocking); the number of weight frames handled."""
+        if not self._polling or self._bus is None:
+            raise NotConnected("ScaleDriver.poll: connect(), with receive_thread=False, first")
+        n = 0
+        weight_id = self.config.profile.weight_cob_id
+        while True:
             try:
-                frame = decode_weight(msg, cfg.profile)
-            except FrameError as exc:
-                self._emit(self._last_grams(), ScaleState.INVALID, None, str(exc))
-                continue
-            gap = 0 if self._last_src is None else (frame.seq - self._last_src - 1) % 256
-            self._last_src = frame.seq
-            state, detail = reading_state(frame, gap)
-            self._emit(frame.grams, state, frame, detail)
+                msg = self._bus.recv(timeout=0.0)
+            except can.CanError as exc:
+                self._emit(self._last_grams(), ScaleState.BUS_ERROR, None, f"CanError: {exc}")
+                return n
+            if msg is None:
+                return n
+            if msg.arbitration_id == weight_id:
+                self._last_frame_t = time.monotonic()
+                self._handle(msg)
+                n += 1
 
     # -- commands ------------------------------------------------------------------------
     def _send(self, msg: can.Message) -> None:

@@ -21,12 +21,16 @@ __all__ = ["ScaleNode"]
 
 class ScaleNode:
     def __init__(self, config: ScaleConfig, session: LinkSession, cell: str,
-                 on_reading: Callable[[WeightReading], None] | None = None) -> None:
-        """``on_reading``: also called (receive thread) with every reading published."""
+                 on_reading: Callable[[WeightReading], None] | None = None, *,
+                 receive_thread: bool = True) -> None:
+        """``on_reading``: also called (receive thread) with every reading published.
+        ``receive_thread=False``: the owner calls ``node.driver.poll()`` (see
+        :class:`ScaleDriver`)."""
         self.session = session
         self.on_reading = on_reading
         self.cell = keys.validate_name(cell, "cell")
-        self.driver = ScaleDriver(config, on_reading=self._publish)
+        self.driver = ScaleDriver(config, on_reading=self._publish,
+                                  receive_thread=receive_thread)
         self.published = 0
 
     def start(self) -> Self:
