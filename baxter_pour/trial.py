@@ -394,7 +394,10 @@ class TrialExecutor:
         err_max = 0.0
         clock, arm = self.clock, self.arm
         for k in range(len(tt)):
-            clock.sleep_until(t_start + float(tt[k]))
+            try:
+                clock.sleep_until(t_start + float(tt[k]))
+            except DriverError as exc:  # a simulated cell's clock is its arm
+                raise _Abort(TrialStatus.ABORTED, f"arm endpoint lost: {exc}") from exc
             last_st, last_st_t = self._arm_state(last_st, last_st_t)
             if k > 0:
                 if last_st.status == ArmStatus.HOLDING:

@@ -11,8 +11,13 @@ import threading
 from collections.abc import Iterator
 
 import pytest
+import tqdm
 
 from baxter_pour.resources import open_resources
+
+# tqdm's monitor thread outlives the bars that started it; the suite checks for leaked
+# threads, so bars here run without it (it only corrects very slow refresh rates).
+tqdm.tqdm.monitor_interval = 0
 
 _GRACE_S = 2.0
 

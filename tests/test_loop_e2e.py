@@ -1,0 +1,193 @@
+"""The closed loop end to end through real Zenoh sessions: a short campaign in the
+embedded simulated cell, a teleoperated trial from the CLI against a cell in another
+process, and a campaign resumed after its process was killed with SIGKILL."""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import re
+import signal
+import sqlite3
+import subprocess
+import sys
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import pytest
+
+from baxter_pour.cli import main
+from baxter_pour.link.session import free_port
+
+pytestmark = pytest.mark.slow
+
+_ENV = {**os.environ, "PYTHONUNBUFFERED": "1"}
+_CLI = [sys.executable, "-m", "baxter_pour"]
+
+
+class Proc:
+    """A subprocess whose stdout lines arrive on a queue (read by a joined thread)."""
+
+    def __init__(self, args: list[str]) -> None:
+        self.p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                  text=True, env=_ENV)
+        self.lines: queue.Queue[str | None] = queue.Queue()
+        self.seen: list[str] = []
+        self._t = threading.Thread(target=self._read, name="proc-reader", daemon=True)
+        self._t.start()
+
+    def _read(self) -> None:
+        assert self.p.stdout is not None
+        for line in self.p.stdout:
+            self.lines.put(line)
+        self.lines.put(None)
+
+    def wait_for(self, pattern: str, timeout_s: float, count: int = 1) -> str:
+        """Block until the ``count``-th stdout line matching ``pattern`` (or fail)."""
+        rx = re.compile(pattern)
+        found = 0
+        while True:
+            try:
+                line = self.lines.get(timeout=timeout_s)
+            except queue.Empty:
+                pytest.fail(f"no line matching {pattern!r} within {timeout_s} s; output:\n"
+                            + "".join(self.seen[-30:]))
+            if line is None:
+                pytest.fail(f"process ended before {pattern!r}; output:\n"
+                            + "".join(self.seen[-30:]))
+            self.seen.append(line)
+            if rx.search(line):
+                found += 1
+                if found == count:
+                    return line
+
+    def finish(self, timeout_s: float = 60.0) -> int:
+        rc = self.p.wait(timeout=timeout_s)
+        self._t.join(timeout=timeout_s)
+        while True:
+            line = self.lines.get_nowait() if not self.lines.empty() else None
+            if line is None:
+                break
+            self.seen.append(line)
+        assert self.p.stdout is not None
+        self.p.stdout.close()
+        return rc
+
+    @property
+    def output(self) -> str:
+        return "".join(self.seen)
+
+
+@contextmanager
+def running(args: list[str]) -> Iterator[Proc]:
+    proc = Proc(args)
+    try:
+        yield proc
+    finally:
+        if proc.p.poll() is None:
+            proc.p.kill()
+        proc.finish()
+
+
+def test_a_short_fig2_campaign_in_the_embedded_sim_cell(tmp_path: Path,
+                                                          capsys: pytest.CaptureFixture[str]
+                                                          ) -> None:
+    store = tmp_path / "trials.db"
+    out = tmp_path / "report"
+    rc = main(["campaign", "--protocol", "fig2", "--methods", "local", "--tols", "30",
+               "--targets", "2", "--low", "150", "--high", "250", "--library-keep", "8",
+               "--max-pours", "8", "--store", str(store), "--out", str(out)])
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    report = json.loads((out / "fig2.json").read_text())
+    assert report["library_kept"] == 8
+    assert len(report["searches"]) == 2
+    assert (out / "fig2.png").stat().st_size > 10_000
+    assert "mean_pours" in text
+    db = sqlite3.connect(store)
+    try:
+        search_pours = db.execute("SELECT COUNT(*) FROM trials WHERE role='search' AND "
+                                  "status='measured'").fetchone()[0]
+        statuses = {r[0] for r in db.execute("SELECT DISTINCT status FROM trials")}
+    finally:
+        db.close()
+    assert search_pours == sum(s["pours"] for s in report["searches"])
+    assert statuses <= {"measured", "failed"}
+    for s in report["searches"]:  # each search either hit or says why not
+        assert s["success"] or s["reason"]
+
+
+def test_teleoperated_trial_from_the_cli_against_a_cell_in_another_process(
+        tmp_path: Path) -> None:
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    store = tmp_path / "cell.db"
+    with running([*_CLI, "cell", "--sim", "--name", "tele", "--listen", endpoint,
+                  "--store", str(store)]) as cell:
+        cell.wait_for(r"serving pour/tele/trial", timeout_s=120)
+        trial = subprocess.run(
+            [*_CLI, "trial", "--cell", "tele", "--connect", endpoint, "--t-f", "1.88",
+             "--rate-f", "0.97", "--t-s", "0.34", "--t-r", "1.77", "--rate-r", "0.98",
+             "--json"], capture_output=True, text=True, timeout=180, env=_ENV, check=False)
+        assert trial.returncode == 0, trial.stdout + trial.stderr
+        result = json.loads(trial.stdout.strip().splitlines()[-1])
+        bad = subprocess.run(
+            [*_CLI, "trial", "--cell", "tele", "--connect", endpoint, "--t-f", "9",
+             "--rate-f", "0.97", "--t-s", "0.34", "--t-r", "1.77", "--rate-r", "0.98"],
+            capture_output=True, text=True, timeout=180, env=_ENV, check=False)
+        cell.p.send_signal(signal.SIGTERM)
+        assert cell.finish() == 0
+    assert result["status"] == "ok" and result["simulated"] is True
+    assert 150.0 < result["measured_g"] < 400.0
+    assert result["scale_state"] == "ok"
+    assert bad.returncode == 1
+    assert "t_f_s = 9.0 is outside its range" in bad.stdout
+    assert "served 2 trial(s)" in cell.output
+    db = sqlite3.connect(store)
+    try:
+        rows = db.execute("SELECT status, measured_g, reason FROM trials ORDER BY id").fetchall()
+    finally:
+        db.close()
+    assert rows[0][0] == "measured" and rows[0][1] == pytest.approx(result["measured_g"])
+    assert rows[1][0] == "failed" and rows[1][1] is None and "invalid tilt" in rows[1][2]
+
+
+def test_a_campaign_killed_mid_run_resumes_with_nothing_lost_or_counted_twice(
+        tmp_path: Path) -> None:
+    store = tmp_path / "trials.db"
+    args = [*_CLI, "learn", "--target", "250", "--tol", "20", "--library-pours", "12",
+            "--max-pours", "3", "--store", str(store)]
+    with running(args) as first:
+        first.wait_for(r"library pour +5:", timeout_s=180)
+        first.p.send_signal(signal.SIGKILL)
+        assert first.finish() == -signal.SIGKILL
+    db = sqlite3.connect(store)
+    try:
+        before = db.execute("SELECT search, status FROM trials ORDER BY id").fetchall()
+    finally:
+        db.close()
+    done_before = [s for s, st in before if st in ("measured", "failed")]
+    started_before = [s for s, st in before if st == "started"]
+    assert len(done_before) >= 5
+    with running(args) as second:
+        rc = second.finish(timeout_s=300)
+    db = sqlite3.connect(store)
+    try:
+        after = db.execute("SELECT search, status, role FROM trials ORDER BY id").fetchall()
+    finally:
+        db.close()
+    library = [(s, st) for s, st, role in after if role == "library"]
+    finished = [s for s, st in library if st in ("measured", "failed")]
+    # Every draw once, the ones done before the kill not repeated, none lost.
+    assert sorted(finished) == sorted(f"draw-{i}" for i in range(12)), second.output
+    assert set(done_before) <= set(finished)
+    interrupted = [s for s, st in library if st == "interrupted"]
+    assert interrupted == started_before
+    if started_before:
+        assert "interrupted trial(s)" in second.output
+    assert not [r for r in after if r[1] == "started"]
+    assert "pours kept of 12 drawn" in second.output
+    assert rc in (0, 1), second.output  # 1: the small library did not reach the target

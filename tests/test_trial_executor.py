@@ -1,0 +1,218 @@
+"""The trial executor against ideal parts (fake clock, scripted scale, kinematic arm) and
+against the simulated cell with injected faults."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import can
+import pytest
+
+from baxter_pour.cell import SimCell
+from baxter_pour.link.messages import JointState, ScaleState, WeightReading
+from baxter_pour.trial import ExecutorConfig, TrialExecutor, TrialStatus
+from drivers.arm.kinematic import KinematicArm
+from drivers.errors import ArmError, TareRefused
+from drivers.scale.profile import NmtCommand, ScaleProfile, encode_nmt
+from trajectories.cell import CellGeometry
+from trajectories.plan import plan_pour
+from trajectories.tilt import TiltParams
+
+CELL = CellGeometry()
+JOINTS = ("left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2")
+SHORT = (0.3, 0.5, 0.3, 0.3, 0.5)  # a short pour (about 5 s of plan)
+
+
+class ManualClock:
+    simulated = True
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def now_s(self) -> float:
+        return self.t
+
+    def sleep_until(self, t_s: float) -> None:
+        self.t = max(self.t, t_s)
+
+
+class ScriptedScale:
+    """Readings with a fresh seq on every call (unless frozen), a chosen state."""
+
+    def __init__(self, grams: float = 123.4, state: ScaleState = ScaleState.OK) -> None:
+        self.grams = grams
+        self.state = state
+        self.seq = 0
+        self.frozen = False
+        self.tares = 0
+        self.refuse_tare = False
+
+    def latest(self) -> WeightReading:
+        if not self.frozen:
+            self.seq += 1
+        return WeightReading(seq=self.seq, stamp_ns=0, grams=self.grams, state=self.state.value,
+                             stable=self.state == ScaleState.OK, tared=self.tares > 0)
+
+    def tare(self, clock: object, timeout_s: float) -> WeightReading:
+        if self.refuse_tare:
+            raise TareRefused("SET_TARE refused: scale is unstable")
+        self.tares += 1
+        return self.latest()
+
+
+class TrackingArm(KinematicArm):
+    """A kinematic arm that reports the last command; optionally fails or lags."""
+
+    def __init__(self, initial: Sequence[float]) -> None:
+        super().__init__(JOINTS, initial)
+        self.fail_after: int | None = None
+        self.freeze = False
+        self.reads = 0
+        self.holds = 0
+
+    def read_state(self, timeout_s: float = 1.0) -> JointState:
+        self.reads += 1
+        if self.fail_after is not None and self.reads > self.fail_after:
+            raise ArmError("no JointState within 0.0 s")
+        if self.freeze and self.sent:
+            with self._lock:
+                self._q = list(self.sent[0])
+        return super().read_state(timeout_s)
+
+    def hold(self) -> None:
+        self.holds += 1
+        super().hold()
+
+
+def _executor(arm: TrackingArm, scale: ScriptedScale, **cfg: float) -> TrialExecutor:
+    arm.connect()
+    arm.enable()
+    return TrialExecutor(arm, scale, ManualClock(), CELL, config=ExecutorConfig(**cfg),
+                         simulated=True)
+
+
+def test_a_clean_trial_measures_the_settled_reading() -> None:
+    arm, scale = TrackingArm(CELL.home_q_rad), ScriptedScale(grams=151.7)
+    out = _executor(arm, scale).run(SHORT)
+    assert out.status is TrialStatus.OK, out.reason
+    assert out.measured_g == pytest.approx(151.7)
+    assert scale.tares == 1
+    plan = plan_pour(TiltParams(*SHORT), CELL)
+    assert out.samples_streamed == len(plan.t) == len(arm.sent)
+    assert out.plan_digest == plan.digest()
+    assert out.tracking_error_rad < 0.05
+    assert out.to_result("t1").measured_g == pytest.approx(151.7)
+
+
+@pytest.mark.parametrize("bad", [(math.nan, 0.5, 0.3, 0.3, 0.5), (0.3, 5.0, 0.3, 0.3, 0.5),
+                                 (0.3, 0.5, 0.3), (-1.0, 0.5, 0.3, 0.3, 0.5)])
+def test_invalid_parameters_are_rejected_before_any_motion(bad: tuple[float, ...]) -> None:
+    arm, scale = TrackingArm(CELL.home_q_rad), ScriptedScale()
+    out = _executor(arm, scale).run(bad)
+    assert out.status is TrialStatus.FAILED
+    assert "invalid tilt parameters" in out.reason
+    assert out.measured_g is None
+    assert arm.sent == [] and scale.tares == 0
+
+
+def test_an_arm_away_from_home_is_refused_naming_the_joint() -> None:
+    q = list(CELL.home_q_rad)
+    q[3] += 0.3
+    arm, scale = TrackingArm(q), ScriptedScale()
+    out = _executor(arm, scale).run(SHORT)
+    assert out.status is TrialStatus.FAILED
+    assert "not at home" in out.reason and "left_e1" in out.reason
+    assert arm.sent == []
+
+
+@pytest.mark.parametrize("state", [ScaleState.STALE, ScaleState.INVALID, ScaleState.BUS_ERROR])
+def test_a_faulted_scale_is_refused_before_motion(state: ScaleState) -> None:
+    arm, scale = TrackingArm(CELL.home_q_rad), ScriptedScale(state=state)
+    out = _executor(arm, scale).run(SHORT)
+    assert out.status is TrialStatus.FAILED
+    assert state.value in out.reason
+    assert arm.sent == []
+
+
+def test_a_refused_tare_fails_the_trial_before_motion() -> None:
+    arm, scale = TrackingArm(CELL.home_q_rad), ScriptedScale()
+    scale.refuse_tare = True
+    out = _executor(arm, scale).run(SHORT)
+    assert out.status is TrialStatus.FAILED and "tare refused" in out.reason
+    assert arm.sent == []
+
+
+def test_a_scale_going_stale_mid_pour_aborts_and_holds() -> None:
+    arm, scale = TrackingArm(CELL.home_q_rad), ScriptedScale()
+    ex = _executor(arm, scale, scale_timeout_s=0.2)
+    ex.on_step = lambda k, _st: setattr(scale, "frozen", k >= 100)
+    out = ex.run(SHORT)
+    assert out.status is TrialStatus.ABORTED
+    assert "scale stale" in out.reason
+    assert arm.holds == 1
+    assert out.measured_g is None
+    assert 100 < len(arm.sent) < 130  # stopped within the timeout (0.2 s = 20 samples)
+
+
+def test_a_lost_arm_endpoint_aborts_and_holds() -> None:
+    arm, scale = TrackingArm(CELL.home_q_rad), ScriptedScale()
+    arm.fail_after = 80
+    out = _executor(arm, scale).run(SHORT)
+    assert out.status is TrialStatus.ABORTED
+    assert "arm endpoint lost" in out.reason
+    assert arm.holds == 1
+    assert len(arm.sent) < 80
+
+
+def test_a_tracking_error_beyond_the_threshold_aborts() -> None:
+    arm, scale = TrackingArm(CELL.home_q_rad), ScriptedScale()
+    arm.freeze = True  # the arm stays at its first set point
+    out = _executor(arm, scale, tracking_error_max_rad=0.05).run(SHORT)
+    assert out.status is TrialStatus.ABORTED
+    assert "tracking error" in out.reason
+    assert out.tracking_error_rad > 0.05
+    assert arm.holds == 1
+
+
+# --------------------------------------------------------------------- the simulated cell
+
+
+def test_the_sim_cell_measures_what_the_sim_poured() -> None:
+    with SimCell("exec-ok") as cell:
+        out = cell.run_trial(SHORT)
+        truth = cell.sim.state()
+    assert out.status is TrialStatus.OK, out.reason
+    assert out.simulated
+    assert out.measured_g is not None
+    assert abs(out.measured_g - truth.cup_g) < 1.0  # the CAN reading vs the sim's count
+    assert out.tracking_error_rad < 0.05
+
+
+def test_sim_arm_killed_mid_trajectory_fails_cleanly_and_the_arm_holds() -> None:
+    with SimCell("exec-kill") as cell:
+        cell.on_step = lambda k, _st: cell.arm.close() if k == 150 else None
+        out = cell.run_trial(SHORT)
+        assert cell.sim.state().holding
+    assert out.status is TrialStatus.ABORTED
+    assert "arm endpoint lost" in out.reason
+    assert out.measured_g is None
+    assert out.samples_streamed == 151
+
+
+def test_sim_scale_stopped_over_can_mid_pour_aborts_as_stale() -> None:
+    with SimCell("exec-stale") as cell:
+        bus = can.Bus(interface="virtual", channel=cell.can_channel)
+        try:
+            def stop_scale(k: int, _st: JointState) -> None:
+                if k == 120:  # the standard NMT stop: the transmitter goes silent
+                    bus.send(encode_nmt(NmtCommand.STOP, profile=ScaleProfile(node_id=1)))
+
+            cell.on_step = stop_scale
+            out = cell.run_trial(SHORT)
+        finally:
+            bus.shutdown()
+    assert out.status is TrialStatus.ABORTED
+    assert "scale stale" in out.reason
+    assert out.measured_g is None
+    assert 120 < out.samples_streamed < 160
