@@ -140,7 +140,8 @@ def test_teleoperated_trial_from_the_cli_against_a_cell_in_another_process(
             capture_output=True, text=True, timeout=180, env=_ENV, check=False)
         cell.p.send_signal(signal.SIGTERM)
         assert cell.finish() == 0
-    assert result["status"] == "ok" and result["simulated"] is True
+    assert result["status"] == "ok"
+    assert result["simulated"] is True
     assert 150.0 < result["measured_g"] < 400.0
     assert result["scale_state"] == "ok"
     assert bad.returncode == 1
@@ -151,8 +152,11 @@ def test_teleoperated_trial_from_the_cli_against_a_cell_in_another_process(
         rows = db.execute("SELECT status, measured_g, reason FROM trials ORDER BY id").fetchall()
     finally:
         db.close()
-    assert rows[0][0] == "measured" and rows[0][1] == pytest.approx(result["measured_g"])
-    assert rows[1][0] == "failed" and rows[1][1] is None and "invalid tilt" in rows[1][2]
+    assert rows[0][0] == "measured"
+    assert rows[0][1] == pytest.approx(result["measured_g"])
+    assert rows[1][0] == "failed"
+    assert rows[1][1] is None
+    assert "invalid tilt" in rows[1][2]
 
 
 def test_a_campaign_killed_mid_run_resumes_with_nothing_lost_or_counted_twice(

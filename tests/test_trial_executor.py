@@ -113,7 +113,8 @@ def test_invalid_parameters_are_rejected_before_any_motion(bad: tuple[float, ...
     assert out.status is TrialStatus.FAILED
     assert "invalid tilt parameters" in out.reason
     assert out.measured_g is None
-    assert arm.sent == [] and scale.tares == 0
+    assert arm.sent == []
+    assert scale.tares == 0
 
 
 def test_an_arm_away_from_home_is_refused_naming_the_joint() -> None:
@@ -122,7 +123,8 @@ def test_an_arm_away_from_home_is_refused_naming_the_joint() -> None:
     arm, scale = TrackingArm(q), ScriptedScale()
     out = _executor(arm, scale).run(SHORT)
     assert out.status is TrialStatus.FAILED
-    assert "not at home" in out.reason and "left_e1" in out.reason
+    assert "not at home" in out.reason
+    assert "left_e1" in out.reason
     assert arm.sent == []
 
 
@@ -139,7 +141,8 @@ def test_a_refused_tare_fails_the_trial_before_motion() -> None:
     arm, scale = TrackingArm(CELL.home_q_rad), ScriptedScale()
     scale.refuse_tare = True
     out = _executor(arm, scale).run(SHORT)
-    assert out.status is TrialStatus.FAILED and "tare refused" in out.reason
+    assert out.status is TrialStatus.FAILED
+    assert "tare refused" in out.reason
     assert arm.sent == []
 
 

@@ -39,8 +39,10 @@ def test_a_trial_is_started_before_it_completes(tmp_path: Path) -> None:
             other.close()
         store.complete("a", _outcome(TrialStatus.OK, 201.5))
         row = store.trials()[0]
-        assert row["status"] == "measured" and row["measured_g"] == 201.5
-        assert row["software_version"] == __version__ and row["simulated"] == 1
+        assert row["status"] == "measured"
+        assert row["measured_g"] == 201.5
+        assert row["software_version"] == __version__
+        assert row["simulated"] == 1
         assert row.params == P
         with pytest.raises(StoreError, match="status is 'measured'"):
             store.complete("a", _outcome(TrialStatus.OK, 1.0))
@@ -54,7 +56,8 @@ def test_a_failed_trial_is_never_a_measurement(tmp_path: Path) -> None:
         store.begin(trial_id="b", params=P, cell={"name": "sim"}, simulated=True, role="x")
         store.complete("b", _outcome(TrialStatus.ABORTED, None, "scale stale: no reading"))
         row = store.trials()[0]
-        assert row["status"] == "failed" and row["measured_g"] is None
+        assert row["status"] == "failed"
+        assert row["measured_g"] is None
         assert row["reason"] == "scale stale: no reading"
         assert row["result_status"] == "aborted"
 
@@ -72,7 +75,8 @@ def test_a_started_row_of_a_dead_process_becomes_interrupted(tmp_path: Path) -> 
     with TrialStore(db) as store:
         assert store.recovered == ["c"]
         row = store.trials()[0]
-        assert row["status"] == "interrupted" and row["measured_g"] is None
+        assert row["status"] == "interrupted"
+        assert row["measured_g"] is None
     with TrialStore(db) as store:
         assert store.recovered == []  # once only
 
