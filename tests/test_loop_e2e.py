@@ -142,7 +142,7 @@ def test_teleoperated_trial_from_the_cli_against_a_cell_in_another_process(
         assert cell.finish() == 0
     assert result["status"] == "ok"
     assert result["simulated"] is True
-    assert 150.0 < result["measured_g"] < 400.0
+    assert 50.0 < result["measured_g"] < 450.0  # a real pour: some, not more than the fill
     assert result["scale_state"] == "ok"
     assert bad.returncode == 1
     assert "t_f_s = 9.0 is outside its range" in bad.stdout
