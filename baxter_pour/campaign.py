@@ -279,7 +279,11 @@ def make_learner(method: str, tol_g: float) -> Any:
 
     if method == "local":
         # e_max = tol: a move is saturated where its error bound reaches the tolerance.
-        return LocalModelLearner(TILT_PARAM_BOUNDS, e_max=tol_g)
+        # The bound also covers the neighbourhood's leave-one-out errors: on the simulated
+        # cell's 37-pour library (12 targets, tol 10/20/30 g) that took 0.42/0.33/0.08
+        # pours per target against 0.67/0.58/0.17 for the annulus alone (which suits the
+        # synthetic Schwefel benchmark better; see LocalModelLearner).
+        return LocalModelLearner(TILT_PARAM_BOUNDS, e_max=tol_g, bound_data="annulus+loo")
     if method == "gpr":
         return GreedyGPRLearner(TILT_PARAM_BOUNDS, tol_g)
     raise CampaignError(f"unknown method {method!r}: use local or gpr")

@@ -10,7 +10,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from learner._validate import check_bounds, check_samples, check_target
 from learner.errors import LearnerError
-from learner.local_models import Divergence, EmptyAnnulus, LooFitness, ModelOptions, ModelSet
+from learner.local_models import (
+    BoundData,
+    Divergence,
+    EmptyAnnulus,
+    LooFitness,
+    ModelOptions,
+    ModelSet,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -92,6 +99,8 @@ class LocalModelLearner:
         annulus_factor: β of eq. (4) as a multiple of the neighbourhood size (> 1).
         empty_annulus: ``"expand"``, ``"loo"`` or ``"zero"`` (see ModelOptions).
         divergence: ``"affine"`` (ν|Δ| + ωΔ²) or the paper's ``"quadratic"`` (ωΔ²).
+        bound_data: the errors the bound covers: the paper's ``"annulus"`` or
+            ``"annulus+loo"`` (also the neighbourhood's leave-one-out errors).
         selection: how the best move over all bases and axes is chosen.
             ``"bound"`` is the paper's literal rule: the smallest error bound ``E(Δx)``.
             ``"bound_plus_miss"`` minimises ``E(Δx) + |y_d - F(x)|``, the bound plus the
@@ -119,7 +128,8 @@ class LocalModelLearner:
     cut 200 samples from 1.80 to 1.38; line slopes ``"nearest"``/``"bracket"`` beat
     ``"lstsq"`` (2.8 vs 3.1 at 50) and ``"quadratic"`` trims the tail; ``"mean"`` and
     ``"sum"`` and β ∈ [2, 3] differ by less than the seed-to-seed spread; e_max = tol
-    beat 0.5·tol (tail failures) and 3·tol.
+    beat 0.5·tol (tail failures) and 3·tol; ``"annulus+loo"`` was worse on Schwefel
+    (1.52 vs 1.34 at 200) but better on the simulated pour, where the campaign uses it.
     """
 
     def __init__(
@@ -132,6 +142,7 @@ class LocalModelLearner:
         annulus_factor: float = 3.0,
         empty_annulus: EmptyAnnulus = "expand",
         divergence: Divergence = "affine",
+        bound_data: BoundData = "annulus",
         selection: Selection = "bound_plus_miss",
         line_slope: LineSlope = "quadratic",
         target_margin: float = 1.0,
@@ -154,7 +165,9 @@ class LocalModelLearner:
         if not (np.isfinite(target_margin) and target_margin >= 0):
             raise LearnerError(f"target_margin must be >= 0, got {target_margin!r}")
         try:
-            self.options = ModelOptions(loo_fitness, annulus_factor, empty_annulus, divergence)
+            self.options = ModelOptions(
+                loo_fitness, annulus_factor, empty_annulus, divergence, bound_data
+            )
         except ValueError as exc:
             raise LearnerError(str(exc)) from exc
         self.e_max = e_max
@@ -351,7 +364,7 @@ class LocalModelLearner:
                 delta_u=float(c.delta_u[i, j]),
                 predicted=float(c.predicted[i, j]),
                 error_bound=float(c.error_bound[i, j]),
-                saturated=bool(abs(c.delta_u[i, j]) < abs(c.full_u[i, j])),
+                saturated=bool(abs(c.delta_u[i, j]) < abs(c.full_u[i, j]) * (1 - 1e-9)),
                 line_set=bool(c.line_set[i, j]),
             )
         raise NoMoveError(

@@ -38,6 +38,7 @@ IntArray = NDArray[np.intp]
 LooFitness = Literal["mean", "sum"]
 EmptyAnnulus = Literal["expand", "loo", "zero"]
 Divergence = Literal["quadratic", "affine"]
+BoundData = Literal["annulus", "annulus+loo"]
 
 #: A leave-one-out fit is undefined when a point's leverage reaches 1 (removing it leaves
 #: the plane under-determined); leverages within this margin of 1 count as 1.
@@ -79,12 +80,17 @@ class ModelOptions:
             fitted by the same QP over (ν, ω): where neighbourhoods are wider than the
             function's features the plane's slope is itself wrong and the error grows
             linearly from the base, which a quadratic underestimates at small moves.
+        bound_data: the errors the bound must cover (eq. 8): the paper's ``"annulus"``
+            errors only, or also the neighbourhood's leave-one-out errors
+            (``"annulus+loo"``), honest errors of the plane at short range, along the axes
+            where neighbours lie close.
     """
 
     loo_fitness: LooFitness = "mean"
     annulus_factor: float = 2.0
     empty_annulus: EmptyAnnulus = "expand"
     divergence: Divergence = "quadratic"
+    bound_data: BoundData = "annulus"
 
     def __post_init__(self) -> None:
         if self.loo_fitness not in ("mean", "sum"):
@@ -92,6 +98,10 @@ class ModelOptions:
         if not (np.isfinite(self.annulus_factor) and self.annulus_factor > 1.0):
             raise ValueError(
                 f"annulus_factor must be a finite number > 1, got {self.annulus_factor!r}"
+            )
+        if self.bound_data not in ("annulus", "annulus+loo"):
+            raise ValueError(
+                f"bound_data must be 'annulus' or 'annulus+loo', got {self.bound_data!r}"
             )
         if self.divergence not in ("quadratic", "affine"):
             raise ValueError(
@@ -529,9 +539,29 @@ def _plane_errors(e: FloatArray, y: FloatArray) -> FloatArray:
     return np.where(e > error_floor(y), e, 0.0)
 
 
+def _bound_problem(
+    U: FloatArray, y: FloatArray, i: int, M: IntArray, neighbours: IntArray,
+    slope: FloatArray, options: ModelOptions,
+) -> tuple[FloatArray, FloatArray]:
+    """The QP data of eq. 8 for base ``i``: bound features and the errors to cover."""
+    p = U.shape[1] if options.divergence == "quadratic" else 2 * U.shape[1]
+    feats, errs = [np.zeros((0, p))], [np.zeros(0)]
+    if M.size:
+        dUm = U[M] - U[i]
+        feats.append(bound_features(dUm, options.divergence))
+        errs.append(_plane_errors(np.abs(y[M] - (y[i] + dUm @ slope)), y))
+    if options.bound_data == "annulus+loo" or (not M.size and options.empty_annulus == "loo"):
+        Z = np.hstack([np.ones((neighbours.size, 1)), U[neighbours] - U[i]])
+        loo = loo_errors(Z, y[neighbours])
+        assert loo is not None  # Algorithm 2 accepted this neighbourhood
+        feats.append(bound_features(U[neighbours[1:]] - U[i], options.divergence))
+        errs.append(_plane_errors(np.abs(loo[1:]), y))
+    return np.vstack(feats), np.concatenate(errs)
+
+
 def _geometries(U: FloatArray, y: FloatArray, idx: IntArray, options: ModelOptions) -> _Geometry:
     """Neighbourhood, plane and annulus of every base in ``idx``; weights still to solve."""
-    n = U.shape[1]
+    U.shape[1]
     dist = np.max(np.abs(U[None, :, :] - U[idx][:, None, :]), axis=2)
     k_star, radius, ex_r, ex_all, order = _select_neighbourhoods(
         U, y, idx, dist, options.loo_fitness
@@ -541,22 +571,9 @@ def _geometries(U: FloatArray, y: FloatArray, idx: IntArray, options: ModelOptio
     ann_r = np.empty(idx.size)
     fallback = np.zeros(idx.size, dtype=bool)
     problems: list[tuple[FloatArray, FloatArray]] = []
-    p = n if options.divergence == "quadratic" else 2 * n
     for b, i in enumerate(idx.tolist()):
         M, ann_r[b], fallback[b] = _annulus_of(dist[b], neighbours[b], float(radius[b]), options)
-        if M.size:
-            dUm = U[M] - U[i]
-            e = _plane_errors(np.abs(y[M] - (y[i] + dUm @ slope[b])), y)
-            problems.append((bound_features(dUm, options.divergence), e))
-        elif options.empty_annulus == "loo":
-            nb = neighbours[b]
-            Z = np.hstack([np.ones((nb.size, 1)), U[nb] - U[i]])
-            loo = loo_errors(Z, y[nb])
-            assert loo is not None  # Algorithm 2 accepted this neighbourhood
-            feats = bound_features(U[nb[1:]] - U[i], options.divergence)
-            problems.append((feats, _plane_errors(np.abs(loo[1:]), y)))
-        else:
-            problems.append((np.zeros((0, p)), np.zeros(0)))
+        problems.append(_bound_problem(U, y, i, M, neighbours[b], slope[b], options))
     return _Geometry(idx, neighbours, radius, ex_r, ex_all, slope, se, ann_r, fallback, problems)
 
 
@@ -721,9 +738,9 @@ class ModelSet:
                 outside = np.ones(p + 1, dtype=bool)
                 outside[neighbours[i]] = False
                 M = np.flatnonzero(outside & (dist_i <= arrs["annulus_radius"][i]))
-                dUm = U[M] - U[i]
-                e = _plane_errors(np.abs(y[M] - (y[i] + dUm @ arrs["slope"][i])), y)
-                problems.append((bound_features(dUm, opts.divergence), e))
+                problems.append(
+                    _bound_problem(U, y, i, M, neighbours[i], arrs["slope"][i], opts)
+                )
             nu, omega = _solve(problems, n)
             nr = r_idx.size
             for key, val in (

@@ -144,6 +144,7 @@ def test_bound_features_shapes() -> None:
         ModelOptions(loo_fitness="sum", divergence="quadratic", annulus_factor=1.5),
         ModelOptions(empty_annulus="loo", annulus_factor=1.1),
         ModelOptions(empty_annulus="zero", annulus_factor=1.05),
+        ModelOptions(bound_data="annulus+loo"),
     ],
 )
 def test_incremental_equals_full_rebuild(options: ModelOptions) -> None:
