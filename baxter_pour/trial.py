@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -32,6 +31,7 @@ import numpy as np
 
 from baxter_pour.link.messages import ArmStatus, JointState, ScaleState, TrialResult, WeightReading
 from drivers.arm.interface import ArmInterface
+from drivers.clock import Clock, WallClock
 from drivers.errors import DriverError
 from trajectories.cell import CellGeometry
 from trajectories.errors import PlanningError
@@ -69,31 +69,6 @@ class TrialStatus(StrEnum):
     ABORTED = "aborted"
     """Stopped during or after the motion (tracking error, lost endpoint, scale fault,
     scale not settling); the arm was told to hold."""
-
-
-class Clock(Protocol):
-    """Pacing: seconds on a monotonic time line (the wall clock or the sim's)."""
-
-    def now_s(self) -> float: ...
-
-    def sleep_until(self, t_s: float) -> None: ...
-
-
-class WallClock:
-    """``time.monotonic()``; ``sleep_until`` waits."""
-
-    simulated = False
-
-    def __init__(self) -> None:
-        self._cancel = threading.Event()
-
-    def now_s(self) -> float:
-        return time.monotonic()
-
-    def sleep_until(self, t_s: float) -> None:
-        delay = t_s - time.monotonic()
-        if delay > 0:
-            self._cancel.wait(delay)
 
 
 class ScaleReader(Protocol):

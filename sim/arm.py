@@ -50,11 +50,11 @@ import math
 import threading
 import time
 from collections.abc import Iterator, Sequence
-from typing import Protocol
 
 from baxter_pour import resources
 from baxter_pour.link.messages import ArmStatus, JointState
 from drivers.arm.interface import ArmInterface
+from drivers.clock import Clock, WallClock
 from drivers.errors import ArmError, NotConnected
 from sim.config import LEFT_ARM_JOINTS
 from sim.errors import PlanError, SimError
@@ -74,37 +74,6 @@ class ClockMode(enum.Enum):
 class ClockModeError(SimError):
     """An operation that the arm's clock mode does not allow (e.g. advancing a real-time
     arm by hand)."""
-
-
-class Clock(Protocol):
-    """Pacing for a command stream: seconds on some monotonic time line."""
-
-    def now_s(self) -> float:
-        """The present time, s."""
-        ...
-
-    def sleep_until(self, t_s: float) -> None:
-        """Return once :meth:`now_s` has reached ``t_s`` (at once if it has)."""
-        ...
-
-
-class WallClock:
-    """``time.monotonic()``; :meth:`sleep_until` waits (interruptible by :meth:`cancel`)."""
-
-    def __init__(self) -> None:
-        self._cancel = threading.Event()
-
-    def now_s(self) -> float:
-        return time.monotonic()
-
-    def sleep_until(self, t_s: float) -> None:
-        delay = t_s - time.monotonic()
-        if delay > 0:
-            self._cancel.wait(delay)
-
-    def cancel(self) -> None:
-        """Wake every present and future :meth:`sleep_until` at once."""
-        self._cancel.set()
 
 
 class SimClock:
