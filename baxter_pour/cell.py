@@ -48,7 +48,7 @@ from baxter_pour.link.messages import (
     decode_json,
     encode_json,
 )
-from baxter_pour.link.session import LinkSession
+from baxter_pour.link.session import LinkSession, SessionConfig
 from baxter_pour.trial import (
     Clock,
     ExecutorConfig,
@@ -58,8 +58,10 @@ from baxter_pour.trial import (
     TrialStatus,
     WallClock,
 )
-from drivers.arm.interface import ArmInterface
+from drivers.arm.guarded import IN_PROCESS_WATCHDOG, GuardedArm
+from drivers.arm.watchdog import WatchdogConfig
 from drivers.errors import ScaleError
+from drivers.limits import baxter_left_arm_limits
 from drivers.scale.driver import ScaleConfig, ScaleDriver
 from drivers.scale.node import ScaleNode
 from trajectories.cell import CellGeometry
@@ -209,8 +211,10 @@ class SimCell(Cell):
     def __init__(self, name: str = "sim", geometry: CellGeometry | None = None, *,
                  seed: int = 0, session: LinkSession | None = None,
                  executor_config: ExecutorConfig | None = None,
-                 sim_config: Any = None) -> None:
+                 sim_config: Any = None,
+                 watchdog: WatchdogConfig = IN_PROCESS_WATCHDOG) -> None:
         self.name = keys.validate_name(name, "cell")
+        self.watchdog = watchdog
         self.geometry = geometry or CellGeometry()
         self.seed = seed
         self.session = session
@@ -219,6 +223,7 @@ class SimCell(Cell):
         self.trials_run = 0
         self._sim: Any = None
         self._arm: Any = None
+        self._guarded: GuardedArm | None = None
         self._stack: contextlib.ExitStack | None = None
         self.reader = DriverScaleReader()
         self.can_channel = ""
@@ -230,6 +235,15 @@ class SimCell(Cell):
         if self._arm is None:
             raise CellError(f"sim cell {self.name!r} is not started")
         return self._arm
+
+    @property
+    def guarded(self) -> GuardedArm:
+        """The arm as the executor drives it: the SimArm behind the endpoints' watchdog
+        on sim time (joint limits and the step per command checked before anything moves;
+        ``watchdog.timeout_s`` of silence → hold)."""
+        if self._guarded is None:
+            raise CellError(f"sim cell {self.name!r} is not started")
+        return self._guarded
 
     @property
     def sim(self) -> Any:
@@ -266,6 +280,8 @@ class SimCell(Cell):
             self._arm = SimArm(self._sim, ClockMode.SIM_TIME)
             stack.enter_context(self._arm)
             self._arm.enable()
+            self._guarded = GuardedArm(self._arm, baxter_left_arm_limits(), self.watchdog,
+                                       clock=self._arm.sim_time_s)
             period = 1.0 / cfg.scale.rate_hz
             # No receive thread: the clock polls the driver after each step, and the
             # executor judges staleness on sim time.
@@ -290,7 +306,7 @@ class SimCell(Cell):
         except BaseException:
             stack.close()
             self._stack = None
-            self._sim = self._arm = None
+            self._sim = self._arm = self._guarded = None
             raise
         return self
 
@@ -300,7 +316,7 @@ class SimCell(Cell):
             if stack is not None:
                 stack.close()
         finally:
-            self._sim = self._arm = None
+            self._sim = self._arm = self._guarded = None
             self.reader.driver = None
             resources.untrack(self)
 
@@ -319,6 +335,9 @@ class SimCell(Cell):
             sim.close()
             sim.seed = self.seed + self.trials_run
             sim.open()
+            # A new sim restarts its clock: the watchdog's last command is from the old
+            # time line. Hold (reference = the measured pose) until the next stream.
+            self.guarded.hold()
         self.sync_scale()
         self._dirty = False
 
@@ -328,7 +347,7 @@ class SimCell(Cell):
             return float(st.turntable_angle_rad
                          + self.geometry.turntable_speed_rad_s * (t_s - st.t_s))
 
-        return TrialExecutor(self.arm, self.reader, self._clock, self.geometry,
+        return TrialExecutor(self.guarded, self.reader, self._clock, self.geometry,
                              config=self.executor_config, turntable_phase=phase,
                              simulated=True, on_step=self.on_step)
 
@@ -348,25 +367,32 @@ class SimCell(Cell):
 # ---------------------------------------------------------------------------- robot
 
 
+_ROBOT_SECTIONS = ("name", "geometry", "zenoh", "baxter", "scale", "executor", "watchdog")
+_ZENOH_KEYS = ("connect", "listen", "loopback_only")
+
+
 @dataclass(frozen=True)
 class RobotCellConfig:
-    """A real cell, from TOML::
+    """A real cell, from TOML (``examples/robot-cell.toml`` is a commented sample)::
 
         name = "lab1"
         geometry = "cell.toml"          # optional: trajectories' CellGeometry file
         [zenoh]
         connect = ["tcp/127.0.0.1:7447"]  # zenoh-bridge-ros1 (and the other nodes)
-        listen = ["tcp/127.0.0.1:7450"]
-        [baxter]
+        listen = ["tcp/127.0.0.1:7460"]
+        loopback_only = true            # false: endpoints on other hosts allowed
+        [baxter]                        # any BaxterConfig field
         namespace = "*"
         speed_ratio = 1.0
-        [scale]
+        [scale]                         # any ScaleConfig field, plus the profile's node_id
         interface = "socketcan"
         channel = "can0"
         node_id = 1
         period_s = 0.02
         [executor]                      # optional: any ExecutorConfig field
         tracking_error_max_rad = 0.15
+        [watchdog]                      # optional: WatchdogConfig's max_step_rad, timeout_s
+        max_step_rad = 0.05
     """
 
     name: str
@@ -376,6 +402,8 @@ class RobotCellConfig:
     baxter: dict[str, Any]
     scale: dict[str, Any]
     executor: dict[str, Any]
+    watchdog: dict[str, Any] = dataclasses.field(default_factory=dict)
+    loopback_only: bool = True
 
     @classmethod
     def from_toml(cls, path: str | Path) -> RobotCellConfig:
@@ -384,16 +412,29 @@ class RobotCellConfig:
             data = tomllib.loads(p.read_text())
         except tomllib.TOMLDecodeError as exc:
             raise CellError(f"{p}: not valid TOML: {exc}") from exc
-        unknown = set(data) - {"name", "geometry", "zenoh", "baxter", "scale", "executor"}
+        unknown = set(data) - set(_ROBOT_SECTIONS)
         if unknown:
-            raise CellError(f"{p}: unknown sections/keys {sorted(unknown)}")
+            raise CellError(f"{p}: unknown sections/keys {sorted(unknown)}; known: "
+                            f"{list(_ROBOT_SECTIONS)}")
         if "name" not in data:
             raise CellError(f"{p}: needs name = \"<cell>\"")
+        for section in _ROBOT_SECTIONS[2:]:
+            if not isinstance(data.get(section, {}), dict):
+                raise CellError(f"{p}: {section} must be a [{section}] table, got "
+                                f"{data[section]!r}")
         geometry = CellGeometry()
         if "geometry" in data:
             gp = Path(data["geometry"])
             geometry = CellGeometry.from_toml(gp if gp.is_absolute() else p.parent / gp)
         z = data.get("zenoh", {})
+        unknown = set(z) - set(_ZENOH_KEYS)
+        if unknown:
+            raise CellError(f"{p}: [zenoh] section: unknown keys {sorted(unknown)}; known: "
+                            f"{list(_ZENOH_KEYS)}")
+        loopback_only = z.get("loopback_only", True)
+        if not isinstance(loopback_only, bool):
+            raise CellError(f"{p}: [zenoh] loopback_only must be true or false, got "
+                            f"{loopback_only!r}")
         return cls(
             name=keys.validate_name(str(data["name"]), "cell"),
             geometry=geometry,
@@ -402,11 +443,37 @@ class RobotCellConfig:
             baxter=dict(data.get("baxter", {})),
             scale=dict(data.get("scale", {})),
             executor=dict(data.get("executor", {})),
+            watchdog=dict(data.get("watchdog", {})),
+            loopback_only=loopback_only,
         )
+
+    def session_config(self) -> SessionConfig:
+        """The controller's Zenoh session of this cell."""
+        return SessionConfig(listen=self.listen, connect=self.connect,
+                             loopback_only=self.loopback_only)
+
+    def watchdog_config(self) -> WatchdogConfig:
+        """The in-process watchdog the controller puts in front of Baxter (no liveliness
+        token in process)."""
+        if "require_controller_token" in self.watchdog:
+            raise CellError("[watchdog] section: require_controller_token does not apply "
+                            "in process (the controller is the arm's only client)")
+        try:
+            return dataclasses.replace(IN_PROCESS_WATCHDOG, **self.watchdog)
+        except TypeError as exc:
+            raise CellError(f"[watchdog] section: {exc}") from exc
+        except ValueError as exc:
+            raise CellError(f"[watchdog] section: {exc}") from exc
 
 
 class RobotCell(Cell):
-    """Baxter over zenoh-bridge-ros1 + the CAN scale, paced by the wall clock."""
+    """Baxter over zenoh-bridge-ros1 + the CAN scale, paced by the wall clock.
+
+    The controller talks to the bridge directly (no :class:`~drivers.arm.endpoint.
+    ArmEndpoint` in between), so the arm is wrapped in the endpoints' watchdog
+    (:class:`~drivers.arm.guarded.GuardedArm`, wall clock): a set point outside the joint
+    limits or stepping more than ``max_step_rad`` never reaches Baxter.
+    """
 
     simulated = False
 
@@ -419,9 +486,10 @@ class RobotCell(Cell):
             self.executor_config = ExecutorConfig(**config.executor)
         except TypeError as exc:
             raise CellError(f"[executor] section: {exc}") from exc
+        self.watchdog = config.watchdog_config()
         self.reader = DriverScaleReader()
         self._stack: contextlib.ExitStack | None = None
-        self._arm: ArmInterface | None = None
+        self._arm: GuardedArm | None = None
         self.on_step: Callable[[int, Any], None] | None = None
 
     def start(self) -> Self:
@@ -439,7 +507,7 @@ class RobotCell(Cell):
             arm = BaxterArm(bcfg, self.session)
             stack.enter_context(arm)
             arm.enable()
-            self._arm = arm
+            self._arm = GuardedArm(arm, baxter_left_arm_limits(), self.watchdog)
             s = dict(self.config.scale)
             profile = ScaleProfile(node_id=int(s.pop("node_id", 1)))
             try:
@@ -462,6 +530,13 @@ class RobotCell(Cell):
             stack.close()
         self._arm = None
         self.reader.driver = None
+
+    @property
+    def arm(self) -> GuardedArm:
+        """Baxter's arm behind the controller's watchdog."""
+        if self._arm is None:
+            raise CellError(f"robot cell {self.name!r} is not started")
+        return self._arm
 
     def run_trial(self, tilt: Any) -> TrialOutcome:
         if self._arm is None:

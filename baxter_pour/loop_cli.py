@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import signal
 import threading
@@ -228,11 +229,10 @@ def run_cell(args: argparse.Namespace) -> int:
         cell: Cell
         if args.robot:
             rc = RobotCellConfig.from_toml(args.robot)
-            listen = tuple(args.listen or rc.listen)
-            connect = tuple(args.connect or rc.connect)
-            session = stack.enter_context(LinkSession(
-                SessionConfig(listen=listen, connect=connect), cell=rc.name,
-                node="controller"))
+            scfg = dataclasses.replace(rc.session_config(),
+                                       listen=tuple(args.listen or rc.listen),
+                                       connect=tuple(args.connect or rc.connect))
+            session = stack.enter_context(LinkSession(scfg, cell=rc.name, node="controller"))
             cell = stack.enter_context(RobotCell(rc, session))
         else:
             name = args.name

@@ -69,7 +69,9 @@ class GuardedArm(ArmInterface):
         cmd = JointCommand(next(self._seq), time.time_ns(), list(self.joint_names),
                            [float(v) for v in positions_rad],
                            [float(v) for v in velocities_rad_s] if velocities_rad_s else [])
-        st = self.arm.read_state()
+        # The latest state, without waiting for a new one (a bridge's read_state(timeout)
+        # waits for the next state message: a stall of up to a state period per command).
+        st = self.arm.read_state(timeout_s=0.0)
         by_name = dict(zip(st.names, st.positions_rad, strict=True))
         measured = [by_name[n] for n in self.joint_names]
         try:

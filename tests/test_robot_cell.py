@@ -1,0 +1,114 @@
+"""The robot cell end to end against fakes, in wall-clock time: a :class:`RobotCell` built
+from a TOML file (BaxterArm over a real Zenoh peer speaking zenoh-bridge-ros1's bytes, the
+CAN ScaleDriver on python-can's ``virtual`` bus) executes a real trial through the trial
+service; the fake scale's load is set by the test during the pour, so the measured grams
+are known."""
+
+from __future__ import annotations
+
+import threading
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from baxter_pour.cell import CellController, RobotCell, RobotCellConfig, request_trial
+from baxter_pour.link.messages import ArmStatus, JointState, TrialRequest
+from baxter_pour.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
+from drivers.baxter.fake import FakeBaxter
+from drivers.errors import JumpTooLarge
+from drivers.scale.device import VirtualScaleConfig, VirtualScaleDevice
+from trajectories.cell import CellGeometry
+from trajectories.tilt import TILT_PARAM_BOUNDS
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "robot-cell.toml"
+#: The shortest pour inside the bounds (about 5 s of plan).
+SHORT = [float(v) for v in TILT_PARAM_BOUNDS[:, 0]]
+SHORT[1] = SHORT[4] = 0.5
+CUP_G = 212.0
+"""The empty cup's gross weight (tared away before the pour)."""
+POURED_G = 137.5
+RAMP_STEPS = 50
+"""Streamed samples over which the load ramps (unstable) to CUP_G + POURED_G."""
+
+
+def _config(tmp_path: Path, *, baxter_port: int, listen_port: int, channel: str) -> Path:
+    text = EXAMPLE.read_text()
+    text = text.replace('"tcp/127.0.0.1:7447"', f'"{loopback_endpoint(baxter_port)}"')
+    text = text.replace('"tcp/127.0.0.1:7460"', f'"{loopback_endpoint(listen_port)}"')
+    text = text.replace('interface = "socketcan"', 'interface = "virtual"')
+    text = text.replace('channel = "can0"', f'channel = "{channel}"')
+    text = text.replace("settle_min_s = 1.0", "settle_min_s = 0.3")
+    path = tmp_path / "robot.toml"
+    path.write_text(text)
+    return path
+
+
+def test_the_example_config_parses_with_every_section() -> None:
+    rc = RobotCellConfig.from_toml(EXAMPLE)
+    assert rc.name == "lab1"
+    assert rc.connect
+    assert rc.scale["interface"] == "socketcan"
+    assert {"namespace", "speed_ratio", "command_timeout_s"} <= set(rc.baxter)
+    assert "tracking_error_max_rad" in rc.executor
+
+
+@pytest.mark.slow
+def test_a_robot_cell_pours_against_a_fake_baxter_and_a_virtual_scale(tmp_path: Path) -> None:
+    geometry = CellGeometry()
+    baxter_port, cell_port = free_port(), free_port()
+    channel = f"robot-cell-{uuid.uuid4().hex[:8]}"
+    rc = RobotCellConfig.from_toml(_config(tmp_path, baxter_port=baxter_port,
+                                           listen_port=cell_port, channel=channel))
+    assert rc.geometry == geometry
+    device = VirtualScaleDevice(VirtualScaleConfig(channel=channel, period_s=0.02))
+    device.set_load(CUP_G, stable=True)
+    steps: list[int] = []
+    commands_at_ramp_end = threading.Event()
+
+    def on_step(k: int, state: JointState) -> None:
+        # The liquid arrives while the arm moves: unstable readings, then the settled load.
+        steps.append(k)
+        frac = min(1.0, (k + 1) / RAMP_STEPS)
+        device.set_load(CUP_G + frac * POURED_G, stable=frac >= 1.0)
+        if frac >= 1.0:
+            commands_at_ramp_end.set()
+
+    with FakeBaxter(baxter_port, home_rad=geometry.home_q_rad) as fake, device:
+        session = LinkSession(rc.session_config(), cell=rc.name, node="controller")
+        client = LinkSession(SessionConfig(listen=(loopback_endpoint(free_port()),),
+                                           connect=(loopback_endpoint(cell_port),)),
+                             cell=rc.name, node="teleop")
+        with session, RobotCell(rc, session) as cell, CellController(cell, session), client:
+            assert fake.enabled
+            assert fake.got_timeout.is_set()
+            assert fake.speed_ratio == pytest.approx(rc.baxter["speed_ratio"])
+            # The controller's own watchdog stands before Baxter: a jump is rejected
+            # before anything is sent, the arm holds, and the next trial starts cleanly.
+            far = list(geometry.home_q_rad)
+            far[5] += 2 * rc.watchdog["max_step_rad"]
+            with pytest.raises(JumpTooLarge, match="left_w1 jumps"):
+                cell.arm.send(far)
+            assert cell.arm.read_state().status == ArmStatus.HOLDING
+            assert fake.commands == []
+            cell.on_step = on_step
+            result = request_trial(client, rc.name, TrialRequest(
+                trial_id="robot-1", tilt=SHORT, target_g=POURED_G), timeout_s=60.0)
+        commands = list(fake.commands)
+
+    assert result.status == "ok", result.detail
+    assert result.simulated is False
+    assert result.measured_g == pytest.approx(POURED_G, abs=0.02)  # 0.01 g counts
+    assert result.scale_state == "ok"
+    assert commands_at_ramp_end.is_set()
+    # Every streamed sample reached the fake Baxter as a ROS1 JointCommand, in order.
+    assert len(commands) == len(steps) > RAMP_STEPS
+    assert result.plan_duration_s is not None
+    assert result.timings_s["stream"] >= 0.9 * result.plan_duration_s  # paced in wall time
+    assert result.tracking_error_rad is not None
+    assert result.tracking_error_rad < 0.15
+    last = np.asarray(commands[-1].command)
+    assert np.allclose(last, geometry.home_q_rad, atol=0.02)  # the return ends home
+    assert list(commands[0].names) == [f"left_{j}" for j in
+                                       ("s0", "s1", "e0", "e1", "w0", "w1", "w2")]
