@@ -4,7 +4,8 @@
 Two kinds of cell behind one :class:`Cell` interface:
 
 - :class:`SimCell`: the MuJoCo cell in this process. The arm is a
-  :class:`~sim.arm.SimArm` in ``SIM_TIME`` mode and the executor's clock steps the
+  :class:`~sim.arm.SimArm` in ``SIM_TIME`` mode behind the endpoints' watchdog on sim
+  time (:class:`~drivers.arm.guarded.GuardedArm`), and the executor's clock steps the
   physics, so a simulated trial runs as fast as the simulation; the emulated scale sends
   its CAN frames on a python-can ``virtual`` bus that the real
   :class:`~drivers.scale.driver.ScaleDriver` reads (the CAN path is exercised), and after

@@ -10,10 +10,11 @@ import can
 import pytest
 
 from baxter_pour.cell import SimCell
-from baxter_pour.link.messages import JointState, ScaleState, WeightReading
+from baxter_pour.link.messages import ArmStatus, JointState, ScaleState, WeightReading
 from baxter_pour.trial import ExecutorConfig, TrialExecutor, TrialStatus
 from drivers.arm.kinematic import KinematicArm
-from drivers.errors import ArmError, TareRefused
+from drivers.arm.watchdog import WatchdogConfig
+from drivers.errors import ArmError, JumpTooLarge, LimitViolation, TareRefused
 from drivers.scale.profile import NmtCommand, ScaleProfile, encode_nmt
 from trajectories.cell import CellGeometry
 from trajectories.plan import plan_pour
@@ -219,3 +220,62 @@ def test_sim_scale_stopped_over_can_mid_pour_aborts_as_stale() -> None:
     assert "scale stale" in out.reason
     assert out.measured_g is None
     assert 120 < out.samples_streamed < 160
+
+
+# ------------------------------------------------------------ the sim cell's watchdog
+
+
+def test_the_sim_cell_rejects_a_jump_before_it_moves_and_holds() -> None:
+    with SimCell("exec-jump") as cell:
+        arm = cell.guarded
+        home = cell.arm.read_state().positions_rad
+        far = list(home)
+        far[3] += 2 * cell.watchdog.max_step_rad
+        with pytest.raises(JumpTooLarge, match="left_e1 jumps"):
+            arm.send(far)
+        st = arm.read_state()
+        assert st.status == ArmStatus.HOLDING
+        assert "rejected command" in st.reason
+        cell.arm.advance(0.5)
+        assert cell.sim.state().holding
+        assert cell.arm.read_state().positions_rad == pytest.approx(home, abs=1e-3)
+        outside = list(home)
+        outside[3] = 3.0  # beyond left_e1's URDF upper limit (2.618 rad)
+        with pytest.raises(LimitViolation, match="left_e1"):
+            arm.send(outside)
+
+
+def test_the_sim_cell_holds_after_silence_on_sim_time() -> None:
+    with SimCell("exec-silence") as cell:
+        arm = cell.guarded
+        home = cell.arm.read_state().positions_rad
+        for _ in range(5):
+            arm.send(home)
+            cell.arm.advance(0.01)
+        assert arm.read_state().status == ArmStatus.TRACKING
+        cell.arm.advance(cell.watchdog.timeout_s + 0.05)  # sim time only: no wall wait
+        st = arm.read_state()
+        assert st.status == ArmStatus.HOLDING
+        assert "no command for" in st.reason
+
+
+def test_a_trial_stepping_further_than_the_watchdog_allows_aborts_with_the_reason() -> None:
+    strict = WatchdogConfig(require_controller_token=False, max_step_rad=0.005)
+    with SimCell("exec-strict", watchdog=strict) as cell:
+        out = cell.run_trial(SHORT)
+        assert cell.sim.state().holding
+        assert cell.guarded.read_state().status == ArmStatus.HOLDING
+    assert out.status is TrialStatus.ABORTED
+    assert "arm refused a set point" in out.reason
+    assert "0.005 rad step allowed" in out.reason
+    assert out.measured_g is None
+    assert 0 < out.samples_streamed < len(plan_pour(TiltParams(*SHORT), CELL).t)
+
+
+def test_sim_cell_trials_after_a_reset_pass_the_watchdog() -> None:
+    with SimCell("exec-twice") as cell:
+        first = cell.run_trial(SHORT)
+        cell.after_trial()
+        second = cell.run_trial(SHORT)
+    assert first.status is TrialStatus.OK, first.reason
+    assert second.status is TrialStatus.OK, second.reason
