@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from baxter_pour.link import KeyNameError, MessageError, VersionError, keys
 from baxter_pour.link.messages import (
     MAJOR,
+    MINOR,
     JointCommand,
     JointState,
     ScaleState,
@@ -99,8 +100,13 @@ def test_trial_service_is_json() -> None:
     assert decode_json(hand, TrialRequest).tilt == [1, 2, 3, 4, 5]
 
 
-def _raw(major: int, kind: str, body: list[object]) -> bytes:
-    return msgspec.msgpack.encode([major, 0, kind, msgspec.Raw(msgspec.msgpack.encode(body))])
+def _raw(major: int, kind: str, body: list[object], minor: int = 0) -> bytes:
+    return msgspec.msgpack.encode([major, minor, kind,
+                                   msgspec.Raw(msgspec.msgpack.encode(body))])
+
+
+def _json(v: tuple[int, int], kind: str, body: dict[str, object]) -> bytes:
+    return msgspec.json.encode({"v": list(v), "kind": kind, "body": body})
 
 
 def test_unknown_major_version_is_a_version_error() -> None:
@@ -111,8 +117,68 @@ def test_unknown_major_version_is_a_version_error() -> None:
 
 
 def test_newer_minor_with_trailing_fields_decodes() -> None:
-    cmd = decode(_raw(MAJOR, "joint_command", [1, 2, ["a"], [0.5], [], "future"]), JointCommand)
-    assert cmd.positions_rad == [0.5]
+    cmd = decode(_raw(MAJOR, "joint_command", [1, 2, ["a"], [0.5], [], "future"],
+                      minor=MINOR + 1), JointCommand)
+    assert cmd == JointCommand(1, 2, ["a"], [0.5])
+    assert type(cmd) is JointCommand
+
+
+_NEWER = (MAJOR, MINOR + 1)
+_RESULT = {"trial_id": "t", "status": "ok", "measured_g": 12.5, "simulated": True}
+_REQUEST = {"trial_id": "t", "tilt": [1, 0.5, 1, 1, 0.5], "target_g": 100.0}
+
+
+@pytest.mark.parametrize(("cls", "kind", "body", "expected"), [
+    (TrialResult, "trial_result", _RESULT, TrialResult("t", "ok", 12.5, simulated=True)),
+    (TrialRequest, "trial_request", _REQUEST,
+     TrialRequest("t", [1.0, 0.5, 1.0, 1.0, 0.5], 100.0)),
+])
+def test_a_newer_minor_service_message_with_an_extra_field_decodes(
+        cls: type[TrialResult | TrialRequest], kind: str, body: dict[str, object],
+        expected: object) -> None:
+    wire = _json(_NEWER, kind, {**body, "spill_g": 3.0, "future": {"x": [1]}})
+    got = decode_json(wire, cls)
+    assert got == expected
+    assert type(got) is cls
+    # ... but an unknown field in a payload of a minor this reader knows is a mistake
+    with pytest.raises(MessageError, match=r"unknown field `spill_g`.*speaks up to"):
+        decode_json(_json((MAJOR, MINOR), kind, {**body, "spill_g": 3.0}), cls)
+
+
+@pytest.mark.parametrize(("cls", "kind", "fields"), [
+    (JointCommand, "joint_command", [1, 2, ["a"], [0.5], []]),
+    (JointState, "joint_state", [1, 2, ["a"], [0.5], [0.0], [], "idle", "", -1]),
+    (WeightReading, "weight_reading", [1, 2, 10.0, "ok", True, False, False, False, True,
+                                       False, 3, ""]),
+    (TurntableState, "turntable_state", [1, 2, 0.5, 0.1]),
+])
+def test_every_stream_message_of_a_newer_minor_decodes_and_an_older_one_is_strict(
+        cls: type[JointCommand], kind: str, fields: list[object]) -> None:
+    exact = decode(_raw(MAJOR, kind, fields, minor=MINOR), cls)
+    newer = decode(_raw(MAJOR, kind, [*fields, 7, "x"], minor=MINOR + 1), cls)
+    assert newer == exact
+    with pytest.raises(MessageError, match="at most length"):
+        decode(_raw(MAJOR, kind, [*fields, 7], minor=MINOR), cls)
+
+
+@pytest.mark.parametrize(("body", "match"), [
+    ({**_RESULT, "measured_g": "12"}, "Expected `float | null`"),
+    ({**_RESULT, "timings_s": {"pour": "long"}}, "Expected `float`"),
+    ({**_RESULT, "status": "maybe"}, "trial status 'maybe'"),
+    ({"status": "ok"}, "missing required field `trial_id`"),
+])
+def test_a_newer_minor_is_still_validated(body: dict[str, object], match: str) -> None:
+    with pytest.raises(MessageError, match=match):
+        decode_json(_json(_NEWER, "trial_result", {**body, "extra": 1}), TrialResult)
+    with pytest.raises(MessageError, match=r"not finite|1 values for 2 names"):
+        decode(_raw(MAJOR, "joint_command", [0, 0, ["a", "b"], [0.0], [], "x"],
+                    minor=MINOR + 1), JointCommand)
+
+
+def test_a_major_2_service_payload_is_rejected_clearly() -> None:
+    wire = _json((MAJOR + 1, 0), "trial_result", {**_RESULT, "extra": 1})
+    with pytest.raises(VersionError, match=r"payload version 2\.0 is not readable.*speaks 1\.x"):
+        decode_json(wire, TrialResult)
 
 
 @pytest.mark.parametrize(

@@ -5,10 +5,14 @@ body]`` whose body is the message as a msgpack array (field order = declaration 
 The trial service is JSON, ``{"v": [major, minor], "kind": ..., "body": {...}}``, so that
 any Zenoh client can drive it.
 
-A reader rejects an envelope whose major version differs from :data:`MAJOR` with a
-:class:`~.errors.VersionError`; minor versions only add trailing optional fields, so a
-newer minor decodes. Every message validates itself (on decode and on construction):
-names non-empty and unique, array lengths consistent, every number finite.
+Versioning, for every message: a reader rejects an envelope whose major version differs
+from :data:`MAJOR` with a :class:`~.errors.VersionError`. Minor versions only add optional
+fields (trailing array elements in msgpack, extra keys in JSON), so a payload of a newer
+minor decodes: the fields this reader does not know are dropped. A payload of this or an
+older minor must not carry fields unknown to this reader (a typo in a hand-written JSON
+request, a bug in a sender): :class:`~.errors.MessageError`. Every message validates
+itself (on decode and on construction) whatever its minor: types, names non-empty and
+unique, array lengths consistent, every number finite.
 
 Units are in the field names: ``_rad``, ``_rad_s``, ``_nm``, ``_g``, ``_ns`` (stamps are
 ``time.time_ns()`` of the sender unless a field says otherwise).
@@ -77,7 +81,7 @@ def _nonneg(field: str, value: int) -> None:
         raise MessageError(f"{field} = {value!r} is negative")
 
 
-class _Message(msgspec.Struct, array_like=True, frozen=True):
+class _Message(msgspec.Struct, array_like=True, frozen=True, forbid_unknown_fields=True):
     """Base of the stream messages: a kind tag for the envelope."""
 
     KIND: ClassVar[str] = ""
@@ -250,6 +254,7 @@ class TareReply(_Message, frozen=True):
 
 
 class TrialRequest(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    # forbid_unknown_fields: see the module doc (newer minors decode through a lenient twin)
     """A pour to execute (JSON). ``tilt``: the 5 tilt parameters in the learner's order
     (forward tilt time s, forward tilt rate rad/s, steady time s, reverse tilt time s,
     reverse tilt rate rad/s); ``target_g``: requested mass, grams; ``options``: free-form
@@ -332,10 +337,50 @@ def encode(msg: _Message) -> bytes:
 def _check_envelope(major: int, minor: int, kind: str, expected: str) -> None:
     if major != MAJOR:
         raise VersionError(
-            f"payload version {major}.{minor} is not readable by this reader (speaks {MAJOR}.x)"
+            f"payload version {major}.{minor} is not readable by this reader (speaks "
+            f"{MAJOR}.x, up to {MAJOR}.{MINOR}); run the same major version on both ends"
         )
     if kind != expected:
         raise MessageError(f"payload is a {kind!r}, expected a {expected!r}")
+
+
+_lenient_types: dict[type[Any], type[Any]] = {}
+
+
+def _lenient(cls: type[T]) -> type[T]:
+    """``cls`` accepting unknown fields (a newer minor's), for decoding only."""
+    twin = _lenient_types.get(cls)
+    if twin is None:
+        twin = _lenient_types[cls] = type(cls.__name__, (cls,), {},
+                                          forbid_unknown_fields=False)
+    return twin
+
+
+def _from_twin(cls: type[T], msg: Any) -> T:
+    """The lenient twin's instance as a plain ``cls`` (validated again: cheap)."""
+    if type(msg) is cls:
+        return msg
+    return cls(**{f: getattr(msg, f) for f in cls.__struct_fields__})
+
+
+def _decoder(cache: dict[type[Any], Any], factory: Any, cls: type[Any], minor: int) -> Any:
+    target = _lenient(cls) if minor > MINOR else cls
+    dec = cache.get(target)
+    if dec is None:
+        dec = cache[target] = factory(target)
+    return dec
+
+
+def _decode_body(dec: Any, cls: type[T], body: msgspec.Raw, kind: str, major: int,
+                 minor: int) -> T:
+    try:
+        msg = dec.decode(body)
+    except msgspec.MsgspecError as exc:
+        hint = ("" if minor > MINOR else
+                f" (a {major}.{minor} payload; this reader speaks up to {MAJOR}.{MINOR}, "
+                "so every field must be known)")
+        raise MessageError(f"invalid {kind}: {exc}{hint}") from None
+    return _from_twin(cls, msg)
 
 
 def decode(data: bytes | bytearray | memoryview, cls: type[T]) -> T:
@@ -345,13 +390,8 @@ def decode(data: bytes | bytearray | memoryview, cls: type[T]) -> T:
     except msgspec.MsgspecError as exc:
         raise MessageError(f"not a link envelope ({len(data)} bytes): {exc}") from None
     _check_envelope(env.major, env.minor, env.kind, cls.KIND)  # type: ignore[attr-defined]
-    dec = _mp_decoders.get(cls)
-    if dec is None:
-        dec = _mp_decoders[cls] = msgspec.msgpack.Decoder(cls)
-    try:
-        return dec.decode(env.body)
-    except msgspec.MsgspecError as exc:
-        raise MessageError(f"invalid {env.kind}: {exc}") from None
+    dec = _decoder(_mp_decoders, msgspec.msgpack.Decoder, cls, env.minor)
+    return _decode_body(dec, cls, env.body, env.kind, env.major, env.minor)
 
 
 def encode_json(msg: TrialRequest | TrialResult) -> bytes:
@@ -367,11 +407,7 @@ def decode_json(data: bytes | bytearray | memoryview | str, cls: type[T]) -> T:
         env = _json_envelope.decode(data)
     except msgspec.MsgspecError as exc:
         raise MessageError(f"not a JSON link envelope: {exc}") from None
-    _check_envelope(env.v[0], env.v[1], env.kind, cls.KIND)  # type: ignore[attr-defined]
-    dec = _json_decoders.get(cls)
-    if dec is None:
-        dec = _json_decoders[cls] = msgspec.json.Decoder(cls)
-    try:
-        return dec.decode(env.body)
-    except msgspec.MsgspecError as exc:
-        raise MessageError(f"invalid {env.kind}: {exc}") from None
+    major, minor = env.v
+    _check_envelope(major, minor, env.kind, cls.KIND)  # type: ignore[attr-defined]
+    dec = _decoder(_json_decoders, msgspec.json.Decoder, cls, minor)
+    return _decode_body(dec, cls, env.body, env.kind, major, minor)
