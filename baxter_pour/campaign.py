@@ -19,6 +19,7 @@ import contextlib
 import json
 import math
 import uuid
+from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -454,25 +455,41 @@ def run_fig3(store: TrialStore, runner: TrialRunner, library: LibraryConfig, *,
                 bar.update(1)
                 bar.write(f"{method} rep {rep} target {target:.1f} g (library {s.library_size})"
                           f": {s.pours} pours" + ("" if s.success else f" MISS ({s.reason})"))
-    summary = []
-    for method in methods:
-        group = [s for s in searches if s["method"] == method]
-        sizes = np.array([s["library_size"] for s in group])
-        edges = np.quantile(sizes, [0, 1 / 3, 2 / 3, 1]) if len(sizes) else np.zeros(4)
-        for b in range(3):
-            lo, hi = edges[b], edges[b + 1]
-            members = [s for s in group if (lo <= s["library_size"] <= hi if b == 2
-                                            else lo <= s["library_size"] < hi)]
-            if members:
-                summary.append({"method": method, "tol_g": tol_g,
-                                "library_from": int(lo), "library_to": int(hi),
-                                "targets": len(members),
-                                "hits": sum(bool(s["success"]) for s in members),
-                                "mean_pours": float(np.mean([s["pours"] for s in members]))})
+    summary = fig3_bins(searches, tol_g=tol_g)
     return {"protocol": "fig3", "campaign": campaign, "library": asdict(library),
             "library_kept": len(lib.y), "library_drawn": lib.drawn, "tol_g": tol_g,
             "targets_g": list(targets_g), "repeats": repeats, "methods": list(methods),
             "max_pours": max_pours, "searches": searches, "summary": summary}
+
+
+def fig3_bins(searches: Sequence[dict[str, Any]], *, tol_g: float,
+              bins: int = 3) -> list[dict[str, Any]]:
+    """The paper's Fig. 3 summary: per method, the searches ordered by the library size
+    they started with, cut into at most ``bins`` groups of nearly equal count, each with
+    its size range and mean pours. Searches that started with the same library size stay
+    in one group (sizes repeat: a target the library already hits adds no pour), so there
+    may be fewer groups than ``bins``; quantile or equal-width edges would leave some empty.
+    """
+    summary = []
+    for method in dict.fromkeys(str(s["method"]) for s in searches):
+        group = sorted((s for s in searches if s["method"] == method),
+                       key=lambda s: int(s["library_size"]))
+        n = len(group)
+        chunks: list[list[dict[str, Any]]] = [[]]
+        for i, s in enumerate(group):
+            chunks[-1].append(s)
+            last_of_size = i + 1 == n or int(group[i + 1]["library_size"]) != int(
+                s["library_size"])
+            if last_of_size and (i + 1) >= len(chunks) * n / bins and i + 1 < n:
+                chunks.append([])
+        for chosen in chunks:
+            sizes = [int(s["library_size"]) for s in chosen]
+            summary.append({"method": method, "tol_g": tol_g,
+                            "library_from": min(sizes), "library_to": max(sizes),
+                            "targets": len(chosen),
+                            "hits": sum(bool(s["success"]) for s in chosen),
+                            "mean_pours": float(np.mean([s["pours"] for s in chosen]))})
+    return summary
 
 
 # --------------------------------------------------------------------------- plots
@@ -517,16 +534,38 @@ def plot_fig3(report: dict[str, Any], path: Path) -> Path:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(8, 4))
-    for k, method in enumerate(report["methods"]):
-        group = [s for s in report["searches"] if s["method"] == method]
-        ax.scatter([s["library_size"] + 0.3 * k for s in group], [s["pours"] for s in group],
-                   label=f"{method} (each target)", alpha=0.7)
+    methods = report["methods"]
+    offset = 0.25
+    for k, method in enumerate(methods):
+        shift = (k - (len(methods) - 1) / 2) * offset
+        # The bin means as bars spanning each bin's library sizes, as in the paper.
         for b in (b for b in report["summary"] if b["method"] == method):
-            ax.hlines(b["mean_pours"], b["library_from"], b["library_to"], lw=3,
-                      color=f"C{k}")
+            lo, hi = b["library_from"] - 0.4 + shift, b["library_to"] + 0.4 + shift
+            ax.bar((lo + hi) / 2, b["mean_pours"], hi - lo, color=f"C{k}", alpha=0.25,
+                   edgecolor=f"C{k}")
+            ax.annotate(f"{b['mean_pours']:.2f}", ((lo + hi) / 2, b["mean_pours"]),
+                        textcoords="offset points", xytext=(0, 3), ha="center",
+                        fontsize=8, color=f"C{k}")
+        # One point per (library size, pours), sized and labelled by how many targets.
+        counts = Counter((int(s["library_size"]), int(s["pours"]))
+                         for s in report["searches"] if s["method"] == method)
+        ax.scatter([x + shift for x, _ in counts], [y for _, y in counts],
+                   s=[30 * c for c in counts.values()], color=f"C{k}",
+                   label=f"{method}: targets", zorder=3)
+        for (x, y), c in counts.items():
+            if c > 1:
+                ax.annotate(f"x{c}", (x + shift, y), textcoords="offset points",
+                            xytext=(6, 4), fontsize=8, color=f"C{k}")
     ax.set_xlabel("library size when the target starts (pours)")
     ax.set_ylabel("pours to reach target")
-    ax.set_title(f"long-term learning, tolerance {report['tol_g']:g} g (bars: bin means)")
+    from matplotlib.ticker import MaxNLocator
+
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.yaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_ylim(bottom=0)
+    n = len(report["targets_g"])
+    ax.set_title(f"long-term learning: {n} targets x {report['repeats']} repeats, "
+                 f"tolerance {report['tol_g']:g} g (bars: bin means)")
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

@@ -4,6 +4,7 @@ process, and a campaign resumed after its process was killed with SIGKILL."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import queue
@@ -195,3 +196,46 @@ def test_a_campaign_killed_mid_run_resumes_with_nothing_lost_or_counted_twice(
     assert not [r for r in after if r[1] == "started"]
     assert "pours kept of 12 drawn" in second.output
     assert rc in (0, 1), second.output  # 1: the small library did not reach the target
+
+
+def test_a_short_fig3_campaign_grows_the_library_target_by_target(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    store = tmp_path / "trials.db"
+    out = tmp_path / "report"
+    rc = main(["campaign", "--protocol", "fig3", "--methods", "local", "--targets", "4",
+               "--repeats", "2", "--library-keep", "12", "--max-pours", "8",
+               "--store", str(store), "--out", str(out)])
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    report = json.loads((out / "fig3.json").read_text())
+    assert report["protocol"] == "fig3"
+    assert report["library_kept"] == 12
+    searches = report["searches"]
+    assert [(s["repeat"], s["target_g"]) for s in searches] == [
+        (r, t) for r in (0, 1) for t in (100.0, 200.0, 300.0, 400.0)]
+    for rep in (0, 1):
+        run = [s for s in searches if s["repeat"] == rep]
+        # Each repeat starts from the initial library and keeps every pour of its
+        # earlier targets: a target starts with exactly the earlier targets' pours added.
+        assert run[0]["library_size"] == report["library_kept"]
+        for before, after in itertools.pairwise(run):
+            assert after["library_size"] == before["library_size"] + before["pours"]
+        assert sum(s["pours"] for s in run) > 0
+        assert run[-1]["library_size"] > run[0]["library_size"]
+        assert all(s["success"] or s["reason"] for s in run)
+    # The summary: bins ordered by library size, covering every search once, each mean
+    # the mean of the searches in its range.
+    bins = report["summary"]
+    assert sum(b["targets"] for b in bins) == len(searches)
+    for a, b in itertools.pairwise(bins):
+        assert a["library_to"] < b["library_from"]
+    for b in bins:
+        inside = [s["pours"] for s in searches
+                  if b["library_from"] <= s["library_size"] <= b["library_to"]]
+        assert len(inside) == b["targets"]
+        assert b["mean_pours"] == pytest.approx(sum(inside) / len(inside))
+    assert len(bins) >= 2
+    png = (out / "fig3.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert len(png) > 10_000
+    assert "library_from" in text
