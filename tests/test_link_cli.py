@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import queue
 import threading
+import time
 
 import pytest
 
@@ -32,8 +33,12 @@ def test_scale_node_and_status(capsys: pytest.CaptureFixture[str]) -> None:
                          cell="clicell", node="probe") as probe:
             probe.watch_liveliness(keys.alive("clicell", "scale"), lambda k, a: up.put(k))
             up.get(timeout=10.0)  # the scale node is up
+        t0 = time.monotonic()
         assert main(["status", "--cell", "clicell", "--connect", loopback_endpoint(port),
-                     "--timeout", "1"]) == 0
+                     "--timeout", "30"]) == 0
+        # No node serves an arm: status does not wait out its timeout for one.
+        elapsed = time.monotonic() - t0
+        assert elapsed < 3.0, elapsed
     finally:
         assert done.wait(10.0)
         t.join()
@@ -44,6 +49,17 @@ def test_scale_node_and_status(capsys: pytest.CaptureFixture[str]) -> None:
     assert "123.40 g, ok" in out
     assert "arm left state: none seen" in out
     assert "scale: ok 123.40 g" in out
+
+
+def test_status_of_a_cell_with_no_live_node_returns_at_once(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    t0 = time.monotonic()
+    assert main(["status", "--cell", "nobody", "--timeout", "30"]) == 0
+    elapsed = time.monotonic() - t0
+    out = capsys.readouterr().out
+    assert "live nodes: none" in out
+    assert "arm left state: none seen" in out
+    assert elapsed < 3.0, elapsed
 
 
 def test_bad_cell_name_is_a_user_error(capsys: pytest.CaptureFixture[str]) -> None:

@@ -54,6 +54,31 @@ def _age(last: _Last, now_ns: int) -> str:
     return f"{age_ms:.1f} ms old (stamp), received {received_ms:.1f} ms ago"
 
 
+#: The limb a cell pours with: status waits for its state; other limbs are reported if
+#: their states happen to arrive meanwhile (no node serves the right arm today).
+WAITED_LIMB = "left"
+#: Once any stream of the cell has answered, how long the others get before they count as
+#: not served (s): 4 periods of the slowest stream (a 20 Hz scale).
+STREAM_GRACE_S = 0.2
+
+
+def _wait_streams(streams: list[_Last], deadline: float) -> None:
+    """Until every stream has a sample, or ``STREAM_GRACE_S`` after the first one arrived
+    (a node serving only some streams, e.g. a lone scale), or ``deadline``."""
+    first: float | None = None
+    while True:
+        now = time.monotonic()
+        pending = [st for st in streams if not st.event.is_set()]
+        arrived = [st.arrived for st in streams if st.event.is_set()]
+        if arrived and first is None:
+            first = min(arrived)
+        end = deadline if first is None else min(deadline, first + STREAM_GRACE_S)
+        if not pending or now >= end:
+            return
+        # Wake on the next arrival of any stream (or the end): poll each pending event.
+        pending[0].event.wait(min(end - now, 0.01))
+
+
 def run_status(args: argparse.Namespace) -> int:
     cell = keys.validate_name(args.cell, "cell")
     cfg = session_config_from_args(args, loopback_endpoint(free_port()))
@@ -76,11 +101,11 @@ def run_status(args: argparse.Namespace) -> int:
         s.watch_liveliness(keys.alive_all(cell),
                            lambda key, up: alive.__setitem__(keys.node_of_alive(key), up))
         deadline = time.monotonic() + args.timeout
-        for last in (*arm.values(), scale):
-            last.event.wait(max(0.0, deadline - time.monotonic()))
         found = set(s.live_nodes(cell, timeout_s=max(0.1, deadline - time.monotonic())))
         found |= {n for n, up in alive.items() if up}
         nodes = sorted(found - {s.node})
+        if nodes:
+            _wait_streams([arm[WAITED_LIMB], scale], deadline)
         now = time.time_ns()
         print(f"cell {cell}")
         print(f"live nodes: {', '.join(nodes) if nodes else 'none'}")
@@ -98,9 +123,12 @@ def run_status(args: argparse.Namespace) -> int:
 
 def register(subparsers: Any) -> None:
     parser = subparsers.add_parser(
-        "status", help="list a cell's live nodes and the age of its last arm state and weight"
-    )
+        "status", help="list a cell's live nodes and the age of its last arm state and weight",
+        description="Lists the live nodes of a cell, then waits (at most --timeout) for the "
+                    f"{WAITED_LIMB} arm's state and the scale's weight; a stream still silent "
+                    f"{STREAM_GRACE_S} s after another one answered is reported as none "
+                    "seen. Returns at once when no node of the cell is alive.")
     add_session_arguments(parser, listen_default="tcp/127.0.0.1:<free port>")
     parser.add_argument("--timeout", type=float, default=1.0,
-                        help="seconds to wait for tokens and samples (default 1)")
+                        help="at most this many seconds to wait for tokens and samples (default 1)")
     parser.set_defaults(func=run_status)
