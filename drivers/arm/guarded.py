@@ -69,9 +69,12 @@ class GuardedArm(ArmInterface):
         cmd = JointCommand(next(self._seq), time.time_ns(), list(self.joint_names),
                            [float(v) for v in positions_rad],
                            [float(v) for v in velocities_rad_s] if velocities_rad_s else [])
-        # The latest state, without waiting for a new one (a bridge's read_state(timeout)
-        # waits for the next state message: a stall of up to a state period per command).
-        st = self.arm.read_state(timeout_s=0.0)
+        # The measured pose is the jump reference only when not tracking (the first command,
+        # after a hold): then wait for a fresh state. While tracking, take the latest state
+        # without waiting (a bridge's read_state(timeout) waits for the next state message:
+        # a stall of up to a state period on every command).
+        tracking = self.watchdog.status == ArmStatus.TRACKING
+        st = self.arm.read_state(timeout_s=0.0 if tracking else 1.0)
         by_name = dict(zip(st.names, st.positions_rad, strict=True))
         measured = [by_name[n] for n in self.joint_names]
         try:
