@@ -84,8 +84,8 @@ def targets_for(y0: FloatArray, n_targets: int) -> FloatArray:
     return np.linspace(float(np.min(y0)), float(np.max(y0)), n_targets)
 
 
-def run_cell(cell: Cell, targets: slice | None = None) -> CellResult:
-    """Run every target of one cell (or the ``targets`` slice of them)."""
+def run_cell(cell: Cell, targets: slice | list[int] | None = None) -> CellResult:
+    """Run every target of one cell (or the ``targets`` indices or slice of them)."""
     X0, y0 = initial_set(cell.size, cell.seed, cell.dim, cell.function)
     bounds = np.tile([-1.0, 1.0], (cell.dim, 1))
     learner = METHODS[cell.method](bounds, cell.tol, cell.seed)
@@ -95,7 +95,8 @@ def run_cell(cell: Cell, targets: slice | None = None) -> CellResult:
         return float(fn(x[None, :])[0])
 
     out = CellResult(cell)
-    for t in targets_for(y0, cell.n_targets)[targets or slice(None)]:
+    all_targets = targets_for(y0, cell.n_targets)
+    for t in all_targets[slice(None) if targets is None else targets]:
         res = search(f, X0, y0, float(t), cell.tol, learner=learner, max_iter=cell.max_iter)
         out.iterations.append(res.iterations)
         out.success.append(res.success)

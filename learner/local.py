@@ -24,6 +24,9 @@ FloatArray = NDArray[np.float64]
 Selection = Literal["bound", "bound_plus_miss"]
 LineSlope = Literal["lstsq", "nearest", "bracket", "quadratic"]
 
+#: Moves shorter than this (normalised units) from an evaluated point count as that point.
+_SAME_POINT_U = 1e-9
+
 __all__ = ["Candidates", "LocalModelLearner", "Move", "NoMoveError"]
 
 
@@ -355,7 +358,8 @@ class LocalModelLearner:
             x = ms.X[i].copy()
             uj = ms.U[i, j] + c.delta_u[i, j]
             x[j] = float(np.clip(lo[j] + uj * (hi[j] - lo[j]), lo[j], hi[j]))
-            if x[j] == ms.X[i, j] or self._evaluated(ms, i, j, x[j]):
+            tol_x = _SAME_POINT_U * (hi[j] - lo[j])
+            if abs(x[j] - ms.X[i, j]) <= tol_x or self._evaluated(ms, i, j, x[j], tol_x):
                 continue
             return Move(
                 x=x,
@@ -373,10 +377,10 @@ class LocalModelLearner:
         )
 
     @staticmethod
-    def _evaluated(ms: ModelSet, i: int, j: int, xj: float) -> bool:
-        """Whether the point ``X[i]`` with coordinate ``j`` set to ``xj`` is a sample.
-
-        Such a sample differs from ``X[i]`` only in ``j``: it is in the line-set ``L_j^(i)``.
-        """
+    def _evaluated(ms: ModelSet, i: int, j: int, xj: float, tol_x: float) -> bool:
+        """Whether the point ``X[i]`` with coordinate ``j`` set to ``xj`` is (within
+        ``tol_x``) a sample: such a sample differs from ``X[i]`` only in ``j``, so it is in
+        the line-set ``L_j^(i)``. The tolerance catches a move recomputed to the same
+        place up to rounding, which would repeat a pour for no new information."""
         members = ms.lines.get((i, j), ())
-        return any(ms.X[k, j] == xj for k in members)
+        return any(abs(ms.X[k, j] - xj) <= tol_x for k in members)

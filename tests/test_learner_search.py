@@ -121,6 +121,9 @@ def test_search_stays_in_bounds_never_repeats_and_terminates(
     assert np.all(res.X >= lo)
     assert np.all(res.X <= hi)
     assert len({tuple(r) for r in res.X}) == len(res.X)  # never an evaluated point again
+    U = (res.X - lo) / (hi - lo)
+    gaps = np.max(np.abs(U[:, None, :] - U[None, :, :]), axis=2) + np.eye(len(U))
+    assert gaps.min() > 1e-9  # nor one that differs from it by rounding only
     assert res.success == (abs(res.y - target) <= 1e-3)
     if res.success and res.iterations:
         assert abs(res.Y[-1] - target) <= 1e-3  # stops at the first hit

@@ -100,7 +100,7 @@ def _run_cells(cells: list[Any], jobs: int, desc: str) -> list[Any]:
 
 def _speed(args: argparse.Namespace) -> list[dict[str, Any]]:
     """Proposal cost of incremental local vs full rebuild vs GPR, one process, same data."""
-    from learner.benchmark import Cell, run_cell
+    from learner.benchmark import Cell, initial_set, run_cell, targets_for
 
     rows = []
     for size in args.speed_sizes:
@@ -111,7 +111,12 @@ def _speed(args: argparse.Namespace) -> list[dict[str, Any]]:
             n_t = args.speed_targets if method == "local" else max(2, args.speed_targets // 5)
             cell = Cell(method, size, 0, args.targets, args.tol, args.max_iter,
                         args.function, args.dim)
-            res = run_cell(cell, targets=slice(0, args.targets, max(1, args.targets // n_t)))
+            # Targets no initial sample hits (the others need no proposal), evenly spread.
+            _, y0 = initial_set(size, 0, args.dim, args.function)
+            t = targets_for(y0, args.targets)
+            misses = [k for k, tk in enumerate(t) if np.min(np.abs(y0 - tk)) > args.tol]
+            picked = misses[:: max(1, len(misses) // n_t)][:n_t]
+            res = run_cell(cell, targets=picked)
             ps = np.asarray(res.proposal_s)
             row[method] = float(np.median(ps) * 1e3) if ps.size else float("nan")
         rows.append(row)
