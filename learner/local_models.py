@@ -214,6 +214,13 @@ def divergence_weights(D: FloatArray, e: FloatArray) -> FloatArray:
     return divergence_weights_batch([(D, e)])[0]
 
 
+def _ranges(lengths: IntArray) -> IntArray:
+    """``[0..l0), [0..l1), ...`` concatenated."""
+    total = int(lengths.sum())
+    starts = np.repeat(np.cumsum(lengths) - lengths, lengths)
+    return np.arange(total, dtype=np.intp) - starts
+
+
 def _batch_qp(
     blocks: list[tuple[FloatArray, FloatArray]], *, scale_variables: bool = False
 ) -> list[FloatArray]:
@@ -227,45 +234,35 @@ def _batch_qp(
     fallback, not the default. The constraint matrix is assembled directly in CSC order
     (per column: the block's constraint rows, then the row of ``v_j >= 0``).
     """
-    data: list[FloatArray] = []
-    indices: list[IntArray] = []
-    counts: list[IntArray] = []
-    b_parts: list[FloatArray] = []
+    m_k = np.array([D.shape[0] for D, _ in blocks], dtype=np.intp)
+    p_k = np.array([D.shape[1] for D, _ in blocks], dtype=np.intp)
+    R = np.vstack([D / e[:, None] for D, e in blocks])  # (Σm, p) if all p agree
     scales: list[FloatArray] = []
-    offsets: list[int] = []
-    n_var = n_con = 0
-    for Dk, ek in blocks:
-        mk, pk = Dk.shape
-        R = Dk / ek[:, None]
-        with np.errstate(divide="ignore"):
-            scale = 1.0 / R.max(axis=0)
-        scale = np.where(np.isfinite(scale), scale, 1.0)  # unused column: any scale
-        if not scale_variables:
-            scale = np.ones(pk)
-        St = (R * scale).T  # (pk, mk): column j of A is row j of St
-        mask = St != 0.0
-        nz = mask.sum(axis=1)
-        block_data = np.empty(int(nz.sum()) + pk)
-        block_idx = np.empty(block_data.size, dtype=np.intp)
-        ends = np.cumsum(nz + 1)
-        c_idx, r_idx = np.nonzero(mask)
-        pos = np.arange(c_idx.size) + c_idx  # skip one slot per earlier column
-        block_data[pos] = -St[c_idx, r_idx]
-        block_idx[pos] = n_con + r_idx
-        block_data[ends - 1] = -1.0
-        block_idx[ends - 1] = n_con + mk + np.arange(pk)
-        data.append(block_data)
-        indices.append(block_idx)
-        counts.append(nz + 1)
-        b_parts += [-np.ones(mk), np.zeros(pk)]
-        scales.append(scale)
-        offsets.append(n_var)
-        n_var += pk
-        n_con += mk + pk
-    indptr = np.concatenate([[0], np.cumsum(np.concatenate(counts))])
-    A = sp.csc_matrix(
-        (np.concatenate(data), np.concatenate(indices), indptr), shape=(n_con, n_var)
-    )
+    for (D, _e), lo in zip(blocks, np.concatenate([[0], np.cumsum(m_k)[:-1]]), strict=True):
+        Rk = R[lo : lo + D.shape[0]]
+        if scale_variables:
+            with np.errstate(divide="ignore"):
+                sc = 1.0 / Rk.max(axis=0)
+            sc = np.where(np.isfinite(sc), sc, 1.0)  # unused column: any scale
+            Rk *= sc
+        else:
+            sc = np.ones(D.shape[1])
+        scales.append(sc)
+    # Block b: constraint rows at con_off[b] .. + m_b, then its p_b rows of v >= 0.
+    con_off = np.concatenate([[0], np.cumsum(m_k + p_k)[:-1]])
+    var_off = np.concatenate([[0], np.cumsum(p_k)[:-1]])
+    offsets = var_off.tolist()
+    blk = np.repeat(np.arange(len(blocks)), m_k)
+    r_loc = np.arange(R.shape[0]) - np.repeat(np.cumsum(m_k) - m_k, m_k)
+    rr, cc = np.nonzero(R)
+    rows = np.concatenate([con_off[blk[rr]] + r_loc[rr],
+                           np.repeat(con_off + m_k, p_k) + _ranges(p_k)])
+    cols = np.concatenate([var_off[blk[rr]] + cc, np.repeat(var_off, p_k) + _ranges(p_k)])
+    vals = np.concatenate([-R[rr, cc], -np.ones(int(p_k.sum()))])
+    n_var = int(p_k.sum())
+    n_con = int((m_k + p_k).sum())
+    A = sp.csc_matrix((vals, (rows, cols)), shape=(n_con, n_var))
+    b_parts = [np.concatenate([-np.ones(m), np.zeros(q)]) for m, q in zip(m_k, p_k, strict=True)]
     s_all = np.concatenate(scales)
     P = sp.diags(s_all**2 / np.max(s_all) ** 2, format="csc")
     b = np.concatenate(b_parts)
@@ -312,7 +309,11 @@ def _polish(D: FloatArray, e: FloatArray, w: FloatArray) -> FloatArray:
             return w
         idx = np.fromiter(sorted(active), dtype=np.intp)
         DA = D[idx]
-        lam, *_ = np.linalg.lstsq(DA @ DA.T, e[idx], rcond=None)
+        G = DA @ DA.T
+        try:
+            lam = np.linalg.solve(G, e[idx])
+        except np.linalg.LinAlgError:  # degenerate active set: least squares instead
+            lam = np.linalg.lstsq(G, e[idx], rcond=None)[0]
         if np.any(lam < 0.0):
             active.discard(int(idx[np.argmin(lam)]))  # not truly active: drop it
             continue
