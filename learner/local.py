@@ -24,8 +24,12 @@ FloatArray = NDArray[np.float64]
 Selection = Literal["bound", "bound_plus_miss"]
 LineSlope = Literal["lstsq", "nearest", "bracket", "quadratic"]
 
-#: Moves shorter than this (normalised units) from an evaluated point count as that point.
+#: A candidate within this distance (normalised units) of an evaluated point is that point,
 _SAME_POINT_U = 1e-9
+#: ... or within this fraction of its own move length (nothing new to learn there). At 400
+#: Schwefel samples a saturated move was otherwise re-tried at nearly the same place:
+#: 1.79 -> 1.37 mean iterations; fractions 0.02-0.3 measured alike.
+_SAME_POINT_FRACTION = 0.15
 
 __all__ = ["Candidates", "LocalModelLearner", "Move", "NoMoveError"]
 
@@ -358,7 +362,10 @@ class LocalModelLearner:
             x = ms.X[i].copy()
             uj = ms.U[i, j] + c.delta_u[i, j]
             x[j] = float(np.clip(lo[j] + uj * (hi[j] - lo[j]), lo[j], hi[j]))
-            tol_x = _SAME_POINT_U * (hi[j] - lo[j])
+            # A point this close to an evaluated one would tell nothing new: count it as
+            # evaluated (a fraction of the move itself, and at least rounding).
+            tol_u = max(_SAME_POINT_U, _SAME_POINT_FRACTION * abs(float(c.delta_u[i, j])))
+            tol_x = tol_u * (hi[j] - lo[j])
             if abs(x[j] - ms.X[i, j]) <= tol_x or self._evaluated(ms, i, j, x[j], tol_x):
                 continue
             return Move(

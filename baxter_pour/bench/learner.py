@@ -140,6 +140,7 @@ def _plot(summary: dict[str, Any], path: Path) -> None:
     ax.plot(sizes, [summary["one_shot_limit"][str(s)] for s in sizes], "k--",
             label="one-shot limit")
     ax.set_xscale("log")
+    ax.minorticks_off()
     ax.set_xticks(sizes)
     ax.set_xticklabels([str(s) for s in sizes])
     ax.set_xlabel("initial random samples")
