@@ -70,13 +70,14 @@ class GuardedArm(ArmInterface):
                            [float(v) for v in positions_rad],
                            [float(v) for v in velocities_rad_s] if velocities_rad_s else [])
         # The measured pose is the jump reference only when not tracking (the first command,
-        # after a hold): then wait for a fresh state. While tracking, take the latest state
-        # without waiting (a bridge's read_state(timeout) waits for the next state message:
-        # a stall of up to a state period on every command).
-        tracking = self.watchdog.status == ArmStatus.TRACKING
-        st = self.arm.read_state(timeout_s=0.0 if tracking else 1.0)
-        by_name = dict(zip(st.names, st.positions_rad, strict=True))
-        measured = [by_name[n] for n in self.joint_names]
+        # after a hold): then wait for a fresh state. While tracking the watchdog measures
+        # jumps from the last accepted command, so no state is read (a read costs a state
+        # message per command, ~10% of a simulated trial).
+        measured: list[float] | None = None
+        if self.watchdog.status != ArmStatus.TRACKING:
+            st = self.arm.read_state(timeout_s=1.0)
+            by_name = dict(zip(st.names, st.positions_rad, strict=True))
+            measured = [by_name[n] for n in self.joint_names]
         try:
             positions = self.watchdog.accept(cmd, measured)
         except CommandRejected:
