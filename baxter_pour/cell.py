@@ -374,7 +374,7 @@ _ZENOH_KEYS = ("connect", "listen", "loopback_only")
 
 @dataclass(frozen=True)
 class RobotCellConfig:
-    """A real cell, from TOML (``examples/robot-cell.toml`` is a commented sample)::
+    """A real cell, from TOML (``baxter_pour/examples/robot-cell.toml`` is a commented sample)::
 
         name = "lab1"
         geometry = "cell.toml"          # optional: trajectories' CellGeometry file

@@ -22,7 +22,7 @@ from drivers.scale.device import VirtualScaleConfig, VirtualScaleDevice
 from trajectories.cell import CellGeometry
 from trajectories.tilt import TILT_PARAM_BOUNDS
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "robot-cell.toml"
+EXAMPLE = Path(__file__).resolve().parents[1] / "baxter_pour" / "examples" / "robot-cell.toml"
 #: The shortest pour inside the bounds (about 5 s of plan).
 SHORT = [float(v) for v in TILT_PARAM_BOUNDS[:, 0]]
 SHORT[1] = SHORT[4] = 0.5
