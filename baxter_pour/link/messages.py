@@ -53,6 +53,10 @@ MINOR = 1
 
 
 def _finite(field: str, values: Sequence[float]) -> None:
+    # Fast path: a NaN or an infinity anywhere makes the sum non-finite (a sum that merely
+    # overflows falls through to the exact per-element check, which then passes).
+    if math.isfinite(sum(values)):
+        return
     for i, v in enumerate(values):
         if not math.isfinite(v):
             raise MessageError(f"{field}[{i}] = {v!r} is not finite")

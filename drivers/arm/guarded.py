@@ -10,9 +10,12 @@ There is no liveliness token in process, so ``require_controller_token`` default
 
 from __future__ import annotations
 
+import copy
 import itertools
 import time
 from collections.abc import Callable, Sequence
+
+import msgspec
 
 from baxter_pour.link.messages import ArmStatus, JointCommand, JointState
 from drivers.arm.interface import ArmInterface
@@ -24,6 +27,8 @@ __all__ = ["IN_PROCESS_WATCHDOG", "GuardedArm"]
 
 #: The link's defaults, minus the liveliness token (there is none in process).
 IN_PROCESS_WATCHDOG = WatchdogConfig(require_controller_token=False)
+
+_force_setattr = msgspec.structs.force_setattr
 
 
 class GuardedArm(ArmInterface):
@@ -93,9 +98,17 @@ class GuardedArm(ArmInterface):
         """The arm's state with the watchdog's status, reason and last accepted seq."""
         self.poll()
         st = self.arm.read_state(timeout_s)
-        return JointState(st.seq, st.stamp_ns, st.names, st.positions_rad, st.velocities_rad_s,
-                          st.efforts_nm, self.watchdog.status.value, self.watchdog.reason,
-                          self.watchdog.last_seq)
+        # ``st`` was validated when the arm built it (finite numbers, names, lengths); only
+        # status, reason and command_seq change, and those come from the watchdog (an
+        # ArmStatus, a str, an int): a shallow copy with them set, instead of a second
+        # validated construction per state (~3 us each, one per streamed sample).
+        status = self.watchdog.status
+        assert isinstance(status, ArmStatus)
+        out = copy.copy(st)
+        _force_setattr(out, "status", status.value)
+        _force_setattr(out, "reason", self.watchdog.reason)
+        _force_setattr(out, "command_seq", self.watchdog.last_seq)
+        return out
 
     def close(self) -> None:
         self.arm.close()

@@ -109,10 +109,14 @@ class Watchdog:
             return positions
 
     def _validate(self, cmd: JointCommand, measured: Sequence[float] | None) -> list[float]:
-        if sorted(cmd.names) != sorted(self.joint_names):
-            raise CommandRejected(f"command names {cmd.names} are not the arm's {self.joint_names}")
-        by_name = dict(zip(cmd.names, cmd.positions_rad, strict=True))
-        positions = [by_name[n] for n in self.joint_names]
+        if tuple(cmd.names) == self.joint_names:  # the usual case: already in arm order
+            positions = list(cmd.positions_rad)
+        else:
+            if sorted(cmd.names) != sorted(self.joint_names):
+                raise CommandRejected(
+                    f"command names {cmd.names} are not the arm's {self.joint_names}")
+            by_name = dict(zip(cmd.names, cmd.positions_rad, strict=True))
+            positions = [by_name[n] for n in self.joint_names]
         self.limits.check(self.joint_names, positions)
         ref = self._reference if self._status == ArmStatus.TRACKING else measured
         if ref is not None:
