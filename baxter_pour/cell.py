@@ -229,6 +229,7 @@ class SimCell(Cell):
         self.reader = DriverScaleReader()
         self.can_channel = ""
         self._dirty = False
+        self._frames_polled = -1
         self.on_step: Callable[[int, Any], None] | None = None
 
     @property
@@ -321,12 +322,20 @@ class SimCell(Cell):
             self.reader.driver = None
             resources.untrack(self)
 
-    def sync_scale(self) -> None:
-        """Have the scale driver receive every frame waiting on the CAN bus."""
+    def sync_scale(self, force: bool = False) -> None:
+        """Have the scale driver receive every frame waiting on the CAN bus.
+
+        The emulated scale is the only sender of weight frames on the cell's own channel,
+        so when it has sent nothing since the last poll there is nothing to receive: the
+        poll is skipped (most physics steps end between two frames). ``force``: poll
+        anyway (after the sim was rebuilt and its frame count restarted)."""
         driver = self.reader.driver
         if driver is None:
             raise CellError(f"sim cell {self.name!r} is not started")
-        driver.poll()
+        sent = self.sim.scale_frames_sent
+        if force or sent != self._frames_polled:
+            self._frames_polled = sent
+            driver.poll()
 
     def reset(self) -> None:
         """A fresh pour: bottle refilled, cup emptied and tared, arm at home (the sim is
@@ -339,7 +348,7 @@ class SimCell(Cell):
             # A new sim restarts its clock: the watchdog's last command is from the old
             # time line. Hold (reference = the measured pose) until the next stream.
             self.guarded.hold()
-        self.sync_scale()
+        self.sync_scale(force=True)
         self._dirty = False
 
     def executor(self) -> TrialExecutor:

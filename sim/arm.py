@@ -185,21 +185,22 @@ class SimArm(ArmInterface):
         (ns since the sim opened) in SIM_TIME."""
         self._need()
         with self._lock:
-            st = self.sim.state()
+            # Only the arm's part of the sim's state (sim.state() also does the liquid's
+            # bookkeeping, which a joint state does not carry).
+            t_s, q, qd, tau, holding = self.sim.arm_state()
             self._seq += 1
             seq = self._seq
         if not self.enabled:
             status = ArmStatus.DISABLED
-        elif st.holding:
+        elif holding:
             status = ArmStatus.HOLDING
         else:
             status = ArmStatus.TRACKING
-        stamp = time.time_ns() if self.mode is ClockMode.REAL_TIME else round(st.t_s * 1e9)
+        stamp = time.time_ns() if self.mode is ClockMode.REAL_TIME else round(t_s * 1e9)
         return JointState(
             seq=seq, stamp_ns=stamp, names=list(self.joint_names),
-            positions_rad=st.q_rad.tolist(), velocities_rad_s=st.qd_rad_s.tolist(),
-            efforts_nm=st.tau_nm.tolist(), status=status.value,
-            reason="sim command timeout" if st.holding and self.enabled else "",
+            positions_rad=q, velocities_rad_s=qd, efforts_nm=tau, status=status.value,
+            reason="sim command timeout" if holding and self.enabled else "",
         )
 
     # -- clock -------------------------------------------------------------------------------

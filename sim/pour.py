@@ -527,6 +527,13 @@ class PourSim:
             scale=scale.reading,
         )
 
+    def arm_state(self) -> tuple[float, list[float], list[float], list[float], bool]:
+        """The arm's part of :meth:`state` only, cheaply (no liquid bookkeeping): sim time
+        (s), joint positions (rad), velocities (rad/s), actuator efforts (N·m), holding."""
+        cm, d, _ = self._need()
+        return (float(d.time), d.qpos[cm.arm_qpos].tolist(), d.qvel[cm.arm_dof].tolist(),
+                d.actuator_force[cm.arm_act].tolist(), self._holding)
+
     def series(self) -> TimeSeries:
         """Everything recorded since the simulator opened."""
         return self._recorder.series()
@@ -542,6 +549,11 @@ class PourSim:
     @property
     def cell_model(self) -> CellModel:
         return self._need()[0]
+
+    @property
+    def scale_frames_sent(self) -> int:
+        """Weight frames the emulated scale has sent on its bus since the sim opened."""
+        return self._need()[2].frames_sent
 
     # -- a whole plan ----------------------------------------------------------------
     def run(
