@@ -24,6 +24,7 @@ from drivers.arm.interface import ArmInterface
 from drivers.arm.watchdog import Watchdog, WatchdogConfig
 from drivers.errors import ArmError, CommandRejected, DriverError
 from drivers.limits import JointLimits
+from drivers.worker import Worker
 
 __all__ = ["ArmEndpoint", "ArmEndpointConfig"]
 
@@ -54,8 +55,7 @@ class ArmEndpoint:
         self.session = session
         self.arm = arm
         self.watchdog = Watchdog(config.watchdog, limits, arm.joint_names)
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._worker = Worker(f"arm-endpoint-{config.cell}-{config.limb}", self._run)
         self._seq = 0
         self._pub_lock = threading.Lock()
         self._last_state: JointState | None = None
@@ -64,7 +64,7 @@ class ArmEndpoint:
         self.last_error: DriverError | MessageError | None = None
 
     def start(self) -> Self:
-        if self._thread is not None:
+        if self._worker.running:
             return self
         cfg = self.config
         self.arm.connect()
@@ -79,19 +79,12 @@ class ArmEndpoint:
         self._entities.append(
             self.session.subscribe(keys.arm_command(cfg.cell, cfg.limb), self._on_command)
         )
-        self._stop.clear()
-        self._thread = threading.Thread(
-            target=self._run, name=f"arm-endpoint-{cfg.cell}-{cfg.limb}", daemon=True
-        )
         resources.track(self, "arm-endpoint", f"{cfg.cell}/{cfg.limb}")
-        self._thread.start()
+        self._worker.start()
         return self
 
     def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            self._thread = None
+        self._worker.stop()
         for entity in reversed(self._entities):
             if self.session.is_open:
                 self.session.undeclare(entity)
@@ -167,7 +160,7 @@ class ArmEndpoint:
     def _run(self) -> None:
         period = 1.0 / self.config.state_rate_hz
         next_t = time.monotonic()
-        while not self._stop.is_set():
+        while not self._worker.stop_event.is_set():
             if self.watchdog.poll():
                 self.arm.hold()
             try:
@@ -176,4 +169,4 @@ class ArmEndpoint:
                 self.last_error = exc
             self._publish_state()
             next_t += period
-            self._stop.wait(max(0.0, next_t - time.monotonic()))
+            self._worker.stop_event.wait(max(0.0, next_t - time.monotonic()))

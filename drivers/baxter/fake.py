@@ -28,6 +28,7 @@ from baxter_pour.link.session import (
 )
 from drivers.baxter import ros1
 from drivers.errors import ArmError
+from drivers.worker import Worker
 
 __all__ = ["FakeBaxter", "fake_baxter_cell"]
 
@@ -54,8 +55,7 @@ class FakeBaxter:
         self.in_command_mode = False
         self._last_cmd_t = 0.0
         self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._worker = Worker("fake-baxter", self._run)
         self.session = LinkSession(SessionConfig(listen=(loopback_endpoint(port),)),
                                    cell="fake-baxter", node="baxter")
         self.got_timeout = threading.Event()
@@ -73,16 +73,12 @@ class FakeBaxter:
         s.subscribe(self.key(ros1.FLOAT64, "robot/limb/left/set_speed_ratio"), self._on_speed)
         self._js = s.publisher(self.key(ros1.JOINT_STATE, "robot/joint_states"), STATE_QOS)
         self._as = s.publisher(self.key(ros1.ASSEMBLY_STATE, "robot/state"), STATE_QOS)
-        self._thread = threading.Thread(target=self._run, name="fake-baxter", daemon=True)
         resources.track(self, "fake-baxter", f"port {self.port}")
-        self._thread.start()
+        self._worker.start()
         return self
 
     def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            self._thread = None
+        self._worker.stop()
         self.session.close()
         resources.untrack(self)
 
@@ -145,7 +141,7 @@ class FakeBaxter:
         period = 1.0 / self.rate_hz
         seq = 0
         next_t = time.monotonic()
-        while not self._stop.is_set():
+        while not self._worker.stop_event.is_set():
             seq += 1
             with self._lock:
                 if self.in_command_mode and (
@@ -155,7 +151,7 @@ class FakeBaxter:
             if seq % 10 == 0:
                 self._publish_assembly()
             next_t += period
-            self._stop.wait(max(0.0, next_t - time.monotonic()))
+            self._worker.stop_event.wait(max(0.0, next_t - time.monotonic()))
 
 
 @contextlib.contextmanager

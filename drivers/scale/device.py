@@ -26,6 +26,7 @@ from drivers.scale.profile import (
     decode_nmt,
     encode_weight,
 )
+from drivers.worker import Worker
 
 __all__ = ["VirtualScaleConfig", "VirtualScaleDevice"]
 
@@ -62,25 +63,19 @@ class VirtualScaleDevice:
         self.operational = config.operational
         self.commands: list[ScaleCommand] = []
         self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._worker = Worker("virtual-scale", self._run)
         self._bus: can.BusABC | None = None
 
     def open(self) -> Self:
         c = self.config
         self._bus = can.Bus(interface=c.interface, channel=c.channel, **c.bus_kwargs)
         resources.track(self._bus, "can-bus", f"virtual scale {c.channel}")
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name="virtual-scale", daemon=True)
         resources.track(self, "virtual-scale", c.channel)
-        self._thread.start()
+        self._worker.start()
         return self
 
     def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            self._thread = None
+        self._worker.stop()
         if self._bus is not None:
             self._bus.shutdown()
             resources.untrack(self._bus)
@@ -142,7 +137,7 @@ class VirtualScaleDevice:
     def _run(self) -> None:
         assert self._bus is not None
         period = self.config.period_s
-        while not self._stop.is_set():
+        while not self._worker.stop_event.is_set():
             msg = self._bus.recv(timeout=period)
             if msg is not None:
                 self._handle(msg)
