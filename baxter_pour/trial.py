@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import operator
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -209,9 +210,10 @@ class TrialExecutor:
         self.on_step = on_step
 
     # ------------------------------------------------------------------ checks
-    def _arm_state(self, last: JointState | None, last_new_t: float) -> tuple[JointState, float]:
-        """The latest state, and the clock time it was last seen to change."""
-        now = self.clock.now_s()
+    def _arm_state(self, last: JointState | None, last_new_t: float,
+                   now: float) -> tuple[JointState, float]:
+        """The latest state, and the clock time it was last seen to change (``now``: the
+        clock's time, s)."""
         try:
             st = self.arm.read_state(timeout_s=0.0)
         except DriverError as exc:
@@ -226,9 +228,8 @@ class TrialExecutor:
             )
         return st, last_new_t
 
-    def _scale_reading(self, last_seq: int, last_new_t: float,
-                       status: TrialStatus) -> tuple[WeightReading, float]:
-        now = self.clock.now_s()
+    def _scale_reading(self, last_seq: int, last_new_t: float, status: TrialStatus,
+                       now: float) -> tuple[WeightReading, float]:
         r = self.scale.latest()
         if r is None:
             raise _Abort(status, "scale silent: no reading at all; is the scale node running?")
@@ -361,45 +362,57 @@ class TrialExecutor:
         if tuple(names) != tuple(self.arm.joint_names):
             raise _Abort(TrialStatus.FAILED,
                          f"plan joints {names} are not the arm's {self.arm.joint_names}")
-        q, qd, tt = plan.q, plan.qd, plan.t - plan.t[0]
+        # Plain lists: the per-sample work below is a handful of scalar checks, cheaper on
+        # Python floats than on numpy rows.
+        q_rows: list[list[float]] = plan.q.tolist()
+        qd_rows: list[list[float]] = plan.qd.tolist()
+        tt: list[float] = (plan.t - plan.t[0]).tolist()
         last_st: JointState | None = None
         last_st_t = self.clock.now_s()
         r = self.scale.latest()
         last_r_seq, last_r_t = (r.seq if r else -1), last_st_t
         err_max = 0.0
+        state["err"] = err_max
+        err_limit = cfg.tracking_error_max_rad
+        arm_names = list(names)
         clock, arm = self.clock, self.arm
-        for k in range(len(tt)):
+        for k, (q_k, qd_k, t_k) in enumerate(zip(q_rows, qd_rows, tt, strict=True)):
             try:
-                clock.sleep_until(t_start + float(tt[k]))
+                clock.sleep_until(t_start + t_k)
             except DriverError as exc:  # a simulated cell's clock is its arm
                 raise _Abort(TrialStatus.ABORTED, f"arm endpoint lost: {exc}") from exc
-            last_st, last_st_t = self._arm_state(last_st, last_st_t)
+            now = clock.now_s()
+            last_st, last_st_t = self._arm_state(last_st, last_st_t, now)
             if k > 0:
                 if last_st.status == ArmStatus.HOLDING:
                     raise _Abort(TrialStatus.ABORTED, "arm endpoint holds"
                                  + (f": {last_st.reason}" if last_st.reason else ""))
                 if last_st.status == ArmStatus.DISABLED:
                     raise _Abort(TrialStatus.ABORTED, "arm disabled during the pour")
-            err = float(np.max(np.abs(np.asarray(last_st.positions_rad) - q[k])))
-            err_max = max(err_max, err)
-            state["err"] = err_max
-            if err > cfg.tracking_error_max_rad:
+            if last_st.names != arm_names:
+                raise _Abort(TrialStatus.ABORTED, f"arm state joints {last_st.names} are not "
+                                                  f"in the plan's order {arm_names}")
+            err = max(map(abs, map(operator.sub, last_st.positions_rad, q_k)))
+            if err > err_max:
+                err_max = err
+                state["err"] = err_max
+            if not err <= err_limit:  # NaN too
                 raise _Abort(
                     TrialStatus.ABORTED,
-                    f"tracking error {err:.4f} rad at t = {tt[k]:.2f} s exceeds "
-                    f"tracking_error_max_rad = {cfg.tracking_error_max_rad}",
+                    f"tracking error {err:.4f} rad at t = {t_k:.2f} s exceeds "
+                    f"tracking_error_max_rad = {err_limit}",
                 )
-            r, last_r_t = self._scale_reading(last_r_seq, last_r_t, TrialStatus.ABORTED)
+            r, last_r_t = self._scale_reading(last_r_seq, last_r_t, TrialStatus.ABORTED, now)
             last_r_seq = r.seq
             try:
-                arm.send(q[k].tolist(), qd[k].tolist())
+                arm.send(q_k, qd_k)
             except DriverError as exc:
                 raise _Abort(TrialStatus.ABORTED, f"arm refused a set point: {exc}") from exc
             state["k"] = k + 1
             if self.on_step is not None:
                 self.on_step(k, last_st)
         # One period after the last sample, as PourSim.run: then the arm holds on its own.
-        clock.sleep_until(t_start + float(tt[-1]) + 1.0 / cfg.rate_hz)
+        clock.sleep_until(t_start + tt[-1] + 1.0 / cfg.rate_hz)
 
     def _settle(self) -> tuple[float, str]:
         cfg = self.config
@@ -409,7 +422,8 @@ class TrialExecutor:
         last_seq, last_t = (r.seq if r else -1), end
         while True:
             clock.sleep_until(clock.now_s() + cfg.settle_poll_s)
-            r, last_t = self._scale_reading(last_seq, last_t, TrialStatus.ABORTED)
+            r, last_t = self._scale_reading(last_seq, last_t, TrialStatus.ABORTED,
+                                            clock.now_s())
             last_seq = r.seq
             waited = clock.now_s() - end
             if waited >= cfg.settle_min_s and r.state == ScaleState.OK and r.tared:

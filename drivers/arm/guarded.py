@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import copy
 import itertools
+import math
 import time
 from collections.abc import Callable, Sequence
 
 import msgspec
 
-from baxter_pour.link.messages import ArmStatus, JointCommand, JointState
+from baxter_pour.link.messages import ArmStatus, JointState
 from drivers.arm.interface import ArmInterface
 from drivers.arm.watchdog import Watchdog, WatchdogConfig
 from drivers.errors import CommandRejected
@@ -69,11 +70,21 @@ class GuardedArm(ArmInterface):
 
     def send(self, positions_rad: Sequence[float],
              velocities_rad_s: Sequence[float] | None = None) -> None:
-        """Validate and forward one set point; :class:`CommandRejected` (and a hold) if bad."""
+        """Validate and forward one set point (rad, rad/s, in :attr:`joint_names` order);
+        :class:`CommandRejected` (and a hold) if bad.
+
+        The checks of a command on the link (the endpoint's), without building a
+        :class:`~baxter_pour.link.messages.JointCommand` message for it: one per streamed sample."""
         self.poll()
-        cmd = JointCommand(next(self._seq), time.time_ns(), list(self.joint_names),
-                           [float(v) for v in positions_rad],
-                           [float(v) for v in velocities_rad_s] if velocities_rad_s else [])
+        seq = next(self._seq)
+        positions = [float(v) for v in positions_rad]
+        velocities = [float(v) for v in velocities_rad_s] if velocities_rad_s else None
+        if velocities is not None and (len(velocities) != len(positions)
+                                       or not math.isfinite(sum(velocities))):
+            self.watchdog.hold(f"rejected command seq {seq}: bad velocities {velocities}")
+            self.arm.hold()
+            raise CommandRejected(f"command seq {seq}: velocities_rad_s {velocities} must be "
+                                  f"{len(positions)} finite numbers")
         # The measured pose is the jump reference only when not tracking (the first command,
         # after a hold): then wait for a fresh state. While tracking the watchdog measures
         # jumps from the last accepted command, so no state is read (a read costs a state
@@ -84,11 +95,11 @@ class GuardedArm(ArmInterface):
             by_name = dict(zip(st.names, st.positions_rad, strict=True))
             measured = [by_name[n] for n in self.joint_names]
         try:
-            positions = self.watchdog.accept(cmd, measured)
+            self.watchdog.accept_positions(seq, positions, measured)
         except CommandRejected:
             self.arm.hold()
             raise
-        self.arm.send(positions, velocities_rad_s)
+        self.arm.send(positions, velocities)
 
     def hold(self) -> None:
         self.watchdog.hold("hold requested")

@@ -45,7 +45,8 @@ class ArmInterface(abc.ABC):
 
     @abc.abstractmethod
     def read_state(self, timeout_s: float = 1.0) -> JointState:
-        """The latest measured state (ArmError if none within ``timeout_s``)."""
+        """The latest measured state, its names in :attr:`joint_names` order (ArmError
+        if none within ``timeout_s``)."""
 
     @abc.abstractmethod
     def close(self) -> None:

@@ -13,13 +13,14 @@ each command and :meth:`poll` periodically.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from baxter_pour.link.messages import ArmStatus, JointCommand
-from drivers.errors import CommandRejected, JumpTooLarge
+from drivers.errors import CommandRejected, JumpTooLarge, LimitViolation
 from drivers.limits import JointLimits
 
 __all__ = ["Watchdog", "WatchdogConfig"]
@@ -53,6 +54,11 @@ class Watchdog:
         self.config = config
         self.limits = limits
         self.joint_names = tuple(joint_names)
+        # The limits in the arm's joint order, looked up once (an unknown joint is a
+        # configuration error, raised here rather than at the first command).
+        idx = [limits.index(n) for n in self.joint_names]
+        self._bounds = tuple((n, limits.lower_rad[i], limits.upper_rad[i])
+                             for n, i in zip(self.joint_names, idx, strict=True))
         self._clock = clock
         self._lock = threading.Lock()
         self._status = ArmStatus.IDLE
@@ -89,44 +95,58 @@ class Watchdog:
         ``measured_rad``: current measured positions (the reference after a hold).
         Raises :class:`CommandRejected` (and holds) on a bad command.
         """
+        if tuple(cmd.names) == self.joint_names:  # the usual case: already in arm order
+            positions = list(cmd.positions_rad)
+        elif sorted(cmd.names) != sorted(self.joint_names):
+            with self._lock:
+                reason = f"command names {cmd.names} are not the arm's {self.joint_names}"
+                self._hold_locked(f"rejected command seq {cmd.seq}: {reason}")
+            raise CommandRejected(reason)
+        else:
+            by_name = dict(zip(cmd.names, cmd.positions_rad, strict=True))
+            positions = [by_name[n] for n in self.joint_names]
+        return self.accept_positions(cmd.seq, positions, measured_rad)
+
+    def accept_positions(self, seq: int, positions_rad: list[float],
+                         measured_rad: Sequence[float] | None) -> list[float]:
+        """:meth:`accept` for a command already in :attr:`joint_names` order (rad): the
+        limit, finiteness and step checks, without a :class:`JointCommand` (an arm in the
+        controller's own process). Returns ``positions_rad``."""
         with self._lock:
             try:
-                positions = self._validate(cmd, measured_rad)
+                self._validate(positions_rad, measured_rad)
             except CommandRejected as exc:
-                self._hold_locked(f"rejected command seq {cmd.seq}: {exc}")
+                self._hold_locked(f"rejected command seq {seq}: {exc}")
                 raise
             if not self._controller_alive:
                 if self._status != ArmStatus.IDLE:
                     self._hold_locked("controller liveliness token gone")
                 raise CommandRejected(
-                    f"command seq {cmd.seq} without the controller's liveliness token"
+                    f"command seq {seq} without the controller's liveliness token"
                 )
-            self._reference = positions
+            self._reference = positions_rad
             self._last_command_t = self._clock()
             self._status = ArmStatus.TRACKING
             self._reason = ""
-            self.last_seq = cmd.seq
-            return positions
+            self.last_seq = seq
+            return positions_rad
 
-    def _validate(self, cmd: JointCommand, measured: Sequence[float] | None) -> list[float]:
-        if tuple(cmd.names) == self.joint_names:  # the usual case: already in arm order
-            positions = list(cmd.positions_rad)
-        else:
-            if sorted(cmd.names) != sorted(self.joint_names):
-                raise CommandRejected(
-                    f"command names {cmd.names} are not the arm's {self.joint_names}")
-            by_name = dict(zip(cmd.names, cmd.positions_rad, strict=True))
-            positions = [by_name[n] for n in self.joint_names]
-        self.limits.check(self.joint_names, positions)
+    def _validate(self, positions: Sequence[float], measured: Sequence[float] | None) -> None:
+        if len(positions) != len(self._bounds):
+            raise CommandRejected(f"{len(positions)} positions for the arm's "
+                                  f"{len(self._bounds)} joints {self.joint_names}")
+        for (name, lo, hi), q in zip(self._bounds, positions, strict=True):
+            if not (lo <= q <= hi and math.isfinite(q)):  # NaN fails the comparison
+                raise LimitViolation(f"joint {name} = {q!r} rad is outside [{lo}, {hi}] rad")
         ref = self._reference if self._status == ArmStatus.TRACKING else measured
         if ref is not None:
-            for name, q, r in zip(self.joint_names, positions, ref, strict=True):
-                if abs(q - r) > self.config.max_step_rad:
+            step = self.config.max_step_rad
+            for (name, _, _), q, r in zip(self._bounds, positions, ref, strict=True):
+                if abs(q - r) > step:
                     raise JumpTooLarge(
                         f"joint {name} jumps {q - r:+.4f} rad (from {r:.4f} to {q:.4f}), more "
-                        f"than the {self.config.max_step_rad} rad step allowed"
+                        f"than the {step} rad step allowed"
                     )
-        return positions
 
     def controller_alive(self, alive: bool) -> None:
         """The controller's liveliness token appeared (True) or vanished (False)."""
