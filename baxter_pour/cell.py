@@ -339,12 +339,11 @@ class SimCell(Cell):
 
     def reset(self) -> None:
         """A fresh pour: bottle refilled, cup emptied and tared, arm at home (the sim is
-        rebuilt with the next seed)."""
+        reset in place with the next seed: what a newly opened sim of that seed does,
+        without rebuilding the model)."""
         sim = self.sim
         with self.arm.locked():
-            sim.close()
-            sim.seed = self.seed + self.trials_run
-            sim.open()
+            sim.reset(seed=self.seed + self.trials_run)
             # A new sim restarts its clock: the watchdog's last command is from the old
             # time line. Hold (reference = the measured pose) until the next stream.
             self.guarded.hold()

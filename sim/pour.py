@@ -123,6 +123,16 @@ class _Recorder:
         return TimeSeries(**{k: np.asarray(self.rows.get(k, [])) for k in names})
 
 
+#: MjModel fields the pour writes while it runs (restored by :meth:`PourSim.reset`).
+_MUTABLE_MODEL = ("body_mass", "body_gravcomp", "geom_pos")
+
+
+def _checked_seed(seed: object) -> int:
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+        raise SimConfigError(f"seed={seed!r} must be a non-negative integer")
+    return seed
+
+
 class PourSim:
     """The simulated cell. Open with ``with`` (or :meth:`open`/:meth:`close`)."""
 
@@ -131,10 +141,8 @@ class PourSim:
             config = SimConfig()
         if not isinstance(config, SimConfig):
             raise SimConfigError(f"config={config!r} is not a SimConfig")
-        if not isinstance(seed, int) or seed < 0:
-            raise SimConfigError(f"seed={seed!r} must be a non-negative integer")
         self.config = config
-        self.seed = seed
+        self.seed = _checked_seed(seed)
         self._cm: CellModel | None = None
         self._data: mujoco.MjData | None = None
         self._scale: EmulatedScale | None = None
@@ -159,6 +167,40 @@ class PourSim:
         cfg = self.config
         cm = build_model(cfg)
         data = mujoco.MjData(cm.model)
+        # The model fields the pour changes as it goes (liquid masses, parked particles'
+        # gravity compensation, the cup's liquid level): their values as compiled, for
+        # :meth:`reset`.
+        self._model0 = {name: getattr(cm.model, name).copy() for name in _MUTABLE_MODEL}
+        self._outflow = OutflowModel(cfg.bottle)
+        self._seed_streams()
+        scale = EmulatedScale(cfg.scale, self._rng_scale)
+        self._cm, self._data, self._scale = cm, data, scale
+        try:
+            scale.open()
+            self._reset()
+        except BaseException:
+            self.close()
+            raise
+        track(self, "simulator", f"PourSim(seed={self.seed})")
+
+    def reset(self, seed: int | None = None) -> None:
+        """A fresh pour on the open sim, without rebuilding the model: the state a new
+        ``PourSim(config, seed)`` has after :meth:`open` (bottle refilled, cup empty and
+        tared, arm at its initial pose, sim time from 0). The scale's bus stays open;
+        frames that reached it before the reset are dropped, as a newly opened bus never
+        sees them. ``seed``: the new seed (default: keep :attr:`seed`)."""
+        cm, _, scale = self._need()
+        if seed is not None:
+            self.seed = _checked_seed(seed)
+        for name, values in self._model0.items():
+            getattr(cm.model, name)[:] = values
+        self._seed_streams()
+        scale.restart(self._rng_scale)
+        self._reset()
+
+    def _seed_streams(self) -> None:
+        """The random streams of :attr:`seed` (scale noise, trial draws, jet)."""
+        cfg = self.config
         streams = np.random.SeedSequence(self.seed).spawn(3)
         self._rng_scale = np.random.default_rng(streams[0])
         rng_trial = np.random.default_rng(streams[1])
@@ -170,16 +212,6 @@ class PourSim:
         self._cd = min(self._cd, 1.0)
         self._phase = cfg.cell.phase_rad + (
             noise.phase_std_rad * rng_trial.standard_normal() if noise.phase_std_rad else 0.0)
-        self._outflow = OutflowModel(cfg.bottle)
-        scale = EmulatedScale(cfg.scale, self._rng_scale)
-        self._cm, self._data, self._scale = cm, data, scale
-        try:
-            scale.open()
-            self._reset()
-        except BaseException:
-            self.close()
-            raise
-        track(self, "simulator", f"PourSim(seed={self.seed})")
 
     def close(self) -> None:
         scale, self._scale = self._scale, None

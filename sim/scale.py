@@ -68,6 +68,15 @@ class EmulatedScale:
         self._window = max(2, round(config.stable_window_s * config.rate_hz))
         self._reset_state()
 
+    def restart(self, rng: np.random.Generator) -> None:
+        """As if just opened, with noise stream ``rng``: filter, zero, tare, counters and
+        sequence cleared; frames waiting on the bus are dropped unserved (a bus opened
+        now would not have received them)."""
+        while self._bus is not None and self._bus.recv(timeout=0.0) is not None:
+            pass
+        self._rng = rng
+        self._reset_state()
+
     def _reset_state(self) -> None:
         self._force_sum = 0.0
         self._force_n = 0

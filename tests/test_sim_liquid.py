@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from sim.config import BottleConfig, NoiseConfig, ScaleConfig, SimConfig
+from sim.errors import SimConfigError
 from sim.liquid import OutflowModel
 from sim.pour import PourSim
 from sim.synthetic import TiltProfile, synthetic_pour_plan
@@ -64,3 +65,34 @@ def test_deterministic_per_seed_and_varied_by_the_noise_source() -> None:
     assert a[1] == b[1]
     np.testing.assert_array_equal(a[2], b[2])
     assert (a[0], a[1]) != (c[0], c[1])
+
+
+def test_reset_in_place_is_a_freshly_opened_sim_of_that_seed() -> None:
+    """``reset(seed)`` after a pour (liquid moved, masses and the cup's level changed)
+    replays exactly what a new ``PourSim(cfg, seed)`` does, without rebuilding the model."""
+    noise = NoiseConfig(discharge_rel_std=0.1, jet_angle_std_rad=0.05, phase_std_rad=0.05)
+    cfg = SimConfig(scale=ScaleConfig(interface=None, noise_std_g=0.3), noise=noise)
+    plan = synthetic_pour_plan(cfg, _PROFILE)
+    fields = ("body_mass", "body_gravcomp", "geom_pos")
+    with PourSim(cfg, seed=5) as fresh:
+        opened = {f: getattr(fresh.model, f).copy() for f in fields}
+        want = fresh.run(plan)
+        model_after = fresh.model.body_mass.copy()
+    with PourSim(cfg, seed=1) as sim:
+        sim.run(plan)
+        assert not np.array_equal(sim.model.body_mass, model_after)  # the pour changed it
+        model = sim.model
+        sim.reset(seed=5)
+        for f in fields:  # the model as a fresh open left it (rendering sees the level)
+            np.testing.assert_array_equal(getattr(sim.model, f), opened[f], err_msg=f)
+        assert sim.model is model
+        assert sim.seed == 5
+        assert sim.data.time == pytest.approx(
+            cfg.scale.stable_window_s + 3 / cfg.scale.rate_hz, abs=0.01)
+        got = sim.run(plan)
+    assert (got.cup_g, got.cup_true_g, got.spilled_g) == (want.cup_g, want.cup_true_g,
+                                                          want.spilled_g)
+    np.testing.assert_array_equal(got.series.scale_g, want.series.scale_g)
+    np.testing.assert_array_equal(got.series.q_rad, want.series.q_rad)
+    with PourSim(cfg) as sim, pytest.raises(SimConfigError, match="seed=-1"):
+        sim.reset(seed=-1)
