@@ -10,8 +10,8 @@ Two kinds of cell behind one :class:`Cell` interface:
   its CAN frames on a python-can ``virtual`` bus that the real
   :class:`~drivers.scale.driver.ScaleDriver` reads (the CAN path is exercised), and after
   each step the clock waits until the driver has seen the sim's latest frame, so readings
-  are in step with sim time. Between trials the sim is reset (bottle refilled, cup
-  emptied, arm at home).
+  are in step with sim time. Each trial after the first starts by resetting the sim in
+  place (bottle refilled, cup emptied, arm at home).
 - :class:`RobotCell`: Baxter through zenoh-bridge-ros1
   (:class:`~drivers.baxter.arm.BaxterArm`) and the CAN scale, paced by the wall clock,
   configured by a TOML file (:class:`RobotCellConfig`).
@@ -361,16 +361,14 @@ class SimCell(Cell):
                              simulated=True, on_step=self.on_step)
 
     def run_trial(self, tilt: Any) -> TrialOutcome:
+        """One pour; a cell that has poured before is reset first (as a technician
+        refills the bottle and empties the cup before the next pour), so that between
+        trials the sim shows how the last one ended."""
         if self._dirty:
             self.reset()
         self.trials_run += 1
         self._dirty = True
         return self.executor().run(tilt)
-
-    def after_trial(self) -> None:
-        """Get the next pour ready (called once the result is on its way)."""
-        if self._dirty:
-            self.reset()
 
 
 # ---------------------------------------------------------------------------- robot
@@ -622,7 +620,15 @@ class CellController:
                     query.reply_err(f"cell {self.cell.name}: {type(exc).__name__}: {exc}"
                                     .encode())
             finally:
-                del query  # drop it: the query's final reply goes out now
+                # Dropping the query sends its final response: a client consolidating the
+                # replies (Zenoh's default for get) receives the result only then, so this
+                # comes before anything else the cell does.
+                del query
+            try:
+                # The next pour gets ready while the result travels.
+                self.cell.after_trial()
+            except Exception as exc:  # the next trial reports the cell as broken
+                self.errors.append(exc)
 
     def _serve(self, query: zenoh.Query) -> None:
         payload = query.payload
@@ -634,9 +640,6 @@ class CellController:
         result = self.execute(req)
         query.reply(query.key_expr, encode_json(result))
         self.served += 1
-        # The client returns on the first reply; the cell gets ready for the next pour
-        # while the result travels.
-        self.cell.after_trial()
 
     def execute(self, req: TrialRequest) -> TrialResult:
         """Run one requested trial (recorded in the store when there is one)."""

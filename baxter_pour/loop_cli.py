@@ -7,6 +7,7 @@ import contextlib
 import dataclasses
 import json
 import signal
+import sys
 import threading
 import uuid
 from collections.abc import Iterator
@@ -255,6 +256,8 @@ def run_cell(args: argparse.Namespace) -> int:
         finally:
             signal.signal(signal.SIGTERM, previous)
         print(f"cell {cell.name}: served {controller.served} trial(s)", flush=True)
+        for exc in controller.errors:
+            print(f"cell {cell.name}: error: {type(exc).__name__}: {exc}", file=sys.stderr)
     return 0
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import copy
 
 import can
 import pytest
@@ -148,3 +149,26 @@ def test_no_byte_sequence_crashes_the_decoders(
     for decode in (decode_weight, decode_command, decode_nmt):
         with contextlib.suppress(FrameError):
             decode(msg)
+
+
+def test_frames_deep_copy_exactly_and_independently_over_the_virtual_bus() -> None:
+    """python-can's virtual bus delivers a deep copy per receiver: every field survives,
+    the copy owns its bytes, and a receiver decodes what was sent."""
+    for msg in (encode_weight(-12.34, status=0x0031, seq=7, channel=1),
+                encode_command(ScaleCommand.SET_TARE, channel=2),
+                encode_nmt(NmtCommand.START)):
+        msg.channel = "vcan0"
+        dup = copy.deepcopy(msg)
+        assert type(dup) is type(msg)
+        assert dup.equals(msg, timestamp_delta=None)
+        assert (dup.channel, dup.is_rx, dup.dlc) == (msg.channel, msg.is_rx, msg.dlc)
+        dup.data[0] ^= 0xFF
+        assert dup.data[0] != msg.data[0]
+    with can.Bus(interface="virtual", channel="profile-copy") as tx, \
+            can.Bus(interface="virtual", channel="profile-copy") as rx:
+        sent = encode_weight(250.5, status=0x0010, seq=200)
+        tx.send(sent)
+        got = rx.recv(timeout=1.0)
+        assert got is not None
+        assert got.equals(sent, timestamp_delta=None, check_channel=False)
+        assert decode_weight(got).grams == pytest.approx(250.5)

@@ -4,6 +4,8 @@ against the simulated cell with injected faults."""
 from __future__ import annotations
 
 import math
+import threading
+import uuid
 from collections.abc import Sequence
 
 import can
@@ -275,7 +277,30 @@ def test_a_trial_stepping_further_than_the_watchdog_allows_aborts_with_the_reaso
 def test_sim_cell_trials_after_a_reset_pass_the_watchdog() -> None:
     with SimCell("exec-twice") as cell:
         first = cell.run_trial(SHORT)
-        cell.after_trial()
         second = cell.run_trial(SHORT)
     assert first.status is TrialStatus.OK, first.reason
     assert second.status is TrialStatus.OK, second.reason
+
+
+def test_the_result_reaches_the_client_before_the_cell_moves_on(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The controller finalises the query before the cell's after-trial work: Zenoh hands
+    a consolidated reply to the client only with the final response, so work done before
+    that would be waited for in every trial's round trip."""
+    from baxter_pour.campaign import embedded_sim_cell
+
+    client_has_result = threading.Event()
+    seen_in_after_trial: list[bool] = []
+
+    def after_trial(self: SimCell) -> None:
+        seen_in_after_trial.append(client_has_result.wait(timeout=20.0))
+
+    monkeypatch.setattr(SimCell, "after_trial", after_trial)
+    with embedded_sim_cell("reply-first") as runner:
+        first = runner.run(uuid.uuid4().hex, SHORT, 0.0, {})
+        client_has_result.set()
+        second = runner.run(uuid.uuid4().hex, SHORT, 0.0, {})  # on the reset cell
+    assert first.ok, first.reason
+    assert second.ok, second.reason
+    assert seen_in_after_trial[0] is True
+    assert second.measured_g == first.measured_g  # a refilled bottle, a fresh pour

@@ -1,10 +1,16 @@
 """``baxter-pour bench trial``: the overhead of a trial through the Zenoh trial service
 over the same simulated pour run directly with ``PourSim.run``, in the same process.
 
-Direct: ``plan_pour`` + ``PourSim.run`` on an open sim (opening it is not counted).
-Service: the round trip of a ``TrialRequest`` to an embedded simulated cell (reset of the
-sim for the next pour, planning, checks, tare through CAN, streaming in sim time, settling,
-both Zenoh hops). The two alternate, so that the machine's load hits both alike.
+Direct: ``PourSim.reset`` (a fresh bottle and cup) + ``plan_pour`` + ``PourSim.run`` on
+one open sim (opening it is not counted). Service: the round trip of a ``TrialRequest``
+to an embedded simulated cell: the same reset of its sim, planning, checks, tare through
+CAN, streaming in sim time through the watchdog and the scale driver, settling, both
+Zenoh hops.
+
+The pairs alternate their order (direct first, then service first, ...) after one warm-up
+pair that is not counted, so that drift in the machine's speed hits both alike. Reported:
+the medians and their ratio (the figure judged), the median of the per-pair ratios, and
+the ratio of the fastest runs (the least disturbed by other load on a shared machine).
 """
 
 from __future__ import annotations
@@ -20,11 +26,11 @@ from tqdm import tqdm
 
 __all__ = ["measure", "register"]
 
-#: A pour of about 270 g in the default cell (forward 1.88 s at 0.97 rad/s).
+#: A pour of about 400 g in the default cell (forward 1.88 s at 0.97 rad/s).
 DEFAULT_TILT = (1.88, 0.97, 0.34, 1.77, 0.98)
 
 
-def measure(tilt: tuple[float, ...] = DEFAULT_TILT, repeats: int = 5) -> dict[str, Any]:
+def measure(tilt: tuple[float, ...] = DEFAULT_TILT, repeats: int = 11) -> dict[str, Any]:
     from baxter_pour.campaign import embedded_sim_cell
     from sim.config import ScaleConfig, config_from_cell
     from sim.pour import PourSim
@@ -32,41 +38,69 @@ def measure(tilt: tuple[float, ...] = DEFAULT_TILT, repeats: int = 5) -> dict[st
     from trajectories.plan import plan_pour
     from trajectories.tilt import TiltParams
 
+    if repeats < 1:
+        raise ValueError(f"repeats={repeats!r} must be at least 1")
     cell = CellGeometry()
     cfg = dataclasses.replace(config_from_cell(cell), scale=ScaleConfig(interface=None))
     params = TiltParams.from_array(tilt)
     direct_s: list[float] = []
     service_s: list[float] = []
     grams: dict[str, list[float]] = {"direct": [], "service": []}
-    with embedded_sim_cell("bench") as runner:
-        for k in tqdm(range(repeats), desc="bench trial", unit="pair", leave=False):
-            with PourSim(cfg, seed=k) as sim:
-                t0 = time.perf_counter()
-                plan = plan_pour(params, cell)
-                outcome = sim.run(cast(Any, plan))
-                direct_s.append(time.perf_counter() - t0)
-            grams["direct"].append(outcome.cup_g)
+
+    with embedded_sim_cell("bench") as runner, PourSim(cfg) as sim:
+
+        def direct(k: int) -> tuple[float, float]:
+            t0 = time.perf_counter()
+            sim.reset(seed=k)
+            plan = plan_pour(params, cell)
+            outcome = sim.run(cast(Any, plan))
+            return time.perf_counter() - t0, outcome.cup_g
+
+        def service() -> tuple[float, float]:
             t0 = time.perf_counter()
             out = runner.run(uuid.uuid4().hex, tilt, 0.0, {"role": "bench"})
-            service_s.append(time.perf_counter() - t0)
+            dt = time.perf_counter() - t0
             if not out.ok or out.measured_g is None:
                 raise RuntimeError(f"bench trial failed: {out.status.value}: {out.reason}")
-            grams["service"].append(out.measured_g)
-    d, s = statistics.median(direct_s), statistics.median(service_s)
+            return dt, out.measured_g
+
+        direct(0)
+        service()  # warm-up pair: first-call costs (imports, caches) are not the overhead
+        for k in tqdm(range(repeats), desc="bench trial", unit="pair", leave=False):
+            if k % 2 == 0:
+                (d, gd), (s, gs) = direct(k), service()
+            else:
+                (s, gs), (d, gd) = service(), direct(k)
+            direct_s.append(d)
+            service_s.append(s)
+            grams["direct"].append(gd)
+            grams["service"].append(gs)
+    d_med, s_med = statistics.median(direct_s), statistics.median(service_s)
     return {"tilt": list(tilt), "repeats": repeats, "direct_s": direct_s,
-            "service_s": service_s, "direct_median_s": d, "service_median_s": s,
-            "ratio": s / d, "grams": grams}
+            "service_s": service_s, "direct_median_s": d_med, "service_median_s": s_med,
+            "ratio": s_med / d_med,
+            "paired_ratio": statistics.median(s / d for d, s in zip(direct_s, service_s,
+                                                                    strict=True)),
+            "fastest_ratio": min(service_s) / min(direct_s), "grams": grams}
 
 
 def run(args: argparse.Namespace) -> int:
     tilt = tuple(float(v) for v in args.tilt.split(","))
     r = measure(tilt, args.repeats)
-    print(f"pour {r['tilt']} x {r['repeats']} (alternating):")
-    print(f"  PourSim.run directly (plan + run):  median {r['direct_median_s'] * 1e3:7.1f} ms  "
-          f"(cup {statistics.median(r['grams']['direct']):.1f} g)")
+
+    def spread(xs: list[float]) -> str:
+        return f"{min(xs) * 1e3:.0f}-{max(xs) * 1e3:.0f} ms"
+
+    print(f"pour {r['tilt']} x {r['repeats']} pairs (alternating, after a warm-up pair):")
+    print(f"  PourSim directly (reset+plan+run):  median {r['direct_median_s'] * 1e3:7.1f} ms  "
+          f"({spread(r['direct_s'])}; cup {statistics.median(r['grams']['direct']):.1f} g)")
     print(f"  trial through the Zenoh service:    median {r['service_median_s'] * 1e3:7.1f} ms  "
-          f"(measured {statistics.median(r['grams']['service']):.1f} g)")
-    print(f"  ratio service / direct: {r['ratio']:.3f}  (overhead {100 * (r['ratio'] - 1):+.1f} %)")
+          f"({spread(r['service_s'])}; measured "
+          f"{statistics.median(r['grams']['service']):.1f} g)")
+    print(f"  ratio of the medians, service / direct: {r['ratio']:.3f}  "
+          f"(overhead {100 * (r['ratio'] - 1):+.1f} %; target <= 1.10)")
+    print(f"  median of the per-pair ratios: {r['paired_ratio']:.3f};  "
+          f"fastest / fastest: {r['fastest_ratio']:.3f}")
     return 0
 
 
@@ -74,6 +108,6 @@ def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "trial", help="trial overhead: the Zenoh trial service vs PourSim.run directly")
     p.add_argument("--tilt", default=",".join(str(v) for v in DEFAULT_TILT),
-                   help="t_f_s,rate_f_rad_s,t_s_s,t_r_s,rate_r_rad_s (default a ~270 g pour)")
-    p.add_argument("--repeats", type=int, default=5, help="pairs of pours (default 5)")
+                   help="t_f_s,rate_f_rad_s,t_s_s,t_r_s,rate_r_rad_s (default a ~400 g pour)")
+    p.add_argument("--repeats", type=int, default=11, help="counted pairs of pours (default 11)")
     p.set_defaults(func=run)

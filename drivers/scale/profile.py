@@ -21,6 +21,7 @@ decodes commands. Decoders never raise anything but :class:`~drivers.errors.Fram
 
 from __future__ import annotations
 
+import copy
 import math
 import struct
 from dataclasses import dataclass, field
@@ -33,6 +34,7 @@ from drivers.errors import FrameError
 
 __all__ = [
     "DEFAULT_PROFILE",
+    "CanFrame",
     "CommandFrame",
     "FrameError",
     "NmtCommand",
@@ -54,6 +56,36 @@ WEIGHT_FRAME_LENGTH = 8
 COMMAND_FRAME_LENGTH = 2
 NMT_FRAME_LENGTH = 2
 _INT32_MIN, _INT32_MAX = -(2**31), 2**31 - 1
+
+
+class CanFrame(can.Message):
+    """The frames this profile encodes: a :class:`can.Message` that deep-copies cheaply.
+
+    python-can's ``virtual`` bus deep-copies every frame once per receiver, and
+    ``can.Message.__deepcopy__`` copies the data ``bytearray`` through
+    :func:`copy.deepcopy`'s generic reduce machinery. In a simulated trial (a weight
+    frame per 20 ms of sim time, read by the driver) that copy cost about 5% of the whole
+    trial; this one makes the same copy (every field, a new ``bytearray`` of the same
+    bytes) directly.
+    """
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo: dict[int, object] | None) -> CanFrame:
+        return CanFrame(
+            timestamp=self.timestamp,
+            arbitration_id=self.arbitration_id,
+            is_extended_id=self.is_extended_id,
+            is_remote_frame=self.is_remote_frame,
+            is_error_frame=self.is_error_frame,
+            channel=copy.deepcopy(self.channel, memo),
+            dlc=self.dlc,
+            data=bytearray(self.data),
+            is_fd=self.is_fd,
+            is_rx=self.is_rx,
+            bitrate_switch=self.bitrate_switch,
+            error_state_indicator=self.error_state_indicator,
+        )
 
 
 class ScaleCommand(IntEnum):
@@ -235,7 +267,7 @@ def encode_weight(
     data = profile._weight_struct.pack(
         grams_to_counts(grams, profile), status, _byte("channel", channel), _byte("seq", seq)
     )
-    return can.Message(
+    return CanFrame(
         arbitration_id=profile.weight_cob_id,
         is_extended_id=False,
         data=data,
@@ -282,7 +314,7 @@ def encode_command(
     command: ScaleCommand, *, channel: int = 0, profile: ScaleProfile = DEFAULT_PROFILE
 ) -> can.Message:
     """A command frame ``[channel, command]``."""
-    return can.Message(
+    return CanFrame(
         arbitration_id=profile.command_cob_id,
         is_extended_id=False,
         data=bytes([_byte("channel", channel), int(ScaleCommand(command))]),
@@ -304,7 +336,7 @@ def encode_nmt(
 ) -> can.Message:
     """An NMT frame for ``node_id`` (default: the profile's node; 0 = all nodes)."""
     node = profile.node_id if node_id is None else _byte("node_id", node_id)
-    return can.Message(
+    return CanFrame(
         arbitration_id=profile.nmt_cob_id,
         is_extended_id=False,
         data=bytes([int(NmtCommand(command)), node]),
