@@ -327,15 +327,19 @@ class SimCell(Cell):
 
         The emulated scale is the only sender of weight frames on the cell's own channel,
         so when it has sent nothing since the last poll there is nothing to receive: the
-        poll is skipped (most physics steps end between two frames). ``force``: poll
-        anyway (after the sim was rebuilt and its frame count restarted)."""
+        poll is skipped (most physics steps end between two frames), and otherwise it
+        stops after the frames sent (no final empty receive). ``force``: poll until the
+        bus is empty (after the sim was reset and its frame count restarted)."""
         driver = self.reader.driver
         if driver is None:
             raise CellError(f"sim cell {self.name!r} is not started")
         sent = self.sim.scale_frames_sent
-        if force or sent != self._frames_polled:
+        if force or sent < self._frames_polled:
             self._frames_polled = sent
             driver.poll()
+        elif sent != self._frames_polled:
+            new, self._frames_polled = sent - self._frames_polled, sent
+            driver.poll(max_frames=new)
 
     def reset(self) -> None:
         """A fresh pour: bottle refilled, cup emptied and tared, arm at home (the sim is

@@ -23,7 +23,7 @@ from drivers.errors import ScaleError, TareRefused
 from drivers.scale.device import VirtualScaleConfig, VirtualScaleDevice
 from drivers.scale.driver import ScaleConfig, ScaleDriver
 from drivers.scale.node import ScaleNode
-from drivers.scale.profile import ScaleProfile
+from drivers.scale.profile import ScaleProfile, encode_weight
 
 _channels = itertools.count()
 PERIOD = 0.01
@@ -176,6 +176,23 @@ def test_malformed_frame_on_the_weight_id_is_invalid(channel: str, scale: ScaleD
         bus.send(can.Message(arbitration_id=0x181, is_extended_id=False, data=b"\x01\x02"))
         r = _wait_state(scale, ScaleState.INVALID)
     assert "2 data bytes" in r.detail
+
+
+def test_poll_stops_after_the_weight_frames_asked_for(channel: str) -> None:
+    """``poll(max_frames=n)`` handles exactly n waiting weight frames, leaving the rest
+    for the next poll; ``poll()`` drains the bus."""
+    got: list[WeightReading] = []
+    cfg = ScaleConfig(interface="virtual", channel=channel, period_s=PERIOD)
+    with ScaleDriver(cfg, on_reading=got.append, receive_thread=False) as driver, \
+            can.Bus(interface="virtual", channel=channel) as tx:
+        for seq in range(5):
+            tx.send(encode_weight(10.0 * seq, status=0x0010, seq=seq))
+        assert driver.poll(max_frames=2) == 2
+        assert [r.grams for r in got] == [0.0, 10.0]
+        assert driver.poll(max_frames=0) == 0
+        assert driver.poll() == 3
+        assert [r.source_seq for r in got] == [0, 1, 2, 3, 4]
+        assert driver.poll() == 0
 
 
 def test_config_passes_only_what_is_set_to_python_can() -> None:

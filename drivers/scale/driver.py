@@ -247,14 +247,17 @@ class ScaleDriver:
         state, detail = reading_state(frame, gap)
         self._emit(frame.grams, state, frame, detail)
 
-    def poll(self) -> int:
-        """``receive_thread=False``: receive every frame waiting on the bus now (no
-        blocking); the number of weight frames handled."""
+    def poll(self, max_frames: int | None = None) -> int:
+        """``receive_thread=False``: receive the frames waiting on the bus now (no
+        blocking), until ``max_frames`` weight frames were handled (default: until the
+        bus is empty); the number of weight frames handled. An owner that knows how many
+        frames were sent (a simulated transmitter) passes that and saves the final empty
+        receive."""
         if not self._polling or self._bus is None:
             raise NotConnected("ScaleDriver.poll: connect(), with receive_thread=False, first")
         n = 0
         weight_id = self.config.profile.weight_cob_id
-        while True:
+        while max_frames is None or n < max_frames:
             try:
                 msg = self._bus.recv(timeout=0.0)
             except can.CanError as exc:
@@ -266,6 +269,7 @@ class ScaleDriver:
                 self._last_frame_t = time.monotonic()
                 self._handle(msg)
                 n += 1
+        return n
 
     # -- commands ------------------------------------------------------------------------
     def _send(self, msg: can.Message) -> None:
