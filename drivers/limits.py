@@ -48,20 +48,25 @@ class JointLimits:
             velocity_rad_s=tuple(float(v) for v in limits.velocity_rad_s),
         )
 
+    @functools.cached_property
+    def _index(self) -> dict[str, int]:
+        return {n: i for i, n in enumerate(self.names)}
+
     def index(self, name: str) -> int:
         try:
-            return self.names.index(name)
-        except ValueError:
+            return self._index[name]
+        except KeyError:
             raise LimitViolation(f"unknown joint {name!r}; limits know {self.names}") from None
 
     def check(self, names: Sequence[str], positions_rad: Sequence[float]) -> None:
-        """Raise :class:`LimitViolation` naming the first joint outside its limits."""
+        """Raise :class:`LimitViolation` naming the first joint outside its limits (NaN and
+        infinities are outside)."""
+        lower, upper = self.lower_rad, self.upper_rad
         for name, q in zip(names, positions_rad, strict=True):
             i = self.index(name)
-            if not (math.isfinite(q) and self.lower_rad[i] <= q <= self.upper_rad[i]):
+            if not (lower[i] <= q <= upper[i] and math.isfinite(q)):  # NaN fails the test
                 raise LimitViolation(
-                    f"joint {name} = {q!r} rad is outside "
-                    f"[{self.lower_rad[i]}, {self.upper_rad[i]}] rad"
+                    f"joint {name} = {q!r} rad is outside [{lower[i]}, {upper[i]}] rad"
                 )
 
 

@@ -13,14 +13,13 @@ each command and :meth:`poll` periodically.
 
 from __future__ import annotations
 
-import math
 import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from baxter_pour.link.messages import ArmStatus, JointCommand
-from drivers.errors import CommandRejected, JumpTooLarge, LimitViolation
+from drivers.errors import CommandRejected, JumpTooLarge
 from drivers.limits import JointLimits
 
 __all__ = ["Watchdog", "WatchdogConfig"]
@@ -54,11 +53,8 @@ class Watchdog:
         self.config = config
         self.limits = limits
         self.joint_names = tuple(joint_names)
-        # The limits in the arm's joint order, looked up once (an unknown joint is a
-        # configuration error, raised here rather than at the first command).
-        idx = [limits.index(n) for n in self.joint_names]
-        self._bounds = tuple((n, limits.lower_rad[i], limits.upper_rad[i])
-                             for n, i in zip(self.joint_names, idx, strict=True))
+        for name in self.joint_names:  # an unknown joint is a configuration error: now
+            limits.index(name)
         self._clock = clock
         self._lock = threading.Lock()
         self._status = ArmStatus.IDLE
@@ -132,16 +128,14 @@ class Watchdog:
             return positions_rad
 
     def _validate(self, positions: Sequence[float], measured: Sequence[float] | None) -> None:
-        if len(positions) != len(self._bounds):
+        if len(positions) != len(self.joint_names):
             raise CommandRejected(f"{len(positions)} positions for the arm's "
-                                  f"{len(self._bounds)} joints {self.joint_names}")
-        for (name, lo, hi), q in zip(self._bounds, positions, strict=True):
-            if not (lo <= q <= hi and math.isfinite(q)):  # NaN fails the comparison
-                raise LimitViolation(f"joint {name} = {q!r} rad is outside [{lo}, {hi}] rad")
+                                  f"{len(self.joint_names)} joints {self.joint_names}")
+        self.limits.check(self.joint_names, positions)
         ref = self._reference if self._status == ArmStatus.TRACKING else measured
         if ref is not None:
             step = self.config.max_step_rad
-            for (name, _, _), q, r in zip(self._bounds, positions, ref, strict=True):
+            for name, q, r in zip(self.joint_names, positions, ref, strict=True):
                 if abs(q - r) > step:
                     raise JumpTooLarge(
                         f"joint {name} jumps {q - r:+.4f} rad (from {r:.4f} to {q:.4f}), more "
