@@ -29,10 +29,10 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from baxter_pour.link.messages import TrialRequest
-from baxter_pour.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 from baxter_pour.store import TrialStore
 from baxter_pour.trial import TrialOutcome
+from drivers.link.messages import TrialRequest
+from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 from trajectories.tilt import TILT_PARAM_BOUNDS, TILT_PARAM_NAMES
 
 __all__ = [
@@ -113,7 +113,7 @@ def embedded_sim_cell(name: str = "sim", *, seed: int = 0,
 
 def _wait_for_cell(runner: LinkRunner, timeout_s: float = 10.0) -> None:
     """Block until the cell answers its info query (the link is up), or raise."""
-    from baxter_pour.link import SessionError
+    from drivers.link import SessionError
 
     deadline_tries = max(1, int(timeout_s / 0.5))
     last: Exception | None = None

@@ -1,5 +1,5 @@
 """The cell controller node: serves ``pour/<cell>/trial`` (JSON
-:class:`~baxter_pour.link.messages.TrialRequest` → :class:`~.messages.TrialResult`).
+:class:`~drivers.link.messages.TrialRequest` → :class:`~.messages.TrialResult`).
 
 Two kinds of cell behind one :class:`Cell` interface:
 
@@ -39,17 +39,6 @@ from typing import Any, Self
 
 import zenoh
 
-from baxter_pour import resources
-from baxter_pour.link import MessageError, keys
-from baxter_pour.link.messages import (
-    ScaleState,
-    TrialRequest,
-    TrialResult,
-    WeightReading,
-    decode_json,
-    encode_json,
-)
-from baxter_pour.link.session import LinkSession, SessionConfig
 from baxter_pour.trial import (
     Clock,
     ExecutorConfig,
@@ -59,10 +48,21 @@ from baxter_pour.trial import (
     TrialStatus,
     WallClock,
 )
+from drivers import resources
 from drivers.arm.guarded import IN_PROCESS_WATCHDOG, GuardedArm
 from drivers.arm.watchdog import WatchdogConfig
 from drivers.errors import ScaleError
 from drivers.limits import baxter_left_arm_limits
+from drivers.link import MessageError, keys
+from drivers.link.messages import (
+    ScaleState,
+    TrialRequest,
+    TrialResult,
+    WeightReading,
+    decode_json,
+    encode_json,
+)
+from drivers.link.session import LinkSession, SessionConfig
 from drivers.scale.driver import ScaleConfig, ScaleDriver
 from drivers.scale.node import ScaleNode
 from trajectories.cell import CellGeometry

@@ -18,9 +18,9 @@ from baxter_pour import __version__
 COMMAND_MODULES: tuple[str, ...] = (
     "baxter_pour.bench",
     "baxter_pour.plan_cmd",
-    "sim.cli",
-    "baxter_pour.link.cli",
-    "drivers.scale.cli",
+    "baxter_pour.sim_cli",
+    "baxter_pour.status_cli",
+    "baxter_pour.scale_cli",
     "baxter_pour.loop_cli",
 )
 
@@ -47,10 +47,10 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     Anything else is a bug and keeps its traceback.
     """
     from baxter_pour.campaign import CampaignError
-    from baxter_pour.link import LinkError
     from baxter_pour.store import StoreError
     from baxter_pour.trial import TrialError
     from drivers import DriverError
+    from drivers.link import LinkError
     from learner import LearnerError
     from sim.errors import SimError
     from trajectories.errors import PlanningError

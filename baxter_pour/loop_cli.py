@@ -27,8 +27,8 @@ from baxter_pour.campaign import (
     run_search,
     write_report,
 )
-from baxter_pour.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 from baxter_pour.store import TRIAL_COLUMNS, TrialStore
+from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 
 __all__ = ["register"]
 

@@ -25,7 +25,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Self
 
-from baxter_pour import __version__, resources
+from baxter_pour import __version__
+from drivers import resources
 
 __all__ = ["TRIAL_COLUMNS", "StoreError", "TrialRow", "TrialStore"]
 

@@ -30,10 +30,10 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from baxter_pour.link.messages import ArmStatus, JointState, ScaleState, TrialResult, WeightReading
 from drivers.arm.interface import ArmInterface
 from drivers.clock import Clock, WallClock
 from drivers.errors import DriverError
+from drivers.link.messages import ArmStatus, JointState, ScaleState, TrialResult, WeightReading
 from trajectories.cell import CellGeometry
 from trajectories.errors import PlanningError
 from trajectories.plan import PourPlan, plan_pour

@@ -12,8 +12,8 @@ Two clock modes (:class:`ClockMode`):
     :meth:`SimArm.connect` starts a background thread that steps the sim so that sim time
     follows the wall clock (``sim_t - sim_t0 == monotonic() - wall_t0``, in chunks of
     ``step_period_s``). Use it to serve the sim over Zenoh to a controller in another
-    process (``sim.node``). :attr:`SimArm.lag_s` reports how far the sim has fallen behind
-    the wall clock (0 when it keeps up; it runs ~30x faster than real time).
+    process (``baxter_pour.sim_node``). :attr:`SimArm.lag_s` reports how far the sim has
+    fallen behind the wall clock (0 when it keeps up; it runs ~30x faster than real time).
 
 ``SIM_TIME``
     No thread: the sim only moves when the caller advances it (:meth:`SimArm.advance`,
@@ -51,11 +51,11 @@ import threading
 import time
 from collections.abc import Iterator, Sequence
 
-from baxter_pour import resources
-from baxter_pour.link.messages import ArmStatus, JointState
+from drivers import resources
 from drivers.arm.interface import ArmInterface
 from drivers.clock import Clock, WallClock
 from drivers.errors import ArmError, NotConnected
+from drivers.link.messages import ArmStatus, JointState
 from sim.config import LEFT_ARM_JOINTS
 from sim.errors import PlanError, SimError
 from sim.pour import PourSim, SimState

@@ -32,7 +32,7 @@ from typing import Any, Protocol
 import mujoco
 import numpy as np
 
-from baxter_pour.resources import track, untrack
+from drivers.resources import track, untrack
 from sim.config import LEFT_ARM_JOINTS, SimConfig
 from sim.errors import NotOpenError, PlanError, SimConfigError
 from sim.liquid import OutflowModel

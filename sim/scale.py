@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
-from baxter_pour.resources import track, untrack
 from drivers.errors import FrameError
+from drivers.resources import track, untrack
 from drivers.scale.profile import (
     NmtCommand,
     ScaleCommand,

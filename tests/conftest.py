@@ -13,7 +13,7 @@ from collections.abc import Iterator
 import pytest
 import tqdm
 
-from baxter_pour.resources import open_resources
+from drivers.resources import open_resources
 
 # tqdm's monitor thread outlives the bars that started it; the suite checks for leaked
 # threads, so bars here run without it (it only corrects very slow refresh rates).

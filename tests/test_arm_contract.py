@@ -17,9 +17,13 @@ from dataclasses import dataclass
 import pytest
 import zenoh
 
-from baxter_pour.link import keys
-from baxter_pour.link.messages import ArmStatus, JointCommand, JointState, decode, encode
-from baxter_pour.link.session import (
+from drivers.arm.endpoint import ArmEndpoint, ArmEndpointConfig
+from drivers.arm.kinematic import KinematicArm
+from drivers.arm.watchdog import WatchdogConfig
+from drivers.limits import BAXTER_LEFT_JOINTS, JointLimits, baxter_left_arm_limits
+from drivers.link import keys
+from drivers.link.messages import ArmStatus, JointCommand, JointState, decode, encode
+from drivers.link.session import (
     COMMAND_QOS,
     LinkSession,
     SessionConfig,
@@ -27,10 +31,6 @@ from baxter_pour.link.session import (
     loopback_endpoint,
     wait_matching,
 )
-from drivers.arm.endpoint import ArmEndpoint, ArmEndpointConfig
-from drivers.arm.kinematic import KinematicArm
-from drivers.arm.watchdog import WatchdogConfig
-from drivers.limits import BAXTER_LEFT_JOINTS, JointLimits, baxter_left_arm_limits
 
 HOME = [0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0]
 WATCHDOG = WatchdogConfig(timeout_s=0.2, max_step_rad=0.05)

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from baxter_pour.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 from drivers.baxter import ros1
 from drivers.baxter.arm import POSITION_MODE, BaxterArm, BaxterConfig
 from drivers.baxter.fake import FakeBaxter
 from drivers.errors import ArmError, NotConnected
+from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 
 HOME = [0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0]
 

@@ -32,7 +32,7 @@ def test_fixture_fails_a_test_that_leaks_a_resource(pytester: pytest.Pytester) -
     pytester.makeconftest(CONFTEST.read_text())
     pytester.makepyfile(
         """
-        from baxter_pour.resources import track, untrack
+        from drivers.resources import track, untrack
         class Session: pass
         held = Session()
         def test_leaks():

@@ -9,8 +9,8 @@ import time
 import pytest
 
 from baxter_pour.cli import main
-from baxter_pour.link import keys
-from baxter_pour.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
+from drivers.link import keys
+from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 
 
 def test_scale_node_and_status(capsys: pytest.CaptureFixture[str]) -> None:

@@ -10,8 +10,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from baxter_pour.link import KeyNameError, MessageError, VersionError, keys
-from baxter_pour.link.messages import (
+from drivers.link import KeyNameError, MessageError, VersionError, keys
+from drivers.link.messages import (
     MAJOR,
     MINOR,
     JointCommand,

@@ -8,9 +8,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from baxter_pour.link import SessionError, keys
-from baxter_pour.link.messages import JointCommand, decode, encode
-from baxter_pour.link.session import (
+from drivers.link import SessionError, keys
+from drivers.link.messages import JointCommand, decode, encode
+from drivers.link.session import (
     COMMAND_QOS,
     AccessControl,
     Credentials,
@@ -21,7 +21,7 @@ from baxter_pour.link.session import (
     loopback_endpoint,
     wait_matching,
 )
-from baxter_pour.resources import open_resources
+from drivers.resources import open_resources
 
 CELL = "test"
 

@@ -21,7 +21,7 @@ from pathlib import Path
 import pytest
 
 from baxter_pour.cli import main
-from baxter_pour.link.session import free_port
+from drivers.link.session import free_port
 
 pytestmark = pytest.mark.slow
 

@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 from baxter_pour.cell import CellController, RobotCell, RobotCellConfig, request_trial
-from baxter_pour.link.messages import ArmStatus, JointState, TrialRequest
-from baxter_pour.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 from drivers.baxter.fake import FakeBaxter
 from drivers.errors import JumpTooLarge
+from drivers.link.messages import ArmStatus, JointState, TrialRequest
+from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 from drivers.scale.device import VirtualScaleConfig, VirtualScaleDevice
 from trajectories.cell import CellGeometry
 from trajectories.tilt import TILT_PARAM_BOUNDS

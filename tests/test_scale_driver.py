@@ -9,8 +9,9 @@ from collections.abc import Iterator
 import can
 import pytest
 
-from baxter_pour.link import keys
-from baxter_pour.link.messages import (
+from drivers.errors import ScaleError, TareRefused
+from drivers.link import keys
+from drivers.link.messages import (
     ScaleState,
     TareReply,
     TareRequest,
@@ -18,8 +19,7 @@ from baxter_pour.link.messages import (
     decode,
     encode,
 )
-from baxter_pour.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
-from drivers.errors import ScaleError, TareRefused
+from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 from drivers.scale.device import VirtualScaleConfig, VirtualScaleDevice
 from drivers.scale.driver import ScaleConfig, ScaleDriver
 from drivers.scale.node import ScaleNode

@@ -12,10 +12,10 @@ import threading
 import numpy as np
 import pytest
 
-from baxter_pour.link.messages import ArmStatus
 from drivers.arm.guarded import GuardedArm
 from drivers.errors import ArmError, JumpTooLarge, LimitViolation, NotConnected
 from drivers.limits import baxter_left_arm_limits
+from drivers.link.messages import ArmStatus
 from sim.arm import ClockMode, ClockModeError, SimArm, SimClock, WallClock
 from sim.config import LiquidConfig, ScaleConfig, SimConfig
 from sim.pour import PourSim

@@ -15,8 +15,9 @@ from pathlib import Path
 import pytest
 
 from baxter_pour.cli import main
-from baxter_pour.link import keys
-from baxter_pour.link.messages import (
+from baxter_pour.sim_node import SimCellConfig, SimCellNode
+from drivers.link import keys
+from drivers.link.messages import (
     ArmStatus,
     JointCommand,
     JointState,
@@ -28,7 +29,7 @@ from baxter_pour.link.messages import (
     decode,
     encode,
 )
-from baxter_pour.link.session import (
+from drivers.link.session import (
     COMMAND_QOS,
     LinkSession,
     SessionConfig,
@@ -38,7 +39,6 @@ from baxter_pour.link.session import (
 )
 from sim.config import LiquidConfig, ScaleConfig, SimConfig
 from sim.errors import SimConfigError
-from sim.node import SimCellConfig, SimCellNode
 
 ROOT = Path(__file__).resolve().parents[1]
 _NO_LIQUID = SimConfig(liquid=LiquidConfig(enabled=False))
@@ -96,8 +96,8 @@ def test_node_as_a_process_serves_state_weight_turntable_and_status(
         capsys: pytest.CaptureFixture[str]) -> None:
     port, cell = free_port(), "simnode-proc"
     script = (
-        "from baxter_pour.link.session import SessionConfig\n"
-        "from sim.node import SimCellConfig, run_sim_cell\n"
+        "from drivers.link.session import SessionConfig\n"
+        "from baxter_pour.sim_node import SimCellConfig, run_sim_cell\n"
         f"raise SystemExit(run_sim_cell(SimCellConfig(cell={cell!r}, "
         f"session=SessionConfig(listen=('tcp/127.0.0.1:{port}',)))))\n"
     )

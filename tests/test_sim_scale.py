@@ -8,7 +8,7 @@ from collections.abc import Iterator
 import can
 import pytest
 
-from baxter_pour.resources import track, untrack
+from drivers.resources import track, untrack
 from drivers.scale.profile import (
     ScaleCommand,
     ScaleProfile,

@@ -10,7 +10,7 @@ from collections.abc import Iterator
 import can
 import pytest
 
-from baxter_pour.resources import track, untrack
+from drivers.resources import track, untrack
 from drivers.scale.profile import ScaleProfile, decode_weight
 from sim.config import LiquidConfig, ScaleConfig, SimConfig
 from sim.errors import SimError

@@ -12,11 +12,11 @@ import can
 import pytest
 
 from baxter_pour.cell import SimCell
-from baxter_pour.link.messages import ArmStatus, JointState, ScaleState, WeightReading
 from baxter_pour.trial import ExecutorConfig, TrialExecutor, TrialStatus
 from drivers.arm.kinematic import KinematicArm
 from drivers.arm.watchdog import WatchdogConfig
 from drivers.errors import ArmError, JumpTooLarge, LimitViolation, TareRefused
+from drivers.link.messages import ArmStatus, JointState, ScaleState, WeightReading
 from drivers.scale.profile import NmtCommand, ScaleProfile, encode_nmt
 from trajectories.cell import CellGeometry
 from trajectories.plan import plan_pour

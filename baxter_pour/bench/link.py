@@ -28,10 +28,10 @@ from typing import Any
 
 import zenoh
 
-from baxter_pour import resources
-from baxter_pour.link import keys
-from baxter_pour.link.messages import JointCommand, decode, encode
-from baxter_pour.link.session import (
+from drivers import resources
+from drivers.link import keys
+from drivers.link.messages import JointCommand, decode, encode
+from drivers.link.session import (
     COMMAND_QOS,
     LinkSession,
     SessionConfig,

@@ -2,7 +2,7 @@
 
 Subscribes to ``pour/<cell>/arm/<limb>/command``, watches the controller's liveliness
 token ``pour/<cell>/alive/<controller>``, forwards accepted commands to the arm, and
-publishes :class:`~baxter_pour.link.messages.JointState` on ``.../state`` at
+publishes :class:`~drivers.link.messages.JointState` on ``.../state`` at
 ``state_rate_hz`` with the watchdog's status and reason. Every arm (the Baxter bridge, the
 simulated arm) is served by this one class, so the contract tests cover them all.
 """
@@ -16,14 +16,14 @@ from typing import Self
 
 import zenoh
 
-from baxter_pour import resources
-from baxter_pour.link import MessageError, keys
-from baxter_pour.link.messages import ArmStatus, JointCommand, JointState, decode, encode
-from baxter_pour.link.session import STATE_QOS, LinkSession
+from drivers import resources
 from drivers.arm.interface import ArmInterface
 from drivers.arm.watchdog import Watchdog, WatchdogConfig
 from drivers.errors import ArmError, CommandRejected, DriverError
 from drivers.limits import JointLimits
+from drivers.link import MessageError, keys
+from drivers.link.messages import ArmStatus, JointCommand, JointState, decode, encode
+from drivers.link.session import STATE_QOS, LinkSession
 from drivers.worker import Worker
 
 __all__ = ["ArmEndpoint", "ArmEndpointConfig"]

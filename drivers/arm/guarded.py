@@ -18,11 +18,11 @@ from collections.abc import Callable, Sequence
 
 import msgspec
 
-from baxter_pour.link.messages import ArmStatus, JointState
 from drivers.arm.interface import ArmInterface
 from drivers.arm.watchdog import Watchdog, WatchdogConfig
 from drivers.errors import CommandRejected
 from drivers.limits import JointLimits
+from drivers.link.messages import ArmStatus, JointState
 
 __all__ = ["IN_PROCESS_WATCHDOG", "GuardedArm"]
 
@@ -74,7 +74,7 @@ class GuardedArm(ArmInterface):
         :class:`CommandRejected` (and a hold) if bad.
 
         The checks of a command on the link (the endpoint's), without building a
-        :class:`~baxter_pour.link.messages.JointCommand` message for it: one per streamed sample."""
+        :class:`~drivers.link.messages.JointCommand` message for it: one per streamed sample."""
         self.poll()
         seq = next(self._seq)
         positions = [float(v) for v in positions_rad]

@@ -11,7 +11,7 @@ import abc
 from collections.abc import Sequence
 from typing import Self
 
-from baxter_pour.link.messages import JointState
+from drivers.link.messages import JointState
 
 __all__ = ["ArmInterface"]
 

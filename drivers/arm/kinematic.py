@@ -7,9 +7,9 @@ import threading
 import time
 from collections.abc import Sequence
 
-from baxter_pour.link.messages import JointState
 from drivers.arm.interface import ArmInterface
 from drivers.errors import NotConnected
+from drivers.link.messages import JointState
 
 __all__ = ["KinematicArm"]
 

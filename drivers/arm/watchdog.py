@@ -18,9 +18,9 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from baxter_pour.link.messages import ArmStatus, JointCommand
 from drivers.errors import CommandRejected, JumpTooLarge
 from drivers.limits import JointLimits
+from drivers.link.messages import ArmStatus, JointCommand
 
 __all__ = ["Watchdog", "WatchdogConfig"]
 

@@ -22,12 +22,12 @@ from dataclasses import dataclass
 import numpy as np
 import zenoh
 
-from baxter_pour.link.messages import JointState
-from baxter_pour.link.session import COMMAND_QOS, SERVICE_QOS, LinkSession, wait_matching
 from drivers.arm.interface import ArmInterface
 from drivers.baxter import ros1
 from drivers.errors import ArmError, NotConnected
 from drivers.limits import BAXTER_LEFT_JOINTS
+from drivers.link.messages import JointState
+from drivers.link.session import COMMAND_QOS, SERVICE_QOS, LinkSession, wait_matching
 
 __all__ = ["POSITION_MODE", "RAW_POSITION_MODE", "BaxterArm", "BaxterConfig"]
 

@@ -18,16 +18,16 @@ from typing import Any, Self
 import numpy as np
 import zenoh
 
-from baxter_pour import resources
-from baxter_pour.link.session import (
+from drivers import resources
+from drivers.baxter import ros1
+from drivers.errors import ArmError
+from drivers.link.session import (
     STATE_QOS,
     LinkSession,
     SessionConfig,
     free_port,
     loopback_endpoint,
 )
-from drivers.baxter import ros1
-from drivers.errors import ArmError
 from drivers.worker import Worker
 
 __all__ = ["FakeBaxter", "fake_baxter_cell"]

@@ -16,7 +16,7 @@ from typing import Any, Self
 
 import can
 
-from baxter_pour import resources
+from drivers import resources
 from drivers.errors import FrameError
 from drivers.scale.profile import (
     DEFAULT_PROFILE,

@@ -1,6 +1,6 @@
-"""The CAN scale driver: python-can bus → :class:`~baxter_pour.link.messages.WeightReading`.
+"""The CAN scale driver: python-can bus → :class:`~drivers.link.messages.WeightReading`.
 
-Faults are explicit states (:class:`~baxter_pour.link.messages.ScaleState`), never a
+Faults are explicit states (:class:`~drivers.link.messages.ScaleState`), never a
 silent number: no frame for ``stale_periods`` periods → STALE; the transmitter's invalid /
 overload / underload bits → INVALID / OVERLOAD / UNDERLOAD; a python-can ``CanError`` →
 BUS_ERROR; a skipped sequence byte → COUNTER_GAP (for that reading); a frame on the
@@ -21,9 +21,9 @@ from typing import Any, Self
 
 import can
 
-from baxter_pour import resources
-from baxter_pour.link.messages import ScaleState, WeightReading
+from drivers import resources
 from drivers.errors import FrameError, NotConnected, ScaleError, TareRefused
+from drivers.link.messages import ScaleState, WeightReading
 from drivers.scale.profile import (
     DEFAULT_PROFILE,
     NmtCommand,

@@ -1,7 +1,7 @@
 """The scale as a link node: readings on ``pour/<cell>/scale/weight`` (every reading,
 faults included, with its state), tare/zero/clear on the ``pour/<cell>/scale/tare``
-queryable (:class:`~baxter_pour.link.messages.TareRequest` →
-:class:`~baxter_pour.link.messages.TareReply`)."""
+queryable (:class:`~drivers.link.messages.TareRequest` →
+:class:`~drivers.link.messages.TareReply`)."""
 
 from __future__ import annotations
 
@@ -10,10 +10,10 @@ from typing import Self
 
 import zenoh
 
-from baxter_pour.link import MessageError, keys
-from baxter_pour.link.messages import TareReply, TareRequest, WeightReading, decode, encode
-from baxter_pour.link.session import STATE_QOS, LinkSession
 from drivers.errors import ScaleError
+from drivers.link import MessageError, keys
+from drivers.link.messages import TareReply, TareRequest, WeightReading, decode, encode
+from drivers.link.session import STATE_QOS, LinkSession
 from drivers.scale.driver import ScaleConfig, ScaleDriver
 
 __all__ = ["ScaleNode"]

@@ -10,9 +10,9 @@ from typing import Any
 
 import zenoh
 
-from baxter_pour.link import MessageError, keys
-from baxter_pour.link.messages import JointState, WeightReading, decode
-from baxter_pour.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
+from drivers.link import MessageError, keys
+from drivers.link.messages import JointState, WeightReading, decode
+from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 
 __all__ = ["add_session_arguments", "register", "session_config_from_args"]
 

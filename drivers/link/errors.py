@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from drivers.errors import DriverError
+
 __all__ = ["KeyNameError", "LinkError", "MessageError", "SessionError", "VersionError"]
 
 
-class LinkError(Exception):
-    """Root of every error the Zenoh link raises."""
+class LinkError(DriverError):
+    """Root of every error the Zenoh link raises (the link is the drivers' foundation, so a
+    :class:`~drivers.errors.DriverError`)."""
 
 
 class KeyNameError(LinkError, ValueError):

@@ -27,7 +27,7 @@ from typing import Any, ClassVar, TypeVar
 
 import msgspec
 
-from baxter_pour.link.errors import MessageError, VersionError
+from drivers.link.errors import MessageError, VersionError
 
 __all__ = [
     "MAJOR",

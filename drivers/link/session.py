@@ -8,7 +8,7 @@ control (``access_control``) so that only the controller's identity may publish 
 command keys; non-loopback endpoints are allowed there.
 
 :class:`LinkSession` is the one way the project opens a Zenoh session: a context manager
-that declares the node's liveliness token, tracks itself in :mod:`baxter_pour.resources`
+that declares the node's liveliness token, tracks itself in :mod:`drivers.resources`
 and undeclares everything it declared on close.
 """
 
@@ -26,9 +26,9 @@ from typing import Any, Self
 
 import zenoh
 
-from baxter_pour import resources
-from baxter_pour.link import keys
-from baxter_pour.link.errors import SessionError
+from drivers import resources
+from drivers.link import keys
+from drivers.link.errors import SessionError
 
 __all__ = [
     "COMMAND_QOS",

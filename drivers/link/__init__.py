@@ -1,7 +1,7 @@
 """The Zenoh link: key expressions (:mod:`.keys`), messages and codec (:mod:`.messages`),
 session setup (:mod:`.session`)."""
 
-from baxter_pour.link.errors import (
+from drivers.link.errors import (
     KeyNameError,
     LinkError,
     MessageError,

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import re
 
-from baxter_pour.link.errors import KeyNameError
+from drivers.link.errors import KeyNameError
 
 __all__ = [
     "LIMBS",

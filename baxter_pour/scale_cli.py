@@ -7,10 +7,10 @@ import contextlib
 import threading
 from typing import Any
 
-from baxter_pour.link.cli import add_session_arguments, session_config_from_args
-from baxter_pour.link.messages import WeightReading
-from baxter_pour.link.session import LinkSession
+from baxter_pour.status_cli import add_session_arguments, session_config_from_args
 from drivers.errors import ScaleError
+from drivers.link.messages import WeightReading
+from drivers.link.session import LinkSession
 from drivers.scale.device import VirtualScaleConfig, VirtualScaleDevice
 from drivers.scale.driver import ScaleConfig
 from drivers.scale.node import ScaleNode

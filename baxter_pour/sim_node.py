@@ -11,7 +11,7 @@ One process, one Zenoh session (node ``sim`` by default, liveliness token
   ``virtual`` bus (channel ``baxter-pour-<cell>`` by default) and the real driver,
   :class:`~drivers.scale.node.ScaleNode`, reads them — the lab's code path;
 - the turntable on ``pour/<cell>/turntable/state``
-  (:class:`~baxter_pour.link.messages.TurntableState`) at ``turntable_rate_hz``.
+  (:class:`~drivers.link.messages.TurntableState`) at ``turntable_rate_hz``.
 
 Python API (``baxter-pour cell --sim`` wires to it)::
 
@@ -34,13 +34,13 @@ from dataclasses import dataclass, field
 from types import FrameType
 from typing import Any, Self
 
-from baxter_pour import resources
-from baxter_pour.link import keys
-from baxter_pour.link.messages import TurntableState, encode
-from baxter_pour.link.session import STATE_QOS, LinkSession, SessionConfig
+from drivers import resources
 from drivers.arm.endpoint import ArmEndpoint, ArmEndpointConfig
 from drivers.arm.watchdog import WatchdogConfig
 from drivers.limits import baxter_left_arm_limits
+from drivers.link import keys
+from drivers.link.messages import TurntableState, encode
+from drivers.link.session import STATE_QOS, LinkSession, SessionConfig
 from drivers.scale.driver import ScaleConfig as ScaleDriverConfig
 from drivers.scale.node import ScaleNode
 from drivers.scale.profile import ScaleProfile
