@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 from dataclasses import dataclass
 from typing import Literal
 
@@ -18,6 +20,8 @@ from learner.local_models import (
     ModelOptions,
     ModelSet,
 )
+
+log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 
@@ -101,10 +105,13 @@ class LocalModelLearner:
             is then never longer than the model can vouch for to within the tolerance);
             None means ``e_max_fraction`` of the span of the scores seen.
         e_max_fraction: see ``e_max``.
+        options: the model generation's options (:class:`~learner.local_models.
+            ModelOptions`, whose defaults are this learner's); the keywords below, when
+            given, override single fields of it:
         loo_fitness: Algorithm 2's neighbourhood score, ``"mean"`` or the paper's ``"sum"``
-            of squared leave-one-out errors (see :class:`~learner.local_models.ModelOptions`).
+            of squared leave-one-out errors.
         annulus_factor: β of eq. (4) as a multiple of the neighbourhood size (> 1).
-        empty_annulus: ``"expand"``, ``"loo"`` or ``"zero"`` (see ModelOptions).
+        empty_annulus: ``"expand"``, ``"loo"`` or ``"zero"``.
         divergence: ``"affine"`` (ν|Δ| + ωΔ²) or the paper's ``"quadratic"`` (ωΔ²).
         bound_data: the errors the bound covers: the paper's ``"annulus"`` or
             ``"annulus+loo"`` (also the neighbourhood's leave-one-out errors).
@@ -145,11 +152,12 @@ class LocalModelLearner:
         e_max: float | None = None,
         *,
         e_max_fraction: float = 0.05,
-        loo_fitness: LooFitness = "mean",
-        annulus_factor: float = 3.0,
-        empty_annulus: EmptyAnnulus = "expand",
-        divergence: Divergence = "affine",
-        bound_data: BoundData = "annulus",
+        options: ModelOptions | None = None,
+        loo_fitness: LooFitness | None = None,
+        annulus_factor: float | None = None,
+        empty_annulus: EmptyAnnulus | None = None,
+        divergence: Divergence | None = None,
+        bound_data: BoundData | None = None,
         selection: Selection = "bound_plus_miss",
         line_slope: LineSlope = "quadratic",
         target_margin: float = 1.0,
@@ -171,10 +179,19 @@ class LocalModelLearner:
             )
         if not (np.isfinite(target_margin) and target_margin >= 0):
             raise LearnerError(f"target_margin must be >= 0, got {target_margin!r}")
-        try:
-            self.options = ModelOptions(
-                loo_fitness, annulus_factor, empty_annulus, divergence, bound_data
+        overrides = {
+            k: v
+            for k, v in (
+                ("loo_fitness", loo_fitness),
+                ("annulus_factor", annulus_factor),
+                ("empty_annulus", empty_annulus),
+                ("divergence", divergence),
+                ("bound_data", bound_data),
             )
+            if v is not None
+        }
+        try:
+            self.options = dataclasses.replace(options or ModelOptions(), **overrides)
         except ValueError as exc:
             raise LearnerError(str(exc)) from exc
         self.e_max = e_max

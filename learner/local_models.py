@@ -69,7 +69,8 @@ class ModelOptions:
             construction, so it stops early); ``"mean"`` divides by k, the fairer
             comparison across sizes. Default ``"mean"`` (measured: see the learner).
         annulus_factor: β of eq. (4) as a multiple of the neighbourhood size δ_k*;
-            must exceed 1 (the paper requires β > δ but gives no value).
+            must exceed 1 (the paper requires β > δ but gives no value). Default 3
+            (β ∈ [2, 3] measured alike; see the learner).
         empty_annulus: what the divergence model uses when ``M(i)`` is empty:
             ``"expand"`` widens β to the nearest samples outside the neighbourhood;
             ``"loo"`` fits the weights to the neighbourhood's own leave-one-out errors;
@@ -80,16 +81,22 @@ class ModelOptions:
             fitted by the same QP over (ν, ω): where neighbourhoods are wider than the
             function's features the plane's slope is itself wrong and the error grows
             linearly from the base, which a quadratic underestimates at small moves.
+            Default ``"affine"`` (measured: see the learner).
         bound_data: the errors the bound must cover (eq. 8): the paper's ``"annulus"``
             errors only, or also the neighbourhood's leave-one-out errors
             (``"annulus+loo"``), honest errors of the plane at short range, along the axes
-            where neighbours lie close.
+            where neighbours lie close. Default ``"annulus"``.
+
+    These defaults are the learner's (:class:`~learner.local.LocalModelLearner` takes a
+    ``ModelOptions``), measured with ``baxter-pour bench learner``: the one place they
+    are defined. The paper's literal choices are ``loo_fitness="sum"``,
+    ``divergence="quadratic"`` (and no stated β).
     """
 
     loo_fitness: LooFitness = "mean"
-    annulus_factor: float = 2.0
+    annulus_factor: float = 3.0
     empty_annulus: EmptyAnnulus = "expand"
-    divergence: Divergence = "quadratic"
+    divergence: Divergence = "affine"
     bound_data: BoundData = "annulus"
 
     def __post_init__(self) -> None:

@@ -141,6 +141,7 @@ def test_bound_features_shapes() -> None:
     "options",
     [
         ModelOptions(),
+        ModelOptions(divergence="quadratic", annulus_factor=2.0),
         ModelOptions(loo_fitness="sum", divergence="quadratic", annulus_factor=1.5),
         ModelOptions(empty_annulus="loo", annulus_factor=1.1),
         ModelOptions(empty_annulus="zero", annulus_factor=1.05),
@@ -164,6 +165,15 @@ def test_incremental_equals_full_rebuild(options: ModelOptions) -> None:
         assert ms.lines == full.lines
         if step == 1 and options == ModelOptions():
             assert ms.stats.models_rebuilt < full.m / 2  # it did not rebuild everything
+
+
+def test_the_learner_and_model_options_share_one_set_of_defaults() -> None:
+    # The measured defaults (affine bound, beta = 3) are defined once, in ModelOptions.
+    assert ModelOptions().divergence == "affine"
+    assert ModelOptions().annulus_factor == 3.0
+    assert LocalModelLearner(BOUNDS5).options == ModelOptions()
+    lm = LocalModelLearner(BOUNDS5, options=ModelOptions(loo_fitness="sum"), annulus_factor=2.5)
+    assert lm.options == ModelOptions(loo_fitness="sum", annulus_factor=2.5)
 
 
 def test_incremental_learner_proposes_what_a_full_rebuild_proposes() -> None:
