@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import os
 import socket
 import sqlite3
@@ -23,10 +24,16 @@ import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Self
+from typing import TYPE_CHECKING, Any, Self
 
 from baxter_pour import __version__
+from baxter_pour.errors import StoreError
 from drivers import resources
+
+if TYPE_CHECKING:
+    from baxter_pour.trial import TrialOutcome
+
+log = logging.getLogger(__name__)
 
 __all__ = ["TRIAL_COLUMNS", "StoreError", "TrialRow", "TrialStore"]
 
@@ -74,10 +81,6 @@ TRIAL_COLUMNS: tuple[str, ...] = (
     "plan_duration_s", "timings_s", "owner_host", "owner_pid", "created_ns",
     "trial_started_ns", "trial_finished_ns", "completed_ns",
 )
-
-
-class StoreError(Exception):
-    """The trial store cannot be opened or written (path, schema, a row's state)."""
 
 
 @dataclass(frozen=True)
@@ -194,6 +197,9 @@ class TrialStore:
                      "recorded", time.time_ns(), tid),
                 )
         self.recovered = dead
+        for tid in dead:
+            log.warning("trial store %s: trial %s marked interrupted (its process ended "
+                        "before the result was recorded; not a measurement)", self.path, tid)
 
     # -- writes ----------------------------------------------------------------------
     def begin(self, *, trial_id: str, params: Sequence[float], cell: dict[str, Any],
@@ -221,7 +227,7 @@ class TrialStore:
             raise StoreError(f"trial {trial_id!r} is already in the store: {exc}") from exc
         return trial_id
 
-    def complete(self, trial_id: str, outcome: Any) -> None:
+    def complete(self, trial_id: str, outcome: TrialOutcome) -> None:
         """Record the :class:`~baxter_pour.trial.TrialOutcome` of a started trial."""
         measured = outcome.ok and outcome.measured_g is not None
         err = outcome.tracking_error_rad
@@ -242,6 +248,7 @@ class TrialStore:
 
     def fail(self, trial_id: str, reason: str) -> None:
         """Record that a started trial failed without an outcome (cell or link error)."""
+        log.warning("trial %s failed without an outcome: %s", trial_id, reason)
         self._finish(trial_id, {"status": "failed", "result_status": "failed",
                                 "reason": reason})
 

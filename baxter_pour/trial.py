@@ -30,6 +30,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from baxter_pour.errors import TrialError
 from drivers.arm.interface import ArmInterface
 from drivers.clock import Clock, WallClock
 from drivers.errors import DriverError
@@ -55,10 +56,6 @@ FAULT_STATES = frozenset(
     {ScaleState.STALE, ScaleState.OVERLOAD, ScaleState.UNDERLOAD, ScaleState.INVALID,
      ScaleState.BUS_ERROR}
 )
-
-
-class TrialError(Exception):
-    """Root of the trial executor's own errors (bad configuration, a cell not ready)."""
 
 
 class TrialStatus(StrEnum):

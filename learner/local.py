@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -179,7 +179,7 @@ class LocalModelLearner:
             )
         if not (np.isfinite(target_margin) and target_margin >= 0):
             raise LearnerError(f"target_margin must be >= 0, got {target_margin!r}")
-        overrides = {
+        overrides: dict[str, Any] = {
             k: v
             for k, v in (
                 ("loo_fitness", loo_fitness),

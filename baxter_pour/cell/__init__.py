@@ -1,0 +1,39 @@
+"""The cell controller node: serves ``pour/<cell>/trial`` (JSON
+:class:`~drivers.link.messages.TrialRequest` → :class:`~drivers.link.messages.TrialResult`).
+
+Two kinds of cell behind one :class:`Cell` interface (:mod:`.interface`):
+
+- :class:`SimCell` (:mod:`.simulated`): the MuJoCo cell in this process, stepped by the
+  executor's clock, its emulated scale read through the real CAN driver;
+- :class:`RobotCell` (:mod:`.robot`): Baxter through zenoh-bridge-ros1 and the CAN scale,
+  paced by the wall clock, configured by a TOML file (:class:`RobotCellConfig`).
+
+:class:`CellController` (:mod:`.service`) serves a cell's trials over Zenoh;
+:mod:`.client` has the client side (:func:`request_trial`, :func:`describe_cell`,
+:func:`outcome_from_result`). :class:`DriverScaleReader` (:mod:`.scale_reader`) is the
+executor's view of the scale driver.
+"""
+
+from __future__ import annotations
+
+from baxter_pour.cell.client import describe_cell, outcome_from_result, request_trial
+from baxter_pour.cell.interface import Cell, Tilt
+from baxter_pour.cell.robot import RobotCell, RobotCellConfig
+from baxter_pour.cell.scale_reader import DriverScaleReader
+from baxter_pour.cell.service import CellController
+from baxter_pour.cell.simulated import SimCell
+from baxter_pour.errors import CellError
+
+__all__ = [
+    "Cell",
+    "CellController",
+    "CellError",
+    "DriverScaleReader",
+    "RobotCell",
+    "RobotCellConfig",
+    "SimCell",
+    "Tilt",
+    "describe_cell",
+    "outcome_from_result",
+    "request_trial",
+]

@@ -1,0 +1,214 @@
+"""The robot cell: Baxter over zenoh-bridge-ros1 and the CAN scale, paced by the wall clock,
+configured by a TOML file (:class:`RobotCellConfig`)."""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import logging
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Self
+
+from baxter_pour.cell.interface import Cell, Tilt, log_outcome
+from baxter_pour.cell.scale_reader import DriverScaleReader
+from baxter_pour.errors import CellError
+from baxter_pour.trial import ExecutorConfig, TrialExecutor, TrialOutcome
+from drivers.arm.guarded import IN_PROCESS_WATCHDOG, GuardedArm
+from drivers.arm.watchdog import WatchdogConfig
+from drivers.clock import WallClock
+from drivers.limits import baxter_left_arm_limits
+from drivers.link import keys
+from drivers.link.messages import JointState, ScaleState
+from drivers.link.session import LinkSession, SessionConfig
+from drivers.scale.driver import ScaleConfig
+from drivers.scale.node import ScaleNode
+from trajectories.cell import CellGeometry
+
+log = logging.getLogger(__name__)
+
+__all__ = ["RobotCell", "RobotCellConfig"]
+
+_ROBOT_SECTIONS = ("name", "geometry", "zenoh", "baxter", "scale", "executor", "watchdog")
+_ZENOH_KEYS = ("connect", "listen", "loopback_only")
+
+
+@dataclass(frozen=True)
+class RobotCellConfig:
+    """A real cell, from TOML (``baxter_pour/examples/robot-cell.toml`` is a commented sample)::
+
+        name = "lab1"
+        geometry = "cell.toml"          # optional: trajectories' CellGeometry file
+        [zenoh]
+        connect = ["tcp/127.0.0.1:7447"]  # zenoh-bridge-ros1 (and the other nodes)
+        listen = ["tcp/127.0.0.1:7460"]
+        loopback_only = true            # false: endpoints on other hosts allowed
+        [baxter]                        # any BaxterConfig field
+        namespace = "*"
+        speed_ratio = 1.0
+        [scale]                         # any ScaleConfig field, plus the profile's node_id
+        interface = "socketcan"
+        channel = "can0"
+        node_id = 1
+        period_s = 0.02
+        [executor]                      # optional: any ExecutorConfig field
+        tracking_error_max_rad = 0.15
+        [watchdog]                      # optional: WatchdogConfig's max_step_rad, timeout_s
+        max_step_rad = 0.05
+    """
+
+    name: str
+    geometry: CellGeometry
+    connect: tuple[str, ...]
+    listen: tuple[str, ...]
+    baxter: dict[str, Any]
+    scale: dict[str, Any]
+    executor: dict[str, Any]
+    watchdog: dict[str, Any] = dataclasses.field(default_factory=dict)
+    loopback_only: bool = True
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> RobotCellConfig:
+        p = Path(path)
+        try:
+            data = tomllib.loads(p.read_text())
+        except tomllib.TOMLDecodeError as exc:
+            raise CellError(f"{p}: not valid TOML: {exc}") from exc
+        unknown = set(data) - set(_ROBOT_SECTIONS)
+        if unknown:
+            raise CellError(f"{p}: unknown sections/keys {sorted(unknown)}; known: "
+                            f"{list(_ROBOT_SECTIONS)}")
+        if "name" not in data:
+            raise CellError(f"{p}: needs name = \"<cell>\"")
+        for section in _ROBOT_SECTIONS[2:]:
+            if not isinstance(data.get(section, {}), dict):
+                raise CellError(f"{p}: {section} must be a [{section}] table, got "
+                                f"{data[section]!r}")
+        geometry = CellGeometry()
+        if "geometry" in data:
+            gp = Path(data["geometry"])
+            geometry = CellGeometry.from_toml(gp if gp.is_absolute() else p.parent / gp)
+        z = data.get("zenoh", {})
+        unknown = set(z) - set(_ZENOH_KEYS)
+        if unknown:
+            raise CellError(f"{p}: [zenoh] section: unknown keys {sorted(unknown)}; known: "
+                            f"{list(_ZENOH_KEYS)}")
+        loopback_only = z.get("loopback_only", True)
+        if not isinstance(loopback_only, bool):
+            raise CellError(f"{p}: [zenoh] loopback_only must be true or false, got "
+                            f"{loopback_only!r}")
+        return cls(
+            name=keys.validate_name(str(data["name"]), "cell"),
+            geometry=geometry,
+            connect=tuple(z.get("connect", ())),
+            listen=tuple(z.get("listen", ("tcp/127.0.0.1:7450",))),
+            baxter=dict(data.get("baxter", {})),
+            scale=dict(data.get("scale", {})),
+            executor=dict(data.get("executor", {})),
+            watchdog=dict(data.get("watchdog", {})),
+            loopback_only=loopback_only,
+        )
+
+    def session_config(self) -> SessionConfig:
+        """The controller's Zenoh session of this cell."""
+        return SessionConfig(listen=self.listen, connect=self.connect,
+                             loopback_only=self.loopback_only)
+
+    def watchdog_config(self) -> WatchdogConfig:
+        """The in-process watchdog the controller puts in front of Baxter (no liveliness
+        token in process)."""
+        if "require_controller_token" in self.watchdog:
+            raise CellError("[watchdog] section: require_controller_token does not apply "
+                            "in process (the controller is the arm's only client)")
+        try:
+            return dataclasses.replace(IN_PROCESS_WATCHDOG, **self.watchdog)
+        except TypeError as exc:
+            raise CellError(f"[watchdog] section: {exc}") from exc
+        except ValueError as exc:
+            raise CellError(f"[watchdog] section: {exc}") from exc
+
+
+class RobotCell(Cell):
+    """Baxter over zenoh-bridge-ros1 + the CAN scale, paced by the wall clock.
+
+    The controller talks to the bridge directly (no :class:`~drivers.arm.endpoint.
+    ArmEndpoint` in between), so the arm is wrapped in the endpoints' watchdog
+    (:class:`~drivers.arm.guarded.GuardedArm`, wall clock): a set point outside the joint
+    limits or stepping more than ``max_step_rad`` never reaches Baxter.
+    """
+
+    simulated = False
+
+    def __init__(self, config: RobotCellConfig, session: LinkSession) -> None:
+        self.config = config
+        self.name = config.name
+        self.geometry = config.geometry
+        self.session = session
+        try:
+            self.executor_config = ExecutorConfig(**config.executor)
+        except TypeError as exc:
+            raise CellError(f"[executor] section: {exc}") from exc
+        self.watchdog = config.watchdog_config()
+        self.reader = DriverScaleReader()
+        self._stack: contextlib.ExitStack | None = None
+        self._arm: GuardedArm | None = None
+        self.on_step: Callable[[int, JointState], None] | None = None
+
+    def start(self) -> Self:
+        if self._stack is not None:
+            return self
+        from drivers.baxter.arm import BaxterArm, BaxterConfig
+        from drivers.scale.profile import ScaleProfile
+
+        stack = contextlib.ExitStack()
+        try:
+            try:
+                bcfg = BaxterConfig(**self.config.baxter)
+            except TypeError as exc:
+                raise CellError(f"[baxter] section: {exc}") from exc
+            arm = BaxterArm(bcfg, self.session)
+            stack.enter_context(arm)
+            arm.enable()
+            self._arm = GuardedArm(arm, baxter_left_arm_limits(), self.watchdog)
+            s = dict(self.config.scale)
+            profile = ScaleProfile(node_id=int(s.pop("node_id", 1)))
+            try:
+                scfg = ScaleConfig(profile=profile, **s)
+            except TypeError as exc:
+                raise CellError(f"[scale] section: {exc}") from exc
+            node = ScaleNode(scfg, self.session, self.name, on_reading=self.reader.on_reading)
+            stack.enter_context(node)
+            self.reader.driver = node.driver
+            self._stack = stack
+            self._clock = WallClock()
+        except BaseException:
+            stack.close()
+            raise
+        log.info("robot cell %s started (Baxter via zenoh-bridge-ros1, scale on %s)",
+                 self.name, scfg.channel)
+        return self
+
+    def close(self) -> None:
+        stack, self._stack = self._stack, None
+        if stack is not None:
+            stack.close()
+        self._arm = None
+        self.reader.driver = None
+
+    @property
+    def arm(self) -> GuardedArm:
+        """Baxter's arm behind the controller's watchdog."""
+        if self._arm is None:
+            raise CellError(f"robot cell {self.name!r} is not started")
+        return self._arm
+
+    def run_trial(self, tilt: Tilt) -> TrialOutcome:
+        if self._arm is None:
+            raise CellError(f"robot cell {self.name!r} is not started")
+        # The first reading after start may take a frame period to arrive.
+        self.reader.wait_for(lambda r: r.state != ScaleState.STALE, 1.0)
+        ex = TrialExecutor(self._arm, self.reader, self._clock, self.geometry,
+                           config=self.executor_config, simulated=False, on_step=self.on_step)
+        return log_outcome(self.name, ex.run(tilt))

@@ -1,0 +1,76 @@
+"""The executor's view of a :class:`~drivers.scale.driver.ScaleDriver`."""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable
+
+from drivers.clock import Clock, WallClock
+from drivers.errors import ScaleError
+from drivers.link.messages import WeightReading
+from drivers.scale.driver import ScaleDriver
+
+log = logging.getLogger(__name__)
+
+__all__ = ["DriverScaleReader"]
+
+
+class DriverScaleReader:
+    """The latest reading of a :class:`ScaleDriver` (fed by the driver's receive thread
+    through :meth:`on_reading`) and a tare that lets a simulated clock run while the driver
+    waits for the transmitter's confirmation."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._latest: WeightReading | None = None
+        self.driver: ScaleDriver | None = None
+
+    def on_reading(self, reading: WeightReading) -> None:
+        with self._cond:
+            self._latest = reading
+            self._cond.notify_all()
+
+    def latest(self) -> WeightReading | None:
+        with self._cond:
+            return self._latest
+
+    def wait_for(self, pred: Callable[[WeightReading], bool], timeout_s: float) -> bool:
+        """True once the latest reading satisfies ``pred`` (checked at once), else False
+        after ``timeout_s`` wall seconds."""
+        with self._cond:
+            return self._cond.wait_for(
+                lambda: self._latest is not None and pred(self._latest), timeout_s)
+
+    def tare(self, clock: Clock, timeout_s: float) -> WeightReading:
+        driver = self.driver
+        if driver is None:
+            raise ScaleError("scale reader has no driver (the cell is not started)")
+        if isinstance(clock, WallClock):
+            return driver.tare(timeout_s)
+        # A simulated transmitter answers only as its sim advances: let the driver wait
+        # for the confirmation on a helper thread while this one runs the clock.
+        box: list[WeightReading | BaseException] = []
+        done = threading.Event()
+
+        def work() -> None:
+            try:
+                box.append(driver.tare(timeout_s))
+            except BaseException as exc:  # handed to the caller below
+                box.append(exc)
+            finally:
+                done.set()
+
+        th = threading.Thread(target=work, name="scale-tare", daemon=True)
+        th.start()
+        deadline = clock.now_s() + timeout_s
+        period = driver.config.period_s
+        while not done.wait(0.001):
+            if clock.now_s() < deadline:
+                clock.sleep_until(clock.now_s() + period)
+        th.join()
+        result = box[0]
+        if isinstance(result, BaseException):
+            log.warning("scale tare failed: %s", result)
+            raise result
+        return result
