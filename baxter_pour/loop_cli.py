@@ -56,9 +56,9 @@ def _runner(args: argparse.Namespace, node: str) -> Iterator[LinkRunner]:
     if args.cell:
         with _client_session(args, args.cell, node) as session:
             runner = LinkRunner(session, args.cell, timeout_s=args.trial_timeout)
-            from baxter_pour.campaign import _wait_for_cell
+            from baxter_pour.campaign import wait_for_cell
 
-            _wait_for_cell(runner, timeout_s=args.connect_timeout)
+            wait_for_cell(runner, timeout_s=args.connect_timeout)
             yield runner
     else:
         with embedded_sim_cell("sim", seed=args.seed) as runner:
@@ -191,9 +191,9 @@ def run_trial_cmd(args: argparse.Namespace) -> int:
         store = stack.enter_context(TrialStore(args.store)) if args.store else None
         session = stack.enter_context(_client_session(args, args.cell, "teleop"))
         runner = LinkRunner(session, args.cell, timeout_s=args.trial_timeout)
-        from baxter_pour.campaign import _wait_for_cell
+        from baxter_pour.campaign import wait_for_cell
 
-        _wait_for_cell(runner, timeout_s=args.connect_timeout)
+        wait_for_cell(runner, timeout_s=args.connect_timeout)
         if store is not None:
             out = recorded_trial(store, runner, params, role="teleop", campaign="teleop",
                                  search=None, target_g=args.target, tol_g=None)

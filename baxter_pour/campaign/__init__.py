@@ -1,0 +1,67 @@
+"""Learning campaigns: the initial random library, searches for targets, the paper's
+Fig. 2 and Fig. 3 protocols. Every pour goes through the trial service over Zenoh and is
+recorded in the :class:`~baxter_pour.store.TrialStore` before it is requested.
+
+- :mod:`.runner`: where pours run (:class:`TrialRunner`, :class:`LinkRunner`, the
+  embedded simulated cell) and :func:`recorded_trial`;
+- :mod:`.library`: the initial random library (:class:`LibraryConfig`,
+  :func:`ensure_library`);
+- :mod:`.search`: one target's search (:func:`run_search`);
+- :mod:`.protocols`: the paper's Fig. 2 and Fig. 3 protocols and their summaries;
+- :mod:`.reports`: tables, plots and the written report.
+
+Resuming: a library draw or a search pour is identified in the store by its campaign,
+role and search key. On restart the measured (and failed) rows are replayed in order and
+the campaign goes on from there; a row left ``started`` by a killed process is
+``interrupted``, is not a measurement, and the deterministic learner proposes that pour
+again. So nothing is lost and nothing is counted twice.
+
+Counting pours of a search: the measured pours of that search (0 when the library already
+holds a hit, as in the paper). A failed trial (e.g. a scale fault) is retried once with the
+same parameters; a second failure ends the search as failed with the reason.
+"""
+
+from __future__ import annotations
+
+from baxter_pour.campaign.library import Library, LibraryConfig, ensure_library
+from baxter_pour.campaign.protocols import (
+    fig2_targets,
+    fig3_bins,
+    run_fig2,
+    run_fig3,
+    summary_table,
+)
+from baxter_pour.campaign.reports import format_table, plot_fig2, plot_fig3, write_report
+from baxter_pour.campaign.runner import (
+    LinkRunner,
+    TrialRunner,
+    embedded_sim_cell,
+    recorded_trial,
+    wait_for_cell,
+)
+from baxter_pour.campaign.search import SearchOutcome, make_learner, run_search
+from baxter_pour.errors import CampaignError
+
+__all__ = [
+    "CampaignError",
+    "Library",
+    "LibraryConfig",
+    "LinkRunner",
+    "SearchOutcome",
+    "TrialRunner",
+    "embedded_sim_cell",
+    "ensure_library",
+    "fig2_targets",
+    "fig3_bins",
+    "format_table",
+    "make_learner",
+    "plot_fig2",
+    "plot_fig3",
+    "recorded_trial",
+    "run_fig2",
+    "run_fig3",
+    "run_search",
+    "summary_table",
+    "wait_for_cell",
+    "write_report",
+]
