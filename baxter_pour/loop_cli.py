@@ -1,4 +1,9 @@
-"""Commands of the closed loop: ``cell``, ``trial``, ``learn``, ``campaign``, ``trials``."""
+"""Commands of the closed loop: ``cell``, ``trial``, ``learn``, ``campaign``, ``trials``.
+
+Clients (``trial``, ``learn --cell``, ``campaign --cell``, like ``status``) find a local
+cell on :data:`~baxter_pour.options.DEFAULT_CELL_PORT` unless given ``--connect``;
+``cell --sim`` listens there by default.
+"""
 
 from __future__ import annotations
 
@@ -6,48 +11,46 @@ import argparse
 import contextlib
 import dataclasses
 import json
+import logging
 import signal
-import sys
 import threading
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from baxter_pour import options
 from baxter_pour.campaign import (
-    CampaignError,
     LibraryConfig,
     LinkRunner,
     embedded_sim_cell,
     ensure_library,
     fig2_targets,
     format_table,
+    recorded_trial,
     run_fig2,
     run_fig3,
     run_search,
+    wait_for_cell,
     write_report,
 )
+from baxter_pour.errors import CampaignError, CommandError
+from baxter_pour.progress import note
 from baxter_pour.store import TRIAL_COLUMNS, TrialStore
-from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
+from drivers.link.session import LinkSession
+from trajectories.tilt import TILT_PARAM_NAMES
+
+log = logging.getLogger(__name__)
 
 __all__ = ["register"]
 
 DEFAULT_STORE = "out/trials.db"
-DEFAULT_CELL_PORT = 7460
-
-
-def _session_args(p: argparse.ArgumentParser, *, listen_help: str) -> None:
-    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
-                   help=listen_help)
-    p.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help="Zenoh endpoint of a peer to connect to, e.g. tcp/127.0.0.1:7460 "
-                        "(repeatable)")
+#: ``cell --sim``'s cell name unless given ``--cell``.
+DEFAULT_SIM_CELL = "sim"
 
 
 def _client_session(args: argparse.Namespace, cell: str, node: str) -> LinkSession:
-    listen = tuple(args.listen or [loopback_endpoint(free_port())])
-    connect = tuple(args.connect or [loopback_endpoint(DEFAULT_CELL_PORT)])
-    return LinkSession(SessionConfig(listen=listen, connect=connect), cell=cell, node=node)
+    return LinkSession(options.client_session_config(args), cell=cell, node=node)
 
 
 @contextlib.contextmanager
@@ -56,8 +59,6 @@ def _runner(args: argparse.Namespace, node: str) -> Iterator[LinkRunner]:
     if args.cell:
         with _client_session(args, args.cell, node) as session:
             runner = LinkRunner(session, args.cell, timeout_s=args.trial_timeout)
-            from baxter_pour.campaign import wait_for_cell
-
             wait_for_cell(runner, timeout_s=args.connect_timeout)
             yield runner
     else:
@@ -65,16 +66,20 @@ def _runner(args: argparse.Namespace, node: str) -> Iterator[LinkRunner]:
             yield runner
 
 
-def _add_runner_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--cell", default=None,
-                   help="a running cell (baxter-pour cell ...) to pour with over Zenoh; "
-                        "default: a simulated cell embedded in this process")
-    _session_args(p, listen_help="this client's Zenoh listen endpoint (default: a free "
-                                 "loopback port)")
+def _add_timeouts(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trial-timeout", type=float, default=300.0, metavar="S",
                    help="seconds to wait for one trial's result (default 300)")
     p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
                    help="seconds to wait for the cell to answer (default 10)")
+
+
+def _add_runner_args(p: argparse.ArgumentParser) -> None:
+    options.add_cell_argument(
+        p, required=False,
+        help="a running cell (baxter-pour cell ...) to pour with over Zenoh; default: a "
+             "simulated cell embedded in this process")
+    options.add_client_session_arguments(p)
+    _add_timeouts(p)
     p.add_argument("--seed", type=int, default=0, help="embedded sim cell's seed (default 0)")
     p.add_argument("--store", default=DEFAULT_STORE,
                    help=f"SQLite trial store (default {DEFAULT_STORE}); campaigns resume "
@@ -84,22 +89,27 @@ def _add_runner_args(p: argparse.ArgumentParser) -> None:
 
 
 def _add_library_args(p: argparse.ArgumentParser, *, pours: int, keep: int | None) -> None:
+    defaults = LibraryConfig()
     p.add_argument("--library-pours", type=int, default=pours,
                    help=f"random pours of the initial library (default {pours})")
     p.add_argument("--library-keep", type=int, default=keep,
                    help="instead: draw random pours until this many are kept"
                         + (f" (default {keep})" if keep else ""))
-    p.add_argument("--library-seed", type=int, default=0, help="library draws' seed")
-    p.add_argument("--nothing-g", type=float, default=5.0,
-                   help="library pours below this many grams are dropped (default 5)")
-    p.add_argument("--everything-g", type=float, default=440.0,
-                   help="library pours above this many grams are dropped (default 440)")
+    p.add_argument("--library-seed", type=int, default=defaults.seed,
+                   help="library draws' seed")
+    p.add_argument("--nothing-g", type=float, default=defaults.nothing_g,
+                   help="library pours below this many grams are dropped (default "
+                        f"{defaults.nothing_g:g})")
+    p.add_argument("--everything-g", type=float, default=defaults.everything_g,
+                   help="library pours above this many grams are dropped (default "
+                        f"{defaults.everything_g:g})")
 
 
 def _library(args: argparse.Namespace) -> LibraryConfig:
     return LibraryConfig(pours=args.library_pours, keep=args.library_keep,
-                         max_pours=max(400, args.library_pours), nothing_g=args.nothing_g,
-                         everything_g=args.everything_g, seed=args.library_seed)
+                         max_pours=max(LibraryConfig().max_pours, args.library_pours),
+                         nothing_g=args.nothing_g, everything_g=args.everything_g,
+                         seed=args.library_seed)
 
 
 # --------------------------------------------------------------------------- learn
@@ -111,12 +121,12 @@ def run_learn(args: argparse.Namespace) -> int:
     campaign = args.campaign_name or f"learn-{args.method}"
     with TrialStore(args.store) as store, _runner(args, "learn") as runner:
         if store.recovered:
-            print(f"store: {len(store.recovered)} interrupted trial(s) from a killed run "
-                  "marked interrupted (not used)")
+            log.warning("store: %d interrupted trial(s) from a killed run marked "
+                        "interrupted (not used)", len(store.recovered))
         lib = ensure_library(store, runner, _library(args), campaign=campaign)
         search = f"{args.method}/tol={args.tol:g}/target={args.target:.1f}"
-        print(f"learning target {args.target:g} g ± {args.tol:g} g with {args.method} "
-              f"(cell {runner.cell}, store {args.store})")
+        note(f"learning target {args.target:g} g ± {args.tol:g} g with {args.method} "
+             f"(cell {runner.cell}, store {args.store})")
         s = run_search(store, runner, lib.X, lib.y, target_g=args.target, tol_g=args.tol,
                        method=args.method, campaign=campaign, search=search,
                        max_pours=args.max_pours)
@@ -128,9 +138,7 @@ def run_learn(args: argparse.Namespace) -> int:
     print(format_table([row], list(row)))
     if s.best_params is not None:
         print("best parameters: " + ", ".join(
-            f"{n} = {v:.4f}" for n, v in zip(
-                ("t_f_s", "rate_f_rad_s", "t_s_s", "t_r_s", "rate_r_rad_s"), s.best_params,
-                strict=True)))
+            f"{n} = {v:.4f}" for n, v in zip(TILT_PARAM_NAMES, s.best_params, strict=True)))
     if not s.success:
         print(f"no pour within tolerance: {s.reason}")
         return 1
@@ -184,15 +192,11 @@ def run_campaign(args: argparse.Namespace) -> int:
 
 
 def run_trial_cmd(args: argparse.Namespace) -> int:
-    from baxter_pour.campaign import recorded_trial
-
-    params = [args.t_f, args.rate_f, args.t_s, args.t_r, args.rate_r]
+    params = list(options.tilt_from_args(args))
     with contextlib.ExitStack() as stack:
         store = stack.enter_context(TrialStore(args.store)) if args.store else None
         session = stack.enter_context(_client_session(args, args.cell, "teleop"))
         runner = LinkRunner(session, args.cell, timeout_s=args.trial_timeout)
-        from baxter_pour.campaign import wait_for_cell
-
         wait_for_cell(runner, timeout_s=args.connect_timeout)
         if store is not None:
             out = recorded_trial(store, runner, params, role="teleop", campaign="teleop",
@@ -202,8 +206,7 @@ def run_trial_cmd(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({
             "status": out.status.value, "measured_g": out.measured_g, "reason": out.reason,
-            "params": dict(zip(("t_f_s", "rate_f_rad_s", "t_s_s", "t_r_s", "rate_r_rad_s"),
-                               params, strict=True)),
+            "params": dict(zip(TILT_PARAM_NAMES, params, strict=True)),
             "scale_state": out.scale_state, "tracking_error_rad": (
                 out.tracking_error_rad if out.tracking_error_rad == out.tracking_error_rad
                 else None),
@@ -223,25 +226,33 @@ def run_trial_cmd(args: argparse.Namespace) -> int:
 
 def run_cell(args: argparse.Namespace) -> int:
     from baxter_pour.cell import Cell, CellController, RobotCell, RobotCellConfig, SimCell
-    from trajectories.cell import CellGeometry
 
     stop = threading.Event()
     with contextlib.ExitStack() as stack:
         cell: Cell
         if args.robot:
-            rc = RobotCellConfig.from_toml(args.robot)
+            if args.config is None:
+                raise CommandError("cell --robot needs --config FILE (the robot cell's TOML; "
+                                   "see baxter_pour/examples/robot-cell.toml)")
+            if args.geometry is not None:
+                raise CommandError("cell --robot takes its geometry from its --config file")
+            rc = RobotCellConfig.from_toml(args.config)
+            if args.cell is not None and args.cell != rc.name:
+                raise CommandError(f"--cell {args.cell!r} is not the name in {args.config} "
+                                   f"({rc.name!r})")
             scfg = dataclasses.replace(rc.session_config(),
                                        listen=tuple(args.listen or rc.listen),
                                        connect=tuple(args.connect or rc.connect))
             session = stack.enter_context(LinkSession(scfg, cell=rc.name, node="controller"))
             cell = stack.enter_context(RobotCell(rc, session))
         else:
-            name = args.name
-            listen = tuple(args.listen or [loopback_endpoint(DEFAULT_CELL_PORT)])
+            if args.config is not None:
+                raise CommandError("--config FILE is the robot cell's: use it with --robot")
+            name = args.cell or DEFAULT_SIM_CELL
             session = stack.enter_context(LinkSession(
-                SessionConfig(listen=listen, connect=tuple(args.connect)), cell=name,
+                options.server_session_config(args, options.DEFAULT_CELL_PORT), cell=name,
                 node="controller"))
-            geometry = CellGeometry.from_toml(args.geometry) if args.geometry else None
+            geometry = options.geometry_from_args(args) if args.geometry else None
             cell = stack.enter_context(SimCell(name, geometry, seed=args.seed,
                                                session=session))
         store = stack.enter_context(TrialStore(args.store)) if args.store else None
@@ -256,8 +267,9 @@ def run_cell(args: argparse.Namespace) -> int:
         finally:
             signal.signal(signal.SIGTERM, previous)
         print(f"cell {cell.name}: served {controller.served} trial(s)", flush=True)
-        for exc in controller.errors:
-            print(f"cell {cell.name}: error: {type(exc).__name__}: {exc}", file=sys.stderr)
+        if controller.errors:
+            log.error("cell %s: %d request(s) ended in an error (each logged above)",
+                      cell.name, len(controller.errors))
     return 0
 
 
@@ -343,42 +355,40 @@ def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "trial", help="teleoperate one pour over Zenoh and print the result",
         description="Send the five tilt parameters to a running cell's trial service.")
-    p.add_argument("--cell", required=True, help="cell name (pour/<cell>/trial)")
-    p.add_argument("--t-f", type=float, required=True, help="forward tilt time, s [0.3, 2]")
-    p.add_argument("--rate-f", type=float, required=True,
-                   help="forward tilt rate, rad/s [0.1, 1]")
-    p.add_argument("--t-s", type=float, required=True, help="steady pouring time, s [0.3, 3]")
-    p.add_argument("--t-r", type=float, required=True, help="reverse tilt time, s [0.3, 2]")
-    p.add_argument("--rate-r", type=float, required=True,
-                   help="reverse tilt rate, rad/s [0.1, 1]")
+    options.add_cell_argument(p)
+    options.add_tilt_arguments(p)
     p.add_argument("--target", type=float, default=None, help="target mass, grams (recorded)")
     p.add_argument("--json", action="store_true", help="print the result as one JSON line")
     p.add_argument("--store", default=None, help="also record the trial in this trial store")
-    p.add_argument("--trial-timeout", type=float, default=300.0, metavar="S",
-                   help="seconds to wait for the result (default 300)")
-    p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
-                   help="seconds to wait for the cell to answer (default 10)")
-    _session_args(p, listen_help="this client's Zenoh listen endpoint (default: a free "
-                                 "loopback port)")
+    _add_timeouts(p)
+    options.add_client_session_arguments(p)
     p.set_defaults(func=run_trial_cmd)
 
     p = subparsers.add_parser(
         "cell", help="serve a cell's trial service (simulated or the robot)",
         description="Serve pour/<cell>/trial. --sim: the MuJoCo cell in this process "
-                    f"(listening on tcp/127.0.0.1:{DEFAULT_CELL_PORT} by default). "
-                    "--robot FILE: Baxter via zenoh-bridge-ros1 and the CAN scale, "
-                    "configured by a TOML file (see baxter_pour.cell.RobotCellConfig).")
+                    f"(listening on tcp/127.0.0.1:{options.DEFAULT_CELL_PORT} by default, "
+                    "where the clients look for a local cell). --robot --config FILE: "
+                    "Baxter via zenoh-bridge-ros1 and the CAN scale, configured by a TOML "
+                    "file (see baxter_pour.cell.RobotCellConfig).")
     kind = p.add_mutually_exclusive_group(required=True)
     kind.add_argument("--sim", action="store_true", help="serve a simulated cell")
-    kind.add_argument("--robot", metavar="TOML", help="serve the robot cell of this config")
-    p.add_argument("--name", default="sim", help="--sim: cell name (default sim)")
-    p.add_argument("--geometry", default=None, help="--sim: cell geometry TOML (trajectories)")
+    kind.add_argument("--robot", action="store_true",
+                      help="serve the robot cell of --config FILE")
+    p.add_argument("--config", type=Path, default=None, metavar="FILE",
+                   help="--robot: the robot cell's config (TOML, e.g. "
+                        "baxter_pour/examples/robot-cell.toml)")
+    options.add_cell_argument(p, required=False,
+                              help=f"--sim: cell name (default {DEFAULT_SIM_CELL}); --robot: "
+                                   "the config's name (checked if given)")
+    options.add_geometry_argument(p)
     p.add_argument("--seed", type=int, default=0, help="--sim: the sim's seed (default 0)")
     p.add_argument("--store", default=None, help="record every served trial in this store")
     p.add_argument("--duration", type=float, default=None,
                    help="seconds to serve (default: until Ctrl-C / SIGTERM)")
-    _session_args(p, listen_help=f"Zenoh listen endpoint (default tcp/127.0.0.1:"
-                                 f"{DEFAULT_CELL_PORT}; --robot: the config's)")
+    options.add_session_arguments(
+        p, listen_help=f"Zenoh listen endpoint (default tcp/127.0.0.1:"
+                       f"{options.DEFAULT_CELL_PORT}; --robot: the config's)")
     p.set_defaults(func=run_cell)
 
     p = subparsers.add_parser("trials", help="list or export the trial store")

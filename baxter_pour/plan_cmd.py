@@ -3,33 +3,44 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+from baxter_pour.options import (
+    add_geometry_argument,
+    add_tilt_arguments,
+    geometry_from_args,
+    tilt_from_args,
+)
+
+if TYPE_CHECKING:
+    from trajectories.plan import PourPlan
+
+log = logging.getLogger(__name__)
+
+#: ``plan``'s default tilt (s, rad/s, s, s, rad/s).
+PLAN_DEFAULT_TILT = (1.0, 0.8, 1.0, 1.0, 0.8)
 
 
 def register(subparsers: Any) -> None:
     parser: argparse.ArgumentParser = subparsers.add_parser(
         "plan", help="plan a pour: tilt parameters → Baxter joint trajectory (JSON, CSV, PNG)"
     )
-    parser.add_argument("--t-f", type=float, default=1.0, help="forward tilt time, s")
-    parser.add_argument("--rate-f", type=float, default=0.8, help="forward tilt rate, rad/s")
-    parser.add_argument("--t-s", type=float, default=1.0, help="steady pouring time, s")
-    parser.add_argument("--t-r", type=float, default=1.0, help="reverse tilt time, s")
-    parser.add_argument("--rate-r", type=float, default=0.8, help="reverse tilt rate, rad/s")
-    parser.add_argument("--cell", type=Path, default=None, help="cell geometry TOML")
+    add_tilt_arguments(parser, defaults=PLAN_DEFAULT_TILT)
+    add_geometry_argument(parser)
     parser.add_argument("--rate-hz", type=float, default=100.0, help="sample rate, Hz")
     parser.add_argument("--out", type=Path, required=True, help="output directory")
     parser.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from trajectories.cell import CellGeometry
     from trajectories.plan import plan_pour
     from trajectories.tilt import TiltParams
 
-    params = TiltParams(args.t_f, args.rate_f, args.t_s, args.t_r, args.rate_r)
-    cell = CellGeometry.from_toml(args.cell) if args.cell is not None else CellGeometry()
+    params = TiltParams(*tilt_from_args(args))
+    cell = geometry_from_args(args)
     plan = plan_pour(params, cell, rate_hz=args.rate_hz)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -45,12 +56,13 @@ def run(args: argparse.Namespace) -> int:
     print(f"  tracking error while pouring: spout {plan.max_spout_error_m * 1e3:.2g} mm, "
           f"tilt {math.degrees(plan.max_tilt_error_rad):.2g}°")
     for dev in plan.deviations:
+        log.info("plan deviates from the requested tilt: %s", dev)
         print(f"  deviation: {dev}")
     print(f"wrote {out / 'plan.json'}, {out / 'plan.csv'}, {out / 'plan.png'}")
     return 0
 
 
-def plot_plan(plan: Any, path: Path) -> None:
+def plot_plan(plan: PourPlan, path: Path) -> None:
     """Joint angles and velocities against their limits, tilt, spout-to-cup distance."""
     import matplotlib
 

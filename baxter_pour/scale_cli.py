@@ -4,17 +4,25 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import logging
 import threading
 from typing import Any
 
-from baxter_pour.status_cli import add_session_arguments, session_config_from_args
+from baxter_pour.options import (
+    DEFAULT_SCALE_PORT,
+    add_cell_argument,
+    add_session_arguments,
+    server_session_config,
+)
 from drivers.errors import ScaleError
-from drivers.link.messages import WeightReading
+from drivers.link.messages import ScaleState, WeightReading
 from drivers.link.session import LinkSession
 from drivers.scale.device import VirtualScaleConfig, VirtualScaleDevice
 from drivers.scale.driver import ScaleConfig
 from drivers.scale.node import ScaleNode
 from drivers.scale.profile import ScaleProfile
+
+log = logging.getLogger(__name__)
 
 __all__ = ["register"]
 
@@ -31,7 +39,11 @@ def run_scale(args: argparse.Namespace) -> int:
 
     def report(r: WeightReading) -> None:
         if not last_state or last_state[0] != r.state:
+            # The node's running output: one line per change of state; a fault is also
+            # logged with its reason.
             print(f"scale: {r.state} {r.grams:.2f} g {r.detail}".rstrip(), flush=True)
+            if r.state not in (ScaleState.OK, ScaleState.UNSTABLE):
+                log.warning("scale %s: %s %s", args.cell, r.state, r.detail)
             last_state[:] = [r.state]
 
     with contextlib.ExitStack() as stack:
@@ -41,7 +53,7 @@ def run_scale(args: argparse.Namespace) -> int:
                 period_s=args.period)))
             dev.set_load(args.emulate)
         session = stack.enter_context(LinkSession(
-            session_config_from_args(args, "tcp/127.0.0.1:7448"), cell=args.cell, node="scale"))
+            server_session_config(args, DEFAULT_SCALE_PORT), cell=args.cell, node="scale"))
         node = stack.enter_context(ScaleNode(config, session, args.cell, on_reading=report))
         with contextlib.suppress(KeyboardInterrupt):
             stop.wait(args.duration)
@@ -64,5 +76,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--emulate", type=float, default=None, metavar="GRAMS",
                    help="with --interface virtual: also run an emulated scale with this load")
     p.add_argument("--duration", type=float, default=None, help="seconds to run (default: ever)")
-    add_session_arguments(p, listen_default="tcp/127.0.0.1:7448")
+    add_cell_argument(p)
+    add_session_arguments(p, listen_help=f"Zenoh listen endpoint, loopback only (default "
+                                         f"tcp/127.0.0.1:{DEFAULT_SCALE_PORT})")
     p.set_defaults(func=run_scale)

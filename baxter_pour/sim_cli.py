@@ -3,11 +3,25 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 from pathlib import Path
 from typing import Any
 
+from baxter_pour.options import (
+    add_geometry_argument,
+    add_tilt_arguments,
+    geometry_from_args,
+    tilt_from_args,
+)
+
+log = logging.getLogger(__name__)
+
 __all__ = ["register"]
+
+#: ``sim render``'s default tilt: a partial pour (about 350 g into the cup in the default
+#: cell).
+RENDER_DEFAULT_TILT = (1.0, 0.6, 2.0, 1.0, 0.8)
 
 
 def _render(args: argparse.Namespace) -> int:
@@ -17,14 +31,13 @@ def _render(args: argparse.Namespace) -> int:
     check_gl_backend()  # before anything imports mujoco, which rejects a bad MUJOCO_GL
     from sim.config import config_from_cell
     from sim.render import render_pour
-    from trajectories.cell import CellGeometry
     from trajectories.plan import plan_pour
     from trajectories.tilt import TiltParams
 
     # The project's planner in the cell it plans for (one CellGeometry for both).
-    cell = CellGeometry.from_toml(args.cell) if args.cell else CellGeometry()
+    cell = geometry_from_args(args)
     config = config_from_cell(cell)
-    params = TiltParams(args.t_f, args.rate_f, args.t_s, args.t_r, args.rate_r)
+    params = TiltParams(*tilt_from_args(args))
     plan = plan_pour(params, cell)
     files = render_pour(config, plan, Path(args.out), fps=args.fps, width=args.width,
                         height=args.height, seed=args.seed)
@@ -43,14 +56,8 @@ def register(subparsers: Any) -> None:
         "render", help="render a pour offscreen to PNG frames and a GIF (MUJOCO_GL=egl|osmesa)"
     )
     render.add_argument("--out", required=True, help="output directory")
-    # Defaults: a partial pour (about 350 g into the cup in the default cell).
-    render.add_argument("--t-f", type=float, default=1.0, help="forward tilt time, s")
-    render.add_argument("--rate-f", type=float, default=0.6, help="forward tilt rate, rad/s")
-    render.add_argument("--t-s", type=float, default=2.0, help="steady pouring time, s")
-    render.add_argument("--t-r", type=float, default=1.0, help="reverse tilt time, s")
-    render.add_argument("--rate-r", type=float, default=0.8, help="reverse tilt rate, rad/s")
-    render.add_argument("--cell", default=None, help="cell geometry TOML (default cell if "
-                        "omitted)")
+    add_tilt_arguments(render, defaults=RENDER_DEFAULT_TILT)
+    add_geometry_argument(render)
     render.add_argument("--fps", type=float, default=20.0, help="frames per sim second")
     render.add_argument("--width", type=int, default=640)
     render.add_argument("--height", type=int, default=480)

@@ -1,51 +1,52 @@
-"""``baxter-pour status``: the live nodes of a cell and the age of its last readings."""
+"""``baxter-pour status``: the live nodes of a cell and the age of its last readings.
+
+Like every client it finds a local cell on the default port
+(:data:`~baxter_pour.options.DEFAULT_CELL_PORT`) unless given ``--connect``.
+"""
 
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import threading
 import time
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 import zenoh
 
+from baxter_pour.options import (
+    add_cell_argument,
+    add_client_session_arguments,
+    client_session_config,
+)
 from drivers.link import MessageError, keys
 from drivers.link.messages import JointState, WeightReading, decode
-from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
+from drivers.link.session import LinkSession
 
-__all__ = ["add_session_arguments", "register", "session_config_from_args"]
+log = logging.getLogger(__name__)
 
+__all__ = ["register"]
 
-def add_session_arguments(parser: argparse.ArgumentParser, *, listen_default: str) -> None:
-    parser.add_argument("--cell", required=True, help="cell name (pour/<cell>/...)")
-    parser.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
-                        help=f"Zenoh listen endpoint, loopback only (default {listen_default})")
-    parser.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                        help="Zenoh endpoint of a peer to connect to (repeatable)")
+_M = TypeVar("_M", JointState, WeightReading)
 
 
-def session_config_from_args(args: argparse.Namespace, listen_default: str) -> SessionConfig:
-    return SessionConfig(listen=tuple(args.listen or [listen_default]),
-                         connect=tuple(args.connect))
-
-
-class _Last:
+class _Last(Generic[_M]):
     def __init__(self) -> None:
         self.lock = threading.Lock()
-        self.sample: Any = None
+        self.sample: _M | None = None
         self.arrived = 0.0
         self.event = threading.Event()
         self.errors = 0
 
-    def put(self, value: Any) -> None:
+    def put(self, value: _M) -> None:
         with self.lock:
             self.sample = value
             self.arrived = time.monotonic()
         self.event.set()
 
 
-def _age(last: _Last, now_ns: int) -> str:
+def _age(last: _Last[Any], now_ns: int) -> str:
     s = last.sample
     if s is None:
         return "none seen" + (f" ({last.errors} undecodable)" if last.errors else "")
@@ -62,7 +63,7 @@ WAITED_LIMB = "left"
 STREAM_GRACE_S = 0.2
 
 
-def _wait_streams(streams: list[_Last], deadline: float) -> None:
+def _wait_streams(streams: list[_Last[Any]], deadline: float) -> None:
     """Until every stream has a sample, or ``STREAM_GRACE_S`` after the first one arrived
     (a node serving only some streams, e.g. a lone scale), or ``deadline``."""
     first: float | None = None
@@ -81,16 +82,19 @@ def _wait_streams(streams: list[_Last], deadline: float) -> None:
 
 def run_status(args: argparse.Namespace) -> int:
     cell = keys.validate_name(args.cell, "cell")
-    cfg = session_config_from_args(args, loopback_endpoint(free_port()))
-    arm = {limb: _Last() for limb in keys.LIMBS}
-    scale = _Last()
+    cfg = client_session_config(args)
+    arm: dict[str, _Last[JointState]] = {limb: _Last() for limb in keys.LIMBS}
+    scale: _Last[WeightReading] = _Last()
 
-    def sub(target: _Last, cls: type[Any]) -> Any:
+    def sub(target: _Last[_M], cls: type[_M]) -> Any:
         def on_sample(sample: zenoh.Sample) -> None:
             try:
                 target.put(decode(sample.payload.to_bytes(), cls))
-            except MessageError:
+            except MessageError as exc:
                 target.errors += 1
+                if target.errors == 1:  # once per stream: they arrive at up to 100 Hz
+                    log.warning("status: undecodable %s on %s: %s", cls.__name__,
+                                sample.key_expr, exc)
         return on_sample
 
     with LinkSession(cfg, cell=cell, node=f"status-{os.getpid()}") as s:
@@ -128,7 +132,8 @@ def register(subparsers: Any) -> None:
                     f"{WAITED_LIMB} arm's state and the scale's weight; a stream still silent "
                     f"{STREAM_GRACE_S} s after another one answered is reported as none "
                     "seen. Returns at once when no node of the cell is alive.")
-    add_session_arguments(parser, listen_default="tcp/127.0.0.1:<free port>")
+    add_cell_argument(parser)
+    add_client_session_arguments(parser)
     parser.add_argument("--timeout", type=float, default=1.0,
                         help="at most this many seconds to wait for tokens and samples (default 1)")
     parser.set_defaults(func=run_status)

@@ -44,5 +44,5 @@ def test_a_bad_robot_config_names_the_problem(tmp_path: Path,
                                               capsys: pytest.CaptureFixture[str]) -> None:
     cfg = tmp_path / "robot.toml"
     cfg.write_text('name = "lab1"\n[baxter]\nspeed = 2\n[zenoh]\nlisten = ["tcp/127.0.0.1:0"]\n')
-    assert main(["cell", "--robot", str(cfg), "--duration", "0"]) == 2
+    assert main(["cell", "--robot", "--config", str(cfg), "--duration", "0"]) == 2
     assert "[baxter] section" in capsys.readouterr().err

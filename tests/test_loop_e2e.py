@@ -126,7 +126,7 @@ def test_teleoperated_trial_from_the_cli_against_a_cell_in_another_process(
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     store = tmp_path / "cell.db"
-    with running([*_CLI, "cell", "--sim", "--name", "tele", "--listen", endpoint,
+    with running([*_CLI, "cell", "--sim", "--cell", "tele", "--listen", endpoint,
                   "--store", str(store)]) as cell:
         cell.wait_for(r"serving pour/tele/trial", timeout_s=120)
         trial = subprocess.run(

@@ -182,7 +182,7 @@ def test_cli_plan_writes_outputs(tmp_path: Path, capsys: pytest.CaptureFixture[s
     cell = tmp_path / "cell.toml"
     cell.write_text(CellGeometry().to_toml())
     rc = main(["plan", "--t-f", "1.0", "--rate-f", "0.8", "--t-s", "1.0", "--t-r", "1.0",
-               "--rate-r", "0.8", "--cell", str(cell), "--out", str(tmp_path / "out")])
+               "--rate-r", "0.8", "--geometry", str(cell), "--out", str(tmp_path / "out")])
     assert rc == 0
     for name in ("plan.json", "plan.csv", "plan.png"):
         assert (tmp_path / "out" / name).stat().st_size > 0
