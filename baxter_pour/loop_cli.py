@@ -34,6 +34,7 @@ from baxter_pour.campaign import (
     wait_for_cell,
     write_report,
 )
+from baxter_pour.cell.simulated import SIM_STREAM_RATE_HZ
 from baxter_pour.errors import CampaignError, CommandError
 from baxter_pour.progress import note
 from baxter_pour.store import TRIAL_COLUMNS, TrialStore
@@ -254,7 +255,8 @@ def run_cell(args: argparse.Namespace) -> int:
                 node="controller"))
             geometry = options.geometry_from_args(args) if args.geometry else None
             cell = stack.enter_context(SimCell(name, geometry, seed=args.seed,
-                                               session=session))
+                                               session=session,
+                                               stream_rate_hz=args.stream_rate_hz))
         store = stack.enter_context(TrialStore(args.store)) if args.store else None
         controller = stack.enter_context(CellController(cell, session, store))
         kind = "simulated" if cell.simulated else "robot"
@@ -383,6 +385,9 @@ def register(subparsers: Any) -> None:
                                    "the config's name (checked if given)")
     options.add_geometry_argument(p)
     p.add_argument("--seed", type=int, default=0, help="--sim: the sim's seed (default 0)")
+    p.add_argument("--stream-rate-hz", type=float, default=SIM_STREAM_RATE_HZ, metavar="HZ",
+                   help="--sim: between trials, publish the arm's and turntable's states at "
+                        f"this rate, Hz (default {SIM_STREAM_RATE_HZ:g})")
     p.add_argument("--store", default=None, help="record every served trial in this store")
     p.add_argument("--duration", type=float, default=None,
                    help="seconds to serve (default: until Ctrl-C / SIGTERM)")

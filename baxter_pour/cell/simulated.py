@@ -8,6 +8,18 @@ CAN frames on a python-can ``virtual`` bus that the real
 each step the clock waits until the driver has seen the sim's latest frame, so readings
 are in step with sim time. Each trial after the first starts by resetting the sim in place
 (bottle refilled, cup emptied, arm at home).
+
+Served on the link (``baxter-pour cell --sim``: a :class:`~baxter_pour.cell.service.
+CellController` over a SimCell with a session and ``stream_rate_hz``), the cell is a cell
+like the real one to every other node: between trials the sim runs on in real time (the
+arm holding, the turntable turning, the scale reading) and the cell publishes, at
+``stream_rate_hz``, the left arm's state (``pour/<cell>/arm/left/state``) and the
+turntable's (``pour/<cell>/turntable/state``); the scale's readings go out on
+``pour/<cell>/scale/weight`` as the driver receives them, and its tare queryable answers.
+During a trial the executor has the sim to itself (it runs as fast as it can); the trial
+starts from a reset sim whatever ran between trials, so the results do not depend on how
+long the cell idled. The arm's command key is not served: the cell's arm is its
+controller's, as Baxter's is the robot cell's.
 """
 
 from __future__ import annotations
@@ -15,9 +27,15 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import logging
+import math
+import threading
+import time
 import uuid
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, Self
+
+import msgspec
+import zenoh
 
 from baxter_pour.cell.interface import Cell, Tilt, log_outcome
 from baxter_pour.cell.scale_reader import DriverScaleReader
@@ -28,8 +46,8 @@ from drivers.arm.guarded import IN_PROCESS_WATCHDOG, GuardedArm
 from drivers.arm.watchdog import WatchdogConfig
 from drivers.limits import baxter_left_arm_limits
 from drivers.link import keys
-from drivers.link.messages import JointState
-from drivers.link.session import LinkSession
+from drivers.link.messages import JointState, TurntableState, encode
+from drivers.link.session import STATE_QOS, LinkSession
 from drivers.scale.driver import ScaleConfig, ScaleDriver
 from drivers.scale.node import ScaleNode
 from trajectories.cell import CellGeometry
@@ -41,7 +59,16 @@ if TYPE_CHECKING:  # sim (MuJoCo) is imported when the cell starts
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SimCell"]
+__all__ = ["SIM_STREAM_RATE_HZ", "SimCell"]
+
+#: ``baxter-pour cell --sim``'s rate of the arm and turntable states between trials, Hz
+#: (the turntable's ≥ 50 Hz of the link's design; Baxter's SDK publishes at 100 Hz).
+SIM_STREAM_RATE_HZ = 50.0
+#: At most this much sim time per tick between trials, s: after a stall (a trial just
+#: ended, a slow machine) the sim does not jump ahead to catch up.
+_IDLE_MAX_STEP_S = 0.1
+#: Highest ``stream_rate_hz`` accepted, Hz.
+_STREAM_RATE_MAX_HZ = 1000.0
 
 
 class _SyncedSimClock:
@@ -68,8 +95,10 @@ class SimCell(Cell):
 
     ``session``: if given, the scale's readings are also published on the link
     (``pour/<cell>/scale/weight``, and its tare queryable) through a
-    :class:`~drivers.scale.node.ScaleNode`. ``seed``: the sim's seed of the first
-    trial; each later trial uses the next (trial-to-trial spread with a
+    :class:`~drivers.scale.node.ScaleNode`. ``stream_rate_hz`` (needs ``session``): keep
+    the sim running in real time between trials and publish the arm's and the
+    turntable's states at this rate (see the module doc). ``seed``: the sim's seed of the
+    first trial; each later trial uses the next (trial-to-trial spread with a
     :class:`~sim.config.NoiseConfig`).
     """
 
@@ -79,8 +108,16 @@ class SimCell(Cell):
                  seed: int = 0, session: LinkSession | None = None,
                  executor_config: ExecutorConfig | None = None,
                  sim_config: SimConfig | None = None,
-                 watchdog: WatchdogConfig = IN_PROCESS_WATCHDOG) -> None:
+                 watchdog: WatchdogConfig = IN_PROCESS_WATCHDOG,
+                 stream_rate_hz: float | None = None) -> None:
         self.name = keys.validate_name(name, "cell")
+        if stream_rate_hz is not None:
+            if not (math.isfinite(stream_rate_hz) and 0 < stream_rate_hz <= _STREAM_RATE_MAX_HZ):
+                raise CellError(f"stream_rate_hz={stream_rate_hz!r} must be in "
+                                f"(0, {_STREAM_RATE_MAX_HZ:g}] Hz")
+            if session is None:
+                raise CellError(f"stream_rate_hz={stream_rate_hz!r}: streams need a session")
+        self.stream_rate_hz = stream_rate_hz
         self.watchdog = watchdog
         self.geometry = geometry or CellGeometry()
         self.seed = seed
@@ -97,6 +134,12 @@ class SimCell(Cell):
         self._dirty = False
         self._frames_polled = -1
         self.on_step: Callable[[int, JointState], None] | None = None
+        # The sim is the trial's or the idle streams': one at a time.
+        self._lock = threading.RLock()
+        self._stop = threading.Event()
+        self._idle_thread: threading.Thread | None = None
+        self._publishers: tuple[zenoh.Publisher, ...] = ()
+        self.states_published = 0
 
     @property
     def arm(self) -> SimArm:
@@ -171,7 +214,10 @@ class SimCell(Cell):
             # The sim's first frames went out before the driver listened: run it a few
             # frame periods so that the driver has a current reading.
             self._clock.sleep_until(arm.sim_time_s() + 3 * period)
+            if self.stream_rate_hz is not None:
+                self._start_streams(self.stream_rate_hz)
         except BaseException:
+            self._stop_streams()
             stack.close()
             self._stack = None
             self._sim = self._arm = self._guarded = None
@@ -181,6 +227,7 @@ class SimCell(Cell):
         return self
 
     def close(self) -> None:
+        self._stop_streams()
         stack, self._stack = self._stack, None
         try:
             if stack is not None:
@@ -189,6 +236,60 @@ class SimCell(Cell):
             self._sim = self._arm = self._guarded = None
             self.reader.driver = None
             resources.untrack(self)
+
+    # -- between trials ----------------------------------------------------------------
+    def _start_streams(self, rate_hz: float) -> None:
+        session = self.session
+        assert session is not None  # checked in __init__
+        arm_pub = session.publisher(keys.arm_state(self.name, "left"), STATE_QOS)
+        turntable_pub = session.publisher(keys.turntable_state(self.name), STATE_QOS)
+        self._stop.clear()
+        self._publishers = (arm_pub, turntable_pub)
+        self._idle_thread = threading.Thread(
+            target=self._run_streams, args=(rate_hz, arm_pub, turntable_pub),
+            name=f"sim-cell-{self.name}-streams", daemon=True)
+        self._idle_thread.start()
+
+    def _stop_streams(self) -> None:
+        self._stop.set()
+        thread, self._idle_thread = self._idle_thread, None
+        if thread is not None:
+            thread.join(timeout=10.0)
+        publishers, self._publishers = self._publishers, ()
+        if self.session is not None and self.session.is_open:
+            for pub in publishers:
+                self.session.undeclare(pub)
+
+    def _run_streams(self, rate_hz: float, arm_pub: zenoh.Publisher,
+                     turntable_pub: zenoh.Publisher) -> None:
+        """Between trials: the sim on in real time, the arm's and turntable's states out."""
+        period = 1.0 / rate_hz
+        speed = self.geometry.turntable_speed_rad_s
+        next_t = last = time.monotonic()
+        while not self._stop.wait(max(0.0, next_t - time.monotonic())):
+            with self._lock:  # waits while a trial runs
+                if self._stop.is_set() or self._stack is None:
+                    return
+                now = time.monotonic()
+                dt, last = min(now - last, _IDLE_MAX_STEP_S), now
+                try:
+                    self._clock.sleep_until(self.arm.sim_time_s() + dt)
+                    self._dirty = True  # the next trial starts from a reset sim
+                    angle = self.arm.sim_state().turntable_angle_rad
+                    state = self.arm.read_state()
+                except Exception as exc:  # the cell goes on serving trials; say why
+                    log.error("sim cell %s: the streams between trials stopped: %s: %s",
+                              self.name, type(exc).__name__, exc)
+                    return
+            stamp = time.time_ns()  # the states of a real-time cell: wall-clock stamps
+            self.states_published += 1
+            arm_pub.put(encode(msgspec.structs.replace(state, stamp_ns=stamp)))
+            turntable_pub.put(encode(TurntableState(
+                seq=self.states_published, stamp_ns=stamp,
+                angle_rad=math.remainder(angle, 2 * math.pi), speed_rad_s=speed)))
+            next_t += period
+            if next_t < now:
+                next_t = now
 
     def sync_scale(self, force: bool = False) -> None:
         """Have the scale driver receive every frame waiting on the CAN bus.
@@ -214,7 +315,7 @@ class SimCell(Cell):
         reset in place with the next seed: what a newly opened sim of that seed does,
         without rebuilding the model)."""
         sim = self.sim
-        with self.arm.locked():
+        with self._lock, self.arm.locked():
             sim.reset(seed=self.seed + self.trials_run)
             # A new sim restarts its clock: the watchdog's last command is from the old
             # time line. Hold (reference = the measured pose) until the next stream.
@@ -238,8 +339,9 @@ class SimCell(Cell):
         """One pour; a cell that has poured before is reset first (as a technician
         refills the bottle and empties the cup before the next pour), so that between
         trials the sim shows how the last one ended."""
-        if self._dirty:
-            self.reset()
-        self.trials_run += 1
-        self._dirty = True
-        return log_outcome(self.name, self.executor().run(tilt))
+        with self._lock:
+            if self._dirty:
+                self.reset()
+            self.trials_run += 1
+            self._dirty = True
+            return log_outcome(self.name, self.executor().run(tilt))

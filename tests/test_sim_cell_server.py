@@ -1,0 +1,138 @@
+"""The one simulated-cell server (``baxter-pour cell --sim``: a SimCell with a session
+behind the CellController), in process (tare through the link, trials in between) and as
+its own process (state, weight, turntable and ``baxter-pour status`` over real Zenoh
+sessions on loopback)."""
+
+from __future__ import annotations
+
+import os
+import queue
+import re
+import signal
+import subprocess
+import sys
+import uuid
+from pathlib import Path
+
+import pytest
+
+from baxter_pour.cell import CellController, CellError, SimCell
+from baxter_pour.cli import main
+from drivers.link import keys
+from drivers.link.messages import (
+    ArmStatus,
+    JointState,
+    ScaleState,
+    TareReply,
+    TareRequest,
+    TrialRequest,
+    TrialResult,
+    TurntableState,
+    WeightReading,
+    decode,
+    decode_json,
+    encode,
+    encode_json,
+)
+from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
+from trajectories.cell import CellGeometry
+
+ROOT = Path(__file__).resolve().parents[1]
+#: A pour of about 400 g in the default cell.
+_TILT = [1.88, 0.97, 0.34, 1.77, 0.98]
+
+
+def _client(port: int, cell: str, node: str) -> LinkSession:
+    return LinkSession(SessionConfig(listen=(loopback_endpoint(free_port()),),
+                                     connect=(loopback_endpoint(port),)), cell=cell, node=node)
+
+
+def _get(q: queue.Queue[bytes], timeout_s: float = 5.0) -> bytes:
+    try:
+        return q.get(timeout=timeout_s)
+    except queue.Empty:
+        raise AssertionError(f"nothing arrived within {timeout_s} s") from None
+
+
+def test_config_rejects_streams_the_cell_cannot_serve() -> None:
+    with pytest.raises(CellError, match="stream_rate_hz"):
+        SimCell("c1", stream_rate_hz=0.0)
+    with pytest.raises(CellError, match="need a session"):
+        SimCell("c1", stream_rate_hz=50.0)
+
+
+def test_in_process_cell_streams_tares_and_pours_between_them() -> None:
+    port, cell = free_port(), "simcell-inproc"
+    states: queue.Queue[bytes] = queue.Queue()
+    with LinkSession(SessionConfig(listen=(loopback_endpoint(port),)), cell=cell,
+                     node="controller") as server, \
+            SimCell(cell, session=server, stream_rate_hz=50.0) as sim, \
+            CellController(sim, server), _client(port, cell, "probe") as probe:
+        probe.subscribe(keys.arm_state(cell, "left"), lambda s: states.put(s.payload.to_bytes()))
+        s = decode(_get(states), JointState)
+        assert s.names[0] == "left_s0"
+        assert s.status in (ArmStatus.HOLDING, ArmStatus.TRACKING)
+        # The tare over the link: the transmitter confirms as the sim runs between trials.
+        reply = decode(probe.query(keys.scale_tare(cell), encode(TareRequest("tare")),
+                                   timeout_s=5.0), TareReply)
+        assert reply.ok, reply.detail
+        result = decode_json(probe.query(keys.trial(cell), encode_json(TrialRequest(
+            trial_id=uuid.uuid4().hex, tilt=_TILT, target_g=0.0, options={})),
+            timeout_s=120.0), TrialResult)
+        assert result.status == "ok", result.detail
+        assert result.measured_g is not None
+        assert 50.0 < result.measured_g < 450.0
+        # After the trial the streams go on: the arm holds where the trial left it.
+        while not states.empty():
+            states.get_nowait()
+        after = decode(_get(states), JointState)
+        assert after.status in (ArmStatus.HOLDING, ArmStatus.TRACKING)
+        assert sim.trials_run == 1
+
+
+def test_cell_sim_as_a_process_serves_state_weight_turntable_and_status(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    port, cell = free_port(), "simcell-proc"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "baxter_pour", "cell", "--sim", "--cell", cell,
+         "--listen", loopback_endpoint(port)],
+        cwd=ROOT, env=dict(os.environ), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+        text=True)
+    streams: dict[str, queue.Queue[bytes]] = {k: queue.Queue() for k in ("arm", "w", "tt")}
+    up: queue.Queue[str] = queue.Queue()
+    try:
+        with _client(port, cell, "probe") as probe:
+            probe.watch_liveliness(keys.alive(cell, "controller"),
+                                   lambda k, a: up.put(k) if a else None)
+            for name, key in (("arm", keys.arm_state(cell, "left")),
+                              ("w", keys.scale_weight(cell)), ("tt", keys.turntable_state(cell))):
+                probe.subscribe(key, lambda s, q=streams[name]: q.put(s.payload.to_bytes()))
+            up.get(timeout=60.0)  # the cell is up (imports mujoco, builds the cell)
+            arm = decode(_get(streams["arm"], 60.0), JointState)
+            assert arm.names[0] == "left_s0"
+            assert arm.status in (ArmStatus.HOLDING, ArmStatus.TRACKING)
+            weight = decode(_get(streams["w"]), WeightReading)
+            assert weight.state in (ScaleState.OK, ScaleState.UNSTABLE)
+            assert weight.tared  # the empty cup was tared on open
+            turns = [decode(_get(streams["tt"]), TurntableState) for _ in range(26)]
+            span_s = (turns[-1].stamp_ns - turns[0].stamp_ns) / 1e9
+            assert 25 / span_s >= 45.0, f"turntable at {25 / span_s:.1f} Hz"  # 50 Hz nominal
+            assert turns[0].speed_rad_s == CellGeometry().turntable_speed_rad_s
+            turned = (turns[-1].angle_rad - turns[0].angle_rad) % (2 * 3.141592653589793)
+            assert turned == pytest.approx(turns[0].speed_rad_s * span_s, abs=0.02)
+        capsys.readouterr()
+        assert main(["status", "--cell", cell, "--connect", loopback_endpoint(port),
+                     "--timeout", "1"]) == 0
+        out = capsys.readouterr().out
+        assert "live nodes: controller" in out
+        assert re.search(r"arm left state: [\d.]+ ms old .*, status (holding|tracking)",
+                         out), out
+        assert re.search(r"scale weight: [\d.]+ ms old .*, -?[\d.]+ g, (ok|unstable)", out), out
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            _, err = proc.communicate(timeout=15.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            _, err = proc.communicate()
+    assert proc.returncode == 0, err
