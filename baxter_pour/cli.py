@@ -25,11 +25,11 @@ __all__ = ["COMMAND_MODULES", "CommandError", "build_parser", "main"]
 #: Modules that contribute top-level commands, in help order.
 COMMAND_MODULES: tuple[str, ...] = (
     "baxter_pour.bench",
-    "baxter_pour.plan_cmd",
-    "baxter_pour.sim_cli",
-    "baxter_pour.status_cli",
-    "baxter_pour.scale_cli",
-    "baxter_pour.loop_cli",
+    "baxter_pour.commands.plan",
+    "baxter_pour.commands.sim",
+    "baxter_pour.commands.status",
+    "baxter_pour.commands.scale",
+    "baxter_pour.commands.loop",
 )
 
 
