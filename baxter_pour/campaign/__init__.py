@@ -23,6 +23,8 @@ same parameters; a second failure ends the search as failed with the reason.
 
 from __future__ import annotations
 
+import logging
+
 from baxter_pour.campaign.library import Library, LibraryConfig, ensure_library
 from baxter_pour.campaign.protocols import (
     fig2_targets,
@@ -41,6 +43,8 @@ from baxter_pour.campaign.runner import (
 )
 from baxter_pour.campaign.search import SearchOutcome, make_learner, run_search
 from baxter_pour.errors import CampaignError
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "CampaignError",

@@ -16,6 +16,8 @@ executor's view of the scale driver.
 
 from __future__ import annotations
 
+import logging
+
 from baxter_pour.cell.client import describe_cell, outcome_from_result, request_trial
 from baxter_pour.cell.interface import Cell, Tilt
 from baxter_pour.cell.robot import RobotCell, RobotCellConfig
@@ -23,6 +25,8 @@ from baxter_pour.cell.scale_reader import DriverScaleReader
 from baxter_pour.cell.service import CellController
 from baxter_pour.cell.simulated import SimCell
 from baxter_pour.errors import CellError
+
+log = logging.getLogger(__name__)
 
 __all__ = [
     "Cell",

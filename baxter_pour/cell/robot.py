@@ -208,7 +208,9 @@ class RobotCell(Cell):
         if self._arm is None:
             raise CellError(f"robot cell {self.name!r} is not started")
         # The first reading after start may take a frame period to arrive.
-        self.reader.wait_for(lambda r: r.state != ScaleState.STALE, 1.0)
+        if not self.reader.wait_for(lambda r: r.state != ScaleState.STALE, 1.0):
+            log.warning("robot cell %s: no current scale reading after 1 s; the executor "
+                        "will refuse the trial if it stays stale", self.name)
         ex = TrialExecutor(self._arm, self.reader, self._clock, self.geometry,
                            config=self.executor_config, simulated=False, on_step=self.on_step)
         return log_outcome(self.name, ex.run(tilt))

@@ -10,3 +10,9 @@
 
 The ``bench`` commands are in :mod:`baxter_pour.bench`.
 """
+
+from __future__ import annotations
+
+import logging
+
+log = logging.getLogger(__name__)
