@@ -5,6 +5,7 @@ sessions on loopback)."""
 
 from __future__ import annotations
 
+import logging
 import os
 import queue
 import re
@@ -18,7 +19,7 @@ import pytest
 
 from baxter_pour.cell import CellController, CellError, SimCell
 from baxter_pour.cli import main
-from drivers.link import keys
+from drivers.link import SessionError, keys
 from drivers.link.messages import (
     ArmStatus,
     JointState,
@@ -136,3 +137,20 @@ def test_cell_sim_as_a_process_serves_state_weight_turntable_and_status(
             proc.kill()
             _, err = proc.communicate()
     assert proc.returncode == 0, err
+
+
+def test_refusals_and_rejected_requests_leave_a_log_line_with_their_reason(
+        caplog: pytest.LogCaptureFixture) -> None:
+    port, cell = free_port(), "simcell-log"
+    with caplog.at_level(logging.WARNING, logger="baxter_pour"), \
+            LinkSession(SessionConfig(listen=(loopback_endpoint(port),)), cell=cell,
+                        node="controller") as server, \
+            SimCell(cell, session=server) as sim, CellController(sim, server), \
+            _client(port, cell, "probe") as probe:
+        out = sim.run_trial([9.0, *_TILT[1:]])
+        assert not out.ok
+        with pytest.raises(SessionError):
+            probe.query(keys.trial(cell), b"not json", timeout_s=10.0)
+    text = caplog.text
+    assert f"cell {cell}: trial failed: invalid tilt parameters" in text
+    assert f"cell {cell}: rejected a query that is not a trial request" in text
