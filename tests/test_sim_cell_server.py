@@ -17,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+from baxter_pour.campaign import LinkRunner
 from baxter_pour.cell import CellController, CellError, SimCell
 from baxter_pour.cli import main
 from drivers.link import SessionError, keys
@@ -26,14 +27,10 @@ from drivers.link.messages import (
     ScaleState,
     TareReply,
     TareRequest,
-    TrialRequest,
-    TrialResult,
     TurntableState,
     WeightReading,
     decode,
-    decode_json,
     encode,
-    encode_json,
 )
 from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 from trajectories.cell import CellGeometry
@@ -77,10 +74,8 @@ def test_in_process_cell_streams_tares_and_pours_between_them() -> None:
         reply = decode(probe.query(keys.scale_tare(cell), encode(TareRequest("tare")),
                                    timeout_s=5.0), TareReply)
         assert reply.ok, reply.detail
-        result = decode_json(probe.query(keys.trial(cell), encode_json(TrialRequest(
-            trial_id=uuid.uuid4().hex, tilt=_TILT, target_g=0.0, options={})),
-            timeout_s=120.0), TrialResult)
-        assert result.status == "ok", result.detail
+        result = LinkRunner(probe, cell, timeout_s=120.0).run(uuid.uuid4().hex, _TILT, 0.0, {})
+        assert result.ok, result.reason
         assert result.measured_g is not None
         assert 50.0 < result.measured_g < 450.0
         # After the trial the streams go on: the arm holds where the trial left it.
