@@ -17,7 +17,10 @@ def test_bench_learner_writes_json_and_plot(
                "--methods", "local", "--speed-sizes", "20", "--speed-targets", "2",
                "--jobs", "1", "--max-iter", "15", "--out", str(tmp_path)])
     assert rc == 0
-    doc = json.loads((tmp_path / "learner.json").read_text())
+    envelope = json.loads((tmp_path / "learner.json").read_text())
+    assert envelope["bench"] == "learner"
+    assert "--sizes 12,20" in envelope["command"]
+    doc = envelope["figures"]
     rows = {(r["method"], r["size"]): r for r in doc["results"]}
     assert set(rows) == {("local", 12), ("local", 20)}
     for r in rows.values():

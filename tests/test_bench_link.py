@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import re
+from pathlib import Path
 
 import pytest
 
+from baxter_pour.bench import record
 from baxter_pour.bench.link import bench_codec
 from baxter_pour.cli import main
 
@@ -17,8 +19,10 @@ def test_codec_meets_its_budget() -> None:
 
 
 @pytest.mark.slow
-def test_bench_link_prints_latency_jitter_and_losses(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["bench", "link", "--duration", "1"]) == 0
+def test_bench_link_prints_latency_jitter_and_losses(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    assert main(["bench", "link", "--duration", "1", "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "codec: encode+decode" in out
     runs = re.findall(r"(\d+) Hz, 1 s: sent (\d+), received (\d+), lost (-?\d+); one-way "
@@ -30,3 +34,7 @@ def test_bench_link_prints_latency_jitter_and_losses(capsys: pytest.CaptureFixtu
     assert int(sent1k) == 1000
     assert int(recv1k) >= 900, out  # the strict no-loss target is the benchmark's verdict
     assert "targets:" in out
+    doc = record.read(tmp_path / "link.json")
+    assert [r["rate_hz"] for r in doc["figures"]["runs"]] == [100.0, 1000.0]
+    assert doc["figures"]["runs"][0]["sent"] == int(sent100)
+    assert doc["figures"]["codec_us_median"] > 0

@@ -1,4 +1,6 @@
-"""``baxter-pour bench ...``: benchmarks that print medians and ratios.
+"""``baxter-pour bench ...``: benchmarks that print medians and ratios and write them,
+with the run's provenance, as a JSON record (:mod:`baxter_pour.bench.record`);
+``bench report`` renders the documented tables from those records.
 
 Each benchmark module exposes ``register(subparsers)`` and is listed in
 :data:`BENCH_MODULES`.
@@ -16,6 +18,7 @@ BENCH_MODULES: tuple[str, ...] = (
     "baxter_pour.bench.sim",
     "baxter_pour.bench.link",
     "baxter_pour.bench.trial",
+    "baxter_pour.bench.report",
 )
 
 

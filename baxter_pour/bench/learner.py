@@ -7,13 +7,14 @@ fraction of targets no initial sample hits: no method can average fewer iteratio
 Then the proposal cost of the local-model learner with incremental updates against a
 full rebuild at every proposal, and against the GPR baseline, all in the same process.
 
-Writes ``DIR/learner.json`` and ``DIR/learner.png``.
+Writes the record (``--out``: a ``.json`` file, or ``DIR/learner.json``) and the plot
+beside it (``learner.png``).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
+import logging
 import os
 import time
 from collections.abc import Callable
@@ -22,6 +23,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from baxter_pour.bench import record
+
+log = logging.getLogger(__name__)
 
 
 def _int_list(text: str) -> list[int]:
@@ -73,7 +78,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--no-speed", action="store_true", help="skip the proposal-cost comparison")
     p.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
                    help="worker processes (default: up to 2)")
-    p.add_argument("--out", type=Path, default=Path("out/learner"), help="output directory")
+    record.add_out_argument(p, "learner")
     p.set_defaults(func=run)
 
 
@@ -177,7 +182,6 @@ def run(args: argparse.Namespace) -> int:
             f"--targets and --seeds must be >= 1, --max-iter >= 0 and --tol > 0 "
             f"(got {args.targets}, {args.seeds}, {args.max_iter}, {args.tol})"
         )
-    args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     todo = list(cells(args.methods, args.sizes, args.seeds, args.targets, args.tol,
                       args.max_iter, args.function, args.dim))
@@ -196,8 +200,8 @@ def run(args: argparse.Namespace) -> int:
             if "gpr" in row:
                 line += f", gpr {row['gpr']:.0f} ({row['gpr'] / row['local']:.0f}x)"
             print(line)
-    (args.out / "learner.json").write_text(json.dumps(summary, indent=2))
-    _plot(summary, args.out / "learner.png")
-    print(f"wrote {args.out / 'learner.json'} and {args.out / 'learner.png'} "
-          f"in {time.perf_counter() - t0:.0f} s")
+    summary["wall_s"] = time.perf_counter() - t0
+    path = record.write(args, summary)
+    _plot(summary, path.with_suffix(".png"))
+    print(f"wrote {path} and {path.with_suffix('.png')} in {summary['wall_s']:.0f} s")
     return 0

@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
+import logging
 import statistics
 import subprocess
 import sys
@@ -28,6 +29,7 @@ from typing import Any
 
 import zenoh
 
+from baxter_pour.bench import record
 from drivers import resources
 from drivers.link import keys
 from drivers.link.messages import JointCommand, decode, encode
@@ -45,6 +47,7 @@ __all__ = ["LinkRun", "bench_codec", "register"]
 CELL = "bench"
 SINK = "bench-sink"
 RESULTS_KEY = f"{keys.PREFIX}/{CELL}/bench/results"
+log = logging.getLogger(__name__)
 JOINTS = [f"left_{j}" for j in ("s0", "s1", "e0", "e1", "w0", "w1", "w2")]
 
 
@@ -135,6 +138,14 @@ class LinkRun:
     @property
     def lost(self) -> int:
         return self.sent - self.received
+
+    def figures(self) -> dict[str, float]:
+        """This run as a record's figures (ms, counts)."""
+        med, p99, mx = self.latency_ms
+        return {"rate_hz": self.rate_hz, "duration_s": self.duration_s, "sent": self.sent,
+                "received": self.received, "lost": self.lost, "latency_ms_median": med,
+                "latency_ms_p99": p99, "latency_ms_max": mx,
+                "jitter_ms_std": self.jitter_ms[0], "jitter_ms_max": self.jitter_ms[1]}
 
     def line(self) -> str:
         med, p99, mx = self.latency_ms
@@ -251,14 +262,21 @@ def run(args: argparse.Namespace) -> int:
     runs = run_link_bench(rates, args.duration, extra)
     for r in runs:
         print(r.line())
-    verdicts = [f"codec <= 20 µs: {'PASS' if ours <= 20 else 'FAIL'}"]
+    verdicts = {"codec <= 20 µs": ours <= 20}
     for r in runs:
         if r.rate_hz == 100:
-            ok = r.latency_ms[1] <= 1.0 and r.lost == 0
-            verdicts.append(f"100 Hz p99 <= 1 ms, no loss: {'PASS' if ok else 'FAIL'}")
+            verdicts["100 Hz p99 <= 1 ms, no loss"] = r.latency_ms[1] <= 1.0 and r.lost == 0
         if r.rate_hz == 1000:
-            verdicts.append(f"1 kHz no loss: {'PASS' if r.lost == 0 else 'FAIL'}")
-    print("targets: " + "; ".join(verdicts))
+            verdicts["1 kHz no loss"] = r.lost == 0
+    print("targets: " + "; ".join(f"{k}: {'PASS' if ok else 'FAIL'}"
+                                  for k, ok in verdicts.items()))
+    for k, ok in verdicts.items():
+        if not ok:
+            log.warning("bench link: target missed: %s", k)
+    figures = {"codec_us_median": ours, "codec_json_baseline_us_median": base,
+               "codec_ratio": base / ours, "zenoh_config": extra,
+               "runs": [r.figures() for r in runs], "targets": verdicts}
+    print(f"wrote {record.write(args, figures)}")
     return 0
 
 
@@ -272,6 +290,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--zenoh-config", default="", metavar="JSON",
                    help='extra Zenoh config for both sessions, e.g. '
                         '\'{"transport/link/tx/queue/size/real_time": 8}\'')
+    record.add_out_argument(p, "link")
     p.set_defaults(func=run)
 
 

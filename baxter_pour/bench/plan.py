@@ -12,10 +12,15 @@ previous one.
 from __future__ import annotations
 
 import argparse
+import logging
 import time
 from typing import Any
 
 import numpy as np
+
+from baxter_pour.bench import record
+
+log = logging.getLogger(__name__)
 
 
 def register(subparsers: Any) -> None:
@@ -26,6 +31,7 @@ def register(subparsers: Any) -> None:
                         default=[2.0, 0.9, 3.0, 2.0, 0.9],
                         metavar=("T_F", "RATE_F", "T_S", "T_R", "RATE_R"),
                         help="tilt parameters (default: a pour of about 10 s)")
+    record.add_out_argument(parser, "plan")
     parser.set_defaults(func=run)
 
 
@@ -72,23 +78,51 @@ def run(args: argparse.Namespace) -> int:
             q = solve_ik(arm, R_des[i], p_des[i], q).q
         full.append(time.perf_counter() - t0)
 
-    print(f"plan: {plan.duration_s:.2f} s pour, {plan.t.shape[0]} samples at "
-          f"{args.rate_hz:g} Hz ({int(plan.tracking.sum())} tracking), {args.repeats} runs "
-          f"per policy, interleaved")
-    for predict, label in ((True, "predicted corners"), (False, "baseline: replan")):
+    policies: dict[str, Any] = {}
+    for predict, name in ((True, "predicted"), (False, "replan")):
         p = plans[predict]
-        print(f" {label} (corner scale {p.timings_s['corner_scale']:.3f}, "
-              f"{p.timings_s['replans']:.0f} replans)")
-        for key in ("ik", "timing", "total"):
-            x = figures[predict][key]
-            print(f"  {key:7s} median {_ms(x, 50):7.2f} ms   p95 {_ms(x, 95):7.2f} ms")
-    ratio = _ms(figures[False]["total"], 50) / _ms(figures[True]["total"], 50)
-    ratio_ik = _ms(figures[False]["ik"], 50) / _ms(figures[True]["ik"], 50)
-    print(f"  ratio baseline/predicted: total {ratio:.2f}x, IK {ratio_ik:.2f}x")
-    print(f"  full solve per sample (IK only) median {_ms(full, 50):7.2f} ms: "
-          f"{_ms(full, 50) / _ms(figures[True]['ik'], 50):.1f}x the planner's IK")
-    print(f"  accuracy (pour phase): spout {plan.max_spout_error_m * 1e3:.2g} mm, "
-          f"tilt {np.degrees(plan.max_tilt_error_rad):.2g}°; limits checked on every sample")
-    for d in plan.deviations:
-        print(f"  deviation: {d}")
+        policies[name] = {
+            "corner_scale": p.timings_s["corner_scale"],
+            "replans": int(p.timings_s["replans"]),
+            **{f"{key}_ms_{stat}": _ms(figures[predict][key], pct)
+               for key in ("ik", "timing", "total") for stat, pct in (("median", 50),
+                                                                       ("p95", 95))},
+        }
+    full_ms = _ms(full, 50)
+    result = {
+        "params": list(args.params), "rate_hz": args.rate_hz, "repeats": args.repeats,
+        "plan_duration_s": plan.duration_s, "samples": int(plan.t.shape[0]),
+        "tracking_samples": int(plan.tracking.sum()),
+        "policies": policies,
+        "ratio_total": policies["replan"]["total_ms_median"]
+        / policies["predicted"]["total_ms_median"],
+        "ratio_ik": policies["replan"]["ik_ms_median"] / policies["predicted"]["ik_ms_median"],
+        "full_solve_ik_ms_median": full_ms,
+        "full_solve_repeats": len(full),
+        "full_solve_ratio": full_ms / policies["predicted"]["ik_ms_median"],
+        "max_spout_error_mm": plan.max_spout_error_m * 1e3,
+        "max_tilt_error_deg": float(np.degrees(plan.max_tilt_error_rad)),
+        "deviations": [str(d) for d in plan.deviations],
+    }
+    _print(result)
+    print(f"wrote {record.write(args, result)}")
     return 0
+
+
+def _print(r: dict[str, Any]) -> None:
+    print(f"plan: {r['plan_duration_s']:.2f} s pour, {r['samples']} samples at "
+          f"{r['rate_hz']:g} Hz ({r['tracking_samples']} tracking), {r['repeats']} runs "
+          f"per policy, interleaved")
+    for name, label in (("predicted", "predicted corners"), ("replan", "baseline: replan")):
+        p = r["policies"][name]
+        print(f" {label} (corner scale {p['corner_scale']:.3f}, {p['replans']} replans)")
+        for key in ("ik", "timing", "total"):
+            print(f"  {key:7s} median {p[key + '_ms_median']:7.2f} ms   "
+                  f"p95 {p[key + '_ms_p95']:7.2f} ms")
+    print(f"  ratio baseline/predicted: total {r['ratio_total']:.2f}x, IK {r['ratio_ik']:.2f}x")
+    print(f"  full solve per sample (IK only) median {r['full_solve_ik_ms_median']:7.2f} ms: "
+          f"{r['full_solve_ratio']:.1f}x the planner's IK")
+    print(f"  accuracy (pour phase): spout {r['max_spout_error_mm']:.2g} mm, "
+          f"tilt {r['max_tilt_error_deg']:.2g}°; limits checked on every sample")
+    for d in r["deviations"]:
+        print(f"  deviation: {d}")

@@ -13,10 +13,15 @@ are single-threaded here; the wall time is what one core delivers).
 from __future__ import annotations
 
 import argparse
+import logging
 import statistics
 import time
 from dataclasses import replace
 from typing import Any
+
+from baxter_pour.bench import record
+
+log = logging.getLogger(__name__)
 
 
 def _time_pour(config: Any, plan: Any) -> tuple[float, float, int, Any]:
@@ -38,7 +43,7 @@ DEFAULT_PARAMS: tuple[float, float, float, float, float] = (2.0, 0.9, 3.0, 2.0, 
 
 def run_bench(repeats: int = 3,
               params: tuple[float, float, float, float, float] = DEFAULT_PARAMS
-              ) -> dict[str, float]:
+              ) -> dict[str, Any]:
     """The figures :func:`main` prints, as a dict."""
     from sim.config import LiquidConfig, ScaleConfig, config_from_cell
     from trajectories.cell import CellGeometry
@@ -69,6 +74,8 @@ def run_bench(repeats: int = 3,
         "spilled_g": outcome.spilled_g,
         "particle_g": config.liquid.particle_mass_g,
         "plan_s": plan.duration_s,
+        "repeats": float(repeats),
+        "params": list(params),
     }
 
 
@@ -82,6 +89,7 @@ def _main(args: argparse.Namespace) -> int:
     print(f"liquid off:   real-time factor {r['rtf_dry']:.1f}x, "
           f"{r['ms_per_step_dry']:.3f} ms/step (baseline)")
     print(f"ratio with/without liquid (wall time): {r['ratio']:.2f}")
+    print(f"wrote {record.write(args, r)}")
     return 0
 
 
@@ -90,4 +98,5 @@ def register(subparsers: Any) -> None:
         "sim", help="real-time factor and ms/step of a default simulated pour"
     )
     parser.add_argument("--repeats", type=int, default=3, help="pours per figure (median)")
+    record.add_out_argument(parser, "sim")
     parser.set_defaults(func=_main)

@@ -17,12 +17,17 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import logging
 import statistics
 import time
 import uuid
 from typing import Any, cast
 
 from tqdm import tqdm
+
+from baxter_pour.bench import record
+
+log = logging.getLogger(__name__)
 
 __all__ = ["measure", "register"]
 
@@ -61,6 +66,8 @@ def measure(tilt: tuple[float, ...] = DEFAULT_TILT, repeats: int = 11) -> dict[s
             out = runner.run(uuid.uuid4().hex, tilt, 0.0, {"role": "bench"})
             dt = time.perf_counter() - t0
             if not out.ok or out.measured_g is None:
+                log.error("bench trial: the service's trial was %s: %s", out.status.value,
+                          out.reason)
                 raise RuntimeError(f"bench trial failed: {out.status.value}: {out.reason}")
             return dt, out.measured_g
 
@@ -101,6 +108,7 @@ def run(args: argparse.Namespace) -> int:
           f"(overhead {100 * (r['ratio'] - 1):+.1f} %; target <= 1.10)")
     print(f"  median of the per-pair ratios: {r['paired_ratio']:.3f};  "
           f"fastest / fastest: {r['fastest_ratio']:.3f}")
+    print(f"wrote {record.write(args, r)}")
     return 0
 
 
@@ -110,4 +118,5 @@ def register(subparsers: Any) -> None:
     p.add_argument("--tilt", default=",".join(str(v) for v in DEFAULT_TILT),
                    help="t_f_s,rate_f_rad_s,t_s_s,t_r_s,rate_r_rad_s (default a ~400 g pour)")
     p.add_argument("--repeats", type=int, default=11, help="counted pairs of pours (default 11)")
+    record.add_out_argument(p, "trial")
     p.set_defaults(func=run)

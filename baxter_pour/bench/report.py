@@ -1,0 +1,292 @@
+"""``baxter-pour bench report``: the documented figures, generated from the committed runs.
+
+Renders one Markdown table per benchmark record (``docs/benchmarks/*.json``, written by
+``baxter-pour bench X --out docs/benchmarks``) into ``docs/benchmarks.md`` between the
+markers ``<!-- BEGIN bench X -->`` and ``<!-- END bench X -->``, each headed by the run's
+command, git revision, time and machine; and the README's command-line table (between
+``<!-- BEGIN cli -->`` and ``<!-- END cli -->``) from the ``baxter-pour`` parser itself.
+``--check`` writes nothing and fails when a committed table differs from what the
+records and the parser make (``tests/test_bench_report.py`` and ``tests/test_docs.py``
+run the same comparison), so no figure stands without the run that made it.
+
+    python -m baxter_pour.bench.report          # same as: baxter-pour bench report
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import re
+import statistics
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from baxter_pour.bench import record
+
+__all__ = [
+    "BENCHMARKS_MD",
+    "README_MD",
+    "RENDERERS",
+    "ReportError",
+    "cli_commands",
+    "cli_table",
+    "fill",
+    "render",
+    "render_docs",
+    "render_readme",
+]
+
+log = logging.getLogger(__name__)
+
+BENCHMARKS_MD = Path("docs/benchmarks.md")
+README_MD = Path("README.md")
+
+
+class ReportError(ValueError):
+    """A document lacks a marker pair, or a record has no table to render it."""
+
+
+# -- provenance --------------------------------------------------------------------------
+
+def _gib(n: int | None) -> str:
+    return "?" if n is None else f"{n / 2**30:.1f} GiB"
+
+
+def provenance(doc: dict[str, Any], source: str) -> str:
+    """One line: where the figures come from (record, command, revision, time, machine)."""
+    git, m = doc["git"], doc["machine"]
+    rev = "no git" if git["revision"] is None else (
+        f"revision `{git['revision'][:10]}`" + (" (uncommitted changes)" if git["dirty"]
+                                                else ""))
+    cpu = m.get("cpu_model") or m.get("machine") or "?"
+    load = m.get("load_avg_1m")
+    return (f"From [`{source}`]({source}): `{doc['command']}`; {rev}; "
+            f"{doc['timestamp_utc']}; {m['cpu_count']} × {cpu}, {_gib(m['memory_total_bytes'])}, "
+            f"Python {m['python']}, {m['platform']}"
+            + ("" if load is None else f", load {load:.2f} at the start") + ".")
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+    out = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+    out += ["| " + " | ".join(r) + " |" for r in rows]
+    return out
+
+
+def _f(x: float | None, fmt: str = ".2f") -> str:
+    return "–" if x is None else format(x, fmt)
+
+
+# -- one renderer per bench --------------------------------------------------------------
+
+def _plan(f: dict[str, Any]) -> list[str]:
+    rows = []
+    for name, label in (("predicted", "as shipped (predicted corners)"),
+                        ("replan", "baseline: replan after a violation")):
+        p = f["policies"][name]
+        rows.append([label] + [f"{_f(p[k + '_ms_median'])} / {_f(p[k + '_ms_p95'])}"
+                               for k in ("ik", "timing", "total")]
+                    + [_f(p["corner_scale"], ".3f"), str(p["replans"])])
+    lines = _table(["policy", "IK ms (median / p95)", "timing ms", "total ms",
+                    "corner scale", "replans"], rows)
+    return [*lines, "", (
+        f"A {f['plan_duration_s']:.2f} s pour, {f['samples']} samples at {f['rate_hz']:g} Hz, "
+        f"{f['repeats']} runs per policy, interleaved. Baseline / shipped: total "
+        f"{f['ratio_total']:.2f}×, IK {f['ratio_ik']:.2f}×. A full IK solve at every sample "
+        f"takes {f['full_solve_ik_ms_median']:.1f} ms (median of {f['full_solve_repeats']}), "
+        f"{f['full_solve_ratio']:.1f}× the planner's IK. Largest error in the pour: spout "
+        f"{f['max_spout_error_mm']:.2g} mm, tilt {f['max_tilt_error_deg']:.2g}°.")]
+
+
+def _sim(f: dict[str, Any]) -> list[str]:
+    lines = _table(["cell", "real-time factor", "ms per 2 ms step"], [
+        ["with liquid", f"{f['rtf']:.1f}×", _f(f["ms_per_step"], ".3f")],
+        ["liquid off (baseline)", f"{f['rtf_dry']:.1f}×", _f(f["ms_per_step_dry"], ".3f")],
+    ])
+    return [*lines, "", (
+        f"A {f['plan_s']:.2f} s pour planned by `plan_pour` plus settling: {f['sim_s']:.2f} s "
+        f"of sim time, {f['steps']:.0f} steps, {f['particle_g']:g} g particles; cup "
+        f"{f['cup_g']:.1f} g, spilled {f['spilled_g']:.1f} g. Median of {f['repeats']:.0f} "
+        f"pours; wall time with / without liquid {f['ratio']:.2f}.")]
+
+
+def _link(f: dict[str, Any]) -> list[str]:
+    rows = [[f"{r['rate_hz']:g} Hz", f"{r['sent']} / {r['lost']}",
+             f"{_f(r['latency_ms_median'], '.3f')} / {_f(r['latency_ms_p99'], '.3f')} / "
+             f"{_f(r['latency_ms_max'], '.3f')} ms",
+             f"{_f(r['jitter_ms_std'], '.3f')} / {_f(r['jitter_ms_max'], '.3f')} ms"]
+            for r in f["runs"]]
+    lines = _table(["rate", "sent / lost", "one-way latency median / p99 / max",
+                    "send-period jitter std / max"], rows)
+    verdicts = "; ".join(f"{k}: {'pass' if ok else 'FAIL'}" for k, ok in f["targets"].items())
+    return [*lines, "", (
+        f"Codec: {f['codec_us_median']:.2f} µs median encode+decode of a 7-joint "
+        f"`JointCommand` (stdlib json without validation: "
+        f"{f['codec_json_baseline_us_median']:.2f} µs, {f['codec_ratio']:.1f}×). "
+        f"Targets: {verdicts}.")]
+
+
+def _trial(f: dict[str, Any]) -> list[str]:
+    rows = []
+    for key, label, grams in (("direct", "`PourSim` directly (reset + plan + run)", "cup"),
+                              ("service", "trial through the Zenoh service", "measured")):
+        xs = f[f"{key}_s"]
+        rows.append([label, f"{f[f'{key}_median_s'] * 1e3:.1f}", f"{min(xs) * 1e3:.1f}",
+                     f"{max(xs) * 1e3:.1f}",
+                     f"{grams} {statistics.median(f['grams'][key]):.1f} g"])
+    lines = _table(["path", "median ms", "fastest ms", "slowest ms", "grams (median)"], rows)
+    return [*lines, "", (
+        f"{f['repeats']} pairs of the pour {tuple(f['tilt'])}, alternating, after an uncounted "
+        f"warm-up pair. Service / direct: ratio of the medians **{f['ratio']:.3f}** "
+        f"(overhead {100 * (f['ratio'] - 1):+.1f} %), median of the per-pair ratios "
+        f"{f['paired_ratio']:.3f}, fastest / fastest {f['fastest_ratio']:.3f}.")]
+
+
+def _learner(f: dict[str, Any]) -> list[str]:
+    by = {(r["method"], r["size"]): r for r in f["results"]}
+    rows = []
+    for r in sorted(f["results"], key=lambda r: (r["method"], r["size"])):
+        gpr = by.get(("gpr", r["size"]))
+        vs = (f"{r['mean_iterations'] / gpr['mean_iterations']:.2f}"
+              if gpr and r["method"] != "gpr" and gpr["mean_iterations"] > 0 else "–")
+        rows.append([r["method"], str(r["size"]), f"{f['one_shot_limit'][str(r['size'])]:.2f}",
+                     f"{r['mean_iterations']:.2f}", str(r["failures"]), vs,
+                     f"{r['proposal_ms_median']:.1f} / {r['proposal_ms_p95']:.1f}"])
+    lines = _table(["method", "size", "one-shot limit", "mean iterations", "failures",
+                    "vs gpr", "ms per proposal (median / p95)"], rows)
+    lines += ["", (f"{f['function']} {f['dim']}-D, {f['targets']} targets × {f['seeds']} "
+                   f"seed(s), tolerance {f['tol']:g}, at most {f['max_iter']} evaluations "
+                   f"per target.")]
+    speed = f.get("proposal_cost_ms_median")
+    if speed:
+        lines += ["", *_table(["samples", "local (incremental) ms", "full rebuild ms",
+                               "gpr ms"], [
+            [str(s["size"]), _f(s.get("local"), ".1f"), _f(s.get("local-full"), ".1f"),
+             _f(s.get("gpr"), ".0f")] for s in speed])]
+    return lines
+
+
+RENDERERS: dict[str, Callable[[dict[str, Any]], list[str]]] = {
+    "plan": _plan, "sim": _sim, "link": _link, "trial": _trial, "learner": _learner,
+}
+
+
+def render(doc: dict[str, Any], source: str) -> str:
+    """The Markdown block of one record: its provenance line, then its table(s)."""
+    renderer = RENDERERS.get(doc["bench"])
+    if renderer is None:
+        raise ReportError(f"{source}: no table for bench {doc['bench']!r} "
+                          f"(known: {', '.join(RENDERERS)})")
+    return "\n".join([provenance(doc, source), "", *renderer(doc["figures"])])
+
+
+# -- the README's command table ----------------------------------------------------------
+
+def cli_commands(parser: argparse.ArgumentParser | None = None) -> list[tuple[str, str]]:
+    """Every command and subcommand of ``baxter-pour`` with its one-line help, in order."""
+    if parser is None:
+        from baxter_pour.cli import build_parser
+
+        parser = build_parser()
+    found: list[tuple[str, str]] = []
+
+    def walk(p: argparse.ArgumentParser, prefix: str) -> None:
+        for action in p._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                helps = {a.dest: a.help or "" for a in action._choices_actions}
+                for name, sub in action.choices.items():
+                    found.append((f"{prefix} {name}", helps.get(name, "")))
+                    walk(sub, f"{prefix} {name}")
+
+    walk(parser, parser.prog)
+    return found
+
+
+def cli_table(parser: argparse.ArgumentParser | None = None) -> str:
+    cell = lambda text: text.replace("|", "\\|")  # noqa: E731
+    return "\n".join(_table(["command", "what it does"],
+                            [[f"`{cmd}`", cell(h)] for cmd, h in cli_commands(parser)]))
+
+
+# -- filling the documents ---------------------------------------------------------------
+
+def fill(text: str, name: str, block: str, where: str) -> str:
+    """``text`` with the lines between ``<!-- BEGIN name -->`` and ``<!-- END name -->``
+    replaced by ``block``."""
+    tag = re.escape(name)
+    pattern = re.compile(rf"(<!-- BEGIN {tag} -->\n).*?(<!-- END {tag} -->)", flags=re.S)
+    if not pattern.search(text):
+        raise ReportError(f"{where}: no <!-- BEGIN {name} --> ... <!-- END {name} --> markers")
+    return pattern.sub(lambda m: m.group(1) + block + "\n" + m.group(2), text, count=1)
+
+
+def render_docs(text: str, paths: Sequence[Path], root: Path = record.REPO_ROOT) -> str:
+    """``docs/benchmarks.md``'s text with every record's block filled in."""
+    for path in sorted(paths):
+        doc = record.read(path)
+        try:
+            rel = path.resolve().relative_to((root / BENCHMARKS_MD).parent.resolve()).as_posix()
+        except ValueError:  # a record outside docs/: named as given
+            rel = path.as_posix()
+        text = fill(text, f"bench {doc['bench']}", render(doc, rel), str(BENCHMARKS_MD))
+    return text
+
+
+def render_readme(text: str, parser: argparse.ArgumentParser | None = None) -> str:
+    return fill(text, "cli", cli_table(parser), str(README_MD))
+
+
+def committed_records(root: Path = record.REPO_ROOT) -> list[Path]:
+    return sorted((root / record.RECORD_DIR).glob("*.json"))
+
+
+def run(args: argparse.Namespace) -> int:
+    root: Path = args.root
+    paths = [Path(p) for p in args.records] or committed_records(root)
+    targets = {root / BENCHMARKS_MD: lambda t: render_docs(t, paths, root),
+               root / README_MD: render_readme}
+    stale = []
+    for path, make in targets.items():
+        old = path.read_text(encoding="utf-8")
+        new = make(old)
+        if new == old:
+            continue
+        if args.check:
+            log.warning("bench report: %s differs from its records", path)
+            stale.append(str(path))
+        else:
+            path.write_text(new, encoding="utf-8")
+            print(f"updated {path}")
+    if stale:
+        print(f"out of date (run: baxter-pour bench report): {', '.join(stale)}",
+              file=sys.stderr)
+        return 1
+    print(f"{len(paths)} record(s) rendered; tables up to date")
+    return 0
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("records", nargs="*", metavar="RECORD.json",
+                   help=f"records to render (default {record.RECORD_DIR}/*.json)")
+    p.add_argument("--check", action="store_true",
+                   help="write nothing; exit 1 if a committed table is out of date")
+    p.add_argument("--root", type=Path, default=record.REPO_ROOT, help=argparse.SUPPRESS)
+    p.set_defaults(func=run)
+
+
+def register(subparsers: Any) -> None:
+    _add_arguments(subparsers.add_parser(
+        "report", help="render the docs' benchmark tables and the README's command table "
+                       "from the JSON records and the parser"))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m baxter_pour.bench.report",
+                                     description=(__doc__ or "").split("\n\n")[0])
+    _add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
