@@ -68,10 +68,10 @@ def provenance(doc: dict[str, Any], source: str) -> str:
             + ("" if load is None else f", load {load:.2f} at the start") + ".")
 
 
-def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
     out = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
     out += ["| " + " | ".join(r) + " |" for r in rows]
-    return out
+    return "\n".join(out)
 
 
 def _f(x: float | None, fmt: str = ".2f") -> str:
@@ -88,9 +88,9 @@ def _plan(f: dict[str, Any]) -> list[str]:
         rows.append([label] + [f"{_f(p[k + '_ms_median'])} / {_f(p[k + '_ms_p95'])}"
                                for k in ("ik", "timing", "total")]
                     + [_f(p["corner_scale"], ".3f"), str(p["replans"])])
-    lines = _table(["policy", "IK ms (median / p95)", "timing ms", "total ms",
+    table = _table(["policy", "IK ms (median / p95)", "timing ms", "total ms",
                     "corner scale", "replans"], rows)
-    return [*lines, "", (
+    return [table, (
         f"A {f['plan_duration_s']:.2f} s pour, {f['samples']} samples at {f['rate_hz']:g} Hz, "
         f"{f['repeats']} runs per policy, interleaved. Baseline / shipped: total "
         f"{f['ratio_total']:.2f}×, IK {f['ratio_ik']:.2f}×. A full IK solve at every sample "
@@ -100,11 +100,11 @@ def _plan(f: dict[str, Any]) -> list[str]:
 
 
 def _sim(f: dict[str, Any]) -> list[str]:
-    lines = _table(["cell", "real-time factor", "ms per 2 ms step"], [
+    table = _table(["cell", "real-time factor", "ms per 2 ms step"], [
         ["with liquid", f"{f['rtf']:.1f}×", _f(f["ms_per_step"], ".3f")],
         ["liquid off (baseline)", f"{f['rtf_dry']:.1f}×", _f(f["ms_per_step_dry"], ".3f")],
     ])
-    return [*lines, "", (
+    return [table, (
         f"A {f['plan_s']:.2f} s pour planned by `plan_pour` plus settling: {f['sim_s']:.2f} s "
         f"of sim time, {f['steps']:.0f} steps, {f['particle_g']:g} g particles; cup "
         f"{f['cup_g']:.1f} g, spilled {f['spilled_g']:.1f} g. Median of {f['repeats']:.0f} "
@@ -117,10 +117,9 @@ def _link(f: dict[str, Any]) -> list[str]:
              f"{_f(r['latency_ms_max'], '.3f')} ms",
              f"{_f(r['jitter_ms_std'], '.3f')} / {_f(r['jitter_ms_max'], '.3f')} ms"]
             for r in f["runs"]]
-    lines = _table(["rate", "sent / lost", "one-way latency median / p99 / max",
-                    "send-period jitter std / max"], rows)
     verdicts = "; ".join(f"{k}: {'pass' if ok else 'FAIL'}" for k, ok in f["targets"].items())
-    return [*lines, "", (
+    return [_table(["rate", "sent / lost", "one-way latency median / p99 / max",
+                    "send-period jitter std / max"], rows), (
         f"Codec: {f['codec_us_median']:.2f} µs median encode+decode of a 7-joint "
         f"`JointCommand` (stdlib json without validation: "
         f"{f['codec_json_baseline_us_median']:.2f} µs, {f['codec_ratio']:.1f}×). "
@@ -135,8 +134,7 @@ def _trial(f: dict[str, Any]) -> list[str]:
         rows.append([label, f"{f[f'{key}_median_s'] * 1e3:.1f}", f"{min(xs) * 1e3:.1f}",
                      f"{max(xs) * 1e3:.1f}",
                      f"{grams} {statistics.median(f['grams'][key]):.1f} g"])
-    lines = _table(["path", "median ms", "fastest ms", "slowest ms", "grams (median)"], rows)
-    return [*lines, "", (
+    return [_table(["path", "median ms", "fastest ms", "slowest ms", "grams (median)"], rows), (
         f"{f['repeats']} pairs of the pour {tuple(f['tilt'])}, alternating, after an uncounted "
         f"warm-up pair. Service / direct: ratio of the medians **{f['ratio']:.3f}** "
         f"(overhead {100 * (f['ratio'] - 1):+.1f} %), median of the per-pair ratios "
@@ -153,20 +151,20 @@ def _learner(f: dict[str, Any]) -> list[str]:
         rows.append([r["method"], str(r["size"]), f"{f['one_shot_limit'][str(r['size'])]:.2f}",
                      f"{r['mean_iterations']:.2f}", str(r["failures"]), vs,
                      f"{r['proposal_ms_median']:.1f} / {r['proposal_ms_p95']:.1f}"])
-    lines = _table(["method", "size", "one-shot limit", "mean iterations", "failures",
-                    "vs gpr", "ms per proposal (median / p95)"], rows)
-    lines += ["", (f"{f['function']} {f['dim']}-D, {f['targets']} targets × {f['seeds']} "
-                   f"seed(s), tolerance {f['tol']:g}, at most {f['max_iter']} evaluations "
-                   f"per target.")]
+    blocks = [_table(["method", "size", "one-shot limit", "mean iterations", "failures",
+                      "vs gpr", "ms per proposal (median / p95)"], rows),
+              f"{f['function']} {f['dim']}-D, {f['targets']} targets × {f['seeds']} seed(s), "
+              f"tolerance {f['tol']:g}, at most {f['max_iter']} evaluations per target."]
     speed = f.get("proposal_cost_ms_median")
     if speed:
-        lines += ["", *_table(["samples", "local (incremental) ms", "full rebuild ms",
-                               "gpr ms"], [
-            [str(s["size"]), _f(s.get("local"), ".1f"), _f(s.get("local-full"), ".1f"),
-             _f(s.get("gpr"), ".0f")] for s in speed])]
-    return lines
+        blocks.append(_table(["samples", "local (incremental) ms", "full rebuild ms", "gpr ms"],
+                             [[str(s["size"]), _f(s.get("local"), ".1f"),
+                               _f(s.get("local-full"), ".1f"), _f(s.get("gpr"), ".0f")]
+                              for s in speed]))
+    return blocks
 
 
+#: One renderer per bench: the figures → Markdown blocks (tables, notes), in order.
 RENDERERS: dict[str, Callable[[dict[str, Any]], list[str]]] = {
     "plan": _plan, "sim": _sim, "link": _link, "trial": _trial, "learner": _learner,
 }
@@ -178,7 +176,7 @@ def render(doc: dict[str, Any], source: str) -> str:
     if renderer is None:
         raise ReportError(f"{source}: no table for bench {doc['bench']!r} "
                           f"(known: {', '.join(RENDERERS)})")
-    return "\n".join([provenance(doc, source), "", *renderer(doc["figures"])])
+    return "\n\n".join([provenance(doc, source), *renderer(doc["figures"])])
 
 
 # -- the README's command table ----------------------------------------------------------
@@ -196,7 +194,12 @@ def cli_commands(parser: argparse.ArgumentParser | None = None) -> list[tuple[st
             if isinstance(action, argparse._SubParsersAction):
                 helps = {a.dest: a.help or "" for a in action._choices_actions}
                 for name, sub in action.choices.items():
-                    found.append((f"{prefix} {name}", helps.get(name, "")))
+                    # positional choices (``trials {list,export}``) are subcommands too
+                    modes = [",".join(map(str, a.choices)) for a in sub._actions
+                             if not a.option_strings and a.choices
+                             and not isinstance(a, argparse._SubParsersAction)]
+                    label = " ".join([f"{prefix} {name}", *(f"{{{m}}}" for m in modes)])
+                    found.append((label, helps.get(name, "")))
                     walk(sub, f"{prefix} {name}")
 
     walk(parser, parser.prog)
@@ -205,8 +208,8 @@ def cli_commands(parser: argparse.ArgumentParser | None = None) -> list[tuple[st
 
 def cli_table(parser: argparse.ArgumentParser | None = None) -> str:
     cell = lambda text: text.replace("|", "\\|")  # noqa: E731
-    return "\n".join(_table(["command", "what it does"],
-                            [[f"`{cmd}`", cell(h)] for cmd, h in cli_commands(parser)]))
+    return _table(["command", "what it does"],
+                  [[f"`{cmd}`", cell(h)] for cmd, h in cli_commands(parser)])
 
 
 # -- filling the documents ---------------------------------------------------------------
