@@ -86,3 +86,38 @@ def test_read_rejects_what_is_not_a_record(tmp_path: Path) -> None:
     bad.write_text("{")
     with pytest.raises(record.RecordError, match=r"bad\.json"):
         record.read(bad)
+
+
+@pytest.mark.parametrize(("bench", "module", "function"), [
+    ("sim", "baxter_pour.bench.sim", "run_bench"),
+    ("trial", "baxter_pour.bench.trial", "measure"),
+])
+def test_sim_and_trial_benches_write_their_figures(
+    bench: str, module: str, function: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """The slow benches' wiring (their measurements run in the committed records)."""
+    import importlib
+
+    from baxter_pour.cli import main
+
+    figures = {
+        "sim": {"sim_s": 10.0, "steps": 5000.0, "wall_s": 0.5, "rtf": 20.0, "ms_per_step": 0.1,
+                "rtf_dry": 25.0, "ms_per_step_dry": 0.08, "ratio": 1.25, "cup_g": 400.0,
+                "spilled_g": 50.0, "particle_g": 2.0, "plan_s": 9.5, "repeats": 3.0,
+                "params": [2.0, 0.9, 3.0, 2.0, 0.9]},
+        "trial": {"tilt": [1.0] * 5, "repeats": 2, "direct_s": [0.4, 0.5],
+                  "service_s": [0.42, 0.52], "direct_median_s": 0.45, "service_median_s": 0.47,
+                  "ratio": 0.47 / 0.45, "paired_ratio": 1.04, "fastest_ratio": 1.05,
+                  "grams": {"direct": [400.0, 401.0], "service": [400.0, 401.0]}},
+    }[bench]
+    monkeypatch.setattr(importlib.import_module(module), function,
+                        lambda *a, **k: figures)
+    assert main(["bench", bench, "--out", str(tmp_path)]) == 0
+    doc = record.read(tmp_path / f"{bench}.json")
+    assert doc["figures"] == figures
+    assert doc["command"].startswith(f"baxter-pour bench {bench} ")
+    assert f"wrote {tmp_path / f'{bench}.json'}" in capsys.readouterr().out
+    from baxter_pour.bench import report
+
+    assert "|" in report.render(doc, f"{bench}.json")

@@ -24,7 +24,7 @@ BENCH_MODULES: tuple[str, ...] = (
 
 def register(subparsers: Any) -> None:
     parser: argparse.ArgumentParser = subparsers.add_parser(
-        "bench", help="run a benchmark and print its figures"
+        "bench", help="run a benchmark: print its figures and write them as a JSON record"
     )
     sub = parser.add_subparsers(dest="bench", metavar="BENCH", required=True)
     for name in BENCH_MODULES:
