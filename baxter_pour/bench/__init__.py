@@ -10,7 +10,10 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 from typing import Any
+
+log = logging.getLogger(__name__)
 
 BENCH_MODULES: tuple[str, ...] = (
     "baxter_pour.bench.learner",

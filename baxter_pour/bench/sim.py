@@ -43,7 +43,7 @@ DEFAULT_PARAMS: tuple[float, float, float, float, float] = (2.0, 0.9, 3.0, 2.0, 
 
 def run_bench(repeats: int = 3,
               params: tuple[float, float, float, float, float] = DEFAULT_PARAMS
-              ) -> dict[str, Any]:
+              ) -> dict[str, float]:
     """The figures :func:`main` prints, as a dict."""
     from sim.config import LiquidConfig, ScaleConfig, config_from_cell
     from trajectories.cell import CellGeometry
@@ -74,13 +74,12 @@ def run_bench(repeats: int = 3,
         "spilled_g": outcome.spilled_g,
         "particle_g": config.liquid.particle_mass_g,
         "plan_s": plan.duration_s,
-        "repeats": float(repeats),
-        "params": list(params),
     }
 
 
 def _main(args: argparse.Namespace) -> int:
-    r = run_bench(args.repeats)
+    r: dict[str, Any] = {**run_bench(args.repeats), "repeats": args.repeats,
+                         "params": list(DEFAULT_PARAMS)}
     print(f"default pour planned by plan_pour ({r['plan_s']:.2f} s plan + settling): "
           f"{r['sim_s']:.2f} s sim, {r['steps']:.0f} steps of 2 ms, "
           f"{r['particle_g']:g} g particles; cup {r['cup_g']:.1f} g, spilled "
