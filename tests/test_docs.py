@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
 import re
 from pathlib import Path
+from typing import Any
 from urllib.parse import unquote
 
 import pytest
@@ -101,8 +104,6 @@ def _documented_commands() -> list[tuple[str, str]]:
 
 def test_documented_commands_parse() -> None:
     """Every command the docs tell a reader to type is one the parser accepts."""
-    import contextlib
-    import io
     import shlex
 
     from baxter_pour.cli import build_parser
@@ -121,3 +122,21 @@ def test_documented_commands_parse() -> None:
         # whose parser is merged separately; until then only its spellings may fail.
         pytest.skip("parser without issue 10's CLI: " + "; ".join(bad))
     assert not bad, "\n".join(bad)
+
+
+def test_readme_python_snippet_pours_into_the_cup() -> None:
+    """The README's snippet, run as written: the default sim is the planner's cell."""
+    from sim.config import SimConfig
+
+    if not hasattr(SimConfig, "for_cell"):
+        pytest.skip("sim's default config is not yet derived from CellGeometry (issue 10 "
+                    "item 2, merged separately)")
+    blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+    assert len(blocks) == 1
+    namespace: dict[str, object] = {}
+    with contextlib.redirect_stdout(io.StringIO()) as out:
+        exec(compile(blocks[0], "README.md", "exec"), namespace)
+    outcome: Any = namespace["outcome"]
+    cup_g, spilled_g = outcome.cup_g, outcome.spilled_g
+    assert cup_g > 100.0 > spilled_g, (cup_g, spilled_g)
+    assert out.getvalue().split() == [str(cup_g), str(spilled_g)]
