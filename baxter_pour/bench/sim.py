@@ -13,10 +13,15 @@ are single-threaded here; the wall time is what one core delivers).
 from __future__ import annotations
 
 import argparse
+import logging
 import statistics
 import time
 from dataclasses import replace
 from typing import Any
+
+from baxter_pour.bench import record
+
+log = logging.getLogger(__name__)
 
 
 def _time_pour(config: Any, plan: Any) -> tuple[float, float, int, Any]:
@@ -73,7 +78,8 @@ def run_bench(repeats: int = 3,
 
 
 def _main(args: argparse.Namespace) -> int:
-    r = run_bench(args.repeats)
+    r: dict[str, Any] = {**run_bench(args.repeats), "repeats": args.repeats,
+                         "params": list(DEFAULT_PARAMS)}
     print(f"default pour planned by plan_pour ({r['plan_s']:.2f} s plan + settling): "
           f"{r['sim_s']:.2f} s sim, {r['steps']:.0f} steps of 2 ms, "
           f"{r['particle_g']:g} g particles; cup {r['cup_g']:.1f} g, spilled "
@@ -82,6 +88,7 @@ def _main(args: argparse.Namespace) -> int:
     print(f"liquid off:   real-time factor {r['rtf_dry']:.1f}x, "
           f"{r['ms_per_step_dry']:.3f} ms/step (baseline)")
     print(f"ratio with/without liquid (wall time): {r['ratio']:.2f}")
+    print(f"wrote {record.write(args, r)}")
     return 0
 
 
@@ -90,4 +97,5 @@ def register(subparsers: Any) -> None:
         "sim", help="real-time factor and ms/step of a default simulated pour"
     )
     parser.add_argument("--repeats", type=int, default=3, help="pours per figure (median)")
+    record.add_out_argument(parser, "sim")
     parser.set_defaults(func=_main)
