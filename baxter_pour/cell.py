@@ -255,9 +255,9 @@ class SimCell(Cell):
 
     def sim_config(self) -> Any:
         from sim.config import ScaleConfig as SimScaleConfig
-        from sim.config import config_from_cell
+        from sim.config import SimConfig
 
-        cfg = config_from_cell(self.geometry, self._sim_config_base)
+        cfg = SimConfig.for_cell(self.geometry, self._sim_config_base)
         return dataclasses.replace(cfg, scale=dataclasses.replace(
             cfg.scale if self._sim_config_base is not None else SimScaleConfig(),
             interface="virtual", can_channel=self.can_channel))

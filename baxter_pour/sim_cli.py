@@ -15,7 +15,7 @@ def _render(args: argparse.Namespace) -> int:
     from sim.render import check_gl_backend
 
     check_gl_backend()  # before anything imports mujoco, which rejects a bad MUJOCO_GL
-    from sim.config import config_from_cell
+    from sim.config import SimConfig
     from sim.render import render_pour
     from trajectories.cell import CellGeometry
     from trajectories.plan import plan_pour
@@ -23,7 +23,7 @@ def _render(args: argparse.Namespace) -> int:
 
     # The project's planner in the cell it plans for (one CellGeometry for both).
     cell = CellGeometry.from_toml(args.cell) if args.cell else CellGeometry()
-    config = config_from_cell(cell)
+    config = SimConfig.for_cell(cell)
     params = TiltParams(args.t_f, args.rate_f, args.t_s, args.t_r, args.rate_r)
     plan = plan_pour(params, cell)
     files = render_pour(config, plan, Path(args.out), fps=args.fps, width=args.width,

@@ -20,8 +20,8 @@ clock's time line (s) unless named ``_ns`` (wall-clock ``time.time_ns()``).
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
-import operator
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -31,8 +31,10 @@ from typing import Any, Protocol
 import numpy as np
 
 from drivers.arm.interface import ArmInterface
+from drivers.arm.stream import StreamAborted, StreamProgress, stream_joint_trajectory
 from drivers.clock import Clock, WallClock
 from drivers.errors import DriverError
+from drivers.limits import SETTLE_MAX_S, SETTLE_MIN_S
 from drivers.link.messages import ArmStatus, JointState, ScaleState, TrialResult, WeightReading
 from trajectories.cell import CellGeometry
 from trajectories.errors import PlanningError
@@ -49,6 +51,8 @@ __all__ = [
     "TrialStatus",
     "WallClock",
 ]
+
+logger = logging.getLogger(__name__)
 
 #: Scale states that end a trial at once (STALE included: no frames means no measurement).
 FAULT_STATES = frozenset(
@@ -103,8 +107,8 @@ class ExecutorConfig:
     arm_state_timeout_s: float = 0.25
     scale_timeout_s: float = 0.25
     tare_timeout_s: float = 2.0
-    settle_min_s: float = 1.0
-    settle_max_s: float = 6.0
+    settle_min_s: float = SETTLE_MIN_S
+    settle_max_s: float = SETTLE_MAX_S
     settle_poll_s: float = 0.1
     start_lead_s: float = 0.05
     rate_hz: float = 100.0
@@ -210,24 +214,6 @@ class TrialExecutor:
         self.on_step = on_step
 
     # ------------------------------------------------------------------ checks
-    def _arm_state(self, last: JointState | None, last_new_t: float,
-                   now: float) -> tuple[JointState, float]:
-        """The latest state, and the clock time it was last seen to change (``now``: the
-        clock's time, s)."""
-        try:
-            st = self.arm.read_state(timeout_s=0.0)
-        except DriverError as exc:
-            raise _Abort(TrialStatus.ABORTED, f"arm endpoint lost: {exc}") from exc
-        if last is None or st.seq != last.seq or st.stamp_ns != last.stamp_ns:
-            return st, now
-        if now - last_new_t > self.config.arm_state_timeout_s:
-            raise _Abort(
-                TrialStatus.ABORTED,
-                f"arm endpoint lost: no new joint state for {now - last_new_t:.3f} s "
-                f"(> arm_state_timeout_s = {self.config.arm_state_timeout_s} s)",
-            )
-        return st, last_new_t
-
     def _scale_reading(self, last_seq: int, last_new_t: float, status: TrialStatus,
                        now: float) -> tuple[WeightReading, float]:
         r = self.scale.latest()
@@ -298,6 +284,8 @@ class TrialExecutor:
 
         def outcome(status: TrialStatus, reason: str, grams: float | None) -> TrialOutcome:
             timings["total"] = time.perf_counter() - w0
+            if status is not TrialStatus.OK:
+                logger.warning("trial %s: %s", status.value, reason)
             return TrialOutcome(
                 status=status, reason=reason, params=raw, measured_g=grams,
                 scale_state=state["scale_state"], tracking_error_rad=state["err"],
@@ -357,62 +345,37 @@ class TrialExecutor:
         self.arm.hold()
 
     def _stream(self, plan: PourPlan, t_start: float, state: dict[str, Any]) -> None:
+        """The plan through the one streaming loop (:mod:`drivers.arm.stream`), with the
+        scale watched before every set point."""
         cfg = self.config
         names = plan.joint_names
         if tuple(names) != tuple(self.arm.joint_names):
             raise _Abort(TrialStatus.FAILED,
                          f"plan joints {names} are not the arm's {self.arm.joint_names}")
-        # Plain lists: the per-sample work below is a handful of scalar checks, cheaper on
-        # Python floats than on numpy rows.
-        q_rows: list[list[float]] = plan.q.tolist()
-        qd_rows: list[list[float]] = plan.qd.tolist()
-        tt: list[float] = (plan.t - plan.t[0]).tolist()
-        last_st: JointState | None = None
-        last_st_t = self.clock.now_s()
         r = self.scale.latest()
-        last_r_seq, last_r_t = (r.seq if r else -1), last_st_t
-        err_max = 0.0
-        state["err"] = err_max
-        err_limit = cfg.tracking_error_max_rad
-        arm_names = list(names)
-        clock, arm = self.clock, self.arm
-        for k, (q_k, qd_k, t_k) in enumerate(zip(q_rows, qd_rows, tt, strict=True)):
-            try:
-                clock.sleep_until(t_start + t_k)
-            except DriverError as exc:  # a simulated cell's clock is its arm
-                raise _Abort(TrialStatus.ABORTED, f"arm endpoint lost: {exc}") from exc
-            now = clock.now_s()
-            last_st, last_st_t = self._arm_state(last_st, last_st_t, now)
-            if k > 0:
-                if last_st.status == ArmStatus.HOLDING:
-                    raise _Abort(TrialStatus.ABORTED, "arm endpoint holds"
-                                 + (f": {last_st.reason}" if last_st.reason else ""))
-                if last_st.status == ArmStatus.DISABLED:
-                    raise _Abort(TrialStatus.ABORTED, "arm disabled during the pour")
-            if last_st.names != arm_names:
-                raise _Abort(TrialStatus.ABORTED, f"arm state joints {last_st.names} are not "
-                                                  f"in the plan's order {arm_names}")
-            err = max(map(abs, map(operator.sub, last_st.positions_rad, q_k)))
-            if err > err_max:
-                err_max = err
-                state["err"] = err_max
-            if not err <= err_limit:  # NaN too
-                raise _Abort(
-                    TrialStatus.ABORTED,
-                    f"tracking error {err:.4f} rad at t = {t_k:.2f} s exceeds "
-                    f"tracking_error_max_rad = {err_limit}",
-                )
-            r, last_r_t = self._scale_reading(last_r_seq, last_r_t, TrialStatus.ABORTED, now)
-            last_r_seq = r.seq
-            try:
-                arm.send(q_k, qd_k)
-            except DriverError as exc:
-                raise _Abort(TrialStatus.ABORTED, f"arm refused a set point: {exc}") from exc
-            state["k"] = k + 1
-            if self.on_step is not None:
-                self.on_step(k, last_st)
-        # One period after the last sample, as PourSim.run: then the arm holds on its own.
-        clock.sleep_until(t_start + tt[-1] + 1.0 / cfg.rate_hz)
+        last_seq, last_t = (r.seq if r else -1), self.clock.now_s()
+
+        def watch_scale(_k: int, now: float) -> None:
+            nonlocal last_seq, last_t
+            r, last_t = self._scale_reading(last_seq, last_t, TrialStatus.ABORTED, now)
+            last_seq = r.seq
+
+        progress = StreamProgress()
+        state["progress"] = progress
+        try:
+            # Plain lists: the per-sample work is a handful of scalar checks, cheaper on
+            # Python floats than on numpy rows.
+            stream_joint_trajectory(
+                self.arm, self.clock, (plan.t - plan.t[0]).tolist(), plan.q.tolist(),
+                plan.qd.tolist(), t_start_s=t_start, period_s=1.0 / cfg.rate_hz,
+                tracking_error_max_rad=cfg.tracking_error_max_rad,
+                arm_state_timeout_s=cfg.arm_state_timeout_s, before_send=watch_scale,
+                after_send=self.on_step, progress=progress)
+        except StreamAborted as exc:
+            raise _Abort(TrialStatus.ABORTED, str(exc)) from exc
+        finally:
+            state["err"] = progress.max_tracking_error_rad
+            state["k"] = progress.samples_sent
 
     def _settle(self) -> tuple[float, str]:
         cfg = self.config

@@ -7,6 +7,8 @@ where the name says ``_g`` and kilograms where it says ``_kg``; times in seconds
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -14,7 +16,10 @@ from typing import Literal
 
 import numpy as np
 
+from drivers.limits import BAXTER_COMMAND_TIMEOUT_S, SETTLE_MAX_S, SETTLE_MIN_S
 from sim.errors import SimConfigError
+from trajectories.cell import BottleGeometry, CellGeometry
+from trajectories.limits import LEFT_ARM_JOINTS
 
 __all__ = [
     "LEFT_ARM_JOINTS",
@@ -23,15 +28,12 @@ __all__ = [
     "CellConfig",
     "LiquidConfig",
     "NoiseConfig",
+    "PropsConfig",
     "ScaleConfig",
     "SimConfig",
-    "config_from_cell",
 ]
 
-#: The seven left-arm joints, in the order of every ``q`` array of this package.
-LEFT_ARM_JOINTS: tuple[str, ...] = (
-    "left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2",
-)
+logger = logging.getLogger(__name__)
 
 
 def _finite(name: str, value: float) -> None:
@@ -74,12 +76,13 @@ class ArmConfig:
     armature_kgm2: tuple[float, ...] = (0.4, 0.4, 0.2, 0.2, 0.05, 0.05, 0.03)
     effort_limit_nm: tuple[float, ...] = (50.0, 50.0, 50.0, 50.0, 15.0, 15.0, 15.0)
     #: Baxter's default ``joint_command_timeout``: no command for this long → hold.
-    command_timeout_s: float = 0.2
+    command_timeout_s: float = BAXTER_COMMAND_TIMEOUT_S
     #: Between two commands the servo target moves on with the commanded velocity for at
     #: most this long (then it stays put until the next command or the timeout).
     extrapolate_max_s: float = 0.02
-    #: Pose of the left arm when the simulator opens (rad).
-    initial_q_rad: tuple[float, ...] = (-0.69, 0.49, 0.32, 0.87, -3.03, 1.41, -0.30)
+    #: Pose of the left arm when the simulator opens (rad); None: the cell's home pose
+    #: (:attr:`SimConfig.initial_q_rad`).
+    initial_q_rad: tuple[float, ...] | None = None
     #: Pose the right arm is held at (rad), order s0 s1 e0 e1 w0 w1 w2.
     right_arm_q_rad: tuple[float, ...] = (0.3, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0)
     #: Gains of the hold servos of the right arm, head and grippers.
@@ -88,8 +91,10 @@ class ArmConfig:
 
     def __post_init__(self) -> None:
         for name in ("kp_nm_per_rad", "kd_nms_per_rad", "armature_kgm2", "effort_limit_nm",
-                     "initial_q_rad", "right_arm_q_rad"):
+                     "right_arm_q_rad"):
             _vector(name, getattr(self, name), 7)
+        if self.initial_q_rad is not None:
+            _vector("initial_q_rad", self.initial_q_rad, 7)
         for name in ("kp_nm_per_rad", "effort_limit_nm"):
             for i, v in enumerate(getattr(self, name)):
                 _positive(f"{name}[{i}]", v)
@@ -103,8 +108,30 @@ class ArmConfig:
 
 
 @dataclass(frozen=True)
+class PropsConfig:
+    """What the simulator needs of the props beyond the planner's
+    :class:`~trajectories.cell.CellGeometry` (simulation only): the bottle's conical
+    shoulder (inside the planner's cylinder-plus-neck outline, for the liquid model), the
+    cup's wall and mass, the scale platform's height between turntable and cup."""
+
+    bottle_shoulder_length_m: float = 0.06
+    cup_wall_m: float = 0.004
+    cup_mass_kg: float = 0.12
+    #: Height of the scale platform between turntable top and cup bottom, m (at most 30 %
+    #: of the cell's rim height is used, so the cup keeps most of its height).
+    scale_height_m: float = 0.03
+
+    def __post_init__(self) -> None:
+        for name in ("bottle_shoulder_length_m", "cup_wall_m", "cup_mass_kg",
+                     "scale_height_m"):
+            _positive(name, getattr(self, name))
+
+
+@dataclass(frozen=True)
 class BottleConfig:
-    """The bottle: a cylinder (body) narrowing through a conical shoulder to a neck.
+    """The simulated bottle: a cylinder (body) narrowing through a conical shoulder to a
+    neck, derived from the planner's :class:`~trajectories.cell.BottleGeometry`
+    (:meth:`from_geometry`); it has no defaults of its own.
 
     ``body_height_m`` runs from the bottom to the top of the shoulder (where the neck
     starts); the last ``shoulder_length_m`` of it is the cone.
@@ -114,17 +141,14 @@ class BottleConfig:
     frame (the URDF's fingertip frame; its +z points out of the gripper).
     """
 
-    body_radius_m: float = 0.035
-    body_height_m: float = 0.20
-    neck_radius_m: float = 0.010
-    neck_length_m: float = 0.04
-    shoulder_length_m: float = 0.06
-    empty_mass_kg: float = 0.20
-    #: Default: the bottle's axis along the gripper's +x, grasped 8 cm above its bottom.
-    grasp_pos_m: tuple[float, float, float] = (-0.08, 0.0, 0.0)
-    grasp_quat_wxyz: tuple[float, float, float, float] = (
-        math.sqrt(0.5), 0.0, math.sqrt(0.5), 0.0,
-    )
+    body_radius_m: float
+    body_height_m: float
+    neck_radius_m: float
+    neck_length_m: float
+    shoulder_length_m: float
+    empty_mass_kg: float
+    grasp_pos_m: tuple[float, float, float]
+    grasp_quat_wxyz: tuple[float, float, float, float]
 
     def __post_init__(self) -> None:
         for name in ("body_radius_m", "body_height_m", "neck_radius_m", "neck_length_m",
@@ -147,6 +171,29 @@ class BottleConfig:
             raise SimConfigError(
                 f"grasp_quat_wxyz={self.grasp_quat_wxyz!r} is not a unit quaternion"
             )
+
+    @classmethod
+    def from_geometry(cls, bottle: BottleGeometry, props: PropsConfig) -> BottleConfig:
+        """The planner's bottle in the simulator's frame. The planner's bottle frame sits
+        at the grasp point (``grasp_height_m`` above the bottom), the simulator's at the
+        bottom: the grasp is shifted along the axis. The shoulder is at most half the body."""
+        quat = _quat_from_rpy(*bottle.grasp_rpy_in_gripper_rad)
+        w, x, y, z = quat
+        # Bottle +z in the gripper frame (third column of the rotation matrix).
+        axis = (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
+        off = bottle.grasp_offset_in_gripper_m
+        pos = tuple(off[i] - bottle.grasp_height_m * axis[i] for i in range(3))
+        body_height = bottle.height_m - bottle.neck_length_m
+        return cls(
+            body_radius_m=bottle.radius_m,
+            body_height_m=body_height,
+            neck_radius_m=bottle.neck_radius_m,
+            neck_length_m=bottle.neck_length_m,
+            shoulder_length_m=min(props.bottle_shoulder_length_m, 0.5 * body_height),
+            empty_mass_kg=bottle.empty_mass_kg,
+            grasp_pos_m=(pos[0], pos[1], pos[2]),
+            grasp_quat_wxyz=quat,
+        )
 
     @property
     def volume_m3(self) -> float:
@@ -171,7 +218,8 @@ class BottleConfig:
 class LiquidConfig:
     """The liquid and its reduced-order outflow model (see ``sim.liquid``)."""
 
-    fill_g: float = 450.0
+    #: Grams in the bottle at the start; None: the cell's ``bottle.fill_mass_kg``.
+    fill_g: float | None = None
     density_kg_m3: float = 1000.0
     #: Mass of one emitted particle (the resolution of the poured mass), grams.
     particle_mass_g: float = 2.0
@@ -189,7 +237,8 @@ class LiquidConfig:
     enabled: bool = True
 
     def __post_init__(self) -> None:
-        _non_negative("fill_g", self.fill_g)
+        if self.fill_g is not None:
+            _non_negative("fill_g", self.fill_g)
         _positive("density_kg_m3", self.density_kg_m3)
         _positive("particle_mass_g", self.particle_mass_g)
         if self.particle_mass_g > 2.0:
@@ -207,29 +256,27 @@ class LiquidConfig:
         _positive("settle_time_s", self.settle_time_s)
         _positive("particle_radius_m", self.particle_radius_m)
 
-    @property
-    def particle_count(self) -> int:
-        """Particles the whole fill makes (the last one may be lighter)."""
-        return math.ceil(self.fill_g / self.particle_mass_g - 1e-9)
-
 
 @dataclass(frozen=True)
 class CellConfig:
-    """Turntable and cup. The cup rides on the turntable at ``cup_circle_radius_m`` from
-    its centre; its angle at sim time t is ``phase_rad + angular_speed_rad_s * t``
-    (about +z of the base frame, measured from +x)."""
+    """The simulated turntable and cup, derived from the planner's
+    :class:`~trajectories.cell.CellGeometry` (:meth:`from_geometry`); no defaults of its own.
 
-    turntable_centre_m: tuple[float, float, float] = (0.80, 0.35, -0.22)
-    turntable_radius_m: float = 0.25
-    cup_circle_radius_m: float = 0.12
-    angular_speed_rad_s: float = 0.3
-    phase_rad: float = 0.0
-    cup_inner_radius_m: float = 0.045
-    cup_height_m: float = 0.10
-    cup_wall_m: float = 0.004
-    cup_mass_kg: float = 0.12
+    The cup rides on the turntable at ``cup_circle_radius_m`` from its centre; its angle at
+    sim time t is ``phase_rad + angular_speed_rad_s * t`` (about +z of the base frame,
+    measured from +x)."""
+
+    turntable_centre_m: tuple[float, float, float]
+    turntable_radius_m: float
+    cup_circle_radius_m: float
+    angular_speed_rad_s: float
+    phase_rad: float
+    cup_inner_radius_m: float
+    cup_height_m: float
+    cup_wall_m: float
+    cup_mass_kg: float
     #: Height of the scale platform between turntable top and cup bottom, m.
-    scale_height_m: float = 0.03
+    scale_height_m: float
 
     def __post_init__(self) -> None:
         _vector("turntable_centre_m", self.turntable_centre_m, 3)
@@ -245,6 +292,25 @@ class CellConfig:
                 f"{self.cup_inner_radius_m!r} puts the cup off the turntable "
                 f"(turntable_radius_m={self.turntable_radius_m!r})"
             )
+
+    @classmethod
+    def from_geometry(cls, cell: CellGeometry, props: PropsConfig) -> CellConfig:
+        """The planner's turntable and cup. The cell's rim height is measured from the
+        turntable's top, so the cup's own height is that minus the scale platform's."""
+        scale_h = min(props.scale_height_m, 0.3 * cell.cup_rim_height_m)
+        c = cell.turntable_centre_in_world_m
+        return cls(
+            turntable_centre_m=(c[0], c[1], c[2]),
+            turntable_radius_m=cell.turntable_radius_m,
+            cup_circle_radius_m=cell.cup_circle_radius_m,
+            angular_speed_rad_s=cell.turntable_speed_rad_s,
+            phase_rad=cell.turntable_phase_rad,
+            cup_inner_radius_m=cell.cup_opening_radius_m,
+            cup_height_m=cell.cup_rim_height_m - scale_h,
+            cup_wall_m=props.cup_wall_m,
+            cup_mass_kg=props.cup_mass_kg,
+            scale_height_m=scale_h,
+        )
 
     @property
     def cup_bottom_z_m(self) -> float:
@@ -335,24 +401,37 @@ class NoiseConfig:
 
 @dataclass(frozen=True)
 class SimConfig:
-    """Everything about the simulated cell."""
+    """Everything about the simulated cell.
 
+    The cell itself is ``geometry``, the planner's :class:`~trajectories.cell.CellGeometry`
+    (default: the planner's default cell): the turntable, cup and bottle the simulator
+    builds (:attr:`cell`, :attr:`bottle`), the arm's initial pose (its home, unless
+    ``arm.initial_q_rad`` is given) and the fill (unless ``liquid.fill_g`` is given) come
+    from it. Everything else here is simulation only (servo gains, particle size, noise,
+    integration step, ...). ``SimConfig.for_cell(geometry, base)`` swaps the cell.
+    """
+
+    geometry: CellGeometry = field(default_factory=CellGeometry)
     timestep_s: float = 0.002
     arm: ArmConfig = field(default_factory=ArmConfig)
-    bottle: BottleConfig = field(default_factory=BottleConfig)
     liquid: LiquidConfig = field(default_factory=LiquidConfig)
-    cell: CellConfig = field(default_factory=CellConfig)
+    props: PropsConfig = field(default_factory=PropsConfig)
     scale: ScaleConfig = field(default_factory=ScaleConfig)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     #: Rate at which :meth:`PourSim.run` streams a plan's samples as commands, Hz.
     command_rate_hz: float = 100.0
     #: After a plan ends: settle at least this long, at most ``settle_max_s``.
-    settle_min_s: float = 1.0
-    settle_max_s: float = 6.0
+    settle_min_s: float = SETTLE_MIN_S
+    settle_max_s: float = SETTLE_MAX_S
     #: Rate of the recorded time series, Hz.
     record_rate_hz: float = 50.0
+    #: The simulated bottle and cell, derived from ``geometry`` and ``props``.
+    bottle: BottleConfig = field(init=False, repr=False, compare=False)
+    cell: CellConfig = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        if not isinstance(self.geometry, CellGeometry):
+            raise SimConfigError(f"geometry={self.geometry!r} is not a CellGeometry")
         _positive("timestep_s", self.timestep_s)
         if self.timestep_s > 0.005:
             raise SimConfigError(f"timestep_s={self.timestep_s!r} is above the stable 0.005 s")
@@ -369,6 +448,35 @@ class SimConfig:
                 f"settle_max_s={self.settle_max_s!r} < settle_min_s={self.settle_min_s!r}"
             )
         _positive("record_rate_hz", self.record_rate_hz)
+        object.__setattr__(self, "bottle",
+                           BottleConfig.from_geometry(self.geometry.bottle, self.props))
+        object.__setattr__(self, "cell", CellConfig.from_geometry(self.geometry, self.props))
+
+    @classmethod
+    def for_cell(cls, geometry: CellGeometry, base: SimConfig | None = None) -> SimConfig:
+        """``base`` (default: the defaults) with the cell ``geometry``."""
+        return dataclasses.replace(base if base is not None else cls(), geometry=geometry)
+
+    @property
+    def initial_q_rad(self) -> tuple[float, ...]:
+        """The left arm's pose when the simulator opens (rad): the cell's home pose unless
+        ``arm.initial_q_rad`` overrides it."""
+        q = self.arm.initial_q_rad
+        return tuple(self.geometry.home_q_rad) if q is None else q
+
+    @property
+    def fill_g(self) -> float:
+        """Grams of liquid in the bottle at the start: the cell's fill unless
+        ``liquid.fill_g`` overrides it; 0 with the liquid off."""
+        if not self.liquid.enabled:
+            return 0.0
+        g = self.liquid.fill_g
+        return self.geometry.bottle.fill_mass_kg * 1000.0 if g is None else g
+
+    @property
+    def geometry_digest(self) -> str:
+        """:meth:`CellGeometry.digest` of the cell this simulator builds."""
+        return self.geometry.digest()
 
 
 def _quat_from_rpy(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
@@ -382,54 +490,3 @@ def _quat_from_rpy(roll: float, pitch: float, yaw: float) -> tuple[float, float,
         cr * sp * cy + sr * cp * sy,
         cr * cp * sy - sr * sp * cy,
     )
-
-
-def config_from_cell(cell: object, base: SimConfig | None = None) -> SimConfig:
-    """A :class:`SimConfig` whose geometry is the planner's ``trajectories.cell.CellGeometry``
-    (turntable, cup, bottle, grasp), so the simulated cell is the one the plan aims at.
-
-    The planner's bottle frame sits at the grasp point (``grasp_height_m`` above the
-    bottom); the simulator's at the bottom: the grasp is shifted along the axis. The
-    planner's bottle is a cylinder plus neck; the simulator adds a conical shoulder of
-    ``base.bottle.shoulder_length_m`` inside the same outline for its liquid model. The
-    cup's rim height is measured from the turntable's top, so the cup's own height is that
-    minus the scale platform's. The arm's initial pose is the cell's home pose.
-    """
-    import dataclasses
-
-    base = base or SimConfig()
-    b = cell.bottle  # type: ignore[attr-defined]
-    quat = _quat_from_rpy(*b.grasp_rpy_in_gripper_rad)
-    w, x, y, z = quat
-    # Bottle +z in the gripper frame (third column of the rotation matrix).
-    axis = (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))
-    off = b.grasp_offset_in_gripper_m
-    pos = tuple(off[i] - b.grasp_height_m * axis[i] for i in range(3))
-    body_height = b.height_m - b.neck_length_m
-    bottle = dataclasses.replace(
-        base.bottle,
-        body_radius_m=b.radius_m,
-        body_height_m=body_height,
-        neck_radius_m=b.neck_radius_m,
-        neck_length_m=b.neck_length_m,
-        shoulder_length_m=min(base.bottle.shoulder_length_m, 0.5 * body_height),
-        empty_mass_kg=b.empty_mass_kg,
-        grasp_pos_m=(pos[0], pos[1], pos[2]),
-        grasp_quat_wxyz=quat,
-    )
-    c = cell
-    scale_h = min(base.cell.scale_height_m, 0.3 * c.cup_rim_height_m)  # type: ignore[attr-defined]
-    sim_cell = dataclasses.replace(
-        base.cell,
-        turntable_centre_m=tuple(c.turntable_centre_in_world_m),  # type: ignore[attr-defined]
-        turntable_radius_m=c.turntable_radius_m,  # type: ignore[attr-defined]
-        cup_circle_radius_m=c.cup_circle_radius_m,  # type: ignore[attr-defined]
-        angular_speed_rad_s=c.turntable_speed_rad_s,  # type: ignore[attr-defined]
-        phase_rad=c.turntable_phase_rad,  # type: ignore[attr-defined]
-        cup_inner_radius_m=c.cup_opening_radius_m,  # type: ignore[attr-defined]
-        cup_height_m=c.cup_rim_height_m - scale_h,  # type: ignore[attr-defined]
-        scale_height_m=scale_h,
-    )
-    liquid = dataclasses.replace(base.liquid, fill_g=b.fill_mass_kg * 1000.0)
-    arm = dataclasses.replace(base.arm, initial_q_rad=tuple(c.home_q_rad))  # type: ignore[attr-defined]
-    return dataclasses.replace(base, bottle=bottle, cell=sim_cell, liquid=liquid, arm=arm)

@@ -163,7 +163,7 @@ def _add_bottle(spec: mujoco.MjSpec, config: SimConfig) -> None:
     bottle.add_site(name="bottle_mouth", pos=[0.0, 0.0, b.mouth_height_m],
                     size=[0.005, 0.0, 0.0], group=2)
     liquid = bottle.add_body(name="bottle_liquid", pos=[0.0, 0.0, h / 4])
-    liquid.mass = max(config.liquid.fill_g, 1e-3) / 1000.0
+    liquid.mass = max(config.fill_g, 1e-3) / 1000.0
     liquid.inertia = [1e-5, 1e-5, 1e-5]
     liquid.explicitinertial = True
     liquid.gravcomp = 1.0

@@ -234,7 +234,7 @@ class PourSim:
         m = cm.model
         cfg = self.config
         mujoco.mj_resetData(m, d)
-        d.qpos[cm.arm_qpos] = cfg.arm.initial_q_rad
+        d.qpos[cm.arm_qpos] = cfg.initial_q_rad
         right = [m.joint(n.replace("left_", "right_")).qposadr[0] for n in LEFT_ARM_JOINTS]
         d.qpos[right] = cfg.arm.right_arm_q_rad
         self._hold_ctrl = d.qpos[cm.hold_qpos].copy()
@@ -245,7 +245,7 @@ class PourSim:
         # Liquid bookkeeping.
         liq = cfg.liquid
         self._rho_g_m3 = liq.density_kg_m3 * 1000.0
-        self._fill_g = liq.fill_g if liq.enabled else 0.0
+        self._fill_g = cfg.fill_g
         self._volume_m3 = self._fill_g / self._rho_g_m3
         self._released_g = 0.0
         self._flow_g_s = 0.0

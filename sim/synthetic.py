@@ -97,7 +97,7 @@ def synthetic_pour_plan(config: SimConfig, profile: TiltProfile, *, rate_hz: flo
     t = np.arange(n) / rate_hz
     theta = _smooth(tilt_angle(profile, t), 1.0 / rate_hz)
     shoulder = np.array([0.06, 0.26])
-    q = np.asarray(config.arm.initial_q_rad, dtype=float).copy()
+    q = np.asarray(config.initial_q_rad, dtype=float).copy()
     lo = m.jnt_range[[m.joint(j).id for j in LEFT_ARM_JOINTS], 0] + 0.02
     hi = m.jnt_range[[m.joint(j).id for j in LEFT_ARM_JOINTS], 1] - 0.02
     out = np.zeros((n, 7))

@@ -273,7 +273,7 @@ def test_vanished_controller_makes_it_hold(target: Target) -> None:
 def test_command_outside_limits_is_rejected_not_clipped(controller: Controller,
                                                          joint: int) -> None:
     q = list(controller.t.home_rad)
-    q[joint] = controller.t.limits.upper_rad[joint] + 0.01
+    q[joint] = float(controller.t.limits.upper_rad[joint]) + 0.01
     seq = controller.send(q)
     held = controller.wait(lambda s: s.status == ArmStatus.HOLDING)
     assert f"seq {seq}" in held.reason

@@ -152,12 +152,12 @@ def test_in_process_watchdog_rejects_limits_and_jumps(joint: int) -> None:
             guarded.enable()
             home = guarded.read_state().positions_rad
             outside = list(home)
-            outside[joint] = limits.upper_rad[joint] + 0.01
-            with pytest.raises(LimitViolation, match=limits.names[joint]):
+            outside[joint] = float(limits.upper_rad[joint]) + 0.01
+            with pytest.raises(LimitViolation, match=limits.joint_names[joint]):
                 guarded.send(outside)
             assert guarded.status == ArmStatus.HOLDING
             jump = list(home)
             jump[joint] += guarded.watchdog.config.max_step_rad * 3
-            with pytest.raises(JumpTooLarge, match=limits.names[joint]):
+            with pytest.raises(JumpTooLarge, match=limits.joint_names[joint]):
                 guarded.send(jump)
             np.testing.assert_allclose(guarded.read_state().positions_rad, home, atol=1e-3)

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from sim.config import BottleConfig, NoiseConfig, ScaleConfig, SimConfig
+from sim.config import NoiseConfig, ScaleConfig, SimConfig
 from sim.errors import SimConfigError
 from sim.liquid import OutflowModel
 from sim.pour import PourSim
@@ -19,7 +19,7 @@ _PROFILE = TiltProfile(t_f=1.5, rate_f=1.2, t_s=1.0, t_r=1.2, rate_r=1.5)
 
 
 def test_outflow_is_zero_below_a_critical_tilt_that_rises_as_the_bottle_empties() -> None:
-    model = OutflowModel(BottleConfig())
+    model = OutflowModel(SimConfig().bottle)
     full, half, low = (model.critical_tilt_rad(g * 1e-6) for g in (450, 225, 30))
     assert math.radians(60) < full < half < low < math.radians(115)
     for grams, crit in ((450, full), (225, half), (30, low)):
@@ -34,7 +34,7 @@ def test_mass_is_conserved_at_every_instant_of_a_pour() -> None:
     plan = synthetic_pour_plan(_CFG, _PROFILE)
     with PourSim(_CFG) as sim:
         sim.set_joint_positions(plan.q[0])
-        fill = _CFG.liquid.fill_g
+        fill = _CFG.fill_g
         for k in range(len(plan.t)):
             sim.command(plan.q[k], plan.qd[k])
             sim.step(0.01)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import mujoco
 import numpy as np
@@ -12,8 +13,6 @@ import pytest
 from sim.config import (
     LEFT_ARM_JOINTS,
     ArmConfig,
-    BottleConfig,
-    CellConfig,
     LiquidConfig,
     ScaleConfig,
     SimConfig,
@@ -78,8 +77,8 @@ def test_model_keeps_urdf_inertias_and_touches_only_cup() -> None:
         (lambda: LiquidConfig(pool_size=0), "pool_size=0"),
         (lambda: ScaleConfig(rate_hz=500.0), "rate_hz=500.0"),
         (lambda: ScaleConfig(interface="pcan"), "interface='pcan'"),  # type: ignore[arg-type]
-        (lambda: BottleConfig(neck_radius_m=0.05), "neck_radius_m=0.05"),
-        (lambda: CellConfig(cup_circle_radius_m=0.5), "cup_circle_radius_m=0.5"),
+        (lambda: replace(SimConfig().bottle, neck_radius_m=0.05), "neck_radius_m=0.05"),
+        (lambda: replace(SimConfig().cell, cup_circle_radius_m=0.5), "cup_circle_radius_m=0.5"),
         (lambda: ArmConfig(kp_nm_per_rad=(1.0, 2.0)), "kp_nm_per_rad=(1.0, 2.0)"),
         (lambda: SimConfig(command_rate_hz=2000.0), "command_rate_hz=2000.0"),
     ],

@@ -11,7 +11,7 @@ from functools import cache
 
 import numpy as np
 
-from sim.config import ScaleConfig, config_from_cell
+from sim.config import ScaleConfig, SimConfig
 from sim.pour import PourOutcome, PourSim
 from trajectories.cell import CellGeometry
 from trajectories.plan import plan_pour
@@ -19,8 +19,8 @@ from trajectories.robot import ArmModel, load_arm
 from trajectories.tilt import TiltParams
 
 _CELL = CellGeometry()
-_CFG = dataclasses.replace(config_from_cell(_CELL), scale=ScaleConfig(interface=None))
-_FILL_G = _CFG.liquid.fill_g
+_CFG = dataclasses.replace(SimConfig.for_cell(_CELL), scale=ScaleConfig(interface=None))
+_FILL_G = _CFG.fill_g
 
 
 @cache

@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 
-from sim.config import ScaleConfig, config_from_cell
+from sim.config import ScaleConfig, SimConfig
 from sim.pour import PourSim
 from trajectories.cell import CellGeometry
 from trajectories.plan import plan_pour
@@ -15,7 +15,7 @@ from trajectories.tilt import TiltParams
 
 def test_a_planned_pour_is_tracked_and_pours_into_the_cup() -> None:
     cell = CellGeometry()
-    cfg = dataclasses.replace(config_from_cell(cell), scale=ScaleConfig(interface=None))
+    cfg = dataclasses.replace(SimConfig.for_cell(cell), scale=ScaleConfig(interface=None))
     plan = plan_pour(TiltParams(1.5, 1.0, 2.0, 1.5, 1.0), cell)
     # Same cup trajectory as the planner assumed (its t=0 = the turntable's phase).
     for k in (0, len(plan.t) // 2, len(plan.t) - 1):

@@ -25,6 +25,9 @@ surface), with ``t`` in seconds from the start of the trial (the start of the pl
 
 from __future__ import annotations
 
+import hashlib
+import json
+import logging
 import math
 import tomllib
 from collections.abc import Mapping
@@ -38,6 +41,8 @@ import numpy.typing as npt
 from trajectories.errors import CellConfigError
 
 __all__ = ["BottleGeometry", "CellGeometry"]
+
+logger = logging.getLogger(__name__)
 
 Vec3 = tuple[float, float, float]
 Vec7 = tuple[float, float, float, float, float, float, float]
@@ -305,6 +310,13 @@ class CellGeometry:
 
         out: dict[str, Any] = plain(asdict(self))
         return out
+
+    def digest(self) -> str:
+        """A stable hash of every field (sha256 hex of the sorted-key JSON of
+        :meth:`to_dict`, floats as Python's shortest repr): equal cells, equal digests. A
+        plan carries its cell's digest, so a simulator built for another cell refuses it."""
+        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode()).hexdigest()
 
     def to_toml(self) -> str:
         """TOML text that :meth:`from_toml` reads back to an equal cell."""

@@ -19,7 +19,9 @@ every parameter set in :data:`trajectories.tilt.TILT_PARAM_BOUNDS` (checked by t
 from __future__ import annotations
 
 import functools
+import logging
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -32,6 +34,8 @@ __all__ = [
     "JointLimits",
     "urdf_joint_limits",
 ]
+
+logger = logging.getLogger(__name__)
 
 #: Baxter's left-arm joints, in kinematic order (and the order of every q array here).
 LEFT_ARM_JOINTS: tuple[str, ...] = (
@@ -108,6 +112,35 @@ class JointLimits:
     def upper_safe_rad(self) -> npt.NDArray[np.float64]:
         """Upper position limits with the margin applied (rad)."""
         return self.upper_rad - self.position_margin_rad
+
+    # ----------------------------------------------------------- position checks
+    # The arm endpoints' watchdog checks every streamed command with these (full range,
+    # not the planner's margin); Python floats, since the check is per joint per sample.
+    @functools.cached_property
+    def _index(self) -> dict[str, int]:
+        return {n: i for i, n in enumerate(self.joint_names)}
+
+    @functools.cached_property
+    def _bounds(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        return (tuple(float(v) for v in self.lower_rad), tuple(float(v) for v in self.upper_rad))
+
+    def index(self, name: str) -> int | None:
+        """The position of joint ``name`` in :attr:`joint_names`, None if unknown."""
+        return self._index.get(name)
+
+    def violation(self, names: Sequence[str], positions_rad: Sequence[float]) -> str | None:
+        """Why the first of ``names`` at ``positions_rad`` (rad) is outside its full
+        position range (NaN and infinities are outside, an unknown joint is refused), or
+        None when all are inside. The caller raises its own typed error with it."""
+        lower, upper = self._bounds
+        index = self._index
+        for name, q in zip(names, positions_rad, strict=True):
+            i = index.get(name)
+            if i is None:
+                return f"unknown joint {name!r}; limits know {self.joint_names}"
+            if not (lower[i] <= q <= upper[i] and math.isfinite(q)):  # NaN fails the test
+                return f"joint {name} = {q!r} rad is outside [{lower[i]}, {upper[i]}] rad"
+        return None
 
     def scaled(self, *, acceleration: float = 1.0, jerk: float = 1.0) -> JointLimits:
         """A copy with acceleration and jerk limits scaled (e.g. 0.5 for a gentler arm)."""

@@ -24,12 +24,14 @@ the first violation raises :class:`InfeasiblePour` naming time, joint and limit.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import json
+import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -47,6 +49,8 @@ from trajectories.robot import ArmModel, load_arm
 from trajectories.tilt import TiltParams, TiltProfile, tilt_profile
 
 __all__ = ["PourPlan", "plan_pour"]
+
+logger = logging.getLogger(__name__)
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -87,6 +91,9 @@ class PourPlan:
     max_spout_error_m: float
     max_tilt_error_rad: float
     max_orientation_error_rad: float
+    #: :meth:`CellGeometry.digest` of the cell planned for (a simulator of another cell
+    #: refuses the plan).
+    geometry_digest: str
     timings_s: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -123,6 +130,7 @@ class PourPlan:
             "max_orientation_error_rad": self.max_orientation_error_rad,
             "deviations": list(self.deviations),
             "digest": self.digest(),
+            "geometry_digest": self.geometry_digest,
         }
 
     def to_dict(self) -> dict[str, Any]:
@@ -251,10 +259,57 @@ def plan_pour(
     ``predict_corners=False`` skips the up-front prediction of gentler tilt corners and
     only replans after a violation (the fallback policy; kept for benchmarks and tests).
 
+    Stages: :func:`_checked_arm` → :func:`_approach_time` (the spout path's start tracking
+    the cup, IK and Ruckig timing) → :func:`_track` (tilt profile → spout path → IK →
+    the approach timed into it) → :func:`_sample` (approach, tracking, return on one
+    grid, limit checks) → :func:`_assemble` (FK measurements, phases).
+
     Raises :class:`InfeasiblePour` (unreachable pose, joint limit) before anything moves.
     """
     t_start = time.perf_counter()
     cell = cell if cell is not None else CellGeometry()
+    arm = _checked_arm(params, cell, rate_hz, arm)
+    clock = _StageClock()
+    start_pose_ik = _start_pose_solver(arm, cell)
+    with clock.stage("ik_s"):
+        t_approach, seed = _approach_time(arm, cell, rate_hz, start_pose_ik)
+    logger.debug("plan stage approach: %.3f s to the tracking start", t_approach)
+    tracked = _track(arm, cell, params, rate_hz, t_approach, seed, start_pose_ik,
+                     knot_dt_s=knot_dt_s, predict_corners=predict_corners, clock=clock)
+    logger.debug("plan stage tracking: %d samples, corner scale %.4g, %d replans",
+                 tracked.m + 1, tracked.scale, tracked.replans)
+    with clock.stage("timing_s"):
+        samples = _sample(arm, cell, rate_hz, tracked)
+    logger.debug("plan stage sampling: %d samples, %.3f s", samples.t.shape[0],
+                 float(samples.t[-1]))
+    plan = _assemble(arm, cell, params, rate_hz, tracked, samples)
+    t_total = time.perf_counter() - t_start
+    plan.timings_s.update({"ik_s": clock.totals["ik_s"], "timing_s": clock.totals["timing_s"],
+                           "total_s": t_total, "replans": float(tracked.replans),
+                           "corner_scale": tracked.scale})
+    return plan
+
+
+class _StageClock:
+    """Wall seconds spent per kind of work (``ik_s``, ``timing_s``) across the stages."""
+
+    def __init__(self) -> None:
+        self.totals: dict[str, float] = {"ik_s": 0.0, "timing_s": 0.0}
+
+    @contextlib.contextmanager
+    def stage(self, name: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.totals[name] += time.perf_counter() - t0
+
+
+def _checked_arm(params: TiltParams, cell: CellGeometry, rate_hz: float,
+                 arm: ArmModel | None) -> ArmModel:
+    """Stage 0, inputs: the parameters' type, the rate (Hz, 10 … 1000), the arm model
+    (loaded with ``cell.bottle`` if None) and the cell's home pose (rad, joint order of
+    the arm) within the position limits less their margin."""
     if not isinstance(params, TiltParams):
         raise TypeError(f"params must be TiltParams, got {type(params).__name__}")
     if not (math.isfinite(rate_hz) and 10.0 <= rate_hz <= 1000.0):
@@ -264,21 +319,29 @@ def plan_pour(
     elif arm.bottle != cell.bottle:
         raise InfeasiblePour("arm was loaded with a different bottle than the cell's")
     limits = arm.limits
-    names = arm.joint_names
-    dt = 1.0 / rate_hz
     home = np.asarray(cell.home_q_rad)
-    for j, name in enumerate(names):
+    for j, name in enumerate(arm.joint_names):
         if not limits.lower_safe_rad[j] <= home[j] <= limits.upper_safe_rad[j]:
             raise InfeasiblePour(
                 f"t = 0.000 s: home pose joint {name} = {home[j]:.4g} rad is outside its "
                 f"position limits [{limits.lower_safe_rad[j]:.4g}, "
                 f"{limits.upper_safe_rad[j]:.4g}] rad (with margin)"
             )
-    d = cell.pour_direction_in_world
-    zeros = np.zeros(7)
+    return arm
+
+
+#: ``start_pose_ik(t_s, seed_q)``: joints (rad) putting the spout on the cup's path at
+#: plan time ``t_s`` (s) with the bottle at the cell's start tilt.
+StartPoseIK = Callable[[float, FloatArray], FloatArray]
+
+
+def _start_pose_solver(arm: ArmModel, cell: CellGeometry) -> StartPoseIK:
+    """The spout path's start: IK (world frame, m and rad) for the spout at
+    :meth:`CellGeometry.desired_spout_in_world` at a plan time, the bottle at
+    ``cell.start_tilt_rad``; :class:`InfeasiblePour` when out of reach."""
+    R = cell.bottle_rotation_in_world(cell.start_tilt_rad)
 
     def start_pose_ik(t_abs: float, seed: FloatArray) -> FloatArray:
-        R = cell.bottle_rotation_in_world(cell.start_tilt_rad)
         p = cell.desired_spout_in_world(t_abs)
         res = solve_ik(arm, R, p, seed)
         if not res.converged:
@@ -290,10 +353,17 @@ def plan_pour(
             )
         return res.q
 
-    # --- 1. estimate the approach duration (fixed point: the cup moves meanwhile)
-    t_ik = 0.0
-    t_timing = 0.0
-    t0 = time.perf_counter()
+    return start_pose_ik
+
+
+def _approach_time(arm: ArmModel, cell: CellGeometry, rate_hz: float,
+                   start_pose_ik: StartPoseIK) -> tuple[float, FloatArray]:
+    """Stage 1, timing estimate: the approach's duration (s), from home at rest to the
+    start pose moving with the cup, rounded up to the sample grid plus one sample, and
+    the start pose (rad) to seed the tracking IK. A fixed point: the cup moves while the
+    arm approaches (its velocity, world frame m/s, mapped to joints by the Jacobian)."""
+    dt = 1.0 / rate_hz
+    home, zeros = np.asarray(cell.home_q_rad), np.zeros(7)
     seed = np.asarray(cell.pre_pour_q_rad)
     T = 0.0
     for _ in range(6):
@@ -302,46 +372,69 @@ def plan_pour(
         J = arm.frame_jacobian(q_s)
         twist = np.concatenate([cell.cup_velocity_in_world(T), np.zeros(3)])
         qd_s = np.linalg.lstsq(J, twist, rcond=None)[0]
-        T_new = _ruckig(limits, home, zeros, zeros, q_s, qd_s, zeros,
+        T_new = _ruckig(arm.limits, home, zeros, zeros, q_s, qd_s, zeros,
                         what="approach").duration
         if abs(T_new - T) < 0.25 * dt:
             T = T_new
             break
         T = T_new
-    t_ik += time.perf_counter() - t0
+    return math.ceil(T * rate_hz - 1e-9) * dt + dt, seed
 
-    t_approach = math.ceil(T * rate_hz - 1e-9) * dt + dt
-    # --- 2./3. tracking and the approach into it. If the tilt corners would ask a joint
-    # for more acceleration or jerk than it has, they are rounded more gently (reported).
-    # The feasible corner scale is predicted from the knot solutions before the per-sample
-    # IK (see _predict_corner_scale); replanning with a gentler scale only remains as the
-    # fallback for a prediction that turns out too optimistic.
+
+@dataclass(frozen=True)
+class _Tracked:
+    """Stage 2's result: the tilt profile, the tracking samples 0..m (from plan time
+    ``t_approach_s``), the approach trajectory into them, and how the corners were
+    rounded (``scale`` of the tilt limits, ``replans``)."""
+
+    profile: TiltProfile
+    trk: _Tracking
+    approach: Trajectory
+    t_approach_s: float
+    m: int
+    scale: float
+    replans: int
+
+
+def _track(arm: ArmModel, cell: CellGeometry, params: TiltParams, rate_hz: float,
+           t_approach: float, seed: FloatArray, start_pose_ik: StartPoseIK, *,
+           knot_dt_s: float, predict_corners: bool, clock: _StageClock) -> _Tracked:
+    """Stage 2, tilt profile → spout path tracking the cup → IK → approach timing.
+
+    The tilt profile θ(τ) (rad, τ in s from the tracking start) of ``params``; the spout
+    held at the cell's offset above the moving cup (world frame, m) at every sample;
+    joints (rad) by IK at knots every ``knot_dt_s`` and a batched polish at every sample;
+    then Ruckig times the approach from home into the tracking start state, lengthening
+    ``t_approach`` (s) when it cannot arrive in time. If the tilt corners ask a joint for
+    more acceleration or jerk than it has, they are rounded more gently: predicted from
+    the knots first (see _predict_corner_scale), replanning only as the fallback.
+    """
+    limits = arm.limits
+    dt = 1.0 / rate_hz
+    home, zeros = np.asarray(cell.home_q_rad), np.zeros(7)
     scale = 1.0
     replans = 0
-    deviations: list[str] = []
     for _round in range(_MAX_GENTLER_ROUNDS + 1):
         profile = tilt_profile_of(params, cell, limits, scale=scale)
         approach_traj: Trajectory | None = None
         for _attempt in range(4):
-            t0 = time.perf_counter()
-            m = math.ceil(profile.duration_s * rate_hz - 1e-9)  # samples 0..m of tracking
-            knots = _solve_knots(arm, cell, profile, t_approach, m, dt, knot_dt_s, seed,
-                                 start_pose_ik)
-            if _round == 0 and predict_corners:
-                predicted = _predict_corner_scale(arm, cell, params, limits, knots,
-                                                  t_approach, m, dt)
-                if predicted < scale:
-                    scale = predicted
-                    profile = tilt_profile_of(params, cell, limits, scale=scale)
-                    m = math.ceil(profile.duration_s * rate_hz - 1e-9)
-                    knots = _resolve_knots(arm, cell, profile, t_approach, m, dt, knot_dt_s,
-                                           knots, seed, start_pose_ik)
-            trk = _polish(arm, cell, profile, t_approach, m, dt, knots)
-            t_ik += time.perf_counter() - t0
-            t0 = time.perf_counter()
-            approach_traj = _ruckig(limits, home, zeros, zeros, trk.q[0], trk.qd[0],
-                                    trk.qdd[0], min_duration=t_approach, what="approach")
-            t_timing += time.perf_counter() - t0
+            with clock.stage("ik_s"):
+                m = math.ceil(profile.duration_s * rate_hz - 1e-9)  # samples 0..m
+                knots = _solve_knots(arm, cell, profile, t_approach, m, dt, knot_dt_s, seed,
+                                     start_pose_ik)
+                if _round == 0 and predict_corners:
+                    predicted = _predict_corner_scale(arm, cell, params, limits, knots,
+                                                      t_approach, m, dt)
+                    if predicted < scale:
+                        scale = predicted
+                        profile = tilt_profile_of(params, cell, limits, scale=scale)
+                        m = math.ceil(profile.duration_s * rate_hz - 1e-9)
+                        knots = _resolve_knots(arm, cell, profile, t_approach, m, dt,
+                                               knot_dt_s, knots, seed, start_pose_ik)
+                trk = _polish(arm, cell, profile, t_approach, m, dt, knots)
+            with clock.stage("timing_s"):
+                approach_traj = _ruckig(limits, home, zeros, zeros, trk.q[0], trk.qd[0],
+                                        trk.qdd[0], min_duration=t_approach, what="approach")
             if approach_traj.duration <= t_approach + 1e-9:
                 break
             t_approach = math.ceil(approach_traj.duration * rate_hz - 1e-9) * dt
@@ -351,46 +444,81 @@ def plan_pour(
         ratio = max(float(np.max(np.abs(trk.qdd) / limits.acceleration_rad_s2)),
                     float(np.max(np.abs(jerk) / limits.jerk_rad_s3)))
         if ratio <= 1.0 or _round == _MAX_GENTLER_ROUNDS:
-            break  # the full check below names any violation that is left
+            break  # the full check in _sample names any violation that is left
         scale *= 0.97 / ratio
         replans += 1
-    if scale < 1.0:
+        logger.debug("plan: tilt corners too sharp (peak %.3f of a limit), replanning at "
+                     "corner scale %.4g", ratio, scale)
+    assert approach_traj is not None
+    return _Tracked(profile=profile, trk=trk, approach=approach_traj, t_approach_s=t_approach,
+                    m=m, scale=scale, replans=replans)
+
+
+@dataclass(frozen=True)
+class _Samples:
+    """The whole plan on one grid: ``t`` (N,) s from 0; ``q, qd, qdd`` (N, 7) rad, rad/s,
+    rad/s²; ``tracking`` (N,) marks the tracking samples, which start at index ``k_a``."""
+
+    t: FloatArray
+    q: FloatArray
+    qd: FloatArray
+    qdd: FloatArray
+    tracking: npt.NDArray[np.bool_]
+    k_a: int
+
+
+def _sample(arm: ArmModel, cell: CellGeometry, rate_hz: float, tracked: _Tracked) -> _Samples:
+    """Stage 3, sampling: the return (Ruckig from the tracking end state to home at rest),
+    then approach, tracking and return on one grid of ``1 / rate_hz`` s, every sample
+    checked against every joint limit (position with margin, velocity, acceleration,
+    jerk as the difference of consecutive accelerations)."""
+    dt = 1.0 / rate_hz
+    home, zeros = np.asarray(cell.home_q_rad), np.zeros(7)
+    trk = tracked.trk
+    return_traj = _ruckig(arm.limits, trk.q[-1], trk.qd[-1], trk.qdd[-1], home, zeros, zeros,
+                          what="return")
+    k_a = round(tracked.t_approach_s * rate_hz)
+    k_r = math.ceil(return_traj.duration * rate_hz - 1e-9)
+    qa, qda, qdda = _sample_ruckig(tracked.approach, np.arange(k_a, dtype=np.float64) * dt)
+    qr, qdr, qddr = _sample_ruckig(return_traj, np.arange(1, k_r + 1, dtype=np.float64) * dt)
+    q = np.concatenate([qa, trk.q, qr])
+    qd = np.concatenate([qda, trk.qd, qdr])
+    qdd = np.concatenate([qdda, trk.qdd, qddr])
+    n = q.shape[0]
+    t = np.arange(n, dtype=np.float64) * dt
+    tracking = np.zeros(n, dtype=bool)
+    tracking[k_a:k_a + tracked.m + 1] = True
+    _check_limits(t, q, qd, qdd, rate_hz, arm.limits, arm.joint_names)
+    return _Samples(t=t, q=q, qd=qd, qdd=qdd, tracking=tracking, k_a=k_a)
+
+
+def _assemble(arm: ArmModel, cell: CellGeometry, params: TiltParams, rate_hz: float,
+              tracked: _Tracked, samples: _Samples) -> PourPlan:
+    """Stage 4, the plan: the spout and tilt as achieved (FK, world frame, m and rad)
+    against the desired ones, the phases' [start, end] times (s), the deviations from the
+    learner's parameters, and the cell's digest."""
+    limits, dt = arm.limits, 1.0 / rate_hz
+    t, q, tracking = samples.t, samples.q, samples.tracking
+    n = t.shape[0]
+    trk, profile, t_approach = tracked.trk, tracked.profile, tracked.t_approach_s
+    deviations: list[str] = []
+    if tracked.scale < 1.0:
         deviations.append(
-            f"tilt corners rounded at {limits.tilt_accel_rad_s2 * scale:.4g} rad/s² and "
-            f"{limits.tilt_jerk_rad_s3 * scale:.4g} rad/s³ (limits "
+            f"tilt corners rounded at {limits.tilt_accel_rad_s2 * tracked.scale:.4g} rad/s² "
+            f"and {limits.tilt_jerk_rad_s3 * tracked.scale:.4g} rad/s³ (limits "
             f"{limits.tilt_accel_rad_s2:.4g}, {limits.tilt_jerk_rad_s3:.4g}) to keep the "
             f"joints within their acceleration and jerk limits"
         )
     deviations.extend(profile.deviations)
-    assert approach_traj is not None
-    Q, Qd, Qdd, E = trk.q, trk.qd, trk.qdd, trk.error
-    theta, R_des, p_des = trk.theta, trk.R_des, trk.p_des
-    t0 = time.perf_counter()
-    return_traj = _ruckig(limits, Q[-1], Qd[-1], Qdd[-1], home, zeros, zeros, what="return")
-    k_a = round(t_approach * rate_hz)
-    k_r = math.ceil(return_traj.duration * rate_hz - 1e-9)
-    qa, qda, qdda = _sample_ruckig(approach_traj, np.arange(k_a, dtype=np.float64) * dt)
-    qr, qdr, qddr = _sample_ruckig(return_traj, np.arange(1, k_r + 1, dtype=np.float64) * dt)
-    t_timing += time.perf_counter() - t0
-
-    q = np.concatenate([qa, Q, qr])
-    qd = np.concatenate([qda, Qd, qdr])
-    qdd = np.concatenate([qdda, Qdd, qddr])
-    n = q.shape[0]
-    t = np.arange(n, dtype=np.float64) * dt
-    tracking = np.zeros(n, dtype=bool)
-    tracking[k_a:k_a + m + 1] = True
-    _check_limits(t, q, qd, qdd, rate_hz, limits, names)
-
     R_all, p_all = arm.spout_fk_batch(q)
-    tilt = _signed_tilt(R_all, d)
+    tilt = _signed_tilt(R_all, cell.pour_direction_in_world)
     tilt_des = np.full(n, np.nan)
-    tilt_des[tracking] = theta
+    tilt_des[tracking] = trk.theta
     spout_des = np.full((n, 3), np.nan)
-    spout_des[tracking] = p_des
-    axis_des = R_des[:, :, 2]
+    spout_des[tracking] = trk.p_des
+    axis_des = trk.R_des[:, :, 2]
     axis_err = np.arccos(np.clip(np.sum(R_all[tracking, :, 2] * axis_des, axis=1), -1, 1))
-    t_end_track = (k_a + m) * dt
+    t_end_track = (samples.k_a + tracked.m) * dt
     pt = profile.phase_times_s
     phases = {
         "approach": (0.0, t_approach),
@@ -401,13 +529,13 @@ def plan_pour(
         "lead_out": (t_approach + pt["reverse_end"], t_end_track),
         "return": (t_end_track, float(t[-1])),
     }
-    t_total = time.perf_counter() - t_start
+    E = trk.error
     return PourPlan(
         t=t,
         q=q,
-        qd=qd,
-        qdd=qdd,
-        joint_names=names,
+        qd=samples.qd,
+        qdd=samples.qdd,
+        joint_names=arm.joint_names,
         tilt=tilt,
         tilt_desired=tilt_des,
         spout_in_world=p_all,
@@ -422,8 +550,7 @@ def plan_pour(
         max_spout_error_m=float(np.max(np.linalg.norm(E[:, :3], axis=1))),
         max_tilt_error_rad=float(np.max(axis_err)),
         max_orientation_error_rad=float(np.max(np.linalg.norm(E[:, 3:], axis=1))),
-        timings_s={"ik_s": t_ik, "timing_s": t_timing, "total_s": t_total,
-                   "replans": float(replans), "corner_scale": scale},
+        geometry_digest=cell.digest(),
     )
 
 

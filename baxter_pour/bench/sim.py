@@ -5,7 +5,7 @@ step of a default pour at 2 g resolution, and the same pour with the liquid off 
 arm, turntable and scale only) as the in-process baseline, with their ratio. The pour is
 planned by the project's planner (:func:`trajectories.plan.plan_pour`, default cell and
 the bench's ~10 s tilt parameters) in a simulated cell built from the same
-:class:`~trajectories.cell.CellGeometry` (:func:`sim.config.config_from_cell`). Each
+:class:`~trajectories.cell.CellGeometry` (:meth:`sim.config.SimConfig.for_cell`). Each
 figure is the median of ``--repeats`` pours; one process, one core (MuJoCo and numpy
 are single-threaded here; the wall time is what one core delivers).
 """
@@ -40,13 +40,13 @@ def run_bench(repeats: int = 3,
               params: tuple[float, float, float, float, float] = DEFAULT_PARAMS
               ) -> dict[str, float]:
     """The figures :func:`main` prints, as a dict."""
-    from sim.config import LiquidConfig, ScaleConfig, config_from_cell
+    from sim.config import LiquidConfig, ScaleConfig, SimConfig
     from trajectories.cell import CellGeometry
     from trajectories.plan import plan_pour
     from trajectories.tilt import TiltParams
 
     cell = CellGeometry()
-    config = replace(config_from_cell(cell),
+    config = replace(SimConfig.for_cell(cell),
                      scale=ScaleConfig(interface="virtual", can_channel="bench-sim"))
     baseline = replace(config, liquid=LiquidConfig(enabled=False))
     plan = plan_pour(TiltParams(*params), cell)

@@ -13,16 +13,19 @@ each command and :meth:`poll` periodically.
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from drivers.errors import CommandRejected, JumpTooLarge
-from drivers.limits import JointLimits
+from drivers.limits import BAXTER_COMMAND_TIMEOUT_S, JointLimits, check_positions, known_joint
 from drivers.link.messages import ArmStatus, JointCommand
 
 __all__ = ["Watchdog", "WatchdogConfig"]
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -30,7 +33,7 @@ class WatchdogConfig:
     """``timeout_s``: longest silence between commands; ``max_step_rad``: largest allowed
     change of any joint between consecutive commands (rad)."""
 
-    timeout_s: float = 0.2
+    timeout_s: float = BAXTER_COMMAND_TIMEOUT_S
     max_step_rad: float = 0.05
     require_controller_token: bool = True
     """Refuse commands until the controller's liveliness token has been seen."""
@@ -54,7 +57,7 @@ class Watchdog:
         self.limits = limits
         self.joint_names = tuple(joint_names)
         for name in self.joint_names:  # an unknown joint is a configuration error: now
-            limits.index(name)
+            known_joint(limits, name)
         self._clock = clock
         self._lock = threading.Lock()
         self._status = ArmStatus.IDLE
@@ -76,6 +79,8 @@ class Watchdog:
         return self._reason
 
     def _hold_locked(self, reason: str) -> None:
+        if self._status != ArmStatus.HOLDING or reason != self._reason:
+            logger.warning("arm holds: %s", reason)
         self._status = ArmStatus.HOLDING
         self._reason = reason
         self._reference = None
@@ -131,7 +136,7 @@ class Watchdog:
         if len(positions) != len(self.joint_names):
             raise CommandRejected(f"{len(positions)} positions for the arm's "
                                   f"{len(self.joint_names)} joints {self.joint_names}")
-        self.limits.check(self.joint_names, positions)
+        check_positions(self.limits, self.joint_names, positions)
         ref = self._reference if self._status == ArmStatus.TRACKING else measured
         if ref is not None:
             step = self.config.max_step_rad

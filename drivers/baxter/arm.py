@@ -25,7 +25,7 @@ import zenoh
 from drivers.arm.interface import ArmInterface
 from drivers.baxter import ros1
 from drivers.errors import ArmError, NotConnected
-from drivers.limits import BAXTER_LEFT_JOINTS
+from drivers.limits import BAXTER_COMMAND_TIMEOUT_S, BAXTER_LEFT_JOINTS
 from drivers.link.messages import JointState
 from drivers.link.session import COMMAND_QOS, SERVICE_QOS, LinkSession, wait_matching
 
@@ -47,7 +47,7 @@ class BaxterConfig:
     joint_names: tuple[str, ...] = BAXTER_LEFT_JOINTS
     namespace: str = "*"
     mode: int = POSITION_MODE
-    command_timeout_s: float = 0.2
+    command_timeout_s: float = BAXTER_COMMAND_TIMEOUT_S
     speed_ratio: float = 1.0
     connect_timeout_s: float = 5.0
 

@@ -49,6 +49,8 @@ class FakeBaxter:
         self.enabled = False
         self.estop = False
         """Set to simulate the e-stop: enable requests are refused, robot/state stopped."""
+        # Baxter's own default (RSDK joint_command_timeout, 0.2 s), typed here on purpose:
+        # a fake is built from the robot's documentation, not from the project's code.
         self.command_timeout_s = 0.2
         self.speed_ratio = 0.3
         self.commands: list[Any] = []
