@@ -6,6 +6,7 @@ Every message names the offending value so that a caller sees what to fix.
 from __future__ import annotations
 
 __all__ = [
+    "GeometryMismatch",
     "ModelBuildError",
     "NotOpenError",
     "PlanError",
@@ -33,6 +34,10 @@ class NotOpenError(SimError):
 
 class PlanError(SimError, ValueError):
     """A plan or joint command with the wrong shape, non-finite values or bad timing."""
+
+
+class GeometryMismatch(PlanError):
+    """A plan made for another cell (its geometry digest is not the simulator's)."""
 
 
 class RenderBackendError(SimError):
