@@ -2,15 +2,17 @@
 
 The project's planner is ``trajectories.plan.plan_pour``; this module only makes
 smooth joint trajectories of the same layout (``t (N,)``, ``q, qd (N, 7)``) without it:
-the tilt profile of the paper's five parameters (forward tilt at a rate for a time,
-hold, reverse at a rate for a time), with the bottle's mouth held at a fixed offset above
-the moving cup and the bottle's axis tilted by θ(t) away from the robot, solved by
+the planner's tilt profile of the paper's five parameters (:mod:`trajectories.tilt`: forward
+tilt at a rate for a time, hold, reverse at a rate for a time), from upright, with the
+bottle's mouth held at a fixed offset above the moving cup and the bottle's axis tilted
+by θ(t) away from the robot, solved by
 damped-least-squares IK on the MuJoCo model itself (warm-started sample to sample).
 It is not time-optimal and checks no velocity limits: good enough to pour, nothing more.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 
@@ -20,44 +22,23 @@ import numpy as np
 from sim.config import LEFT_ARM_JOINTS, SimConfig
 from sim.errors import PlanError
 from sim.model import build_model
+from trajectories.limits import urdf_joint_limits
+from trajectories.tilt import TiltParams, TiltProfile, tilt_profile
 
-__all__ = ["SyntheticPlan", "TiltProfile", "synthetic_pour_plan", "tilt_angle"]
+__all__ = ["SyntheticPlan", "synthetic_pour_plan", "synthetic_tilt_profile"]
 
-
-@dataclass(frozen=True)
-class TiltProfile:
-    """The paper's five tilt parameters (times in s, rates in rad/s), plus the lead-in
-    and the hold afterwards. θ starts at ``start_tilt_rad`` (upright = 0)."""
-
-    t_f: float = 1.6
-    rate_f: float = 1.2
-    t_s: float = 1.0
-    t_r: float = 1.5
-    rate_r: float = 1.5
-    start_tilt_rad: float = 0.0
-    lead_in_s: float = 0.3
-    hold_after_s: float = 0.3
-
-    def __post_init__(self) -> None:
-        for name in ("t_f", "rate_f", "t_s", "t_r", "rate_r", "start_tilt_rad", "lead_in_s",
-                     "hold_after_s"):
-            v = getattr(self, name)
-            if not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
-                raise PlanError(f"{name}={v!r} must be finite and >= 0")
-
-    @property
-    def duration_s(self) -> float:
-        return self.lead_in_s + self.t_f + self.t_s + self.t_r + self.hold_after_s
+logger = logging.getLogger(__name__)
 
 
-def tilt_angle(p: TiltProfile, t_s: np.ndarray) -> np.ndarray:
-    """θ(t) in rad for times from the profile's start (never below upright)."""
-    t = np.asarray(t_s, dtype=float) - p.lead_in_s
-    peak = p.start_tilt_rad + p.rate_f * p.t_f
-    theta = np.where(t < 0, p.start_tilt_rad, p.start_tilt_rad + p.rate_f * np.clip(t, 0, p.t_f))
-    t_rev = t - p.t_f - p.t_s
-    theta = np.where(t_rev > 0, peak - p.rate_r * np.clip(t_rev, 0, p.t_r), theta)
-    return np.asarray(np.clip(theta, 0.0, math.pi * 0.95))
+def synthetic_tilt_profile(params: TiltParams) -> TiltProfile:
+    """The planner's tilt profile of ``params`` (:func:`trajectories.tilt.tilt_profile`),
+    from upright (θ = 0 rad) with 0.3 s before and after the tilt, corners within the
+    default tilt acceleration and jerk limits; τ in s from the plan's start."""
+    limits = urdf_joint_limits()
+    return tilt_profile(params, start_tilt_rad=0.0, max_tilt_rad=math.pi * 0.95,
+                        min_tilt_rad=0.0, track_before_s=0.3, track_after_s=0.3,
+                        tilt_accel_rad_s2=limits.tilt_accel_rad_s2,
+                        tilt_jerk_rad_s3=limits.tilt_jerk_rad_s3)
 
 
 @dataclass(frozen=True)
@@ -68,23 +49,14 @@ class SyntheticPlan:
     q: np.ndarray
     qd: np.ndarray
     tilt: np.ndarray
+    geometry_digest: str
     joint_names: tuple[str, ...] = LEFT_ARM_JOINTS
 
 
-def _smooth(theta: np.ndarray, dt: float, tau: float = 0.08) -> np.ndarray:
-    """Zero-phase first-order smoothing (forward + backward) of the tilt corners."""
-    a = dt / (tau + dt)
-    out = theta.copy()
-    for rng in (range(1, len(out)), range(len(out) - 2, -1, -1)):
-        for i in rng:
-            j = i - 1 if rng.step == 1 else i + 1
-            out[i] = out[j] + a * (out[i] - out[j])
-    return out
-
-
-def synthetic_pour_plan(config: SimConfig, profile: TiltProfile, *, rate_hz: float = 100.0,
+def synthetic_pour_plan(config: SimConfig, params: TiltParams, *, rate_hz: float = 100.0,
                         clearance_m: float = 0.07, back_m: float = 0.03) -> SyntheticPlan:
-    """A joint trajectory pouring with ``profile`` over the cup of ``config``'s cell.
+    """A joint trajectory pouring with :func:`synthetic_tilt_profile` of ``params`` over the
+    cup of ``config``'s cell (world frame = the robot's base, m, rad, s).
 
     The mouth stays ``clearance_m`` above the rim and ``back_m`` behind the cup's centre
     (on the robot's side); the axis tilts away from the robot's shoulder.
@@ -93,9 +65,10 @@ def synthetic_pour_plan(config: SimConfig, profile: TiltProfile, *, rate_hz: flo
     m = cm.model
     d = mujoco.MjData(m)
     site = m.site("bottle_mouth").id
+    profile = synthetic_tilt_profile(params)
     n = math.ceil(profile.duration_s * rate_hz) + 1
     t = np.arange(n) / rate_hz
-    theta = _smooth(tilt_angle(profile, t), 1.0 / rate_hz)
+    theta = profile.evaluate(t)[0]
     shoulder = np.array([0.06, 0.26])
     q = np.asarray(config.initial_q_rad, dtype=float).copy()
     lo = m.jnt_range[[m.joint(j).id for j in LEFT_ARM_JOINTS], 0] + 0.02
@@ -132,4 +105,5 @@ def synthetic_pour_plan(config: SimConfig, profile: TiltProfile, *, rate_hz: flo
             )
         out[i] = q
     qd = np.asarray(np.gradient(out, t, axis=0))
-    return SyntheticPlan(t=t, q=out, qd=qd, tilt=theta)
+    logger.debug("synthetic plan: %d samples over %.2f s", n, float(t[-1]))
+    return SyntheticPlan(t=t, q=out, qd=qd, tilt=theta, geometry_digest=config.geometry_digest)

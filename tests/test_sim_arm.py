@@ -8,13 +8,14 @@ import pytest
 from sim.config import LiquidConfig, ScaleConfig, SimConfig
 from sim.errors import PlanError
 from sim.pour import PourSim
-from sim.synthetic import TiltProfile, synthetic_pour_plan
+from sim.synthetic import synthetic_pour_plan
+from trajectories.tilt import TiltParams
 
 _QUIET = SimConfig(liquid=LiquidConfig(enabled=False), scale=ScaleConfig(interface=None))
 
 
 def test_tracking_error_on_a_synthetic_pour_is_small() -> None:
-    plan = synthetic_pour_plan(_QUIET, TiltProfile(t_f=1.5, rate_f=1.0, t_s=0.5, t_r=1.0))
+    plan = synthetic_pour_plan(_QUIET, TiltParams(1.5, 1.0, 0.5, 1.5, 1.0))
     with PourSim(_QUIET) as sim:
         outcome = sim.run(plan)
     peak_speed = np.abs(plan.qd).max(axis=0)

@@ -12,10 +12,11 @@ from sim.config import NoiseConfig, ScaleConfig, SimConfig
 from sim.errors import SimConfigError
 from sim.liquid import OutflowModel
 from sim.pour import PourSim
-from sim.synthetic import TiltProfile, synthetic_pour_plan
+from sim.synthetic import synthetic_pour_plan
+from trajectories.tilt import TiltParams
 
 _CFG = SimConfig(scale=ScaleConfig(interface=None))
-_PROFILE = TiltProfile(t_f=1.5, rate_f=1.2, t_s=1.0, t_r=1.2, rate_r=1.5)
+_PROFILE = TiltParams(1.8, 1.0, 1.0, 1.8, 1.0)
 
 
 def test_outflow_is_zero_below_a_critical_tilt_that_rises_as_the_bottle_empties() -> None:

@@ -17,7 +17,8 @@ from drivers.scale.profile import (
 )
 from sim.config import ScaleConfig, SimConfig
 from sim.pour import PourSim
-from sim.synthetic import TiltProfile, synthetic_pour_plan
+from sim.synthetic import synthetic_pour_plan
+from trajectories.tilt import TiltParams
 
 _CHANNEL = "test-sim-scale"
 
@@ -42,7 +43,7 @@ def _drain(bus: can.BusABC) -> list[can.Message]:
 
 def test_frames_decode_to_the_simulated_weight_within_noise(listener: can.BusABC) -> None:
     cfg = SimConfig(scale=ScaleConfig(can_channel=_CHANNEL, rate_hz=50.0, noise_std_g=0.2))
-    plan = synthetic_pour_plan(cfg, TiltProfile(t_f=1.5, rate_f=1.2, t_s=1.0))
+    plan = synthetic_pour_plan(cfg, TiltParams(1.8, 1.0, 1.0, 2.0, 1.0))
     profile = ScaleProfile(node_id=cfg.scale.node_id)
     with PourSim(cfg, seed=1) as sim:
         _drain(listener)
