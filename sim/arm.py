@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import contextlib
 import enum
+import logging
 import math
 import threading
 import time
@@ -61,6 +62,8 @@ from sim.errors import PlanError, SimError
 from sim.pour import PourSim, SimState
 
 __all__ = ["Clock", "ClockMode", "ClockModeError", "SimArm", "SimClock", "WallClock"]
+
+logger = logging.getLogger(__name__)
 
 
 class ClockMode(enum.Enum):
@@ -254,6 +257,7 @@ class SimArm(ArmInterface):
                     self.sim.advance_to(sim_t0 + elapsed)
                     behind = elapsed - (float(self.sim.data.time) - sim_t0)
             except Exception as exc:  # reported through _need() on the next call
+                logger.error("simulated arm: the stepping thread failed: %r", exc)
                 self._failure = exc
                 return
             self.lag_s = max(0.0, behind - self.sim.model.opt.timestep)

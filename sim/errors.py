@@ -5,6 +5,8 @@ Every message names the offending value so that a caller sees what to fix.
 
 from __future__ import annotations
 
+import logging
+
 __all__ = [
     "GeometryMismatch",
     "ModelBuildError",
@@ -14,6 +16,8 @@ __all__ = [
     "SimConfigError",
     "SimError",
 ]
+
+logger = logging.getLogger(__name__)
 
 
 class SimError(Exception):

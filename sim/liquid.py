@@ -25,6 +25,7 @@ both arguments and costs microseconds per step.
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 
@@ -33,6 +34,8 @@ import numpy as np
 from sim.config import BottleConfig
 
 __all__ = ["G_M_S2", "OutflowModel", "OutflowSample"]
+
+logger = logging.getLogger(__name__)
 
 G_M_S2 = 9.81
 _N_FILL = 121

@@ -18,6 +18,7 @@ that touch only the cup: particles have ``contype=0, conaffinity=2``, the cup's 
 from __future__ import annotations
 
 import importlib
+import logging
 import math
 import sys
 import xml.etree.ElementTree as ET
@@ -37,6 +38,8 @@ __all__ = [
     "build_model",
     "build_spec",
 ]
+
+logger = logging.getLogger(__name__)
 
 #: Height at which idle particles are parked (far below the floor, out of every contact).
 PARK_Z_M = -50.0
@@ -293,7 +296,10 @@ def build_model(config: SimConfig) -> CellModel:
     try:
         model = spec.compile()
     except ValueError as exc:
+        logger.error("MuJoCo could not compile the cell: %s", exc)
         raise ModelBuildError(f"MuJoCo could not compile the cell: {exc}") from exc
+    logger.debug("cell model compiled: %d bodies, %d dofs, cell %s", model.nbody, model.nv,
+                 config.geometry_digest[:12])
     jid = [model.joint(n).id for n in LEFT_ARM_JOINTS]
     hold_act = [a for a in range(model.nu) if model.actuator(a).name.startswith("hold_")]
     hold_jnt = [int(model.actuator_trnid[a, 0]) for a in hold_act]

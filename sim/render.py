@@ -8,6 +8,7 @@ names the backend and the Debian package that provides it.
 
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import Callable
 from pathlib import Path
@@ -17,6 +18,8 @@ from sim.config import SimConfig
 from sim.errors import RenderBackendError
 
 __all__ = ["GL_BACKENDS", "check_gl_backend", "render_pour"]
+
+logger = logging.getLogger(__name__)
 
 #: MUJOCO_GL value → Debian package that provides the library.
 GL_BACKENDS: dict[str, str] = {"egl": "libegl1", "osmesa": "libosmesa6", "glfw": "libglfw3"}

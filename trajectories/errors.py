@@ -6,12 +6,16 @@ Every message names the offending field, value, time, joint or limit, so that a 
 
 from __future__ import annotations
 
+import logging
+
 __all__ = [
     "CellConfigError",
     "InfeasiblePour",
     "InvalidTiltParams",
     "PlanningError",
 ]
+
+logger = logging.getLogger(__name__)
 
 
 class PlanningError(Exception):

@@ -13,6 +13,7 @@ rotation vector of ``R_desired · Rᵀ`` in radians):
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import clarabel
@@ -31,6 +32,8 @@ __all__ = [
     "refine_ik_batch",
     "solve_ik",
 ]
+
+logger = logging.getLogger(__name__)
 
 FloatArray = npt.NDArray[np.float64]
 

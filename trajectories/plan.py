@@ -266,8 +266,18 @@ def plan_pour(
 
     Raises :class:`InfeasiblePour` (unreachable pose, joint limit) before anything moves.
     """
-    t_start = time.perf_counter()
     cell = cell if cell is not None else CellGeometry()
+    try:
+        return _plan(params, cell, rate_hz, arm, knot_dt_s, predict_corners)
+    except InfeasiblePour as exc:
+        logger.warning("pour refused before any motion: %s", exc)
+        raise
+
+
+def _plan(params: TiltParams, cell: CellGeometry, rate_hz: float, arm: ArmModel | None,
+          knot_dt_s: float, predict_corners: bool) -> PourPlan:
+    """:func:`plan_pour`'s stages, in order."""
+    t_start = time.perf_counter()
     arm = _checked_arm(params, cell, rate_hz, arm)
     clock = _StageClock()
     start_pose_ik = _start_pose_solver(arm, cell)
@@ -283,6 +293,8 @@ def plan_pour(
     logger.debug("plan stage sampling: %d samples, %.3f s", samples.t.shape[0],
                  float(samples.t[-1]))
     plan = _assemble(arm, cell, params, rate_hz, tracked, samples)
+    for deviation in plan.deviations:
+        logger.info("plan deviates from the parameters: %s", deviation)
     t_total = time.perf_counter() - t_start
     plan.timings_s.update({"ik_s": clock.totals["ik_s"], "timing_s": clock.totals["timing_s"],
                            "total_s": t_total, "replans": float(tracked.replans),

@@ -13,6 +13,7 @@ call and Python overhead per sample would dominate. Tests check both against eac
 from __future__ import annotations
 
 import functools
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +26,8 @@ from trajectories.errors import PlanningError
 from trajectories.limits import LEFT_ARM_JOINTS, JointLimits, urdf_joint_limits
 
 __all__ = ["LOCKED_Q", "ArmModel", "baxter_urdf_path", "load_arm", "reduced_model"]
+
+logger = logging.getLogger(__name__)
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -20,6 +20,7 @@ Where limits do not allow that, the profile changes and says so in
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import astuple, dataclass, fields
 
@@ -30,6 +31,8 @@ from ruckig import ControlInterface, InputParameter, Result, Ruckig, Trajectory
 from trajectories.errors import InfeasiblePour, InvalidTiltParams
 
 __all__ = ["TILT_PARAM_BOUNDS", "TILT_PARAM_NAMES", "TiltParams", "TiltProfile", "tilt_profile"]
+
+logger = logging.getLogger(__name__)
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -52,7 +52,7 @@ class StreamProgress:
 
 
 def _aborted(reason: str) -> StreamAborted:
-    logger.warning("stream aborted: %s", reason)
+    logger.info("stream aborted: %s", reason)
     return StreamAborted(reason)
 
 
