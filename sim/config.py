@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -51,6 +51,12 @@ def _non_negative(name: str, value: float) -> None:
     _finite(name, value)
     if value < 0:
         raise SimConfigError(f"{name}={value!r} must be >= 0")
+
+
+def _every_field(config: PropsConfig | NoiseConfig, check: Callable[[str, float], None]) -> None:
+    """``check(name, value)`` for every field of the dataclass ``config``."""
+    for f in dataclasses.fields(config):
+        check(f.name, getattr(config, f.name))
 
 
 def _vector(name: str, value: Sequence[float], n: int) -> None:
@@ -122,9 +128,7 @@ class PropsConfig:
     scale_height_m: float = 0.03
 
     def __post_init__(self) -> None:
-        for name in ("bottle_shoulder_length_m", "cup_wall_m", "cup_mass_kg",
-                     "scale_height_m"):
-            _positive(name, getattr(self, name))
+        _every_field(self, _positive)
 
 
 @dataclass(frozen=True)
@@ -394,9 +398,7 @@ class NoiseConfig:
     phase_std_rad: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("discharge_rel_std", "jet_angle_std_rad", "jet_speed_rel_std",
-                     "phase_std_rad"):
-            _non_negative(name, getattr(self, name))
+        _every_field(self, _non_negative)
 
 
 @dataclass(frozen=True)
