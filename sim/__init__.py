@@ -7,19 +7,22 @@ from sim.config import (
     CellConfig,
     LiquidConfig,
     NoiseConfig,
+    PropsConfig,
     ScaleConfig,
     SimConfig,
 )
-from sim.errors import SimConfigError, SimError
+from sim.errors import GeometryMismatch, SimConfigError, SimError
 
 __all__ = [
     "LEFT_ARM_JOINTS",
     "ArmConfig",
     "BottleConfig",
     "CellConfig",
+    "GeometryMismatch",
     "LiquidConfig",
     "NoiseConfig",
     "PourSim",
+    "PropsConfig",
     "ScaleConfig",
     "SimConfig",
     "SimConfigError",
