@@ -5,6 +5,10 @@ the values from one place, the URDF (:func:`trajectories.limits.urdf_joint_limit
 the planner plans within). :func:`baxter_left_arm_limits` is that object for the
 watchdog, and :func:`check_positions` its check with the drivers' typed error. Code in
 ``drivers/`` takes a :class:`JointLimits` argument; nothing here types a limit by hand.
+
+Timing limits, also once: Baxter's command timeout (the watchdog, the bridge's setting on
+the robot, the simulated arm) and the settle window after a pour (the trial executor's and
+the simulator's plan runner's defaults).
 """
 
 from __future__ import annotations
