@@ -12,8 +12,9 @@ Two clock modes (:class:`ClockMode`):
     :meth:`SimArm.connect` starts a background thread that steps the sim so that sim time
     follows the wall clock (``sim_t - sim_t0 == monotonic() - wall_t0``, in chunks of
     ``step_period_s``). Use it to serve the sim over Zenoh to a controller in another
-    process (``baxter_pour.sim_node``). :attr:`SimArm.lag_s` reports how far the sim has
-    fallen behind the wall clock (0 when it keeps up; it runs ~30x faster than real time).
+    process (behind an :class:`~drivers.arm.endpoint.ArmEndpoint`). :attr:`SimArm.lag_s`
+    reports how far the sim has fallen behind the wall clock (0 when it keeps up; it runs
+    ~30x faster than real time).
 
 ``SIM_TIME``
     No thread: the sim only moves when the caller advances it (:meth:`SimArm.advance`,
@@ -46,6 +47,7 @@ from __future__ import annotations
 
 import contextlib
 import enum
+import logging
 import math
 import threading
 import time
@@ -61,6 +63,8 @@ from sim.errors import PlanError, SimError
 from sim.pour import PourSim, SimState
 
 __all__ = ["Clock", "ClockMode", "ClockModeError", "SimArm", "SimClock", "WallClock"]
+
+logger = logging.getLogger(__name__)
 
 
 class ClockMode(enum.Enum):
@@ -254,6 +258,7 @@ class SimArm(ArmInterface):
                     self.sim.advance_to(sim_t0 + elapsed)
                     behind = elapsed - (float(self.sim.data.time) - sim_t0)
             except Exception as exc:  # reported through _need() on the next call
+                logger.error("simulated arm: the stepping thread failed: %r", exc)
                 self._failure = exc
                 return
             self.lag_s = max(0.0, behind - self.sim.model.opt.timestep)

@@ -5,7 +5,10 @@ Every message names the offending value so that a caller sees what to fix.
 
 from __future__ import annotations
 
+import logging
+
 __all__ = [
+    "GeometryMismatch",
     "ModelBuildError",
     "NotOpenError",
     "PlanError",
@@ -13,6 +16,8 @@ __all__ = [
     "SimConfigError",
     "SimError",
 ]
+
+logger = logging.getLogger(__name__)
 
 
 class SimError(Exception):
@@ -33,6 +38,10 @@ class NotOpenError(SimError):
 
 class PlanError(SimError, ValueError):
     """A plan or joint command with the wrong shape, non-finite values or bad timing."""
+
+
+class GeometryMismatch(PlanError):
+    """A plan made for another cell (its geometry digest is not the simulator's)."""
 
 
 class RenderBackendError(SimError):

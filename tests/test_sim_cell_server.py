@@ -137,7 +137,7 @@ def test_cell_sim_as_a_process_serves_state_weight_turntable_and_status(
 def test_refusals_and_rejected_requests_leave_a_log_line_with_their_reason(
         caplog: pytest.LogCaptureFixture) -> None:
     port, cell = free_port(), "simcell-log"
-    with caplog.at_level(logging.WARNING, logger="baxter_pour"), \
+    with caplog.at_level(logging.INFO, logger="baxter_pour"), \
             LinkSession(SessionConfig(listen=(loopback_endpoint(port),)), cell=cell,
                         node="controller") as server, \
             SimCell(cell, session=server) as sim, CellController(sim, server), \
@@ -147,5 +147,7 @@ def test_refusals_and_rejected_requests_leave_a_log_line_with_their_reason(
         with pytest.raises(SessionError):
             probe.query(keys.trial(cell), b"not json", timeout_s=10.0)
     text = caplog.text
+    assert "WARNING" in text
+    assert "trial failed: invalid tilt parameters" in text  # the executor's line
     assert f"cell {cell}: trial failed: invalid tilt parameters" in text
     assert f"cell {cell}: rejected a query that is not a trial request" in text

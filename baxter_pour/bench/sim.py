@@ -5,7 +5,7 @@ step of a default pour at 2 g resolution, and the same pour with the liquid off 
 arm, turntable and scale only) as the in-process baseline, with their ratio. The pour is
 planned by the project's planner (:func:`trajectories.plan.plan_pour`, default cell and
 the bench's ~10 s tilt parameters) in a simulated cell built from the same
-:class:`~trajectories.cell.CellGeometry` (:func:`sim.config.config_from_cell`). Each
+:class:`~trajectories.cell.CellGeometry` (:meth:`sim.config.SimConfig.for_cell`). Each
 figure is the median of ``--repeats`` pours; one process, one core (MuJoCo and numpy
 are single-threaded here; the wall time is what one core delivers).
 """
@@ -13,10 +13,15 @@ are single-threaded here; the wall time is what one core delivers).
 from __future__ import annotations
 
 import argparse
+import logging
 import statistics
 import time
 from dataclasses import replace
 from typing import Any
+
+from baxter_pour.bench import record
+
+log = logging.getLogger(__name__)
 
 
 def _time_pour(config: Any, plan: Any) -> tuple[float, float, int, Any]:
@@ -40,13 +45,13 @@ def run_bench(repeats: int = 3,
               params: tuple[float, float, float, float, float] = DEFAULT_PARAMS
               ) -> dict[str, float]:
     """The figures :func:`main` prints, as a dict."""
-    from sim.config import LiquidConfig, ScaleConfig, config_from_cell
+    from sim.config import LiquidConfig, ScaleConfig, SimConfig
     from trajectories.cell import CellGeometry
     from trajectories.plan import plan_pour
     from trajectories.tilt import TiltParams
 
     cell = CellGeometry()
-    config = replace(config_from_cell(cell),
+    config = replace(SimConfig.for_cell(cell),
                      scale=ScaleConfig(interface="virtual", can_channel="bench-sim"))
     baseline = replace(config, liquid=LiquidConfig(enabled=False))
     plan = plan_pour(TiltParams(*params), cell)
@@ -73,7 +78,8 @@ def run_bench(repeats: int = 3,
 
 
 def _main(args: argparse.Namespace) -> int:
-    r = run_bench(args.repeats)
+    r: dict[str, Any] = {**run_bench(args.repeats), "repeats": args.repeats,
+                         "params": list(DEFAULT_PARAMS)}
     print(f"default pour planned by plan_pour ({r['plan_s']:.2f} s plan + settling): "
           f"{r['sim_s']:.2f} s sim, {r['steps']:.0f} steps of 2 ms, "
           f"{r['particle_g']:g} g particles; cup {r['cup_g']:.1f} g, spilled "
@@ -82,6 +88,7 @@ def _main(args: argparse.Namespace) -> int:
     print(f"liquid off:   real-time factor {r['rtf_dry']:.1f}x, "
           f"{r['ms_per_step_dry']:.3f} ms/step (baseline)")
     print(f"ratio with/without liquid (wall time): {r['ratio']:.2f}")
+    print(f"wrote {record.write(args, r)}")
     return 0
 
 
@@ -90,4 +97,5 @@ def register(subparsers: Any) -> None:
         "sim", help="real-time factor and ms/step of a default simulated pour"
     )
     parser.add_argument("--repeats", type=int, default=3, help="pours per figure (median)")
+    record.add_out_argument(parser, "sim")
     parser.set_defaults(func=_main)

@@ -52,10 +52,10 @@ class Cell(abc.ABC):
 
 
 def log_outcome(cell: str, outcome: TrialOutcome) -> TrialOutcome:
-    """One log line per trial that was not a measurement (refused or aborted), with its
-    reason; measurements at INFO."""
+    """The trial's outcome in the cell's log, at INFO: the executor has already logged a
+    refusal or abort with its reason at WARNING; this line names the cell."""
     if outcome.ok:
         log.info("cell %s: trial measured %.1f g", cell, outcome.measured_g or 0.0)
     else:
-        log.warning("cell %s: trial %s: %s", cell, outcome.status.value, outcome.reason)
+        log.info("cell %s: trial %s: %s", cell, outcome.status.value, outcome.reason)
     return outcome

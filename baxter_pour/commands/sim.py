@@ -29,14 +29,14 @@ def _render(args: argparse.Namespace) -> int:
     from sim.render import check_gl_backend
 
     check_gl_backend()  # before anything imports mujoco, which rejects a bad MUJOCO_GL
-    from sim.config import config_from_cell
+    from sim.config import SimConfig
     from sim.render import render_pour
     from trajectories.plan import plan_pour
     from trajectories.tilt import TiltParams
 
     # The project's planner in the cell it plans for (one CellGeometry for both).
     cell = geometry_from_args(args)
-    config = config_from_cell(cell)
+    config = SimConfig.for_cell(cell)
     params = TiltParams(*tilt_from_args(args))
     plan = plan_pour(params, cell)
     files = render_pour(config, plan, Path(args.out), fps=args.fps, width=args.width,
