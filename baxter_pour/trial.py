@@ -30,6 +30,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from baxter_pour.errors import TrialError
 from drivers.arm.interface import ArmInterface
 from drivers.arm.stream import StreamAborted, StreamProgress, stream_joint_trajectory
 from drivers.clock import Clock, WallClock
@@ -59,10 +60,6 @@ FAULT_STATES = frozenset(
     {ScaleState.STALE, ScaleState.OVERLOAD, ScaleState.UNDERLOAD, ScaleState.INVALID,
      ScaleState.BUS_ERROR}
 )
-
-
-class TrialError(Exception):
-    """Root of the trial executor's own errors (bad configuration, a cell not ready)."""
 
 
 class TrialStatus(StrEnum):

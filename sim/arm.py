@@ -12,8 +12,9 @@ Two clock modes (:class:`ClockMode`):
     :meth:`SimArm.connect` starts a background thread that steps the sim so that sim time
     follows the wall clock (``sim_t - sim_t0 == monotonic() - wall_t0``, in chunks of
     ``step_period_s``). Use it to serve the sim over Zenoh to a controller in another
-    process (``baxter_pour.sim_node``). :attr:`SimArm.lag_s` reports how far the sim has
-    fallen behind the wall clock (0 when it keeps up; it runs ~30x faster than real time).
+    process (behind an :class:`~drivers.arm.endpoint.ArmEndpoint`). :attr:`SimArm.lag_s`
+    reports how far the sim has fallen behind the wall clock (0 when it keeps up; it runs
+    ~30x faster than real time).
 
 ``SIM_TIME``
     No thread: the sim only moves when the caller advances it (:meth:`SimArm.advance`,
