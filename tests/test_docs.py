@@ -117,20 +117,11 @@ def test_documented_commands_parse() -> None:
                 build_parser().parse_args(shlex.split(command)[1:])
             except SystemExit:
                 bad.append(f"{doc}: {command}: {err.getvalue().strip().splitlines()[-1]}")
-    if bad and "--log-level" not in build_parser().format_help():
-        # The docs use the CLI of issue 10 (--cell NAME, --geometry, --config, --log-level),
-        # whose parser is merged separately; until then only its spellings may fail.
-        pytest.skip("parser without issue 10's CLI: " + "; ".join(bad))
     assert not bad, "\n".join(bad)
 
 
 def test_readme_python_snippet_pours_into_the_cup() -> None:
     """The README's snippet, run as written: the default sim is the planner's cell."""
-    from sim.config import SimConfig
-
-    if not hasattr(SimConfig, "for_cell"):
-        pytest.skip("sim's default config is not yet derived from CellGeometry (issue 10 "
-                    "item 2, merged separately)")
     blocks = re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
     assert len(blocks) == 1
     namespace: dict[str, object] = {}

@@ -1,5 +1,6 @@
-"""The README's snippet, with the default cell on both sides, pours into the cup; a plan
-made for another cell is refused, naming both cells' digests."""
+"""One cell: the sim's default is the planner's default cell, and a plan made for another
+cell is refused, naming both cells' digests. (The README's snippet itself runs, as
+written, in tests/test_docs.py.)"""
 
 from __future__ import annotations
 
@@ -14,14 +15,6 @@ from trajectories.plan import plan_pour
 from trajectories.tilt import TiltParams
 
 _PARAMS = TiltParams(1.5, 0.6, 2.0, 1.5, 0.6)
-
-
-def test_the_readme_snippet_pours_into_the_cup() -> None:
-    plan = plan_pour(_PARAMS)
-    with PourSim(SimConfig(), seed=0) as sim:
-        outcome = sim.run(plan)
-    assert outcome.cup_g > 50.0
-    assert outcome.spilled_g < 0.25 * outcome.cup_true_g
 
 
 def test_the_sim_default_is_the_planner_default_cell() -> None:
