@@ -11,8 +11,8 @@ from baxter_pour.status_cli import add_session_arguments, session_config_from_ar
 from drivers.errors import ScaleError
 from drivers.link.messages import WeightReading
 from drivers.link.session import LinkSession
-from drivers.scale.device import VirtualScaleConfig, VirtualScaleDevice
 from drivers.scale.driver import ScaleConfig
+from drivers.scale.emulator import EmulatedTransmitter, TransmitterConfig
 from drivers.scale.node import ScaleNode
 from drivers.scale.profile import ScaleProfile
 
@@ -36,9 +36,9 @@ def run_scale(args: argparse.Namespace) -> int:
 
     with contextlib.ExitStack() as stack:
         if args.emulate is not None:
-            dev = stack.enter_context(VirtualScaleDevice(VirtualScaleConfig(
-                channel=args.channel or "baxter-pour-scale", profile=profile,
-                period_s=args.period)))
+            dev = stack.enter_context(EmulatedTransmitter(TransmitterConfig.exact(
+                profile, can_channel=args.channel or "baxter-pour-scale",
+                rate_hz=1.0 / args.period), real_time=True))
             dev.set_load(args.emulate)
         session = stack.enter_context(LinkSession(
             session_config_from_args(args, "tcp/127.0.0.1:7448"), cell=args.cell, node="scale"))

@@ -14,6 +14,7 @@ __all__ = [
     "JumpTooLarge",
     "LimitViolation",
     "NotConnected",
+    "ScaleConfigError",
     "ScaleError",
     "TareRefused",
 ]
@@ -29,6 +30,10 @@ class NotConnected(DriverError):
 
 class ScaleError(DriverError):
     """The CAN scale failed (bus error, no confirmation, refused command)."""
+
+
+class ScaleConfigError(ScaleError, ValueError):
+    """A scale or emulated-transmitter setting out of its range (the message names it)."""
 
 
 class FrameError(ScaleError):

@@ -10,11 +10,15 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal
 
 import numpy as np
 
+from drivers.scale.emulator import TransmitterConfig as ScaleConfig
 from sim.errors import SimConfigError
+
+# The scale under the cup is the one emulated transmitter model of the drivers layer;
+# ``ScaleConfig`` (``SimConfig.scale``) is its config, not a second one (see
+# drivers/scale/emulator.py). Its settings raise drivers.errors.ScaleConfigError.
 
 __all__ = [
     "LEFT_ARM_JOINTS",
@@ -266,50 +270,6 @@ class CellConfig:
         cx, cy, _ = self.turntable_centre_m
         r = self.cup_circle_radius_m
         return (cx + r * math.cos(a), cy + r * math.sin(a), self.cup_rim_z_m)
-
-
-@dataclass(frozen=True)
-class ScaleConfig:
-    """The emulated CAN weighing transmitter under the cup.
-
-    Pipeline per device period: mean of the force sensor over the period → grams (gross)
-    → + Gaussian noise → first-order low-pass → quantised to ``resolution_g`` → minus
-    zero and tare. Stable when the filtered value stayed within ``stable_band_g`` for
-    ``stable_window_s``. Frames go on a python-can bus with the ``drivers.scale.profile``
-    encoder (``interface="virtual"`` in one process, ``"udp_multicast"`` across them;
-    ``interface=None`` sends nothing).
-    """
-
-    rate_hz: float = 50.0
-    noise_std_g: float = 0.05
-    filter_time_constant_s: float = 0.05
-    resolution_g: float = 0.1
-    stable_window_s: float = 0.3
-    stable_band_g: float = 0.5
-    capacity_g: float = 3000.0
-    node_id: int = 1
-    channel_number: int = 0
-    interface: Literal["virtual", "udp_multicast"] | None = "virtual"
-    can_channel: str = "baxter-pour-scale"
-    #: Stream from the start (a CANopen node that boots straight to operational).
-    autostart: bool = True
-    #: Tare the empty cup when the simulator opens.
-    tare_on_open: bool = True
-
-    def __post_init__(self) -> None:
-        _positive("rate_hz", self.rate_hz)
-        if not 20.0 <= self.rate_hz <= 100.0:
-            raise SimConfigError(f"rate_hz={self.rate_hz!r} is outside the device's 20–100 Hz")
-        _non_negative("noise_std_g", self.noise_std_g)
-        _non_negative("filter_time_constant_s", self.filter_time_constant_s)
-        _positive("resolution_g", self.resolution_g)
-        _positive("stable_window_s", self.stable_window_s)
-        _positive("stable_band_g", self.stable_band_g)
-        _positive("capacity_g", self.capacity_g)
-        if self.interface not in (None, "virtual", "udp_multicast"):
-            raise SimConfigError(
-                f"interface={self.interface!r} must be 'virtual', 'udp_multicast' or None"
-            )
 
 
 @dataclass(frozen=True)

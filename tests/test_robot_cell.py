@@ -18,7 +18,7 @@ from drivers.baxter.fake import FakeBaxter
 from drivers.errors import JumpTooLarge
 from drivers.link.messages import ArmStatus, JointState, TrialRequest
 from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
-from drivers.scale.device import VirtualScaleConfig, VirtualScaleDevice
+from drivers.scale.emulator import EmulatedTransmitter, TransmitterConfig
 from trajectories.cell import CellGeometry
 from trajectories.tilt import TILT_PARAM_BOUNDS
 
@@ -62,7 +62,8 @@ def test_a_robot_cell_pours_against_a_fake_baxter_and_a_virtual_scale(tmp_path: 
     rc = RobotCellConfig.from_toml(_config(tmp_path, baxter_port=baxter_port,
                                            listen_port=cell_port, channel=channel))
     assert rc.geometry == geometry
-    device = VirtualScaleDevice(VirtualScaleConfig(channel=channel, period_s=0.02))
+    device = EmulatedTransmitter(TransmitterConfig.exact(can_channel=channel, rate_hz=50.0),
+                                 real_time=True)
     device.set_load(CUP_G, stable=True)
     steps: list[int] = []
     commands_at_ramp_end = threading.Event()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import queue
 from collections.abc import Iterator
+from typing import Any
 
 import can
 import pytest
@@ -20,13 +21,20 @@ from drivers.link.messages import (
     encode,
 )
 from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
-from drivers.scale.device import VirtualScaleConfig, VirtualScaleDevice
 from drivers.scale.driver import ScaleConfig, ScaleDriver
+from drivers.scale.emulator import EmulatedTransmitter, TransmitterConfig
 from drivers.scale.node import ScaleNode
 from drivers.scale.profile import ScaleProfile, encode_weight
 
 _channels = itertools.count()
 PERIOD = 0.01
+
+
+def _transmitter(channel: str, **overrides: Any) -> EmulatedTransmitter:
+    """The emulated transmitter in real time, without noise: frames carry the load."""
+    return EmulatedTransmitter(
+        TransmitterConfig.exact(can_channel=channel, rate_hz=1.0 / PERIOD, **overrides),
+        real_time=True)
 
 
 @pytest.fixture
@@ -35,8 +43,8 @@ def channel() -> str:
 
 
 @pytest.fixture
-def device(channel: str) -> Iterator[VirtualScaleDevice]:
-    with VirtualScaleDevice(VirtualScaleConfig(channel=channel, period_s=PERIOD)) as d:
+def device(channel: str) -> Iterator[EmulatedTransmitter]:
+    with _transmitter(channel) as d:
         yield d
 
 
@@ -46,7 +54,7 @@ def readings() -> queue.Queue[WeightReading]:
 
 
 @pytest.fixture
-def scale(channel: str, device: VirtualScaleDevice,
+def scale(channel: str, device: EmulatedTransmitter,
           readings: queue.Queue[WeightReading]) -> Iterator[ScaleDriver]:
     cfg = ScaleConfig(interface="virtual", channel=channel, period_s=PERIOD,
                       confirm_timeout_s=1.0)
@@ -60,7 +68,7 @@ def _wait_state(scale: ScaleDriver, state: ScaleState, timeout_s: float = 2.0) -
     return r
 
 
-def test_nmt_start_then_ok_readings_with_grams(device: VirtualScaleDevice,
+def test_nmt_start_then_ok_readings_with_grams(device: EmulatedTransmitter,
                                                scale: ScaleDriver) -> None:
     device.set_load(123.45)
     r = scale.wait_reading(lambda r: r.grams == pytest.approx(123.45), 2.0)
@@ -70,7 +78,7 @@ def test_nmt_start_then_ok_readings_with_grams(device: VirtualScaleDevice,
     assert 0 <= r.source_seq <= 255
 
 
-def test_unstable_load_is_its_own_state(device: VirtualScaleDevice, scale: ScaleDriver) -> None:
+def test_unstable_load_is_its_own_state(device: EmulatedTransmitter, scale: ScaleDriver) -> None:
     device.set_load(10.0, stable=False)
     assert not _wait_state(scale, ScaleState.UNSTABLE).stable
 
@@ -78,7 +86,7 @@ def test_unstable_load_is_its_own_state(device: VirtualScaleDevice, scale: Scale
 @pytest.mark.parametrize(("attr", "state"), [("overload", ScaleState.OVERLOAD),
                                              ("underload", ScaleState.UNDERLOAD),
                                              ("invalid", ScaleState.INVALID)])
-def test_fault_bits_are_states(device: VirtualScaleDevice, scale: ScaleDriver, attr: str,
+def test_fault_bits_are_states(device: EmulatedTransmitter, scale: ScaleDriver, attr: str,
                                state: ScaleState) -> None:
     _wait_state(scale, ScaleState.OK)
     setattr(device, attr, True)
@@ -87,7 +95,7 @@ def test_fault_bits_are_states(device: VirtualScaleDevice, scale: ScaleDriver, a
     assert not r.usable
 
 
-def test_silence_is_stale_after_three_periods(device: VirtualScaleDevice,
+def test_silence_is_stale_after_three_periods(device: EmulatedTransmitter,
                                               scale: ScaleDriver) -> None:
     device.set_load(50.0)
     _wait_state(scale, ScaleState.OK)
@@ -101,14 +109,14 @@ def test_silence_is_stale_after_three_periods(device: VirtualScaleDevice,
     _wait_state(scale, ScaleState.OK)
 
 
-def test_lost_frames_are_a_counter_gap(device: VirtualScaleDevice, scale: ScaleDriver) -> None:
+def test_lost_frames_are_a_counter_gap(device: EmulatedTransmitter, scale: ScaleDriver) -> None:
     _wait_state(scale, ScaleState.OK)
     device.skip_next = 3
     r = _wait_state(scale, ScaleState.COUNTER_GAP)
     assert "3 frame(s) lost" in r.detail
 
 
-def test_tare_zero_and_clear_are_confirmed(device: VirtualScaleDevice, scale: ScaleDriver) -> None:
+def test_tare_zero_and_clear_are_confirmed(device: EmulatedTransmitter, scale: ScaleDriver) -> None:
     device.set_load(200.0)
     _wait_state(scale, ScaleState.OK)
     r = scale.tare()
@@ -124,7 +132,7 @@ def test_tare_zero_and_clear_are_confirmed(device: VirtualScaleDevice, scale: Sc
     assert scale.wait_reading(lambda r: r.grams == pytest.approx(0.0), 2.0) is not None
 
 
-def test_tare_is_refused_while_unstable(device: VirtualScaleDevice, scale: ScaleDriver) -> None:
+def test_tare_is_refused_while_unstable(device: EmulatedTransmitter, scale: ScaleDriver) -> None:
     device.set_load(80.0, stable=False)
     _wait_state(scale, ScaleState.UNSTABLE)
     with pytest.raises(TareRefused, match="unstable"):
@@ -132,7 +140,7 @@ def test_tare_is_refused_while_unstable(device: VirtualScaleDevice, scale: Scale
     assert device.commands == []  # refused before anything went on the bus
 
 
-def test_tare_without_confirmation_is_refused(device: VirtualScaleDevice,
+def test_tare_without_confirmation_is_refused(device: EmulatedTransmitter,
                                               scale: ScaleDriver) -> None:
     _wait_state(scale, ScaleState.OK)
     device.invalid = False
@@ -206,7 +214,7 @@ def test_config_passes_only_what_is_set_to_python_can() -> None:
 def test_env_vars_choose_the_bus(monkeypatch: pytest.MonkeyPatch, channel: str) -> None:
     monkeypatch.setenv("CAN_INTERFACE", "virtual")
     monkeypatch.setenv("CAN_CHANNEL", channel)
-    with VirtualScaleDevice(VirtualScaleConfig(channel=channel, period_s=PERIOD)) as dev, \
+    with _transmitter(channel) as dev, \
             ScaleDriver(ScaleConfig(period_s=PERIOD)) as s:
         dev.set_load(7.0)
         assert s.wait_reading(lambda r: r.grams == pytest.approx(7.0), 2.0) is not None
@@ -214,8 +222,7 @@ def test_env_vars_choose_the_bus(monkeypatch: pytest.MonkeyPatch, channel: str) 
 
 def test_other_node_id_and_profile(channel: str) -> None:
     prof = ScaleProfile(node_id=7, counts_per_gram=10.0, byteorder="big")
-    with VirtualScaleDevice(VirtualScaleConfig(channel=channel, profile=prof,
-                                               period_s=PERIOD)) as dev, \
+    with _transmitter(channel, profile=prof) as dev, \
             ScaleDriver(ScaleConfig(interface="virtual", channel=channel, profile=prof,
                                     period_s=PERIOD)) as s:
         dev.set_load(12.3)
@@ -223,7 +230,7 @@ def test_other_node_id_and_profile(channel: str) -> None:
 
 
 def test_node_publishes_readings_and_serves_tare(channel: str,
-                                                 device: VirtualScaleDevice) -> None:
+                                                 device: EmulatedTransmitter) -> None:
     port = free_port()
     got: queue.Queue[WeightReading] = queue.Queue()
     cfg = ScaleConfig(interface="virtual", channel=channel, period_s=PERIOD)
@@ -259,8 +266,7 @@ def test_real_socketcan_round_trip() -> None:
     import os
 
     chan = os.environ.get("BAXTER_POUR_CAN_CHANNEL", "vcan0")
-    with VirtualScaleDevice(VirtualScaleConfig(interface="socketcan", channel=chan,
-                                               period_s=PERIOD)) as dev, \
+    with _transmitter(chan, interface="socketcan") as dev, \
             ScaleDriver(ScaleConfig(interface="socketcan", channel=chan,
                                     period_s=PERIOD)) as s:
         dev.set_load(99.0)

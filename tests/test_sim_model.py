@@ -76,8 +76,6 @@ def test_model_keeps_urdf_inertias_and_touches_only_cup() -> None:
         (lambda: LiquidConfig(particle_mass_g=5.0), "particle_mass_g=5.0"),
         (lambda: LiquidConfig(fill_g=-1.0), "fill_g=-1.0"),
         (lambda: LiquidConfig(pool_size=0), "pool_size=0"),
-        (lambda: ScaleConfig(rate_hz=500.0), "rate_hz=500.0"),
-        (lambda: ScaleConfig(interface="pcan"), "interface='pcan'"),  # type: ignore[arg-type]
         (lambda: BottleConfig(neck_radius_m=0.05), "neck_radius_m=0.05"),
         (lambda: CellConfig(cup_circle_radius_m=0.5), "cup_circle_radius_m=0.5"),
         (lambda: ArmConfig(kp_nm_per_rad=(1.0, 2.0)), "kp_nm_per_rad=(1.0, 2.0)"),

@@ -10,10 +10,14 @@ import pytest
 
 from drivers.resources import track, untrack
 from drivers.scale.profile import (
+    NmtCommand,
+    NmtState,
     ScaleCommand,
     ScaleProfile,
+    decode_heartbeat,
     decode_weight,
     encode_command,
+    encode_nmt,
 )
 from sim.config import ScaleConfig, SimConfig
 from sim.pour import PourSim
@@ -46,6 +50,7 @@ def test_frames_decode_to_the_simulated_weight_within_noise(listener: can.BusABC
     profile = ScaleProfile(node_id=cfg.scale.node_id)
     with PourSim(cfg, seed=1) as sim:
         _drain(listener)
+        listener.send(encode_nmt(NmtCommand.START, profile=profile))
         outcome = sim.run(plan)
         frames = [decode_weight(m, profile) for m in _drain(listener)]
         state = sim.state()
@@ -65,6 +70,7 @@ def test_tare_and_zero_commands_over_can(listener: can.BusABC) -> None:
     cfg = SimConfig(scale=ScaleConfig(can_channel=_CHANNEL, tare_on_open=False))
     profile = ScaleProfile(node_id=cfg.scale.node_id)
     with PourSim(cfg) as sim:
+        listener.send(encode_nmt(NmtCommand.START, profile=profile))
         sim.step(0.5)
         gross = decode_weight(_drain(listener)[-1], profile)
         assert not gross.tare_active
@@ -79,3 +85,23 @@ def test_tare_and_zero_commands_over_can(listener: can.BusABC) -> None:
         back = decode_weight(_drain(listener)[-1], profile)
         assert not back.tare_active
         assert back.grams == pytest.approx(gross.grams, abs=0.5)
+
+
+def test_the_scale_boots_pre_operational_until_started(listener: can.BusABC) -> None:
+    """CiA 301: a boot-up frame, then no weight frames until an NMT start; a reset of the
+    sim reboots the transmitter (boot-up again, pre-operational again)."""
+    cfg = SimConfig(scale=ScaleConfig(can_channel=_CHANNEL))
+    profile = cfg.scale.profile
+    with PourSim(cfg) as sim:
+        sim.step(0.2)
+        boot = _drain(listener)
+        assert [decode_heartbeat(m, profile) for m in boot] == [NmtState.BOOT_UP]
+        listener.send(encode_nmt(NmtCommand.START, profile=profile))
+        sim.step(0.2)
+        frames = [decode_weight(m, profile) for m in _drain(listener)]
+        assert len(frames) == pytest.approx(0.2 * cfg.scale.rate_hz, abs=1)
+        assert frames[0].seq == 0
+        assert frames[0].cold_start
+        sim.reset()
+        sim.step(0.2)
+        assert [decode_heartbeat(m, profile) for m in _drain(listener)] == [NmtState.BOOT_UP]

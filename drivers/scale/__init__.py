@@ -1,2 +1,3 @@
 """The CAN scale: frame profile (:mod:`drivers.scale.profile`), driver
-(:mod:`drivers.scale.driver`) and an emulated device (:mod:`drivers.scale.device`)."""
+(:mod:`drivers.scale.driver`) and the one emulated transmitter
+(:mod:`drivers.scale.emulator`)."""

@@ -6,6 +6,10 @@ overload / underload bits → INVALID / OVERLOAD / UNDERLOAD; a python-can ``Can
 BUS_ERROR; a skipped sequence byte → COUNTER_GAP (for that reading); a frame on the
 weight COB-ID that does not decode → INVALID with the decoder's message.
 
+The transmitter's NMT boot-up frame (``0x700 + node_id``: it was powered up or reset and
+is pre-operational, CiA 301) is answered with an NMT start again when ``send_nmt_start``;
+its sequence counter restarts, so no gap is reported across the boot.
+
 Tare, zero and clear-tare are confirmed by the transmitter's status bits in the frames
 that follow the command (tare active / at zero / tare inactive); a tare or zero is refused
 while the scale is unstable or faulted (:class:`~drivers.errors.TareRefused`).
@@ -13,6 +17,7 @@ while the scale is unstable or faulted (:class:`~drivers.errors.TareRefused`).
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -27,15 +32,19 @@ from drivers.link.messages import ScaleState, WeightReading
 from drivers.scale.profile import (
     DEFAULT_PROFILE,
     NmtCommand,
+    NmtState,
     ScaleCommand,
     ScaleProfile,
     WeightFrame,
+    decode_heartbeat,
     decode_weight,
     encode_command,
     encode_nmt,
 )
 
 __all__ = ["ScaleConfig", "ScaleDriver", "reading_state"]
+
+_log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -135,7 +144,8 @@ class ScaleDriver:
         p = self.config.profile
         if self._given_bus is None:  # a shared bus keeps its own filters
             self._bus.set_filters([
-                {"can_id": p.weight_cob_id, "can_mask": 0x7FF, "extended": False},
+                {"can_id": cob_id, "can_mask": 0x7FF, "extended": False}
+                for cob_id in (p.weight_cob_id, p.heartbeat_cob_id)
             ])
         self._last_frame_t = self._last_stale_t = time.monotonic()
         self._stop.clear()
@@ -223,6 +233,9 @@ class ScaleDriver:
                 self._stop.wait(cfg.period_s)
                 continue
             now = time.monotonic()
+            if msg is not None and msg.arbitration_id == cfg.profile.heartbeat_cob_id:
+                self._on_heartbeat(msg)
+                msg = None
             if msg is None or msg.arbitration_id != cfg.profile.weight_cob_id:
                 silent = now - self._last_frame_t
                 if silent > stale_after and now - self._last_stale_t >= cfg.period_s:
@@ -269,7 +282,31 @@ class ScaleDriver:
                 self._last_frame_t = time.monotonic()
                 self._handle(msg)
                 n += 1
+            elif msg.arbitration_id == self.config.profile.heartbeat_cob_id:
+                self._on_heartbeat(msg)
         return n
+
+    def _on_heartbeat(self, msg: can.Message) -> None:
+        """An NMT error-control frame: after a boot-up, start the transmitter again."""
+        p = self.config.profile
+        try:
+            state = decode_heartbeat(msg, p)
+        except FrameError as exc:
+            _log.warning("scale node %d: %s", p.node_id, exc)
+            return
+        if state != NmtState.BOOT_UP:
+            return
+        self._last_src = None  # its counter restarts with the boot
+        if not self.config.send_nmt_start:
+            _log.warning("scale node %d booted (pre-operational); send_nmt_start is off",
+                         p.node_id)
+            return
+        _log.info("scale node %d booted (pre-operational): NMT start sent again",
+                     p.node_id)
+        try:
+            self._send(encode_nmt(NmtCommand.START, profile=p))
+        except ScaleError as exc:
+            _log.error("scale node %d: NMT start after boot-up failed: %s", p.node_id, exc)
 
     # -- commands ------------------------------------------------------------------------
     def _send(self, msg: can.Message) -> None:

@@ -12,11 +12,15 @@ Flintec PC6D's TPDO1), every parameter configurable through :class:`ScaleProfile
 - command frame, COB-ID ``0x200 + node_id``, 2 data bytes ``[channel, command]``:
   0x02 set zero, 0x08 set tare, 0x04 clear tare (:class:`ScaleCommand`);
 - stream start/stop through the standard CANopen NMT frame, COB-ID 0x000,
-  ``[command specifier, node_id]`` (0x01 start, 0x02 stop; node 0 = all nodes).
+  ``[command specifier, node_id]`` (0x01 start, 0x02 stop; node 0 = all nodes);
+- the NMT error-control frame, COB-ID ``0x700 + node_id``, 1 byte: the node's NMT state
+  (CiA 301: 0x00 boot-up, sent once after every power-up or reset, after which the node is
+  pre-operational; 0x04 stopped, 0x05 operational, 0x7F pre-operational in heartbeats).
 
 Both directions live here: the driver decodes weight frames and encodes commands, the
-emulated scale (``drivers.scale.device`` and the MuJoCo cell) encodes weight frames and
-decodes commands. Decoders never raise anything but :class:`~drivers.errors.FrameError`.
+emulated transmitter (:mod:`drivers.scale.emulator`, also the one under the MuJoCo cup)
+encodes weight frames and decodes commands. Decoders never raise anything but
+:class:`~drivers.errors.FrameError`.
 """
 
 from __future__ import annotations
@@ -39,14 +43,17 @@ __all__ = [
     "FrameError",
     "NmtCommand",
     "NmtFrame",
+    "NmtState",
     "ScaleCommand",
     "ScaleProfile",
     "StatusBits",
     "WeightFrame",
     "decode_command",
+    "decode_heartbeat",
     "decode_nmt",
     "decode_weight",
     "encode_command",
+    "encode_heartbeat",
     "encode_nmt",
     "encode_weight",
     "grams_to_counts",
@@ -55,6 +62,7 @@ __all__ = [
 WEIGHT_FRAME_LENGTH = 8
 COMMAND_FRAME_LENGTH = 2
 NMT_FRAME_LENGTH = 2
+HEARTBEAT_FRAME_LENGTH = 1
 _INT32_MIN, _INT32_MAX = -(2**31), 2**31 - 1
 
 
@@ -104,6 +112,15 @@ class NmtCommand(IntEnum):
     PRE_OPERATIONAL = 0x80
     RESET_NODE = 0x81
     RESET_COMMUNICATION = 0x82
+
+
+class NmtState(IntEnum):
+    """The state byte of the NMT error-control frame (CiA 301 §7.2.8.3.2)."""
+
+    BOOT_UP = 0x00
+    STOPPED = 0x04
+    OPERATIONAL = 0x05
+    PRE_OPERATIONAL = 0x7F
 
 
 @dataclass(frozen=True)
@@ -163,6 +180,7 @@ class ScaleProfile:
     weight_base: int = 0x180
     command_base: int = 0x200
     nmt_cob_id: int = 0x000
+    heartbeat_base: int = 0x700
     status_bits: StatusBits = field(default_factory=StatusBits)
 
     def __post_init__(self) -> None:
@@ -172,7 +190,7 @@ class ScaleProfile:
             raise FrameError(f"counts_per_gram={self.counts_per_gram!r} must be finite and > 0")
         if self.byteorder not in ("little", "big"):
             raise FrameError(f"byteorder={self.byteorder!r} is not 'little' or 'big'")
-        for name in ("weight_cob_id", "command_cob_id", "nmt_cob_id"):
+        for name in ("weight_cob_id", "command_cob_id", "nmt_cob_id", "heartbeat_cob_id"):
             cob = getattr(self, name)
             if not 0 <= cob <= 0x7FF:
                 raise FrameError(f"{name}=0x{cob:X} is not an 11-bit CAN id")
@@ -186,6 +204,11 @@ class ScaleProfile:
     def command_cob_id(self) -> int:
         """COB-ID of the command frame (driver → scale)."""
         return self.command_base + self.node_id
+
+    @property
+    def heartbeat_cob_id(self) -> int:
+        """COB-ID of the NMT error-control frame (boot-up, heartbeat; scale → anyone)."""
+        return self.heartbeat_base + self.node_id
 
     @property
     def _weight_struct(self) -> struct.Struct:
@@ -267,12 +290,13 @@ def encode_weight(
     data = profile._weight_struct.pack(
         grams_to_counts(grams, profile), status, _byte("channel", channel), _byte("seq", seq)
     )
-    return CanFrame(
-        arbitration_id=profile.weight_cob_id,
-        is_extended_id=False,
-        data=data,
-        timestamp=timestamp,
-    )
+    return _frame(profile.weight_cob_id, data, timestamp)
+
+
+def _frame(cob_id: int, data: bytes, timestamp: float = 0.0) -> CanFrame:
+    """A standard-id data frame of this profile."""
+    return CanFrame(arbitration_id=cob_id, is_extended_id=False, data=data,
+                    timestamp=timestamp)
 
 
 def _check_standard(msg: can.Message, cob_id: int, length: int, what: str) -> bytes:
@@ -314,11 +338,8 @@ def encode_command(
     command: ScaleCommand, *, channel: int = 0, profile: ScaleProfile = DEFAULT_PROFILE
 ) -> can.Message:
     """A command frame ``[channel, command]``."""
-    return CanFrame(
-        arbitration_id=profile.command_cob_id,
-        is_extended_id=False,
-        data=bytes([_byte("channel", channel), int(ScaleCommand(command))]),
-    )
+    return _frame(profile.command_cob_id,
+                  bytes([_byte("channel", channel), int(ScaleCommand(command))]))
 
 
 def decode_command(msg: can.Message, profile: ScaleProfile = DEFAULT_PROFILE) -> CommandFrame:
@@ -336,11 +357,7 @@ def encode_nmt(
 ) -> can.Message:
     """An NMT frame for ``node_id`` (default: the profile's node; 0 = all nodes)."""
     node = profile.node_id if node_id is None else _byte("node_id", node_id)
-    return CanFrame(
-        arbitration_id=profile.nmt_cob_id,
-        is_extended_id=False,
-        data=bytes([int(NmtCommand(command)), node]),
-    )
+    return _frame(profile.nmt_cob_id, bytes([int(NmtCommand(command)), node]))
 
 
 def decode_nmt(msg: can.Message, profile: ScaleProfile = DEFAULT_PROFILE) -> NmtFrame:
@@ -351,3 +368,19 @@ def decode_nmt(msg: can.Message, profile: ScaleProfile = DEFAULT_PROFILE) -> Nmt
     except ValueError:
         raise FrameError(f"NMT frame: unknown command specifier 0x{data[0]:02X}") from None
     return NmtFrame(command=command, node_id=data[1])
+
+
+def encode_heartbeat(state: NmtState, profile: ScaleProfile = DEFAULT_PROFILE) -> can.Message:
+    """The node's NMT error-control frame: ``NmtState.BOOT_UP`` once after a (re)boot."""
+    return _frame(profile.heartbeat_cob_id, bytes([int(NmtState(state))]))
+
+
+def decode_heartbeat(msg: can.Message, profile: ScaleProfile = DEFAULT_PROFILE) -> NmtState:
+    """The NMT state of an error-control frame; anything else raises FrameError. The top
+    bit is CiA 301's node-guarding toggle bit, not part of the state."""
+    data = _check_standard(msg, profile.heartbeat_cob_id, HEARTBEAT_FRAME_LENGTH,
+                           "heartbeat frame")
+    try:
+        return NmtState(data[0] & 0x7F)
+    except ValueError:
+        raise FrameError(f"heartbeat frame: unknown NMT state 0x{data[0]:02X}") from None

@@ -1,0 +1,193 @@
+"""The one emulated transmitter model (drivers.scale.emulator), on a virtual bus and
+ticked by hand (simulated time): each decision a real transmitter makes."""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Iterator
+
+import can
+import pytest
+
+from drivers import resources
+from drivers.errors import ScaleConfigError, ScaleError
+from drivers.scale.emulator import EmulatedTransmitter, TransmitterConfig
+from drivers.scale.profile import (
+    NmtCommand,
+    NmtState,
+    ScaleCommand,
+    WeightFrame,
+    decode_heartbeat,
+    decode_weight,
+    encode_command,
+    encode_nmt,
+)
+
+_channels = itertools.count()
+
+
+@pytest.fixture
+def channel() -> str:
+    return f"emulator-test-{next(_channels)}"
+
+
+@pytest.fixture
+def bus(channel: str) -> Iterator[can.BusABC]:
+    with can.Bus(interface="virtual", channel=channel, receive_own_messages=False) as b:
+        yield b
+
+
+def _tx(channel: str, **overrides: object) -> EmulatedTransmitter:
+    cfg = TransmitterConfig.exact(can_channel=channel, **overrides)  # type: ignore[arg-type]
+    return EmulatedTransmitter(cfg).open()
+
+
+def _frames(bus: can.BusABC, tx: EmulatedTransmitter) -> list[WeightFrame]:
+    out = []
+    while (msg := bus.recv(timeout=0.0)) is not None:
+        if msg.arbitration_id == tx.profile.weight_cob_id:
+            out.append(decode_weight(msg, tx.profile))
+    return out
+
+
+def _ticks(tx: EmulatedTransmitter, n: int, grams: float | None = None) -> None:
+    for k in range(n):
+        if grams is not None:
+            tx.add_sample(grams)
+        tx.tick(k * tx.period_s)
+
+
+def test_boot_up_then_pre_operational_until_an_nmt_start(channel: str,
+                                                        bus: can.BusABC) -> None:
+    tx = _tx(channel)
+    try:
+        boot = bus.recv(timeout=1.0)
+        assert boot is not None
+        assert decode_heartbeat(boot, tx.profile) == NmtState.BOOT_UP
+        _ticks(tx, 5, 10.0)
+        assert _frames(bus, tx) == []  # pre-operational: no PDOs
+        assert tx.reading is not None  # the reading is still measured
+        bus.send(encode_nmt(NmtCommand.START, profile=tx.profile))
+        _ticks(tx, 3, 10.0)
+        frames = _frames(bus, tx)
+        assert [f.seq for f in frames] == [0, 1, 2]  # the counter starts at 0 after boot
+        assert frames[0].cold_start
+        assert not frames[1].cold_start
+        bus.send(encode_nmt(NmtCommand.STOP, profile=tx.profile))
+        _ticks(tx, 3, 10.0)
+        assert _frames(bus, tx) == []
+        tx.restart()
+        msg = bus.recv(timeout=1.0)
+        assert msg is not None
+        assert decode_heartbeat(msg, tx.profile) == NmtState.BOOT_UP
+        assert not tx.streaming
+    finally:
+        tx.close()
+
+
+def test_autostart_streams_without_an_nmt_start(channel: str, bus: can.BusABC) -> None:
+    tx = _tx(channel, autostart=True)
+    try:
+        _ticks(tx, 2, 1.0)
+        assert len(_frames(bus, tx)) == 2
+    finally:
+        tx.close()
+
+
+def test_at_zero_is_judged_on_the_gross_weight(channel: str, bus: can.BusABC) -> None:
+    """PC6D: the at-zero bit follows the gross weight; a tare zeroes the net only."""
+    tx = _tx(channel, autostart=True, stable_window_s=0.04)
+    try:
+        _ticks(tx, 4, 120.0)
+        assert tx.set_tare()
+        _ticks(tx, 1, 120.0)
+        tared = _frames(bus, tx)[-1]
+        assert tared.tare_active
+        assert tared.grams == pytest.approx(0.0)
+        assert not tared.at_zero  # net 0, gross 120 g
+        assert tx.set_zero()
+        _ticks(tx, 1, 120.0)
+        zeroed = _frames(bus, tx)[-1]
+        assert zeroed.at_zero
+        assert not zeroed.tare_active  # setting zero clears the tare
+    finally:
+        tx.close()
+
+
+def test_commands_for_another_channel_are_ignored(channel: str, bus: can.BusABC) -> None:
+    tx = _tx(channel, autostart=True, channel_number=1, stable_window_s=0.04)
+    try:
+        _ticks(tx, 4, 50.0)
+        bus.send(encode_command(ScaleCommand.SET_TARE, channel=0, profile=tx.profile))
+        _ticks(tx, 1, 50.0)
+        assert not _frames(bus, tx)[-1].tare_active
+        assert tx.commands == []
+        bus.send(encode_command(ScaleCommand.SET_TARE, channel=1, profile=tx.profile))
+        _ticks(tx, 1, 50.0)
+        assert _frames(bus, tx)[-1].tare_active
+        assert tx.commands == [ScaleCommand.SET_TARE]
+    finally:
+        tx.close()
+
+
+def test_a_tare_is_refused_while_the_signal_moves(channel: str, bus: can.BusABC) -> None:
+    """Motion is judged from the signal (band over the window), not only forced."""
+    tx = _tx(channel, autostart=True, stable_window_s=0.1, stable_band_g=0.5)
+    try:
+        for k in range(10):
+            tx.add_sample(10.0 * k)  # filling: 10 g a period
+            tx.tick(k * tx.period_s)
+        assert not tx.stable
+        bus.send(encode_command(ScaleCommand.SET_TARE, profile=tx.profile))
+        tx.add_sample(100.0)
+        tx.tick(0.2)
+        assert not _frames(bus, tx)[-1].tare_active
+        assert tx.refused_commands == 1
+        _ticks(tx, 6, 100.0)
+        assert tx.stable
+        assert tx.set_tare()
+    finally:
+        tx.close()
+
+
+def test_faults_refuse_a_tare_and_set_their_bits(channel: str, bus: can.BusABC) -> None:
+    tx = _tx(channel, autostart=True, capacity_g=500.0, stable_window_s=0.04)
+    try:
+        _ticks(tx, 4, 600.0)
+        assert not tx.set_tare()
+        frame = _frames(bus, tx)[-1]
+        assert frame.overload
+        assert not frame.tare_active
+    finally:
+        tx.close()
+
+
+@pytest.mark.parametrize(
+    ("make", "needle"),
+    [
+        (lambda: TransmitterConfig(rate_hz=500.0), "rate_hz=500.0"),
+        (lambda: TransmitterConfig(interface="pcan"), "interface='pcan'"),  # type: ignore[arg-type]
+        (lambda: TransmitterConfig(interface="udp_multicast"),  # type: ignore[arg-type]
+         "interface='udp_multicast'"),
+        (lambda: TransmitterConfig(noise_std_g=-1.0), "noise_std_g=-1.0"),
+        (lambda: TransmitterConfig(channel_number=256), "channel_number=256"),
+    ],
+)
+def test_bad_settings_raise_clear_errors(make: object, needle: str) -> None:
+    with pytest.raises(ScaleConfigError) as info:
+        make()  # type: ignore[operator]
+    assert needle in str(info.value)
+    assert isinstance(info.value, ScaleError)
+    assert isinstance(info.value, ValueError)
+
+
+def test_without_a_bus_readings_are_still_measured() -> None:
+    tx = EmulatedTransmitter(TransmitterConfig.exact(interface=None)).open()
+    try:
+        _ticks(tx, 2, 5.0)
+        assert tx.reading is not None
+        assert tx.reading.net_g == pytest.approx(5.0)
+        assert tx.frames_sent == 0
+        assert resources.open_resources() == []
+    finally:
+        tx.close()
