@@ -3,6 +3,12 @@
 ``no_leaks`` runs around every test: a test that leaves a thread running or a
 registered resource (Zenoh session, CAN bus, simulator) open fails, naming what leaked.
 Threads get a short grace period to finish (joined, not slept on).
+
+Loopback only: a test that opened a Zenoh session with multicast scouting enabled fails
+too (``LinkSession.open`` records every session's effective settings in
+:func:`drivers.resources.opened`), and ``no_multicast_in_the_suite`` checks the whole
+audit once more at the end of the run, for sessions opened outside any test's window
+(module- or session-scoped fixtures).
 """
 
 from __future__ import annotations
@@ -13,7 +19,8 @@ from collections.abc import Iterator
 import pytest
 import tqdm
 
-from drivers.resources import open_resources
+from drivers.link.session import MULTICAST_SCOUTING
+from drivers.resources import OpenRecord, open_resources, opened
 
 # tqdm's monitor thread outlives the bars that started it; the suite checks for leaked
 # threads, so bars here run without it (it only corrects very slow refresh rates).
@@ -40,6 +47,20 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(skip)
 
 
+def _multicast_sessions(records: list[OpenRecord]) -> list[str]:
+    return [r.description for r in records
+            if r.kind == "zenoh-session" and r.settings.get(MULTICAST_SCOUTING) is not False]
+
+
+@pytest.fixture(scope="session", autouse=True)
+def no_multicast_in_the_suite() -> Iterator[None]:
+    yield
+    offenders = _multicast_sessions(opened())
+    if offenders:
+        pytest.fail("Zenoh sessions with multicast scouting enabled (it leaves the host): "
+                    + ", ".join(offenders), pytrace=False)
+
+
 def _leaked_threads(before: set[threading.Thread]) -> list[threading.Thread]:
     leaked = [t for t in threading.enumerate() if t not in before and t.is_alive()]
     for t in leaked:
@@ -51,10 +72,15 @@ def _leaked_threads(before: set[threading.Thread]) -> list[threading.Thread]:
 def no_leaks() -> Iterator[None]:
     before_threads = set(threading.enumerate())
     before_resources = set(open_resources())
+    audited = len(opened())
     yield
+    multicast = _multicast_sessions(opened()[audited:])
     threads = _leaked_threads(before_threads)
     resources = [r for r in open_resources() if r not in before_resources]
     problems = []
+    if multicast:
+        problems.append("multicast scouting enabled in Zenoh session(s): "
+                        + ", ".join(multicast))
     if threads:
         problems.append("threads still running: " + ", ".join(t.name for t in threads))
     if resources:

@@ -44,6 +44,33 @@ def test_default_config_is_loopback_peer_without_multicast() -> None:
         SessionConfig(access_control=AccessControl())
 
 
+@pytest.mark.parametrize(
+    ("make", "needle"),
+    [
+        (lambda: SessionConfig(listen=("tcp/0.0.0.0:7447",)), "'tcp/0.0.0.0:7447' is not on"),
+        (lambda: SessionConfig(connect=("tcp/192.168.1.5:7447",)), "192.168.1.5"),
+        (lambda: SessionConfig(listen=("tcp/[::]:7447",)), "'tcp/[::]:7447' is not on"),
+        (lambda: SessionConfig(multicast_scouting=True), "multicast scouting"),
+        (lambda: SessionConfig(listen=()), "listen on every interface"),
+        # the effective config counts: ``extra`` cannot sneak past the profile
+        (lambda: SessionConfig(extra={"scouting/multicast/enabled": True}).to_zenoh(),
+         "multicast scouting"),
+        (lambda: SessionConfig(extra={"listen/endpoints": ["tcp/0.0.0.0:7447"]}).to_zenoh(),
+         "'tcp/0.0.0.0:7447' is not on"),
+    ],
+)
+def test_the_default_profile_refuses_what_leaves_the_host(make: object, needle: str) -> None:
+    with pytest.raises(SessionError) as info:
+        make()  # type: ignore[operator]
+    assert needle in str(info.value)
+
+
+def test_only_an_explicit_choice_allows_other_hosts() -> None:
+    cfg = SessionConfig(listen=("tcp/0.0.0.0:7447",), loopback_only=False)
+    assert "0.0.0.0" in cfg.to_zenoh().get_json("listen/endpoints")
+    assert SessionConfig(mode="client", listen=()).listen == ()  # a client listens nowhere
+
+
 def test_session_is_tracked_and_closed() -> None:
     s = LinkSession(_cfg(free_port()), cell=CELL, node="n1")
     assert not open_resources()  # no side effect in the constructor

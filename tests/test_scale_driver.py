@@ -20,7 +20,14 @@ from drivers.link.messages import (
     decode,
     encode,
 )
-from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
+from drivers.link.session import (
+    MULTICAST_SCOUTING,
+    LinkSession,
+    SessionConfig,
+    free_port,
+    loopback_endpoint,
+)
+from drivers.resources import opened
 from drivers.scale.driver import ScaleConfig, ScaleDriver
 from drivers.scale.emulator import EmulatedTransmitter, TransmitterConfig
 from drivers.scale.node import ScaleNode
@@ -231,6 +238,8 @@ def test_other_node_id_and_profile(channel: str) -> None:
 
 def test_node_publishes_readings_and_serves_tare(channel: str,
                                                  device: EmulatedTransmitter) -> None:
+    """A reading crosses from the scale node's session to another over loopback TCP (the
+    cross-process path: no CAN bus between processes, no multicast)."""
     port = free_port()
     got: queue.Queue[WeightReading] = queue.Queue()
     cfg = ScaleConfig(interface="virtual", channel=channel, period_s=PERIOD)
@@ -257,6 +266,10 @@ def test_node_publishes_readings_and_serves_tare(channel: str,
                                         timeout_s=5.0), TareReply)
             assert not reply.ok
             assert "unstable" in reply.detail
+    sessions = {r.description: r.settings for r in opened("zenoh-session")[-2:]}
+    assert sessions["sc/client"]["connect/endpoints"] == [loopback_endpoint(port)]
+    assert sessions["sc/scale"]["listen/endpoints"] == [loopback_endpoint(port)]
+    assert not any(st[MULTICAST_SCOUTING] for st in sessions.values())
 
 
 @pytest.mark.socketcan

@@ -15,6 +15,7 @@ and undeclares everything it declared on close.
 from __future__ import annotations
 
 import json
+import logging
 import queue
 import socket
 import threading
@@ -31,7 +32,9 @@ from drivers.link import keys
 from drivers.link.errors import SessionError
 
 __all__ = [
+    "AUDITED_SETTINGS",
     "COMMAND_QOS",
+    "MULTICAST_SCOUTING",
     "SERVICE_QOS",
     "STATE_QOS",
     "AccessControl",
@@ -39,13 +42,47 @@ __all__ = [
     "LinkSession",
     "Qos",
     "SessionConfig",
+    "effective_settings",
     "free_port",
     "lab_profile",
     "loopback_endpoint",
     "wait_matching",
 ]
 
+_log = logging.getLogger(__name__)
+
 _LOOPBACK_HOSTS = ("127.0.0.1", "[::1]", "localhost")
+#: The Zenoh settings a session is audited by (:func:`drivers.resources.record_opened`):
+#: what decides whether anything it sends can leave the host.
+AUDITED_SETTINGS = ("mode", "listen/endpoints", "connect/endpoints",
+                    "scouting/multicast/enabled")
+MULTICAST_SCOUTING = "scouting/multicast/enabled"
+
+
+def _host(endpoint: str) -> str:
+    """The host of a Zenoh endpoint ``proto/host:port[#metadata]``."""
+    return endpoint.split("#", 1)[0].split("/", 1)[-1].rsplit(":", 1)[0]
+
+
+def _check_loopback(listen: list[str], connect: list[str], multicast: bool,
+                    mode: str) -> None:
+    """The loopback-only profile's rule: nothing may reach beyond this host."""
+    for ep in (*listen, *connect):
+        if _host(ep) not in _LOOPBACK_HOSTS:
+            raise SessionError(
+                f"endpoint {ep!r} is not on loopback; use lab_profile() (or "
+                "loopback_only=False) for a lab network"
+            )
+    if multicast:
+        raise SessionError(
+            "multicast scouting sends beyond loopback (224.0.0.224 on every interface); "
+            "use lab_profile() (or loopback_only=False) for a lab network"
+        )
+    if mode != "client" and not listen:
+        raise SessionError(
+            f"mode {mode!r} with no listen endpoint makes Zenoh listen on every interface "
+            "(tcp/[::]:0); give a loopback endpoint such as tcp/127.0.0.1:7447"
+        )
 
 
 @dataclass(frozen=True)
@@ -125,7 +162,9 @@ class SessionConfig:
     """How to open a node's Zenoh session.
 
     ``listen``/``connect``: Zenoh endpoints (``tcp/127.0.0.1:7447``). With
-    ``loopback_only`` (the default) every endpoint must be on the loopback interface.
+    ``loopback_only`` (the default) every endpoint must be on the loopback interface, a
+    peer must name one to listen on, and multicast scouting stays off — also as set
+    through ``extra`` (checked on the effective Zenoh config).
     ``credentials`` + ``dictionary_file`` (the ``user:password`` lines this node accepts
     from its peers) turn on usrpwd authentication; ``access_control`` adds ACL rules.
     ``extra`` is merged last: Zenoh config paths (``"transport/unicast/lowlatency"``) to
@@ -150,13 +189,8 @@ class SessionConfig:
         if self.mode not in ("peer", "client", "router"):
             raise SessionError(f"mode {self.mode!r} is not peer, client or router")
         if self.loopback_only:
-            for ep in (*self.listen, *self.connect):
-                host = ep.split("/", 1)[-1].rsplit(":", 1)[0]
-                if host not in _LOOPBACK_HOSTS:
-                    raise SessionError(
-                        f"endpoint {ep!r} is not on loopback; use lab_profile() (or "
-                        "loopback_only=False) for a lab network"
-                    )
+            _check_loopback(list(self.listen), list(self.connect), self.multicast_scouting,
+                            self.mode)
         if self.access_control is not None and self.dictionary_file is None:
             raise SessionError(
                 "access_control needs a usrpwd dictionary_file to identify connecting peers"
@@ -187,7 +221,24 @@ class SessionConfig:
                 cfg.insert_json5(path, json.dumps(value))
             except zenoh.ZError as exc:
                 raise SessionError(f"zenoh rejects config {path}={value!r}: {exc}") from None
+        if self.loopback_only and self.extra:
+            eff = effective_settings(cfg)
+            _check_loopback(eff["listen/endpoints"], eff["connect/endpoints"],
+                            bool(eff[MULTICAST_SCOUTING]), str(eff["mode"]))
         return cfg
+
+
+def effective_settings(cfg: zenoh.Config) -> dict[str, Any]:
+    """The :data:`AUDITED_SETTINGS` of a Zenoh config, decoded from its JSON."""
+    out: dict[str, Any] = {}
+    for path in AUDITED_SETTINGS:
+        raw = cfg.get_json(path)
+        value = json.loads(raw) if raw else None
+        if path.endswith("/endpoints"):  # a list, or per mode {"peer": [...], ...}
+            lists = value.values() if isinstance(value, dict) else [value or []]
+            value = [ep for eps in lists for ep in (eps or [])]
+        out[path] = value
+    return out
 
 
 def lab_profile(
@@ -247,11 +298,17 @@ class LinkSession:
     def open(self) -> Self:
         if self._session is not None:
             return self
+        zcfg = self.config.to_zenoh()
         try:
-            self._session = zenoh.open(self.config.to_zenoh())
+            self._session = zenoh.open(zcfg)
         except zenoh.ZError as exc:
+            _log.error("cannot open the Zenoh session of %s/%s: %s", self.cell, self.node, exc)
             raise SessionError(f"cannot open the Zenoh session of {self.node!r}: {exc}") from None
-        resources.track(self, "zenoh-session", f"{self.cell}/{self.node}")
+        description = f"{self.cell}/{self.node}"
+        settings = effective_settings(zcfg)
+        resources.track(self, "zenoh-session", description)
+        resources.record_opened("zenoh-session", description, settings)
+        _log.debug("zenoh session %s open: %s", description, settings)
         try:
             token = self._session.liveliness().declare_token(keys.alive(self.cell, self.node))
             self._declare(token)
