@@ -9,6 +9,7 @@ The tests speak only the link, as the controller does.
 from __future__ import annotations
 
 import contextlib
+import logging
 import queue
 import time
 from collections.abc import Callable, Iterator
@@ -311,3 +312,33 @@ def test_resumes_from_a_hold_near_the_measured_position(controller: Controller) 
     seq = controller.send(q)
     s = controller.wait(lambda s: s.command_seq == seq and s.status == ArmStatus.TRACKING)
     assert s.reason == ""
+
+
+def test_every_hold_and_rejection_is_one_log_line_with_its_reason(
+        caplog: pytest.LogCaptureFixture) -> None:
+    """The watchdog itself (what every endpoint runs), on a hand-driven clock."""
+    from drivers.arm.watchdog import Watchdog
+    from drivers.errors import CommandRejected
+
+    now = [0.0]
+    dog = Watchdog(WatchdogConfig(timeout_s=0.2, max_step_rad=0.05, require_controller_token=False),
+                   baxter_left_arm_limits(), BAXTER_LEFT_JOINTS, clock=lambda: now[0])
+    with caplog.at_level(logging.INFO, logger="drivers.arm.watchdog"):
+        dog.accept_positions(1, list(HOME), HOME)
+        far = list(HOME)
+        far[0] += 0.5
+        with pytest.raises(CommandRejected):
+            dog.accept_positions(2, far, HOME)
+        dog.accept_positions(3, list(HOME), HOME)
+        now[0] = 0.5
+        assert dog.poll()
+        assert not dog.poll()  # already holding: no second line
+        dog.hold("hold requested", requested=True)
+    lines = [(r.levelno, r.getMessage()) for r in caplog.records]
+    assert len(lines) == 3, lines
+    assert lines[0][0] == logging.WARNING
+    assert "rejected command seq 2" in lines[0][1]
+    assert "left_s0 jumps" in lines[0][1]
+    assert lines[1][0] == logging.WARNING
+    assert "no command for 0.500 s" in lines[1][1]
+    assert lines[2] == (logging.INFO, "arm left hold: hold requested")

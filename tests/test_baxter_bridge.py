@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 import pytest
 
@@ -94,3 +96,25 @@ def test_enable_without_confirmation_is_an_arm_error() -> None:
             fake.estop = True
             with pytest.raises(ArmError, match="did not confirm enabled=True"):
                 arm.enable(timeout_s=0.3)
+
+
+def test_an_unconfirmed_enable_is_re_sent_until_confirmed(
+        caplog: pytest.LogCaptureFixture) -> None:
+    """The bridge's publishers are not latched: the first enables may be lost; the arm
+    re-sends (with the one-shot settings) until robot/state confirms, logging each retry."""
+    port = free_port()
+    with FakeBaxter(port) as fake:
+        fake.drop_enables = 2
+        session = LinkSession(
+            SessionConfig(listen=(loopback_endpoint(free_port()),),
+                          connect=(loopback_endpoint(port),)),
+            cell="bx", node="arm",
+        )
+        arm = BaxterArm(BaxterConfig(resend_period_s=0.05), session)
+        with session, arm, caplog.at_level(logging.INFO, logger="drivers.baxter.arm"):
+            arm.enable(timeout_s=5.0)
+            assert fake.enabled
+            assert fake.enable_requests >= 3
+    retries = [r for r in caplog.records if "re-sending" in r.getMessage()]
+    assert len(retries) >= 2
+    assert "enabled=True not confirmed after 1 send(s)" in retries[0].getMessage()

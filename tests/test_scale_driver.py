@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import logging
 import queue
 from collections.abc import Iterator
 from typing import Any
@@ -285,3 +286,24 @@ def test_real_socketcan_round_trip() -> None:
         dev.set_load(99.0)
         assert s.wait_reading(lambda r: r.grams == pytest.approx(99.0), 2.0) is not None
         assert s.tare().tared
+
+
+def test_a_fault_is_one_log_line_with_its_reason(device: EmulatedTransmitter,
+                                                 scale: ScaleDriver,
+                                                 caplog: pytest.LogCaptureFixture) -> None:
+    device.set_load(50.0)
+    _wait_state(scale, ScaleState.OK)
+    with caplog.at_level(logging.INFO, logger="drivers.scale.driver"):
+        device.silent = True
+        _wait_state(scale, ScaleState.STALE)
+        # several STALE readings (one a period) while silent...
+        assert scale.wait_reading(lambda r: r.state == ScaleState.STALE, 2.0) is not None
+        device.silent = False
+        _wait_state(scale, ScaleState.OK)
+    stale = [r for r in caplog.records if "fault: stale" in r.getMessage()]
+    assert len(stale) == 1  # ...but one line
+    assert stale[0].levelno == logging.WARNING
+    assert "no weight frame for" in stale[0].getMessage()
+    back = [r for r in caplog.records if r.getMessage().endswith("ok (was stale)")]
+    assert len(back) == 1
+    assert back[0].levelno == logging.INFO

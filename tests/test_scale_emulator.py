@@ -191,3 +191,25 @@ def test_without_a_bus_readings_are_still_measured() -> None:
         assert resources.open_resources() == []
     finally:
         tx.close()
+
+
+def test_the_driver_config_is_derived_from_the_transmitter(channel: str) -> None:
+    from drivers.scale.driver import ScaleDriver
+    from drivers.scale.profile import ScaleProfile
+
+    cfg = TransmitterConfig.exact(ScaleProfile(node_id=9), can_channel=channel, rate_hz=25.0)
+    drv = cfg.driver_config(stale_periods=5)
+    assert (drv.interface, drv.channel, drv.profile, drv.period_s, drv.stale_periods) == (
+        "virtual", channel, cfg.profile, 0.04, 5)
+    tx = EmulatedTransmitter(cfg).open()
+    got = []
+    try:
+        with ScaleDriver(drv, on_reading=got.append, receive_thread=False) as driver:
+            tx.add_sample(3.0)
+            tx.tick(0.0)  # serves the driver's NMT start, then sends
+            assert driver.poll() == 1
+        assert got[0].grams == pytest.approx(3.0)
+    finally:
+        tx.close()
+    with pytest.raises(ScaleConfigError, match="interface=None"):
+        TransmitterConfig(interface=None).driver_config()

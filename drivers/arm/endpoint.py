@@ -9,6 +9,7 @@ simulated arm) is served by this one class, so the contract tests cover them all
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from dataclasses import dataclass, field
@@ -27,6 +28,9 @@ from drivers.link.session import STATE_QOS, LinkSession
 from drivers.worker import Worker
 
 __all__ = ["ArmEndpoint", "ArmEndpointConfig"]
+
+# Holds and rejections are logged by the watchdog; the endpoint logs the arm's faults.
+_log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -166,6 +170,9 @@ class ArmEndpoint:
             try:
                 self._last_state = self.arm.read_state(timeout_s=period)
             except ArmError as exc:
+                if self.last_error is None or str(self.last_error) != str(exc):
+                    _log.warning("arm endpoint %s/%s: no state: %s", self.config.cell,
+                                 self.config.limb, exc)  # once per distinct fault
                 self.last_error = exc
             self._publish_state()
             next_t += period

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import copy
 import itertools
+import logging
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -25,6 +26,9 @@ from drivers.limits import JointLimits
 from drivers.link.messages import ArmStatus, JointState
 
 __all__ = ["IN_PROCESS_WATCHDOG", "GuardedArm"]
+
+# Holds and rejections are logged by the watchdog (drivers.arm.watchdog), once each.
+_log = logging.getLogger(__name__)
 
 #: The link's defaults, minus the liveliness token (there is none in process).
 IN_PROCESS_WATCHDOG = WatchdogConfig(require_controller_token=False)
@@ -102,7 +106,7 @@ class GuardedArm(ArmInterface):
         self.arm.send(positions, velocities)
 
     def hold(self) -> None:
-        self.watchdog.hold("hold requested")
+        self.watchdog.hold("hold requested", requested=True)
         self.arm.hold()
 
     def read_state(self, timeout_s: float = 1.0) -> JointState:

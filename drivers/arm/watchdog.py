@@ -8,11 +8,13 @@ tracking; measured position after a hold) is rejected with a typed error — nev
 and the arm holds.
 
 The watchdog is pure logic with an injectable clock; the endpoint calls :meth:`accept` for
-each command and :meth:`poll` periodically.
+each command and :meth:`poll` periodically. Every hold and every rejection is one log line
+with its reason (WARNING; a hold the owner asked for is INFO).
 """
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -23,6 +25,8 @@ from drivers.limits import JointLimits
 from drivers.link.messages import ArmStatus, JointCommand
 
 __all__ = ["Watchdog", "WatchdogConfig"]
+
+_log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -64,6 +68,7 @@ class Watchdog:
         self._controller_alive = not config.require_controller_token
         self._waiting_reason = "waiting for the controller's liveliness token"
         self.last_seq = -1
+        self._arm = self.joint_names[0].split("_", 1)[0] if self.joint_names else "?"
 
     @property
     def status(self) -> ArmStatus:
@@ -75,15 +80,17 @@ class Watchdog:
             return self._waiting_reason
         return self._reason
 
-    def _hold_locked(self, reason: str) -> None:
+    def _hold_locked(self, reason: str, level: int = logging.WARNING) -> None:
+        _log.log(level, "arm %s hold: %s", self._arm, reason)
         self._status = ArmStatus.HOLDING
         self._reason = reason
         self._reference = None
 
-    def hold(self, reason: str) -> None:
-        """Hold for an outside ``reason`` (e.g. a malformed payload)."""
+    def hold(self, reason: str, *, requested: bool = False) -> None:
+        """Hold for an outside ``reason`` (e.g. a malformed payload). ``requested``: the
+        owner asked for it (logged at INFO, not as a warning)."""
         with self._lock:
-            self._hold_locked(reason)
+            self._hold_locked(reason, logging.INFO if requested else logging.WARNING)
 
     def accept(self, cmd: JointCommand, measured_rad: Sequence[float] | None) -> list[float]:
         """Validate ``cmd``; the positions to send, in :attr:`joint_names` order.
@@ -115,11 +122,11 @@ class Watchdog:
                 self._hold_locked(f"rejected command seq {seq}: {exc}")
                 raise
             if not self._controller_alive:
+                reason = f"command seq {seq} without the controller's liveliness token"
                 if self._status != ArmStatus.IDLE:
                     self._hold_locked("controller liveliness token gone")
-                raise CommandRejected(
-                    f"command seq {seq} without the controller's liveliness token"
-                )
+                _log.warning("arm %s rejected %s", self._arm, reason)
+                raise CommandRejected(reason)
             self._reference = positions_rad
             self._last_command_t = self._clock()
             self._status = ArmStatus.TRACKING
@@ -145,6 +152,9 @@ class Watchdog:
     def controller_alive(self, alive: bool) -> None:
         """The controller's liveliness token appeared (True) or vanished (False)."""
         with self._lock:
+            if alive != self._controller_alive:
+                _log.info("arm %s: controller liveliness token %s", self._arm,
+                          "appeared" if alive else "gone")
             self._controller_alive = alive
             if not alive and self._status == ArmStatus.TRACKING:
                 self._hold_locked("controller liveliness token gone")

@@ -11,11 +11,19 @@
 
 Hold = stop streaming: Baxter itself leaves command mode and holds position after its
 ``joint_command_timeout`` (set to the watchdog's 0.2 s by default).
+
+The bridge's ROS publishers are not latched, and a matching subscriber on the Zenoh side
+says nothing about Baxter's TCPROS connection (DESIGN.md): like the SDK's
+``RobotEnable`` (which publishes the enable in a loop until ``robot/state`` confirms it),
+:meth:`BaxterArm.enable` re-sends the enable, and with it the one-shot settings, every
+``resend_period_s`` until confirmed or ``timeout_s`` passes — one log line per re-send.
 """
 
 from __future__ import annotations
 
+import logging
 import threading
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -36,6 +44,8 @@ VELOCITY_MODE = 2
 TORQUE_MODE = 3
 RAW_POSITION_MODE = 4
 
+_log = logging.getLogger(__name__)
+
 
 @dataclass(frozen=True)
 class BaxterConfig:
@@ -50,6 +60,8 @@ class BaxterConfig:
     command_timeout_s: float = 0.2
     speed_ratio: float = 1.0
     connect_timeout_s: float = 5.0
+    resend_period_s: float = 0.1
+    """Re-send an unconfirmed enable (and the settings) this often, s."""
 
     def __post_init__(self) -> None:
         if self.limb not in ("left", "right"):
@@ -60,6 +72,8 @@ class BaxterConfig:
             raise ArmError(f"speed_ratio {self.speed_ratio} is not in (0, 1]")
         if not self.command_timeout_s > 0:
             raise ArmError(f"command_timeout_s {self.command_timeout_s} must be > 0")
+        if not self.resend_period_s > 0:
+            raise ArmError(f"resend_period_s {self.resend_period_s} must be > 0")
 
     def key(self, ros_type: ros1.RosType, topic: str) -> str:
         return ros1.bridge_key(ros_type, topic, self.namespace)
@@ -95,18 +109,29 @@ class BaxterArm(ArmInterface):
         self._entities.append(s.subscribe(c.key(ros1.ASSEMBLY_STATE, "robot/state"),
                                           self._on_robot_state))
         f64 = ros1.FLOAT64.cls()
+        self._settings: list[tuple[zenoh.Publisher, bytes]] = []
         for topic, value in (("joint_command_timeout", c.command_timeout_s),
                              ("set_speed_ratio", c.speed_ratio)):
             pub = s.publisher(c.key(ros1.FLOAT64, f"{limb}/{topic}"), SERVICE_QOS)
             self._entities.append(pub)
             if not wait_matching(pub, c.connect_timeout_s):
-                raise ArmError(f"nobody subscribes to {limb}/{topic} on the bridge within "
-                               f"{c.connect_timeout_s} s: is zenoh-bridge-ros1 reachable?")
-            pub.put(ros1.serialize(ros1.FLOAT64, f64(data=value)))
+                raise self._fault(f"nobody subscribes to {limb}/{topic} on the bridge within "
+                                  f"{c.connect_timeout_s} s: is zenoh-bridge-ros1 reachable?")
+            self._settings.append((pub, ros1.serialize(ros1.FLOAT64, f64(data=value))))
+        self._send_settings()
         if not wait_matching(self._enable_pub, c.connect_timeout_s):
-            raise ArmError(f"nobody subscribes to robot/set_super_enable within "
-                           f"{c.connect_timeout_s} s")
+            raise self._fault(f"nobody subscribes to robot/set_super_enable within "
+                              f"{c.connect_timeout_s} s")
         self._connected = True
+
+    def _fault(self, message: str) -> ArmError:
+        _log.error("baxter %s arm: %s", self.config.limb, message)
+        return ArmError(message)
+
+    def _send_settings(self) -> None:
+        """The one-shot settings (command timeout, speed ratio), once more."""
+        for pub, payload in self._settings:
+            pub.put(payload)
 
     def _need(self) -> None:
         if not self._connected:
@@ -116,7 +141,8 @@ class BaxterArm(ArmInterface):
     def _on_joint_states(self, sample: zenoh.Sample) -> None:
         try:
             msg = ros1.deserialize(ros1.JOINT_STATE, sample.payload.to_bytes())
-        except ArmError:
+        except ArmError as exc:
+            _log.debug("baxter %s arm: garbled joint state dropped: %s", self.config.limb, exc)
             return  # a garbled state is not a state; read_state times out if none arrive
         by_name = {n: i for i, n in enumerate(msg.name)}
         if not all(n in by_name for n in self.joint_names):
@@ -146,14 +172,30 @@ class BaxterArm(ArmInterface):
 
     # -- interface ------------------------------------------------------------------------
     def _set_enable(self, on: bool, timeout_s: float) -> None:
+        """Send enabled=``on`` until ``robot/state`` confirms it (see the module doc)."""
         self._need()
-        self._enable_pub.put(ros1.serialize(ros1.BOOL, ros1.BOOL.cls()(data=on)))
-        with self._enabled_cond:
-            if not self._enabled_cond.wait_for(lambda: self._enabled is on, timeout_s):
-                raise ArmError(
+        payload = ros1.serialize(ros1.BOOL, ros1.BOOL.cls()(data=on))
+        deadline = time.monotonic() + timeout_s
+        sends = 0
+        while True:
+            if on and sends:
+                self._send_settings()
+            self._enable_pub.put(payload)
+            sends += 1
+            remaining = deadline - time.monotonic()
+            with self._enabled_cond:
+                if self._enabled_cond.wait_for(
+                        lambda: self._enabled is on,
+                        max(0.0, min(self.config.resend_period_s, remaining))):
+                    return
+                last = self._enabled
+            if remaining <= self.config.resend_period_s:
+                raise self._fault(
                     f"Baxter did not confirm enabled={on} on robot/state within {timeout_s} s "
-                    f"(last AssemblyState.enabled: {self._enabled})"
-                )
+                    f"after {sends} send(s) (last AssemblyState.enabled: {last})")
+            _log.info("baxter %s arm: enabled=%s not confirmed after %d send(s) (last "
+                      "AssemblyState.enabled: %s): re-sending", self.config.limb, on, sends,
+                      last)
 
     def enable(self, timeout_s: float = 2.0) -> None:
         self._set_enable(True, timeout_s)
@@ -183,7 +225,7 @@ class BaxterArm(ArmInterface):
             seen = self._state_seq
             if self._state is None or timeout_s > 0:
                 self._state_lock.wait_for(lambda: self._state_seq != seen, timeout_s)
-            if self._state is None:
+            if self._state is None:  # the caller logs it (once per fault: it polls)
                 raise ArmError(f"no sensor_msgs/JointState on robot/joint_states in {timeout_s} s")
             return self._state
 

@@ -10,6 +10,7 @@ drops out of command mode after ``joint_command_timeout`` without a command.
 from __future__ import annotations
 
 import contextlib
+import logging
 import threading
 import time
 from collections.abc import Iterator, Sequence
@@ -35,6 +36,8 @@ __all__ = ["FakeBaxter", "fake_baxter_cell"]
 _ARM = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
 ALL_JOINTS = ("head_pan", *(f"left_{j}" for j in _ARM), *(f"right_{j}" for j in _ARM))
 
+_log = logging.getLogger(__name__)
+
 
 class FakeBaxter:
     def __init__(self, port: int, *, namespace: str = "*", rate_hz: float = 100.0,
@@ -49,6 +52,10 @@ class FakeBaxter:
         self.enabled = False
         self.estop = False
         """Set to simulate the e-stop: enable requests are refused, robot/state stopped."""
+        self.drop_enables = 0
+        """Lose this many enable requests (the bridge's unlatched ROS publisher before
+        Baxter's TCPROS connection is up): only a re-sent one arrives."""
+        self.enable_requests = 0
         self.command_timeout_s = 0.2
         self.speed_ratio = 0.3
         self.commands: list[Any] = []
@@ -106,6 +113,10 @@ class FakeBaxter:
     def _on_enable(self, sample: zenoh.Sample) -> None:
         msg = ros1.deserialize(ros1.BOOL, sample.payload.to_bytes())
         with self._lock:
+            self.enable_requests += 1
+            if self.drop_enables > 0:
+                self.drop_enables -= 1
+                return
             self.enabled = bool(msg.data) and not self.estop
         self._publish_assembly()
 
@@ -147,6 +158,8 @@ class FakeBaxter:
                 if self.in_command_mode and (
                         time.monotonic() - self._last_cmd_t > self.command_timeout_s):
                     self.in_command_mode = False  # Baxter drops out of command mode, holds
+                    _log.info("fake baxter: no command for %s s: out of command mode, "
+                              "holding", self.command_timeout_s)
             self._publish_joints(seq)
             if seq % 10 == 0:
                 self._publish_assembly()

@@ -46,6 +46,10 @@ __all__ = ["ScaleConfig", "ScaleDriver", "reading_state"]
 
 _log = logging.getLogger(__name__)
 
+#: States that are no fault: a scale in motion is as expected as a settled one.
+_ROUTINE = frozenset({ScaleState.OK, ScaleState.UNSTABLE})
+_ROUTINE_VALUES = frozenset({None, *(s.value for s in _ROUTINE)})
+
 
 @dataclass(frozen=True)
 class ScaleConfig:
@@ -212,11 +216,24 @@ class ScaleDriver:
                 source_seq=frame.seq if frame else -1,
                 detail=detail,
             )
+            previous = self._latest.state if self._latest is not None else None
+            if state.value != previous:  # before waiters wake: they see it logged
+                self._log_transition(previous, state, detail)
             self._latest = reading
             self._latest_frame = frame
             self._cond.notify_all()
         if self.on_reading is not None:
             self.on_reading(reading)
+
+    def _log_transition(self, previous: str | None, state: ScaleState, detail: str) -> None:
+        """One line per change of state: a fault (with its reason) is a warning, motion
+        is routine (debug), a return to ok after a fault is info."""
+        node = self.config.profile.node_id
+        if state in _ROUTINE:
+            level = logging.INFO if previous not in _ROUTINE_VALUES else logging.DEBUG
+            _log.log(level, "scale node %d: %s (was %s)", node, state.value, previous)
+        else:
+            _log.warning("scale node %d fault: %s: %s", node, state.value, detail or "-")
 
     def _last_grams(self) -> float:
         return self._latest.grams if self._latest is not None else 0.0
@@ -322,7 +339,7 @@ class ScaleDriver:
         timeout = self.config.confirm_timeout_s if timeout_s is None else timeout_s
         last = self.latest()
         if needs_stable and (last is None or last.state != ScaleState.OK):
-            raise TareRefused(
+            raise self._refused(
                 f"{command.name} refused: scale is "
                 f"{last.state if last else 'silent'}, not ok and stable"
                 + (f" ({last.detail})" if last and last.detail else "")
@@ -331,11 +348,17 @@ class ScaleDriver:
         reading = self.wait_reading(lambda r: r.usable and confirmed(r), timeout)
         if reading is None:
             now = self.latest()
-            raise TareRefused(
+            raise self._refused(
                 f"{command.name} not confirmed by the scale within {timeout} s "
                 f"(last reading: {now.state if now else 'none'})"
             )
+        _log.info("scale node %d: %s confirmed at %.2f g", self.config.profile.node_id,
+                  command.name, reading.grams)
         return reading
+
+    def _refused(self, message: str) -> TareRefused:
+        _log.warning("scale node %d: %s", self.config.profile.node_id, message)
+        return TareRefused(message)
 
     def tare(self, timeout_s: float | None = None) -> WeightReading:
         """Tare (net = 0 from now); the confirming reading. Refused while unstable."""

@@ -52,6 +52,7 @@ import numpy as np
 
 from drivers import resources
 from drivers.errors import FrameError, ScaleConfigError, ScaleError
+from drivers.scale.driver import ScaleConfig
 from drivers.scale.profile import (
     DEFAULT_PROFILE,
     NmtCommand,
@@ -142,6 +143,15 @@ class TransmitterConfig:
     @property
     def period_s(self) -> float:
         return 1.0 / self.rate_hz
+
+    def driver_config(self, **overrides: Any) -> ScaleConfig:
+        """The driver's config for reading this transmitter: its bus, profile and frame
+        period, derived here so that neither side states them twice."""
+        if self.interface is None:
+            raise ScaleConfigError("interface=None: this transmitter sends on no bus")
+        derived = ScaleConfig(interface=self.interface, channel=self.can_channel,
+                              profile=self.profile, period_s=self.period_s)
+        return dataclasses.replace(derived, **overrides)
 
     @property
     def node_id(self) -> int:

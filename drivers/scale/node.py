@@ -5,6 +5,7 @@ queryable (:class:`~drivers.link.messages.TareRequest` →
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from typing import Self
 
@@ -17,6 +18,9 @@ from drivers.link.session import STATE_QOS, LinkSession
 from drivers.scale.driver import ScaleConfig, ScaleDriver
 
 __all__ = ["ScaleNode"]
+
+# Refusals and faults are logged by the driver; the node logs what reaches it.
+_log = logging.getLogger(__name__)
 
 
 class ScaleNode:
@@ -62,6 +66,7 @@ class ScaleNode:
         try:
             req = decode(payload.to_bytes() if payload is not None else b"", TareRequest)
         except MessageError as exc:
+            _log.warning("scale node %s: malformed tare request rejected: %s", self.cell, exc)
             query.reply_err(str(exc).encode())
             return
         action = {"tare": self.driver.tare, "zero": self.driver.zero,
