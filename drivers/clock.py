@@ -6,11 +6,14 @@ A real cell runs on :class:`WallClock`; the simulated cell substitutes a clock w
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from typing import Protocol
 
 __all__ = ["Clock", "WallClock"]
+
+_log = logging.getLogger(__name__)
 
 
 class Clock(Protocol):

@@ -6,6 +6,8 @@ sees what went wrong without a debugger.
 
 from __future__ import annotations
 
+import logging
+
 __all__ = [
     "ArmError",
     "CommandRejected",
@@ -18,6 +20,8 @@ __all__ = [
     "ScaleError",
     "TareRefused",
 ]
+
+_log = logging.getLogger(__name__)
 
 
 class DriverError(Exception):

@@ -11,6 +11,7 @@ endpoints, so that the suite can prove no session ever enabled multicast.
 
 from __future__ import annotations
 
+import logging
 import threading
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -19,6 +20,8 @@ from typing import Any
 
 __all__ = ["OpenRecord", "OpenResource", "open_resources", "opened", "record_opened", "track",
            "untrack"]
+
+_log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)

@@ -7,10 +7,13 @@ Constructing a :class:`Worker` starts nothing; :meth:`Worker.start` does, and
 
 from __future__ import annotations
 
+import logging
 import threading
 from collections.abc import Callable
 
 __all__ = ["Worker"]
+
+_log = logging.getLogger(__name__)
 
 
 class Worker:

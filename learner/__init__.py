@@ -7,6 +7,8 @@ robots.
 >>> from learner.functions import schwefel
 """
 
+import logging
+
 from learner.errors import (
     BoundsError,
     DegenerateSamplesError,
@@ -50,3 +52,5 @@ __all__ = [
     "TargetOutOfRangeError",
     "search",
 ]
+
+_log = logging.getLogger(__name__)

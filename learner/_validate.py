@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -12,6 +14,8 @@ from learner.errors import (
     ShapeMismatchError,
     TargetOutOfRangeError,
 )
+
+_log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 

@@ -10,6 +10,7 @@ the shared initial set.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
@@ -20,6 +21,8 @@ from learner.functions import rastrigin, schwefel, sum_of_sines
 from learner.gpr import GreedyGPRLearner, SingleParameterGPRLearner
 from learner.local import LocalModelLearner
 from learner.search import Learner, search
+
+_log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 

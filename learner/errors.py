@@ -6,6 +6,8 @@ line) sees what to fix without a debugger.
 
 from __future__ import annotations
 
+import logging
+
 __all__ = [
     "BoundsError",
     "DegenerateSamplesError",
@@ -15,6 +17,8 @@ __all__ = [
     "ShapeMismatchError",
     "TargetOutOfRangeError",
 ]
+
+_log = logging.getLogger(__name__)
 
 
 class LearnerError(ValueError):

@@ -8,10 +8,14 @@ lost; :func:`rastrigin` and :func:`sum_of_sines` stand in as further landscapes.
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = ["rastrigin", "schwefel", "sum_of_sines"]
+
+_log = logging.getLogger(__name__)
 
 
 def _points(X: ArrayLike) -> NDArray[np.float64]:

@@ -15,6 +15,7 @@ previous fit), in normalised coordinates ``u ∈ [0, 1]^n``.
 
 from __future__ import annotations
 
+import logging
 import warnings
 from typing import Literal
 
@@ -33,6 +34,8 @@ FloatArray = NDArray[np.float64]
 Objective = Literal["gpjl", "probability"]
 
 __all__ = ["GreedyGPRLearner", "SingleParameterGPRLearner"]
+
+_log = logging.getLogger(__name__)
 
 
 class _GPRBase:

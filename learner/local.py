@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from typing import Literal
 
@@ -32,6 +33,8 @@ _SAME_POINT_U = 1e-9
 _SAME_POINT_FRACTION = 0.15
 
 __all__ = ["Candidates", "LocalModelLearner", "Move", "NoMoveError"]
+
+_log = logging.getLogger(__name__)
 
 
 class NoMoveError(LearnerError):
@@ -378,6 +381,7 @@ class LocalModelLearner:
                 saturated=bool(abs(c.delta_u[i, j]) < abs(c.full_u[i, j]) * (1 - 1e-9)),
                 line_set=bool(c.line_set[i, j]),
             )
+        _log.debug("no move left towards target %r from %d samples", target, ms.m)
         raise NoMoveError(
             f"no single-parameter move from any of the {ms.m} samples towards target "
             f"{target!r}: every move has zero slope, sits at a bound or was evaluated"

@@ -22,6 +22,7 @@ optimum unchanged, so no re-solve is needed).
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -57,6 +58,8 @@ __all__ = [
     "loo_errors",
     "loo_fitness_profile",
 ]
+
+_log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -313,6 +316,8 @@ def _polish(D: FloatArray, e: FloatArray, w: FloatArray) -> FloatArray:
         try:
             lam = np.linalg.solve(G, e[idx])
         except np.linalg.LinAlgError:  # degenerate active set: least squares instead
+            _log.debug("annulus QP: degenerate active set of %d, retried by least squares",
+                       idx.size)
             lam = np.linalg.lstsq(G, e[idx], rcond=None)[0]
         if np.any(lam < 0.0):
             active.discard(int(idx[np.argmin(lam)]))  # not truly active: drop it

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -15,6 +16,8 @@ from learner.errors import LearnerError, NonFiniteInputError
 FloatArray = NDArray[np.float64]
 
 __all__ = ["Learner", "SearchResult", "search"]
+
+_log = logging.getLogger(__name__)
 
 
 class Learner(Protocol):
@@ -83,6 +86,7 @@ def search(
         return result
 
     if Y.size and np.min(np.abs(Y - target)) <= tol:
+        _log.info("search: a sample already lies within %g of target %g", tol, target)
         return finish(True)
     from learner.local import NoMoveError
 
@@ -91,6 +95,7 @@ def search(
         try:
             x = np.asarray(learner.propose(result.X, result.Y, target), dtype=float)
         except NoMoveError as exc:
+            _log.warning("search aborted after %d evaluation(s): %s", it - 1, exc)
             result.error = str(exc)
             return finish(False)
         result.proposal_s.append(time.perf_counter() - t0)
@@ -100,6 +105,10 @@ def search(
         result.X = np.vstack([result.X, x])
         result.Y = np.append(result.Y, y)
         result.iterations = it
+        _log.debug("search evaluation %d: f(%s) = %g (target %g)", it, x.tolist(), y, target)
         if abs(y - target) <= tol:
+            _log.info("search: target %g hit within %g after %d evaluation(s)", target, tol, it)
             return finish(True)
+    _log.info("search: target %g not hit within %g in %d evaluation(s)", target, tol,
+              result.iterations)
     return finish(False)

@@ -8,12 +8,15 @@ Lifecycle: construct (no side effects) → :meth:`ArmInterface.connect` → :met
 from __future__ import annotations
 
 import abc
+import logging
 from collections.abc import Sequence
 from typing import Self
 
 from drivers.link.messages import JointState
 
 __all__ = ["ArmInterface"]
+
+_log = logging.getLogger(__name__)
 
 
 class ArmInterface(abc.ABC):

@@ -3,6 +3,7 @@ implementation for the endpoint and contract tests (no hardware, no physics)."""
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Sequence
@@ -12,6 +13,8 @@ from drivers.errors import NotConnected
 from drivers.link.messages import JointState
 
 __all__ = ["KinematicArm"]
+
+_log = logging.getLogger(__name__)
 
 
 class KinematicArm(ArmInterface):

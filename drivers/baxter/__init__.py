@@ -1,2 +1,6 @@
 """The real Baxter over zenoh-bridge-ros1: wire format (:mod:`.ros1`), the arm
 (:mod:`.arm`) and a fake Baxter speaking the same bytes for tests (:mod:`.fake`)."""
+
+import logging
+
+_log = logging.getLogger(__name__)

@@ -11,6 +11,7 @@ rosbags' ROS1 Noetic typestore.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -33,6 +34,8 @@ __all__ = [
     "serialize",
     "typestore",
 ]
+
+_log = logging.getLogger(__name__)
 
 MSG_DIR = Path(__file__).with_name("msg")
 

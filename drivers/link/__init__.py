@@ -1,6 +1,8 @@
 """The Zenoh link: key expressions (:mod:`.keys`), messages and codec (:mod:`.messages`),
 session setup (:mod:`.session`)."""
 
+import logging
+
 from drivers.link.errors import (
     KeyNameError,
     LinkError,
@@ -10,3 +12,5 @@ from drivers.link.errors import (
 )
 
 __all__ = ["KeyNameError", "LinkError", "MessageError", "SessionError", "VersionError"]
+
+_log = logging.getLogger(__name__)

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import logging
+
 from drivers.errors import DriverError
 
 __all__ = ["KeyNameError", "LinkError", "MessageError", "SessionError", "VersionError"]
+
+_log = logging.getLogger(__name__)
 
 
 class LinkError(DriverError):

@@ -18,6 +18,7 @@ digit (no ``/``, ``*``, ``$``, ``?``, ``#``, which are key-expression syntax). L
 
 from __future__ import annotations
 
+import logging
 import re
 
 from drivers.link.errors import KeyNameError
@@ -39,6 +40,8 @@ __all__ = [
     "turntable_state",
     "validate_name",
 ]
+
+_log = logging.getLogger(__name__)
 
 PREFIX = "pour"
 LIMBS: tuple[str, ...] = ("left", "right")

@@ -20,6 +20,7 @@ Units are in the field names: ``_rad``, ``_rad_s``, ``_nm``, ``_g``, ``_ns`` (st
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Sequence
 from enum import StrEnum
@@ -47,6 +48,8 @@ __all__ = [
     "encode",
     "encode_json",
 ]
+
+_log = logging.getLogger(__name__)
 
 MAJOR = 1
 MINOR = 1

@@ -1,3 +1,7 @@
 """The CAN scale: frame profile (:mod:`drivers.scale.profile`), driver
 (:mod:`drivers.scale.driver`) and the one emulated transmitter
 (:mod:`drivers.scale.emulator`)."""
+
+import logging
+
+_log = logging.getLogger(__name__)

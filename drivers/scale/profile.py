@@ -26,6 +26,7 @@ encodes weight frames and decodes commands. Decoders never raise anything but
 from __future__ import annotations
 
 import copy
+import logging
 import math
 import struct
 from dataclasses import dataclass, field
@@ -58,6 +59,8 @@ __all__ = [
     "encode_weight",
     "grams_to_counts",
 ]
+
+_log = logging.getLogger(__name__)
 
 WEIGHT_FRAME_LENGTH = 8
 COMMAND_FRAME_LENGTH = 2
