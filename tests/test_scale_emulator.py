@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Iterator
+from typing import Any
 
 import can
 import pytest
@@ -37,9 +38,9 @@ def bus(channel: str) -> Iterator[can.BusABC]:
         yield b
 
 
-def _tx(channel: str, **overrides: object) -> EmulatedTransmitter:
-    cfg = TransmitterConfig.exact(can_channel=channel, **overrides)  # type: ignore[arg-type]
-    return EmulatedTransmitter(cfg).open()
+def _tx(channel: str, **overrides: Any) -> EmulatedTransmitter:
+    """A transmitter ticked by hand (``with`` opens and closes it)."""
+    return EmulatedTransmitter(TransmitterConfig.exact(can_channel=channel, **overrides))
 
 
 def _frames(bus: can.BusABC, tx: EmulatedTransmitter) -> list[WeightFrame]:
@@ -59,8 +60,7 @@ def _ticks(tx: EmulatedTransmitter, n: int, grams: float | None = None) -> None:
 
 def test_boot_up_then_pre_operational_until_an_nmt_start(channel: str,
                                                         bus: can.BusABC) -> None:
-    tx = _tx(channel)
-    try:
+    with _tx(channel) as tx:
         boot = bus.recv(timeout=1.0)
         assert boot is not None
         assert decode_heartbeat(boot, tx.profile) == NmtState.BOOT_UP
@@ -81,23 +81,17 @@ def test_boot_up_then_pre_operational_until_an_nmt_start(channel: str,
         assert msg is not None
         assert decode_heartbeat(msg, tx.profile) == NmtState.BOOT_UP
         assert not tx.streaming
-    finally:
-        tx.close()
 
 
 def test_autostart_streams_without_an_nmt_start(channel: str, bus: can.BusABC) -> None:
-    tx = _tx(channel, autostart=True)
-    try:
+    with _tx(channel, autostart=True) as tx:
         _ticks(tx, 2, 1.0)
         assert len(_frames(bus, tx)) == 2
-    finally:
-        tx.close()
 
 
 def test_at_zero_is_judged_on_the_gross_weight(channel: str, bus: can.BusABC) -> None:
     """PC6D: the at-zero bit follows the gross weight; a tare zeroes the net only."""
-    tx = _tx(channel, autostart=True, stable_window_s=0.04)
-    try:
+    with _tx(channel, autostart=True, stable_window_s=0.04) as tx:
         _ticks(tx, 4, 120.0)
         assert tx.set_tare()
         _ticks(tx, 1, 120.0)
@@ -110,13 +104,10 @@ def test_at_zero_is_judged_on_the_gross_weight(channel: str, bus: can.BusABC) ->
         zeroed = _frames(bus, tx)[-1]
         assert zeroed.at_zero
         assert not zeroed.tare_active  # setting zero clears the tare
-    finally:
-        tx.close()
 
 
 def test_commands_for_another_channel_are_ignored(channel: str, bus: can.BusABC) -> None:
-    tx = _tx(channel, autostart=True, channel_number=1, stable_window_s=0.04)
-    try:
+    with _tx(channel, autostart=True, channel_number=1, stable_window_s=0.04) as tx:
         _ticks(tx, 4, 50.0)
         bus.send(encode_command(ScaleCommand.SET_TARE, channel=0, profile=tx.profile))
         _ticks(tx, 1, 50.0)
@@ -126,14 +117,11 @@ def test_commands_for_another_channel_are_ignored(channel: str, bus: can.BusABC)
         _ticks(tx, 1, 50.0)
         assert _frames(bus, tx)[-1].tare_active
         assert tx.commands == [ScaleCommand.SET_TARE]
-    finally:
-        tx.close()
 
 
 def test_a_tare_is_refused_while_the_signal_moves(channel: str, bus: can.BusABC) -> None:
     """Motion is judged from the signal (band over the window), not only forced."""
-    tx = _tx(channel, autostart=True, stable_window_s=0.1, stable_band_g=0.5)
-    try:
+    with _tx(channel, autostart=True, stable_window_s=0.1, stable_band_g=0.5) as tx:
         for k in range(10):
             tx.add_sample(10.0 * k)  # filling: 10 g a period
             tx.tick(k * tx.period_s)
@@ -146,20 +134,15 @@ def test_a_tare_is_refused_while_the_signal_moves(channel: str, bus: can.BusABC)
         _ticks(tx, 6, 100.0)
         assert tx.stable
         assert tx.set_tare()
-    finally:
-        tx.close()
 
 
 def test_faults_refuse_a_tare_and_set_their_bits(channel: str, bus: can.BusABC) -> None:
-    tx = _tx(channel, autostart=True, capacity_g=500.0, stable_window_s=0.04)
-    try:
+    with _tx(channel, autostart=True, capacity_g=500.0, stable_window_s=0.04) as tx:
         _ticks(tx, 4, 600.0)
         assert not tx.set_tare()
         frame = _frames(bus, tx)[-1]
         assert frame.overload
         assert not frame.tare_active
-    finally:
-        tx.close()
 
 
 @pytest.mark.parametrize(
@@ -182,15 +165,12 @@ def test_bad_settings_raise_clear_errors(make: object, needle: str) -> None:
 
 
 def test_without_a_bus_readings_are_still_measured() -> None:
-    tx = EmulatedTransmitter(TransmitterConfig.exact(interface=None)).open()
-    try:
+    with EmulatedTransmitter(TransmitterConfig.exact(interface=None)) as tx:
         _ticks(tx, 2, 5.0)
         assert tx.reading is not None
         assert tx.reading.net_g == pytest.approx(5.0)
         assert tx.frames_sent == 0
         assert resources.open_resources() == []
-    finally:
-        tx.close()
 
 
 def test_the_driver_config_is_derived_from_the_transmitter(channel: str) -> None:
@@ -201,15 +181,12 @@ def test_the_driver_config_is_derived_from_the_transmitter(channel: str) -> None
     drv = cfg.driver_config(stale_periods=5)
     assert (drv.interface, drv.channel, drv.profile, drv.period_s, drv.stale_periods) == (
         "virtual", channel, cfg.profile, 0.04, 5)
-    tx = EmulatedTransmitter(cfg).open()
     got = []
-    try:
-        with ScaleDriver(drv, on_reading=got.append, receive_thread=False) as driver:
-            tx.add_sample(3.0)
-            tx.tick(0.0)  # serves the driver's NMT start, then sends
-            assert driver.poll() == 1
-        assert got[0].grams == pytest.approx(3.0)
-    finally:
-        tx.close()
+    with EmulatedTransmitter(cfg) as tx, \
+            ScaleDriver(drv, on_reading=got.append, receive_thread=False) as driver:
+        tx.add_sample(3.0)
+        tx.tick(0.0)  # serves the driver's NMT start, then sends
+        assert driver.poll() == 1
+    assert got[0].grams == pytest.approx(3.0)
     with pytest.raises(ScaleConfigError, match="interface=None"):
         TransmitterConfig(interface=None).driver_config()

@@ -31,7 +31,7 @@ import math
 import struct
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import Literal
+from typing import Literal, TypeVar
 
 import can
 
@@ -302,6 +302,17 @@ def _frame(cob_id: int, data: bytes, timestamp: float = 0.0) -> CanFrame:
                     timestamp=timestamp)
 
 
+_E = TypeVar("_E", bound=IntEnum)
+
+
+def _member(enum: type[_E], value: int, what: str) -> _E:
+    """``enum(value)``, or FrameError naming ``what`` and the byte."""
+    try:
+        return enum(value)
+    except ValueError:
+        raise FrameError(f"{what} 0x{value:02X}") from None
+
+
 def _check_standard(msg: can.Message, cob_id: int, length: int, what: str) -> bytes:
     if msg.is_error_frame or msg.is_remote_frame:
         raise FrameError(f"{what}: got an error/remote frame {msg!r}")
@@ -348,10 +359,7 @@ def encode_command(
 def decode_command(msg: can.Message, profile: ScaleProfile = DEFAULT_PROFILE) -> CommandFrame:
     """Decode a command frame; anything else (unknown command byte too) raises FrameError."""
     data = _check_standard(msg, profile.command_cob_id, COMMAND_FRAME_LENGTH, "command frame")
-    try:
-        command = ScaleCommand(data[1])
-    except ValueError:
-        raise FrameError(f"command frame: unknown command byte 0x{data[1]:02X}") from None
+    command = _member(ScaleCommand, data[1], "command frame: unknown command byte")
     return CommandFrame(channel=data[0], command=command)
 
 
@@ -366,10 +374,7 @@ def encode_nmt(
 def decode_nmt(msg: can.Message, profile: ScaleProfile = DEFAULT_PROFILE) -> NmtFrame:
     """Decode an NMT frame; anything else raises FrameError."""
     data = _check_standard(msg, profile.nmt_cob_id, NMT_FRAME_LENGTH, "NMT frame")
-    try:
-        command = NmtCommand(data[0])
-    except ValueError:
-        raise FrameError(f"NMT frame: unknown command specifier 0x{data[0]:02X}") from None
+    command = _member(NmtCommand, data[0], "NMT frame: unknown command specifier")
     return NmtFrame(command=command, node_id=data[1])
 
 
@@ -383,7 +388,4 @@ def decode_heartbeat(msg: can.Message, profile: ScaleProfile = DEFAULT_PROFILE) 
     bit is CiA 301's node-guarding toggle bit, not part of the state."""
     data = _check_standard(msg, profile.heartbeat_cob_id, HEARTBEAT_FRAME_LENGTH,
                            "heartbeat frame")
-    try:
-        return NmtState(data[0] & 0x7F)
-    except ValueError:
-        raise FrameError(f"heartbeat frame: unknown NMT state 0x{data[0]:02X}") from None
+    return _member(NmtState, data[0] & 0x7F, "heartbeat frame: unknown NMT state")
