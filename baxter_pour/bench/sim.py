@@ -47,7 +47,8 @@ def run_bench(repeats: int = 3,
 
     cell = CellGeometry()
     config = replace(config_from_cell(cell),
-                     scale=ScaleConfig(interface="virtual", can_channel="bench-sim"))
+                     scale=ScaleConfig(interface="virtual", can_channel="bench-sim",
+                                       autostart=True))  # frames out, as in a cell
     baseline = replace(config, liquid=LiquidConfig(enabled=False))
     plan = plan_pour(TiltParams(*params), cell)
     _time_pour(config, plan)  # warm-up: outflow tables, imports
