@@ -118,3 +118,18 @@ def test_an_unconfirmed_enable_is_re_sent_until_confirmed(
     retries = [r for r in caplog.records if "re-sending" in r.getMessage()]
     assert len(retries) >= 2
     assert "enabled=True not confirmed after 1 send(s)" in retries[0].getMessage()
+
+
+def test_a_garbled_bridged_message_is_dropped_and_logged_once(
+        caplog: pytest.LogCaptureFixture, monkeypatch: pytest.MonkeyPatch) -> None:
+    from types import SimpleNamespace
+
+    monkeypatch.setattr(ros1, "_garbled", set())
+    sample = SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: b"\x01\x02"),
+                             key_expr="bx/robot/state")
+    with caplog.at_level(logging.DEBUG, logger="drivers.baxter.ros1"):
+        assert ros1.from_sample(ros1.ASSEMBLY_STATE, sample) is None  # type: ignore[arg-type]
+        assert ros1.from_sample(ros1.ASSEMBLY_STATE, sample) is None  # type: ignore[arg-type]
+    levels = [r.levelno for r in caplog.records]
+    assert levels == [logging.WARNING, logging.DEBUG]
+    assert "not a ROS1 baxter_core_msgs/AssemblyState" in caplog.records[0].getMessage()

@@ -139,10 +139,8 @@ class BaxterArm(ArmInterface):
 
     # -- callbacks ------------------------------------------------------------------------
     def _on_joint_states(self, sample: zenoh.Sample) -> None:
-        try:
-            msg = ros1.deserialize(ros1.JOINT_STATE, sample.payload.to_bytes())
-        except ArmError as exc:
-            _log.debug("baxter %s arm: garbled joint state dropped: %s", self.config.limb, exc)
+        msg = ros1.from_sample(ros1.JOINT_STATE, sample)
+        if msg is None:
             return  # a garbled state is not a state; read_state times out if none arrive
         by_name = {n: i for i, n in enumerate(msg.name)}
         if not all(n in by_name for n in self.joint_names):
@@ -162,9 +160,8 @@ class BaxterArm(ArmInterface):
             self._state_lock.notify_all()
 
     def _on_robot_state(self, sample: zenoh.Sample) -> None:
-        try:
-            msg = ros1.deserialize(ros1.ASSEMBLY_STATE, sample.payload.to_bytes())
-        except ArmError:
+        msg = ros1.from_sample(ros1.ASSEMBLY_STATE, sample)
+        if msg is None:
             return
         with self._enabled_cond:
             self._enabled = bool(msg.enabled)

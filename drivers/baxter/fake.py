@@ -21,7 +21,6 @@ import zenoh
 
 from drivers import resources
 from drivers.baxter import ros1
-from drivers.errors import ArmError
 from drivers.link.session import (
     STATE_QOS,
     LinkSession,
@@ -96,9 +95,8 @@ class FakeBaxter:
         self.close()
 
     def _on_cmd(self, sample: zenoh.Sample) -> None:
-        try:
-            msg = ros1.deserialize(ros1.JOINT_COMMAND, sample.payload.to_bytes())
-        except ArmError:
+        msg = ros1.from_sample(ros1.JOINT_COMMAND, sample)
+        if msg is None:
             return
         with self._lock:
             self.commands.append(msg)
@@ -111,7 +109,9 @@ class FakeBaxter:
                     self.q[n] = float(v)
 
     def _on_enable(self, sample: zenoh.Sample) -> None:
-        msg = ros1.deserialize(ros1.BOOL, sample.payload.to_bytes())
+        msg = ros1.from_sample(ros1.BOOL, sample)
+        if msg is None:
+            return
         with self._lock:
             self.enable_requests += 1
             if self.drop_enables > 0:
@@ -121,13 +121,16 @@ class FakeBaxter:
         self._publish_assembly()
 
     def _on_timeout(self, sample: zenoh.Sample) -> None:
-        self.command_timeout_s = float(ros1.deserialize(ros1.FLOAT64,
-                                                        sample.payload.to_bytes()).data)
-        self.got_timeout.set()
+        msg = ros1.from_sample(ros1.FLOAT64, sample)
+        if msg is not None:
+            self.command_timeout_s = float(msg.data)
+            self.got_timeout.set()
 
     def _on_speed(self, sample: zenoh.Sample) -> None:
-        self.speed_ratio = float(ros1.deserialize(ros1.FLOAT64, sample.payload.to_bytes()).data)
-        self.got_speed_ratio.set()
+        msg = ros1.from_sample(ros1.FLOAT64, sample)
+        if msg is not None:
+            self.speed_ratio = float(msg.data)
+            self.got_speed_ratio.set()
 
     def _publish_assembly(self) -> None:
         cls = ros1.ASSEMBLY_STATE.cls()

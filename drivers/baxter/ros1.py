@@ -17,6 +17,7 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
+import zenoh
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from drivers.errors import ArmError
@@ -31,6 +32,7 @@ __all__ = [
     "RosType",
     "bridge_key",
     "deserialize",
+    "from_sample",
     "serialize",
     "typestore",
 ]
@@ -104,3 +106,19 @@ def deserialize(ros_type: RosType, data: bytes) -> Any:
         return typestore().deserialize_ros1(data, ros_type.store_name)
     except Exception as exc:  # rosbags raises assorted errors on truncated input
         raise ArmError(f"{len(data)} bytes are not a ROS1 {ros_type.name}: {exc}") from exc
+
+
+def from_sample(ros_type: RosType, sample: zenoh.Sample) -> Any | None:
+    """The message a bridged Zenoh sample carries, or None (logged) if its bytes do not
+    parse: in a subscriber callback a garbled message is dropped, never raised."""
+    try:
+        return deserialize(ros_type, sample.payload.to_bytes())
+    except ArmError as exc:
+        # A fault, but one that may repeat at the stream's rate: warn once per type.
+        level = logging.DEBUG if ros_type.name in _garbled else logging.WARNING
+        _garbled.add(ros_type.name)
+        _log.log(level, "dropped a garbled %s on %s: %s", ros_type.name, sample.key_expr, exc)
+        return None
+
+
+_garbled: set[str] = set()
