@@ -105,3 +105,13 @@ def test_the_scale_boots_pre_operational_until_started(listener: can.BusABC) -> 
         sim.reset()
         sim.step(0.2)
         assert [decode_heartbeat(m, profile) for m in _drain(listener)] == [NmtState.BOOT_UP]
+
+
+def test_a_bus_that_cannot_open_is_a_clear_sim_error() -> None:
+    """The emulator's ScaleError reaches the simulator's callers as a SimError naming the
+    bus (a SocketCAN interface that does not exist: nothing is sent anywhere)."""
+    from sim.errors import SimError
+
+    cfg = SimConfig(scale=ScaleConfig(interface="socketcan", can_channel="no-such-can9"))
+    with pytest.raises(SimError, match=r"interface='socketcan' channel='no-such-can9'"):
+        PourSim(cfg).open()

@@ -24,7 +24,12 @@ from drivers.errors import CommandRejected, JumpTooLarge
 from drivers.limits import JointLimits
 from drivers.link.messages import ArmStatus, JointCommand
 
-__all__ = ["Watchdog", "WatchdogConfig"]
+__all__ = ["BAXTER_COMMAND_TIMEOUT_S", "Watchdog", "WatchdogConfig"]
+
+#: Baxter's default ``joint_command_timeout`` (baxter_interface; the SDK wiki): no joint
+#: command for this long and the robot leaves command mode and holds. The one place of
+#: it: the watchdog, the Baxter bridge's setting and the fake Baxter take it from here.
+BAXTER_COMMAND_TIMEOUT_S = 0.2
 
 _log = logging.getLogger(__name__)
 
@@ -34,7 +39,7 @@ class WatchdogConfig:
     """``timeout_s``: longest silence between commands; ``max_step_rad``: largest allowed
     change of any joint between consecutive commands (rad)."""
 
-    timeout_s: float = 0.2
+    timeout_s: float = BAXTER_COMMAND_TIMEOUT_S
     max_step_rad: float = 0.05
     require_controller_token: bool = True
     """Refuse commands until the controller's liveliness token has been seen."""

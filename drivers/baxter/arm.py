@@ -31,6 +31,7 @@ import numpy as np
 import zenoh
 
 from drivers.arm.interface import ArmInterface
+from drivers.arm.watchdog import BAXTER_COMMAND_TIMEOUT_S
 from drivers.baxter import ros1
 from drivers.errors import ArmError, NotConnected
 from drivers.limits import BAXTER_LEFT_JOINTS
@@ -57,7 +58,7 @@ class BaxterConfig:
     joint_names: tuple[str, ...] = BAXTER_LEFT_JOINTS
     namespace: str = "*"
     mode: int = POSITION_MODE
-    command_timeout_s: float = 0.2
+    command_timeout_s: float = BAXTER_COMMAND_TIMEOUT_S
     speed_ratio: float = 1.0
     connect_timeout_s: float = 5.0
     resend_period_s: float = 0.1

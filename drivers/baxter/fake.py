@@ -20,6 +20,7 @@ import numpy as np
 import zenoh
 
 from drivers import resources
+from drivers.arm.watchdog import BAXTER_COMMAND_TIMEOUT_S
 from drivers.baxter import ros1
 from drivers.link.session import (
     STATE_QOS,
@@ -55,7 +56,7 @@ class FakeBaxter:
         """Lose this many enable requests (the bridge's unlatched ROS publisher before
         Baxter's TCPROS connection is up): only a re-sent one arrives."""
         self.enable_requests = 0
-        self.command_timeout_s = 0.2
+        self.command_timeout_s = BAXTER_COMMAND_TIMEOUT_S
         self.speed_ratio = 0.3
         self.commands: list[Any] = []
         self.in_command_mode = False

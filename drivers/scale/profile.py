@@ -1,11 +1,12 @@
 """The CAN scale's frame profile: the ONE place that knows the bytes on the bus.
 
-Default profile (DESIGN.md, modelled on CiA 461-style weighing transmitters such as the
-Flintec PC6D's TPDO1), every parameter configurable through :class:`ScaleProfile`:
+Default profile (DESIGN.md's CAN scale facts, modelled on the Flintec PC6D's TPDO1 — a
+CiA 401 generic I/O device, type 0x00040191, not CiA 461), every parameter configurable
+through :class:`ScaleProfile`:
 
 - weight frame, COB-ID ``0x180 + node_id``, 8 data bytes, little-endian by default:
   ``int32`` weight in counts (default 1 count = 0.01 g), ``uint16`` status, ``uint8``
-  channel, ``uint8`` sequence (wraps at 256);
+  channel, ``uint8`` sequence (wraps at 256; the PC6D has no counter, its last byte is 0);
 - status bits (:class:`StatusBits`): 0x0001 underload, 0x0002 overload, 0x0008 at zero,
   0x0010 stable (no motion), 0x0020 tare active, 0x0080 invalid (e.g. broken wire),
   0x8000 cold start;
