@@ -76,11 +76,18 @@ def test_boot_up_then_pre_operational_until_an_nmt_start(channel: str,
         bus.send(encode_nmt(NmtCommand.STOP, profile=tx.profile))
         _ticks(tx, 3, 10.0)
         assert _frames(bus, tx) == []
-        tx.restart()
-        msg = bus.recv(timeout=1.0)
-        assert msg is not None
-        assert decode_heartbeat(msg, tx.profile) == NmtState.BOOT_UP
-        assert not tx.streaming
+        for reboot in (tx.restart,
+                       lambda: bus.send(encode_nmt(NmtCommand.RESET_NODE, profile=tx.profile))):
+            bus.send(encode_nmt(NmtCommand.START, profile=tx.profile))
+            _ticks(tx, 1, 10.0)
+            assert tx.streaming
+            reboot()
+            _ticks(tx, 1, 10.0)  # serves the reset (if it came over the bus)
+            msgs = []
+            while (msg := bus.recv(timeout=0.0)) is not None:
+                msgs.append(msg)
+            assert [decode_heartbeat(m, tx.profile) for m in msgs[-1:]] == [NmtState.BOOT_UP]
+            assert not tx.streaming
 
 
 def test_autostart_streams_without_an_nmt_start(channel: str, bus: can.BusABC) -> None:
