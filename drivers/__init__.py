@@ -6,4 +6,4 @@ from drivers.errors import DriverError
 
 __all__ = ["DriverError"]
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)

@@ -13,7 +13,7 @@ from typing import Protocol
 
 __all__ = ["Clock", "WallClock"]
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 
 class Clock(Protocol):

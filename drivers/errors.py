@@ -21,7 +21,7 @@ __all__ = [
     "TareRefused",
 ]
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 
 class DriverError(Exception):

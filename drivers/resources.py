@@ -21,7 +21,7 @@ from typing import Any
 __all__ = ["OpenRecord", "OpenResource", "open_resources", "opened", "record_opened", "track",
            "untrack"]
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)

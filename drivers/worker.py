@@ -13,7 +13,7 @@ from collections.abc import Callable
 
 __all__ = ["Worker"]
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 
 class Worker:

@@ -53,4 +53,4 @@ __all__ = [
     "search",
 ]
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)

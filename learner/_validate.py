@@ -15,7 +15,7 @@ from learner.errors import (
     TargetOutOfRangeError,
 )
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 

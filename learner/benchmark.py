@@ -22,7 +22,7 @@ from learner.gpr import GreedyGPRLearner, SingleParameterGPRLearner
 from learner.local import LocalModelLearner
 from learner.search import Learner, search
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 

@@ -18,7 +18,7 @@ __all__ = [
     "TargetOutOfRangeError",
 ]
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 
 class LearnerError(ValueError):

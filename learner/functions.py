@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 
 __all__ = ["rastrigin", "schwefel", "sum_of_sines"]
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 
 def _points(X: ArrayLike) -> NDArray[np.float64]:

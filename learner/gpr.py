@@ -35,7 +35,7 @@ Objective = Literal["gpjl", "probability"]
 
 __all__ = ["GreedyGPRLearner", "SingleParameterGPRLearner"]
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 
 class _GPRBase:

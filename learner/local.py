@@ -34,7 +34,7 @@ _SAME_POINT_FRACTION = 0.15
 
 __all__ = ["Candidates", "LocalModelLearner", "Move", "NoMoveError"]
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 
 class NoMoveError(LearnerError):
@@ -381,7 +381,7 @@ class LocalModelLearner:
                 saturated=bool(abs(c.delta_u[i, j]) < abs(c.full_u[i, j]) * (1 - 1e-9)),
                 line_set=bool(c.line_set[i, j]),
             )
-        _log.debug("no move left towards target %r from %d samples", target, ms.m)
+        logger.debug("no move left towards target %r from %d samples", target, ms.m)
         raise NoMoveError(
             f"no single-parameter move from any of the {ms.m} samples towards target "
             f"{target!r}: every move has zero slope, sits at a bound or was evaluated"

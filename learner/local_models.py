@@ -59,7 +59,7 @@ __all__ = [
     "loo_fitness_profile",
 ]
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -316,8 +316,8 @@ def _polish(D: FloatArray, e: FloatArray, w: FloatArray) -> FloatArray:
         try:
             lam = np.linalg.solve(G, e[idx])
         except np.linalg.LinAlgError:  # degenerate active set: least squares instead
-            _log.debug("annulus QP: degenerate active set of %d, retried by least squares",
-                       idx.size)
+            logger.debug("annulus QP: degenerate active set of %d, retried by least squares",
+                         idx.size)
             lam = np.linalg.lstsq(G, e[idx], rcond=None)[0]
         if np.any(lam < 0.0):
             active.discard(int(idx[np.argmin(lam)]))  # not truly active: drop it

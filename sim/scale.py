@@ -19,7 +19,7 @@ from sim.liquid import G_M_S2
 
 __all__ = ["EmulatedScale", "ScaleReading"]
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 
 class EmulatedScale(EmulatedTransmitter):
@@ -39,5 +39,5 @@ class EmulatedScale(EmulatedTransmitter):
         try:
             return super().tick(t_s)
         except ScaleError as exc:
-            _log.error("emulated scale at sim time %.3f s: %s", t_s, exc)
+            logger.error("emulated scale at sim time %.3f s: %s", t_s, exc)
             raise SimError(str(exc)) from exc

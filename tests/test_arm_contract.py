@@ -274,7 +274,7 @@ def test_vanished_controller_makes_it_hold(target: Target) -> None:
 def test_command_outside_limits_is_rejected_not_clipped(controller: Controller,
                                                          joint: int) -> None:
     q = list(controller.t.home_rad)
-    q[joint] = controller.t.limits.upper_rad[joint] + 0.01
+    q[joint] = float(controller.t.limits.upper_rad[joint]) + 0.01
     seq = controller.send(q)
     held = controller.wait(lambda s: s.status == ArmStatus.HOLDING)
     assert f"seq {seq}" in held.reason
@@ -341,4 +341,4 @@ def test_every_hold_and_rejection_is_one_log_line_with_its_reason(
     assert "left_s0 jumps" in lines[0][1]
     assert lines[1][0] == logging.WARNING
     assert "no command for 0.500 s" in lines[1][1]
-    assert lines[2] == (logging.INFO, "arm left hold: hold requested")
+    assert lines[2] == (logging.INFO, "arm left holds: hold requested")

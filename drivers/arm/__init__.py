@@ -2,4 +2,4 @@
 
 import logging
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)

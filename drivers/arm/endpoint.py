@@ -30,7 +30,7 @@ from drivers.worker import Worker
 __all__ = ["ArmEndpoint", "ArmEndpointConfig"]
 
 # Holds and rejections are logged by the watchdog; the endpoint logs the arm's faults.
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -171,8 +171,8 @@ class ArmEndpoint:
                 self._last_state = self.arm.read_state(timeout_s=period)
             except ArmError as exc:
                 if self.last_error is None or str(self.last_error) != str(exc):
-                    _log.warning("arm endpoint %s/%s: no state: %s", self.config.cell,
-                                 self.config.limb, exc)  # once per distinct fault
+                    logger.warning("arm endpoint %s/%s: no state: %s", self.config.cell,
+                                   self.config.limb, exc)  # once per distinct fault
                 self.last_error = exc
             self._publish_state()
             next_t += period

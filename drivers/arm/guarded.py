@@ -28,7 +28,7 @@ from drivers.link.messages import ArmStatus, JointState
 __all__ = ["IN_PROCESS_WATCHDOG", "GuardedArm"]
 
 # Holds and rejections are logged by the watchdog (drivers.arm.watchdog), once each.
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 #: The link's defaults, minus the liveliness token (there is none in process).
 IN_PROCESS_WATCHDOG = WatchdogConfig(require_controller_token=False)

@@ -16,7 +16,7 @@ from drivers.link.messages import JointState
 
 __all__ = ["ArmInterface"]
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 
 class ArmInterface(abc.ABC):

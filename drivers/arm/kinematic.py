@@ -14,7 +14,7 @@ from drivers.link.messages import JointState
 
 __all__ = ["KinematicArm"]
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 
 class KinematicArm(ArmInterface):

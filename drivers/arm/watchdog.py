@@ -21,17 +21,12 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 from drivers.errors import CommandRejected, JumpTooLarge
-from drivers.limits import JointLimits
+from drivers.limits import BAXTER_COMMAND_TIMEOUT_S, JointLimits, check_positions, known_joint
 from drivers.link.messages import ArmStatus, JointCommand
 
-__all__ = ["BAXTER_COMMAND_TIMEOUT_S", "Watchdog", "WatchdogConfig"]
+__all__ = ["Watchdog", "WatchdogConfig"]
 
-#: Baxter's default ``joint_command_timeout`` (baxter_interface; the SDK wiki): no joint
-#: command for this long and the robot leaves command mode and holds. The one place of
-#: it: the watchdog, the Baxter bridge's setting and the fake Baxter take it from here.
-BAXTER_COMMAND_TIMEOUT_S = 0.2
-
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -63,7 +58,7 @@ class Watchdog:
         self.limits = limits
         self.joint_names = tuple(joint_names)
         for name in self.joint_names:  # an unknown joint is a configuration error: now
-            limits.index(name)
+            known_joint(limits, name)
         self._clock = clock
         self._lock = threading.Lock()
         self._status = ArmStatus.IDLE
@@ -86,7 +81,8 @@ class Watchdog:
         return self._reason
 
     def _hold_locked(self, reason: str, level: int = logging.WARNING) -> None:
-        _log.log(level, "arm %s hold: %s", self._arm, reason)
+        if self._status != ArmStatus.HOLDING or reason != self._reason:
+            logger.log(level, "arm %s holds: %s", self._arm, reason)
         self._status = ArmStatus.HOLDING
         self._reason = reason
         self._reference = None
@@ -130,7 +126,7 @@ class Watchdog:
                 reason = f"command seq {seq} without the controller's liveliness token"
                 if self._status != ArmStatus.IDLE:
                     self._hold_locked("controller liveliness token gone")
-                _log.warning("arm %s rejected %s", self._arm, reason)
+                logger.warning("arm %s rejected %s", self._arm, reason)
                 raise CommandRejected(reason)
             self._reference = positions_rad
             self._last_command_t = self._clock()
@@ -143,7 +139,7 @@ class Watchdog:
         if len(positions) != len(self.joint_names):
             raise CommandRejected(f"{len(positions)} positions for the arm's "
                                   f"{len(self.joint_names)} joints {self.joint_names}")
-        self.limits.check(self.joint_names, positions)
+        check_positions(self.limits, self.joint_names, positions)
         ref = self._reference if self._status == ArmStatus.TRACKING else measured
         if ref is not None:
             step = self.config.max_step_rad
@@ -158,8 +154,8 @@ class Watchdog:
         """The controller's liveliness token appeared (True) or vanished (False)."""
         with self._lock:
             if alive != self._controller_alive:
-                _log.info("arm %s: controller liveliness token %s", self._arm,
-                          "appeared" if alive else "gone")
+                logger.info("arm %s: controller liveliness token %s", self._arm,
+                            "appeared" if alive else "gone")
             self._controller_alive = alive
             if not alive and self._status == ArmStatus.TRACKING:
                 self._hold_locked("controller liveliness token gone")

@@ -31,10 +31,9 @@ import numpy as np
 import zenoh
 
 from drivers.arm.interface import ArmInterface
-from drivers.arm.watchdog import BAXTER_COMMAND_TIMEOUT_S
 from drivers.baxter import ros1
 from drivers.errors import ArmError, NotConnected
-from drivers.limits import BAXTER_LEFT_JOINTS
+from drivers.limits import BAXTER_COMMAND_TIMEOUT_S, BAXTER_LEFT_JOINTS
 from drivers.link.messages import JointState
 from drivers.link.session import COMMAND_QOS, SERVICE_QOS, LinkSession, wait_matching
 
@@ -45,7 +44,7 @@ VELOCITY_MODE = 2
 TORQUE_MODE = 3
 RAW_POSITION_MODE = 4
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -126,7 +125,7 @@ class BaxterArm(ArmInterface):
         self._connected = True
 
     def _fault(self, message: str) -> ArmError:
-        _log.error("baxter %s arm: %s", self.config.limb, message)
+        logger.error("baxter %s arm: %s", self.config.limb, message)
         return ArmError(message)
 
     def _send_settings(self) -> None:
@@ -191,9 +190,9 @@ class BaxterArm(ArmInterface):
                 raise self._fault(
                     f"Baxter did not confirm enabled={on} on robot/state within {timeout_s} s "
                     f"after {sends} send(s) (last AssemblyState.enabled: {last})")
-            _log.info("baxter %s arm: enabled=%s not confirmed after %d send(s) (last "
-                      "AssemblyState.enabled: %s): re-sending", self.config.limb, on, sends,
-                      last)
+            logger.info("baxter %s arm: enabled=%s not confirmed after %d send(s) (last "
+                        "AssemblyState.enabled: %s): re-sending", self.config.limb, on, sends,
+                        last)
 
     def enable(self, timeout_s: float = 2.0) -> None:
         self._set_enable(True, timeout_s)

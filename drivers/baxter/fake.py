@@ -20,7 +20,6 @@ import numpy as np
 import zenoh
 
 from drivers import resources
-from drivers.arm.watchdog import BAXTER_COMMAND_TIMEOUT_S
 from drivers.baxter import ros1
 from drivers.link.session import (
     STATE_QOS,
@@ -36,7 +35,7 @@ __all__ = ["FakeBaxter", "fake_baxter_cell"]
 _ARM = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
 ALL_JOINTS = ("head_pan", *(f"left_{j}" for j in _ARM), *(f"right_{j}" for j in _ARM))
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 
 class FakeBaxter:
@@ -56,7 +55,9 @@ class FakeBaxter:
         """Lose this many enable requests (the bridge's unlatched ROS publisher before
         Baxter's TCPROS connection is up): only a re-sent one arrives."""
         self.enable_requests = 0
-        self.command_timeout_s = BAXTER_COMMAND_TIMEOUT_S
+        # Baxter's own default (RSDK joint_command_timeout, 0.2 s), typed here on purpose:
+        # a fake is built from the robot's documentation, not from the project's code.
+        self.command_timeout_s = 0.2
         self.speed_ratio = 0.3
         self.commands: list[Any] = []
         self.in_command_mode = False
@@ -162,8 +163,8 @@ class FakeBaxter:
                 if self.in_command_mode and (
                         time.monotonic() - self._last_cmd_t > self.command_timeout_s):
                     self.in_command_mode = False  # Baxter drops out of command mode, holds
-                    _log.info("fake baxter: no command for %s s: out of command mode, "
-                              "holding", self.command_timeout_s)
+                    logger.info("fake baxter: no command for %s s: out of command mode, "
+                                "holding", self.command_timeout_s)
             self._publish_joints(seq)
             if seq % 10 == 0:
                 self._publish_assembly()

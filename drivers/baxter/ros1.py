@@ -37,7 +37,7 @@ __all__ = [
     "typestore",
 ]
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 MSG_DIR = Path(__file__).with_name("msg")
 
@@ -117,7 +117,7 @@ def from_sample(ros_type: RosType, sample: zenoh.Sample) -> Any | None:
         # A fault, but one that may repeat at the stream's rate: warn once per type.
         level = logging.DEBUG if ros_type.name in _garbled else logging.WARNING
         _garbled.add(ros_type.name)
-        _log.log(level, "dropped a garbled %s on %s: %s", ros_type.name, sample.key_expr, exc)
+        logger.log(level, "dropped a garbled %s on %s: %s", ros_type.name, sample.key_expr, exc)
         return None
 
 

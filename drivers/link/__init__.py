@@ -13,4 +13,4 @@ from drivers.link.errors import (
 
 __all__ = ["KeyNameError", "LinkError", "MessageError", "SessionError", "VersionError"]
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)

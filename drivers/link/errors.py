@@ -8,7 +8,7 @@ from drivers.errors import DriverError
 
 __all__ = ["KeyNameError", "LinkError", "MessageError", "SessionError", "VersionError"]
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 
 class LinkError(DriverError):

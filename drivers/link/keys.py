@@ -41,7 +41,7 @@ __all__ = [
     "validate_name",
 ]
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 PREFIX = "pour"
 LIMBS: tuple[str, ...] = ("left", "right")

@@ -49,7 +49,7 @@ __all__ = [
     "encode_json",
 ]
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 MAJOR = 1
 MINOR = 1

@@ -49,7 +49,7 @@ __all__ = [
     "wait_matching",
 ]
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 _LOOPBACK_HOSTS = ("127.0.0.1", "[::1]", "localhost")
 #: The Zenoh settings a session is audited by (:func:`drivers.resources.record_opened`):
@@ -302,13 +302,13 @@ class LinkSession:
         try:
             self._session = zenoh.open(zcfg)
         except zenoh.ZError as exc:
-            _log.error("cannot open the Zenoh session of %s/%s: %s", self.cell, self.node, exc)
+            logger.error("cannot open the Zenoh session of %s/%s: %s", self.cell, self.node, exc)
             raise SessionError(f"cannot open the Zenoh session of {self.node!r}: {exc}") from None
         description = f"{self.cell}/{self.node}"
         settings = effective_settings(zcfg)
         resources.track(self, "zenoh-session", description)
         resources.record_opened("zenoh-session", description, settings)
-        _log.debug("zenoh session %s open: %s", description, settings)
+        logger.debug("zenoh session %s open: %s", description, settings)
         try:
             token = self._session.liveliness().declare_token(keys.alive(self.cell, self.node))
             self._declare(token)

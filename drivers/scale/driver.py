@@ -44,7 +44,7 @@ from drivers.scale.profile import (
 
 __all__ = ["ScaleConfig", "ScaleDriver", "reading_state"]
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 #: States that are no fault: a scale in motion is as expected as a settled one.
 _ROUTINE = frozenset({ScaleState.OK, ScaleState.UNSTABLE})
@@ -231,9 +231,9 @@ class ScaleDriver:
         node = self.config.profile.node_id
         if state in _ROUTINE:
             level = logging.INFO if previous not in _ROUTINE_VALUES else logging.DEBUG
-            _log.log(level, "scale node %d: %s (was %s)", node, state.value, previous)
+            logger.log(level, "scale node %d: %s (was %s)", node, state.value, previous)
         else:
-            _log.warning("scale node %d fault: %s: %s", node, state.value, detail or "-")
+            logger.warning("scale node %d fault: %s: %s", node, state.value, detail or "-")
 
     def _last_grams(self) -> float:
         return self._latest.grams if self._latest is not None else 0.0
@@ -309,21 +309,21 @@ class ScaleDriver:
         try:
             state = decode_heartbeat(msg, p)
         except FrameError as exc:
-            _log.warning("scale node %d: %s", p.node_id, exc)
+            logger.warning("scale node %d: %s", p.node_id, exc)
             return
         if state != NmtState.BOOT_UP:
             return
         self._last_src = None  # its counter restarts with the boot
         if not self.config.send_nmt_start:
-            _log.warning("scale node %d booted (pre-operational); send_nmt_start is off",
-                         p.node_id)
+            logger.warning("scale node %d booted (pre-operational); send_nmt_start is off",
+                           p.node_id)
             return
-        _log.info("scale node %d booted (pre-operational): NMT start sent again",
+        logger.info("scale node %d booted (pre-operational): NMT start sent again",
                      p.node_id)
         try:
             self._send(encode_nmt(NmtCommand.START, profile=p))
         except ScaleError as exc:
-            _log.error("scale node %d: NMT start after boot-up failed: %s", p.node_id, exc)
+            logger.error("scale node %d: NMT start after boot-up failed: %s", p.node_id, exc)
 
     # -- commands ------------------------------------------------------------------------
     def _send(self, msg: can.Message) -> None:
@@ -352,12 +352,12 @@ class ScaleDriver:
                 f"{command.name} not confirmed by the scale within {timeout} s "
                 f"(last reading: {now.state if now else 'none'})"
             )
-        _log.info("scale node %d: %s confirmed at %.2f g", self.config.profile.node_id,
-                  command.name, reading.grams)
+        logger.info("scale node %d: %s confirmed at %.2f g", self.config.profile.node_id,
+                    command.name, reading.grams)
         return reading
 
     def _refused(self, message: str) -> TareRefused:
-        _log.warning("scale node %d: %s", self.config.profile.node_id, message)
+        logger.warning("scale node %d: %s", self.config.profile.node_id, message)
         return TareRefused(message)
 
     def tare(self, timeout_s: float | None = None) -> WeightReading:

@@ -68,7 +68,7 @@ from drivers.worker import Worker
 
 __all__ = ["EmulatedTransmitter", "ScaleReading", "TransmitterConfig"]
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 #: The interfaces an emulated transmitter may use: both stay on this host.
 INTERFACES = ("virtual", "socketcan")
@@ -337,8 +337,8 @@ class EmulatedTransmitter:
         reason = self._refusal()
         if reason:
             self.refused_commands += 1
-            _log.warning("emulated scale node %d: %s refused (%s)", self.profile.node_id,
-                         what, reason)
+            logger.warning("emulated scale node %d: %s refused (%s)", self.profile.node_id,
+                           what, reason)
         return bool(reason)
 
     def set_zero(self) -> bool:
@@ -479,4 +479,4 @@ class EmulatedTransmitter:
             try:
                 self.tick(now)
             except ScaleError as exc:
-                _log.error("emulated scale node %d: %s", self.profile.node_id, exc)
+                logger.error("emulated scale node %d: %s", self.profile.node_id, exc)

@@ -20,7 +20,7 @@ from drivers.scale.driver import ScaleConfig, ScaleDriver
 __all__ = ["ScaleNode"]
 
 # Refusals and faults are logged by the driver; the node logs what reaches it.
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 
 class ScaleNode:
@@ -66,7 +66,7 @@ class ScaleNode:
         try:
             req = decode(payload.to_bytes() if payload is not None else b"", TareRequest)
         except MessageError as exc:
-            _log.warning("scale node %s: malformed tare request rejected: %s", self.cell, exc)
+            logger.warning("scale node %s: malformed tare request rejected: %s", self.cell, exc)
             query.reply_err(str(exc).encode())
             return
         action = {"tare": self.driver.tare, "zero": self.driver.zero,

@@ -61,7 +61,7 @@ __all__ = [
     "grams_to_counts",
 ]
 
-_log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 WEIGHT_FRAME_LENGTH = 8
 COMMAND_FRAME_LENGTH = 2
