@@ -6,6 +6,8 @@ sees what went wrong without a debugger.
 
 from __future__ import annotations
 
+import logging
+
 __all__ = [
     "ArmError",
     "CommandRejected",
@@ -14,9 +16,12 @@ __all__ = [
     "JumpTooLarge",
     "LimitViolation",
     "NotConnected",
+    "ScaleConfigError",
     "ScaleError",
     "TareRefused",
 ]
+
+logger = logging.getLogger(__name__)
 
 
 class DriverError(Exception):
@@ -29,6 +34,10 @@ class NotConnected(DriverError):
 
 class ScaleError(DriverError):
     """The CAN scale failed (bus error, no confirmation, refused command)."""
+
+
+class ScaleConfigError(ScaleError, ValueError):
+    """A scale or emulated-transmitter setting out of its range (the message names it)."""
 
 
 class FrameError(ScaleError):

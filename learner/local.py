@@ -37,6 +37,8 @@ _SAME_POINT_FRACTION = 0.15
 
 __all__ = ["Candidates", "LocalModelLearner", "Move", "NoMoveError"]
 
+logger = logging.getLogger(__name__)
+
 
 class NoMoveError(LearnerError):
     """Every single-parameter move is blocked (zero slope, at a bound, or already evaluated)."""
@@ -395,6 +397,7 @@ class LocalModelLearner:
                 saturated=bool(abs(c.delta_u[i, j]) < abs(c.full_u[i, j]) * (1 - 1e-9)),
                 line_set=bool(c.line_set[i, j]),
             )
+        logger.debug("no move left towards target %r from %d samples", target, ms.m)
         raise NoMoveError(
             f"no single-parameter move from any of the {ms.m} samples towards target "
             f"{target!r}: every move has zero slope, sits at a bound or was evaluated"

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import itertools
+import logging
 import queue
 from collections.abc import Iterator
+from typing import Any
 
 import can
 import pytest
@@ -19,14 +21,28 @@ from drivers.link.messages import (
     decode,
     encode,
 )
-from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
-from drivers.scale.device import VirtualScaleConfig, VirtualScaleDevice
+from drivers.link.session import (
+    MULTICAST_SCOUTING,
+    LinkSession,
+    SessionConfig,
+    free_port,
+    loopback_endpoint,
+)
+from drivers.resources import opened
 from drivers.scale.driver import ScaleConfig, ScaleDriver
+from drivers.scale.emulator import EmulatedTransmitter, TransmitterConfig
 from drivers.scale.node import ScaleNode
 from drivers.scale.profile import ScaleProfile, encode_weight
 
 _channels = itertools.count()
 PERIOD = 0.01
+
+
+def _transmitter(channel: str, **overrides: Any) -> EmulatedTransmitter:
+    """The emulated transmitter in real time, without noise: frames carry the load."""
+    return EmulatedTransmitter(
+        TransmitterConfig.exact(can_channel=channel, rate_hz=1.0 / PERIOD, **overrides),
+        real_time=True)
 
 
 @pytest.fixture
@@ -35,8 +51,8 @@ def channel() -> str:
 
 
 @pytest.fixture
-def device(channel: str) -> Iterator[VirtualScaleDevice]:
-    with VirtualScaleDevice(VirtualScaleConfig(channel=channel, period_s=PERIOD)) as d:
+def device(channel: str) -> Iterator[EmulatedTransmitter]:
+    with _transmitter(channel) as d:
         yield d
 
 
@@ -46,7 +62,7 @@ def readings() -> queue.Queue[WeightReading]:
 
 
 @pytest.fixture
-def scale(channel: str, device: VirtualScaleDevice,
+def scale(channel: str, device: EmulatedTransmitter,
           readings: queue.Queue[WeightReading]) -> Iterator[ScaleDriver]:
     cfg = ScaleConfig(interface="virtual", channel=channel, period_s=PERIOD,
                       confirm_timeout_s=1.0)
@@ -60,7 +76,7 @@ def _wait_state(scale: ScaleDriver, state: ScaleState, timeout_s: float = 2.0) -
     return r
 
 
-def test_nmt_start_then_ok_readings_with_grams(device: VirtualScaleDevice,
+def test_nmt_start_then_ok_readings_with_grams(device: EmulatedTransmitter,
                                                scale: ScaleDriver) -> None:
     device.set_load(123.45)
     r = scale.wait_reading(lambda r: r.grams == pytest.approx(123.45), 2.0)
@@ -70,7 +86,7 @@ def test_nmt_start_then_ok_readings_with_grams(device: VirtualScaleDevice,
     assert 0 <= r.source_seq <= 255
 
 
-def test_unstable_load_is_its_own_state(device: VirtualScaleDevice, scale: ScaleDriver) -> None:
+def test_unstable_load_is_its_own_state(device: EmulatedTransmitter, scale: ScaleDriver) -> None:
     device.set_load(10.0, stable=False)
     assert not _wait_state(scale, ScaleState.UNSTABLE).stable
 
@@ -78,7 +94,7 @@ def test_unstable_load_is_its_own_state(device: VirtualScaleDevice, scale: Scale
 @pytest.mark.parametrize(("attr", "state"), [("overload", ScaleState.OVERLOAD),
                                              ("underload", ScaleState.UNDERLOAD),
                                              ("invalid", ScaleState.INVALID)])
-def test_fault_bits_are_states(device: VirtualScaleDevice, scale: ScaleDriver, attr: str,
+def test_fault_bits_are_states(device: EmulatedTransmitter, scale: ScaleDriver, attr: str,
                                state: ScaleState) -> None:
     _wait_state(scale, ScaleState.OK)
     setattr(device, attr, True)
@@ -87,7 +103,7 @@ def test_fault_bits_are_states(device: VirtualScaleDevice, scale: ScaleDriver, a
     assert not r.usable
 
 
-def test_silence_is_stale_after_three_periods(device: VirtualScaleDevice,
+def test_silence_is_stale_after_three_periods(device: EmulatedTransmitter,
                                               scale: ScaleDriver) -> None:
     device.set_load(50.0)
     _wait_state(scale, ScaleState.OK)
@@ -101,14 +117,14 @@ def test_silence_is_stale_after_three_periods(device: VirtualScaleDevice,
     _wait_state(scale, ScaleState.OK)
 
 
-def test_lost_frames_are_a_counter_gap(device: VirtualScaleDevice, scale: ScaleDriver) -> None:
+def test_lost_frames_are_a_counter_gap(device: EmulatedTransmitter, scale: ScaleDriver) -> None:
     _wait_state(scale, ScaleState.OK)
     device.skip_next = 3
     r = _wait_state(scale, ScaleState.COUNTER_GAP)
     assert "3 frame(s) lost" in r.detail
 
 
-def test_tare_zero_and_clear_are_confirmed(device: VirtualScaleDevice, scale: ScaleDriver) -> None:
+def test_tare_zero_and_clear_are_confirmed(device: EmulatedTransmitter, scale: ScaleDriver) -> None:
     device.set_load(200.0)
     _wait_state(scale, ScaleState.OK)
     r = scale.tare()
@@ -124,7 +140,7 @@ def test_tare_zero_and_clear_are_confirmed(device: VirtualScaleDevice, scale: Sc
     assert scale.wait_reading(lambda r: r.grams == pytest.approx(0.0), 2.0) is not None
 
 
-def test_tare_is_refused_while_unstable(device: VirtualScaleDevice, scale: ScaleDriver) -> None:
+def test_tare_is_refused_while_unstable(device: EmulatedTransmitter, scale: ScaleDriver) -> None:
     device.set_load(80.0, stable=False)
     _wait_state(scale, ScaleState.UNSTABLE)
     with pytest.raises(TareRefused, match="unstable"):
@@ -132,7 +148,7 @@ def test_tare_is_refused_while_unstable(device: VirtualScaleDevice, scale: Scale
     assert device.commands == []  # refused before anything went on the bus
 
 
-def test_tare_without_confirmation_is_refused(device: VirtualScaleDevice,
+def test_tare_without_confirmation_is_refused(device: EmulatedTransmitter,
                                               scale: ScaleDriver) -> None:
     _wait_state(scale, ScaleState.OK)
     device.invalid = False
@@ -206,7 +222,7 @@ def test_config_passes_only_what_is_set_to_python_can() -> None:
 def test_env_vars_choose_the_bus(monkeypatch: pytest.MonkeyPatch, channel: str) -> None:
     monkeypatch.setenv("CAN_INTERFACE", "virtual")
     monkeypatch.setenv("CAN_CHANNEL", channel)
-    with VirtualScaleDevice(VirtualScaleConfig(channel=channel, period_s=PERIOD)) as dev, \
+    with _transmitter(channel) as dev, \
             ScaleDriver(ScaleConfig(period_s=PERIOD)) as s:
         dev.set_load(7.0)
         assert s.wait_reading(lambda r: r.grams == pytest.approx(7.0), 2.0) is not None
@@ -214,8 +230,7 @@ def test_env_vars_choose_the_bus(monkeypatch: pytest.MonkeyPatch, channel: str) 
 
 def test_other_node_id_and_profile(channel: str) -> None:
     prof = ScaleProfile(node_id=7, counts_per_gram=10.0, byteorder="big")
-    with VirtualScaleDevice(VirtualScaleConfig(channel=channel, profile=prof,
-                                               period_s=PERIOD)) as dev, \
+    with _transmitter(channel, profile=prof) as dev, \
             ScaleDriver(ScaleConfig(interface="virtual", channel=channel, profile=prof,
                                     period_s=PERIOD)) as s:
         dev.set_load(12.3)
@@ -223,7 +238,9 @@ def test_other_node_id_and_profile(channel: str) -> None:
 
 
 def test_node_publishes_readings_and_serves_tare(channel: str,
-                                                 device: VirtualScaleDevice) -> None:
+                                                 device: EmulatedTransmitter) -> None:
+    """A reading crosses from the scale node's session to another over loopback TCP (the
+    cross-process path: no CAN bus between processes, no multicast)."""
     port = free_port()
     got: queue.Queue[WeightReading] = queue.Queue()
     cfg = ScaleConfig(interface="virtual", channel=channel, period_s=PERIOD)
@@ -250,6 +267,10 @@ def test_node_publishes_readings_and_serves_tare(channel: str,
                                         timeout_s=5.0), TareReply)
             assert not reply.ok
             assert "unstable" in reply.detail
+    sessions = {r.description: r.settings for r in opened("zenoh-session")[-2:]}
+    assert sessions["sc/client"]["connect/endpoints"] == [loopback_endpoint(port)]
+    assert sessions["sc/scale"]["listen/endpoints"] == [loopback_endpoint(port)]
+    assert not any(st[MULTICAST_SCOUTING] for st in sessions.values())
 
 
 @pytest.mark.socketcan
@@ -259,10 +280,30 @@ def test_real_socketcan_round_trip() -> None:
     import os
 
     chan = os.environ.get("BAXTER_POUR_CAN_CHANNEL", "vcan0")
-    with VirtualScaleDevice(VirtualScaleConfig(interface="socketcan", channel=chan,
-                                               period_s=PERIOD)) as dev, \
+    with _transmitter(chan, interface="socketcan") as dev, \
             ScaleDriver(ScaleConfig(interface="socketcan", channel=chan,
                                     period_s=PERIOD)) as s:
         dev.set_load(99.0)
         assert s.wait_reading(lambda r: r.grams == pytest.approx(99.0), 2.0) is not None
         assert s.tare().tared
+
+
+def test_a_fault_is_one_log_line_with_its_reason(device: EmulatedTransmitter,
+                                                 scale: ScaleDriver,
+                                                 caplog: pytest.LogCaptureFixture) -> None:
+    device.set_load(50.0)
+    _wait_state(scale, ScaleState.OK)
+    with caplog.at_level(logging.INFO, logger="drivers.scale.driver"):
+        device.silent = True
+        _wait_state(scale, ScaleState.STALE)
+        # several STALE readings (one a period) while silent...
+        assert scale.wait_reading(lambda r: r.state == ScaleState.STALE, 2.0) is not None
+        device.silent = False
+        _wait_state(scale, ScaleState.OK)
+    stale = [r for r in caplog.records if "fault: stale" in r.getMessage()]
+    assert len(stale) == 1  # ...but one line
+    assert stale[0].levelno == logging.WARNING
+    assert "no weight frame for" in stale[0].getMessage()
+    back = [r for r in caplog.records if r.getMessage().endswith("ok (was stale)")]
+    assert len(back) == 1
+    assert back[0].levelno == logging.INFO

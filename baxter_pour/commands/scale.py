@@ -17,8 +17,8 @@ from baxter_pour.options import (
 from drivers.errors import ScaleError
 from drivers.link.messages import ScaleState, WeightReading
 from drivers.link.session import LinkSession
-from drivers.scale.device import VirtualScaleConfig, VirtualScaleDevice
 from drivers.scale.driver import ScaleConfig
+from drivers.scale.emulator import EmulatedTransmitter, TransmitterConfig
 from drivers.scale.node import ScaleNode
 from drivers.scale.profile import ScaleProfile
 
@@ -48,9 +48,9 @@ def run_scale(args: argparse.Namespace) -> int:
 
     with contextlib.ExitStack() as stack:
         if args.emulate is not None:
-            dev = stack.enter_context(VirtualScaleDevice(VirtualScaleConfig(
-                channel=args.channel or "baxter-pour-scale", profile=profile,
-                period_s=args.period)))
+            dev = stack.enter_context(EmulatedTransmitter(TransmitterConfig.exact(
+                profile, can_channel=args.channel or "baxter-pour-scale",
+                rate_hz=1.0 / args.period), real_time=True))
             dev.set_load(args.emulate)
         session = stack.enter_context(LinkSession(
             server_session_config(args, DEFAULT_SCALE_PORT), cell=args.cell, node="scale"))

@@ -10,6 +10,7 @@ drops out of command mode after ``joint_command_timeout`` without a command.
 from __future__ import annotations
 
 import contextlib
+import logging
 import threading
 import time
 from collections.abc import Iterator, Sequence
@@ -20,7 +21,6 @@ import zenoh
 
 from drivers import resources
 from drivers.baxter import ros1
-from drivers.errors import ArmError
 from drivers.link.session import (
     STATE_QOS,
     LinkSession,
@@ -34,6 +34,8 @@ __all__ = ["FakeBaxter", "fake_baxter_cell"]
 
 _ARM = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
 ALL_JOINTS = ("head_pan", *(f"left_{j}" for j in _ARM), *(f"right_{j}" for j in _ARM))
+
+logger = logging.getLogger(__name__)
 
 
 class FakeBaxter:
@@ -49,6 +51,10 @@ class FakeBaxter:
         self.enabled = False
         self.estop = False
         """Set to simulate the e-stop: enable requests are refused, robot/state stopped."""
+        self.drop_enables = 0
+        """Lose this many enable requests (the bridge's unlatched ROS publisher before
+        Baxter's TCPROS connection is up): only a re-sent one arrives."""
+        self.enable_requests = 0
         # Baxter's own default (RSDK joint_command_timeout, 0.2 s), typed here on purpose:
         # a fake is built from the robot's documentation, not from the project's code.
         self.command_timeout_s = 0.2
@@ -91,9 +97,8 @@ class FakeBaxter:
         self.close()
 
     def _on_cmd(self, sample: zenoh.Sample) -> None:
-        try:
-            msg = ros1.deserialize(ros1.JOINT_COMMAND, sample.payload.to_bytes())
-        except ArmError:
+        msg = ros1.from_sample(ros1.JOINT_COMMAND, sample)
+        if msg is None:
             return
         with self._lock:
             self.commands.append(msg)
@@ -106,19 +111,28 @@ class FakeBaxter:
                     self.q[n] = float(v)
 
     def _on_enable(self, sample: zenoh.Sample) -> None:
-        msg = ros1.deserialize(ros1.BOOL, sample.payload.to_bytes())
+        msg = ros1.from_sample(ros1.BOOL, sample)
+        if msg is None:
+            return
         with self._lock:
+            self.enable_requests += 1
+            if self.drop_enables > 0:
+                self.drop_enables -= 1
+                return
             self.enabled = bool(msg.data) and not self.estop
         self._publish_assembly()
 
     def _on_timeout(self, sample: zenoh.Sample) -> None:
-        self.command_timeout_s = float(ros1.deserialize(ros1.FLOAT64,
-                                                        sample.payload.to_bytes()).data)
-        self.got_timeout.set()
+        msg = ros1.from_sample(ros1.FLOAT64, sample)
+        if msg is not None:
+            self.command_timeout_s = float(msg.data)
+            self.got_timeout.set()
 
     def _on_speed(self, sample: zenoh.Sample) -> None:
-        self.speed_ratio = float(ros1.deserialize(ros1.FLOAT64, sample.payload.to_bytes()).data)
-        self.got_speed_ratio.set()
+        msg = ros1.from_sample(ros1.FLOAT64, sample)
+        if msg is not None:
+            self.speed_ratio = float(msg.data)
+            self.got_speed_ratio.set()
 
     def _publish_assembly(self) -> None:
         cls = ros1.ASSEMBLY_STATE.cls()
@@ -149,6 +163,8 @@ class FakeBaxter:
                 if self.in_command_mode and (
                         time.monotonic() - self._last_cmd_t > self.command_timeout_s):
                     self.in_command_mode = False  # Baxter drops out of command mode, holds
+                    logger.info("fake baxter: no command for %s s: out of command mode, "
+                                "holding", self.command_timeout_s)
             self._publish_joints(seq)
             if seq % 10 == 0:
                 self._publish_assembly()

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import logging
+
 from drivers.errors import DriverError
 
 __all__ = ["KeyNameError", "LinkError", "MessageError", "SessionError", "VersionError"]
+
+logger = logging.getLogger(__name__)
 
 
 class LinkError(DriverError):

@@ -6,6 +6,10 @@ overload / underload bits → INVALID / OVERLOAD / UNDERLOAD; a python-can ``Can
 BUS_ERROR; a skipped sequence byte → COUNTER_GAP (for that reading); a frame on the
 weight COB-ID that does not decode → INVALID with the decoder's message.
 
+The transmitter's NMT boot-up frame (``0x700 + node_id``: it was powered up or reset and
+is pre-operational, CiA 301) is answered with an NMT start again when ``send_nmt_start``;
+its sequence counter restarts, so no gap is reported across the boot.
+
 Tare, zero and clear-tare are confirmed by the transmitter's status bits in the frames
 that follow the command (tare active / at zero / tare inactive); a tare or zero is refused
 while the scale is unstable or faulted (:class:`~drivers.errors.TareRefused`).
@@ -13,6 +17,7 @@ while the scale is unstable or faulted (:class:`~drivers.errors.TareRefused`).
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -27,15 +32,23 @@ from drivers.link.messages import ScaleState, WeightReading
 from drivers.scale.profile import (
     DEFAULT_PROFILE,
     NmtCommand,
+    NmtState,
     ScaleCommand,
     ScaleProfile,
     WeightFrame,
+    decode_heartbeat,
     decode_weight,
     encode_command,
     encode_nmt,
 )
 
 __all__ = ["ScaleConfig", "ScaleDriver", "reading_state"]
+
+logger = logging.getLogger(__name__)
+
+#: States that are no fault: a scale in motion is as expected as a settled one.
+_ROUTINE = frozenset({ScaleState.OK, ScaleState.UNSTABLE})
+_ROUTINE_VALUES = frozenset({None, *(s.value for s in _ROUTINE)})
 
 
 @dataclass(frozen=True)
@@ -135,7 +148,8 @@ class ScaleDriver:
         p = self.config.profile
         if self._given_bus is None:  # a shared bus keeps its own filters
             self._bus.set_filters([
-                {"can_id": p.weight_cob_id, "can_mask": 0x7FF, "extended": False},
+                {"can_id": cob_id, "can_mask": 0x7FF, "extended": False}
+                for cob_id in (p.weight_cob_id, p.heartbeat_cob_id)
             ])
         self._last_frame_t = self._last_stale_t = time.monotonic()
         self._stop.clear()
@@ -202,11 +216,24 @@ class ScaleDriver:
                 source_seq=frame.seq if frame else -1,
                 detail=detail,
             )
+            previous = self._latest.state if self._latest is not None else None
+            if state.value != previous:  # before waiters wake: they see it logged
+                self._log_transition(previous, state, detail)
             self._latest = reading
             self._latest_frame = frame
             self._cond.notify_all()
         if self.on_reading is not None:
             self.on_reading(reading)
+
+    def _log_transition(self, previous: str | None, state: ScaleState, detail: str) -> None:
+        """One line per change of state: a fault (with its reason) is a warning, motion
+        is routine (debug), a return to ok after a fault is info."""
+        node = self.config.profile.node_id
+        if state in _ROUTINE:
+            level = logging.INFO if previous not in _ROUTINE_VALUES else logging.DEBUG
+            logger.log(level, "scale node %d: %s (was %s)", node, state.value, previous)
+        else:
+            logger.warning("scale node %d fault: %s: %s", node, state.value, detail or "-")
 
     def _last_grams(self) -> float:
         return self._latest.grams if self._latest is not None else 0.0
@@ -223,6 +250,9 @@ class ScaleDriver:
                 self._stop.wait(cfg.period_s)
                 continue
             now = time.monotonic()
+            if msg is not None and msg.arbitration_id == cfg.profile.heartbeat_cob_id:
+                self._on_heartbeat(msg)
+                msg = None
             if msg is None or msg.arbitration_id != cfg.profile.weight_cob_id:
                 silent = now - self._last_frame_t
                 if silent > stale_after and now - self._last_stale_t >= cfg.period_s:
@@ -269,7 +299,31 @@ class ScaleDriver:
                 self._last_frame_t = time.monotonic()
                 self._handle(msg)
                 n += 1
+            elif msg.arbitration_id == self.config.profile.heartbeat_cob_id:
+                self._on_heartbeat(msg)
         return n
+
+    def _on_heartbeat(self, msg: can.Message) -> None:
+        """An NMT error-control frame: after a boot-up, start the transmitter again."""
+        p = self.config.profile
+        try:
+            state = decode_heartbeat(msg, p)
+        except FrameError as exc:
+            logger.warning("scale node %d: %s", p.node_id, exc)
+            return
+        if state != NmtState.BOOT_UP:
+            return
+        self._last_src = None  # its counter restarts with the boot
+        if not self.config.send_nmt_start:
+            logger.warning("scale node %d booted (pre-operational); send_nmt_start is off",
+                           p.node_id)
+            return
+        logger.info("scale node %d booted (pre-operational): NMT start sent again",
+                     p.node_id)
+        try:
+            self._send(encode_nmt(NmtCommand.START, profile=p))
+        except ScaleError as exc:
+            logger.error("scale node %d: NMT start after boot-up failed: %s", p.node_id, exc)
 
     # -- commands ------------------------------------------------------------------------
     def _send(self, msg: can.Message) -> None:
@@ -285,7 +339,7 @@ class ScaleDriver:
         timeout = self.config.confirm_timeout_s if timeout_s is None else timeout_s
         last = self.latest()
         if needs_stable and (last is None or last.state != ScaleState.OK):
-            raise TareRefused(
+            raise self._refused(
                 f"{command.name} refused: scale is "
                 f"{last.state if last else 'silent'}, not ok and stable"
                 + (f" ({last.detail})" if last and last.detail else "")
@@ -294,11 +348,17 @@ class ScaleDriver:
         reading = self.wait_reading(lambda r: r.usable and confirmed(r), timeout)
         if reading is None:
             now = self.latest()
-            raise TareRefused(
+            raise self._refused(
                 f"{command.name} not confirmed by the scale within {timeout} s "
                 f"(last reading: {now.state if now else 'none'})"
             )
+        logger.info("scale node %d: %s confirmed at %.2f g", self.config.profile.node_id,
+                    command.name, reading.grams)
         return reading
+
+    def _refused(self, message: str) -> TareRefused:
+        logger.warning("scale node %d: %s", self.config.profile.node_id, message)
+        return TareRefused(message)
 
     def tare(self, timeout_s: float | None = None) -> WeightReading:
         """Tare (net = 0 from now); the confirming reading. Refused while unstable."""
