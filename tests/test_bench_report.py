@@ -48,8 +48,9 @@ def test_every_table_names_its_run() -> None:
 
 
 def _parsed(command: str) -> dict:
+    """The options that decide a run's figures (where it wrote them, ``--out``, does not)."""
     args = build_parser().parse_args(shlex.split(command)[1:])
-    return {k: v for k, v in vars(args).items() if k not in ("func", "bench_parser")}
+    return {k: v for k, v in vars(args).items() if k not in ("func", "bench_parser", "out")}
 
 
 def test_the_documented_commands_made_the_committed_records() -> None:
