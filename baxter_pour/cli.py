@@ -15,7 +15,7 @@ import sys
 from collections.abc import Sequence
 
 from baxter_pour import __version__
-from baxter_pour.errors import BaxterPourError, CommandError
+from baxter_pour.errors import BaxterPourError, CommandError, ExitCode
 from baxter_pour.logs import LOG_LEVELS, configure_logging
 
 log = logging.getLogger(__name__)
@@ -83,7 +83,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except _user_errors() as exc:
         log.debug("baxter-pour %s failed", args.command, exc_info=True)
         print(f"baxter-pour {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return int(getattr(exc, "exit_code", ExitCode.USAGE))
     return int(result or 0)
 
 

@@ -9,6 +9,7 @@ layers have roots of their own (``LearnerError``, ``PlanningError``, ``DriverErr
 
 from __future__ import annotations
 
+import enum
 import logging
 
 log = logging.getLogger(__name__)
@@ -17,14 +18,33 @@ __all__ = [
     "BaxterPourError",
     "CampaignError",
     "CellError",
+    "CellUnreachable",
     "CommandError",
+    "ExitCode",
     "StoreError",
     "TrialError",
 ]
 
 
+class ExitCode(enum.IntEnum):
+    """What ``baxter-pour`` exits with (documented in the README's command-line section)."""
+
+    OK = 0
+    """The command did what was asked."""
+    FAILED = 1
+    """A trial or a campaign ran and failed (aborted pour, target not reached, ...)."""
+    USAGE = 2
+    """Bad arguments or configuration: nothing moved."""
+    UNREACHABLE = 3
+    """The cell (or another node the command needs) did not answer in time."""
+
+
 class BaxterPourError(Exception):
-    """Root of the application's errors; the message is meant for the user."""
+    """Root of the application's errors; the message is meant for the user.
+
+    ``exit_code``: what the command line exits with when this error ends a command."""
+
+    exit_code: ExitCode = ExitCode.USAGE
 
 
 class TrialError(BaxterPourError):
@@ -45,3 +65,10 @@ class CampaignError(BaxterPourError):
 
 class CommandError(BaxterPourError):
     """A command cannot proceed; the message says what to do about it."""
+
+
+class CellUnreachable(BaxterPourError):
+    """No cell (or node) answered within the time the user gave; the message names the
+    cell, the endpoints tried and how long it waited."""
+
+    exit_code = ExitCode.UNREACHABLE
