@@ -1,0 +1,105 @@
+"""``baxter-pour cell``: serve a cell's trial service (the simulated cell or the robot)."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import logging
+import signal
+import threading
+from pathlib import Path
+from typing import Any
+
+from baxter_pour import options
+from baxter_pour.cell.simulated import SIM_STREAM_RATE_HZ
+from baxter_pour.commands import common
+from baxter_pour.errors import CommandError
+from baxter_pour.store import TrialStore
+from drivers.link.session import LinkSession
+
+log = logging.getLogger(__name__)
+
+__all__ = ["register"]
+
+
+def run_cell(args: argparse.Namespace) -> int:
+    from baxter_pour.cell import Cell, CellController, RobotCell, RobotCellConfig, SimCell
+
+    stop = threading.Event()
+    with contextlib.ExitStack() as stack:
+        cell: Cell
+        if args.robot:
+            if args.config is None:
+                raise CommandError("cell --robot needs --config FILE (the robot cell's TOML; "
+                                   "see baxter_pour/examples/robot-cell.toml)")
+            if args.geometry is not None:
+                raise CommandError("cell --robot takes its geometry from its --config file")
+            rc = RobotCellConfig.from_toml(args.config)
+            if args.cell is not None and args.cell != rc.name:
+                raise CommandError(f"--cell {args.cell!r} is not the name in {args.config} "
+                                   f"({rc.name!r})")
+            scfg = dataclasses.replace(rc.session_config(),
+                                       listen=tuple(args.listen or rc.listen),
+                                       connect=tuple(args.connect or rc.connect))
+            session = stack.enter_context(LinkSession(scfg, cell=rc.name, node="controller"))
+            cell = stack.enter_context(RobotCell(rc, session))
+        else:
+            if args.config is not None:
+                raise CommandError("--config FILE is the robot cell's: use it with --robot")
+            name = args.cell or common.DEFAULT_SIM_CELL
+            session = stack.enter_context(LinkSession(
+                options.server_session_config(args, options.DEFAULT_CELL_PORT), cell=name,
+                node="controller"))
+            geometry = options.geometry_from_args(args) if args.geometry else None
+            cell = stack.enter_context(SimCell(name, geometry, seed=args.seed,
+                                               session=session,
+                                               stream_rate_hz=args.stream_rate_hz))
+        store = stack.enter_context(TrialStore(args.store)) if args.store else None
+        controller = stack.enter_context(CellController(cell, session, store))
+        kind = "simulated" if cell.simulated else "robot"
+        print(f"cell {cell.name} ({kind}) serving pour/{cell.name}/trial on "
+              f"{', '.join(session.config.listen)}", flush=True)
+        previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+        try:
+            with contextlib.suppress(KeyboardInterrupt):
+                stop.wait(args.duration)
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+        print(f"cell {cell.name}: served {controller.served} trial(s)", flush=True)
+        if controller.errors:
+            log.error("cell %s: %d request(s) ended in an error (each logged above)",
+                      cell.name, len(controller.errors))
+    return 0
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "cell", help="serve a cell's trial service (simulated or the robot)",
+        description="Serve pour/<cell>/trial. --sim: the MuJoCo cell in this process "
+                    f"(listening on tcp/127.0.0.1:{options.DEFAULT_CELL_PORT} by default, "
+                    "where the clients look for a local cell). --robot --config FILE: "
+                    "Baxter via zenoh-bridge-ros1 and the CAN scale, configured by a TOML "
+                    "file (see baxter_pour.cell.RobotCellConfig).")
+    kind = p.add_mutually_exclusive_group(required=True)
+    kind.add_argument("--sim", action="store_true", help="serve a simulated cell")
+    kind.add_argument("--robot", action="store_true",
+                      help="serve the robot cell of --config FILE")
+    p.add_argument("--config", type=Path, default=None, metavar="FILE",
+                   help="--robot: the robot cell's config (TOML, e.g. "
+                        "baxter_pour/examples/robot-cell.toml)")
+    options.add_cell_argument(p, required=False,
+                              help=f"--sim: cell name (default {common.DEFAULT_SIM_CELL}); "
+                                   "--robot: the config's name (checked if given)")
+    options.add_geometry_argument(p)
+    p.add_argument("--seed", type=int, default=0, help="--sim: the sim's seed (default 0)")
+    p.add_argument("--stream-rate-hz", type=float, default=SIM_STREAM_RATE_HZ, metavar="HZ",
+                   help="--sim: between trials, publish the arm's and turntable's states at "
+                        f"this rate, Hz (default {SIM_STREAM_RATE_HZ:g})")
+    p.add_argument("--store", default=None, help="record every served trial in this store")
+    p.add_argument("--duration", type=float, default=None,
+                   help="seconds to serve (default: until Ctrl-C / SIGTERM)")
+    options.add_session_arguments(
+        p, listen_help=f"Zenoh listen endpoint (default tcp/127.0.0.1:"
+                       f"{options.DEFAULT_CELL_PORT}; --robot: the config's)")
+    p.set_defaults(func=run_cell)
