@@ -3,21 +3,32 @@ takes it (``baxter-pour trial``, ``plan``, ``sim render``, ``learn``, ``campaign
 ``cell``, ``status``, ``scale`` and the ``bench`` commands).
 
 - tilt: :func:`add_tilt_arguments` / :func:`tilt_from_args` (``--t-f --rate-f --t-s
-  --t-r --rate-r``, units and ranges from :data:`~trajectories.tilt.TILT_PARAM_BOUNDS`);
-- session: :func:`add_session_arguments` (``--listen``, ``--connect``) with
+  --t-r --rate-r``, units and ranges from :data:`~trajectories.tilt.TILT_PARAM_BOUNDS`,
+  checked while parsing: a NaN, negative or out-of-range value is a usage error naming
+  the option, exit 2, before anything moves);
+- session: :func:`add_session_arguments` (``--listen``, ``--connect``, each checked to be
+  a Zenoh endpoint ``PROTO/HOST:PORT`` while parsing, see :func:`endpoint`) with
   :func:`client_session_config` (a client: a free loopback port of its own, connecting to
   a local cell on :data:`DEFAULT_CELL_PORT` unless told otherwise) and
   :func:`server_session_config` (a node others connect to, listening on its port);
 - the cell: :func:`add_cell_argument` (``--cell NAME``: always a cell *name*; files are
   ``--geometry FILE`` (:func:`add_geometry_argument`) and ``--config FILE``).
+- help: :class:`HelpFormatter`, the one formatter of every parser and subparser
+  (:class:`Parser`): defaults shown, descriptions as written.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import math
+import re
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
+from baxter_pour.errors import CommandError
+from drivers.link.errors import SessionError
 from drivers.link.session import SessionConfig, free_port, loopback_endpoint
 from trajectories.cell import CellGeometry
 from trajectories.tilt import TILT_PARAM_BOUNDS, TILT_PARAM_NAMES
@@ -27,7 +38,10 @@ log = logging.getLogger(__name__)
 __all__ = [
     "DEFAULT_CELL_PORT",
     "DEFAULT_SCALE_PORT",
+    "ENDPOINT_EXAMPLE",
     "TILT_OPTIONS",
+    "HelpFormatter",
+    "Parser",
     "Tilt5",
     "add_cell_argument",
     "add_client_session_arguments",
@@ -35,9 +49,12 @@ __all__ = [
     "add_session_arguments",
     "add_tilt_arguments",
     "client_session_config",
+    "endpoint",
+    "format_default",
     "geometry_from_args",
     "server_session_config",
     "tilt_from_args",
+    "tilt_value",
 ]
 
 #: The loopback port a cell's controller listens on by default (``baxter-pour cell``), and
@@ -62,23 +79,49 @@ assert len(TILT_OPTIONS) == len(TILT_PARAM_NAMES)
 Tilt5 = tuple[float, float, float, float, float]
 
 
+def tilt_value(k: int) -> Callable[[str], float]:
+    """The ``type=`` of the ``k``-th tilt option: a finite number in its range of
+    :data:`TILT_PARAM_BOUNDS` (else :class:`argparse.ArgumentTypeError`, which argparse
+    reports as a usage error naming the option, exit 2)."""
+    _flag, _dest, what, unit = TILT_OPTIONS[k]
+    lo, hi = (float(v) for v in TILT_PARAM_BOUNDS[k])
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{text!r} is not a number ({what}, {unit})") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"{text!r} is not finite ({what}, {unit})")
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(
+                f"{text} is outside [{lo:g}, {hi:g}] {unit} ({what})")
+        return value
+
+    parse.__name__ = f"tilt {what}"
+    return parse
+
+
 def add_tilt_arguments(parser: argparse.ArgumentParser, *,
                        defaults: Tilt5 | None = None) -> None:
-    """``--t-f --rate-f --t-s --t-r --rate-r``: required without ``defaults``."""
+    """``--t-f --rate-f --t-s --t-r --rate-r``: required without ``defaults``; each value
+    checked while parsing (:func:`tilt_value`)."""
     group = parser.add_argument_group("tilt parameters (the learner's five numbers)")
     for k, (flag, dest, what, unit) in enumerate(TILT_OPTIONS):
         lo, hi = (float(v) for v in TILT_PARAM_BOUNDS[k])
         text = f"{what}, {unit} [{lo:g}, {hi:g}]"
+        metavar = unit.upper().replace("/", "_")
         if defaults is None:
-            group.add_argument(flag, dest=dest, type=float, required=True, help=text)
+            group.add_argument(flag, dest=dest, type=tilt_value(k), required=True,
+                               metavar=metavar, help=text)
         else:
-            group.add_argument(flag, dest=dest, type=float, default=defaults[k],
-                               help=f"{text} (default {defaults[k]:g})")
+            group.add_argument(flag, dest=dest, type=tilt_value(k), default=defaults[k],
+                               metavar=metavar, help=text)
 
 
 def tilt_from_args(args: argparse.Namespace) -> Tilt5:
-    """The five numbers of :func:`add_tilt_arguments`, as given (not validated: the
-    planner or the cell refuses values outside their ranges, naming them)."""
+    """The five numbers of :func:`add_tilt_arguments` (checked while parsing)."""
     t_f, rate_f, t_s, t_r, rate_r = (float(getattr(args, dest)) for _, dest, _, _ in
                                      TILT_OPTIONS)
     return t_f, rate_f, t_s, t_r, rate_r
@@ -104,21 +147,41 @@ def geometry_from_args(args: argparse.Namespace) -> CellGeometry:
     return CellGeometry.from_toml(path) if path is not None else CellGeometry()
 
 
+#: What a Zenoh endpoint looks like, for help and error messages.
+ENDPOINT_EXAMPLE = f"tcp/127.0.0.1:{DEFAULT_CELL_PORT}"
+_ENDPOINT = re.compile(r"(?P<proto>[a-z][a-z0-9-]*)/(?P<host>\[[0-9a-fA-F:]+\]|[^/:\[\]#]+)"
+                       r":(?P<port>[0-9]{1,5})(?:#.*)?")
+def endpoint(text: str) -> str:
+    """The ``type=`` of ``--listen``/``--connect``: ``PROTO/HOST:PORT`` (Zenoh's locator,
+    e.g. :data:`ENDPOINT_EXAMPLE`), else a usage error that shows what one looks like."""
+    m = _ENDPOINT.fullmatch(text)
+    if m is None or not 0 < int(m["port"]) < 65536:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a Zenoh endpoint: expected PROTO/HOST:PORT, e.g. "
+            f"{ENDPOINT_EXAMPLE}")
+    return text
+
+
+endpoint.__name__ = "endpoint"
+
+
 def add_session_arguments(parser: argparse.ArgumentParser, *, listen_help: str,
                           connect_help: str | None = None) -> None:
-    """``--listen ENDPOINT`` and ``--connect ENDPOINT`` (both repeatable)."""
+    """``--listen ENDPOINT`` and ``--connect ENDPOINT`` (both repeatable, checked with
+    :func:`endpoint`)."""
     parser.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
-                        help=listen_help)
+                        type=endpoint, help=listen_help)
     parser.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+                        type=endpoint,
                         help=connect_help or "Zenoh endpoint of a peer to connect to, e.g. "
-                        f"tcp/127.0.0.1:{DEFAULT_CELL_PORT} (repeatable)")
+                        f"{ENDPOINT_EXAMPLE} (repeatable)")
 
 
 #: Help of ``--listen`` for a client (:func:`client_session_config`).
 CLIENT_LISTEN_HELP = "this client's Zenoh listen endpoint (default: a free loopback port)"
 #: Help of ``--connect`` for a client.
 CLIENT_CONNECT_HELP = (f"Zenoh endpoint of the cell (default: a local cell, "
-                       f"tcp/127.0.0.1:{DEFAULT_CELL_PORT}; repeatable)")
+                       f"{ENDPOINT_EXAMPLE}; repeatable)")
 
 
 def add_client_session_arguments(parser: argparse.ArgumentParser) -> None:
@@ -127,16 +190,78 @@ def add_client_session_arguments(parser: argparse.ArgumentParser) -> None:
                           connect_help=CLIENT_CONNECT_HELP)
 
 
+def _session_config(listen: tuple[str, ...], connect: tuple[str, ...]) -> SessionConfig:
+    """A loopback-only :class:`SessionConfig` (the command line's sessions are), or a
+    :class:`CommandError` naming the option and endpoint that leaves the host."""
+    try:
+        return SessionConfig(listen=listen, connect=connect)
+    except SessionError as exc:
+        for flag, eps in (("--listen", listen), ("--connect", connect)):
+            for ep in eps:
+                try:
+                    SessionConfig(listen=(ep,))
+                except SessionError:
+                    raise CommandError(
+                        f"{flag} {ep} is not on this host: this command talks on loopback "
+                        f"only (e.g. {ENDPOINT_EXAMPLE}); a lab network is configured in "
+                        "the robot cell's TOML (see docs/lab.md)") from exc
+        raise CommandError(f"no usable Zenoh session: {exc}") from exc
+
+
 def client_session_config(args: argparse.Namespace) -> SessionConfig:
     """A client's session: ``--listen`` or a free loopback port; ``--connect`` or the
     local cell on :data:`DEFAULT_CELL_PORT` (read when called)."""
-    listen = tuple(args.listen or [loopback_endpoint(free_port())])
-    connect = tuple(args.connect or [loopback_endpoint(DEFAULT_CELL_PORT)])
-    return SessionConfig(listen=listen, connect=connect)
+    return _session_config(tuple(args.listen or [loopback_endpoint(free_port())]),
+                           tuple(args.connect or [loopback_endpoint(DEFAULT_CELL_PORT)]))
 
 
 def server_session_config(args: argparse.Namespace, listen_port: int) -> SessionConfig:
     """A serving node's session: ``--listen`` or loopback ``listen_port``; ``--connect``
     or no peers (the clients connect to it)."""
-    return SessionConfig(listen=tuple(args.listen or [loopback_endpoint(listen_port)]),
-                         connect=tuple(args.connect or ()))
+    return _session_config(tuple(args.listen or [loopback_endpoint(listen_port)]),
+                           tuple(args.connect or ()))
+
+
+# -- help --------------------------------------------------------------------------------
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Every parser's formatter: every option's default shown (unless its help already
+    says it, or there is none: ``None``, a flag's ``False``); descriptions and epilogs
+    keep their paragraphs (blank lines) and indented lines (tables, examples), and only
+    the other paragraphs are re-wrapped to the terminal."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if ("default" in text or default is None or default is argparse.SUPPRESS
+                or isinstance(default, bool) or not action.option_strings):
+            return text
+        return f"{text} (default: {format_default(default)})".lstrip()
+
+    def _fill_text(self, text: str, width: int, indent: str) -> str:
+        out = []
+        for para in text.strip("\n").split("\n\n"):
+            if any(line.startswith(" ") for line in para.splitlines()):
+                out.append("\n".join(indent + line for line in para.splitlines()))
+            else:
+                out.append(super()._fill_text(para, width, indent))
+        return "\n\n".join(out)
+
+
+def format_default(value: Any) -> str:
+    """How ``--help`` shows a default: numbers with ``:g``, lists comma-joined (as typed)."""
+    if isinstance(value, float):
+        return f"{value:g}"
+    if isinstance(value, list | tuple):
+        return ",".join(format_default(v) for v in value)
+    return str(value).replace("%", "%%") if value != "" else "''"
+
+
+class Parser(argparse.ArgumentParser):
+    """``argparse.ArgumentParser`` with :class:`HelpFormatter`; its subparsers are of this
+    class too (``add_subparsers`` makes subparsers of the parser's own class), so every
+    command's ``--help`` looks the same."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)

@@ -50,7 +50,8 @@ def test_the_application_has_one_exception_root() -> None:
         CampaignError, CommandError, StoreError, TrialError)
 
 
-@pytest.mark.parametrize("command", [["trial"], ["plan"], ["sim", "render"]])
+@pytest.mark.parametrize("command", [["trial"], ["plan"], ["sim", "render"], ["bench", "plan"],
+                                     ["bench", "sim"], ["bench", "trial"]])
 def test_every_command_with_a_tilt_has_the_same_tilt_options(command: list[str]) -> None:
     acts = _options_of(command)
     for flag, dest, what, unit in options.TILT_OPTIONS:

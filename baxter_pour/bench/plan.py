@@ -19,18 +19,25 @@ from typing import Any
 import numpy as np
 
 from baxter_pour.bench import record
+from baxter_pour.options import Tilt5, add_tilt_arguments, tilt_from_args
 
 log = logging.getLogger(__name__)
 
 
+#: The bench's pour: about 10 s (s, rad/s, s, s, rad/s).
+DEFAULT_TILT: Tilt5 = (2.0, 0.9, 3.0, 2.0, 0.9)
+
+
 def register(subparsers: Any) -> None:
-    parser = subparsers.add_parser("plan", help="median/p95 time to plan a default pour")
-    parser.add_argument("--repeats", type=int, default=50)
-    parser.add_argument("--rate-hz", type=float, default=100.0)
-    parser.add_argument("--params", type=float, nargs=5,
-                        default=[2.0, 0.9, 3.0, 2.0, 0.9],
-                        metavar=("T_F", "RATE_F", "T_S", "T_R", "RATE_R"),
-                        help="tilt parameters (default: a pour of about 10 s)")
+    parser = subparsers.add_parser(
+        "plan", help="median/p95 time to plan a default pour",
+        description="Times plan_pour on one pour (by default the ~10 s pour of the tilt "
+                    "defaults below): IK and timing separately, the planner as shipped "
+                    "against the replanning baseline, interleaved in one process.")
+    parser.add_argument("--repeats", type=int, default=50, help="plans per policy")
+    parser.add_argument("--rate-hz", type=float, default=100.0, metavar="HZ",
+                        help="trajectory sample rate, Hz")
+    add_tilt_arguments(parser, defaults=DEFAULT_TILT)
     record.add_out_argument(parser, "plan")
     parser.set_defaults(func=run)
 
@@ -48,7 +55,8 @@ def run(args: argparse.Namespace) -> int:
 
     cell = CellGeometry()
     arm = load_arm(cell.bottle)
-    params = TiltParams(*args.params)
+    tilt = tilt_from_args(args)
+    params = TiltParams(*tilt)
     figures: dict[bool, dict[str, list[float]]] = {
         p: {"ik": [], "timing": [], "total": []} for p in (True, False)
     }
@@ -90,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
         }
     full_ms = _ms(full, 50)
     result = {
-        "params": list(args.params), "rate_hz": args.rate_hz, "repeats": args.repeats,
+        "params": list(tilt), "rate_hz": args.rate_hz, "repeats": args.repeats,
         "plan_duration_s": plan.duration_s, "samples": int(plan.t.shape[0]),
         "tracking_samples": int(plan.tracking.sum()),
         "policies": policies,

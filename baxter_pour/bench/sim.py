@@ -19,7 +19,9 @@ import time
 from dataclasses import replace
 from typing import Any
 
+from baxter_pour.bench import plan as plan_bench
 from baxter_pour.bench import record
+from baxter_pour.options import Tilt5, add_tilt_arguments, tilt_from_args
 
 log = logging.getLogger(__name__)
 
@@ -38,12 +40,10 @@ def _time_pour(config: Any, plan: Any) -> tuple[float, float, int, Any]:
 
 
 #: The bench's default pour: the same ~10 s tilt parameters as ``bench plan``.
-DEFAULT_PARAMS: tuple[float, float, float, float, float] = (2.0, 0.9, 3.0, 2.0, 0.9)
+DEFAULT_PARAMS: Tilt5 = plan_bench.DEFAULT_TILT
 
 
-def run_bench(repeats: int = 3,
-              params: tuple[float, float, float, float, float] = DEFAULT_PARAMS
-              ) -> dict[str, float]:
+def run_bench(repeats: int = 3, params: Tilt5 = DEFAULT_PARAMS) -> dict[str, float]:
     """The figures :func:`main` prints, as a dict."""
     from sim.config import LiquidConfig, ScaleConfig, SimConfig
     from trajectories.cell import CellGeometry
@@ -79,8 +79,9 @@ def run_bench(repeats: int = 3,
 
 
 def _main(args: argparse.Namespace) -> int:
-    r: dict[str, Any] = {**run_bench(args.repeats), "repeats": args.repeats,
-                         "params": list(DEFAULT_PARAMS)}
+    tilt = tilt_from_args(args)
+    r: dict[str, Any] = {**run_bench(args.repeats, tilt), "repeats": args.repeats,
+                         "params": list(tilt)}
     print(f"default pour planned by plan_pour ({r['plan_s']:.2f} s plan + settling): "
           f"{r['sim_s']:.2f} s sim, {r['steps']:.0f} steps of 2 ms, "
           f"{r['particle_g']:g} g particles; cup {r['cup_g']:.1f} g, spilled "
@@ -95,8 +96,11 @@ def _main(args: argparse.Namespace) -> int:
 
 def register(subparsers: Any) -> None:
     parser = subparsers.add_parser(
-        "sim", help="real-time factor and ms/step of a default simulated pour"
-    )
+        "sim", help="real-time factor and ms/step of a default simulated pour",
+        description="Real-time factor and ms per 2 ms physics step of one pour (by default "
+                    "the ~10 s pour of bench plan), with the liquid and with it off (the "
+                    "baseline); medians of --repeats pours in one process.")
     parser.add_argument("--repeats", type=int, default=3, help="pours per figure (median)")
+    add_tilt_arguments(parser, defaults=DEFAULT_PARAMS)
     record.add_out_argument(parser, "sim")
     parser.set_defaults(func=_main)

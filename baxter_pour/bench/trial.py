@@ -26,13 +26,14 @@ from typing import Any, cast
 from tqdm import tqdm
 
 from baxter_pour.bench import record
+from baxter_pour.options import Tilt5, add_tilt_arguments, tilt_from_args
 
 log = logging.getLogger(__name__)
 
 __all__ = ["measure", "register"]
 
 #: A pour of about 400 g in the default cell (forward 1.88 s at 0.97 rad/s).
-DEFAULT_TILT = (1.88, 0.97, 0.34, 1.77, 0.98)
+DEFAULT_TILT: Tilt5 = (1.88, 0.97, 0.34, 1.77, 0.98)
 
 
 def measure(tilt: tuple[float, ...] = DEFAULT_TILT, repeats: int = 11) -> dict[str, Any]:
@@ -92,8 +93,7 @@ def measure(tilt: tuple[float, ...] = DEFAULT_TILT, repeats: int = 11) -> dict[s
 
 
 def run(args: argparse.Namespace) -> int:
-    tilt = tuple(float(v) for v in args.tilt.split(","))
-    r = measure(tilt, args.repeats)
+    r = measure(tilt_from_args(args), args.repeats)
 
     def spread(xs: list[float]) -> str:
         return f"{min(xs) * 1e3:.0f}-{max(xs) * 1e3:.0f} ms"
@@ -114,9 +114,11 @@ def run(args: argparse.Namespace) -> int:
 
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
-        "trial", help="trial overhead: the Zenoh trial service vs PourSim.run directly")
-    p.add_argument("--tilt", default=",".join(str(v) for v in DEFAULT_TILT),
-                   help="t_f_s,rate_f_rad_s,t_s_s,t_r_s,rate_r_rad_s (default a ~400 g pour)")
-    p.add_argument("--repeats", type=int, default=11, help="counted pairs of pours (default 11)")
+        "trial", help="trial overhead: the Zenoh trial service vs PourSim.run directly",
+        description="Pairs of the same pour (by default about 400 g: the tilt defaults "
+                    "below), run directly with PourSim.run and through an embedded cell's "
+                    "Zenoh trial service, alternating; prints the medians and their ratio.")
+    add_tilt_arguments(p, defaults=DEFAULT_TILT)
+    p.add_argument("--repeats", type=int, default=11, help="counted pairs of pours")
     record.add_out_argument(p, "trial")
     p.set_defaults(func=run)
