@@ -1,15 +1,5 @@
-"""``baxter-pour bench learner``: the synthetic benchmark of the paper's Fig. 1(b).
-
-For each method and initial-set size: mean iterations to reach each of ``--targets``
-targets on 5-D Schwefel (0 when an initial sample already hits), failures within
-``--max-iter``, and the median / p95 milliseconds per proposal; the one-shot limit (the
-fraction of targets no initial sample hits: no method can average fewer iterations).
-Then the proposal cost of the local-model learner with incremental updates against a
-full rebuild at every proposal, and against the GPR baseline, all in the same process.
-
-Writes the record (``--out``: a ``.json`` file, or ``DIR/learner.json``) and the plot
-beside it (``learner.png``).
-"""
+"""``baxter-pour bench learner``: the synthetic benchmark of the paper's Fig. 1(b); what it
+measures and writes is :data:`DESCRIPTION` (its ``--help``)."""
 
 from __future__ import annotations
 
@@ -27,6 +17,19 @@ import numpy as np
 from baxter_pour.bench import record
 
 log = logging.getLogger(__name__)
+
+#: ``--help``'s description (plain text; the module's docstring is for the API docs).
+DESCRIPTION = """\
+The synthetic benchmark of the paper's Fig. 1(b). For each method and initial-set size:
+mean iterations to reach each of --targets targets on 5-D Schwefel (0 when an initial
+sample already hits), failures within --max-iter, and the median / p95 milliseconds per
+proposal; the one-shot limit (the fraction of targets no initial sample hits: no method
+can average fewer iterations). Then the proposal cost of the local-model learner with
+incremental updates against a full rebuild at every proposal, and against the GPR
+baseline, all in the same process.
+
+Writes the record (--out: a .json file, or DIR/learner.json) and the plot beside it
+(learner.png)."""
 
 
 def _int_list(text: str) -> list[int]:
@@ -56,8 +59,7 @@ def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "learner",
         help="paper Fig. 1(b): iterations to reach targets on 5-D Schwefel",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description=DESCRIPTION,
     )
     p.add_argument("--sizes", type=_int_list, default=[25, 50, 100, 200, 400],
                    help="initial-set sizes (default 25,50,100,200,400)")
@@ -69,7 +71,7 @@ def register(subparsers: Any) -> None:
                         "(default local,gpr)")
     p.add_argument("--max-iter", type=int, default=50, help="evaluations per target (default 50)")
     p.add_argument("--function", default="schwefel",
-                   choices=["schwefel", "rastrigin", "sum_of_sines"])
+                   choices=["schwefel", "rastrigin", "sum_of_sines"], help="test function")
     p.add_argument("--dim", type=int, default=5, help="dimension (default 5)")
     p.add_argument("--speed-sizes", type=_int_list, default=[100, 1000],
                    help="sizes for the proposal-cost comparison (default 100,1000)")

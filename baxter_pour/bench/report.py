@@ -275,7 +275,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--check", action="store_true",
                    help="write nothing; exit 1 if a committed table is out of date")
     p.add_argument("--root", type=Path, default=record.REPO_ROOT,
-                   help="repository root (default: the checkout this package runs from)")
+                   help="repository root (the checkout this package runs from)")
     p.set_defaults(func=run)
 
 

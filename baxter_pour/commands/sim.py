@@ -53,13 +53,20 @@ def register(subparsers: Any) -> None:
     )
     sub = parser.add_subparsers(dest="sim_command", metavar="SIM_COMMAND", required=True)
     render = sub.add_parser(
-        "render", help="render a pour offscreen to PNG frames and a GIF (MUJOCO_GL=egl|osmesa)"
-    )
-    render.add_argument("--out", required=True, help="output directory")
+        "render", help="render a pour offscreen to PNG frames and a GIF (MUJOCO_GL=egl|osmesa)",
+        description="Plans the pour of the tilt parameters in the cell of --geometry, "
+                    "simulates it and saves a PNG frame every 1/--fps s of sim time, then "
+                    "pour.gif; shows the frames' progress on stderr (a bar on a terminal, "
+                    "plain lines otherwise). Needs an offscreen GL: MUJOCO_GL=egl (default) "
+                    "or osmesa.")
+    render.add_argument("--out", required=True, metavar="DIR", help="output directory")
     add_tilt_arguments(render, defaults=RENDER_DEFAULT_TILT)
     add_geometry_argument(render)
-    render.add_argument("--fps", type=float, default=20.0, help="frames per sim second")
-    render.add_argument("--width", type=int, default=640)
-    render.add_argument("--height", type=int, default=480)
-    render.add_argument("--seed", type=int, default=0)
+    render.add_argument("--fps", type=float, default=20.0, metavar="HZ",
+                        help="frames per second of sim time, Hz")
+    render.add_argument("--width", type=int, default=640, metavar="PX",
+                        help="frame width, px")
+    render.add_argument("--height", type=int, default=480, metavar="PX",
+                        help="frame height, px")
+    render.add_argument("--seed", type=int, default=0, help="the sim's seed")
     render.set_defaults(func=_render)
