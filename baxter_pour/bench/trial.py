@@ -23,10 +23,9 @@ import time
 import uuid
 from typing import Any, cast
 
-from tqdm import tqdm
-
 from baxter_pour.bench import record
 from baxter_pour.options import Tilt5, add_tilt_arguments, tilt_from_args
+from baxter_pour.progress import progress
 
 log = logging.getLogger(__name__)
 
@@ -74,15 +73,17 @@ def measure(tilt: tuple[float, ...] = DEFAULT_TILT, repeats: int = 11) -> dict[s
 
         direct(0)
         service()  # warm-up pair: first-call costs (imports, caches) are not the overhead
-        for k in tqdm(range(repeats), desc="bench trial", unit="pair", leave=False):
-            if k % 2 == 0:
-                (d, gd), (s, gs) = direct(k), service()
-            else:
-                (s, gs), (d, gd) = service(), direct(k)
-            direct_s.append(d)
-            service_s.append(s)
-            grams["direct"].append(gd)
-            grams["service"].append(gs)
+        with progress(total=repeats, desc="bench trial", unit="pair", leave=False) as bar:
+            for k in range(repeats):
+                if k % 2 == 0:
+                    (d, gd), (s, gs) = direct(k), service()
+                else:
+                    (s, gs), (d, gd) = service(), direct(k)
+                direct_s.append(d)
+                service_s.append(s)
+                grams["direct"].append(gd)
+                grams["service"].append(gs)
+                bar.update(1)
     d_med, s_med = statistics.median(direct_s), statistics.median(service_s)
     return {"tilt": list(tilt), "repeats": repeats, "direct_s": direct_s,
             "service_s": service_s, "direct_median_s": d_med, "service_median_s": s_med,

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -14,6 +16,7 @@ from baxter_pour.options import (
     geometry_from_args,
     tilt_from_args,
 )
+from baxter_pour.progress import progress
 
 log = logging.getLogger(__name__)
 
@@ -39,12 +42,46 @@ def _render(args: argparse.Namespace) -> int:
     config = SimConfig.for_cell(cell)
     params = TiltParams(*tilt_from_args(args))
     plan = plan_pour(params, cell)
-    files = render_pour(config, plan, Path(args.out), fps=args.fps, width=args.width,
-                        height=args.height, seed=args.seed)
+    # Frames to expect: the plan, then at least the sim's shortest settling.
+    expected = math.ceil((plan.duration_s + config.settle_min_s) * args.fps)
+    log.info("sim render: %.2f s pour planned, about %d frames of %dx%d px to %s",
+             plan.duration_s, expected, args.width, args.height, args.out)
+    with progress(total=expected, desc="sim render", unit="frame") as bar:
+        files = render_pour(config, plan, Path(args.out), fps=args.fps, width=args.width,
+                            height=args.height, seed=args.seed,
+                            make_renderer=_counting_renderer(bar.update))
     pngs = [f for f in files if f.suffix == ".png"]
     print(f"wrote {len(pngs)} frames to {args.out}" + (
         f" and {files[-1].name}" if files and files[-1].suffix == ".gif" else ""))
     return 0
+
+
+class _CountingRenderer:
+    """A renderer that calls ``on_frame(1)`` after every frame it renders."""
+
+    def __init__(self, renderer: Any, on_frame: Callable[[int], object]) -> None:
+        self._renderer = renderer
+        self._on_frame = on_frame
+
+    def update_scene(self, *args: Any, **kwargs: Any) -> None:
+        self._renderer.update_scene(*args, **kwargs)
+
+    def render(self) -> Any:
+        image = self._renderer.render()
+        self._on_frame(1)
+        return image
+
+    def close(self) -> None:
+        self._renderer.close()
+
+
+def _counting_renderer(on_frame: Callable[[int], object]) -> Callable[[Any, int, int], Any]:
+    """``render_pour``'s ``make_renderer``: MuJoCo's, counting the frames for a progress
+    display (rendering ~150 frames takes tens of seconds)."""
+    from sim.render import _make_renderer
+
+    return lambda model, width, height: _CountingRenderer(_make_renderer(model, width, height),
+                                                          on_frame)
 
 
 def register(subparsers: Any) -> None:
