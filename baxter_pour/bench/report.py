@@ -4,7 +4,8 @@ Renders one Markdown table per benchmark record (``docs/benchmarks/*.json``, wri
 ``baxter-pour bench X --out docs/benchmarks``) into ``docs/benchmarks.md`` between the
 markers ``<!-- BEGIN bench X -->`` and ``<!-- END bench X -->``, each headed by the run's
 command, git revision, time and machine; and the README's command-line table (between
-``<!-- BEGIN cli -->`` and ``<!-- END cli -->``) from the ``baxter-pour`` parser itself.
+``<!-- BEGIN cli -->`` and ``<!-- END cli -->``) from the ``baxter-pour`` parser itself,
+and its exit-code table (``exit-codes`` markers) from ``baxter_pour.cli``.
 ``--check`` writes nothing and fails when a committed table differs from what the
 records and the parser make (``tests/test_bench_report.py`` and ``tests/test_docs.py``
 run the same comparison), so no figure stands without the run that made it.
@@ -32,6 +33,7 @@ __all__ = [
     "ReportError",
     "cli_commands",
     "cli_table",
+    "exit_code_table",
     "fill",
     "render",
     "render_docs",
@@ -236,8 +238,18 @@ def render_docs(text: str, paths: Sequence[Path], root: Path = record.REPO_ROOT)
     return text
 
 
+def exit_code_table() -> str:
+    """The README's exit-code table, from :data:`baxter_pour.cli.EXIT_CODE_MEANINGS`."""
+    from baxter_pour.cli import EXIT_CODE_MEANINGS
+
+    return _table(["exit", "meaning"], [[f"{int(code)}", text.replace("|", "\\|")]
+                                        for code, text in EXIT_CODE_MEANINGS.items()])
+
+
 def render_readme(text: str, parser: argparse.ArgumentParser | None = None) -> str:
-    return fill(text, "cli", cli_table(parser), str(README_MD))
+    """The README with its command table (from the parser) and exit-code table."""
+    text = fill(text, "cli", cli_table(parser), str(README_MD))
+    return fill(text, "exit-codes", exit_code_table(), str(README_MD))
 
 
 def committed_records(root: Path = record.REPO_ROOT) -> list[Path]:
