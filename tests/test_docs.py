@@ -4,7 +4,16 @@ from __future__ import annotations
 
 import contextlib
 import io
+import os
 import re
+import select
+import shlex
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 from urllib.parse import unquote
@@ -12,6 +21,8 @@ from urllib.parse import unquote
 import pytest
 
 from baxter_pour.bench import report
+from baxter_pour.errors import ExitCode
+from drivers.link.session import free_port, loopback_endpoint
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
@@ -104,8 +115,6 @@ def _documented_commands() -> list[tuple[str, str]]:
 
 def test_documented_commands_parse() -> None:
     """Every command the docs tell a reader to type is one the parser accepts."""
-    import shlex
-
     from baxter_pour.cli import build_parser
 
     commands = _documented_commands()
@@ -131,3 +140,232 @@ def test_readme_python_snippet_pours_into_the_cup() -> None:
     cup_g, spilled_g = outcome.cup_g, outcome.spilled_g
     assert cup_g > 100.0 > spilled_g, (cup_g, spilled_g)
     assert out.getvalue().split() == [str(cup_g), str(spilled_g)]
+
+
+# -- every documented command, run ---------------------------------------------------------
+
+@dataclass(frozen=True)
+class Run:
+    """How CI runs one documented command: the command as written, plus ``extra`` options
+    appended (argparse keeps an option's last value), and what must come of it.
+
+    ``extra`` placeholders: ``{cell}`` the endpoint of the test's own ``cell --sim``,
+    ``{free}`` a fresh free loopback endpoint, ``{dead}`` one where nothing listens,
+    ``{tmp}`` the run's scratch directory. ``kind``: ``run`` (to completion, in the scratch
+    directory, so ``out/`` lands there), ``serve`` (until its ``serving`` line, stopped
+    with Ctrl-C at the end), ``lab`` (needs the lab's hardware: run from the repository
+    root against nothing and it must fail with the clear error ``expect`` says).
+    ``pending``: the branch whose work the expectation waits for (an unmet expectation is
+    then an expected failure, reported, not a pass).
+    """
+
+    extra: tuple[str, ...] = ()
+    why: str = ""
+    expect: str = ""
+    exit_code: int = ExitCode.OK
+    kind: str = "run"
+    pending: str | None = None
+
+
+#: The test's own loopback ports instead of the defaults (7460, 7448): other people's
+#: tests and cells share this host.
+_OWN_PORT = "own loopback port, not the shared default"
+_SHORT = "shortened for CI"
+_LAB = "needs the lab; fails with a clear error without it"
+_CONN = "i11-conn: an unreachable cell exits 3 (CellUnreachable)"
+
+#: Every documented command (as written, without its comment) → how CI runs it.
+RUNS: dict[str, Run] = {
+    "baxter-pour cell --sim --cell sim1": Run(
+        ("--listen", "{cell}"), _OWN_PORT, r"cell sim1 \(simulated\) serving pour/sim1/trial",
+        kind="serve"),
+    "baxter-pour status --cell sim1": Run(
+        ("--connect", "{cell}", "--timeout", "5"), _OWN_PORT,
+        r"live nodes: .*controller[\s\S]*arm left state: [\d.]+ ms old[\s\S]*"
+        r"scale weight: [\d.]+ ms old",
+        pending="i11-conn: cell --sim publishes arm state and weight"),
+    "baxter-pour trial --cell sim1 --t-f 1.9 --rate-f 0.97 --t-s 0.34 --t-r 1.8 --rate-r 0.98":
+        Run(("--connect", "{cell}"), _OWN_PORT, r"measured [\d.]+ g"),
+    "baxter-pour learn --cell sim1 --target 250 --tol 20": Run(
+        ("--connect", "{cell}", "--library-pours", "8", "--max-pours", "6"),
+        f"{_OWN_PORT}; {_SHORT}: 8 library pours, 6 learner pours", r"best parameters",
+        exit_code=-1),
+    "baxter-pour trials list": Run(expect=r"trial"),
+    "baxter-pour plan --t-f 1.0 --rate-f 0.8 --t-s 1.0 --t-r 1.0 --rate-r 0.8 --out out/plan":
+        Run(expect=r"pour planned: [\d.]+ s"),
+    "baxter-pour sim render --out out/render": Run(
+        ("--fps", "2", "--width", "64", "--height", "48"), f"{_SHORT}: 2 small frames per s",
+        r"wrote \d+ frames to out/render and pour.gif"),
+    "baxter-pour --log-level INFO campaign --protocol fig2": Run(
+        ("--methods", "local", "--tols", "30", "--targets", "1", "--library-pours", "8",
+         "--library-keep", "8", "--max-pours", "4"),
+        f"{_SHORT}: one method, tolerance and target, 8 library pours", r"wrote .*fig2"),
+    "baxter-pour cell --robot --config baxter_pour/examples/robot-cell.toml": Run(
+        ("--listen", "{free}", "--connect", "{dead}"), f"{_LAB}; {_OWN_PORT}",
+        r"is zenoh-bridge-ros1 reachable\?", ExitCode.USAGE, "lab"),
+    "baxter-pour learn --cell lab1 --target 250 --tol 20": Run(
+        ("--connect", "{dead}", "--connect-timeout", "1"), _LAB, r"lab1",
+        ExitCode.UNREACHABLE, "lab", pending=_CONN),
+    "baxter-pour bench plan --out docs/benchmarks": Run(
+        ("--repeats", "2", "--out", "{tmp}/bench"),
+        f"{_SHORT}; records to scratch, not over the committed ones", r"wrote .*plan.json"),
+    "baxter-pour bench link --duration 3 --out docs/benchmarks": Run(
+        ("--duration", "0.3", "--rates", "100", "--out", "{tmp}/bench"), _SHORT,
+        r"wrote .*link.json"),
+    "baxter-pour bench sim --out docs/benchmarks": Run(
+        ("--repeats", "1", "--out", "{tmp}/bench"), _SHORT, r"wrote .*sim.json"),
+    "baxter-pour bench trial --repeats 11 --out docs/benchmarks": Run(
+        ("--repeats", "1", "--out", "{tmp}/bench"), _SHORT, r"wrote .*trial.json"),
+    "baxter-pour bench learner --sizes 25,50,100 --seeds 1 --targets 51 --methods local,gpr "
+    "--speed-sizes 100,1000 --speed-targets 4 --jobs 1 --out docs/benchmarks": Run(
+        ("--sizes", "25", "--targets", "3", "--methods", "local", "--no-speed",
+         "--out", "{tmp}/bench"), _SHORT, r"wrote .*learner.json"),
+    "baxter-pour bench report": Run(
+        ("--check",), "checks the committed tables instead of rewriting them",
+        r"tables up to date"),
+    "baxter-pour scale --interface socketcan --channel can0 --node-id 1 --cell lab1 "
+    "--duration 5": Run(
+        ("--listen", "{free}"), f"{_LAB}; {_OWN_PORT}", r"cannot open CAN bus .*can0",
+        ExitCode.USAGE, "lab"),
+    "baxter-pour --log-level INFO cell --robot --config lab1.toml": Run(
+        expect=r"lab1\.toml", exit_code=ExitCode.USAGE, kind="lab",
+        why=f"{_LAB}: the runbook's own TOML, written in the lab"),
+    "baxter-pour status --cell lab1": Run(
+        ("--connect", "{dead}", "--timeout", "1"), _LAB, r"lab1", ExitCode.UNREACHABLE,
+        "lab", pending=_CONN),
+    "baxter-pour trial --cell lab1 --t-f 1.0 --rate-f 0.5 --t-s 0.5 --t-r 1.0 --rate-r 0.5":
+        Run(("--connect", "{dead}", "--connect-timeout", "1"), _LAB, r"lab1",
+            ExitCode.UNREACHABLE, "lab", pending=_CONN),
+    "baxter-pour scale --interface virtual --emulate 120 --cell sim1 --duration 5": Run(
+        ("--duration", "1", "--listen", "{free}"), f"{_SHORT}; {_OWN_PORT}",
+        r"scale: ok 1(19\.[5-9]|20\.[0-4])\d* g"),
+}
+
+#: Each command's time limit, s (a stuck command fails instead of hanging the suite).
+RUN_TIMEOUT_S = 120.0
+
+
+def _unique_commands() -> list[str]:
+    return list(dict.fromkeys(command for _, command in _documented_commands()))
+
+
+def test_every_documented_command_has_a_run() -> None:
+    """A new example in the docs needs its row in :data:`RUNS` (and an old row goes)."""
+    assert set(_unique_commands()) == set(RUNS)
+
+
+class _Env:
+    """The runs' shared state: scratch directory, the test's own sim cell, the lab
+    commands (started together: they mostly wait for hardware that is not there)."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        self.cell_endpoint = loopback_endpoint(free_port())
+        self.dead_endpoint = loopback_endpoint(free_port())
+        self.cell: subprocess.Popen[str] | None = None
+        self.cell_out: list[str] = []
+        self.lab: dict[str, subprocess.Popen[str]] = {}
+        self.env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+            [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])])}
+
+    def argv(self, command: str) -> list[str]:
+        extra = [w.format(cell=self.cell_endpoint, dead=self.dead_endpoint, tmp=self.tmp,
+                          free=loopback_endpoint(free_port())) for w in RUNS[command].extra]
+        return [sys.executable, "-m", "baxter_pour", *shlex.split(command)[1:], *extra]
+
+    def popen(self, command: str, cwd: Path, **kw: Any) -> subprocess.Popen[str]:
+        return subprocess.Popen(self.argv(command), cwd=cwd, env=self.env, text=True, **kw)
+
+    def start_lab(self) -> None:
+        for command, run in RUNS.items():
+            if run.kind == "lab" and command not in self.lab:
+                self.lab[command] = self.popen(command, ROOT, stdout=subprocess.PIPE,
+                                               stderr=subprocess.STDOUT)
+
+    def serve(self, command: str) -> str:
+        """Start the cell and return its output up to its serving line."""
+        expect = re.compile(RUNS[command].expect)
+        log = (self.tmp / "cell.stderr").open("w")
+        self.cell = self.popen(command, self.tmp, stdout=subprocess.PIPE, stderr=log)
+        log.close()
+        assert self.cell.stdout is not None
+        fd, seen = self.cell.stdout.fileno(), ""
+        deadline = time.monotonic() + RUN_TIMEOUT_S
+        while not expect.search(seen) and time.monotonic() < deadline:
+            ready, _, _ = select.select([fd], [], [], deadline - time.monotonic())
+            chunk = os.read(fd, 4096).decode() if ready else ""
+            if not chunk:  # the cell exited (or the deadline passed)
+                break
+            seen += chunk
+        self.cell_out.append(seen)
+        return "".join(self.cell_out) + (self.tmp / "cell.stderr").read_text()
+
+    def close(self) -> None:
+        for proc in self.lab.values():
+            if proc.poll() is None:
+                proc.kill()
+            proc.communicate()
+        if self.cell is not None:
+            if self.cell.poll() is None:
+                self.cell.send_signal(signal.SIGINT)  # "until Ctrl-C"
+            try:
+                out, _ = self.cell.communicate(timeout=30)
+            except subprocess.TimeoutExpired:
+                self.cell.kill()
+                out, _ = self.cell.communicate()
+            self.cell_out.append(out)
+
+
+@pytest.fixture(scope="module")
+def doc_env(tmp_path_factory: pytest.TempPathFactory) -> Iterator[_Env]:
+    env = _Env(tmp_path_factory.mktemp("doc-commands"))
+    try:
+        yield env
+    finally:
+        env.close()
+    if env.cell is not None:  # Ctrl-C ends the cell cleanly, saying what it served
+        assert env.cell.returncode == 0, "".join(env.cell_out)
+        assert re.search(r"cell sim1: served \d+ trial\(s\)", "".join(env.cell_out))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("command", _unique_commands())
+def test_documented_command_runs(command: str, doc_env: _Env) -> None:
+    """Every ``baxter-pour`` line of the docs' sh blocks, run as written (plus the options
+    of its :data:`RUNS` row), in the order the docs give them."""
+    run = RUNS[command]
+    doc_env.start_lab()
+    if run.kind == "serve":
+        code, out = None, doc_env.serve(command)
+        assert doc_env.cell is not None
+        if doc_env.cell.poll() is not None:
+            code = doc_env.cell.returncode
+    elif run.kind == "lab":
+        proc = doc_env.lab[command]
+        try:
+            out, _ = proc.communicate(timeout=RUN_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, _ = proc.communicate()
+        code = proc.returncode
+    else:
+        if any("{cell}" in w for w in run.extra):
+            assert doc_env.cell is not None, "the docs serve the cell before using it"
+        proc = subprocess.run(doc_env.argv(command), cwd=doc_env.tmp, env=doc_env.env,
+                              capture_output=True, text=True, timeout=RUN_TIMEOUT_S,
+                              check=False)
+        code, out = proc.returncode, proc.stdout + proc.stderr
+    problems = []
+    if run.kind != "serve" and run.exit_code >= 0 and code != run.exit_code:
+        problems.append(f"exit {code}, expected {run.exit_code}")
+    if run.kind == "serve" and code is not None:
+        problems.append(f"exited {code} instead of serving")
+    if run.exit_code < 0 and code not in (ExitCode.OK, ExitCode.FAILED):
+        problems.append(f"exit {code}, expected 0 (target reached) or 1 (not reached)")
+    if not re.search(run.expect, out):
+        problems.append(f"no match for {run.expect!r}")
+    if problems:
+        message = f"{command} ({run.why or 'as written'}): {'; '.join(problems)}\n{out}"
+        if run.pending:
+            pytest.xfail(f"waits for {run.pending}: {message}")
+        pytest.fail(message)
