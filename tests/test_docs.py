@@ -182,15 +182,14 @@ RUNS: dict[str, Run] = {
     "baxter-pour status --cell sim1": Run(
         ("--connect", "{cell}", "--timeout", "5"), _OWN_PORT,
         r"live nodes: .*controller[\s\S]*arm left state: [\d.]+ ms old[\s\S]*"
-        r"scale weight: [\d.]+ ms old",
-        pending="i11-conn: cell --sim publishes arm state and weight"),
+        r"scale weight: [\d.]+ ms old"),
     "baxter-pour trial --cell sim1 --t-f 1.9 --rate-f 0.97 --t-s 0.34 --t-r 1.8 --rate-r 0.98":
         Run(("--connect", "{cell}"), _OWN_PORT, r"measured [\d.]+ g"),
     "baxter-pour learn --cell sim1 --target 250 --tol 20": Run(
         ("--connect", "{cell}", "--library-pours", "8", "--max-pours", "6"),
         f"{_OWN_PORT}; {_SHORT}: 8 library pours, 6 learner pours", r"best parameters",
         exit_code=-1),
-    "baxter-pour trials list": Run(expect=r"trial"),
+    "baxter-pour trials list": Run(expect=r"learn-local[\s\S]*\d+ trial\(s\)"),
     "baxter-pour plan --t-f 1.0 --rate-f 0.8 --t-s 1.0 --t-r 1.0 --rate-r 0.8 --out out/plan":
         Run(expect=r"pour planned: [\d.]+ s"),
     "baxter-pour sim render --out out/render": Run(
@@ -334,13 +333,14 @@ def test_documented_command_runs(command: str, doc_env: _Env) -> None:
     """Every ``baxter-pour`` line of the docs' sh blocks, run as written (plus the options
     of its :data:`RUNS` row), in the order the docs give them."""
     run = RUNS[command]
-    doc_env.start_lab()
     if run.kind == "serve":
         code, out = None, doc_env.serve(command)
+        doc_env.start_lab()  # after the cell is up: their imports would slow its start
         assert doc_env.cell is not None
         if doc_env.cell.poll() is not None:
             code = doc_env.cell.returncode
     elif run.kind == "lab":
+        doc_env.start_lab()
         proc = doc_env.lab[command]
         try:
             out, _ = proc.communicate(timeout=RUN_TIMEOUT_S)
