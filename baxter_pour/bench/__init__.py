@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+from collections.abc import Callable
 from typing import Any
 
 log = logging.getLogger(__name__)
@@ -32,3 +33,22 @@ def register(subparsers: Any) -> None:
     sub = parser.add_subparsers(dest="bench", metavar="BENCH", required=True)
     for name in BENCH_MODULES:
         importlib.import_module(name).register(sub)
+
+
+def add_pour_bench(subparsers: Any, name: str, *, help: str, description: str,
+                   tilt: tuple[float, float, float, float, float], repeats: tuple[int, str],
+                   func: Callable[[argparse.Namespace], int]) -> argparse.ArgumentParser:
+    """The parser of a bench that pours: the shared tilt options with the bench's own
+    default pour ``tilt``, ``--repeats`` (default and help), ``--out``
+    (:func:`~baxter_pour.bench.record.add_out_argument`) and ``func``; the bench adds its
+    own options to the parser returned."""
+    from baxter_pour.bench import record
+    from baxter_pour.options import add_tilt_arguments
+
+    parser: argparse.ArgumentParser = subparsers.add_parser(name, help=help,
+                                                            description=description)
+    add_tilt_arguments(parser, defaults=tilt)
+    parser.add_argument("--repeats", type=int, default=repeats[0], help=repeats[1])
+    record.add_out_argument(parser, name)
+    parser.set_defaults(func=func)
+    return parser

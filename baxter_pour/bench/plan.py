@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from baxter_pour.bench import record
-from baxter_pour.options import Tilt5, add_tilt_arguments, tilt_from_args
+from baxter_pour.bench import add_pour_bench, record
+from baxter_pour.options import Tilt5, tilt_from_args
 
 log = logging.getLogger(__name__)
 
@@ -28,18 +28,19 @@ log = logging.getLogger(__name__)
 DEFAULT_TILT: Tilt5 = (2.0, 0.9, 3.0, 2.0, 0.9)
 
 
+#: ``--help``'s description.
+DESCRIPTION = (
+    "Times plan_pour on one pour (by default the ~10 s pour of the tilt "
+    "defaults below): IK and timing separately, the planner as shipped "
+    "against the replanning baseline, interleaved in one process.")
+
+
 def register(subparsers: Any) -> None:
-    parser = subparsers.add_parser(
-        "plan", help="median/p95 time to plan a default pour",
-        description="Times plan_pour on one pour (by default the ~10 s pour of the tilt "
-                    "defaults below): IK and timing separately, the planner as shipped "
-                    "against the replanning baseline, interleaved in one process.")
-    parser.add_argument("--repeats", type=int, default=50, help="plans per policy")
+    parser = add_pour_bench(
+        subparsers, "plan", help="median/p95 time to plan a default pour",
+        description=DESCRIPTION, tilt=DEFAULT_TILT, repeats=(50, "plans per policy"), func=run)
     parser.add_argument("--rate-hz", type=float, default=100.0, metavar="HZ",
                         help="trajectory sample rate, Hz")
-    add_tilt_arguments(parser, defaults=DEFAULT_TILT)
-    record.add_out_argument(parser, "plan")
-    parser.set_defaults(func=run)
 
 
 def _ms(x: list[float], pct: float) -> float:

@@ -19,9 +19,9 @@ import time
 from dataclasses import replace
 from typing import Any
 
+from baxter_pour.bench import add_pour_bench, record
 from baxter_pour.bench import plan as plan_bench
-from baxter_pour.bench import record
-from baxter_pour.options import Tilt5, add_tilt_arguments, tilt_from_args
+from baxter_pour.options import Tilt5, tilt_from_args
 
 log = logging.getLogger(__name__)
 
@@ -94,13 +94,15 @@ def _main(args: argparse.Namespace) -> int:
     return 0
 
 
+#: ``--help``'s description.
+DESCRIPTION = (
+    "Real-time factor and ms per 2 ms physics step of one pour (by default "
+    "the ~10 s pour of bench plan), with the liquid and with it off (the "
+    "baseline); medians of --repeats pours in one process.")
+
+
 def register(subparsers: Any) -> None:
-    parser = subparsers.add_parser(
-        "sim", help="real-time factor and ms/step of a default simulated pour",
-        description="Real-time factor and ms per 2 ms physics step of one pour (by default "
-                    "the ~10 s pour of bench plan), with the liquid and with it off (the "
-                    "baseline); medians of --repeats pours in one process.")
-    parser.add_argument("--repeats", type=int, default=3, help="pours per figure (median)")
-    add_tilt_arguments(parser, defaults=DEFAULT_PARAMS)
-    record.add_out_argument(parser, "sim")
-    parser.set_defaults(func=_main)
+    add_pour_bench(
+        subparsers, "sim", help="real-time factor and ms/step of a default simulated pour",
+        description=DESCRIPTION, tilt=DEFAULT_PARAMS, repeats=(3, "pours per figure (median)"),
+        func=_main)

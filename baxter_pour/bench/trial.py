@@ -23,8 +23,8 @@ import time
 import uuid
 from typing import Any, cast
 
-from baxter_pour.bench import record
-from baxter_pour.options import Tilt5, add_tilt_arguments, tilt_from_args
+from baxter_pour.bench import add_pour_bench, record
+from baxter_pour.options import Tilt5, tilt_from_args
 from baxter_pour.progress import progress
 
 log = logging.getLogger(__name__)
@@ -113,13 +113,16 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+#: ``--help``'s description.
+DESCRIPTION = (
+    "Pairs of the same pour (by default about 400 g: the tilt defaults "
+    "below), run directly with PourSim.run and through an embedded cell's "
+    "Zenoh trial service, alternating; prints the medians and their ratio.")
+
+
 def register(subparsers: Any) -> None:
-    p = subparsers.add_parser(
-        "trial", help="trial overhead: the Zenoh trial service vs PourSim.run directly",
-        description="Pairs of the same pour (by default about 400 g: the tilt defaults "
-                    "below), run directly with PourSim.run and through an embedded cell's "
-                    "Zenoh trial service, alternating; prints the medians and their ratio.")
-    add_tilt_arguments(p, defaults=DEFAULT_TILT)
-    p.add_argument("--repeats", type=int, default=11, help="counted pairs of pours")
-    record.add_out_argument(p, "trial")
-    p.set_defaults(func=run)
+    add_pour_bench(
+        subparsers, "trial",
+        help="trial overhead: the Zenoh trial service vs PourSim.run directly",
+        description=DESCRIPTION, tilt=DEFAULT_TILT, repeats=(11, "counted pairs of pours"),
+        func=run)
