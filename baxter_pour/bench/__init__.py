@@ -47,8 +47,8 @@ def add_pour_bench(subparsers: Any, name: str, *, help: str, description: str,
 
     parser: argparse.ArgumentParser = subparsers.add_parser(name, help=help,
                                                             description=description)
-    add_tilt_arguments(parser, defaults=tilt)
     parser.add_argument("--repeats", type=int, default=repeats[0], help=repeats[1])
+    add_tilt_arguments(parser, defaults=tilt)
     record.add_out_argument(parser, name)
     parser.set_defaults(func=func)
     return parser
