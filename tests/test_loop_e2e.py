@@ -14,14 +14,16 @@ import sqlite3
 import subprocess
 import sys
 import threading
+import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
 
+from baxter_pour.campaign import LinkRunner, wait_for_cell
 from baxter_pour.cli import main
-from drivers.link.session import free_port
+from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 
 pytestmark = pytest.mark.slow
 
@@ -139,14 +141,24 @@ def test_teleoperated_trial_from_the_cli_against_a_cell_in_another_process(
             [*_CLI, "trial", "--cell", "tele", "--connect", endpoint, "--t-f", "9",
              "--rate-f", "0.97", "--t-s", "0.34", "--t-r", "1.77", "--rate-r", "0.98"],
             capture_output=True, text=True, timeout=180, env=_ENV, check=False)
+        # The command line refuses it before sending (exit 2); the cell refuses it too,
+        # when a client sends it anyway.
+        with LinkSession(SessionConfig(listen=(loopback_endpoint(free_port()),),
+                                       connect=(endpoint,)), cell="tele", node="raw") as s:
+            runner = LinkRunner(s, "tele", timeout_s=180)
+            wait_for_cell(runner, timeout_s=60)
+            refused = runner.run(uuid.uuid4().hex, [9.0, 0.97, 0.34, 1.77, 0.98], 0.0,
+                                 {"role": "teleop"})
         cell.p.send_signal(signal.SIGTERM)
         assert cell.finish() == 0
     assert result["status"] == "ok"
     assert result["simulated"] is True
     assert 50.0 < result["measured_g"] < 450.0  # a real pour: some, not more than the fill
     assert result["scale_state"] == "ok"
-    assert bad.returncode == 1
-    assert "t_f_s = 9.0 is outside its range" in bad.stdout
+    assert bad.returncode == 2
+    assert "argument --t-f: 9 is outside [0.3, 2] s" in bad.stderr
+    assert not refused.ok
+    assert "t_f_s = 9.0 is outside its range" in (refused.reason or "")
     assert "served 2 trial(s)" in cell.output
     db = sqlite3.connect(store)
     try:

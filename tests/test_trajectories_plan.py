@@ -192,7 +192,8 @@ def test_cli_plan_writes_outputs(tmp_path: Path, capsys: pytest.CaptureFixture[s
 
 
 def test_cli_plan_reports_bad_params(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    rc = main(["plan", "--rate-f", "nan", "--out", str(tmp_path)])
-    assert rc == 2
-    assert "rate_f_rad_s must be finite, got nan" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:  # a usage error, before anything is planned
+        main(["plan", "--rate-f", "nan", "--out", str(tmp_path)])
+    assert exc.value.code == 2
+    assert "argument --rate-f: 'nan' is not finite" in capsys.readouterr().err
     assert issubclass(InfeasiblePour, PlanningError)
