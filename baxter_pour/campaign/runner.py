@@ -1,14 +1,19 @@
-"""Where a campaign's pours run: a cell's trial service over Zenoh (:class:`LinkRunner`),
-a simulated cell embedded in this process (:func:`embedded_sim_cell`), and the store's
-record of every pour (:func:`recorded_trial`)."""
+"""Where a campaign's pours run: a cell's trial service over Zenoh (:class:`LinkRunner`,
+found by :func:`wait_for_cell`), a simulated cell embedded in this process
+(:func:`embedded_sim_cell`), and the store's record of every pour (:func:`recorded_trial`,
+which first checks that the cell is the one the store's library was poured on:
+:func:`check_cell_matches_library`)."""
 
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import uuid
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from typing import Any, Protocol
+
+import msgspec
 
 from baxter_pour.cell import (
     CellController,
@@ -16,19 +21,21 @@ from baxter_pour.cell import (
     describe_cell,
     outcome_from_result,
     request_trial,
+    wait_for_info,
 )
 from baxter_pour.errors import CampaignError
 from baxter_pour.store import TrialStore
 from baxter_pour.trial import ExecutorConfig, TrialOutcome
-from drivers.link import SessionError
-from drivers.link.messages import TrialRequest
+from drivers.link.messages import CellInfo, TrialRequest
 from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
+from trajectories.cell import CellGeometry
 
 log = logging.getLogger(__name__)
 
 __all__ = [
     "LinkRunner",
     "TrialRunner",
+    "check_cell_matches_library",
     "embedded_sim_cell",
     "format_params",
     "recorded_trial",
@@ -57,13 +64,19 @@ class LinkRunner:
         self.session = session
         self.cell = cell
         self.timeout_s = timeout_s
-        self._info: dict[str, Any] | None = None
+        self._info: CellInfo | None = None
 
-    def describe(self, *, timeout_s: float = 5.0) -> dict[str, Any]:
-        """The cell's description (asked once, then cached)."""
+    @property
+    def info(self) -> CellInfo:
+        """The cell's identity (``pour/<cell>/info``; asked once, then cached; see
+        :func:`wait_for_cell` to wait for it)."""
         if self._info is None:
-            self._info = describe_cell(self.session, self.cell, timeout_s=timeout_s)
+            self._info = describe_cell(self.session, self.cell)
         return self._info
+
+    def describe(self) -> dict[str, Any]:
+        """The cell's identity as JSON values (what the store records of each pour)."""
+        return dict(msgspec.to_builtins(self.info))
 
     def run(self, trial_id: str, params: Sequence[float], target_g: float,
             options: Options) -> TrialOutcome:
@@ -73,21 +86,50 @@ class LinkRunner:
         return outcome_from_result(result, params)
 
 
-def wait_for_cell(runner: LinkRunner, timeout_s: float = 10.0) -> None:
-    """Block until the cell answers its info query (the link is up), or raise
-    :class:`CampaignError`."""
-    tries = max(1, int(timeout_s / 0.5))
-    last: Exception | None = None
-    for attempt in range(tries):
-        try:
-            runner.describe(timeout_s=0.5)
-            return
-        except SessionError as exc:  # no reply yet: the peers are still connecting
-            last = exc
-            log.debug("cell %s: no answer yet (try %d of %d): %s", runner.cell, attempt + 1,
-                      tries, exc)
-    log.error("cell %s did not answer within %s s: %s", runner.cell, timeout_s, last)
-    raise CampaignError(f"cell {runner.cell!r} did not answer within {timeout_s} s: {last}")
+def wait_for_cell(runner: LinkRunner, timeout_s: float = 10.0) -> CellInfo:
+    """Wait up to ``timeout_s`` for the cell to serve its identity and return it (cached
+    in the runner); :class:`~baxter_pour.errors.CellUnreachable` if it does not appear,
+    :class:`~baxter_pour.errors.CellError` if another cell answers."""
+    if runner._info is None:
+        runner._info = wait_for_info(runner.session, runner.cell, timeout_s)
+        log.info("%s", runner._info.summary())
+    return runner._info
+
+
+def _row_geometry_digest(cell_config: Mapping[str, Any]) -> str | None:
+    digest = cell_config.get("geometry_digest")
+    if isinstance(digest, str) and digest:
+        return digest
+    geometry = cell_config.get("geometry")
+    if isinstance(geometry, Mapping):
+        return CellGeometry.from_mapping(geometry).digest()
+    return None
+
+
+def check_cell_matches_library(info: CellInfo | Mapping[str, Any], store: TrialStore) -> None:
+    """Refuse (:class:`CampaignError`, exit 2) a cell whose geometry differs from the one
+    the store's library pours of the same cell name were poured on (each row's recorded
+    ``geometry_digest``, or the digest of its recorded geometry). A description without a
+    geometry digest (a runner that is not a cell) is not checked."""
+    d: Mapping[str, Any] = msgspec.to_builtins(info) if isinstance(info, CellInfo) else info
+    name, digest = str(d.get("name", "")), d.get("geometry_digest")
+    if not digest:
+        return
+    others: dict[str, int] = {}
+    for row in store.trials(role="library"):
+        if row["cell"] != name or row["status"] != "measured":
+            continue
+        theirs = _row_geometry_digest(json.loads(row["cell_config"]))
+        if theirs is not None and theirs != digest:
+            others[theirs] = others.get(theirs, 0) + 1
+    if others:
+        listed = ", ".join(f"{g[:8]}… ({n} pours)" for g, n in sorted(others.items()))
+        log.error("cell %s: geometry %s differs from its library's in %s: %s", name,
+                  digest[:8], store.path, listed)
+        raise CampaignError(
+            f"cell {name} has geometry {digest[:8]}…, but its library in {store.path} was "
+            f"poured on geometry {listed}: pour with the cell it was poured on, or use "
+            "another --store")
 
 
 @contextlib.contextmanager
@@ -114,9 +156,11 @@ def embedded_sim_cell(name: str = "sim", *, seed: int = 0,
 def recorded_trial(store: TrialStore, runner: TrialRunner, params: Sequence[float], *,
                    role: str, campaign: str, search: str | None, target_g: float | None,
                    tol_g: float | None) -> TrialOutcome:
-    """Record a ``started`` row, run the pour, record its outcome (or the error)."""
+    """Check the cell against the store's library (:func:`check_cell_matches_library`),
+    record a ``started`` row, run the pour, record its outcome (or the error)."""
     trial_id = uuid.uuid4().hex
     info = runner.describe()
+    check_cell_matches_library(info, store)
     store.begin(trial_id=trial_id, params=params, cell=info,
                 simulated=bool(info.get("simulated", False)), role=role, campaign=campaign,
                 search=search, target_g=target_g, tol_g=tol_g)

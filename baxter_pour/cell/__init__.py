@@ -9,20 +9,26 @@ Two kinds of cell behind one :class:`Cell` interface (:mod:`.interface`):
   paced by the wall clock, configured by a TOML file (:class:`RobotCellConfig`).
 
 :class:`CellController` (:mod:`.service`) serves a cell's trials over Zenoh;
-:mod:`.client` has the client side (:func:`request_trial`, :func:`describe_cell`,
-:func:`outcome_from_result`). :class:`DriverScaleReader` (:mod:`.scale_reader`) is the
-executor's view of the scale driver.
+:mod:`.client` has the client side (:func:`wait_for_info`, :func:`describe_cell`,
+:func:`request_trial`, :func:`outcome_from_result`); a cell's identity is its
+:func:`cell_info`, served on ``pour/<cell>/info``. :class:`DriverScaleReader`
+(:mod:`.scale_reader`) is the executor's view of the scale driver.
 """
 
 from __future__ import annotations
 
 import logging
 
-from baxter_pour.cell.client import describe_cell, outcome_from_result, request_trial
+from baxter_pour.cell.client import (
+    describe_cell,
+    outcome_from_result,
+    request_trial,
+    wait_for_info,
+)
 from baxter_pour.cell.interface import Cell, Tilt
 from baxter_pour.cell.robot import RobotCell, RobotCellConfig
 from baxter_pour.cell.scale_reader import DriverScaleReader
-from baxter_pour.cell.service import CellController
+from baxter_pour.cell.service import CellController, cell_info
 from baxter_pour.cell.simulated import SimCell
 from baxter_pour.errors import CellError
 
@@ -37,7 +43,9 @@ __all__ = [
     "RobotCellConfig",
     "SimCell",
     "Tilt",
+    "cell_info",
     "describe_cell",
     "outcome_from_result",
     "request_trial",
+    "wait_for_info",
 ]

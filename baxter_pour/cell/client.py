@@ -1,22 +1,25 @@
-"""The client side of a cell's trial service: request a trial, ask for the cell's
-description, turn a link result back into the executor's outcome."""
+"""The client side of a cell's services: wait for a cell to appear and ask who it is
+(:func:`wait_for_info`, :func:`describe_cell`), request a trial (:func:`request_trial`),
+turn a link result back into the executor's outcome (:func:`outcome_from_result`)."""
 
 from __future__ import annotations
 
-import json
 import logging
+import queue
+import time
 from collections.abc import Sequence
 from typing import Any
 
-from baxter_pour.errors import CellError
+from baxter_pour.errors import CellError, CellUnreachable
 from baxter_pour.trial import TrialOutcome, TrialStatus
-from drivers.link import keys
-from drivers.link.messages import TrialRequest, TrialResult, decode_json, encode_json
+from drivers.link import MessageError, SessionError, keys
+from drivers.link.messages import CellInfo, TrialRequest, TrialResult, decode_json, encode_json
 from drivers.link.session import LinkSession
 
 log = logging.getLogger(__name__)
 
-__all__ = ["describe_cell", "outcome_from_result", "request_trial"]
+__all__ = ["describe_cell", "outcome_from_result", "request_trial", "wait_for_info",
+           "wait_for_queryable"]
 
 
 def request_trial(session: LinkSession, cell: str, req: TrialRequest, *,
@@ -26,16 +29,67 @@ def request_trial(session: LinkSession, cell: str, req: TrialRequest, *,
     return decode_json(reply, TrialResult)
 
 
-def describe_cell(session: LinkSession, cell: str, *, timeout_s: float = 5.0) -> dict[str, Any]:
-    """The description a running cell controller gives of itself."""
+def describe_cell(session: LinkSession, cell: str, *, timeout_s: float = 5.0) -> CellInfo:
+    """The identity a running cell gives of itself (``pour/<cell>/info``), checked to be
+    the cell asked for (:class:`CellError` otherwise)."""
     reply = session.query(keys.cell_info(cell), timeout_s=timeout_s)
     try:
-        info = json.loads(reply)
-    except ValueError as exc:
-        raise CellError(f"cell {cell!r} sent an undecodable description: {exc}") from exc
-    if not isinstance(info, dict):
-        raise CellError(f"cell {cell!r} sent a description that is not an object: {info!r}")
+        info = decode_json(reply, CellInfo)
+    except MessageError as exc:
+        raise CellError(f"cell {cell!r} sent an undecodable info record: {exc}") from exc
+    if info.name != cell:
+        log.error("cell %s: answered as cell %r (%s)", cell, info.name, info.summary())
+        raise CellError(f"asked for cell {cell!r}, but {info.name!r} answered "
+                        f"({info.summary()})")
     return info
+
+
+def wait_for_queryable(session: LinkSession, key: str, timeout_s: float) -> bool:
+    """Block until a queryable serves ``key`` (True) or ``timeout_s`` passes (False).
+
+    A query nobody serves returns at once with no reply, so waiting by querying in a loop
+    spins; a querier's matching status changes when a matching queryable appears."""
+    querier = session.raw.declare_querier(key)
+    events: queue.Queue[bool] = queue.Queue()
+    listener = querier.declare_matching_listener(lambda status: events.put(status.matching))
+    try:
+        status: Any = querier.matching_status  # a MatchingStatus (zenoh 1.10's stub: bool)
+        if status.matching:
+            return True
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                if events.get(timeout=max(deadline - time.monotonic(), 0.0)):
+                    return True
+            except queue.Empty:
+                return False
+    finally:
+        listener.undeclare()
+        querier.undeclare()
+
+
+def wait_for_info(session: LinkSession, cell: str, timeout_s: float, *,
+                  wait_option: str = "--connect-timeout") -> CellInfo:
+    """Wait up to ``timeout_s`` for ``cell`` to serve its info record, then ask for it.
+
+    :class:`~baxter_pour.errors.CellUnreachable` (exit 3) if nothing serves it by then,
+    naming the cell, the endpoints tried and the time waited."""
+    t0 = time.monotonic()
+    key = keys.cell_info(cell)
+    if wait_for_queryable(session, key, timeout_s):
+        remaining = timeout_s - (time.monotonic() - t0)
+        try:
+            return describe_cell(session, cell, timeout_s=max(remaining, 2.0))
+        except SessionError as exc:  # it went away again, or answered with an error
+            reason = f"{key} found but its query failed: {exc}"
+    else:
+        reason = f"nothing served {key}"
+    waited = time.monotonic() - t0
+    endpoints = ", ".join(session.config.connect) or "no --connect endpoint"
+    log.info("cell %s unreachable at %s after %.1f s: %s", cell, endpoints, waited, reason)
+    raise CellUnreachable(f"no cell {cell} at {endpoints}: {reason} within {waited:.1f} s "
+                          f"(start one with `baxter-pour cell --sim --cell {cell}`, or wait "
+                          f"longer with {wait_option} S)")
 
 
 def outcome_from_result(result: TrialResult, params: Sequence[float]) -> TrialOutcome:

@@ -44,6 +44,11 @@ class Cell(abc.ABC):
         return {"name": self.name, "simulated": self.simulated,
                 "geometry": self.geometry.to_dict()}
 
+    def config_record(self) -> dict[str, Any]:
+        """Everything that decides how this cell pours (JSON values), hashed into the
+        config digest of its info record; by default its description."""
+        return self.describe()
+
     def __enter__(self) -> Self:
         return self.start()
 

@@ -1,32 +1,58 @@
-"""The cell service: a cell's trials on ``pour/<cell>/trial``.
+"""The cell service: a cell's trials on ``pour/<cell>/trial``, its identity on
+``pour/<cell>/info``.
 
 :class:`CellController` runs one trial at a time on a worker thread (never on a Zenoh
 callback thread), answers each query with the result, records every trial in an optional
-:class:`~baxter_pour.store.TrialStore` (``started`` before anything moves), and holds the
-liveliness token ``pour/<cell>/alive/controller`` through its session.
+:class:`~baxter_pour.store.TrialStore` (``started`` before anything moves), answers
+``pour/<cell>/info`` with the cell's :class:`~drivers.link.messages.CellInfo`
+(:func:`cell_info`), and holds the liveliness token ``pour/<cell>/alive/controller``
+through its session.
 """
 
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import logging
+import os
 import queue
+import socket
 import threading
 from typing import Self
 
 import zenoh
 
+from baxter_pour import __version__
 from baxter_pour.cell.interface import Cell
 from baxter_pour.store import TrialStore
 from drivers import resources
 from drivers.link import MessageError, keys
-from drivers.link.messages import TrialRequest, TrialResult, decode_json, encode_json
+from drivers.link.messages import CellInfo, TrialRequest, TrialResult, decode_json, encode_json
 from drivers.link.session import LinkSession
 
 log = logging.getLogger(__name__)
 
-__all__ = ["CellController"]
+__all__ = ["CellController", "cell_info", "config_digest"]
+
+
+def config_digest(cell: Cell) -> str:
+    """sha256 of the cell's :meth:`~baxter_pour.cell.interface.Cell.config_record`
+    (canonical JSON: sorted keys, values that are not JSON as their ``str``)."""
+    text = json.dumps(cell.config_record(), sort_keys=True, separators=(",", ":"),
+                      default=str)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def cell_info(cell: Cell) -> CellInfo:
+    """The identity ``cell`` answers ``pour/<cell>/info`` with (served by this process)."""
+    described = cell.describe()
+    details = {k: v for k, v in described.items()
+               if k not in ("name", "simulated", "geometry")}
+    return CellInfo(name=cell.name, simulated=bool(cell.simulated),
+                    geometry_digest=cell.geometry.digest(), config_digest=config_digest(cell),
+                    version=__version__, host=socket.gethostname(), pid=os.getpid(),
+                    geometry=cell.geometry.to_dict(), details=details)
 
 
 class CellController:
@@ -57,11 +83,21 @@ class CellController:
         resources.track(self, "cell-controller", self.cell.name)
         self._thread.start()
         self._qbl = self.session.queryable(keys.trial(self.cell.name), self._queue.put)
+        # Last: a client that finds the info queryable finds the trial service too.
         self._info = self.session.queryable(keys.cell_info(self.cell.name), self._on_info)
+        log.info("cell %s: serving %s and %s", self.cell.name, keys.trial(self.cell.name),
+                 keys.cell_info(self.cell.name))
         return self
 
     def _on_info(self, query: zenoh.Query) -> None:
-        query.reply(query.key_expr, json.dumps(self.cell.describe()).encode())
+        try:
+            payload = encode_json(cell_info(self.cell))
+        except Exception as exc:  # the client reports it; the cell goes on serving
+            log.error("cell %s: cannot describe itself: %s: %s", self.cell.name,
+                      type(exc).__name__, exc)
+            query.reply_err(f"cell {self.cell.name}: no info: {exc}".encode())
+            return
+        query.reply(query.key_expr, payload)
 
     def close(self) -> None:
         if self.session.is_open:

@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import errno
 import logging
 import signal
+import socket
 import threading
 from pathlib import Path
 from typing import Any
@@ -14,13 +16,49 @@ from typing import Any
 from baxter_pour import options
 from baxter_pour.cell.simulated import SIM_STREAM_RATE_HZ
 from baxter_pour.commands import common
-from baxter_pour.errors import CommandError
+from baxter_pour.errors import CommandError, ExitCode
 from baxter_pour.store import TrialStore
-from drivers.link.session import LinkSession
+from drivers.link.session import LinkSession, SessionConfig
 
 log = logging.getLogger(__name__)
 
-__all__ = ["register"]
+__all__ = ["check_listen_free", "register"]
+
+
+def _tcp_host_port(endpoint: str) -> tuple[str, int] | None:
+    """``(host, port)`` of a ``tcp/host:port[#...]`` endpoint, None for other protocols."""
+    proto, _, rest = endpoint.split("#", 1)[0].partition("/")
+    host, _, port = rest.rpartition(":")
+    if proto != "tcp" or not port.isdigit():
+        return None
+    return host.strip("[]"), int(port)
+
+
+def check_listen_free(config: SessionConfig) -> None:
+    """Refuse (:class:`CommandError`, exit 2) a TCP listen endpoint whose port another
+    process already listens on, in one line, before Zenoh tries (its error is a Rust
+    trace). Probed with SO_REUSEADDR, as Zenoh binds: only a live listener clashes."""
+    for endpoint in config.listen:
+        hp = _tcp_host_port(endpoint)
+        if hp is None or hp[1] == 0:
+            continue
+        host, port = hp
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        with socket.socket(family, socket.SOCK_STREAM) as probe:
+            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                probe.bind((host, port))
+            except OSError as exc:
+                if exc.errno != errno.EADDRINUSE:
+                    raise CommandError(f"cannot listen on {endpoint}: {exc.strerror}") from None
+                log.info("cell: port %d on %s is in use; not serving", port, host)
+                raise CommandError(f"port {port} on {host} is in use (another cell?): pass "
+                                   f"--listen tcp/{host}:PORT") from None
+
+
+def _open_session(config: SessionConfig, cell: str) -> LinkSession:
+    check_listen_free(config)
+    return LinkSession(config, cell=cell, node="controller")
 
 
 def run_cell(args: argparse.Namespace) -> int:
@@ -42,15 +80,14 @@ def run_cell(args: argparse.Namespace) -> int:
             scfg = dataclasses.replace(rc.session_config(),
                                        listen=tuple(args.listen or rc.listen),
                                        connect=tuple(args.connect or rc.connect))
-            session = stack.enter_context(LinkSession(scfg, cell=rc.name, node="controller"))
+            session = stack.enter_context(_open_session(scfg, rc.name))
             cell = stack.enter_context(RobotCell(rc, session))
         else:
             if args.config is not None:
                 raise CommandError("--config FILE is the robot cell's: use it with --robot")
             name = args.cell or common.DEFAULT_SIM_CELL
-            session = stack.enter_context(LinkSession(
-                options.server_session_config(args, options.DEFAULT_CELL_PORT), cell=name,
-                node="controller"))
+            session = stack.enter_context(_open_session(
+                options.server_session_config(args, options.DEFAULT_CELL_PORT), name))
             geometry = options.geometry_from_args(args) if args.geometry else None
             cell = stack.enter_context(SimCell(name, geometry, seed=args.seed,
                                                session=session,
@@ -80,7 +117,10 @@ def register(subparsers: Any) -> None:
                     f"(listening on tcp/127.0.0.1:{options.DEFAULT_CELL_PORT} by default, "
                     "where the clients look for a local cell). --robot --config FILE: "
                     "Baxter via zenoh-bridge-ros1 and the CAN scale, configured by a TOML "
-                    "file (see baxter_pour.cell.RobotCellConfig).")
+                    "file (see baxter_pour.cell.RobotCellConfig). It answers pour/<cell>/info "
+                    "with who it is, and publishes the arm, scale and turntable streams.",
+        epilog=f"exit codes: {ExitCode.OK:d} served until stopped, {ExitCode.USAGE:d} bad "
+               "arguments or configuration (e.g. its port in use)")
     kind = p.add_mutually_exclusive_group(required=True)
     kind.add_argument("--sim", action="store_true", help="serve a simulated cell")
     kind.add_argument("--robot", action="store_true",

@@ -1,11 +1,13 @@
 """What the commands that pour share: the cell they talk to (over Zenoh, or a simulated
-cell embedded in the process), the timeouts, the store and the library options."""
+cell embedded in the process) and who it is (:func:`admit`: its identity on stderr, a
+real robot only with ``--real``), the timeouts, the store and the library options."""
 
 from __future__ import annotations
 
 import argparse
 import contextlib
 import logging
+import sys
 from collections.abc import Iterator
 
 from baxter_pour import options
@@ -15,12 +17,21 @@ from baxter_pour.campaign import (
     embedded_sim_cell,
     wait_for_cell,
 )
+from baxter_pour.errors import CommandError, ExitCode
+from drivers.link.messages import CellInfo
 from drivers.link.session import LinkSession
 
 log = logging.getLogger(__name__)
 
-__all__ = ["DEFAULT_SIM_CELL", "DEFAULT_STORE", "add_library_args", "add_runner_args",
-           "add_timeouts", "client_session", "library_config", "runner"]
+__all__ = ["DEFAULT_SIM_CELL", "DEFAULT_STORE", "EXIT_CODES", "add_library_args",
+           "add_real_argument", "add_runner_args", "add_timeouts", "admit",
+           "client_session", "library_config", "link_runner", "runner"]
+
+#: The exit codes of a command that pours, for its ``--help`` epilog.
+EXIT_CODES = (f"exit codes: {ExitCode.OK:d} ok, {ExitCode.FAILED:d} the pour or campaign "
+              f"failed, {ExitCode.USAGE:d} bad arguments or a cell refused (real without "
+              f"--real, another geometry), {ExitCode.UNREACHABLE:d} no cell answered within "
+              "--connect-timeout")
 
 
 DEFAULT_STORE = "out/trials.db"
@@ -32,24 +43,51 @@ def client_session(args: argparse.Namespace, cell: str, node: str) -> LinkSessio
     return LinkSession(options.client_session_config(args), cell=cell, node=node)
 
 
+def admit(info: CellInfo, args: argparse.Namespace) -> CellInfo:
+    """Say who answered (one line on stderr) and refuse a real robot cell unless the
+    command was given ``--real`` (:class:`CommandError`, exit 2)."""
+    print(info.summary(), file=sys.stderr, flush=True)
+    if not info.simulated and not getattr(args, "real", False):
+        log.warning("cell %s is a real robot: refused without --real", info.name)
+        raise CommandError(f"cell {info.name} is a real robot cell (pid {info.pid} on "
+                           f"{info.host}): pass --real to pour on it")
+    return info
+
+
+@contextlib.contextmanager
+def link_runner(args: argparse.Namespace, cell: str, node: str) -> Iterator[LinkRunner]:
+    """A runner on cell ``cell`` over Zenoh, once it answered (``--connect-timeout``)
+    and was admitted (:func:`admit`)."""
+    with client_session(args, cell, node) as session:
+        runner = LinkRunner(session, cell, timeout_s=args.trial_timeout)
+        admit(wait_for_cell(runner, timeout_s=args.connect_timeout), args)
+        yield runner
+
+
 @contextlib.contextmanager
 def runner(args: argparse.Namespace, node: str) -> Iterator[LinkRunner]:
     """The cell named by ``--cell`` over Zenoh, or an embedded simulated cell."""
     if args.cell:
-        with client_session(args, args.cell, node) as session:
-            runner = LinkRunner(session, args.cell, timeout_s=args.trial_timeout)
-            wait_for_cell(runner, timeout_s=args.connect_timeout)
+        with link_runner(args, args.cell, node) as runner:
             yield runner
     else:
         with embedded_sim_cell("sim", seed=args.seed) as runner:
+            admit(runner.info, args)
             yield runner
+
+
+def add_real_argument(p: argparse.ArgumentParser) -> None:
+    """``--real``: without it a command refuses to pour on a real robot cell."""
+    p.add_argument("--real", action="store_true",
+                   help="allow pouring on a real robot cell (refused without it: exit 2)")
 
 
 def add_timeouts(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trial-timeout", type=float, default=300.0, metavar="S",
                    help="seconds to wait for one trial's result (default 300)")
     p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
-                   help="seconds to wait for the cell to answer (default 10)")
+                   help="seconds to wait for the cell to appear and answer (default 10; "
+                        "exit 3 if it does not)")
 
 
 def add_runner_args(p: argparse.ArgumentParser) -> None:
@@ -59,6 +97,7 @@ def add_runner_args(p: argparse.ArgumentParser) -> None:
              "simulated cell embedded in this process")
     options.add_client_session_arguments(p)
     add_timeouts(p)
+    add_real_argument(p)
     p.add_argument("--seed", type=int, default=0, help="embedded sim cell's seed (default 0)")
     p.add_argument("--store", default=DEFAULT_STORE,
                    help=f"SQLite trial store (default {DEFAULT_STORE}); campaigns resume "

@@ -10,7 +10,7 @@ import uuid
 from typing import Any
 
 from baxter_pour import options
-from baxter_pour.campaign import LinkRunner, recorded_trial, wait_for_cell
+from baxter_pour.campaign import recorded_trial
 from baxter_pour.commands import common
 from baxter_pour.store import TrialStore
 from trajectories.tilt import TILT_PARAM_NAMES
@@ -24,9 +24,7 @@ def run_trial_cmd(args: argparse.Namespace) -> int:
     params = list(options.tilt_from_args(args))
     with contextlib.ExitStack() as stack:
         store = stack.enter_context(TrialStore(args.store)) if args.store else None
-        session = stack.enter_context(common.client_session(args, args.cell, "teleop"))
-        runner = LinkRunner(session, args.cell, timeout_s=args.trial_timeout)
-        wait_for_cell(runner, timeout_s=args.connect_timeout)
+        runner = stack.enter_context(common.link_runner(args, args.cell, "teleop"))
         if store is not None:
             out = recorded_trial(store, runner, params, role="teleop", campaign="teleop",
                                  search=None, target_g=args.target, tol_g=None)
@@ -53,12 +51,16 @@ def run_trial_cmd(args: argparse.Namespace) -> int:
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "trial", help="teleoperate one pour over Zenoh and print the result",
-        description="Send the five tilt parameters to a running cell's trial service.")
+        description="Send the five tilt parameters to a running cell's trial service: "
+                    "waits up to --connect-timeout for the cell to appear, says who "
+                    "answered (stderr), refuses a real robot cell without --real.",
+        epilog=common.EXIT_CODES)
     options.add_cell_argument(p)
     options.add_tilt_arguments(p)
     p.add_argument("--target", type=float, default=None, help="target mass, grams (recorded)")
     p.add_argument("--json", action="store_true", help="print the result as one JSON line")
     p.add_argument("--store", default=None, help="also record the trial in this trial store")
     common.add_timeouts(p)
+    common.add_real_argument(p)
     options.add_client_session_arguments(p)
     p.set_defaults(func=run_trial_cmd)

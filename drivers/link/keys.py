@@ -8,7 +8,7 @@
 | ``pour/<cell>/scale/tare``         | queryable (tare / zero request)  | anyone → scale     |
 | ``pour/<cell>/turntable/state``    | :class:`~.messages.TurntableState` | turntable → anyone |
 | ``pour/<cell>/trial``              | queryable, JSON trial request → result | client → cell |
-| ``pour/<cell>/info``               | queryable, JSON description of the cell | client → cell |
+| ``pour/<cell>/info``               | queryable → :class:`~.messages.CellInfo` | client → cell |
 | ``pour/<cell>/alive/<node>``       | liveliness token                 | every node         |
 
 Cell and node names: 1–64 characters of ``[A-Za-z0-9_-]`` starting with a letter or a
@@ -105,7 +105,8 @@ def trial(cell: str) -> str:
 
 
 def cell_info(cell: str) -> str:
-    """The cell controller's description queryable (JSON: name, simulated, geometry)."""
+    """The cell's identity queryable: a JSON :class:`~.messages.CellInfo` (name, real or
+    simulated, geometry and config digests, software version, host and pid serving it)."""
     return f"{_cell(cell)}/info"
 
 

@@ -34,6 +34,7 @@ __all__ = [
     "MAJOR",
     "MINOR",
     "ArmStatus",
+    "CellInfo",
     "JointCommand",
     "JointState",
     "ScaleState",
@@ -311,6 +312,40 @@ class TrialResult(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
                 _finite(name, [value])
 
 
+class CellInfo(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Who serves a cell (JSON, the reply of ``pour/<cell>/info``): its ``name``, whether
+    it is ``simulated`` (False: a real robot), ``geometry_digest``
+    (:meth:`~trajectories.cell.CellGeometry.digest`), ``config_digest`` (sha256 of
+    everything else that decides how it pours), the serving ``software`` and its
+    ``version``, the ``host`` and ``pid`` of the process serving it; ``geometry``: the
+    cell geometry's fields, ``details``: cell-specific extras (e.g. a sim's seed)."""
+
+    KIND: ClassVar[str] = "cell_info"
+    name: str
+    simulated: bool
+    geometry_digest: str
+    config_digest: str
+    version: str
+    host: str
+    pid: int
+    software: str = "baxter-pour"
+    geometry: dict[str, Any] = {}
+    details: dict[str, Any] = {}
+
+    def __post_init__(self) -> None:
+        for field in ("name", "geometry_digest", "config_digest", "version", "host"):
+            if not getattr(self, field):
+                raise MessageError(f"cell info: {field} is empty")
+        _nonneg("pid", self.pid)
+
+    def summary(self) -> str:
+        """One line: who answered (``cell sim1: simulated, geometry 1a2b3c4d…, ...``)."""
+        kind = "simulated" if self.simulated else "REAL robot"
+        return (f"cell {self.name}: {kind}, geometry {self.geometry_digest[:8]}…, "
+                f"config {self.config_digest[:8]}…, {self.software} {self.version}, "
+                f"pid {self.pid} on {self.host}")
+
+
 class _Envelope(msgspec.Struct, array_like=True, frozen=True):
     major: int
     minor: int
@@ -401,7 +436,7 @@ def decode(data: bytes | bytearray | memoryview, cls: type[T]) -> T:
     return _decode_body(dec, cls, env.body, env.kind, env.major, env.minor)
 
 
-def encode_json(msg: TrialRequest | TrialResult) -> bytes:
+def encode_json(msg: TrialRequest | TrialResult | CellInfo) -> bytes:
     """A service message → JSON bytes in the versioned envelope."""
     return _json_encoder.encode(
         _JsonEnvelope((MAJOR, MINOR), msg.KIND, msgspec.Raw(_json_encoder.encode(msg)))
