@@ -11,15 +11,24 @@ are in step with sim time. Each trial after the first starts by resetting the si
 
 Served on the link (``baxter-pour cell --sim``: a :class:`~baxter_pour.cell.service.
 CellController` over a SimCell with a session and ``stream_rate_hz``), the cell is a cell
-like the real one to every other node: between trials the sim runs on in real time (the
-arm holding, the turntable turning, the scale reading) and the cell publishes, at
-``stream_rate_hz``, the left arm's state (``pour/<cell>/arm/left/state``) and the
-turntable's (``pour/<cell>/turntable/state``); the scale's readings go out on
-``pour/<cell>/scale/weight`` as the driver receives them, and its tare queryable answers.
-During a trial the executor has the sim to itself (it runs as fast as it can); the trial
-starts from a reset sim whatever ran between trials, so the results do not depend on how
-long the cell idled. The arm's command key is not served: the cell's arm is its
-controller's, as Baxter's is the robot cell's.
+like the real one to every other node: it publishes the left arm's state
+(``pour/<cell>/arm/left/state``) and the turntable's (``pour/<cell>/turntable/state``)
+every ``1 / stream_rate_hz`` of *sim* time, between trials and during them; the scale's
+readings go out on ``pour/<cell>/scale/weight`` as the driver receives them, and its tare
+queryable answers. Between trials the sim runs on in real time (the arm holding, the
+turntable turning, the scale reading); during a trial the executor has the sim to itself
+and runs it as fast as it can, so the streams come faster than real time then.
+
+Stamps are on the sim's own time line (:class:`_TimeLine`): sim time placed on the wall
+clock at the start of each trial (and kept on it between trials, where the sim runs in
+real time), so within a trial the stamps of all three streams advance with sim time (a
+7.7 s pour simulated in 0.6 s carries 7.7 s of stamps), and between trials they are the
+wall clock, as a real cell's are. When the streams resume after a trial that ran faster
+than real time, their stamps return to the wall clock (``seq`` keeps increasing).
+
+The trial starts from a reset sim whatever ran between trials, so the results do not
+depend on how long the cell idled. The arm's command key is not served: the cell's arm is
+its controller's, as Baxter's is the robot cell's.
 """
 
 from __future__ import annotations
@@ -46,7 +55,7 @@ from drivers.arm.guarded import IN_PROCESS_WATCHDOG, GuardedArm
 from drivers.arm.watchdog import WatchdogConfig
 from drivers.limits import baxter_left_arm_limits
 from drivers.link import keys
-from drivers.link.messages import JointState, TurntableState, encode
+from drivers.link.messages import JointState, TurntableState, WeightReading, encode
 from drivers.link.session import STATE_QOS, LinkSession
 from drivers.scale.driver import ScaleConfig, ScaleDriver
 from drivers.scale.node import ScaleNode
@@ -88,6 +97,36 @@ class _SyncedSimClock:
         cell = self._cell
         cell.arm.advance_to(t_s)
         cell.sync_scale()
+        cell.publish_due_states()
+
+
+class _TimeLine:
+    """The cell's stamps: sim time ``t_s`` placed on the wall clock by an origin,
+    ``stamp_ns(t_s) = origin_ns + t_s`` (see the module doc)."""
+
+    def __init__(self) -> None:
+        self.origin_ns = time.time_ns()
+
+    def anchor(self, t_s: float, at_ns: int | None = None) -> None:
+        """From now on sim time ``t_s`` is stamped ``at_ns`` (default: the wall clock now)."""
+        self.origin_ns = (time.time_ns() if at_ns is None else at_ns) - round(t_s * 1e9)
+
+    def stamp_ns(self, t_s: float) -> int:
+        return self.origin_ns + round(t_s * 1e9)
+
+
+class _SimScaleNode(ScaleNode):
+    """The cell's scale node: every reading published with a stamp on the cell's time
+    line (the driver stamps with the wall clock, which a trial outruns)."""
+
+    def __init__(self, config: ScaleConfig, session: LinkSession, cell: str,
+                 on_reading: Callable[[WeightReading], None], stamp_ns: Callable[[], int]
+                 ) -> None:
+        super().__init__(config, session, cell, on_reading=on_reading, receive_thread=False)
+        self._stamp_ns = stamp_ns
+
+    def _publish(self, reading: WeightReading) -> None:
+        super()._publish(msgspec.structs.replace(reading, stamp_ns=self._stamp_ns()))
 
 
 class SimCell(Cell):
@@ -140,6 +179,9 @@ class SimCell(Cell):
         self._idle_thread: threading.Thread | None = None
         self._publishers: tuple[zenoh.Publisher, ...] = ()
         self.states_published = 0
+        self._time = _TimeLine()
+        #: Sim time of the next arm/turntable state, s (restarts with the sim's clock).
+        self._next_state_s = 0.0
 
     @property
     def arm(self) -> SimArm:
@@ -176,6 +218,15 @@ class SimCell(Cell):
         d["sim_seed"] = self.seed + self.trials_run
         return d
 
+    def config_record(self) -> dict[str, Any]:
+        """Geometry, first seed, executor, sim and watchdog configurations (not the trial
+        count: the digest stays the cell's while it pours)."""
+        base = self._sim_config_base
+        return {**super().describe(), "seed": self.seed,
+                "executor": dataclasses.asdict(self.executor_config),
+                "sim": dataclasses.asdict(base) if base is not None else None,
+                "watchdog": dataclasses.asdict(self.watchdog)}
+
     def start(self) -> Self:
         if self._stack is not None:
             return self
@@ -198,9 +249,11 @@ class SimCell(Cell):
             # executor judges staleness on sim time.
             scfg = ScaleConfig(interface="virtual", channel=self.can_channel,
                                period_s=period)
+            self._time.anchor(arm.sim_time_s())
+            self._next_state_s = arm.sim_time_s()
             if self.session is not None:
-                node = ScaleNode(scfg, self.session, self.name,
-                                 on_reading=self.reader.on_reading, receive_thread=False)
+                node = _SimScaleNode(scfg, self.session, self.name, self.reader.on_reading,
+                                     self.stamp_ns)
                 stack.enter_context(node)
                 self.reader.driver = node.driver
             else:
@@ -211,11 +264,12 @@ class SimCell(Cell):
             self._stack = stack
             resources.track(self, "sim-cell", self.name)
             self._clock = _SyncedSimClock(self)
-            # The sim's first frames went out before the driver listened: run it a few
-            # frame periods so that the driver has a current reading.
-            self._clock.sleep_until(arm.sim_time_s() + 3 * period)
             if self.stream_rate_hz is not None:
                 self._start_streams(self.stream_rate_hz)
+            # The sim's first frames went out before the driver listened: run it a few
+            # frame periods so that the driver has a current reading.
+            with self._lock:
+                self._clock.sleep_until(arm.sim_time_s() + 3 * period)
         except BaseException:
             self._stop_streams()
             stack.close()
@@ -237,17 +291,19 @@ class SimCell(Cell):
             self.reader.driver = None
             resources.untrack(self)
 
-    # -- between trials ----------------------------------------------------------------
+    # -- the streams -------------------------------------------------------------------
+    def stamp_ns(self) -> int:
+        """Now, on the cell's time line (the stamp of anything the sim shows now)."""
+        return self._time.stamp_ns(self.arm.sim_time_s())
+
     def _start_streams(self, rate_hz: float) -> None:
         session = self.session
         assert session is not None  # checked in __init__
-        arm_pub = session.publisher(keys.arm_state(self.name, "left"), STATE_QOS)
-        turntable_pub = session.publisher(keys.turntable_state(self.name), STATE_QOS)
+        self._publishers = (session.publisher(keys.arm_state(self.name, "left"), STATE_QOS),
+                            session.publisher(keys.turntable_state(self.name), STATE_QOS))
         self._stop.clear()
-        self._publishers = (arm_pub, turntable_pub)
         self._idle_thread = threading.Thread(
-            target=self._run_streams, args=(rate_hz, arm_pub, turntable_pub),
-            name=f"sim-cell-{self.name}-streams", daemon=True)
+            target=self._run_streams, name=f"sim-cell-{self.name}-streams", daemon=True)
         self._idle_thread.start()
 
     def _stop_streams(self) -> None:
@@ -260,11 +316,32 @@ class SimCell(Cell):
             for pub in publishers:
                 self.session.undeclare(pub)
 
-    def _run_streams(self, rate_hz: float, arm_pub: zenoh.Publisher,
-                     turntable_pub: zenoh.Publisher) -> None:
-        """Between trials: the sim on in real time, the arm's and turntable's states out."""
-        period = 1.0 / rate_hz
-        speed = self.geometry.turntable_speed_rad_s
+    def publish_due_states(self) -> None:
+        """The arm's and turntable's states, if ``1 / stream_rate_hz`` of sim time passed
+        since the last ones (called by the clock after every step: between trials and
+        during them)."""
+        if not self._publishers or self.stream_rate_hz is None:
+            return
+        t = self.arm.sim_time_s()
+        if t < self._next_state_s:
+            return
+        period = 1.0 / self.stream_rate_hz
+        self._next_state_s = max(self._next_state_s + period, t)
+        arm_pub, turntable_pub = self._publishers
+        stamp = self._time.stamp_ns(t)
+        state = self.arm.read_state()
+        self.states_published += 1
+        arm_pub.put(encode(msgspec.structs.replace(state, stamp_ns=stamp)))
+        turntable_pub.put(encode(TurntableState(
+            seq=self.states_published, stamp_ns=stamp,
+            angle_rad=math.remainder(self.arm.sim_state().turntable_angle_rad, 2 * math.pi),
+            speed_rad_s=self.geometry.turntable_speed_rad_s)))
+
+    def _run_streams(self) -> None:
+        """Between trials: the sim on in real time (publishing as it goes), its time line
+        on the wall clock."""
+        assert self.stream_rate_hz is not None
+        period = 1.0 / self.stream_rate_hz
         next_t = last = time.monotonic()
         while not self._stop.wait(max(0.0, next_t - time.monotonic())):
             with self._lock:  # waits while a trial runs
@@ -273,20 +350,14 @@ class SimCell(Cell):
                 now = time.monotonic()
                 dt, last = min(now - last, _IDLE_MAX_STEP_S), now
                 try:
-                    self._clock.sleep_until(self.arm.sim_time_s() + dt)
+                    target = self.arm.sim_time_s() + dt
+                    self._time.anchor(target)  # real time: the time line is the wall clock
+                    self._clock.sleep_until(target)
                     self._dirty = True  # the next trial starts from a reset sim
-                    angle = self.arm.sim_state().turntable_angle_rad
-                    state = self.arm.read_state()
                 except Exception as exc:  # the cell goes on serving trials; say why
                     log.error("sim cell %s: the streams between trials stopped: %s: %s",
                               self.name, type(exc).__name__, exc)
                     return
-            stamp = time.time_ns()  # the states of a real-time cell: wall-clock stamps
-            self.states_published += 1
-            arm_pub.put(encode(msgspec.structs.replace(state, stamp_ns=stamp)))
-            turntable_pub.put(encode(TurntableState(
-                seq=self.states_published, stamp_ns=stamp,
-                angle_rad=math.remainder(angle, 2 * math.pi), speed_rad_s=speed)))
             next_t += period
             if next_t < now:
                 next_t = now
@@ -320,6 +391,9 @@ class SimCell(Cell):
             # A new sim restarts its clock: the watchdog's last command is from the old
             # time line. Hold (reference = the measured pose) until the next stream.
             self.guarded.hold()
+            t = self.arm.sim_time_s()
+            self._time.anchor(t)
+            self._next_state_s = t
         log.debug("sim cell %s reset (seed %d); arm holding at home", self.name,
                   self.seed + self.trials_run)
         self.sync_scale(force=True)
@@ -342,6 +416,7 @@ class SimCell(Cell):
         with self._lock:
             if self._dirty:
                 self.reset()
+            self._time.anchor(self.arm.sim_time_s())  # the trial's stamps start now
             self.trials_run += 1
             self._dirty = True
             return log_outcome(self.name, self.executor().run(tilt))
