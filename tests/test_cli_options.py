@@ -129,8 +129,11 @@ def test_status_finds_a_local_cell_on_the_default_port_like_trial_and_learn(
         assert options.client_session_config(ns).connect == (loopback_endpoint(port),)
     with LinkSession(SessionConfig(listen=(loopback_endpoint(port),)), cell="deflt",
                      node="controller"):
-        assert main(["status", "--cell", "deflt", "--timeout", "5"]) == 0
-    assert "live nodes: controller" in capsys.readouterr().out
+        # Found there: alive, though it serves no streams (exit 1, each named).
+        assert main(["status", "--cell", "deflt", "--timeout", "5"]) == 1
+    out = capsys.readouterr().out
+    assert "live nodes: controller" in out
+    assert "missing streams: arm left state" in out
 
 
 def test_log_level_option_sets_the_level(capsys: pytest.CaptureFixture[str]) -> None:

@@ -51,15 +51,29 @@ def test_scale_node_and_status(capsys: pytest.CaptureFixture[str]) -> None:
     assert "scale: ok 123.40 g" in out
 
 
-def test_status_of_a_cell_with_no_live_node_returns_at_once(
+def test_status_of_a_dead_endpoint_says_no_cell_there_and_exits_3(
         capsys: pytest.CaptureFixture[str]) -> None:
+    dead = loopback_endpoint(free_port())  # nothing listens there
     t0 = time.monotonic()
-    assert main(["status", "--cell", "nobody", "--timeout", "30"]) == 0
+    assert main(["status", "--cell", "nobody", "--connect", dead, "--timeout", "1"]) == 3
     elapsed = time.monotonic() - t0
+    err = capsys.readouterr().err
+    assert f"no cell nobody at {dead}" in err
+    assert 0.9 < elapsed < 3.0, elapsed  # it waited for the cell, then gave up
+
+
+def test_status_of_an_empty_cell_names_the_missing_streams_and_exits_1(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    port = free_port()
+    with LinkSession(SessionConfig(listen=(loopback_endpoint(port),)), cell="empty",
+                     node="controller"):
+        assert main(["status", "--cell", "empty", "--connect", loopback_endpoint(port),
+                     "--timeout", "1"]) == 1
     out = capsys.readouterr().out
-    assert "live nodes: none" in out
-    assert "arm left state: none seen" in out
-    assert elapsed < 3.0, elapsed
+    assert "live nodes: controller" in out
+    assert "identity: none (no cell empty at" in out  # alive, but serves no info record
+    assert ("missing streams: arm left state (pour/empty/arm/left/state), scale weight "
+            "(pour/empty/scale/weight), turntable state (pour/empty/turntable/state)") in out
 
 
 def test_bad_cell_name_is_a_user_error(capsys: pytest.CaptureFixture[str]) -> None:

@@ -6,12 +6,14 @@ sessions on loopback)."""
 from __future__ import annotations
 
 import logging
+import math
 import os
 import queue
 import re
 import signal
 import subprocess
 import sys
+import time
 import uuid
 from pathlib import Path
 
@@ -121,9 +123,15 @@ def test_cell_sim_as_a_process_serves_state_weight_turntable_and_status(
                      "--timeout", "1"]) == 0
         out = capsys.readouterr().out
         assert "live nodes: controller" in out
+        assert (f"identity: cell {cell}: simulated, geometry {CellGeometry().digest()[:8]}…"
+                in out), out
+        assert f"pid {proc.pid} on " in out  # the process serving it
         assert re.search(r"arm left state: [\d.]+ ms old .*, status (holding|tracking)",
                          out), out
         assert re.search(r"scale weight: [\d.]+ ms old .*, -?[\d.]+ g, (ok|unstable)", out), out
+        assert re.search(r"turntable state: [\d.]+ ms old .*, -?[\d.]+ rad, [\d.]+ rad/s",
+                         out), out
+        assert "missing streams" not in out
     finally:
         proc.send_signal(signal.SIGTERM)
         try:
@@ -132,6 +140,50 @@ def test_cell_sim_as_a_process_serves_state_weight_turntable_and_status(
             proc.kill()
             _, err = proc.communicate()
     assert proc.returncode == 0, err
+
+
+def test_the_streams_go_on_during_a_trial_on_the_sims_time_line() -> None:
+    """During a trial the sim runs faster than real time: the arm, turntable and weight
+    streams keep coming, stamped on sim time (the turntable turns by speed × stamp span)."""
+    port, cell = free_port(), "simcell-during"
+    got: dict[str, queue.Queue[tuple[float, bytes]]] = {k: queue.Queue()
+                                                        for k in ("arm", "w", "tt")}
+    with LinkSession(SessionConfig(listen=(loopback_endpoint(port),)), cell=cell,
+                     node="controller") as server, \
+            SimCell(cell, session=server, stream_rate_hz=50.0) as sim, \
+            CellController(sim, server), _client(port, cell, "probe") as probe:
+        for name, key in (("arm", keys.arm_state(cell, "left")), ("w", keys.scale_weight(cell)),
+                          ("tt", keys.turntable_state(cell))):
+            probe.subscribe(key, lambda s, q=got[name]: q.put((time.monotonic(),
+                                                               s.payload.to_bytes())))
+        _get(got["tt"])  # between trials: streaming
+        runner = LinkRunner(probe, cell, timeout_s=120.0)
+        t0 = time.monotonic()
+        result = runner.run(uuid.uuid4().hex, _TILT, 0.0, {})
+        t1 = time.monotonic()
+    assert result.ok, result.reason
+
+    def during(q: queue.Queue[tuple[float, bytes]]) -> list[bytes]:
+        return [b for t, b in list(q.queue) if t0 < t < t1]
+
+    arm = [decode(b, JointState) for b in during(got["arm"])]
+    turns = [decode(b, TurntableState) for b in during(got["tt"])]
+    weights = [decode(b, WeightReading) for b in during(got["w"])]
+    streamed_s = result.timings_s["stream"]  # wall time of the motion
+    assert any(a.status == ArmStatus.TRACKING for a in arm)  # the trial's own motion
+    # The motion (several s of sim time) at 50 Hz of sim time, whatever its wall time.
+    assert len(turns) >= 100, (len(turns), streamed_s)
+    span_s = (turns[-1].stamp_ns - turns[0].stamp_ns) / 1e9
+    turned = turns[-1].angle_rad - turns[0].angle_rad
+    miss = math.remainder(turned - turns[0].speed_rad_s * span_s, 2 * math.pi)
+    assert abs(miss) < 0.02, (turned, span_s)
+    # 50 Hz of sim time (not one per physics step); a few dropped: a trial outruns the
+    # wall clock, and states are sent drop-on-congestion.
+    assert 0.7 * 50.0 <= (len(turns) - 1) / span_s <= 1.05 * 50.0, (len(turns), span_s)
+    assert weights, "no weight during the trial"
+    stamps = [w.stamp_ns for w in weights]
+    assert stamps == sorted(stamps)
+    assert turns[0].stamp_ns - 1e9 <= stamps[-1] <= turns[-1].stamp_ns + 1e9  # one time line
 
 
 def test_refusals_and_rejected_requests_leave_a_log_line_with_their_reason(

@@ -1,7 +1,11 @@
-"""``baxter-pour status``: the live nodes of a cell and the age of its last readings.
+"""``baxter-pour status``: who serves a cell, its live nodes and the age of its streams.
 
 Like every client it finds a local cell on the default port
-(:data:`~baxter_pour.options.DEFAULT_CELL_PORT`) unless given ``--connect``.
+(:data:`~baxter_pour.options.DEFAULT_CELL_PORT`) unless given ``--connect``. It waits (at
+most ``--timeout``) for a node of the cell to be alive, asks the controller who it is
+(``pour/<cell>/info``), then waits for the left arm's state, the scale's weight and the
+turntable's state. Exit codes: 0 the streams a cell serves are live, 1 a node is alive but
+streams are missing (each named), 3 no node of the cell answered at the endpoint.
 """
 
 from __future__ import annotations
@@ -15,24 +19,28 @@ from typing import Any, Generic, TypeVar
 
 import zenoh
 
+from baxter_pour.cell.client import wait_for_info
+from baxter_pour.errors import BaxterPourError, CellUnreachable, ExitCode
 from baxter_pour.options import (
     add_cell_argument,
     add_client_session_arguments,
     client_session_config,
 )
-from drivers.link import MessageError, keys
-from drivers.link.messages import JointState, WeightReading, decode
+from drivers.link import LinkError, MessageError, keys
+from drivers.link.messages import JointState, TurntableState, WeightReading, decode
 from drivers.link.session import LinkSession
 
 log = logging.getLogger(__name__)
 
 __all__ = ["register"]
 
-_M = TypeVar("_M", JointState, WeightReading)
+_M = TypeVar("_M", JointState, WeightReading, TurntableState)
 
 
 class _Last(Generic[_M]):
-    def __init__(self) -> None:
+    def __init__(self, what: str, key: str) -> None:
+        self.what = what
+        self.key = key
         self.lock = threading.Lock()
         self.sample: _M | None = None
         self.arrived = 0.0
@@ -61,6 +69,8 @@ WAITED_LIMB = "left"
 #: Once any stream of the cell has answered, how long the others get before they count as
 #: not served (s): 4 periods of the slowest stream (a 20 Hz scale).
 STREAM_GRACE_S = 0.2
+#: The node that serves a cell's trials and identity (``baxter-pour cell``).
+CONTROLLER_NODE = "controller"
 
 
 def _wait_streams(streams: list[_Last[Any]], deadline: float) -> None:
@@ -83,8 +93,11 @@ def _wait_streams(streams: list[_Last[Any]], deadline: float) -> None:
 def run_status(args: argparse.Namespace) -> int:
     cell = keys.validate_name(args.cell, "cell")
     cfg = client_session_config(args)
-    arm: dict[str, _Last[JointState]] = {limb: _Last() for limb in keys.LIMBS}
-    scale: _Last[WeightReading] = _Last()
+    arm: dict[str, _Last[JointState]] = {
+        limb: _Last(f"arm {limb} state", keys.arm_state(cell, limb)) for limb in keys.LIMBS}
+    scale: _Last[WeightReading] = _Last("scale weight", keys.scale_weight(cell))
+    turntable: _Last[TurntableState] = _Last("turntable state", keys.turntable_state(cell))
+    waited: list[_Last[Any]] = [arm[WAITED_LIMB], scale, turntable]
 
     def sub(target: _Last[_M], cls: type[_M]) -> Any:
         def on_sample(sample: zenoh.Sample) -> None:
@@ -97,43 +110,87 @@ def run_status(args: argparse.Namespace) -> int:
                                 sample.key_expr, exc)
         return on_sample
 
+    t0 = time.monotonic()
+    deadline = t0 + args.timeout
     with LinkSession(cfg, cell=cell, node=f"status-{os.getpid()}") as s:
-        for limb, last in arm.items():
-            s.subscribe(keys.arm_state(cell, limb), sub(last, JointState))
-        s.subscribe(keys.scale_weight(cell), sub(scale, WeightReading))
+        for last in arm.values():
+            s.subscribe(last.key, sub(last, JointState))
+        s.subscribe(scale.key, sub(scale, WeightReading))
+        s.subscribe(turntable.key, sub(turntable, TurntableState))
         alive: dict[str, bool] = {}
-        s.watch_liveliness(keys.alive_all(cell),
-                           lambda key, up: alive.__setitem__(keys.node_of_alive(key), up))
-        deadline = time.monotonic() + args.timeout
-        found = set(s.live_nodes(cell, timeout_s=max(0.1, deadline - time.monotonic())))
-        found |= {n for n, up in alive.items() if up}
-        nodes = sorted(found - {s.node})
-        if nodes:
-            _wait_streams([arm[WAITED_LIMB], scale], deadline)
+        someone = threading.Event()
+
+        def on_token(key: str, up: bool) -> None:
+            node = keys.node_of_alive(key)
+            if node != s.node:
+                alive[node] = up
+                if up:
+                    someone.set()
+
+        s.watch_liveliness(keys.alive_all(cell), on_token)
+        if not someone.wait(args.timeout):
+            endpoints = ", ".join(cfg.connect)
+            log.info("status: no node of cell %s alive at %s", cell, endpoints)
+            raise CellUnreachable(
+                f"no cell {cell} at {endpoints}: no node alive on {keys.alive_all(cell)} "
+                f"within {time.monotonic() - t0:.1f} s (wait longer with --timeout S)")
+        identity = "none (no controller alive)"
+        if alive.get(CONTROLLER_NODE):
+            try:
+                identity = wait_for_info(s, cell, max(0.1, deadline - time.monotonic()),
+                                         wait_option="--timeout").summary()
+            except (BaxterPourError, LinkError) as exc:
+                log.warning("status: cell %s has a controller but no info record: %s",
+                            cell, exc)
+                identity = f"none ({exc})"
+        _wait_streams(waited, deadline)
         now = time.time_ns()
+        nodes = sorted(n for n, up in alive.items() if up)
         print(f"cell {cell}")
+        print(f"identity: {identity}")
         print(f"live nodes: {', '.join(nodes) if nodes else 'none'}")
-        for limb, last in arm.items():
-            extra = f", status {last.sample.status}" if last.sample else ""
-            if last.sample is not None and last.sample.reason:
-                extra += f" ({last.sample.reason})"
-            print(f"arm {limb} state: {_age(last, now)}{extra}")
+        for last in arm.values():
+            extra = ""
+            if last.sample is not None:
+                extra = f", status {last.sample.status}"
+                if last.sample.reason:
+                    extra += f" ({last.sample.reason})"
+            print(f"{last.what}: {_age(last, now)}{extra}")
         extra = ""
         if scale.sample is not None:
             extra = f", {scale.sample.grams:.2f} g, {scale.sample.state}"
-        print(f"scale weight: {_age(scale, now)}{extra}")
-    return 0
+        print(f"{scale.what}: {_age(scale, now)}{extra}")
+        extra = ""
+        if turntable.sample is not None:
+            extra = (f", {turntable.sample.angle_rad:.3f} rad, "
+                     f"{turntable.sample.speed_rad_s:.3f} rad/s")
+        print(f"{turntable.what}: {_age(turntable, now)}{extra}")
+    missing = [st for st in waited if st.sample is None]
+    # A cell's controller serves all three streams; another node (a lone scale) those
+    # it has: then only a node with none at all is missing its streams.
+    if missing and (CONTROLLER_NODE in nodes or len(missing) == len(waited)):
+        names = ", ".join(f"{st.what} ({st.key})" for st in missing)
+        log.warning("status: cell %s is alive but these streams are missing: %s", cell, names)
+        print(f"missing streams: {names}")
+        return int(ExitCode.FAILED)
+    return int(ExitCode.OK)
 
 
 def register(subparsers: Any) -> None:
     parser = subparsers.add_parser(
-        "status", help="list a cell's live nodes and the age of its last arm state and weight",
-        description="Lists the live nodes of a cell, then waits (at most --timeout) for the "
-                    f"{WAITED_LIMB} arm's state and the scale's weight; a stream still silent "
-                    f"{STREAM_GRACE_S} s after another one answered is reported as none "
-                    "seen. Returns at once when no node of the cell is alive.")
+        "status", help="show who serves a cell, its live nodes and the age of its streams",
+        description="Waits (at most --timeout) for a node of the cell, asks the controller "
+                    "who it is (pour/<cell>/info), then waits for the "
+                    f"{WAITED_LIMB} arm's state, the scale's weight and the turntable's "
+                    f"state; a stream still silent {STREAM_GRACE_S} s after another one "
+                    "answered is reported as none seen.",
+        epilog=f"exit codes: {ExitCode.OK:d} the cell's streams are live, "
+               f"{ExitCode.FAILED:d} a node is alive but streams are missing (named), "
+               f"{ExitCode.USAGE:d} bad arguments, {ExitCode.UNREACHABLE:d} no node of the "
+               "cell alive at the endpoint")
     add_cell_argument(parser)
     add_client_session_arguments(parser)
-    parser.add_argument("--timeout", type=float, default=1.0,
-                        help="at most this many seconds to wait for tokens and samples (default 1)")
+    parser.add_argument("--timeout", type=float, default=1.0, metavar="S",
+                        help="at most this many seconds to wait for the cell and its streams "
+                             "(default 1)")
     parser.set_defaults(func=run_status)
