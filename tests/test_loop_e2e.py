@@ -134,6 +134,7 @@ def test_teleoperated_trial_from_the_cli_against_a_cell_in_another_process(
              "--rate-f", "0.97", "--t-s", "0.34", "--t-r", "1.77", "--rate-r", "0.98",
              "--json"], capture_output=True, text=True, timeout=180, env=_ENV, check=False)
         assert trial.returncode == 0, trial.stdout + trial.stderr
+        assert "cell tele: simulated, geometry " in trial.stderr  # who answered
         result = json.loads(trial.stdout.strip().splitlines()[-1])
         bad = subprocess.run(
             [*_CLI, "trial", "--cell", "tele", "--connect", endpoint, "--t-f", "9",

@@ -70,7 +70,7 @@ log = logging.getLogger(__name__)
 
 __all__ = ["SIM_STREAM_RATE_HZ", "SimCell"]
 
-#: ``baxter-pour cell --sim``'s rate of the arm and turntable states between trials, Hz
+#: ``baxter-pour cell --sim``'s rate of the arm and turntable states, Hz of sim time
 #: (the turntable's ≥ 50 Hz of the link's design; Baxter's SDK publishes at 100 Hz).
 SIM_STREAM_RATE_HZ = 50.0
 #: At most this much sim time per tick between trials, s: after a stall (a trial just

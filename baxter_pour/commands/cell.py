@@ -134,8 +134,9 @@ def register(subparsers: Any) -> None:
     options.add_geometry_argument(p)
     p.add_argument("--seed", type=int, default=0, help="--sim: the sim's seed (default 0)")
     p.add_argument("--stream-rate-hz", type=float, default=SIM_STREAM_RATE_HZ, metavar="HZ",
-                   help="--sim: between trials, publish the arm's and turntable's states at "
-                        f"this rate, Hz (default {SIM_STREAM_RATE_HZ:g})")
+                   help="--sim: publish the arm's and turntable's states at this rate, Hz "
+                        "of sim time, between trials and during them (default "
+                        f"{SIM_STREAM_RATE_HZ:g})")
     p.add_argument("--store", default=None, help="record every served trial in this store")
     p.add_argument("--duration", type=float, default=None,
                    help="seconds to serve (default: until Ctrl-C / SIGTERM)")
