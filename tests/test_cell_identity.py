@@ -216,3 +216,15 @@ def test_a_cell_of_another_geometry_than_its_library_is_refused(tmp_path: Path) 
                 f"cell c1 has geometry {other.digest()[:8]}…, but its library in .* was "
                 f"poured on geometry {geometry.digest()[:8]}… \\(2 pours\\)")):
             check_cell_matches_library(moved, store)
+
+
+@pytest.mark.parametrize("command", [["trial"], ["learn"], ["campaign"], ["status"]])
+def test_help_documents_the_exit_codes(command: list[str],
+                                       capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        main([*command, "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "exit codes: 0 " in text
+    assert " 3 no " in text  # unreachable
+    if command != ["status"]:
+        assert "--real" in text

@@ -91,6 +91,10 @@ def add_timeouts(p: argparse.ArgumentParser) -> None:
 
 
 def add_runner_args(p: argparse.ArgumentParser) -> None:
+    """Where a command pours (``--cell``, session, timeouts, ``--real``, store); its
+    ``--help`` ends with the exit codes (:data:`EXIT_CODES`) unless it has an epilog."""
+    if p.epilog is None:
+        p.epilog = EXIT_CODES
     options.add_cell_argument(
         p, required=False,
         help="a running cell (baxter-pour cell ...) to pour with over Zenoh; default: a "
