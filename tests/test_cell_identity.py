@@ -228,3 +228,18 @@ def test_help_documents_the_exit_codes(command: list[str],
     assert " 3 no " in text  # unreachable
     if command != ["status"]:
         assert "--real" in text
+
+
+def test_asking_for_a_cell_that_is_not_there_names_the_cells_that_are(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    port = free_port()
+    endpoint = loopback_endpoint(port)
+    with LinkSession(SessionConfig(listen=(endpoint,)), cell="sim1", node="controller"):
+        assert main(["trial", "--cell", "sim", "--connect", endpoint, "--connect-timeout",
+                     "0.5", *_TILT]) == 3
+        err = capsys.readouterr().err
+        assert f"no cell sim at {endpoint}: nothing served pour/sim/info within" in err
+        assert "cells there: sim1 (pass --cell sim1?)" in err
+        assert main(["status", "--cell", "sim", "--connect", endpoint,
+                     "--timeout", "0.5"]) == 3
+        assert "cells there: sim1" in capsys.readouterr().err

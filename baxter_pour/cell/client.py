@@ -4,6 +4,7 @@ turn a link result back into the executor's outcome (:func:`outcome_from_result`
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import queue
 import time
@@ -12,14 +13,43 @@ from typing import Any
 
 from baxter_pour.errors import CellError, CellUnreachable
 from baxter_pour.trial import TrialOutcome, TrialStatus
-from drivers.link import MessageError, SessionError, keys
+from drivers.link import KeyNameError, MessageError, SessionError, keys
 from drivers.link.messages import CellInfo, TrialRequest, TrialResult, decode_json, encode_json
 from drivers.link.session import LinkSession
 
 log = logging.getLogger(__name__)
 
-__all__ = ["describe_cell", "outcome_from_result", "request_trial", "wait_for_info",
-           "wait_for_queryable"]
+#: The node that serves a cell's trials and identity (``baxter-pour cell``).
+CONTROLLER_NODE = "controller"
+
+__all__ = ["cells_alive", "describe_cell", "outcome_from_result", "request_trial",
+           "unreachable", "wait_for_info", "wait_for_queryable"]
+
+
+def cells_alive(session: LinkSession, *, timeout_s: float = 0.5) -> list[str]:
+    """The cells with a controller alive among the peers ``session`` reaches, sorted."""
+    found: set[str] = set()
+    for reply in session.raw.liveliness().get(keys.alive_any_cell(), timeout=timeout_s):
+        if reply.ok is not None:
+            key = str(reply.ok.key_expr)
+            with contextlib.suppress(KeyNameError):
+                if keys.node_of_alive(key) == CONTROLLER_NODE:
+                    found.add(keys.cell_of_alive(key))
+    return sorted(found)
+
+
+def unreachable(session: LinkSession, cell: str, reason: str, waited_s: float,
+                wait_option: str) -> CellUnreachable:
+    """The error of a cell not found: ``no cell NAME at ENDPOINTS: why within S s``, and
+    the cells that are there instead, if any."""
+    endpoints = ", ".join(session.config.connect) or "no --connect endpoint"
+    others = [c for c in cells_alive(session) if c != cell]
+    there = (f"; cells there: {', '.join(others)} (pass --cell {others[0]}?)" if others
+             else f" (start one with `baxter-pour cell --sim --cell {cell}`, or wait longer "
+                  f"with {wait_option} S)")
+    log.info("cell %s unreachable at %s after %.1f s: %s", cell, endpoints, waited_s, reason)
+    return CellUnreachable(f"no cell {cell} at {endpoints}: {reason} within {waited_s:.1f} s"
+                           f"{there}")
 
 
 def request_trial(session: LinkSession, cell: str, req: TrialRequest, *,
@@ -84,12 +114,7 @@ def wait_for_info(session: LinkSession, cell: str, timeout_s: float, *,
             reason = f"{key} found but its query failed: {exc}"
     else:
         reason = f"nothing served {key}"
-    waited = time.monotonic() - t0
-    endpoints = ", ".join(session.config.connect) or "no --connect endpoint"
-    log.info("cell %s unreachable at %s after %.1f s: %s", cell, endpoints, waited, reason)
-    raise CellUnreachable(f"no cell {cell} at {endpoints}: {reason} within {waited:.1f} s "
-                          f"(start one with `baxter-pour cell --sim --cell {cell}`, or wait "
-                          f"longer with {wait_option} S)")
+    raise unreachable(session, cell, reason, time.monotonic() - t0, wait_option)
 
 
 def outcome_from_result(result: TrialResult, params: Sequence[float]) -> TrialOutcome:

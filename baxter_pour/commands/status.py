@@ -19,8 +19,8 @@ from typing import Any, Generic, TypeVar
 
 import zenoh
 
-from baxter_pour.cell.client import wait_for_info
-from baxter_pour.errors import BaxterPourError, CellUnreachable, ExitCode
+from baxter_pour.cell.client import CONTROLLER_NODE, unreachable, wait_for_info
+from baxter_pour.errors import BaxterPourError, ExitCode
 from baxter_pour.options import (
     add_cell_argument,
     add_client_session_arguments,
@@ -69,8 +69,6 @@ WAITED_LIMB = "left"
 #: Once any stream of the cell has answered, how long the others get before they count as
 #: not served (s): 4 periods of the slowest stream (a 20 Hz scale).
 STREAM_GRACE_S = 0.2
-#: The node that serves a cell's trials and identity (``baxter-pour cell``).
-CONTROLLER_NODE = "controller"
 
 
 def _wait_streams(streams: list[_Last[Any]], deadline: float) -> None:
@@ -129,11 +127,8 @@ def run_status(args: argparse.Namespace) -> int:
 
         s.watch_liveliness(keys.alive_all(cell), on_token)
         if not someone.wait(args.timeout):
-            endpoints = ", ".join(cfg.connect)
-            log.info("status: no node of cell %s alive at %s", cell, endpoints)
-            raise CellUnreachable(
-                f"no cell {cell} at {endpoints}: no node alive on {keys.alive_all(cell)} "
-                f"within {time.monotonic() - t0:.1f} s (wait longer with --timeout S)")
+            raise unreachable(s, cell, f"no node alive on {keys.alive_all(cell)}",
+                              time.monotonic() - t0, "--timeout")
         identity = "none (no controller alive)"
         if alive.get(CONTROLLER_NODE):
             try:

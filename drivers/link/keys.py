@@ -28,11 +28,13 @@ __all__ = [
     "PREFIX",
     "alive",
     "alive_all",
+    "alive_any_cell",
     "arm_command",
     "arm_command_all",
     "arm_state",
     "cell_all",
     "cell_info",
+    "cell_of_alive",
     "node_of_alive",
     "scale_tare",
     "scale_weight",
@@ -120,14 +122,28 @@ def alive_all(cell: str) -> str:
     return f"{_cell(cell)}/alive/*"
 
 
+def alive_any_cell() -> str:
+    """Every liveliness token of every cell (which cells are there?)."""
+    return f"{PREFIX}/*/alive/*"
+
+
 def cell_all(cell: str) -> str:
     """Every key of the cell."""
     return f"{_cell(cell)}/**"
 
 
-def node_of_alive(key: str) -> str:
-    """The node name of a liveliness key ``pour/<cell>/alive/<node>``."""
+def _alive_parts(key: str) -> list[str]:
     parts = str(key).split("/")
     if len(parts) != 4 or parts[0] != PREFIX or parts[2] != "alive":
         raise KeyNameError(f"{key!r} is not a liveliness key pour/<cell>/alive/<node>")
-    return validate_name(parts[3], "node")
+    return parts
+
+
+def node_of_alive(key: str) -> str:
+    """The node name of a liveliness key ``pour/<cell>/alive/<node>``."""
+    return validate_name(_alive_parts(key)[3], "node")
+
+
+def cell_of_alive(key: str) -> str:
+    """The cell name of a liveliness key ``pour/<cell>/alive/<node>``."""
+    return validate_name(_alive_parts(key)[1], "cell")
