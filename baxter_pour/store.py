@@ -9,12 +9,23 @@ crash, ``kill -9``) is marked ``interrupted`` when the store is next opened: nev
 measurement, never counted as a pour of a search. Campaigns resume from the measured
 rows (see :mod:`baxter_pour.campaign`), so nothing is lost and nothing counted twice.
 
-Export: :meth:`TrialStore.export_csv`, :meth:`TrialStore.export_json`.
+Every row also carries what the pour's outcome depends on, so that a library belongs to
+its cell and not to one campaign: ``geometry_digest`` (the cell's
+:meth:`~trajectories.cell.CellGeometry.digest`, from its description) and
+``library_digest`` (the geometry digest with whatever else of the description decides a
+pour, :data:`LIBRARY_INFO_KEYS`, e.g. a real cell's bottle and liquid as configured); see
+:func:`cell_digests`. Stores written before these columns existed are migrated in place
+when opened (the columns are added, their old rows have NULL there: a pour of an unknown
+cell, never used as a library pour of a known one).
+
+Export: :meth:`TrialStore.export_csv`, :meth:`TrialStore.export_json` (strict JSON,
+:mod:`baxter_pour.jsonio`).
 """
 
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import logging
 import os
@@ -26,16 +37,20 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Self
 
-from baxter_pour import __version__
+from baxter_pour import __version__, jsonio
 from baxter_pour.errors import StoreError
+from baxter_pour.inputs import positive_grams
 from drivers import resources
+from trajectories.cell import CellGeometry
+from trajectories.errors import CellConfigError
 
 if TYPE_CHECKING:
     from baxter_pour.trial import TrialOutcome
 
 log = logging.getLogger(__name__)
 
-__all__ = ["TRIAL_COLUMNS", "StoreError", "TrialRow", "TrialStore"]
+__all__ = ["LIBRARY_INFO_KEYS", "TRIAL_COLUMNS", "StoreError", "TrialRow", "TrialStore",
+           "cell_digests"]
 
 PARAM_COLUMNS = ("t_f_s", "rate_f_rad_s", "t_s_s", "t_r_s", "rate_r_rad_s")
 
@@ -68,19 +83,59 @@ CREATE TABLE IF NOT EXISTS trials (
     created_ns INTEGER NOT NULL,
     trial_started_ns INTEGER,
     trial_finished_ns INTEGER,
-    completed_ns INTEGER
+    completed_ns INTEGER,
+    geometry_digest TEXT,
+    library_digest TEXT
 );
 CREATE INDEX IF NOT EXISTS trials_campaign ON trials (campaign, role, search, status);
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 """
+
+#: Columns added after the first schema, with their SQL types: a store without them is
+#: migrated when opened (``ALTER TABLE ... ADD COLUMN``; old rows read NULL).
+_ADDED_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("geometry_digest", "TEXT"),
+    ("library_digest", "TEXT"),
+)
+_INDEX_LIBRARY = ("CREATE INDEX IF NOT EXISTS trials_library "
+                  "ON trials (library_digest, role, search, status)")
+#: The schema version written to ``meta`` (1: the first; 2: the digests).
+SCHEMA_VERSION = 2
+
+#: Entries of a cell's description, besides its geometry, that decide how a pour turns
+#: out: a library poured with other values of them is another cell's library.
+LIBRARY_INFO_KEYS = ("bottle", "liquid")
 
 TRIAL_COLUMNS: tuple[str, ...] = (
     "id", "trial_id", "campaign", "role", "search", "target_g", "tol_g", *PARAM_COLUMNS,
     "cell", "cell_config", "simulated", "software_version", "status", "result_status",
     "reason", "measured_g", "scale_state", "tracking_error_rad", "plan_digest",
     "plan_duration_s", "timings_s", "owner_host", "owner_pid", "created_ns",
-    "trial_started_ns", "trial_finished_ns", "completed_ns",
+    "trial_started_ns", "trial_finished_ns", "completed_ns", "geometry_digest",
+    "library_digest",
 )
+
+
+def cell_digests(info: dict[str, Any]) -> tuple[str | None, str | None]:
+    """``(geometry_digest, library_digest)`` of a cell's description (its info record or
+    ``describe()``): the geometry digest as the cell gives it (``geometry_digest``) or of
+    its ``geometry`` mapping; the library digest a sha256 of that with the
+    :data:`LIBRARY_INFO_KEYS` the description has. ``(None, None)`` for a description
+    without a geometry (its pours cannot be matched to a cell)."""
+    geometry = info.get("geometry_digest")
+    if not geometry and isinstance(info.get("geometry"), dict):
+        try:
+            geometry = CellGeometry.from_mapping(info["geometry"]).digest()
+        except CellConfigError as exc:
+            log.warning("cell %s: its description's geometry is not readable (%s); its "
+                        "pours are recorded without a geometry digest", info.get("name"), exc)
+            geometry = None
+    if not geometry:
+        return None, None
+    decided = {"geometry_digest": str(geometry),
+               **{k: info[k] for k in LIBRARY_INFO_KEYS if k in info}}
+    text = jsonio.dumps(decided, sort_keys=True, separators=(",", ":"))
+    return str(geometry), hashlib.sha256(text.encode()).hexdigest()
 
 
 @dataclass(frozen=True)
@@ -135,6 +190,7 @@ class TrialStore:
             db.execute("PRAGMA synchronous=FULL")
             db.execute("PRAGMA foreign_keys=ON")
             db.executescript(_SCHEMA)
+            self._migrate(db)
         except sqlite3.DatabaseError as exc:
             db.close()
             raise StoreError(f"{self.path} is not a usable trial store: {exc}") from exc
@@ -145,6 +201,22 @@ class TrialStore:
         resources.track(self, "trial-store", str(self.path))
         self._recover()
         return self
+
+    def _migrate(self, db: sqlite3.Connection) -> None:
+        """Add the columns a store of an older schema lacks (its rows keep their values;
+        the new columns read NULL)."""
+        have = {r["name"] for r in db.execute("PRAGMA table_info(trials)")}
+        missing = [(c, t) for c, t in _ADDED_COLUMNS if c not in have]
+        if missing:
+            with self._tx(db):
+                for col, sql_type in missing:
+                    db.execute(f"ALTER TABLE trials ADD COLUMN {col} {sql_type}")
+            log.info("trial store %s: migrated to schema %d (added %s)", self.path,
+                     SCHEMA_VERSION, ", ".join(c for c, _ in missing))
+        db.execute(_INDEX_LIBRARY)
+        db.execute("INSERT INTO meta (key, value) VALUES ('schema_version', ?) "
+                   "ON CONFLICT(key) DO UPDATE SET value = excluded.value",
+                   (json.dumps(SCHEMA_VERSION),))
 
     def close(self) -> None:
         db, self._db = self._db, None
@@ -206,17 +278,28 @@ class TrialStore:
               simulated: bool, role: str, campaign: str | None = None,
               search: str | None = None, target_g: float | None = None,
               tol_g: float | None = None) -> str:
-        """Insert a ``started`` row (committed before returning); its trial_id."""
+        """Insert a ``started`` row (committed before returning); its trial_id.
+
+        ``target_g`` and ``tol_g``, when given, must be finite and > 0 (:class:`StoreError`
+        naming the value otherwise); the cell's digests are taken from ``cell`` (see
+        :func:`cell_digests`)."""
         p = [float(v) for v in params]
         if len(p) != len(PARAM_COLUMNS):
             raise StoreError(f"params has {len(p)} values, expected {len(PARAM_COLUMNS)}")
+        if target_g is not None:
+            target_g = positive_grams("target_g", target_g, error=StoreError)
+        if tol_g is not None:
+            tol_g = positive_grams("tol_g", tol_g, error=StoreError)
+        geometry_digest, library_digest = cell_digests(cell)
         values = {
             "trial_id": trial_id, "campaign": campaign, "role": role, "search": search,
             "target_g": target_g, "tol_g": tol_g, **dict(zip(PARAM_COLUMNS, p, strict=True)),
-            "cell": str(cell.get("name", "")), "cell_config": json.dumps(cell, sort_keys=True),
+            "cell": str(cell.get("name", "")),
+            "cell_config": jsonio.dumps(cell, sort_keys=True),
             "simulated": int(bool(simulated)), "software_version": __version__,
             "status": "started", "owner_host": socket.gethostname(), "owner_pid": os.getpid(),
-            "created_ns": time.time_ns(),
+            "created_ns": time.time_ns(), "geometry_digest": geometry_digest,
+            "library_digest": library_digest,
         }
         cols = ", ".join(values)
         marks = ", ".join("?" for _ in values)
@@ -241,7 +324,7 @@ class TrialStore:
             "tracking_error_rad": err if err == err else None,
             "plan_digest": outcome.plan_digest or None,
             "plan_duration_s": dur if dur == dur else None,
-            "timings_s": json.dumps(outcome.timings_s),
+            "timings_s": jsonio.dumps(outcome.timings_s),
             "trial_started_ns": outcome.started_ns or None,
             "trial_finished_ns": outcome.finished_ns or None,
         })
@@ -270,7 +353,7 @@ class TrialStore:
         with self._tx(self.db) as db:
             db.execute("INSERT INTO meta (key, value) VALUES (?, ?) "
                        "ON CONFLICT(key) DO UPDATE SET value = excluded.value",
-                       (key, json.dumps(value)))
+                       (key, jsonio.dumps(value)))
 
     def get_meta(self, key: str, default: Any = None) -> Any:
         row = self.db.execute("SELECT value FROM meta WHERE key = ?", (key,)).fetchone()
@@ -278,11 +361,12 @@ class TrialStore:
 
     # -- reads -----------------------------------------------------------------------
     def trials(self, *, campaign: str | None = None, role: str | None = None,
-               search: str | None = None, status: str | None = None) -> list[TrialRow]:
+               search: str | None = None, status: str | None = None,
+               library_digest: str | None = None) -> list[TrialRow]:
         """Trials in insertion order, filtered by every argument that is not None."""
         where, args = [], []
         for col, val in (("campaign", campaign), ("role", role), ("search", search),
-                         ("status", status)):
+                         ("status", status), ("library_digest", library_digest)):
             if val is not None:
                 where.append(f"{col} = ?")
                 args.append(val)
@@ -291,6 +375,14 @@ class TrialStore:
 
     def count(self, **filters: str | None) -> int:
         return len(self.trials(**filters))
+
+    def library_digests(self, *, role: str = "library") -> dict[str | None, int]:
+        """How many measured rows of ``role`` each library digest has (None: rows of a
+        store from before the digests, or of a cell without a geometry)."""
+        rows = self.db.execute(
+            "SELECT library_digest, COUNT(*) AS n FROM trials WHERE role = ? AND "
+            "status = 'measured' GROUP BY library_digest ORDER BY MIN(id)", (role,))
+        return {r["library_digest"]: int(r["n"]) for r in rows}
 
     def _rows(self) -> Iterator[dict[str, Any]]:
         for r in self.db.execute("SELECT * FROM trials ORDER BY id"):
@@ -313,5 +405,4 @@ class TrialStore:
             r["timings_s"] = json.loads(r["timings_s"]) if r["timings_s"] else None
             r["simulated"] = bool(r["simulated"])
             rows.append(r)
-        p.write_text(json.dumps({"store": str(self.path), "trials": rows}, indent=1))
-        return p
+        return jsonio.write_json(p, {"store": str(self.path), "trials": rows})

@@ -9,6 +9,7 @@ robots.
 
 import logging
 
+from learner._validate import min_samples
 from learner.errors import (
     BoundsError,
     DegenerateSamplesError,
@@ -50,6 +51,7 @@ __all__ = [
     "ShapeMismatchError",
     "SingleParameterGPRLearner",
     "TargetOutOfRangeError",
+    "min_samples",
     "search",
 ]
 

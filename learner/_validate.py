@@ -37,6 +37,15 @@ def check_bounds(bounds: ArrayLike) -> FloatArray:
     return b
 
 
+def min_samples(n_params: int) -> int:
+    """The fewest samples the learners take for ``n_params`` parameters: n + 2, so that a
+    local plane (n + 1 coefficients) can be cross-validated."""
+    return n_params + 2
+
+
+_min_samples = min_samples
+
+
 def check_samples(
     X: ArrayLike, y: ArrayLike, bounds: FloatArray, *, min_samples: int | None = None
 ) -> tuple[FloatArray, FloatArray]:
@@ -52,7 +61,7 @@ def check_samples(
         raise ShapeMismatchError(
             f"y must have shape ({Xa.shape[0]},) to match X, got {ya.shape}"
         )
-    need = n + 2 if min_samples is None else min_samples
+    need = _min_samples(n) if min_samples is None else min_samples
     if Xa.shape[0] < need:
         raise InsufficientSamplesError(
             f"need at least {need} samples (n + 2 for n = {n}), got {Xa.shape[0]}"

@@ -10,9 +10,14 @@ recorded in the :class:`~baxter_pour.store.TrialStore` before it is requested.
 - :mod:`.protocols`: the paper's Fig. 2 and Fig. 3 protocols and their summaries;
 - :mod:`.reports`: tables, plots and the written report.
 
-Resuming: a library draw or a search pour is identified in the store by its campaign,
-role and search key. On restart the measured (and failed) rows are replayed in order and
-the campaign goes on from there; a row left ``started`` by a killed process is
+The library belongs to the cell (its geometry digest, and a real cell's bottle and
+liquid: :func:`~baxter_pour.store.cell_digests`), not to a campaign or a method: any
+method, in any campaign, learns from the library pours the store holds for that cell.
+
+Resuming: a library draw is identified in the store by the cell's library digest, its
+draw index and its parameters; a search pour by its campaign, role and search key. On
+restart the measured (and failed) rows are replayed in order and the campaign goes on
+from there; a row left ``started`` by a killed process is
 ``interrupted``, is not a measurement, and the deterministic learner proposes that pour
 again. So nothing is lost and nothing is counted twice.
 
@@ -25,10 +30,18 @@ from __future__ import annotations
 
 import logging
 
-from baxter_pour.campaign.library import Library, LibraryConfig, ensure_library
+from baxter_pour.campaign.library import (
+    LEARNER_MIN_POURS,
+    Library,
+    LibraryConfig,
+    LibraryTooSmall,
+    check_library_size,
+    ensure_library,
+)
 from baxter_pour.campaign.protocols import (
     fig2_targets,
     fig3_bins,
+    parse_tols,
     run_fig2,
     run_fig3,
     summary_table,
@@ -41,24 +54,33 @@ from baxter_pour.campaign.runner import (
     recorded_trial,
     wait_for_cell,
 )
-from baxter_pour.campaign.search import SearchOutcome, make_learner, run_search
+from baxter_pour.campaign.search import (
+    SearchOutcome,
+    make_learner,
+    run_search,
+    warn_if_unreachable,
+)
 from baxter_pour.errors import CampaignError
 
 log = logging.getLogger(__name__)
 
 __all__ = [
+    "LEARNER_MIN_POURS",
     "CampaignError",
     "Library",
     "LibraryConfig",
+    "LibraryTooSmall",
     "LinkRunner",
     "SearchOutcome",
     "TrialRunner",
+    "check_library_size",
     "embedded_sim_cell",
     "ensure_library",
     "fig2_targets",
     "fig3_bins",
     "format_table",
     "make_learner",
+    "parse_tols",
     "plot_fig2",
     "plot_fig3",
     "recorded_trial",
@@ -67,5 +89,6 @@ __all__ = [
     "run_search",
     "summary_table",
     "wait_for_cell",
+    "warn_if_unreachable",
     "write_report",
 ]

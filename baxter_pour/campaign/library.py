@@ -1,27 +1,59 @@
-"""The initial random library of a campaign: random pours, those that poured nothing or
-everything dropped (as the paper dropped pours of 0 or all 450 g)."""
+"""The cell's library: random pours, those that poured nothing or everything dropped (as
+the paper dropped pours of 0 or all 450 g).
+
+The library belongs to the cell, not to a campaign or a method: its draws are one
+deterministic sequence per seed (:meth:`LibraryConfig.draws`, each a prefix of a longer
+one), and every library pour is stored with the cell's library digest
+(:func:`~baxter_pour.store.cell_digests`: its geometry, and a real cell's bottle and
+liquid). :func:`ensure_library` takes the first draws of that sequence that this cell
+already poured, whichever campaign poured them, and pours only the missing ones; library
+pours of another cell (another digest) are not used, and it says so.
+"""
 
 from __future__ import annotations
 
 import logging
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
 from baxter_pour.campaign.runner import TrialRunner, format_params, recorded_trial
-from baxter_pour.errors import CampaignError
+from baxter_pour.errors import CampaignError, ExitCode
+from baxter_pour.inputs import at_least
 from baxter_pour.progress import note, progress
-from baxter_pour.store import TrialStore
-from baxter_pour.trial import TrialOutcome
+from baxter_pour.store import TrialRow, TrialStore, cell_digests
+from learner import min_samples
 from trajectories.tilt import TILT_PARAM_BOUNDS
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Library", "LibraryConfig", "ensure_library"]
+__all__ = ["LEARNER_MIN_POURS", "Library", "LibraryConfig", "LibraryTooSmall",
+           "check_library_size", "ensure_library"]
 
 FloatArray = NDArray[np.float64]
+
+#: The fewest library pours the learners start from (n + 2 for the five tilt parameters).
+LEARNER_MIN_POURS = min_samples(TILT_PARAM_BOUNDS.shape[0])
+_WHY_MIN = (f"the learners need at least {LEARNER_MIN_POURS} pours to start from, n + 2 for "
+            f"n = {TILT_PARAM_BOUNDS.shape[0]} tilt parameters")
+
+
+class LibraryTooSmall(CampaignError):
+    """The library's pours were poured, but too few were kept for the learners (exit 1:
+    the campaign ran and failed; the arguments were valid)."""
+
+    exit_code = ExitCode.FAILED
+
+
+def check_library_size(pours: int, keep: int | None) -> None:
+    """Refuse a library too small for the learners, before anything pours
+    (``--library-pours``, ``--library-keep``)."""
+    if keep is None:
+        at_least("--library-pours", pours, LEARNER_MIN_POURS, why=_WHY_MIN)
+    else:
+        at_least("--library-keep", keep, LEARNER_MIN_POURS, why=_WHY_MIN)
 
 
 @dataclass(frozen=True)
@@ -34,7 +66,6 @@ class LibraryConfig:
     the paper dropped pours of 0 or all 450 g. ``seed``: the draws' random stream.
     """
 
-    name: str = "library"
     pours: int = 40
     keep: int | None = None
     max_pours: int = 400
@@ -43,11 +74,10 @@ class LibraryConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        if self.pours < 1 or self.max_pours < 1:
-            raise CampaignError(f"library pours ({self.pours}) and max_pours "
-                                f"({self.max_pours}) must be >= 1")
-        if self.keep is not None and self.keep < 1:
-            raise CampaignError(f"library keep must be >= 1, got {self.keep}")
+        check_library_size(self.pours, self.keep)
+        if self.keep is not None:
+            at_least("library max_pours", self.max_pours, self.keep,
+                     why=f"draws to keep {self.keep}")
         if not 0 <= self.nothing_g < self.everything_g:
             raise CampaignError(f"need 0 <= nothing_g ({self.nothing_g}) < everything_g "
                                 f"({self.everything_g})")
@@ -64,70 +94,119 @@ class LibraryConfig:
 
 @dataclass
 class Library:
-    """The kept pours (``X`` parameters, ``y`` grams) and how many were drawn, dropped
-    and failed."""
+    """The kept pours (``X`` parameters, ``y`` grams, ``trial_ids`` their rows), how many
+    were drawn, dropped and failed, and how many of them this call poured (``poured``;
+    the rest were in the store)."""
 
     X: FloatArray
     y: FloatArray
     drawn: int
     dropped: int
     failed: int
+    trial_ids: list[str] = field(default_factory=list)
+    poured: int = 0
+    digest: str | None = None
+
+
+def _stored_draws(store: TrialStore, digest: str | None,
+                  draws: FloatArray) -> dict[int, TrialRow]:
+    """The cell's finished library rows that are draws of this sequence, by draw index
+    (a row whose parameters are not the draw's is another seed's)."""
+    found: dict[int, TrialRow] = {}
+    if digest is None:
+        return found
+    for row in store.trials(role="library", library_digest=digest):
+        if row["status"] not in ("measured", "failed"):
+            continue
+        try:
+            i = int(str(row["search"]).removeprefix("draw-"))
+        except ValueError:
+            continue
+        if 0 <= i < len(draws) and i not in found and np.allclose(row.params, draws[i],
+                                                                 rtol=0, atol=1e-12):
+            found[i] = row
+    return found
+
+
+def _say_other_libraries(store: TrialStore, digest: str | None,
+                         say: Callable[[str], None]) -> None:
+    others = {d: n for d, n in store.library_digests().items() if d != digest}
+    if not others:
+        return
+    parts = [f"{n} of " + ("an unknown cell (a store from before digests)" if d is None
+                           else f"cell {d[:12]}") for d, n in others.items()]
+    msg = (f"library pours not used: {', '.join(parts)} (another geometry, bottle or "
+           f"liquid than this cell's {digest[:12] if digest else 'unknown'})")
+    log.warning("%s", msg)
+    say(msg)
 
 
 def ensure_library(store: TrialStore, runner: TrialRunner, config: LibraryConfig, *,
                    campaign: str, say: Callable[[str], None] = note) -> Library:
-    """The library of ``campaign`` in the store, drawing (or resuming) the missing pours.
+    """The cell's library in the store, drawing (or resuming) the missing pours; the new
+    pours are recorded under ``campaign``.
 
-    ``say``: where the summary line goes (default: the progress display)."""
+    ``say``: where the summary lines go (default: the progress display)."""
     draws = config.draws()
-    done: dict[int, TrialOutcome | None] = {}
+    _, digest = cell_digests(runner.describe())
+    if digest is None:
+        log.warning("cell %s describes no geometry: its library cannot be matched to "
+                    "earlier pours", runner.cell)
+    stored = _stored_draws(store, digest, draws)
+    _say_other_libraries(store, digest, say)
+    done: dict[int, TrialRow | None] = {}
     X: list[FloatArray] = []
     y: list[float] = []
-    dropped = failed = 0
+    ids: list[str] = []
+    dropped = failed = poured = 0
 
-    def account(i: int, grams: float | None) -> None:
+    def account(i: int, row: TrialRow | None) -> None:
         nonlocal dropped, failed
+        done[i] = row
+        grams = row["measured_g"] if row is not None and row["status"] == "measured" else None
         if grams is None:
             failed += 1
         elif config.kept(grams):
             X.append(draws[i])
-            y.append(grams)
+            y.append(float(grams))
+            ids.append(str(row["trial_id"]) if row is not None else "")
         else:
             dropped += 1
-
-    for row in store.trials(campaign=campaign, role="library"):
-        if row["status"] in ("measured", "failed"):
-            i = int(str(row["search"]).removeprefix("draw-"))
-            if i not in done:
-                done[i] = None
-                account(i, row["measured_g"] if row["status"] == "measured" else None)
-    if done:
-        log.info("library %s of campaign %s: resuming after %d pour(s) in the store",
-                 config.name, campaign, len(done))
 
     def finished() -> bool:
         if config.keep is not None:
             return len(X) >= config.keep or len(done) >= len(draws)
         return len(done) >= len(draws)
 
+    # The first draws the store holds, in order; from the first missing one on, pour.
+    for i in range(len(draws)):
+        if finished() or i not in stored:
+            break
+        account(i, stored[i])
+    if done:
+        log.info("library of cell %s: %d pour(s) already in the store", runner.cell,
+                 len(done))
+
     if not finished():
         total = config.keep if config.keep is not None else len(draws)
         unit = "kept" if config.keep is not None else "pours"
         with progress(total=total, initial=len(X) if config.keep else len(done),
-                      desc=f"library {config.name}", unit=unit, leave=False) as bar:
+                      desc="library pours", unit=unit, leave=False) as bar:
             for i in range(len(draws)):
                 if finished():
                     break
                 if i in done:
                     continue
+                if i in stored:
+                    account(i, stored[i])
+                    continue
                 out = recorded_trial(store, runner, draws[i].tolist(), role="library",
                                      campaign=campaign, search=f"draw-{i}", target_g=None,
                                      tol_g=None)
-                done[i] = out
+                poured += 1
                 before = len(X)
-                account(i, out.measured_g if out.ok else None)
-                if config.keep is None or len(X) > before:
-                    bar.update(1)
+                rows = store.trials(role="library", campaign=campaign, search=f"draw-{i}")
+                account(i, rows[-1] if rows else None)
                 state = ("kept" if len(X) > before else
                          f"failed: {out.reason}" if not out.ok else "dropped")
                 if not out.ok:
@@ -136,15 +215,19 @@ def ensure_library(store: TrialStore, runner: TrialRunner, config: LibraryConfig
                 note(f"library pour {i + 1:3d}: {format_params(draws[i].tolist())} -> "
                      + (f"{out.measured_g:6.1f} g" if out.ok and out.measured_g is not None
                         else "   --  ") + f"  {state}")
+                if config.keep is None or len(X) > before:
+                    bar.update(1)
     lib = Library(np.array(X).reshape(-1, draws.shape[1]), np.array(y), len(done), dropped,
-                  failed)
-    summary = (f"library {config.name!r}: {len(lib.y)} pours kept of {lib.drawn} drawn "
-               f"({lib.dropped} dropped as nothing/everything, {lib.failed} failed)")
+                  failed, ids, poured, digest)
+    summary = (f"library of cell {runner.cell}: {len(lib.y)} pours kept of {lib.drawn} drawn "
+               f"({lib.dropped} dropped as nothing/everything, {lib.failed} failed); "
+               + (f"{poured} poured now, {lib.drawn - poured} from the store" if poured
+                  else "all from the store, none poured now"))
     log.info("%s", summary)
     say(summary)
-    if len(lib.y) < 2:
-        raise CampaignError(
-            f"the library has only {len(lib.y)} usable pours of {lib.drawn}: draw more "
-            f"(--library-pours or --library-keep)"
+    if len(lib.y) < LEARNER_MIN_POURS:
+        raise LibraryTooSmall(
+            f"the library has only {len(lib.y)} usable pours of {lib.drawn}, the learners "
+            f"need {LEARNER_MIN_POURS}: draw more (--library-pours or --library-keep)"
         )
     return lib

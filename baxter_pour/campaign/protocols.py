@@ -14,16 +14,35 @@ import numpy as np
 from baxter_pour.campaign.library import LibraryConfig, ensure_library
 from baxter_pour.campaign.runner import TrialRunner
 from baxter_pour.campaign.search import SearchOutcome, run_search
+from baxter_pour.errors import CampaignError
+from baxter_pour.inputs import at_least, positive_grams
 from baxter_pour.progress import note, progress
 from baxter_pour.store import TrialStore
 
 log = logging.getLogger(__name__)
 
-__all__ = ["fig2_targets", "fig3_bins", "run_fig2", "run_fig3", "summary_table"]
+__all__ = ["fig2_targets", "fig3_bins", "parse_tols", "run_fig2", "run_fig3",
+           "summary_table"]
 
 
 def fig2_targets(n: int = 12, low_g: float = 100.0, high_g: float = 400.0) -> list[float]:
-    return [float(v) for v in np.linspace(low_g, high_g, n)]
+    """``n`` targets spread evenly over ``[low_g, high_g]`` (``--targets``, ``--low``,
+    ``--high``: checked, :class:`CampaignError` naming the value)."""
+    at_least("--targets", n, 1)
+    low = positive_grams("--low", low_g)
+    high = positive_grams("--high", high_g)
+    if high < low or (n > 1 and high == low):
+        raise CampaignError(f"--low {low:g} g and --high {high:g} g: need low < high "
+                            f"for {n} targets")
+    return [float(v) for v in np.linspace(low, high, n)]
+
+
+def parse_tols(text: str) -> list[float]:
+    """``--tols``: comma-separated tolerances, grams, each finite and > 0."""
+    parts = [t.strip() for t in str(text).split(",") if t.strip()]
+    if not parts:
+        raise CampaignError(f"--tols {text!r}: give one or more tolerances, grams (e.g. 10,20)")
+    return [positive_grams("--tols", t) for t in parts]
 
 
 def summary_table(searches: Sequence[SearchOutcome]) -> list[dict[str, Any]]:
@@ -51,12 +70,10 @@ def run_fig2(store: TrialStore, runner: TrialRunner, library: LibraryConfig, *,
             s = run_search(store, runner, lib.X, lib.y, target_g=target, tol_g=tol,
                            method=method, campaign=campaign,
                            search=f"fig2/{method}/tol={tol:g}/target={target:.1f}",
-                           max_pours=max_pours)
+                           max_pours=max_pours, ids0=lib.trial_ids)
             searches.append(s)
             bar.update(1)
-            note(f"{method} tol {tol:g} g target {target:.1f} g: {s.pours} pours, "
-                      + ("hit" if s.success else f"MISS ({s.reason})")
-                      + (f", best {s.best_g:.1f} g" if s.best_g is not None else ""))
+            note(f"{method} tol {tol:g} g target {target:.1f} g: {s.summary()}")
     return {"protocol": "fig2", "campaign": campaign, "library": asdict(library),
             "library_kept": len(lib.y), "library_drawn": lib.drawn,
             "library_grams": lib.y.tolist(), "targets_g": list(targets_g),
@@ -75,24 +92,25 @@ def run_fig3(store: TrialStore, runner: TrialRunner, library: LibraryConfig, *,
     with progress(total=len(jobs) * len(targets_g), desc="fig3 searches",
                   unit="target") as bar:
         for method, rep in jobs:
-            X, Y = lib.X.copy(), lib.y.copy()
+            X, Y, ids = lib.X.copy(), lib.y.copy(), list(lib.trial_ids)
             for target in targets_g:
                 s = run_search(store, runner, X, Y, target_g=target, tol_g=tol_g,
                                method=method, campaign=campaign,
                                search=f"fig3/{method}/rep={rep}/target={target:.1f}",
-                               max_pours=max_pours)
+                               max_pours=max_pours, ids0=ids)
                 d = s.to_dict()
                 d["repeat"] = rep
                 searches.append(d)
                 # Keep every pour of this search (measured ones) for the next target.
                 for row in store.trials(campaign=campaign, role="search",
                                         search=f"fig3/{method}/rep={rep}/target={target:.1f}",
-                                        status="measured"):
+                                        status="measured", library_digest=lib.digest):
                     X = np.vstack([X, row.params])
                     Y = np.append(Y, float(row["measured_g"]))
+                    ids.append(str(row["trial_id"]))
                 bar.update(1)
                 note(f"{method} rep {rep} target {target:.1f} g (library {s.library_size})"
-                          f": {s.pours} pours" + ("" if s.success else f" MISS ({s.reason})"))
+                     f": {s.summary()}")
     summary = fig3_bins(searches, tol_g=tol_g)
     return {"protocol": "fig3", "campaign": campaign, "library": asdict(library),
             "library_kept": len(lib.y), "library_drawn": lib.drawn, "tol_g": tol_g,

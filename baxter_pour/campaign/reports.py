@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 from collections import Counter
@@ -12,13 +11,18 @@ from typing import Any
 
 import numpy as np
 
+from baxter_pour.jsonio import write_json
+
 log = logging.getLogger(__name__)
 
 __all__ = ["format_table", "plot_fig2", "plot_fig3", "write_report"]
 
 
 def format_table(rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> str:
+    """Rows as a right-aligned text table; a missing number (None, NaN) reads ``-``."""
     def cell(v: Any) -> str:
+        if v is None:
+            return "-"
         if isinstance(v, float):
             return f"{v:.2f}" if not math.isnan(v) else "-"
         return str(v)
@@ -111,10 +115,11 @@ def plot_fig3(report: dict[str, Any], path: Path) -> Path:
 
 
 def write_report(report: dict[str, Any], out: Path) -> list[Path]:
+    """``<protocol>.json`` (strict JSON: a missing number is ``null``) and
+    ``<protocol>.png`` in ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     name = report["protocol"]
-    paths = [out / f"{name}.json"]
-    paths[0].write_text(json.dumps(report, indent=1))
+    paths = [write_json(out / f"{name}.json", report)]
     plot = plot_fig2 if name == "fig2" else plot_fig3
     paths.append(plot(report, out / f"{name}.png"))
     return paths

@@ -4,6 +4,7 @@ of that search already in the store."""
 from __future__ import annotations
 
 import logging
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -12,14 +13,15 @@ from numpy.typing import NDArray
 
 from baxter_pour.campaign.runner import TrialRunner, format_params, recorded_trial
 from baxter_pour.errors import CampaignError
-from baxter_pour.progress import note
-from baxter_pour.store import TrialStore
+from baxter_pour.inputs import at_least, positive_grams
+from baxter_pour.progress import note, progress
+from baxter_pour.store import TrialStore, cell_digests
 from learner import GreedyGPRLearner, Learner, LearnerError, LocalModelLearner
 from trajectories.tilt import TILT_PARAM_BOUNDS
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SearchOutcome", "make_learner", "run_search"]
+__all__ = ["SearchOutcome", "make_learner", "run_search", "warn_if_unreachable"]
 
 FloatArray = NDArray[np.float64]
 
@@ -38,9 +40,25 @@ def make_learner(method: str, tol_g: float) -> Learner:
     raise CampaignError(f"unknown method {method!r}: use local or gpr")
 
 
+def warn_if_unreachable(target_g: float, y: FloatArray, *, what: str = "the library") -> bool:
+    """Warn (log and progress line) when ``target_g`` lies outside the grams ``y`` that
+    ``what`` reached: the learners extrapolate then, and may not reach it. Not a refusal.
+    True if it warned."""
+    if not len(y) or float(np.min(y)) <= target_g <= float(np.max(y)):
+        return False
+    msg = (f"target {target_g:g} g is outside what {what} reached "
+           f"({float(np.min(y)):.1f}-{float(np.max(y)):.1f} g): the learner extrapolates "
+           "and may not reach it")
+    log.warning("%s", msg)
+    note(f"warning: {msg}")
+    return True
+
+
 @dataclass
 class SearchOutcome:
-    """One target's search: ``pours`` measured new pours, ``success`` a hit within tol."""
+    """One target's search: ``pours`` measured new pours, ``success`` a hit within tol;
+    ``best_trial_id`` the stored row of the pour nearest the target (``best_g``), one of
+    the library's when ``pours`` is 0."""
 
     method: str
     target_g: float
@@ -53,25 +71,54 @@ class SearchOutcome:
     failed_trials: int = 0
     reason: str = ""
     history_g: list[float] = field(default_factory=list)
+    best_trial_id: str | None = None
+
+    @property
+    def hit_in_library(self) -> bool:
+        """The library already held a pour within tolerance: nothing was poured."""
+        return self.success and self.pours == 0
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
+    def summary(self) -> str:
+        """One line for the operator: what the search did and where its best pour is."""
+        best = (f"trial {self.best_trial_id or '?'}, {self.best_g:.1f} g"
+                if self.best_g is not None else "no measured pour")
+        if self.hit_in_library:
+            return f"the library already holds a pour within tolerance: {best}"
+        if self.success:
+            return f"hit after {self.pours} pour(s): {best}"
+        return f"MISS after {self.pours} pour(s) ({self.reason}); nearest: {best}"
+
 
 def run_search(store: TrialStore, runner: TrialRunner, X0: FloatArray, y0: FloatArray, *,
                target_g: float, tol_g: float, method: str, campaign: str, search: str,
-               max_pours: int = 20, show: bool = True) -> SearchOutcome:
+               max_pours: int = 20, show: bool = True, ids0: Sequence[str] | None = None,
+               bar: bool = False) -> SearchOutcome:
     """Pour until one lands within ``tol_g`` of ``target_g`` (or ``max_pours``), resuming
-    the pours of ``search`` already in the store."""
+    the pours of ``search`` on this cell already in the store.
+
+    ``ids0``: the trial ids of the rows of ``y0`` (for :attr:`SearchOutcome.best_trial_id`);
+    ``bar``: a progress display of the pours (``show``: a line per pour)."""
+    target_g = positive_grams("target", target_g)
+    tol_g = positive_grams("tolerance", tol_g)
+    at_least("max_pours", max_pours, 1)
     X = np.array(X0, dtype=float).reshape(-1, TILT_PARAM_BOUNDS.shape[0])
     Y = np.array(y0, dtype=float)
+    ids: list[str | None] = list(ids0) if ids0 is not None else [None] * len(Y)
+    if len(ids) != len(Y):
+        raise CampaignError(f"ids0 has {len(ids)} trial ids for {len(Y)} library pours")
     history: list[float] = []
     failures = consecutive_failures = 0
     reason = ""
-    for row in store.trials(campaign=campaign, role="search", search=search):
+    _, digest = cell_digests(runner.describe())
+    for row in store.trials(campaign=campaign, role="search", search=search,
+                            library_digest=digest):
         if row["status"] == "measured":
             X = np.vstack([X, row.params])
             Y = np.append(Y, float(row["measured_g"]))
+            ids.append(str(row["trial_id"]))
             history.append(float(row["measured_g"]))
             consecutive_failures = 0
         elif row["status"] == "failed":
@@ -84,43 +131,51 @@ def run_search(store: TrialStore, runner: TrialRunner, X0: FloatArray, y0: Float
         return SearchOutcome(method, target_g, tol_g, len(history), success,
                              float(Y[k]) if k >= 0 else None,
                              X[k].tolist() if k >= 0 else None, len(y0), failures, why,
-                             history)
+                             history, ids[k] if k >= 0 else None)
 
     learner = make_learner(method, tol_g)
-    while True:
-        if len(Y) and np.min(np.abs(Y - target_g)) <= tol_g:
-            return result(True)
-        if consecutive_failures >= 2:
-            log.warning("search %s abandoned: two failed trials in a row; last: %s",
-                        search, reason)
-            return result(False, f"two failed trials in a row; last: {reason}")
-        if len(history) >= max_pours:
-            log.warning("search %s: no pour within %g g after %d pours", search, tol_g,
-                        max_pours)
-            return result(False, f"no pour within {tol_g} g after {max_pours} pours")
-        try:
-            x = [float(v) for v in np.asarray(learner.propose(X, Y, target_g), dtype=float)]
-        except LearnerError as exc:
-            log.warning("search %s: learner stopped: %s", search, exc)
-            return result(False, f"learner stopped: {exc}")
-        out = recorded_trial(store, runner, x, role="search", campaign=campaign,
-                             search=search, target_g=target_g, tol_g=tol_g)
-        if not out.ok or out.measured_g is None:
-            failures += 1
-            consecutive_failures += 1
-            reason = out.reason
-            if consecutive_failures < 2:
-                log.warning("search %s: trial %s (%s); retrying once", search,
-                            out.status.value, out.reason)
+    with progress(total=max_pours, initial=min(len(history), max_pours),
+                  desc=f"search {target_g:g} g", unit="pour", leave=False,
+                  disable=not bar) as display:
+        while True:
+            if len(Y) and np.min(np.abs(Y - target_g)) <= tol_g:
+                return result(True)
+            if consecutive_failures >= 2:
+                log.warning("search %s abandoned: two failed trials in a row; last: %s",
+                            search, reason)
+                return result(False, f"two failed trials in a row; last: {reason}")
+            if len(history) >= max_pours:
+                log.warning("search %s: no pour within %g g after %d pours", search, tol_g,
+                            max_pours)
+                return result(False, f"no pour within {tol_g} g after {max_pours} pours")
+            try:
+                x = [float(v) for v in np.asarray(learner.propose(X, Y, target_g),
+                                                  dtype=float)]
+            except LearnerError as exc:
+                log.warning("search %s: learner stopped: %s", search, exc)
+                return result(False, f"learner stopped: {exc}")
+            out = recorded_trial(store, runner, x, role="search", campaign=campaign,
+                                 search=search, target_g=target_g, tol_g=tol_g)
+            if not out.ok or out.measured_g is None:
+                failures += 1
+                consecutive_failures += 1
+                reason = out.reason
+                if consecutive_failures < 2:
+                    log.warning("search %s: trial %s (%s); retrying once", search,
+                                out.status.value, out.reason)
+                if show:
+                    note(f"  {search} pour {len(history) + 1}: {format_params(x)} -> "
+                         f"{out.status.value}: {out.reason}")
+                continue
+            consecutive_failures = 0
+            g = float(out.measured_g)
+            X = np.vstack([X, x])
+            Y = np.append(Y, g)
+            rows = store.trials(campaign=campaign, role="search", search=search,
+                                status="measured")
+            ids.append(str(rows[-1]["trial_id"]) if rows else None)
+            history.append(g)
+            display.update(1)
             if show:
-                note(f"  {search} pour {len(history) + 1}: {format_params(x)} -> "
-                     f"{out.status.value}: {out.reason}")
-            continue
-        consecutive_failures = 0
-        g = float(out.measured_g)
-        X = np.vstack([X, x])
-        Y = np.append(Y, g)
-        history.append(g)
-        if show:
-            note(f"  {search} pour {len(history)}: {format_params(x)} -> {g:6.1f} g "
-                 f"(error {g - target_g:+6.1f} g)")
+                note(f"  {search} pour {len(history)}: {format_params(x)} -> {g:6.1f} g "
+                     f"(error {g - target_g:+6.1f} g)")

@@ -9,16 +9,21 @@ from pathlib import Path
 from typing import Any
 
 from baxter_pour.campaign import (
+    LibraryConfig,
+    check_library_size,
     ensure_library,
     fig2_targets,
     format_table,
+    parse_tols,
     run_fig2,
     run_fig3,
     run_search,
+    warn_if_unreachable,
     write_report,
 )
 from baxter_pour.commands import common
 from baxter_pour.errors import CampaignError
+from baxter_pour.inputs import at_least, positive_grams
 from baxter_pour.progress import note
 from baxter_pour.store import TrialStore
 from trajectories.tilt import TILT_PARAM_NAMES
@@ -28,27 +33,37 @@ log = logging.getLogger(__name__)
 __all__ = ["register"]
 
 
+def checked_library_config(args: argparse.Namespace) -> LibraryConfig:
+    """The library options, checked before anything pours (exit 2 naming the value)."""
+    check_library_size(args.library_pours, args.library_keep)
+    return common.library_config(args)
+
+
 def run_learn(args: argparse.Namespace) -> int:
-    if not args.tol > 0:
-        raise CampaignError(f"--tol must be > 0 g, got {args.tol}")
+    target_g = positive_grams("--target", args.target)
+    tol_g = positive_grams("--tol", args.tol)
+    at_least("--max-pours", args.max_pours, 1)
+    library = checked_library_config(args)
     campaign = args.campaign_name or f"learn-{args.method}"
     with TrialStore(args.store) as store, common.runner(args, "learn") as runner:
         if store.recovered:
             log.warning("store: %d interrupted trial(s) from a killed run marked "
                         "interrupted (not used)", len(store.recovered))
-        lib = ensure_library(store, runner, common.library_config(args), campaign=campaign)
-        search = f"{args.method}/tol={args.tol:g}/target={args.target:.1f}"
-        note(f"learning target {args.target:g} g ± {args.tol:g} g with {args.method} "
+        lib = ensure_library(store, runner, library, campaign=campaign)
+        warn_if_unreachable(target_g, lib.y)
+        search = f"{args.method}/tol={tol_g:g}/target={target_g:.1f}"
+        note(f"learning target {target_g:g} g ± {tol_g:g} g with {args.method} "
              f"(cell {runner.cell}, store {args.store})")
-        s = run_search(store, runner, lib.X, lib.y, target_g=args.target, tol_g=args.tol,
+        s = run_search(store, runner, lib.X, lib.y, target_g=target_g, tol_g=tol_g,
                        method=args.method, campaign=campaign, search=search,
-                       max_pours=args.max_pours)
+                       max_pours=args.max_pours, ids0=lib.trial_ids, bar=True)
     row = {"target_g": s.target_g, "tol_g": s.tol_g, "method": s.method,
            "library": s.library_size, "pours": s.pours, "hit": s.success,
-           "best_g": s.best_g if s.best_g is not None else float("nan"),
-           "error_g": (s.best_g - s.target_g) if s.best_g is not None else float("nan")}
+           "best_g": s.best_g, "error_g": (s.best_g - s.target_g) if s.best_g is not None
+           else None}
     print()
     print(format_table([row], list(row)))
+    print(s.summary())
     if s.best_params is not None:
         print("best parameters: " + ", ".join(
             f"{n} = {v:.4f}" for n, v in zip(TILT_PARAM_NAMES, s.best_params, strict=True)))
@@ -63,18 +78,26 @@ def run_campaign(args: argparse.Namespace) -> int:
     for m in methods:
         if m not in ("local", "gpr"):
             raise CampaignError(f"--methods: unknown method {m!r}; use local and/or gpr")
+    if not methods:
+        raise CampaignError(f"--methods {args.methods!r}: name local and/or gpr")
     targets = fig2_targets(args.targets, args.low, args.high)
+    at_least("--max-pours", args.max_pours, 1)
+    if args.protocol == "fig2":
+        tols = parse_tols(args.tols)
+    else:
+        tol_g = positive_grams("--tol", args.tol)
+        at_least("--repeats", args.repeats, 1)
+    library = checked_library_config(args)
     campaign = args.campaign_name or f"{args.protocol}"
     out = Path(args.out)
     with TrialStore(args.store) as store, common.runner(args, "campaign") as runner:
         if args.protocol == "fig2":
-            tols = [float(t) for t in args.tols.split(",")]
-            report = run_fig2(store, runner, common.library_config(args), campaign=campaign,
+            report = run_fig2(store, runner, library, campaign=campaign,
                               methods=methods, tols_g=tols, targets_g=targets,
                               max_pours=args.max_pours)
         else:
-            report = run_fig3(store, runner, common.library_config(args), campaign=campaign,
-                              methods=methods, tol_g=args.tol, targets_g=targets,
+            report = run_fig3(store, runner, library, campaign=campaign,
+                              methods=methods, tol_g=tol_g, targets_g=targets,
                               repeats=args.repeats, max_pours=args.max_pours)
     report["store"] = args.store
     rows = report["summary"]
@@ -83,7 +106,7 @@ def run_campaign(args: argparse.Namespace) -> int:
         for r in rows:
             g = by.get(("gpr", r["tol_g"]))
             r["vs_gpr"] = (r["mean_pours"] / g["mean_pours"]
-                           if g and g["mean_pours"] > 0 and r["method"] != "gpr" else float("nan"))
+                           if g and g["mean_pours"] > 0 and r["method"] != "gpr" else None)
         cols = ["method", "tol_g", "targets", "hits", "mean_pours", "max_pours", "vs_gpr"]
     else:
         cols = ["method", "tol_g", "library_from", "library_to", "targets", "hits",

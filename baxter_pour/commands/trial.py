@@ -58,7 +58,10 @@ def register(subparsers: Any) -> None:
     options.add_tilt_arguments(p)
     p.add_argument("--target", type=float, default=None, help="target mass, grams (recorded)")
     p.add_argument("--json", action="store_true", help="print the result as one JSON line")
-    p.add_argument("--store", default=None, help="also record the trial in this trial store")
+    p.add_argument("--store", default=common.DEFAULT_STORE,
+                   help=f"record the trial in this trial store (default {common.DEFAULT_STORE})")
+    p.add_argument("--no-store", dest="store", action="store_const", const=None,
+                   help="do not record the trial")
     common.add_timeouts(p)
     options.add_client_session_arguments(p)
     p.set_defaults(func=run_trial_cmd)

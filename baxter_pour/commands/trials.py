@@ -12,6 +12,7 @@ from baxter_pour.campaign import (
 )
 from baxter_pour.commands import common
 from baxter_pour.errors import CampaignError
+from baxter_pour.inputs import at_least
 from baxter_pour.store import TRIAL_COLUMNS, TrialStore
 
 log = logging.getLogger(__name__)
@@ -37,18 +38,23 @@ def run_trials(args: argparse.Namespace) -> int:
                 raise CampaignError(f"--out {out}: use a .csv or .json file name")
             print(f"wrote {store.count()} trials to {out}")
             return 0
+        at_least("--last", args.last, 1)
         rows = store.trials(campaign=args.campaign, status=args.status)
+        listed = rows[-args.last:]
         shown = [{
             "id": r["id"], "campaign": r["campaign"] or "", "role": r["role"],
             "search": r["search"] or "", "status": r["status"],
-            "grams": r["measured_g"] if r["measured_g"] is not None else float("nan"),
+            "grams": r["measured_g"],
             "params": " ".join(f"{v:.3f}" for v in r.params),
             "sim": "yes" if r["simulated"] else "no",
             "reason": (r["reason"] or "")[:60],
-        } for r in rows[-args.last:]]
+        } for r in listed]
         print(format_table(shown, ["id", "campaign", "role", "search", "status", "grams",
                                    "params", "sim", "reason"]))
-        print(f"{len(rows)} trial(s); columns of an export: {len(TRIAL_COLUMNS)}")
+        which = ", ".join(f"{k} {v}" for k, v in (("campaign", args.campaign),
+                                                  ("status", args.status)) if v)
+        print(f"{len(listed)} of {len(rows)} trial(s)" + (f" ({which})" if which else "")
+              + f"; columns of an export: {len(TRIAL_COLUMNS)}")
     return 0
 
 
