@@ -46,3 +46,18 @@ def test_a_bad_robot_config_names_the_problem(tmp_path: Path,
     cfg.write_text('name = "lab1"\n[baxter]\nspeed = 2\n[zenoh]\nlisten = ["tcp/127.0.0.1:0"]\n')
     assert main(["cell", "--robot", "--config", str(cfg), "--duration", "0"]) == 2
     assert "[baxter] section" in capsys.readouterr().err
+
+
+def test_trials_last_says_how_many_of_how_many(tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    from baxter_pour.store import TrialStore
+
+    store = tmp_path / "t.db"
+    with TrialStore(store) as s:
+        for i in range(5):
+            s.begin(trial_id=f"t{i}", params=(1.0, 0.5, 1.0, 1.0, 0.5),
+                    cell={"name": "sim"}, simulated=True, role="teleop", campaign="teleop")
+    assert main(["trials", "--store", str(store), "--last", "3"]) == 0
+    out = capsys.readouterr().out
+    assert "3 of 5 trial(s)" in out
+    assert main(["trials", "--store", str(store), "--last", "0"]) == 2
