@@ -281,13 +281,17 @@ class TrialStore:
         """Insert a ``started`` row (committed before returning); its trial_id.
 
         ``target_g`` and ``tol_g``, when given, must be finite and > 0 (:class:`StoreError`
-        naming the value otherwise); the cell's digests are taken from ``cell`` (see
-        :func:`cell_digests`)."""
+        naming the value otherwise), except that a ``target_g`` of exactly 0 is no target
+        (the link's :class:`~drivers.link.messages.TrialRequest` has no null: a library
+        pour's request says 0 g) and is recorded as NULL; the cell's digests are taken
+        from ``cell`` (see :func:`cell_digests`)."""
         p = [float(v) for v in params]
         if len(p) != len(PARAM_COLUMNS):
             raise StoreError(f"params has {len(p)} values, expected {len(PARAM_COLUMNS)}")
-        if target_g is not None:
+        if target_g is not None and target_g != 0.0:
             target_g = positive_grams("target_g", target_g, error=StoreError)
+        else:
+            target_g = None
         if tol_g is not None:
             tol_g = positive_grams("tol_g", tol_g, error=StoreError)
         geometry_digest, library_digest = cell_digests(cell)

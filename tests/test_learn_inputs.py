@@ -72,7 +72,7 @@ def test_fig3_refuses_a_bad_tolerance_and_repeats(tmp_path: Path,
         assert word in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("bad", [-5.0, 0.0, math.nan, math.inf])
+@pytest.mark.parametrize("bad", [-5.0, math.nan, math.inf])
 def test_the_store_refuses_a_bad_target(tmp_path: Path, bad: float) -> None:
     with TrialStore(tmp_path / "t.db") as store:
         with pytest.raises(StoreError, match="target_g"):
@@ -81,7 +81,14 @@ def test_the_store_refuses_a_bad_target(tmp_path: Path, bad: float) -> None:
         with pytest.raises(StoreError, match="tol_g"):
             store.begin(trial_id="y", params=P, cell={"name": "sim"}, simulated=True,
                         role="teleop", target_g=100.0, tol_g=bad)
+        with pytest.raises(StoreError, match="tol_g"):
+            store.begin(trial_id="z", params=P, cell={"name": "sim"}, simulated=True,
+                        role="teleop", target_g=100.0, tol_g=0.0)
         assert store.count() == 0
+        # 0 g is a request without a target (the link has no null): recorded as none.
+        store.begin(trial_id="w", params=P, cell={"name": "sim"}, simulated=True,
+                    role="library", target_g=0.0)
+        assert store.trials()[0]["target_g"] is None
 
 
 def test_trial_records_to_the_default_store_unless_told_not_to() -> None:

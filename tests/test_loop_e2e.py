@@ -132,12 +132,14 @@ def test_teleoperated_trial_from_the_cli_against_a_cell_in_another_process(
         trial = subprocess.run(
             [*_CLI, "trial", "--cell", "tele", "--connect", endpoint, "--t-f", "1.88",
              "--rate-f", "0.97", "--t-s", "0.34", "--t-r", "1.77", "--rate-r", "0.98",
-             "--json"], capture_output=True, text=True, timeout=180, env=_ENV, check=False)
+             "--json", "--store", str(tmp_path / "teleop.db")], capture_output=True,
+            text=True, timeout=180, env=_ENV, check=False)
         assert trial.returncode == 0, trial.stdout + trial.stderr
         result = json.loads(trial.stdout.strip().splitlines()[-1])
         bad = subprocess.run(
             [*_CLI, "trial", "--cell", "tele", "--connect", endpoint, "--t-f", "9",
-             "--rate-f", "0.97", "--t-s", "0.34", "--t-r", "1.77", "--rate-r", "0.98"],
+             "--rate-f", "0.97", "--t-s", "0.34", "--t-r", "1.77", "--rate-r", "0.98",
+             "--store", str(tmp_path / "teleop.db")],
             capture_output=True, text=True, timeout=180, env=_ENV, check=False)
         cell.p.send_signal(signal.SIGTERM)
         assert cell.finish() == 0
@@ -158,6 +160,12 @@ def test_teleoperated_trial_from_the_cli_against_a_cell_in_another_process(
     assert rows[1][0] == "failed"
     assert rows[1][1] is None
     assert "invalid tilt" in rows[1][2]
+    db = sqlite3.connect(tmp_path / "teleop.db")  # the client records them too
+    try:
+        teleop = db.execute("SELECT status, role FROM trials ORDER BY id").fetchall()
+    finally:
+        db.close()
+    assert teleop == [("measured", "teleop"), ("failed", "teleop")]
 
 
 def test_a_campaign_killed_mid_run_resumes_with_nothing_lost_or_counted_twice(
