@@ -381,12 +381,23 @@ class TrialStore:
         return len(self.trials(**filters))
 
     def library_digests(self, *, role: str = "library") -> dict[str | None, int]:
-        """How many measured rows of ``role`` each library digest has (None: rows of a
-        store from before the digests, or of a cell without a geometry)."""
+        """How many measured rows of ``role`` each library digest has, first recorded
+        first (None: rows of a store from before the digests, or of a cell without a
+        geometry)."""
+        return self._count_by("library_digest", role)
+
+    def geometry_digests(self, *, role: str = "library") -> dict[str | None, int]:
+        """Like :meth:`library_digests`, by the cells' geometry digests (what a cell's
+        identity check compares: :func:`cell_digests` of its info)."""
+        return self._count_by("geometry_digest", role)
+
+    def _count_by(self, column: str, role: str) -> dict[str | None, int]:
+        if column not in ("library_digest", "geometry_digest"):
+            raise StoreError(f"cannot count trials by {column!r}")
         rows = self.db.execute(
-            "SELECT library_digest, COUNT(*) AS n FROM trials WHERE role = ? AND "
-            "status = 'measured' GROUP BY library_digest ORDER BY MIN(id)", (role,))
-        return {r["library_digest"]: int(r["n"]) for r in rows}
+            f"SELECT {column} AS d, COUNT(*) AS n FROM trials WHERE role = ? AND "
+            f"status = 'measured' GROUP BY {column} ORDER BY MIN(id)", (role,))
+        return {r["d"]: int(r["n"]) for r in rows}
 
     def _rows(self) -> Iterator[dict[str, Any]]:
         for r in self.db.execute("SELECT * FROM trials ORDER BY id"):

@@ -72,6 +72,8 @@ def test_a_library_of_another_geometry_is_not_used_and_the_command_says_so(
                              say=said.append)
     assert other.runs == 8
     assert lib.poured == 8
+    with TrialStore(tmp_path / "t.db") as store:
+        assert store.geometry_digests() == {"a" * 64: 8, "b" * 64: 8}
     assert any("library pours not used: 8 of cell" in s for s in said), said
 
 
@@ -105,6 +107,7 @@ def test_a_store_from_before_the_digests_is_migrated_and_still_read(tmp_path: Pa
         assert row["measured_g"] == 120.0
         assert row["library_digest"] is None
         assert store.library_digests() == {None: 1}
+        assert store.geometry_digests() == {None: 1}
         assert store.get_meta("schema_version") == 2
         said: list[str] = []
         runner = _ScriptedRunner()

@@ -124,9 +124,10 @@ def run_campaign(args: argparse.Namespace) -> int:
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "learn", help="learn the pour of a target mass (the main job)",
-        description="Pour until the scale reads within --tol grams of --target: an initial "
-                    "random library if the store has none, then the learner. Without --cell "
-                    "a simulated cell runs in this process behind a loopback Zenoh session.")
+        description="Pour until the scale reads within --tol grams of --target: the cell's "
+                    "random library (poured only where the store lacks it: any method reuses "
+                    "it), then the learner. Without --cell a simulated cell runs in this "
+                    "process behind a loopback Zenoh session.")
     p.add_argument("--target", type=float, required=True, help="target mass, grams")
     p.add_argument("--tol", type=float, default=20.0, help="success tolerance, grams "
                                                          "(default 20)")
