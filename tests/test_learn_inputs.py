@@ -31,6 +31,7 @@ P = (1.0, 0.5, 1.0, 1.0, 0.5)
                                                    "n + 2"]),
     (["--target", "150", "--library-keep", "2"], ["--library-keep 2", "at least 7"]),
     (["--target", "150", "--max-pours", "0"], ["--max-pours 0", "at least 1"]),
+    (["--target", "150", "--library-keep", "500"], ["--library-keep 500", "400 draws"]),
 ])
 def test_learn_refuses_bad_inputs_before_anything_pours(
         extra: list[str], words: list[str], tmp_path: Path,

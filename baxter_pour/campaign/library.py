@@ -75,9 +75,9 @@ class LibraryConfig:
 
     def __post_init__(self) -> None:
         check_library_size(self.pours, self.keep)
-        if self.keep is not None:
-            at_least("library max_pours", self.max_pours, self.keep,
-                     why=f"draws to keep {self.keep}")
+        if self.keep is not None and self.keep > self.max_pours:
+            raise CampaignError(f"--library-keep {self.keep}: more than the {self.max_pours} "
+                                "draws allowed (a larger --library-pours raises the limit)")
         if not 0 <= self.nothing_g < self.everything_g:
             raise CampaignError(f"need 0 <= nothing_g ({self.nothing_g}) < everything_g "
                                 f"({self.everything_g})")

@@ -89,7 +89,8 @@ class SearchOutcome:
             return f"the library already holds a pour within tolerance: {best}"
         if self.success:
             return f"hit after {self.pours} pour(s): {best}"
-        return f"MISS after {self.pours} pour(s) ({self.reason}); nearest: {best}"
+        return (f"no pour within tolerance after {self.pours} pour(s): {self.reason}; "
+                f"nearest: {best}")
 
 
 def run_search(store: TrialStore, runner: TrialRunner, X0: FloatArray, y0: FloatArray, *,

@@ -67,10 +67,7 @@ def run_learn(args: argparse.Namespace) -> int:
     if s.best_params is not None:
         print("best parameters: " + ", ".join(
             f"{n} = {v:.4f}" for n, v in zip(TILT_PARAM_NAMES, s.best_params, strict=True)))
-    if not s.success:
-        print(f"no pour within tolerance: {s.reason}")
-        return 1
-    return 0
+    return 0 if s.success else 1
 
 
 def run_campaign(args: argparse.Namespace) -> int:
