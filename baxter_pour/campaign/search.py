@@ -136,7 +136,7 @@ def run_search(store: TrialStore, runner: TrialRunner, X0: FloatArray, y0: Float
 
     learner = make_learner(method, tol_g)
     with progress(total=max_pours, initial=min(len(history), max_pours),
-                  desc=f"search {target_g:g} g", unit="pour", leave=False,
+                  desc=f"search {target_g:g} g", unit="pours", leave=False,
                   disable=not bar) as display:
         while True:
             if len(Y) and np.min(np.abs(Y - target_g)) <= tol_g:
