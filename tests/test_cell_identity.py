@@ -32,8 +32,9 @@ from drivers.link.messages import CellInfo, decode_json, encode_json
 from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 from trajectories.cell import CellGeometry
 
+#: A trial's tilt, recorded nowhere (trial records to out/trials.db by default).
 _TILT = ["--t-f", "1.88", "--rate-f", "0.97", "--t-s", "0.34", "--t-r", "1.77",
-         "--rate-r", "0.98"]
+         "--rate-r", "0.98", "--no-store"]
 
 
 class _FakeRobot(Cell):

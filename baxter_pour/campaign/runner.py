@@ -1,15 +1,15 @@
 """Where a campaign's pours run: a cell's trial service over Zenoh (:class:`LinkRunner`,
 found by :func:`wait_for_cell`), a simulated cell embedded in this process
-(:func:`embedded_sim_cell`), and the store's record of every pour (:func:`recorded_trial`,
-which first checks that the cell is the one the store's library was poured on:
-:func:`check_cell_matches_library`)."""
+(:func:`embedded_sim_cell`), the store's record of every pour (:func:`recorded_trial`), and
+the check that a cell is the one its stored library was poured on
+(:func:`check_cell_matches_library`)."""
 
 from __future__ import annotations
 
 import contextlib
-import json
 import logging
 import uuid
+from collections import Counter
 from collections.abc import Iterator, Mapping, Sequence
 from typing import Any, Protocol
 
@@ -24,11 +24,10 @@ from baxter_pour.cell import (
     wait_for_info,
 )
 from baxter_pour.errors import CampaignError
-from baxter_pour.store import TrialStore
+from baxter_pour.store import TrialStore, cell_digests
 from baxter_pour.trial import ExecutorConfig, TrialOutcome
 from drivers.link.messages import CellInfo, TrialRequest
 from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
-from trajectories.cell import CellGeometry
 
 log = logging.getLogger(__name__)
 
@@ -96,38 +95,29 @@ def wait_for_cell(runner: LinkRunner, timeout_s: float = 10.0) -> CellInfo:
     return runner._info
 
 
-def _row_geometry_digest(cell_config: Mapping[str, Any]) -> str | None:
-    digest = cell_config.get("geometry_digest")
-    if isinstance(digest, str) and digest:
-        return digest
-    geometry = cell_config.get("geometry")
-    if isinstance(geometry, Mapping):
-        return CellGeometry.from_mapping(geometry).digest()
-    return None
-
-
 def check_cell_matches_library(info: CellInfo | Mapping[str, Any], store: TrialStore) -> None:
     """Refuse (:class:`CampaignError`, exit 2) a cell whose geometry differs from the one
-    the store's library pours of the same cell name were poured on (each row's recorded
-    ``geometry_digest``, or the digest of its recorded geometry). A description without a
-    geometry digest (a runner that is not a cell) is not checked."""
-    d: Mapping[str, Any] = msgspec.to_builtins(info) if isinstance(info, CellInfo) else info
-    name, digest = str(d.get("name", "")), d.get("geometry_digest")
-    if not digest:
+    the store's measured library pours *of the same cell name* were poured on (each row's
+    ``geometry_digest``, :func:`~baxter_pour.store.cell_digests` of the cell's info). A
+    description without a geometry (a runner that is not a cell) is not checked.
+
+    Not called by the library itself (:func:`~baxter_pour.campaign.library.ensure_library`
+    keeps one library per geometry in a store and pours a new one for a changed cell): a
+    command that must not do that calls this first."""
+    d = dict(msgspec.to_builtins(info) if isinstance(info, CellInfo) else info)
+    name = str(d.get("name", ""))
+    geometry, _ = cell_digests(d)
+    if geometry is None:
         return
-    others: dict[str, int] = {}
-    for row in store.trials(role="library"):
-        if row["cell"] != name or row["status"] != "measured":
-            continue
-        theirs = _row_geometry_digest(json.loads(row["cell_config"]))
-        if theirs is not None and theirs != digest:
-            others[theirs] = others.get(theirs, 0) + 1
+    others = Counter(str(row["geometry_digest"])
+                     for row in store.trials(role="library", status="measured")
+                     if row["cell"] == name and row["geometry_digest"] not in (None, geometry))
     if others:
         listed = ", ".join(f"{g[:8]}… ({n} pours)" for g, n in sorted(others.items()))
-        log.error("cell %s: geometry %s differs from its library's in %s: %s", name,
-                  digest[:8], store.path, listed)
+        log.warning("cell %s: geometry %s differs from its library's in %s: %s; refused",
+                    name, geometry[:8], store.path, listed)
         raise CampaignError(
-            f"cell {name} has geometry {digest[:8]}…, but its library in {store.path} was "
+            f"cell {name} has geometry {geometry[:8]}…, but its library in {store.path} was "
             f"poured on geometry {listed}: pour with the cell it was poured on, or use "
             "another --store")
 
@@ -156,11 +146,9 @@ def embedded_sim_cell(name: str = "sim", *, seed: int = 0,
 def recorded_trial(store: TrialStore, runner: TrialRunner, params: Sequence[float], *,
                    role: str, campaign: str, search: str | None, target_g: float | None,
                    tol_g: float | None) -> TrialOutcome:
-    """Check the cell against the store's library (:func:`check_cell_matches_library`),
-    record a ``started`` row, run the pour, record its outcome (or the error)."""
+    """Record a ``started`` row, run the pour, record its outcome (or the error)."""
     trial_id = uuid.uuid4().hex
     info = runner.describe()
-    check_cell_matches_library(info, store)
     store.begin(trial_id=trial_id, params=params, cell=info,
                 simulated=bool(info.get("simulated", False)), role=role, campaign=campaign,
                 search=search, target_g=target_g, tol_g=tol_g)
