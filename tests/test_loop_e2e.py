@@ -135,6 +135,7 @@ def test_teleoperated_trial_from_the_cli_against_a_cell_in_another_process(
              "--json", "--store", str(tmp_path / "teleop.db")], capture_output=True,
             text=True, timeout=180, env=_ENV, check=False)
         assert trial.returncode == 0, trial.stdout + trial.stderr
+        assert "cell tele: simulated, geometry " in trial.stderr  # who answered
         result = json.loads(trial.stdout.strip().splitlines()[-1])
         bad = subprocess.run(
             [*_CLI, "trial", "--cell", "tele", "--connect", endpoint, "--t-f", "9",

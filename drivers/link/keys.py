@@ -8,7 +8,7 @@
 | ``pour/<cell>/scale/tare``         | queryable (tare / zero request)  | anyone → scale     |
 | ``pour/<cell>/turntable/state``    | :class:`~.messages.TurntableState` | turntable → anyone |
 | ``pour/<cell>/trial``              | queryable, JSON trial request → result | client → cell |
-| ``pour/<cell>/info``               | queryable, JSON description of the cell | client → cell |
+| ``pour/<cell>/info``               | queryable → :class:`~.messages.CellInfo` | client → cell |
 | ``pour/<cell>/alive/<node>``       | liveliness token                 | every node         |
 
 Cell and node names: 1–64 characters of ``[A-Za-z0-9_-]`` starting with a letter or a
@@ -28,11 +28,13 @@ __all__ = [
     "PREFIX",
     "alive",
     "alive_all",
+    "alive_any_cell",
     "arm_command",
     "arm_command_all",
     "arm_state",
     "cell_all",
     "cell_info",
+    "cell_of_alive",
     "node_of_alive",
     "scale_tare",
     "scale_weight",
@@ -105,7 +107,8 @@ def trial(cell: str) -> str:
 
 
 def cell_info(cell: str) -> str:
-    """The cell controller's description queryable (JSON: name, simulated, geometry)."""
+    """The cell's identity queryable: a JSON :class:`~.messages.CellInfo` (name, real or
+    simulated, geometry and config digests, software version, host and pid serving it)."""
     return f"{_cell(cell)}/info"
 
 
@@ -119,14 +122,28 @@ def alive_all(cell: str) -> str:
     return f"{_cell(cell)}/alive/*"
 
 
+def alive_any_cell() -> str:
+    """Every liveliness token of every cell (which cells are there?)."""
+    return f"{PREFIX}/*/alive/*"
+
+
 def cell_all(cell: str) -> str:
     """Every key of the cell."""
     return f"{_cell(cell)}/**"
 
 
-def node_of_alive(key: str) -> str:
-    """The node name of a liveliness key ``pour/<cell>/alive/<node>``."""
+def _alive_parts(key: str) -> list[str]:
     parts = str(key).split("/")
     if len(parts) != 4 or parts[0] != PREFIX or parts[2] != "alive":
         raise KeyNameError(f"{key!r} is not a liveliness key pour/<cell>/alive/<node>")
-    return validate_name(parts[3], "node")
+    return parts
+
+
+def node_of_alive(key: str) -> str:
+    """The node name of a liveliness key ``pour/<cell>/alive/<node>``."""
+    return validate_name(_alive_parts(key)[3], "node")
+
+
+def cell_of_alive(key: str) -> str:
+    """The cell name of a liveliness key ``pour/<cell>/alive/<node>``."""
+    return validate_name(_alive_parts(key)[1], "cell")
