@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import minimize
 
@@ -67,6 +67,7 @@ def test_loo_errors_equal_explicit_refits(seed: int, k: int, p: int) -> None:
 
 @settings(max_examples=30, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), fitness=st.sampled_from(["mean", "sum"]))
+@example(seed=19566, fitness="mean")  # a prefix of 5 points with a leverage-1 point
 def test_batched_loo_profile_equals_prefix_refits(seed: int, fitness: str) -> None:
     rng = np.random.default_rng(seed)
     B, K, n = 3, 20, 3
@@ -76,7 +77,9 @@ def test_batched_loo_profile_equals_prefix_refits(seed: int, fitness: str) -> No
     for b in range(B):
         for off, k in enumerate(range(n + 2, K + 1)):
             e = loo_errors(Z[b, :k], y[b, :k])
-            assert e is not None
+            if e is None:  # a leave-one-out fit that is not unique (leverage 1): no fitness
+                assert np.isnan(eta[b, off])
+                continue
             want = float(e @ e) / (k if fitness == "mean" else 1)
             assert eta[b, off] == pytest.approx(want, rel=1e-6)
 
