@@ -172,3 +172,22 @@ def test_a_target_outside_the_librarys_reach_is_warned_not_refused(
         assert warn_if_unreachable(target, lib.y)
         assert not warn_if_unreachable(float(np.median(lib.y)), lib.y)
     assert f"target {target:g} g is outside what the library reached" in caplog.text
+
+
+def test_learn_refuses_a_cell_whose_geometry_differs_from_its_library(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The store's library of cell ``sim`` was poured on another geometry: ``learn`` on a
+    cell ``sim`` of the default geometry refuses (exit 2) before it pours anything."""
+    store_path = tmp_path / "t.db"
+    with TrialStore(store_path) as store:
+        ensure_library(store, _ScriptedRunner(cell="sim", geometry_digest="b" * 64),
+                       LibraryConfig(pours=8), campaign="c")
+        before = store.count()
+    code = main(["learn", "--target", "250", "--tol", "20", "--store", str(store_path),
+                 "--library-pours", "8"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "but its library in" in err, err
+    assert "bbbbbbbb" in err, err
+    with TrialStore(store_path) as store:
+        assert store.count() == before  # nothing poured, nothing recorded

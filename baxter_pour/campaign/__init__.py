@@ -50,6 +50,7 @@ from baxter_pour.campaign.reports import format_table, plot_fig2, plot_fig3, wri
 from baxter_pour.campaign.runner import (
     LinkRunner,
     TrialRunner,
+    check_cell_matches_library,
     embedded_sim_cell,
     recorded_trial,
     wait_for_cell,
@@ -73,6 +74,7 @@ __all__ = [
     "LinkRunner",
     "SearchOutcome",
     "TrialRunner",
+    "check_cell_matches_library",
     "check_library_size",
     "embedded_sim_cell",
     "ensure_library",

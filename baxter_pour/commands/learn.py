@@ -10,6 +10,7 @@ from typing import Any
 
 from baxter_pour.campaign import (
     LibraryConfig,
+    check_cell_matches_library,
     check_library_size,
     ensure_library,
     fig2_targets,
@@ -46,6 +47,7 @@ def run_learn(args: argparse.Namespace) -> int:
     library = checked_library_config(args)
     campaign = args.campaign_name or f"learn-{args.method}"
     with TrialStore(args.store) as store, common.runner(args, "learn") as runner:
+        check_cell_matches_library(runner.info, store)
         if store.recovered:
             log.warning("store: %d interrupted trial(s) from a killed run marked "
                         "interrupted (not used)", len(store.recovered))
@@ -88,6 +90,7 @@ def run_campaign(args: argparse.Namespace) -> int:
     campaign = args.campaign_name or f"{args.protocol}"
     out = Path(args.out)
     with TrialStore(args.store) as store, common.runner(args, "campaign") as runner:
+        check_cell_matches_library(runner.info, store)
         if args.protocol == "fig2":
             report = run_fig2(store, runner, library, campaign=campaign,
                               methods=methods, tols_g=tols, targets_g=targets,
