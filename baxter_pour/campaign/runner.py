@@ -1,14 +1,19 @@
-"""Where a campaign's pours run: a cell's trial service over Zenoh (:class:`LinkRunner`),
-a simulated cell embedded in this process (:func:`embedded_sim_cell`), and the store's
-record of every pour (:func:`recorded_trial`)."""
+"""Where a campaign's pours run: a cell's trial service over Zenoh (:class:`LinkRunner`,
+found by :func:`wait_for_cell`), a simulated cell embedded in this process
+(:func:`embedded_sim_cell`), the store's record of every pour (:func:`recorded_trial`), and
+the check that a cell is the one its stored library was poured on
+(:func:`check_cell_matches_library`)."""
 
 from __future__ import annotations
 
 import contextlib
 import logging
 import uuid
-from collections.abc import Iterator, Sequence
+from collections import Counter
+from collections.abc import Iterator, Mapping, Sequence
 from typing import Any, Protocol
+
+import msgspec
 
 from baxter_pour.cell import (
     CellController,
@@ -16,12 +21,12 @@ from baxter_pour.cell import (
     describe_cell,
     outcome_from_result,
     request_trial,
+    wait_for_info,
 )
 from baxter_pour.errors import CampaignError
-from baxter_pour.store import TrialStore
+from baxter_pour.store import TrialStore, cell_digests
 from baxter_pour.trial import ExecutorConfig, TrialOutcome
-from drivers.link import SessionError
-from drivers.link.messages import TrialRequest
+from drivers.link.messages import CellInfo, TrialRequest
 from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 
 log = logging.getLogger(__name__)
@@ -29,6 +34,7 @@ log = logging.getLogger(__name__)
 __all__ = [
     "LinkRunner",
     "TrialRunner",
+    "check_cell_matches_library",
     "embedded_sim_cell",
     "format_params",
     "recorded_trial",
@@ -57,13 +63,19 @@ class LinkRunner:
         self.session = session
         self.cell = cell
         self.timeout_s = timeout_s
-        self._info: dict[str, Any] | None = None
+        self._info: CellInfo | None = None
 
-    def describe(self, *, timeout_s: float = 5.0) -> dict[str, Any]:
-        """The cell's description (asked once, then cached)."""
+    @property
+    def info(self) -> CellInfo:
+        """The cell's identity (``pour/<cell>/info``; asked once, then cached; see
+        :func:`wait_for_cell` to wait for it)."""
         if self._info is None:
-            self._info = describe_cell(self.session, self.cell, timeout_s=timeout_s)
+            self._info = describe_cell(self.session, self.cell)
         return self._info
+
+    def describe(self) -> dict[str, Any]:
+        """The cell's identity as JSON values (what the store records of each pour)."""
+        return dict(msgspec.to_builtins(self.info))
 
     def run(self, trial_id: str, params: Sequence[float], target_g: float,
             options: Options) -> TrialOutcome:
@@ -73,21 +85,41 @@ class LinkRunner:
         return outcome_from_result(result, params)
 
 
-def wait_for_cell(runner: LinkRunner, timeout_s: float = 10.0) -> None:
-    """Block until the cell answers its info query (the link is up), or raise
-    :class:`CampaignError`."""
-    tries = max(1, int(timeout_s / 0.5))
-    last: Exception | None = None
-    for attempt in range(tries):
-        try:
-            runner.describe(timeout_s=0.5)
-            return
-        except SessionError as exc:  # no reply yet: the peers are still connecting
-            last = exc
-            log.debug("cell %s: no answer yet (try %d of %d): %s", runner.cell, attempt + 1,
-                      tries, exc)
-    log.error("cell %s did not answer within %s s: %s", runner.cell, timeout_s, last)
-    raise CampaignError(f"cell {runner.cell!r} did not answer within {timeout_s} s: {last}")
+def wait_for_cell(runner: LinkRunner, timeout_s: float = 10.0) -> CellInfo:
+    """Wait up to ``timeout_s`` for the cell to serve its identity and return it (cached
+    in the runner); :class:`~baxter_pour.errors.CellUnreachable` if it does not appear,
+    :class:`~baxter_pour.errors.CellError` if another cell answers."""
+    if runner._info is None:
+        runner._info = wait_for_info(runner.session, runner.cell, timeout_s)
+        log.info("%s", runner._info.summary())
+    return runner._info
+
+
+def check_cell_matches_library(info: CellInfo | Mapping[str, Any], store: TrialStore) -> None:
+    """Refuse (:class:`CampaignError`, exit 2) a cell whose geometry differs from the one
+    the store's measured library pours *of the same cell name* were poured on (each row's
+    ``geometry_digest``, :func:`~baxter_pour.store.cell_digests` of the cell's info). A
+    description without a geometry (a runner that is not a cell) is not checked.
+
+    Not called by the library itself (:func:`~baxter_pour.campaign.library.ensure_library`
+    keeps one library per geometry in a store and pours a new one for a changed cell): a
+    command that must not do that calls this first."""
+    d = dict(msgspec.to_builtins(info) if isinstance(info, CellInfo) else info)
+    name = str(d.get("name", ""))
+    geometry, _ = cell_digests(d)
+    if geometry is None:
+        return
+    others = Counter(str(row["geometry_digest"])
+                     for row in store.trials(role="library", status="measured")
+                     if row["cell"] == name and row["geometry_digest"] not in (None, geometry))
+    if others:
+        listed = ", ".join(f"{g[:8]}… ({n} pours)" for g, n in sorted(others.items()))
+        log.warning("cell %s: geometry %s differs from its library's in %s: %s; refused",
+                    name, geometry[:8], store.path, listed)
+        raise CampaignError(
+            f"cell {name} has geometry {geometry[:8]}…, but its library in {store.path} was "
+            f"poured on geometry {listed}: pour with the cell it was poured on, or use "
+            "another --store")
 
 
 @contextlib.contextmanager
