@@ -155,8 +155,6 @@ class Run:
     directory, so ``out/`` lands there), ``serve`` (until its ``serving`` line, stopped
     with Ctrl-C at the end), ``lab`` (needs the lab's hardware: run from the repository
     root against nothing and it must fail with the clear error ``expect`` says).
-    ``pending``: the branch whose work the expectation waits for (an unmet expectation is
-    then an expected failure, reported, not a pass).
     """
 
     extra: tuple[str, ...] = ()
@@ -164,7 +162,6 @@ class Run:
     expect: str = ""
     exit_code: int = ExitCode.OK
     kind: str = "run"
-    pending: str | None = None
 
 
 #: The test's own loopback ports instead of the defaults (7460, 7448): other people's
@@ -172,7 +169,8 @@ class Run:
 _OWN_PORT = "own loopback port, not the shared default"
 _SHORT = "shortened for CI"
 _LAB = "needs the lab; fails with a clear error without it"
-_CONN = "i11-conn: an unreachable cell exits 3 (CellUnreachable)"
+#: What a client says when no cell answers (exit 3).
+_NO_LAB1 = r"no cell lab1 at tcp/127\.0\.0\.1:\d+"
 
 #: Every documented command (as written, without its comment) → how CI runs it.
 RUNS: dict[str, Run] = {
@@ -186,8 +184,9 @@ RUNS: dict[str, Run] = {
     "baxter-pour trial --cell sim1 --t-f 1.9 --rate-f 0.97 --t-s 0.34 --t-r 1.8 --rate-r 0.98":
         Run(("--connect", "{cell}"), _OWN_PORT, r"measured [\d.]+ g"),
     "baxter-pour learn --cell sim1 --target 250 --tol 20": Run(
-        ("--connect", "{cell}", "--library-pours", "8", "--max-pours", "6"),
-        f"{_OWN_PORT}; {_SHORT}: 8 library pours, 6 learner pours", r"best parameters",
+        ("--connect", "{cell}", "--library-keep", "8", "--max-pours", "6"),
+        f"{_OWN_PORT}; {_SHORT}: a library of 8 kept pours, at most 6 learner pours",
+        r"best parameters",
         exit_code=-1),
     "baxter-pour trials list": Run(expect=r"learn-local[\s\S]*\d+ trial\(s\)"),
     "baxter-pour plan --t-f 1.0 --rate-f 0.8 --t-s 1.0 --t-r 1.0 --rate-r 0.8 --out out/plan":
@@ -196,15 +195,16 @@ RUNS: dict[str, Run] = {
         ("--fps", "2", "--width", "64", "--height", "48"), f"{_SHORT}: 2 small frames per s",
         r"wrote \d+ frames to out/render and pour.gif"),
     "baxter-pour --log-level INFO campaign --protocol fig2": Run(
-        ("--methods", "local", "--tols", "30", "--targets", "1", "--library-pours", "8",
-         "--library-keep", "8", "--max-pours", "4"),
-        f"{_SHORT}: one method, tolerance and target, 8 library pours", r"wrote .*fig2"),
+        ("--methods", "local", "--tols", "30", "--targets", "1", "--library-keep", "8",
+         "--max-pours", "4"),
+        f"{_SHORT}: one method, tolerance and target, a library of 8 kept pours",
+        r"wrote .*fig2"),
     "baxter-pour cell --robot --config baxter_pour/examples/robot-cell.toml": Run(
         ("--listen", "{free}", "--connect", "{dead}"), f"{_LAB}; {_OWN_PORT}",
         r"is zenoh-bridge-ros1 reachable\?", ExitCode.USAGE, "lab"),
     "baxter-pour learn --cell lab1 --target 250 --tol 20": Run(
-        ("--connect", "{dead}", "--connect-timeout", "1"), _LAB, r"lab1",
-        ExitCode.UNREACHABLE, "lab", pending=_CONN),
+        ("--connect", "{dead}", "--connect-timeout", "1"), _LAB, _NO_LAB1,
+        ExitCode.UNREACHABLE, "lab"),
     "baxter-pour bench plan --out docs/benchmarks": Run(
         ("--repeats", "2", "--out", "{tmp}/bench"),
         f"{_SHORT}; records to scratch, not over the committed ones", r"wrote .*plan.json"),
@@ -230,11 +230,11 @@ RUNS: dict[str, Run] = {
         expect=r"lab1\.toml", exit_code=ExitCode.USAGE, kind="lab",
         why=f"{_LAB}: the runbook's own TOML, written in the lab"),
     "baxter-pour status --cell lab1": Run(
-        ("--connect", "{dead}", "--timeout", "1"), _LAB, r"lab1", ExitCode.UNREACHABLE,
-        "lab", pending=_CONN),
+        ("--connect", "{dead}", "--timeout", "1"), _LAB, _NO_LAB1, ExitCode.UNREACHABLE,
+        "lab"),
     "baxter-pour trial --cell lab1 --t-f 1.0 --rate-f 0.5 --t-s 0.5 --t-r 1.0 --rate-r 0.5":
-        Run(("--connect", "{dead}", "--connect-timeout", "1"), _LAB, r"lab1",
-            ExitCode.UNREACHABLE, "lab", pending=_CONN),
+        Run(("--connect", "{dead}", "--connect-timeout", "1"), _LAB, _NO_LAB1,
+            ExitCode.UNREACHABLE, "lab"),
     "baxter-pour scale --interface virtual --emulate 120 --cell sim1 --duration 5": Run(
         ("--duration", "1", "--listen", "{free}"), f"{_SHORT}; {_OWN_PORT}",
         r"scale: ok 1(19\.[5-9]|20\.[0-4])\d* g"),
@@ -365,7 +365,4 @@ def test_documented_command_runs(command: str, doc_env: _Env) -> None:
     if not re.search(run.expect, out):
         problems.append(f"no match for {run.expect!r}")
     if problems:
-        message = f"{command} ({run.why or 'as written'}): {'; '.join(problems)}\n{out}"
-        if run.pending:
-            pytest.xfail(f"waits for {run.pending}: {message}")
-        pytest.fail(message)
+        pytest.fail(f"{command} ({run.why or 'as written'}): {'; '.join(problems)}\n{out}")

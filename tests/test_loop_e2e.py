@@ -14,15 +14,15 @@ import sqlite3
 import subprocess
 import sys
 import threading
-import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
 
-from baxter_pour.campaign import LinkRunner, wait_for_cell
+from baxter_pour.campaign import LinkRunner, recorded_trial, wait_for_cell
 from baxter_pour.cli import main
+from baxter_pour.store import TrialStore
 from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 
 pytestmark = pytest.mark.slow
@@ -145,13 +145,15 @@ def test_teleoperated_trial_from_the_cli_against_a_cell_in_another_process(
              "--store", str(tmp_path / "teleop.db")],
             capture_output=True, text=True, timeout=180, env=_ENV, check=False)
         # The command line refuses it before sending (exit 2); the cell refuses it too,
-        # when a client sends it anyway.
+        # when a client sends it anyway (recorded as the command line records a trial).
         with LinkSession(SessionConfig(listen=(loopback_endpoint(free_port()),),
-                                       connect=(endpoint,)), cell="tele", node="raw") as s:
+                                       connect=(endpoint,)), cell="tele", node="raw") as s, \
+                TrialStore(tmp_path / "teleop.db") as client_store:
             runner = LinkRunner(s, "tele", timeout_s=180)
             wait_for_cell(runner, timeout_s=60)
-            refused = runner.run(uuid.uuid4().hex, [9.0, 0.97, 0.34, 1.77, 0.98], 0.0,
-                                 {"role": "teleop"})
+            refused = recorded_trial(client_store, runner, [9.0, 0.97, 0.34, 1.77, 0.98],
+                                     role="teleop", campaign="teleop", search=None,
+                                     target_g=None, tol_g=None)
         cell.p.send_signal(signal.SIGTERM)
         assert cell.finish() == 0
     assert result["status"] == "ok"
