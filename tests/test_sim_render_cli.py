@@ -25,8 +25,11 @@ def test_sim_render_counts_its_frames_on_stderr(tmp_path: Path) -> None:
     frames = sorted(out.glob("frame_*.png"))
     assert frames
     assert f"wrote {len(frames)} frames" in proc.stdout
-    # The progress display (stderr, not the command's output): frames done of expected.
+    # The progress display (stderr, not the command's output): frames done of expected
+    # (expected: an estimate from the plan's duration; off a terminal, plain lines).
     counts = [int(n) for n in re.findall(r"sim render:[^\r\n]*?(\d+)/\d+", proc.stderr)]
     assert counts, proc.stderr
-    assert max(counts) == len(frames)
+    assert 1 <= counts[-1] <= len(frames)
+    assert counts == sorted(counts)
+    assert "\r" not in proc.stderr
     assert "sim render" not in proc.stdout
