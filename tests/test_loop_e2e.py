@@ -20,8 +20,10 @@ from pathlib import Path
 
 import pytest
 
+from baxter_pour.campaign import LinkRunner, recorded_trial, wait_for_cell
 from baxter_pour.cli import main
-from drivers.link.session import free_port
+from baxter_pour.store import TrialStore
+from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 
 pytestmark = pytest.mark.slow
 
@@ -142,14 +144,26 @@ def test_teleoperated_trial_from_the_cli_against_a_cell_in_another_process(
              "--rate-f", "0.97", "--t-s", "0.34", "--t-r", "1.77", "--rate-r", "0.98",
              "--store", str(tmp_path / "teleop.db")],
             capture_output=True, text=True, timeout=180, env=_ENV, check=False)
+        # The command line refuses it before sending (exit 2); the cell refuses it too,
+        # when a client sends it anyway (recorded as the command line records a trial).
+        with LinkSession(SessionConfig(listen=(loopback_endpoint(free_port()),),
+                                       connect=(endpoint,)), cell="tele", node="raw") as s, \
+                TrialStore(tmp_path / "teleop.db") as client_store:
+            runner = LinkRunner(s, "tele", timeout_s=180)
+            wait_for_cell(runner, timeout_s=60)
+            refused = recorded_trial(client_store, runner, [9.0, 0.97, 0.34, 1.77, 0.98],
+                                     role="teleop", campaign="teleop", search=None,
+                                     target_g=None, tol_g=None)
         cell.p.send_signal(signal.SIGTERM)
         assert cell.finish() == 0
     assert result["status"] == "ok"
     assert result["simulated"] is True
     assert 50.0 < result["measured_g"] < 450.0  # a real pour: some, not more than the fill
     assert result["scale_state"] == "ok"
-    assert bad.returncode == 1
-    assert "t_f_s = 9.0 is outside its range" in bad.stdout
+    assert bad.returncode == 2
+    assert "argument --t-f: 9 is outside [0.3, 2] s" in bad.stderr
+    assert not refused.ok
+    assert "t_f_s = 9.0 is outside its range" in (refused.reason or "")
     assert "served 2 trial(s)" in cell.output
     db = sqlite3.connect(store)
     try:

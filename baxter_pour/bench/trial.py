@@ -23,16 +23,16 @@ import time
 import uuid
 from typing import Any, cast
 
-from tqdm import tqdm
-
-from baxter_pour.bench import record
+from baxter_pour.bench import add_pour_bench, record
+from baxter_pour.options import Tilt5, tilt_from_args
+from baxter_pour.progress import progress
 
 log = logging.getLogger(__name__)
 
 __all__ = ["measure", "register"]
 
 #: A pour of about 400 g in the default cell (forward 1.88 s at 0.97 rad/s).
-DEFAULT_TILT = (1.88, 0.97, 0.34, 1.77, 0.98)
+DEFAULT_TILT: Tilt5 = (1.88, 0.97, 0.34, 1.77, 0.98)
 
 
 def measure(tilt: tuple[float, ...] = DEFAULT_TILT, repeats: int = 11) -> dict[str, Any]:
@@ -73,15 +73,17 @@ def measure(tilt: tuple[float, ...] = DEFAULT_TILT, repeats: int = 11) -> dict[s
 
         direct(0)
         service()  # warm-up pair: first-call costs (imports, caches) are not the overhead
-        for k in tqdm(range(repeats), desc="bench trial", unit="pair", leave=False):
-            if k % 2 == 0:
-                (d, gd), (s, gs) = direct(k), service()
-            else:
-                (s, gs), (d, gd) = service(), direct(k)
-            direct_s.append(d)
-            service_s.append(s)
-            grams["direct"].append(gd)
-            grams["service"].append(gs)
+        with progress(total=repeats, desc="bench trial", unit="pair", leave=False) as bar:
+            for k in range(repeats):
+                if k % 2 == 0:
+                    (d, gd), (s, gs) = direct(k), service()
+                else:
+                    (s, gs), (d, gd) = service(), direct(k)
+                direct_s.append(d)
+                service_s.append(s)
+                grams["direct"].append(gd)
+                grams["service"].append(gs)
+                bar.update(1)
     d_med, s_med = statistics.median(direct_s), statistics.median(service_s)
     return {"tilt": list(tilt), "repeats": repeats, "direct_s": direct_s,
             "service_s": service_s, "direct_median_s": d_med, "service_median_s": s_med,
@@ -92,8 +94,7 @@ def measure(tilt: tuple[float, ...] = DEFAULT_TILT, repeats: int = 11) -> dict[s
 
 
 def run(args: argparse.Namespace) -> int:
-    tilt = tuple(float(v) for v in args.tilt.split(","))
-    r = measure(tilt, args.repeats)
+    r = measure(tilt_from_args(args), args.repeats)
 
     def spread(xs: list[float]) -> str:
         return f"{min(xs) * 1e3:.0f}-{max(xs) * 1e3:.0f} ms"
@@ -112,11 +113,16 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+#: ``--help``'s description.
+DESCRIPTION = (
+    "Pairs of the same pour (by default about 400 g: the tilt defaults "
+    "below), run directly with PourSim.run and through an embedded cell's "
+    "Zenoh trial service, alternating; prints the medians and their ratio.")
+
+
 def register(subparsers: Any) -> None:
-    p = subparsers.add_parser(
-        "trial", help="trial overhead: the Zenoh trial service vs PourSim.run directly")
-    p.add_argument("--tilt", default=",".join(str(v) for v in DEFAULT_TILT),
-                   help="t_f_s,rate_f_rad_s,t_s_s,t_r_s,rate_r_rad_s (default a ~400 g pour)")
-    p.add_argument("--repeats", type=int, default=11, help="counted pairs of pours (default 11)")
-    record.add_out_argument(p, "trial")
-    p.set_defaults(func=run)
+    add_pour_bench(
+        subparsers, "trial",
+        help="trial overhead: the Zenoh trial service vs PourSim.run directly",
+        description=DESCRIPTION, tilt=DEFAULT_TILT, repeats=(11, "counted pairs of pours"),
+        func=run)
