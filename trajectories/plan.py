@@ -150,7 +150,7 @@ class PourPlan:
 
     def to_json(self, path: str | Path) -> Path:
         p = Path(path)
-        p.write_text(json.dumps(self.to_dict(), indent=1))
+        p.write_text(json.dumps(self.to_dict(), indent=1, allow_nan=False))  # strict JSON
         return p
 
     def to_csv(self, path: str | Path) -> Path:

@@ -26,13 +26,14 @@ import argparse
 import datetime as dt
 import json
 import logging
-import math
 import os
 import platform
 import shlex
 import subprocess
 from pathlib import Path
 from typing import Any
+
+from baxter_pour import jsonio
 
 __all__ = [
     "DEFAULT_OUT_DIR",
@@ -216,25 +217,12 @@ def envelope(bench: str, command: str, figures: dict[str, Any]) -> dict[str, Any
     }
 
 
-def _plain(value: Any) -> Any:
-    """JSON-ready: numpy scalars and arrays as Python values, non-finite floats as null."""
-    if isinstance(value, dict):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    if hasattr(value, "tolist"):  # numpy scalar or array
-        return _plain(value.tolist())
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def write(args: argparse.Namespace, figures: dict[str, Any]) -> Path:
     """Write the record of this bench run where ``--out`` says; the path written."""
     path = out_path(args.out, args.bench_name)
-    record = envelope(args.bench_name, command_line(args), _plain(figures))
+    record = envelope(args.bench_name, command_line(args), jsonio.strict(figures))
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(record, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    path.write_text(jsonio.dumps(record, indent=2) + "\n", encoding="utf-8")
     log.info("bench %s: wrote %s", args.bench_name, path)
     return path
 

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import logging
 import uuid
 from typing import Any
 
-from baxter_pour import options
+from baxter_pour import jsonio, options
 from baxter_pour.campaign import recorded_trial
 from baxter_pour.commands import common
 from baxter_pour.store import TrialStore
@@ -31,12 +30,10 @@ def run_trial_cmd(args: argparse.Namespace) -> int:
         else:
             out = runner.run(uuid.uuid4().hex, params, args.target or 0.0, {"role": "teleop"})
     if args.json:
-        print(json.dumps({
+        print(jsonio.dumps({  # strict JSON: a missing number is null, never NaN
             "status": out.status.value, "measured_g": out.measured_g, "reason": out.reason,
             "params": dict(zip(TILT_PARAM_NAMES, params, strict=True)),
-            "scale_state": out.scale_state, "tracking_error_rad": (
-                out.tracking_error_rad if out.tracking_error_rad == out.tracking_error_rad
-                else None),
+            "scale_state": out.scale_state, "tracking_error_rad": out.tracking_error_rad,
             "plan_digest": out.plan_digest, "timings_s": out.timings_s,
             "simulated": out.simulated,
         }))
