@@ -12,6 +12,8 @@ from __future__ import annotations
 import logging
 from typing import Self
 
+import numpy as np
+
 from drivers.errors import ScaleError
 from drivers.scale.emulator import EmulatedTransmitter, ScaleReading
 from sim.errors import SimError
@@ -34,6 +36,13 @@ class EmulatedScale(EmulatedTransmitter):
             return super().open()
         except ScaleError as exc:
             raise SimError(str(exc)) from exc
+
+    def restart(self, rng: np.random.Generator | None = None) -> None:
+        """A new cell's scale (:meth:`PourSim.reset`): rebooted with noise stream ``rng``,
+        and no input or fault injected before the reset survives it."""
+        with self._lock:
+            super().restart(rng)
+            self.reset_inputs()
 
     def tick(self, t_s: float) -> ScaleReading:
         try:

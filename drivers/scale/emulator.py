@@ -200,7 +200,17 @@ class EmulatedTransmitter:
         self._bus: can.BusABC | None = None
         self._lock = threading.RLock()
         self._worker = Worker(f"emulated-scale-{config.can_channel}", self._run)
-        # Owner-set inputs and injected faults (real-time use).
+        self.reset_inputs()
+        self._boot()
+
+    def reset_inputs(self) -> None:
+        """The owner-set inputs and injected faults as a new transmitter has them (no load,
+        motion judged from the signal, no fault, no command seen): what a reboot keeps
+        (the load stays on the platform), and a new cell does not."""
+        with self._lock:
+            self._reset_inputs()
+
+    def _reset_inputs(self) -> None:
         self.load_g = 0.0
         """The load when no samples arrive in a period (:meth:`set_load`), grams."""
         self._stable_override: bool | None = None
@@ -213,7 +223,6 @@ class EmulatedTransmitter:
         """Skip this many sequence numbers (the driver must report COUNTER_GAP)."""
         self.commands: list[ScaleCommand] = []
         """Every command frame addressed to this transmitter, obeyed or refused."""
-        self._boot()
 
     def _boot(self) -> None:
         """Power-up state: filter, zero, tare, counters cleared, pre-operational."""

@@ -1,0 +1,100 @@
+"""``PourSim.reset(seed)`` is a freshly opened sim of that seed, over whole pours.
+
+Every number a pour gives (the scale's reading, the sim's own count, the spill, the whole
+recorded series, the tracking error, the frames on the CAN bus) is compared for exact
+equality: the simulation is deterministic arithmetic on the same inputs, so any
+difference at all — not only one of a gram — means reset missed some state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import uuid
+
+import can
+import numpy as np
+import pytest
+
+from drivers.scale.profile import NmtCommand, ScaleCommand, encode_command, encode_nmt
+from sim.config import NoiseConfig, ScaleConfig, SimConfig
+from sim.outcome import PourOutcome
+from sim.pour import PourSim
+from sim.synthetic import synthetic_pour_plan
+from trajectories.tilt import TiltParams
+
+_NOISE = NoiseConfig(discharge_rel_std=0.1, jet_angle_std_rad=0.05, jet_speed_rel_std=0.05,
+                     phase_std_rad=0.05)
+_TILTS = (TiltParams(1.8, 1.0, 1.0, 1.8, 1.0), TiltParams(1.5, 1.0, 0.8, 1.0, 0.6),
+          TiltParams(2.0, 0.8, 1.5, 1.5, 0.8))
+
+
+def _config() -> SimConfig:
+    """Every noise source on, and the scale on a CAN bus of its own."""
+    return SimConfig(noise=_NOISE, scale=ScaleConfig(
+        noise_std_g=0.3, can_channel=f"i12-reset-{uuid.uuid4().hex[:8]}"))
+
+
+def _assert_same_pour(got: PourOutcome, want: PourOutcome) -> None:
+    for f in dataclasses.fields(PourOutcome):
+        a, b = getattr(got, f.name), getattr(want, f.name)
+        if f.name == "series":
+            for g in dataclasses.fields(a):
+                np.testing.assert_array_equal(getattr(a, g.name), getattr(b, g.name),
+                                              err_msg=f"series.{g.name}")
+        else:
+            np.testing.assert_array_equal(a, b, err_msg=f.name)
+
+
+def _start_streaming(bus: can.BusABC, sim: PourSim) -> None:
+    """The driver's part: an NMT start, so that weight frames go out on the bus."""
+    bus.send(encode_nmt(NmtCommand.START, profile=sim.scale.profile))
+
+
+@pytest.mark.parametrize("k", range(len(_TILTS)))
+def test_a_reset_sim_pours_exactly_what_a_fresh_sim_of_that_seed_pours(k: int) -> None:
+    cfg = _config()
+    plan = synthetic_pour_plan(cfg, _TILTS[k])
+    before = synthetic_pour_plan(cfg, _TILTS[(k + 1) % len(_TILTS)])
+    with PourSim(cfg, seed=7) as fresh, can.Bus(interface="virtual",
+                                                channel=cfg.scale.can_channel) as bus:
+        _start_streaming(bus, fresh)
+        want = fresh.run(plan)
+        want_frames, want_seq = fresh.scale_frames_sent, fresh.scale.reading
+    with PourSim(cfg, seed=0) as sim, can.Bus(interface="virtual",
+                                              channel=cfg.scale.can_channel) as bus:
+        _start_streaming(bus, sim)
+        sim.run(before)  # another pour, on another seed
+        sim.reset(seed=7)
+        _start_streaming(bus, sim)
+        got = sim.run(plan)
+        got_frames, got_seq = sim.scale_frames_sent, sim.scale.reading
+    assert want.cup_g > 20.0  # a real pour, with liquid in the cup, to compare
+    _assert_same_pour(got, want)
+    assert (got_frames, got_seq) == (want_frames, want_seq)
+
+
+def test_a_reset_in_the_middle_of_a_pour_leaves_nothing_of_it_behind() -> None:
+    """Cut off while particles fly and the arm tracks, with a scale command waiting on
+    the bus and faults injected into the scale: the next pour still is a fresh sim's."""
+    cfg = _config()
+    cut, plan = (synthetic_pour_plan(cfg, t) for t in _TILTS[:2])
+    with PourSim(cfg, seed=4) as fresh:
+        want = fresh.run(plan)
+    with PourSim(cfg, seed=1) as sim, can.Bus(interface="virtual",
+                                              channel=cfg.scale.can_channel) as bus:
+        sim.set_joint_positions(cut.q[0])
+        sim.start_trial()
+        k = 0
+        while sim.state().in_flight_g == 0.0:
+            sim.command(cut.q[k], cut.qd[k])
+            sim.step(0.01)
+            k += 1
+        assert not sim.state().holding
+        bus.send(encode_command(ScaleCommand.CLEAR_TARE, profile=sim.scale.profile))
+        sim.scale.stable = False
+        sim.scale.silent = True
+        sim.scale.skip_next = 2
+        sim.reset(seed=4)
+        assert sim.scale.commands == []
+        got = sim.run(plan)
+    _assert_same_pour(got, want)
