@@ -307,3 +307,54 @@ def test_a_fault_is_one_log_line_with_its_reason(device: EmulatedTransmitter,
     back = [r for r in caplog.records if r.getMessage().endswith("ok (was stale)")]
     assert len(back) == 1
     assert back[0].levelno == logging.INFO
+
+
+_FOREIGN = can.Message(arbitration_id=0x123, is_extended_id=False, data=b"\x00" * 8)
+
+
+def test_poll_drains_the_weight_frames_behind_foreign_ones(channel: str) -> None:
+    """Issue 12: a foreign frame first on the bus used to end the poll (a bus filter makes
+    python-can's ``recv(timeout=0)`` answer None); every waiting frame is received."""
+    got: list[WeightReading] = []
+    cfg = ScaleConfig(interface="virtual", channel=channel, period_s=PERIOD)
+    with ScaleDriver(cfg, on_reading=got.append, receive_thread=False) as driver, \
+            can.Bus(interface="virtual", channel=channel) as tx:
+        for seq in range(5):
+            for _ in range(400):  # 2000 foreign frames, the weight frames between them
+                tx.send(_FOREIGN)
+            tx.send(encode_weight(10.0 * seq, status=0x0010, seq=seq))
+        tx.send(_FOREIGN)
+        assert driver.poll() == 5
+        assert [r.source_seq for r in got] == [0, 1, 2, 3, 4]
+        assert {r.state for r in got} == {ScaleState.OK.value}
+        assert driver.foreign_frames == 2001
+        # With the number of weight frames given, it stops right after the last of them.
+        for seq in range(5, 7):
+            tx.send(_FOREIGN)
+            tx.send(encode_weight(1.0, status=0x0010, seq=seq))
+        assert driver.poll(max_frames=2) == 2
+        assert driver.foreign_frames == 2003
+
+
+def test_a_poll_is_bounded_under_a_flood(channel: str,
+                                         caplog: pytest.LogCaptureFixture) -> None:
+    """At most ``poll_max_frames`` frames per poll (so a flood cannot keep it from
+    returning), the rest at the next polls; one warning per flood, one line when drained."""
+    got: list[WeightReading] = []
+    cfg = ScaleConfig(interface="virtual", channel=channel, period_s=PERIOD,
+                      poll_max_frames=100)
+    with ScaleDriver(cfg, on_reading=got.append, receive_thread=False) as driver, \
+            can.Bus(interface="virtual", channel=channel) as tx:
+        for _ in range(250):
+            tx.send(_FOREIGN)
+        tx.send(encode_weight(7.0, status=0x0010, seq=0))
+        with caplog.at_level(logging.INFO, logger="drivers.scale.driver"):
+            assert [driver.poll(), driver.poll(), driver.poll(), driver.poll()] == [0, 0, 1, 0]
+        assert driver.foreign_frames == 250
+        assert got[0].grams == pytest.approx(7.0)
+    lines = [r for r in caplog.records if "poll_max_frames = 100" in r.getMessage()]
+    assert len(lines) == 1
+    assert lines[0].levelno == logging.WARNING
+    assert sum("drained again" in r.getMessage() for r in caplog.records) == 1
+    with pytest.raises(ScaleError, match="poll_max_frames=0"):
+        ScaleConfig(poll_max_frames=0)

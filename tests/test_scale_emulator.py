@@ -4,6 +4,8 @@ ticked by hand (simulated time): each decision a real transmitter makes."""
 from __future__ import annotations
 
 import itertools
+import logging
+import threading
 from collections.abc import Iterator
 from typing import Any
 
@@ -197,3 +199,60 @@ def test_the_driver_config_is_derived_from_the_transmitter(channel: str) -> None
     assert got[0].grams == pytest.approx(3.0)
     with pytest.raises(ScaleConfigError, match="interface=None"):
         TransmitterConfig(interface=None).driver_config()
+
+
+_FOREIGN = can.Message(arbitration_id=0x123, is_extended_id=False, data=b"\x00" * 8)
+
+
+def test_a_flood_cannot_hold_up_a_tick(channel: str, bus: can.BusABC,
+                                       caplog: pytest.LogCaptureFixture) -> None:
+    """Issue 12: a tick serves at most ``serve_max_frames`` waiting frames, so under any
+    bus load every period still sends its frame; a command behind the flood is served at
+    a later tick, in order; one warning per flood."""
+    with _tx(channel, autostart=True, serve_max_frames=100) as tx:
+        _ticks(tx, 12, 5.0)  # stable, so that a tare is obeyed
+        for _ in range(250):
+            bus.send(_FOREIGN)
+        bus.send(encode_command(ScaleCommand.SET_TARE, profile=tx.profile))
+        sent = tx.frames_sent
+        with caplog.at_level(logging.WARNING, logger="drivers.scale.emulator"):
+            for k in range(3):
+                tx.add_sample(5.0)
+                tx.tick(1.0 + k * tx.period_s)
+                assert tx.frames_sent == sent + k + 1  # one frame per period, flood or not
+                assert tx.frames_served == min(100 * (k + 1), 251)
+                assert tx.commands == ([ScaleCommand.SET_TARE] if k == 2 else [])
+        assert tx.reading is not None
+        assert tx.reading.tare_active
+    assert sum("serve_max_frames = 100" in r.getMessage() for r in caplog.records) == 1
+    with pytest.raises(ScaleConfigError, match="serve_max_frames=0"):
+        TransmitterConfig(serve_max_frames=0)
+
+
+def test_in_real_time_the_period_is_kept_while_a_backlog_is_served(channel: str,
+                                                                   bus: can.BusABC) -> None:
+    """The real-time loop serves frames one at a time between its deadlines: weight
+    frames go out while thousands of foreign frames still wait (a tick used to drain the
+    whole bus first)."""
+    backlog = 20_000
+    served_at_send: list[int] = []
+    done = threading.Event()
+    cfg = TransmitterConfig.exact(can_channel=channel, autostart=True, rate_hz=100.0)
+    tx = EmulatedTransmitter(cfg)
+    with tx:
+        for _ in range(backlog):  # waiting before the loop starts
+            bus.send(_FOREIGN)
+        send = tx._send
+
+        def spy(msg: can.Message) -> None:
+            if msg.arbitration_id == tx.profile.weight_cob_id:
+                served_at_send.append(tx.frames_served)
+                if tx.frames_served >= backlog:
+                    done.set()
+            send(msg)
+
+        tx._send = spy  # type: ignore[method-assign]
+        tx.real_time = True
+        tx.open()  # starts the real-time loop on the waiting backlog
+        assert done.wait(30.0), f"served {tx.frames_served} of {backlog}"
+    assert any(n < backlog for n in served_at_send), served_at_send

@@ -8,7 +8,9 @@ from collections.abc import Iterator
 import can
 import pytest
 
+from drivers.link.messages import ScaleState, WeightReading
 from drivers.resources import track, untrack
+from drivers.scale.driver import ScaleDriver
 from drivers.scale.profile import (
     NmtCommand,
     NmtState,
@@ -116,3 +118,28 @@ def test_a_bus_that_cannot_open_is_a_clear_sim_error() -> None:
     cfg = SimConfig(scale=ScaleConfig(interface="socketcan", can_channel="no-such-can9"))
     with pytest.raises(SimError, match=r"interface='socketcan' channel='no-such-can9'"):
         PourSim(cfg).open()
+
+
+def test_a_foreign_flood_does_not_make_the_polled_reading_stale(listener: can.BusABC) -> None:
+    """Issue 12: 2000 foreign frames per (sim) second on the scale's bus, read by a
+    polled driver as the sim cell reads it (a poll after every step, told how many
+    frames were sent): every weight frame becomes a reading, in order, none lost."""
+    cfg = SimConfig(scale=ScaleConfig(can_channel=_CHANNEL, rate_hz=50.0))
+    foreign = can.Message(arbitration_id=0x123, is_extended_id=False, data=b"\x00" * 8)
+    got: list[WeightReading] = []
+    with PourSim(cfg, seed=1) as sim, ScaleDriver(
+            cfg.scale.driver_config(), on_reading=got.append, receive_thread=False) as driver:
+        polled = sim.scale_frames_sent
+        for _ in range(500):  # 1 s of sim time in 2 ms steps, 4 foreign frames per step
+            for _ in range(4):
+                listener.send(foreign)
+            sim.step(0.002)
+            sent = sim.scale_frames_sent
+            if sent != polled:
+                driver.poll(max_frames=sent - polled)
+                polled = sent
+        driver.poll()
+        assert driver.foreign_frames == 2000
+        assert len(got) == sim.scale_frames_sent >= 49
+    assert [r.source_seq for r in got] == list(range(len(got)))
+    assert {r.state for r in got} <= {ScaleState.OK.value, ScaleState.UNSTABLE.value}

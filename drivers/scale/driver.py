@@ -27,7 +27,7 @@ from typing import Any, Self
 import can
 
 from drivers import resources
-from drivers.errors import FrameError, NotConnected, ScaleError, TareRefused
+from drivers.errors import FrameError, NotConnected, ScaleConfigError, ScaleError, TareRefused
 from drivers.link.messages import ScaleState, WeightReading
 from drivers.scale.profile import (
     DEFAULT_PROFILE,
@@ -60,6 +60,8 @@ class ScaleConfig:
     ``CAN_CHANNEL``, ``CAN_BITRATE``…), since they go to ``can.Bus(**kwargs)`` only when
     set. ``bus_kwargs``: further python-can arguments. ``period_s``: the transmitter's
     frame period (s); a reading is STALE after ``stale_periods`` periods without a frame.
+    ``poll_max_frames``: the most frames (of any id) one :meth:`ScaleDriver.poll`
+    receives, so that a flood on the bus cannot keep it from returning.
     """
 
     interface: str | None = None
@@ -71,6 +73,13 @@ class ScaleConfig:
     stale_periods: int = 3
     confirm_timeout_s: float = 1.0
     send_nmt_start: bool = True
+    poll_max_frames: int = 10_000
+
+    def __post_init__(self) -> None:
+        if (not isinstance(self.poll_max_frames, int) or isinstance(self.poll_max_frames, bool)
+                or self.poll_max_frames < 1):
+            raise ScaleConfigError(
+                f"poll_max_frames={self.poll_max_frames!r} must be an integer >= 1")
 
     def can_kwargs(self) -> dict[str, Any]:
         kw = {k: v for k, v in (("interface", self.interface), ("channel", self.channel),
@@ -104,7 +113,11 @@ class ScaleDriver:
     ``receive_thread=False``: no thread; the owner calls :meth:`poll` to receive every
     frame waiting on the bus, in its own thread. The simulated cell does this after each
     step of its simulated clock, so readings are exactly in step with sim time (and the
-    owner judges staleness on that clock: :meth:`poll` never reports STALE).
+    owner judges staleness on that clock: :meth:`poll` never reports STALE). A polled
+    driver filters in software, not with the bus's filters: python-can's
+    ``recv(timeout=0)`` answers None when the first waiting frame fails a software
+    filter, even if wanted frames wait behind it, so a bus filter would end a poll at the
+    first foreign frame.
     """
 
     def __init__(
@@ -130,6 +143,9 @@ class ScaleDriver:
         self._last_frame_t = 0.0
         self._last_stale_t = 0.0
         self._polling = False
+        self.foreign_frames = 0
+        """Frames of other ids a poll received (and dropped)."""
+        self._flooded = False
 
     # -- lifecycle -----------------------------------------------------------------------
     def connect(self) -> Self:
@@ -146,7 +162,8 @@ class ScaleDriver:
                 ) from exc
             resources.track(self._bus, "can-bus", f"scale {self._bus.channel_info}")
         p = self.config.profile
-        if self._given_bus is None:  # a shared bus keeps its own filters
+        # A shared bus keeps its own filters; a polled driver filters in software.
+        if self._given_bus is None and self.receive_thread:
             self._bus.set_filters([
                 {"can_id": cob_id, "can_mask": 0x7FF, "extended": False}
                 for cob_id in (p.weight_cob_id, p.heartbeat_cob_id)
@@ -279,28 +296,46 @@ class ScaleDriver:
 
     def poll(self, max_frames: int | None = None) -> int:
         """``receive_thread=False``: receive the frames waiting on the bus now (no
-        blocking), until ``max_frames`` weight frames were handled (default: until the
-        bus is empty); the number of weight frames handled. An owner that knows how many
-        frames were sent (a simulated transmitter) passes that and saves the final empty
-        receive."""
-        if not self._polling or self._bus is None:
+        blocking), foreign ones included (dropped), until ``max_frames`` weight frames
+        were handled (default: until the bus is empty), and at most
+        ``config.poll_max_frames`` frames in all (the rest waits for the next poll); the
+        number of weight frames handled. An owner that knows how many frames were sent
+        (a simulated transmitter) passes that and saves the final empty receive."""
+        bus = self._bus
+        if not self._polling or bus is None:
             raise NotConnected("ScaleDriver.poll: connect(), with receive_thread=False, first")
         n = 0
-        weight_id = self.config.profile.weight_cob_id
-        while max_frames is None or n < max_frames:
+        profile = self.config.profile
+        weight_id, heartbeat_id = profile.weight_cob_id, profile.heartbeat_cob_id
+        budget = self.config.poll_max_frames
+        want = budget if max_frames is None else max_frames
+        for _ in range(budget):
+            if n >= want:
+                return n
             try:
-                msg = self._bus.recv(timeout=0.0)
+                msg = bus.recv(timeout=0.0)
             except can.CanError as exc:
                 self._emit(self._last_grams(), ScaleState.BUS_ERROR, None, f"CanError: {exc}")
                 return n
             if msg is None:
+                if self._flooded:
+                    self._flooded = False
+                    logger.info("scale node %d: the bus is drained again", profile.node_id)
                 return n
-            if msg.arbitration_id == weight_id:
+            arb = msg.arbitration_id
+            if arb == weight_id:
                 self._last_frame_t = time.monotonic()
                 self._handle(msg)
                 n += 1
-            elif msg.arbitration_id == self.config.profile.heartbeat_cob_id:
+            elif arb == heartbeat_id:
                 self._on_heartbeat(msg)
+            else:
+                self.foreign_frames += 1
+        if n < want and not self._flooded:
+            self._flooded = True
+            logger.warning("scale node %d: a poll stopped after poll_max_frames = %d frames "
+                           "(%d weight frames): the rest waits for the next poll",
+                           profile.node_id, budget, n)
         return n
 
     def _on_heartbeat(self, msg: can.Message) -> None:

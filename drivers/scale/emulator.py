@@ -98,7 +98,9 @@ class TransmitterConfig:
     above ``capacity_g`` (gross). ``profile``: the frame layout and node id.
     ``interface``/``can_channel``: python-can's (``interface=None`` sends nothing: the
     readings are still computed). ``tare_on_open``: the owner tares the empty platform
-    once it is stable after opening (the simulated cell does).
+    once it is stable after opening (the simulated cell does). ``serve_max_frames``: the
+    most received frames (of any id) one tick serves, so that a flood on the bus cannot
+    hold up the period's frame (the rest is served at the next tick).
     """
 
     rate_hz: float = 50.0
@@ -114,6 +116,7 @@ class TransmitterConfig:
     can_channel: str = "baxter-pour-scale"
     autostart: bool = False
     tare_on_open: bool = True
+    serve_max_frames: int = 10_000
 
     def __post_init__(self) -> None:
         _check("rate_hz", self.rate_hz, positive=True)
@@ -125,6 +128,10 @@ class TransmitterConfig:
             _check(name, getattr(self, name), positive=False)
         for name in ("resolution_g", "stable_window_s", "stable_band_g", "capacity_g"):
             _check(name, getattr(self, name), positive=True)
+        if (not isinstance(self.serve_max_frames, int) or isinstance(self.serve_max_frames, bool)
+                or self.serve_max_frames < 1):
+            raise ScaleConfigError(
+                f"serve_max_frames={self.serve_max_frames!r} must be an integer >= 1")
         if not isinstance(self.channel_number, int) or not 0 <= self.channel_number <= 0xFF:
             raise ScaleConfigError(f"channel_number={self.channel_number!r} is not a byte")
         if self.interface is not None and self.interface not in INTERFACES:
@@ -240,6 +247,9 @@ class EmulatedTransmitter:
         self.reading: ScaleReading | None = None
         self.frames_sent = 0
         self.refused_commands = 0
+        self._flooded = False
+        self.frames_served = 0
+        """Frames received from the bus (any id, for this node or not) since the boot."""
         if self._bus is not None:
             self._send(encode_heartbeat(NmtState.BOOT_UP, self.profile))
 
@@ -405,9 +415,26 @@ class EmulatedTransmitter:
                 self.clear_tare()
 
     def _serve_bus(self) -> None:
+        """Serve the frames waiting on the bus, at most ``serve_max_frames`` of them."""
         bus = self._bus
-        while bus is not None and (msg := bus.recv(timeout=0.0)) is not None:
+        if bus is None:
+            return
+        limit = self.config.serve_max_frames
+        for _ in range(limit):
+            msg = bus.recv(timeout=0.0)
+            if msg is None:
+                if self._flooded:
+                    self._flooded = False
+                    logger.info("emulated scale node %d: the bus is drained again",
+                                self.profile.node_id)
+                return
+            self.frames_served += 1
             self._handle(msg)
+        if not self._flooded:  # one line per flood, not one per period
+            self._flooded = True
+            logger.warning("emulated scale node %d: serve_max_frames = %d frames served in "
+                           "one period, the rest waits for the next (bus flooded)",
+                           self.profile.node_id, limit)
 
     def _send(self, msg: can.Message) -> None:
         assert self._bus is not None
@@ -419,6 +446,9 @@ class EmulatedTransmitter:
     def tick(self, t_s: float) -> ScaleReading:
         """One device period ended at time ``t_s``: sample, filter, serve the commands
         that arrived, send a frame (when operational); the period's reading."""
+        return self._tick(t_s, serve=True)
+
+    def _tick(self, t_s: float, *, serve: bool) -> ScaleReading:
         cfg = self.config
         with self._lock:
             if self._sample_n:
@@ -434,7 +464,8 @@ class EmulatedTransmitter:
                 alpha = self.period_s / (cfg.filter_time_constant_s + self.period_s)
                 self._filtered += alpha * (noisy - self._filtered)
             self._history.append(self._filtered)
-            self._serve_bus()
+            if serve:
+                self._serve_bus()
             return self._emit(t_s, true_g)
 
     def _emit(self, t_s: float, true_g: float) -> ScaleReading:
@@ -469,7 +500,9 @@ class EmulatedTransmitter:
         return reading
 
     def _run(self) -> None:
-        """Real time: serve commands as they arrive, tick at every period."""
+        """Real time: serve commands as they arrive, tick at every period. The frames are
+        served here, one at a time with the deadline checked between them, so no bus load
+        delays a tick by more than one frame's handling."""
         stop = self._worker.stop_event
         deadline = time.monotonic() + self.period_s
         while not stop.is_set():
@@ -477,6 +510,7 @@ class EmulatedTransmitter:
             if remaining > 0.0:
                 msg = self._bus.recv(timeout=remaining) if self._bus is not None else None
                 if msg is not None:
+                    self.frames_served += 1
                     self._handle(msg)
                 elif self._bus is None:
                     stop.wait(remaining)
@@ -486,6 +520,6 @@ class EmulatedTransmitter:
             if deadline <= now:  # fell behind (a stall): the next period from now
                 deadline = now + self.period_s
             try:
-                self.tick(now)
+                self._tick(now, serve=False)
             except ScaleError as exc:
                 logger.error("emulated scale node %d: %s", self.profile.node_id, exc)
