@@ -45,6 +45,7 @@ class GuardedArm(ArmInterface):
         self.arm = arm
         self.joint_names = arm.joint_names
         self.watchdog = Watchdog(config, limits, arm.joint_names, clock)
+        self._clock = clock
         self._seq = itertools.count(1)
 
     @property
@@ -56,9 +57,10 @@ class GuardedArm(ArmInterface):
     def reason(self) -> str:
         return self.watchdog.reason
 
-    def poll(self) -> bool:
-        """Check the command timeout (True when this call started a hold)."""
-        if self.watchdog.poll():
+    def poll(self, now_s: float | None = None) -> bool:
+        """Check the command timeout (at ``now_s`` on the clock, default now); True when
+        this call started a hold."""
+        if self.watchdog.poll(now_s):
             self.arm.hold()
             return True
         return False
@@ -79,10 +81,11 @@ class GuardedArm(ArmInterface):
 
         The checks of a command on the link (the endpoint's), without building a
         :class:`~drivers.link.messages.JointCommand` message for it: one per streamed sample."""
-        self.poll()
+        now = self._clock()
+        self.poll(now)
         seq = next(self._seq)
-        positions = [float(v) for v in positions_rad]
-        velocities = [float(v) for v in velocities_rad_s] if velocities_rad_s else None
+        positions = list(map(float, positions_rad))
+        velocities = list(map(float, velocities_rad_s)) if velocities_rad_s else None
         if velocities is not None and (len(velocities) != len(positions)
                                        or not math.isfinite(sum(velocities))):
             self.watchdog.hold(f"rejected command seq {seq}: bad velocities {velocities}")
@@ -93,13 +96,16 @@ class GuardedArm(ArmInterface):
         # after a hold): then wait for a fresh state. While tracking the watchdog measures
         # jumps from the last accepted command, so no state is read (a read costs a state
         # message per command, ~10% of a simulated trial).
+        # While tracking, the command's time is the one the timeout was checked at (no read
+        # between them); after a state read, the clock's time after it.
         measured: list[float] | None = None
         if self.watchdog.status != ArmStatus.TRACKING:
             st = self.arm.read_state(timeout_s=1.0)
             by_name = dict(zip(st.names, st.positions_rad, strict=True))
             measured = [by_name[n] for n in self.joint_names]
         try:
-            self.watchdog.accept_positions(seq, positions, measured)
+            self.watchdog.accept_positions(seq, positions, measured,
+                                           now if measured is None else None)
         except CommandRejected:
             self.arm.hold()
             raise

@@ -19,6 +19,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from operator import sub
 
 from drivers.errors import CommandRejected, JumpTooLarge
 from drivers.limits import BAXTER_COMMAND_TIMEOUT_S, JointLimits, check_positions, known_joint
@@ -69,6 +70,12 @@ class Watchdog:
         self._waiting_reason = "waiting for the controller's liveliness token"
         self.last_seq = -1
         self._arm = self.joint_names[0].split("_", 1)[0] if self.joint_names else "?"
+        # The limits in joint order (finite: JointLimits refuses others), for the
+        # per-command check's fast path: a value inside its range passes; anything else
+        # (NaN, infinity, outside) goes to check_positions, which names the joint.
+        self._bounds = tuple(
+            (float(limits.lower_rad[i]), float(limits.upper_rad[i]))
+            for i in (known_joint(limits, n) for n in self.joint_names))
 
     @property
     def status(self) -> ArmStatus:
@@ -112,10 +119,12 @@ class Watchdog:
         return self.accept_positions(cmd.seq, positions, measured_rad)
 
     def accept_positions(self, seq: int, positions_rad: list[float],
-                         measured_rad: Sequence[float] | None) -> list[float]:
+                         measured_rad: Sequence[float] | None,
+                         now_s: float | None = None) -> list[float]:
         """:meth:`accept` for a command already in :attr:`joint_names` order (rad): the
         limit, finiteness and step checks, without a :class:`JointCommand` (an arm in the
-        controller's own process). Returns ``positions_rad``."""
+        controller's own process). Returns ``positions_rad``. ``now_s``: the clock's
+        time of this command when the caller just read it (default: read it now)."""
         with self._lock:
             try:
                 self._validate(positions_rad, measured_rad)
@@ -129,7 +138,7 @@ class Watchdog:
                 logger.warning("arm %s rejected %s", self._arm, reason)
                 raise CommandRejected(reason)
             self._reference = positions_rad
-            self._last_command_t = self._clock()
+            self._last_command_t = self._clock() if now_s is None else now_s
             self._status = ArmStatus.TRACKING
             self._reason = ""
             self.last_seq = seq
@@ -139,10 +148,16 @@ class Watchdog:
         if len(positions) != len(self.joint_names):
             raise CommandRejected(f"{len(positions)} positions for the arm's "
                                   f"{len(self.joint_names)} joints {self.joint_names}")
-        check_positions(self.limits, self.joint_names, positions)
+        for q, (lo, hi) in zip(positions, self._bounds, strict=True):
+            if not lo <= q <= hi:  # NaN and infinities fail too (the bounds are finite)
+                check_positions(self.limits, self.joint_names, positions)
+                break
         ref = self._reference if self._status == ArmStatus.TRACKING else measured
         if ref is not None:
             step = self.config.max_step_rad
+            if len(ref) == len(positions) and max(map(abs, map(sub, positions, ref)),
+                                                  default=0.0) <= step:
+                return  # every joint within the step: the loop below would pass too
             for name, q, r in zip(self.joint_names, positions, ref, strict=True):
                 if abs(q - r) > step:
                     raise JumpTooLarge(
@@ -160,12 +175,13 @@ class Watchdog:
             if not alive and self._status == ArmStatus.TRACKING:
                 self._hold_locked("controller liveliness token gone")
 
-    def poll(self) -> bool:
-        """Check the command timeout; True when this call started a hold."""
+    def poll(self, now_s: float | None = None) -> bool:
+        """Check the command timeout at ``now_s`` (default: the clock's time now); True
+        when this call started a hold."""
         with self._lock:
             if self._status != ArmStatus.TRACKING or self._last_command_t is None:
                 return False
-            silence = self._clock() - self._last_command_t
+            silence = (self._clock() if now_s is None else now_s) - self._last_command_t
             if silence > self.config.timeout_s:
                 self._hold_locked(
                     f"watchdog: no command for {silence:.3f} s (> {self.config.timeout_s} s)"
