@@ -332,20 +332,13 @@ def decode_weight(msg: can.Message, profile: ScaleProfile = DEFAULT_PROFILE) -> 
     data = _check_standard(msg, profile.weight_cob_id, WEIGHT_FRAME_LENGTH, "weight frame")
     counts, status, channel, seq = profile._weight_struct.unpack(data)
     bits = profile.status_bits
+    # Positional, in WeightFrame's field order (one frame per scale period per reader).
     return WeightFrame(
-        counts=counts,
-        grams=counts / profile.counts_per_gram,
-        status=status,
-        channel=channel,
-        seq=seq,
-        underload=bool(status & bits.underload),
-        overload=bool(status & bits.overload),
-        at_zero=bool(status & bits.at_zero),
-        stable=bool(status & bits.stable),
-        tare_active=bool(status & bits.tare_active),
-        invalid=bool(status & bits.invalid),
-        cold_start=bool(status & bits.cold_start),
-        timestamp=float(msg.timestamp),
+        counts, counts / profile.counts_per_gram, status, channel, seq,
+        bool(status & bits.underload), bool(status & bits.overload),
+        bool(status & bits.at_zero), bool(status & bits.stable),
+        bool(status & bits.tare_active), bool(status & bits.invalid),
+        bool(status & bits.cold_start), float(msg.timestamp),
     )
 
 
