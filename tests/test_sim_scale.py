@@ -143,3 +143,26 @@ def test_a_foreign_flood_does_not_make_the_polled_reading_stale(listener: can.Bu
         assert len(got) == sim.scale_frames_sent >= 49
     assert [r.source_seq for r in got] == list(range(len(got)))
     assert {r.state for r in got} <= {ScaleState.OK.value, ScaleState.UNSTABLE.value}
+
+
+def test_a_simulated_trial_under_a_foreign_flood_measures_instead_of_going_stale() -> None:
+    """Issue 12, end to end: 2000 foreign frames per second of the trial (20 per streamed
+    sample at 100 Hz) on the sim cell's CAN bus used to abort it as "scale stale"."""
+    from baxter_pour.cell import SimCell
+
+    foreign = can.Message(arbitration_id=0x123, is_extended_id=False, data=b"\x00" * 8)
+    with SimCell("flooded") as cell, can.Bus(interface="virtual",
+                                            channel=cell.can_channel) as bus:
+        def flood(_k: int, _state: object) -> None:
+            for _ in range(20):
+                bus.send(foreign)
+
+        cell.on_step = flood
+        out = cell.run_trial((1.2, 0.9, 0.3, 1.0, 0.9))
+        truth = cell.sim.state()
+        driver = cell.reader.driver
+        assert driver is not None
+        flooded = driver.foreign_frames
+    assert out.ok, out.reason
+    assert out.measured_g == pytest.approx(truth.cup_g, abs=1.0)
+    assert flooded >= 20 * out.samples_streamed > 0
