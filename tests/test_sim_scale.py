@@ -8,7 +8,9 @@ from collections.abc import Iterator
 import can
 import pytest
 
+from drivers.link.messages import ScaleState, WeightReading
 from drivers.resources import track, untrack
+from drivers.scale.driver import ScaleDriver
 from drivers.scale.profile import (
     NmtCommand,
     NmtState,
@@ -116,3 +118,51 @@ def test_a_bus_that_cannot_open_is_a_clear_sim_error() -> None:
     cfg = SimConfig(scale=ScaleConfig(interface="socketcan", can_channel="no-such-can9"))
     with pytest.raises(SimError, match=r"interface='socketcan' channel='no-such-can9'"):
         PourSim(cfg).open()
+
+
+def test_a_foreign_flood_does_not_make_the_polled_reading_stale(listener: can.BusABC) -> None:
+    """Issue 12: 2000 foreign frames per (sim) second on the scale's bus, read by a
+    polled driver as the sim cell reads it (a poll after every step, told how many
+    frames were sent): every weight frame becomes a reading, in order, none lost."""
+    cfg = SimConfig(scale=ScaleConfig(can_channel=_CHANNEL, rate_hz=50.0))
+    foreign = can.Message(arbitration_id=0x123, is_extended_id=False, data=b"\x00" * 8)
+    got: list[WeightReading] = []
+    with PourSim(cfg, seed=1) as sim, ScaleDriver(
+            cfg.scale.driver_config(), on_reading=got.append, receive_thread=False) as driver:
+        polled = sim.scale_frames_sent
+        for _ in range(500):  # 1 s of sim time in 2 ms steps, 4 foreign frames per step
+            for _ in range(4):
+                listener.send(foreign)
+            sim.step(0.002)
+            sent = sim.scale_frames_sent
+            if sent != polled:
+                driver.poll(max_frames=sent - polled)
+                polled = sent
+        driver.poll()
+        assert driver.foreign_frames == 2000
+        assert len(got) == sim.scale_frames_sent >= 49
+    assert [r.source_seq for r in got] == list(range(len(got)))
+    assert {r.state for r in got} <= {ScaleState.OK.value, ScaleState.UNSTABLE.value}
+
+
+def test_a_simulated_trial_under_a_foreign_flood_measures_instead_of_going_stale() -> None:
+    """Issue 12, end to end: 2000 foreign frames per second of the trial (20 per streamed
+    sample at 100 Hz) on the sim cell's CAN bus used to abort it as "scale stale"."""
+    from baxter_pour.cell import SimCell
+
+    foreign = can.Message(arbitration_id=0x123, is_extended_id=False, data=b"\x00" * 8)
+    with SimCell("flooded") as cell, can.Bus(interface="virtual",
+                                            channel=cell.can_channel) as bus:
+        def flood(_k: int, _state: object) -> None:
+            for _ in range(20):
+                bus.send(foreign)
+
+        cell.on_step = flood
+        out = cell.run_trial((1.2, 0.9, 0.3, 1.0, 0.9))
+        truth = cell.sim.state()
+        driver = cell.reader.driver
+        assert driver is not None
+        flooded = driver.foreign_frames
+    assert out.ok, out.reason
+    assert out.measured_g == pytest.approx(truth.cup_g, abs=1.0)
+    assert flooded >= 20 * out.samples_streamed > 0
