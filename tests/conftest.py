@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
 import tqdm
@@ -59,6 +60,24 @@ def no_multicast_in_the_suite() -> Iterator[None]:
     if offenders:
         pytest.fail("Zenoh sessions with multicast scouting enabled (it leaves the host): "
                     + ", ".join(offenders), pytrace=False)
+
+
+#: Where the commands write by default (the trial store, reports, bench records): a test
+#: runs its commands with scratch paths, so the suite leaves the checkout as it found it.
+_REPO_OUT = Path(__file__).resolve().parents[1] / "out"
+
+
+@pytest.fixture(scope="session", autouse=True)
+def nothing_written_into_the_checkout() -> Iterator[None]:
+    before = sorted(p.relative_to(_REPO_OUT) for p in _REPO_OUT.rglob("*")) \
+        if _REPO_OUT.exists() else []
+    yield
+    after = sorted(p.relative_to(_REPO_OUT) for p in _REPO_OUT.rglob("*")) \
+        if _REPO_OUT.exists() else []
+    new = [str(p) for p in after if p not in before]
+    if new:
+        pytest.fail(f"the suite wrote into the checkout's {_REPO_OUT}: {', '.join(new)} "
+                    "(give the command a scratch path)", pytrace=False)
 
 
 def _leaked_threads(before: set[threading.Thread]) -> list[threading.Thread]:

@@ -203,7 +203,8 @@ RUNS: dict[str, Run] = {
         ("--listen", "{free}", "--connect", "{dead}"), f"{_LAB}; {_OWN_PORT}",
         r"is zenoh-bridge-ros1 reachable\?", ExitCode.USAGE, "lab"),
     "baxter-pour learn --cell lab1 --target 250 --tol 20": Run(
-        ("--connect", "{dead}", "--connect-timeout", "1"), _LAB, _NO_LAB1,
+        ("--connect", "{dead}", "--connect-timeout", "1", "--store", "{tmp}/lab.db"),
+        f"{_LAB}; its store in scratch, not the repo's out/", _NO_LAB1,
         ExitCode.UNREACHABLE, "lab"),
     "baxter-pour bench plan --out docs/benchmarks": Run(
         ("--repeats", "2", "--out", "{tmp}/bench"),
@@ -233,7 +234,8 @@ RUNS: dict[str, Run] = {
         ("--connect", "{dead}", "--timeout", "1"), _LAB, _NO_LAB1, ExitCode.UNREACHABLE,
         "lab"),
     "baxter-pour trial --cell lab1 --t-f 1.0 --rate-f 0.5 --t-s 0.5 --t-r 1.0 --rate-r 0.5":
-        Run(("--connect", "{dead}", "--connect-timeout", "1"), _LAB, _NO_LAB1,
+        Run(("--connect", "{dead}", "--connect-timeout", "1", "--store", "{tmp}/lab.db"),
+            f"{_LAB}; its store in scratch, not the repo's out/", _NO_LAB1,
             ExitCode.UNREACHABLE, "lab"),
     "baxter-pour scale --interface virtual --emulate 120 --cell sim1 --duration 5": Run(
         ("--duration", "1", "--listen", "{free}"), f"{_SHORT}; {_OWN_PORT}",
