@@ -195,6 +195,23 @@ def test_the_sim_cell_measures_what_the_sim_poured() -> None:
     assert out.tracking_error_rad < 0.05
 
 
+def test_a_reset_cell_pours_as_a_fresh_cell_of_that_seed() -> None:
+    """The second trial of a cell (reset in place with seed + 1) measures, to the gram and
+    beyond, what the first trial of a fresh cell of seed + 1 measures."""
+    with SimCell("exec-reset", seed=4) as cell:
+        cell.run_trial(SHORT)
+        again = cell.run_trial(SHORT)
+        truth_again = cell.sim.state()
+    with SimCell("exec-fresh", seed=5) as cell:
+        fresh = cell.run_trial(SHORT)
+        truth_fresh = cell.sim.state()
+    assert again.status is TrialStatus.OK, again.reason
+    assert fresh.status is TrialStatus.OK, fresh.reason
+    assert again.measured_g == fresh.measured_g
+    assert truth_again.cup_g == truth_fresh.cup_g
+    assert again.tracking_error_rad == fresh.tracking_error_rad
+
+
 def test_sim_arm_killed_mid_trajectory_fails_cleanly_and_the_arm_holds() -> None:
     with SimCell("exec-kill") as cell:
         cell.on_step = lambda k, _st: cell.arm.close() if k == 150 else None

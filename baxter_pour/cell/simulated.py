@@ -266,10 +266,7 @@ class SimCell(Cell):
             self._clock = _SyncedSimClock(self)
             if self.stream_rate_hz is not None:
                 self._start_streams(self.stream_rate_hz)
-            # The sim's first frames went out before the driver listened: run it a few
-            # frame periods so that the driver has a current reading.
-            with self._lock:
-                self._clock.sleep_until(arm.sim_time_s() + 3 * period)
+            self._warm_up_scale()
         except BaseException:
             self._stop_streams()
             stack.close()
@@ -397,7 +394,15 @@ class SimCell(Cell):
         log.debug("sim cell %s reset (seed %d); arm holding at home", self.name,
                   self.seed + self.trials_run)
         self.sync_scale(force=True)
+        self._warm_up_scale()
         self._dirty = False
+
+    def _warm_up_scale(self) -> None:
+        """A newly opened or reset sim's first frames went out before the driver read them:
+        run it a few frame periods, so that the driver has a current reading. Opening and
+        resetting do the same here, so a reset cell pours as a fresh cell of that seed."""
+        with self._lock:
+            self._clock.sleep_until(self.arm.sim_time_s() + 3 / self.sim.config.scale.rate_hz)
 
     def executor(self) -> TrialExecutor:
         def phase(t_s: float) -> float:
