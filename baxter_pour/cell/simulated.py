@@ -106,13 +106,23 @@ class _TimeLine:
 
     def __init__(self) -> None:
         self.origin_ns = time.time_ns()
+        self.last_ns = 0
+        """The latest stamp handed out."""
 
     def anchor(self, t_s: float, at_ns: int | None = None) -> None:
         """From now on sim time ``t_s`` is stamped ``at_ns`` (default: the wall clock now)."""
         self.origin_ns = (time.time_ns() if at_ns is None else at_ns) - round(t_s * 1e9)
 
+    def anchor_onward(self, t_s: float) -> None:
+        """Anchor ``t_s`` at the wall clock now, or at the latest stamp if that is later
+        (the sim ran ahead of the wall clock, e.g. warming up its scale after a reset):
+        the stamps of one trial, reset included, never go back."""
+        self.anchor(t_s, max(time.time_ns(), self.last_ns))
+
     def stamp_ns(self, t_s: float) -> int:
-        return self.origin_ns + round(t_s * 1e9)
+        stamp = self.origin_ns + round(t_s * 1e9)
+        self.last_ns = max(self.last_ns, stamp)
+        return stamp
 
 
 class _SimScaleNode(ScaleNode):
@@ -421,7 +431,7 @@ class SimCell(Cell):
         with self._lock:
             if self._dirty:
                 self.reset()
-            self._time.anchor(self.arm.sim_time_s())  # the trial's stamps start now
+            self._time.anchor_onward(self.arm.sim_time_s())  # the trial's stamps start now
             self.trials_run += 1
             self._dirty = True
             return log_outcome(self.name, self.executor().run(tilt))
