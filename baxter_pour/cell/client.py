@@ -11,6 +11,8 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
+import msgspec
+
 from baxter_pour.errors import CellError, CellUnreachable
 from baxter_pour.trial import TrialOutcome, TrialStatus
 from drivers.link import KeyNameError, MessageError, SessionError, keys
@@ -22,8 +24,13 @@ log = logging.getLogger(__name__)
 #: The node that serves a cell's trials and identity (``baxter-pour cell``).
 CONTROLLER_NODE = "controller"
 
-__all__ = ["cells_alive", "describe_cell", "outcome_from_result", "request_trial",
-           "unreachable", "wait_for_info", "wait_for_queryable"]
+__all__ = ["TrialExpired", "cells_alive", "describe_cell", "outcome_from_result",
+           "request_trial", "unreachable", "wait_for_info", "wait_for_queryable"]
+
+
+class TrialExpired(CellError):
+    """The cell did not start the trial: its deadline passed while it waited (nothing
+    moved; the pour may be asked for again)."""
 
 
 def cells_alive(session: LinkSession, *, timeout_s: float = 0.5) -> list[str]:
@@ -54,9 +61,22 @@ def unreachable(session: LinkSession, cell: str, reason: str, waited_s: float,
 
 def request_trial(session: LinkSession, cell: str, req: TrialRequest, *,
                   timeout_s: float = 120.0) -> TrialResult:
-    """Ask ``cell`` for one trial over the link and wait for its result."""
+    """Ask ``cell`` for one trial over the link and wait up to ``timeout_s`` for its
+    result. A request without a deadline gets one: now + ``timeout_s`` (wall clock), so
+    the cell never starts the pour after this client stopped waiting.
+
+    :class:`TrialExpired` if the cell answers that the deadline passed before it could
+    start; :class:`~drivers.link.SessionError` on no reply or an error reply (e.g. the
+    cell is busy)."""
+    if req.deadline_ns is None:
+        req = msgspec.structs.replace(req, deadline_ns=time.time_ns() + round(timeout_s * 1e9))
     reply = session.query(keys.trial(cell), encode_json(req), timeout_s=timeout_s)
-    return decode_json(reply, TrialResult)
+    result = decode_json(reply, TrialResult)
+    if result.status == "expired":
+        log.warning("cell %s: trial %s expired: %s", cell, req.trial_id, result.detail)
+        raise TrialExpired(f"cell {cell}: trial {req.trial_id} was not started: "
+                           f"{result.detail}")
+    return result
 
 
 def describe_cell(session: LinkSession, cell: str, *, timeout_s: float = 5.0) -> CellInfo:

@@ -2,29 +2,44 @@
 ``pour/<cell>/info``.
 
 :class:`CellController` runs one trial at a time on a worker thread (never on a Zenoh
-callback thread), answers each query with the result, records every trial in an optional
-:class:`~baxter_pour.store.TrialStore` (``started`` before anything moves), answers
-``pour/<cell>/info`` with the cell's :class:`~drivers.link.messages.CellInfo`
-(:func:`cell_info`), and holds the liveliness token ``pour/<cell>/alive/controller``
-through its session.
+callback thread), answers each query with the result, records every trial it runs in an
+optional :class:`~baxter_pour.store.TrialStore` (``started`` before anything moves, role
+``served``, no campaign: the request's options are the client's bookkeeping, never the
+cell's), answers ``pour/<cell>/info`` with the cell's
+:class:`~drivers.link.messages.CellInfo` (:func:`cell_info`), and holds the liveliness
+token ``pour/<cell>/alive/controller`` through its session.
+
+The service is bounded. On the Zenoh callback, before anything waits: a request over
+``max_request_bytes`` (default :data:`MAX_REQUEST_BYTES`) is refused before it is decoded;
+one that does not decode or validate (see :class:`~drivers.link.messages.TrialRequest`'s
+field limits), whose ``deadline_ns`` has passed, or whose ``trial_id`` is already waiting
+is answered at once; beyond ``max_waiting`` (default :data:`MAX_WAITING`) trials waiting
+behind the running one, the reply is "busy". A trial whose deadline passes while it waits
+is never started (result status ``expired``): the deadline is also how a client that went
+away is dropped. Every query is finalised (an explicit ``drop``) on every path, and errors
+are kept as short records (:class:`ServiceError`) in a ring of the newest
+:data:`ERROR_RING` — never the exception, its traceback or the payload.
 """
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import hashlib
 import json
 import logging
 import os
-import queue
 import socket
 import threading
+import time
+from dataclasses import dataclass
 from typing import Self
 
 import zenoh
 
 from baxter_pour import __version__
 from baxter_pour.cell.interface import Cell
+from baxter_pour.errors import CellError
 from baxter_pour.store import TrialStore
 from drivers import resources
 from drivers.link import MessageError, keys
@@ -33,7 +48,52 @@ from drivers.link.session import LinkSession
 
 log = logging.getLogger(__name__)
 
-__all__ = ["CellController", "cell_info", "config_digest"]
+__all__ = ["ERROR_RING", "MAX_REQUEST_BYTES", "MAX_WAITING", "SERVED_ROLE", "CellBusy",
+           "CellController", "RequestRefused", "ServiceError", "cell_info", "config_digest"]
+
+#: Default limit of a trial request's payload, bytes (checked before it is decoded).
+MAX_REQUEST_BYTES = 64 * 1024
+#: Default number of trials that may wait behind the running one (beyond: "busy").
+MAX_WAITING = 1
+#: How many :class:`ServiceError` records a controller keeps (the newest).
+ERROR_RING = 64
+#: An error record's message is cut to this many characters.
+ERROR_MESSAGE_MAX_CHARS = 200
+#: The role the cell's store records the trials it served under.
+SERVED_ROLE = "served"
+
+
+class RequestRefused(CellError):
+    """A trial request the service answers without running it (too large, malformed,
+    a duplicate ``trial_id``, the cell closing)."""
+
+
+class CellBusy(RequestRefused):
+    """A trial request refused because ``max_waiting`` trials already wait."""
+
+
+@dataclass(frozen=True)
+class ServiceError:
+    """A short record of one request that ended in an error: the exception's type name,
+    its message (at most :data:`ERROR_MESSAGE_MAX_CHARS` characters), when (wall clock)."""
+
+    kind: str
+    message: str
+    time_ns: int
+
+    @classmethod
+    def of(cls, exc: BaseException) -> ServiceError:
+        text = str(exc)
+        if len(text) > ERROR_MESSAGE_MAX_CHARS:
+            text = text[:ERROR_MESSAGE_MAX_CHARS - 1] + "…"
+        return cls(type(exc).__name__, text, time.time_ns())
+
+
+@dataclass(frozen=True)
+class _Job:
+    query: zenoh.Query
+    request: TrialRequest
+    received_ns: int
 
 
 def config_digest(cell: Cell) -> str:
@@ -58,35 +118,52 @@ def cell_info(cell: Cell) -> CellInfo:
 class CellController:
     """Serve ``cell``'s trials on ``pour/<cell>/trial`` through ``session``.
 
-    ``store``: a :class:`~baxter_pour.store.TrialStore` recording every trial served
+    ``store``: a :class:`~baxter_pour.store.TrialStore` recording every trial run
     (``started`` before the motion, then completed). Trials run one at a time, in arrival
-    order, on the controller's worker thread.
+    order, on the controller's worker thread; at most ``max_waiting`` wait behind the
+    running one; a request's payload may have at most ``max_request_bytes`` bytes.
+    ``errors``: the newest :data:`ERROR_RING` :class:`ServiceError` records;
+    ``error_count``: every error since the start.
     """
 
-    def __init__(self, cell: Cell, session: LinkSession,
-                 store: TrialStore | None = None) -> None:
+    def __init__(self, cell: Cell, session: LinkSession, store: TrialStore | None = None,
+                 *, max_request_bytes: int = MAX_REQUEST_BYTES,
+                 max_waiting: int = MAX_WAITING) -> None:
+        if max_request_bytes <= 0:
+            raise CellError(f"max_request_bytes = {max_request_bytes!r} is not positive")
+        if max_waiting < 0:
+            raise CellError(f"max_waiting = {max_waiting!r} is negative")
         self.cell = cell
         self.session = session
         self.store = store
-        self._queue: queue.Queue[zenoh.Query | None] = queue.Queue()
+        self.max_request_bytes = max_request_bytes
+        self.max_waiting = max_waiting
+        self._cv = threading.Condition()
+        self._waiting: collections.deque[_Job] = collections.deque()
+        self._ids: set[str] = set()  # the trials waiting or running
+        self._stopping = False
         self._thread: threading.Thread | None = None
         self._qbl: zenoh.Queryable | None = None
         self._info: zenoh.Queryable | None = None
         self.served = 0
-        self.errors: list[BaseException] = []
+        self.expired = 0
+        self.error_count = 0
+        self.errors: collections.deque[ServiceError] = collections.deque(maxlen=ERROR_RING)
 
     def start(self) -> Self:
         if self._thread is not None:
             return self
+        self._stopping = False
         self._thread = threading.Thread(target=self._work, name=f"cell-{self.cell.name}",
                                         daemon=True)
         resources.track(self, "cell-controller", self.cell.name)
         self._thread.start()
-        self._qbl = self.session.queryable(keys.trial(self.cell.name), self._queue.put)
+        self._qbl = self.session.queryable(keys.trial(self.cell.name), self._on_trial)
         # Last: a client that finds the info queryable finds the trial service too.
         self._info = self.session.queryable(keys.cell_info(self.cell.name), self._on_info)
-        log.info("cell %s: serving %s and %s", self.cell.name, keys.trial(self.cell.name),
-                 keys.cell_info(self.cell.name))
+        log.info("cell %s: serving %s and %s (requests up to %d bytes, %d waiting)",
+                 self.cell.name, keys.trial(self.cell.name), keys.cell_info(self.cell.name),
+                 self.max_request_bytes, self.max_waiting)
         return self
 
     def _on_info(self, query: zenoh.Query) -> None:
@@ -95,9 +172,12 @@ class CellController:
         except Exception as exc:  # the client reports it; the cell goes on serving
             log.error("cell %s: cannot describe itself: %s: %s", self.cell.name,
                       type(exc).__name__, exc)
-            query.reply_err(f"cell {self.cell.name}: no info: {exc}".encode())
-            return
-        query.reply(query.key_expr, payload)
+            self._refuse(query, exc)
+        else:
+            with contextlib.suppress(zenoh.ZError):
+                query.reply(query.key_expr, payload)
+        finally:
+            query.drop()
 
     def close(self) -> None:
         if self.session.is_open:
@@ -106,7 +186,9 @@ class CellController:
                     self.session.undeclare(entity)
         self._qbl = self._info = None
         if self._thread is not None:
-            self._queue.put(None)
+            with self._cv:
+                self._stopping = True
+                self._cv.notify_all()
             self._thread.join(timeout=60.0)
             self._thread = None
         resources.untrack(self)
@@ -117,57 +199,128 @@ class CellController:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    # -- admission (on the Zenoh callback: O(1) checks and a bounded decode) -------------
+    def _record(self, exc: BaseException) -> None:
+        self.error_count += 1
+        self.errors.append(ServiceError.of(exc))
+
+    def _refuse(self, query: zenoh.Query, exc: BaseException) -> None:
+        """Answer ``query`` with ``exc`` (logged, recorded); the caller drops it."""
+        self._record(exc)
+        with contextlib.suppress(zenoh.ZError):
+            query.reply_err(f"cell {self.cell.name}: {type(exc).__name__}: {exc}".encode())
+
+    def _on_trial(self, query: zenoh.Query) -> None:
+        queued = False
+        try:
+            queued = self._admit(query)
+        except MessageError as exc:
+            log.warning("cell %s: rejected a query that is not a trial request: %s",
+                        self.cell.name, exc)
+            self._refuse(query, exc)
+        except RequestRefused as exc:
+            log.warning("cell %s: trial request refused: %s", self.cell.name, exc)
+            self._refuse(query, exc)
+        except Exception as exc:  # answered, never left to time out
+            log.error("cell %s: trial request failed: %s: %s", self.cell.name,
+                      type(exc).__name__, exc)
+            self._refuse(query, exc)
+        finally:
+            if not queued:
+                query.drop()
+
+    def _admit(self, query: zenoh.Query) -> bool:
+        """Queue ``query``'s trial (True), or answer it now (False; raises to refuse)."""
+        payload = query.payload
+        size = len(payload) if payload is not None else 0
+        if size > self.max_request_bytes:
+            raise RequestRefused(f"request of {size} bytes is over this cell's limit of "
+                                 f"{self.max_request_bytes} bytes (not decoded)")
+        req = decode_json(payload.to_bytes() if payload is not None else b"", TrialRequest)
+        now = time.time_ns()
+        if req.deadline_ns is not None and req.deadline_ns <= now:
+            self._expire(query, req, now)
+            return False
+        with self._cv:
+            if self._stopping:
+                raise RequestRefused(f"trial {req.trial_id}: the cell is closing")
+            if req.trial_id in self._ids:
+                raise RequestRefused(f"trial {req.trial_id} is already waiting or running")
+            if len(self._ids) > self.max_waiting:  # the running one + max_waiting
+                raise CellBusy(f"busy: trial {req.trial_id} refused, {len(self._waiting)} "
+                               f"trial(s) already wait behind the running one (at most "
+                               f"{self.max_waiting}); retry later")
+            self._waiting.append(_Job(query, req, now))
+            self._ids.add(req.trial_id)
+            self._cv.notify_all()
+        return True
+
+    def _expire(self, query: zenoh.Query, req: TrialRequest, now_ns: int) -> None:
+        """Answer ``req`` as ``expired`` (never started; the caller drops the query)."""
+        assert req.deadline_ns is not None
+        late_s = (now_ns - req.deadline_ns) / 1e9
+        detail = f"not started: its deadline passed {late_s:.3f} s before it could start"
+        log.warning("cell %s: trial %s expired: %s", self.cell.name, req.trial_id, detail)
+        self.expired += 1
+        with contextlib.suppress(zenoh.ZError):  # its client is most likely gone
+            query.reply(query.key_expr, encode_json(
+                TrialResult(trial_id=req.trial_id, status="expired", detail=detail,
+                            simulated=bool(self.cell.simulated))))
+
+    # -- the worker ----------------------------------------------------------------------
     def _work(self) -> None:
         while True:
-            query = self._queue.get()
-            if query is None:
-                return
+            with self._cv:
+                self._cv.wait_for(lambda: bool(self._waiting) or self._stopping)
+                if not self._waiting:
+                    return
+                job = self._waiting.popleft()
             try:
-                self._serve(query)
-            except Exception as exc:  # reported to the client, kept for the operator
-                log.error("cell %s: trial request failed: %s: %s", self.cell.name,
-                          type(exc).__name__, exc)
-                self.errors.append(exc)
-                with contextlib.suppress(zenoh.ZError):
-                    query.reply_err(f"cell {self.cell.name}: {type(exc).__name__}: {exc}"
-                                    .encode())
+                self._serve(job)
             finally:
                 # Dropping the query sends its final response: a client consolidating the
                 # replies (Zenoh's default for get) receives the result only then, so this
                 # comes before anything else the cell does.
-                del query
+                job.query.drop()
+                with self._cv:
+                    self._ids.discard(job.request.trial_id)
+            del job
             try:
                 # The next pour gets ready while the result travels.
                 self.cell.after_trial()
             except Exception as exc:  # the next trial reports the cell as broken
                 log.error("cell %s: after-trial work failed: %s: %s", self.cell.name,
                           type(exc).__name__, exc)
-                self.errors.append(exc)
+                self._record(exc)
 
-    def _serve(self, query: zenoh.Query) -> None:
-        payload = query.payload
-        try:
-            req = decode_json(payload.to_bytes() if payload is not None else b"", TrialRequest)
-        except MessageError as exc:
-            log.warning("cell %s: rejected a query that is not a trial request: %s",
-                        self.cell.name, exc)
-            query.reply_err(f"not a trial request: {exc}".encode())
+    def _serve(self, job: _Job) -> None:
+        req, query = job.request, job.query
+        now = time.time_ns()
+        if req.deadline_ns is not None and req.deadline_ns <= now:
+            self._expire(query, req, now)
             return
-        result = self.execute(req)
-        query.reply(query.key_expr, encode_json(result))
+        try:
+            result = self.execute(req)
+        except Exception as exc:  # reported to the client, recorded for the operator
+            log.error("cell %s: trial %s failed: %s: %s", self.cell.name, req.trial_id,
+                      type(exc).__name__, exc)
+            self._refuse(query, exc)
+            return
+        with contextlib.suppress(zenoh.ZError):
+            query.reply(query.key_expr, encode_json(result))
         self.served += 1
 
     def execute(self, req: TrialRequest) -> TrialResult:
-        """Run one requested trial (recorded in the store when there is one)."""
+        """Run one requested trial (recorded in the store when there is one, as what the
+        cell ran: role :data:`SERVED_ROLE`, no campaign; the request's options are not
+        recorded)."""
         store = self.store
-        log.info("cell %s: trial %s requested (%s)", self.cell.name, req.trial_id,
-                 req.options.get("role", "teleop"))
+        log.info("cell %s: trial %s requested", self.cell.name, req.trial_id)
         if store is not None:
             store.begin(
                 trial_id=req.trial_id, params=req.tilt, target_g=req.target_g,
                 cell=self.cell.describe(), simulated=self.cell.simulated,
-                campaign=str(req.options.get("campaign", "")) or None,
-                role=str(req.options.get("role", "teleop")),
+                campaign=None, role=SERVED_ROLE,
             )
         try:
             outcome = self.cell.run_trial(req.tilt)

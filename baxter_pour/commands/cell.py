@@ -104,9 +104,9 @@ def run_cell(args: argparse.Namespace) -> int:
         finally:
             signal.signal(signal.SIGTERM, previous)
         print(f"cell {cell.name}: served {controller.served} trial(s)", flush=True)
-        if controller.errors:
+        if controller.error_count:
             log.error("cell %s: %d request(s) ended in an error (each logged above)",
-                      cell.name, len(controller.errors))
+                      cell.name, controller.error_count)
     return 0
 
 

@@ -14,6 +14,13 @@ request, a bug in a sender): :class:`~.errors.MessageError`. Every message valid
 itself (on decode and on construction) whatever its minor: types, names non-empty and
 unique, array lengths consistent, every number finite.
 
+The trial service bounds what a request may carry (O(1) checks, on decode and on
+construction): ``trial_id`` is 1–:data:`TRIAL_ID_MAX_CHARS` characters of
+``[A-Za-z0-9_-]``; ``options`` has at most :data:`OPTIONS_MAX_KEYS` keys of at most
+:data:`OPTION_KEY_MAX_CHARS` characters and string values of at most
+:data:`OPTION_VALUE_MAX_CHARS`. A JSON envelope has exactly the keys ``v``, ``kind``,
+``body`` and non-negative version numbers.
+
 Units are in the field names: ``_rad``, ``_rad_s``, ``_nm``, ``_g``, ``_ns`` (stamps are
 ``time.time_ns()`` of the sender unless a field says otherwise).
 """
@@ -22,6 +29,7 @@ from __future__ import annotations
 
 import logging
 import math
+import re
 from collections.abc import Sequence
 from enum import StrEnum
 from typing import Any, ClassVar, TypeVar
@@ -33,6 +41,11 @@ from drivers.link.errors import MessageError, VersionError
 __all__ = [
     "MAJOR",
     "MINOR",
+    "OPTIONS_MAX_KEYS",
+    "OPTION_KEY_MAX_CHARS",
+    "OPTION_VALUE_MAX_CHARS",
+    "TRIAL_ID_MAX_CHARS",
+    "TRIAL_STATUSES",
     "ArmStatus",
     "CellInfo",
     "JointCommand",
@@ -53,7 +66,22 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 MAJOR = 1
-MINOR = 1
+MINOR = 2
+"""1.2: ``TrialRequest.deadline_ns``, the ``expired`` trial status."""
+
+#: Field limits of a :class:`TrialRequest` (the service's payload limit is the cell's).
+TRIAL_ID_MAX_CHARS = 64
+OPTIONS_MAX_KEYS = 16
+OPTION_KEY_MAX_CHARS = 64
+OPTION_VALUE_MAX_CHARS = 256
+_TRIAL_ID = re.compile(r"[A-Za-z0-9_-]+")
+#: A :class:`TrialResult`'s status: ``expired`` = never started, its deadline had passed.
+TRIAL_STATUSES = ("ok", "failed", "aborted", "expired")
+
+
+def _clip(text: str, limit: int = 40) -> str:
+    """``text`` for an error message: its repr, cut to about ``limit`` characters."""
+    return repr(text) if len(text) <= limit else f"{text[:limit]!r}… ({len(text)} chars)"
 
 
 def _finite(field: str, values: Sequence[float]) -> None:
@@ -263,26 +291,52 @@ class TareReply(_Message, frozen=True):
 
 class TrialRequest(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     # forbid_unknown_fields: see the module doc (newer minors decode through a lenient twin)
-    """A pour to execute (JSON). ``tilt``: the 5 tilt parameters in the learner's order
-    (forward tilt time s, forward tilt rate rad/s, steady time s, reverse tilt time s,
-    reverse tilt rate rad/s); ``target_g``: requested mass, grams; ``options``: free-form
-    scalar options of the executor."""
+    """A pour to execute (JSON). ``trial_id``: 1-64 characters of ``[A-Za-z0-9_-]``;
+    ``tilt``: the 5 tilt parameters in the learner's order (forward tilt time s, forward
+    tilt rate rad/s, steady time s, reverse tilt time s, reverse tilt rate rad/s);
+    ``target_g``: requested mass, grams (≥ 0; 0: no target); ``options``: a few short
+    scalar options of the executor (the cell's store records none of them). Since 1.2:
+    ``deadline_ns``, the wall-clock time (``time.time_ns()``) after which the client no
+    longer waits: a trial not started by then is never started (status ``expired``);
+    None (an older client): no deadline."""
 
     KIND: ClassVar[str] = "trial_request"
     trial_id: str
     tilt: list[float]
     target_g: float
     options: dict[str, str | float | int | bool] = {}
+    deadline_ns: int | None = None
 
     def __post_init__(self) -> None:
+        tid = self.trial_id
+        if len(tid) > TRIAL_ID_MAX_CHARS or _TRIAL_ID.fullmatch(tid) is None:
+            raise MessageError(f"trial_id {_clip(tid)} is not 1-{TRIAL_ID_MAX_CHARS} "
+                               "characters of [A-Za-z0-9_-]")
         if len(self.tilt) != 5:
             raise MessageError(f"tilt has {len(self.tilt)} parameters, expected 5")
         _finite("tilt", self.tilt)
         _finite("target_g", [self.target_g])
+        if self.target_g < 0:
+            raise MessageError(f"target_g = {self.target_g!r} is negative (0: no target)")
+        if len(self.options) > OPTIONS_MAX_KEYS:
+            raise MessageError(f"options has {len(self.options)} keys, at most "
+                               f"{OPTIONS_MAX_KEYS}")
+        for key, value in self.options.items():
+            if not key or len(key) > OPTION_KEY_MAX_CHARS:
+                raise MessageError(f"options key {_clip(key)} is not 1-"
+                                   f"{OPTION_KEY_MAX_CHARS} characters")
+            if isinstance(value, str) and len(value) > OPTION_VALUE_MAX_CHARS:
+                raise MessageError(f"options[{key!r}] = {_clip(value)} is longer than "
+                                   f"{OPTION_VALUE_MAX_CHARS} characters")
+            if isinstance(value, float):
+                _finite(f"options[{key!r}]", [value])
+        if self.deadline_ns is not None:
+            _nonneg("deadline_ns", self.deadline_ns)
 
 
 class TrialResult(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """The outcome of a trial (JSON). ``status``: "ok", "failed" or "aborted";
+    """The outcome of a trial (JSON). ``status``: "ok", "failed", "aborted" or (since
+    1.2) "expired" (never started: the request's deadline had passed);
     ``measured_g``: poured mass, grams (NaN not allowed: None when unknown). Since 1.1:
     ``scale_state`` (the settled reading's :class:`ScaleState`), ``tracking_error_rad``
     (max |measured − planned| while streaming; None if nothing streamed),
@@ -304,8 +358,9 @@ class TrialResult(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     simulated: bool = False
 
     def __post_init__(self) -> None:
-        if self.status not in ("ok", "failed", "aborted"):
-            raise MessageError(f"trial status {self.status!r} is not ok, failed or aborted")
+        if self.status not in TRIAL_STATUSES:
+            raise MessageError(f"trial status {_clip(self.status)} is not one of "
+                               f"{', '.join(TRIAL_STATUSES)}")
         for name in ("measured_g", "tracking_error_rad", "plan_duration_s"):
             value = getattr(self, name)
             if value is not None:
@@ -353,7 +408,7 @@ class _Envelope(msgspec.Struct, array_like=True, frozen=True):
     body: msgspec.Raw
 
 
-class _JsonEnvelope(msgspec.Struct, frozen=True):
+class _JsonEnvelope(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     v: tuple[int, int]
     kind: str
     body: msgspec.Raw
@@ -377,13 +432,15 @@ def encode(msg: _Message) -> bytes:
 
 
 def _check_envelope(major: int, minor: int, kind: str, expected: str) -> None:
+    if minor < 0:
+        raise MessageError(f"payload version {major}.{minor}: the minor version is negative")
     if major != MAJOR:
         raise VersionError(
             f"payload version {major}.{minor} is not readable by this reader (speaks "
             f"{MAJOR}.x, up to {MAJOR}.{MINOR}); run the same major version on both ends"
         )
     if kind != expected:
-        raise MessageError(f"payload is a {kind!r}, expected a {expected!r}")
+        raise MessageError(f"payload is a {_clip(kind)}, expected a {expected!r}")
 
 
 _lenient_types: dict[type[Any], type[Any]] = {}
@@ -417,6 +474,8 @@ def _decode_body(dec: Any, cls: type[T], body: msgspec.Raw, kind: str, major: in
                  minor: int) -> T:
     try:
         msg = dec.decode(body)
+    except RecursionError:
+        raise MessageError(f"invalid {kind}: nested too deeply") from None
     except msgspec.MsgspecError as exc:
         hint = ("" if minor > MINOR else
                 f" (a {major}.{minor} payload; this reader speaks up to {MAJOR}.{MINOR}, "
@@ -429,6 +488,8 @@ def decode(data: bytes | bytearray | memoryview, cls: type[T]) -> T:
     """msgpack bytes → a validated ``cls``; :class:`MessageError`/:class:`VersionError`."""
     try:
         env = _mp_envelope.decode(data)
+    except RecursionError:
+        raise MessageError(f"not a link envelope ({len(data)} bytes): nested too deeply") from None
     except msgspec.MsgspecError as exc:
         raise MessageError(f"not a link envelope ({len(data)} bytes): {exc}") from None
     _check_envelope(env.major, env.minor, env.kind, cls.KIND)  # type: ignore[attr-defined]
@@ -447,6 +508,8 @@ def decode_json(data: bytes | bytearray | memoryview | str, cls: type[T]) -> T:
     """JSON bytes → a validated ``cls``; :class:`MessageError`/:class:`VersionError`."""
     try:
         env = _json_envelope.decode(data)
+    except RecursionError:
+        raise MessageError("not a JSON link envelope: nested too deeply") from None
     except msgspec.MsgspecError as exc:
         raise MessageError(f"not a JSON link envelope: {exc}") from None
     major, minor = env.v
