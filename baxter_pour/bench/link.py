@@ -8,6 +8,13 @@ machine), so one-way latency = receive − send stamp. The parent then fetches t
 from the child's queryable and prints latency (median, p99, max), the jitter of its own
 send period (std and max deviation from nominal) and losses.
 
+``--zenoh-config`` may tune both sessions but never widen them: it is checked in the parent,
+before the child starts, with the loopback-only rule of
+:class:`~drivers.link.session.SessionConfig` (no endpoint off loopback, no multicast
+scouting) and no ``plugins`` entries (a plugin may open its own listener). The child ends
+when its parent does, however the parent ends (even SIGKILL): it watches its stdin, a pipe
+from the parent, and stops at end of file.
+
 Targets (issue 5): p99 ≤ 1 ms and no loss at 100 Hz; 1 kHz sustained with no loss; codec
 encode + decode ≤ 20 µs median.
 """
@@ -18,6 +25,7 @@ import argparse
 import itertools
 import json
 import logging
+import os
 import statistics
 import subprocess
 import sys
@@ -32,6 +40,7 @@ import zenoh
 from baxter_pour.bench import record
 from drivers import resources
 from drivers.link import keys
+from drivers.link.errors import SessionError
 from drivers.link.messages import JointCommand, decode, encode
 from drivers.link.session import (
     COMMAND_QOS,
@@ -42,7 +51,7 @@ from drivers.link.session import (
     wait_matching,
 )
 
-__all__ = ["LinkRun", "bench_codec", "register"]
+__all__ = ["LinkRun", "bench_codec", "check_extra_config", "register", "spawn_child"]
 
 CELL = "bench"
 SINK = "bench-sink"
@@ -87,6 +96,14 @@ def bench_codec(repeats: int = 15, number: int = 2000) -> tuple[float, float]:
 
 # -- child (the receiving process) -------------------------------------------------------
 
+def _watch_parent(done: threading.Event) -> None:
+    """Set ``done`` when the parent goes: its end of our stdin closes (kill included)."""
+    parent = os.getppid()
+    sys.stdin.buffer.read()
+    log.warning("bench link child: parent %d is gone (stdin closed); stopping", parent)
+    done.set()
+
+
 def _child(port: int, extra: dict[str, Any]) -> int:
     records: list[tuple[int, int, int]] = []
     lock = threading.Condition()
@@ -112,6 +129,8 @@ def _child(port: int, extra: dict[str, Any]) -> int:
         if query.parameters.get("final") == "1":
             done.set()
 
+    threading.Thread(target=_watch_parent, args=(done,), name="watch-parent",
+                     daemon=True).start()
     cfg = SessionConfig(listen=(loopback_endpoint(port),), extra=extra)
     with LinkSession(cfg, cell=CELL, node=SINK) as s:
         s.subscribe(keys.arm_command(CELL, "left"), on_cmd)
@@ -208,16 +227,35 @@ def _run_rate(session: LinkSession, pub: zenoh.Publisher, rate_hz: float, durati
     )
 
 
-def run_link_bench(rates: list[float], duration_s: float,
-                   extra: dict[str, Any] | None = None) -> list[LinkRun]:
-    """``extra``: Zenoh config entries for both sessions (see ``SessionConfig.extra``)."""
-    extra = extra or {}
-    port = free_port()
-    child = subprocess.Popen(
+def check_extra_config(extra: dict[str, Any]) -> None:
+    """Refuse (:class:`~drivers.link.SessionError`) extra Zenoh settings that would let
+    either session reach beyond loopback: an endpoint off loopback, multicast scouting, a
+    plugin (it may listen on its own)."""
+    plugins = sorted(k for k in extra if k.split("/", 1)[0] in ("plugins", "plugins_loading"))
+    if plugins:
+        raise SessionError(f"zenoh config {', '.join(plugins)}: plugins may listen beyond "
+                           "loopback; not allowed in the link benchmark")
+    SessionConfig(listen=(loopback_endpoint(0),), extra=extra).to_zenoh()
+
+
+def spawn_child(port: int, extra: dict[str, Any]) -> subprocess.Popen[str]:
+    """Start the receiving process on ``port``; it stops when the returned process's stdin
+    (kept by the caller) closes, e.g. when the caller dies."""
+    return subprocess.Popen(
         [sys.executable, "-m", "baxter_pour.bench.link", "--child", str(port),
          json.dumps(extra)],
-        stdout=subprocess.PIPE, text=True,
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
     )
+
+
+def run_link_bench(rates: list[float], duration_s: float,
+                   extra: dict[str, Any] | None = None) -> list[LinkRun]:
+    """``extra``: Zenoh config entries for both sessions (see ``SessionConfig.extra``;
+    checked by :func:`check_extra_config` before the child starts)."""
+    extra = extra or {}
+    check_extra_config(extra)
+    port = free_port()
+    child = spawn_child(port, extra)
     resources.track(child, "process", f"bench link child pid {child.pid}")
     runs: list[LinkRun] = []
     try:
@@ -237,6 +275,8 @@ def run_link_bench(rates: list[float], duration_s: float,
                 runs.append(_run_rate(s, pub, rate, duration_s, seq0, i == len(rates) - 1))
                 seq0 += 10_000_000
     finally:
+        if child.stdin is not None:
+            child.stdin.close()  # the child stops at end of file if it has not yet
         try:
             child.wait(timeout=10.0)
         except subprocess.TimeoutExpired:
@@ -251,14 +291,22 @@ def run_link_bench(rates: list[float], duration_s: float,
 def run(args: argparse.Namespace) -> int:
     from baxter_pour.cli import CommandError
 
+    rates = [float(r) for r in args.rates.split(",")]
+    try:
+        extra = json.loads(args.zenoh_config) if args.zenoh_config else {}
+    except json.JSONDecodeError as exc:
+        raise CommandError(f"--zenoh-config {args.zenoh_config!r} is not JSON: {exc}") from None
+    if not isinstance(extra, dict):
+        raise CommandError(f"--zenoh-config {args.zenoh_config!r} is not a JSON object")
+    try:
+        check_extra_config(extra)
+    except SessionError as exc:
+        log.warning("bench link: --zenoh-config refused: %s", exc)
+        raise CommandError(f"--zenoh-config refused: {exc}") from None
     ours, base = bench_codec()
     print(f"codec: encode+decode of a 7-joint JointCommand (msgpack, validated): median "
           f"{ours:.2f} µs; stdlib-json baseline (no validation) {base:.2f} µs; "
           f"ratio {base / ours:.1f}x")
-    rates = [float(r) for r in args.rates.split(",")]
-    extra = json.loads(args.zenoh_config) if args.zenoh_config else {}
-    if not isinstance(extra, dict):
-        raise CommandError(f"--zenoh-config {args.zenoh_config!r} is not a JSON object")
     runs = run_link_bench(rates, args.duration, extra)
     for r in runs:
         print(r.line())

@@ -170,9 +170,7 @@ class CellController:
         try:
             payload = encode_json(cell_info(self.cell))
         except Exception as exc:  # the client reports it; the cell goes on serving
-            log.error("cell %s: cannot describe itself: %s: %s", self.cell.name,
-                      type(exc).__name__, exc)
-            self._refuse(query, exc)
+            self._refuse(query, exc, logging.ERROR, "cannot describe itself")
         else:
             with contextlib.suppress(zenoh.ZError):
                 query.reply(query.key_expr, payload)
@@ -200,31 +198,36 @@ class CellController:
         self.close()
 
     # -- admission (on the Zenoh callback: O(1) checks and a bounded decode) -------------
-    def _record(self, exc: BaseException) -> None:
+    def _record(self, exc: BaseException, level: int, what: str) -> ServiceError:
+        """Keep ``exc`` as a short record and log it. Neither keeps the exception: its
+        traceback holds the query and its payload (a logging handler that keeps records,
+        as pytest's does, would keep them all)."""
+        record = ServiceError.of(exc)
         self.error_count += 1
-        self.errors.append(ServiceError.of(exc))
+        self.errors.append(record)
+        log.log(level, "cell %s: %s: %s: %s", self.cell.name, what, record.kind,
+                record.message)
+        return record
 
-    def _refuse(self, query: zenoh.Query, exc: BaseException) -> None:
+    def _refuse(self, query: zenoh.Query, exc: BaseException, level: int,
+                what: str) -> None:
         """Answer ``query`` with ``exc`` (logged, recorded); the caller drops it."""
-        self._record(exc)
+        record = self._record(exc, level, what)
         with contextlib.suppress(zenoh.ZError):
-            query.reply_err(f"cell {self.cell.name}: {type(exc).__name__}: {exc}".encode())
+            query.reply_err(f"cell {self.cell.name}: {record.kind}: {record.message}"
+                            .encode())
 
     def _on_trial(self, query: zenoh.Query) -> None:
         queued = False
         try:
             queued = self._admit(query)
         except MessageError as exc:
-            log.warning("cell %s: rejected a query that is not a trial request: %s",
-                        self.cell.name, exc)
-            self._refuse(query, exc)
+            self._refuse(query, exc, logging.WARNING,
+                         "rejected a query that is not a trial request")
         except RequestRefused as exc:
-            log.warning("cell %s: trial request refused: %s", self.cell.name, exc)
-            self._refuse(query, exc)
+            self._refuse(query, exc, logging.WARNING, "trial request refused")
         except Exception as exc:  # answered, never left to time out
-            log.error("cell %s: trial request failed: %s: %s", self.cell.name,
-                      type(exc).__name__, exc)
-            self._refuse(query, exc)
+            self._refuse(query, exc, logging.ERROR, "trial request failed")
         finally:
             if not queued:
                 query.drop()
@@ -289,9 +292,7 @@ class CellController:
                 # The next pour gets ready while the result travels.
                 self.cell.after_trial()
             except Exception as exc:  # the next trial reports the cell as broken
-                log.error("cell %s: after-trial work failed: %s: %s", self.cell.name,
-                          type(exc).__name__, exc)
-                self._record(exc)
+                self._record(exc, logging.ERROR, "after-trial work failed")
 
     def _serve(self, job: _Job) -> None:
         req, query = job.request, job.query
@@ -302,9 +303,7 @@ class CellController:
         try:
             result = self.execute(req)
         except Exception as exc:  # reported to the client, recorded for the operator
-            log.error("cell %s: trial %s failed: %s: %s", self.cell.name, req.trial_id,
-                      type(exc).__name__, exc)
-            self._refuse(query, exc)
+            self._refuse(query, exc, logging.ERROR, f"trial {req.trial_id} failed")
             return
         with contextlib.suppress(zenoh.ZError):
             query.reply(query.key_expr, encode_json(result))
