@@ -475,3 +475,22 @@ def test_the_service_limits_are_checked_on_construction() -> None:
         CellController(cell, LinkSession(SessionConfig(), cell="c", node="n"),
                        max_request_bytes=0)
     assert msgspec.json.decode(_envelope(_request()))["v"] == [MAJOR, MINOR]
+
+
+def test_cell_command_passes_its_limits_to_the_controller(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    import baxter_pour.cell as cell_package
+
+    seen: dict[str, Any] = {}
+
+    def fake_controller(cell: Cell, session: LinkSession, store: TrialStore | None,
+                        **limits: int) -> CellController:
+        seen.update(limits)
+        raise StoreError("stop here")
+
+    assert main(["cell", "--sim", "--max-waiting", "-1"]) == 2
+    assert "--max-waiting -1" in capsys.readouterr().err
+    monkeypatch.setattr(cell_package, "CellController", fake_controller)
+    assert main(["cell", "--sim", "--listen", loopback_endpoint(free_port()),
+                 "--max-request-bytes", "1000", "--max-waiting", "3"]) == 2
+    assert seen == {"max_request_bytes": 1000, "max_waiting": 3}

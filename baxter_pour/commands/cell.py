@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from baxter_pour import options
+from baxter_pour.cell.service import MAX_REQUEST_BYTES, MAX_WAITING
 from baxter_pour.cell.simulated import SIM_STREAM_RATE_HZ
 from baxter_pour.commands import common
 from baxter_pour.errors import CommandError, ExitCode
@@ -65,6 +66,10 @@ def run_cell(args: argparse.Namespace) -> int:
     from baxter_pour.cell import Cell, CellController, RobotCell, RobotCellConfig, SimCell
 
     stop = threading.Event()
+    if args.max_request_bytes < 1:
+        raise CommandError(f"--max-request-bytes {args.max_request_bytes}: must be at least 1")
+    if args.max_waiting < 0:
+        raise CommandError(f"--max-waiting {args.max_waiting}: must be at least 0")
     with contextlib.ExitStack() as stack:
         cell: Cell
         if args.robot:
@@ -93,7 +98,9 @@ def run_cell(args: argparse.Namespace) -> int:
                                                session=session,
                                                stream_rate_hz=args.stream_rate_hz))
         store = stack.enter_context(TrialStore(args.store)) if args.store else None
-        controller = stack.enter_context(CellController(cell, session, store))
+        controller = stack.enter_context(CellController(
+            cell, session, store, max_request_bytes=args.max_request_bytes,
+            max_waiting=args.max_waiting))
         kind = "simulated" if cell.simulated else "robot"
         print(f"cell {cell.name} ({kind}) serving pour/{cell.name}/trial on "
               f"{', '.join(session.config.listen)}", flush=True)
@@ -138,6 +145,12 @@ def register(subparsers: Any) -> None:
                         "of sim time, between trials and during them (default "
                         f"{SIM_STREAM_RATE_HZ:g})")
     p.add_argument("--store", default=None, help="record every served trial in this store")
+    p.add_argument("--max-request-bytes", type=int, default=MAX_REQUEST_BYTES, metavar="N",
+                   help="refuse a trial request larger than this, bytes, before decoding it "
+                        f"(default {MAX_REQUEST_BYTES})")
+    p.add_argument("--max-waiting", type=int, default=MAX_WAITING, metavar="N",
+                   help="trials that may wait behind the running one; more are answered "
+                        f"busy at once (default {MAX_WAITING})")
     p.add_argument("--duration", type=float, default=None,
                    help="seconds to serve (default: until Ctrl-C / SIGTERM)")
     options.add_session_arguments(
