@@ -23,6 +23,7 @@ from typing import Any, Self
 import msgspec
 import pytest
 
+from baxter_pour.bench.trial import DEFAULT_TILT
 from baxter_pour.cell import CellController, SimCell
 from baxter_pour.cell import service as service_module
 from baxter_pour.cell.client import TrialExpired, request_trial
@@ -48,7 +49,7 @@ from drivers.link.session import LinkSession, SessionConfig, free_port, loopback
 from trajectories.cell import CellGeometry
 
 ROOT = Path(__file__).resolve().parents[1]
-_TILT = [1.88, 0.97, 0.34, 1.77, 0.98]
+_TILT = list(DEFAULT_TILT)  # a pour of about 400 g
 #: "Answered at once" (issue 12): every refused or failed request within this.
 ANSWER_S = 0.100
 MB = 1024 * 1024
@@ -494,3 +495,11 @@ def test_cell_command_passes_its_limits_to_the_controller(
     assert main(["cell", "--sim", "--listen", loopback_endpoint(free_port()),
                  "--max-request-bytes", "1000", "--max-waiting", "3"]) == 2
     assert seen == {"max_request_bytes": 1000, "max_waiting": 3}
+
+
+def test_an_expired_result_is_no_outcome() -> None:
+    from baxter_pour.cell import outcome_from_result
+
+    with pytest.raises(TrialExpired, match="t9 was not started"):
+        outcome_from_result(TrialResult(trial_id="t9", status="expired", detail="late"),
+                            _TILT)

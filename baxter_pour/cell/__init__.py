@@ -20,6 +20,7 @@ from __future__ import annotations
 import logging
 
 from baxter_pour.cell.client import (
+    TrialExpired,
     describe_cell,
     outcome_from_result,
     request_trial,
@@ -28,7 +29,7 @@ from baxter_pour.cell.client import (
 from baxter_pour.cell.interface import Cell, Tilt
 from baxter_pour.cell.robot import RobotCell, RobotCellConfig
 from baxter_pour.cell.scale_reader import DriverScaleReader
-from baxter_pour.cell.service import CellController, cell_info
+from baxter_pour.cell.service import CellBusy, CellController, RequestRefused, cell_info
 from baxter_pour.cell.simulated import SimCell
 from baxter_pour.errors import CellError
 
@@ -36,13 +37,16 @@ log = logging.getLogger(__name__)
 
 __all__ = [
     "Cell",
+    "CellBusy",
     "CellController",
     "CellError",
     "DriverScaleReader",
+    "RequestRefused",
     "RobotCell",
     "RobotCellConfig",
     "SimCell",
     "Tilt",
+    "TrialExpired",
     "cell_info",
     "describe_cell",
     "outcome_from_result",

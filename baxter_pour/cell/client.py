@@ -138,7 +138,10 @@ def wait_for_info(session: LinkSession, cell: str, timeout_s: float, *,
 
 
 def outcome_from_result(result: TrialResult, params: Sequence[float]) -> TrialOutcome:
-    """The executor's :class:`TrialOutcome` as seen through the link."""
+    """The executor's :class:`TrialOutcome` as seen through the link
+    (:class:`TrialExpired` for a trial the cell never started)."""
+    if result.status == "expired":
+        raise TrialExpired(f"trial {result.trial_id} was not started: {result.detail}")
     return TrialOutcome(
         status=TrialStatus(result.status), reason=result.detail,
         params=tuple(float(v) for v in params), measured_g=result.measured_g,
