@@ -149,7 +149,7 @@ def test_a_newer_minor_service_message_with_an_extra_field_decodes(
     (JointCommand, "joint_command", [1, 2, ["a"], [0.5], []]),
     (JointState, "joint_state", [1, 2, ["a"], [0.5], [0.0], [], "idle", "", -1]),
     (WeightReading, "weight_reading", [1, 2, 10.0, "ok", True, False, False, False, True,
-                                       False, 3, ""]),
+                                       False, 3, "", 0]),
     (TurntableState, "turntable_state", [1, 2, 0.5, 0.1]),
 ])
 def test_every_stream_message_of_a_newer_minor_decodes_and_an_older_one_is_strict(

@@ -53,7 +53,7 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 MAJOR = 1
-MINOR = 1
+MINOR = 2
 
 
 def _finite(field: str, values: Sequence[float]) -> None:
@@ -192,7 +192,11 @@ class WeightReading(_Message, frozen=True):
     """One scale reading (scale → anyone). ``grams``: net weight when ``tared``, else gross.
 
     ``source_seq``: the CAN frame's sequence byte (0..255; -1 when there is no frame, e.g.
-    stale or bus error). ``state`` is a :class:`ScaleState` value.
+    stale or bus error). ``state`` is a :class:`ScaleState` value. Since 1.2:
+    ``tare_seq``, the tare's identity: how many tare changes (tares, zeros, clears — from
+    anyone, the device's own buttons included — and reboots) the driver has seen since it
+    connected; a reading whose ``tare_seq`` differs from an earlier one's is net of
+    another tare.
     """
 
     KIND = "weight_reading"
@@ -208,9 +212,11 @@ class WeightReading(_Message, frozen=True):
     stale: bool = False
     source_seq: int = -1
     detail: str = ""
+    tare_seq: int = 0
 
     def __post_init__(self) -> None:
         _nonneg("seq", self.seq)
+        _nonneg("tare_seq", self.tare_seq)
         _finite("grams", [self.grams])
         if self.state not in ScaleState.__members__.values():
             raise MessageError(

@@ -10,9 +10,17 @@ The transmitter's NMT boot-up frame (``0x700 + node_id``: it was powered up or r
 is pre-operational, CiA 301) is answered with an NMT start again when ``send_nmt_start``;
 its sequence counter restarts, so no gap is reported across the boot.
 
-Tare, zero and clear-tare are confirmed by the transmitter's status bits in the frames
-that follow the command (tare active / at zero / tare inactive); a tare or zero is refused
-while the scale is unstable or faulted (:class:`~drivers.errors.TareRefused`).
+Tare, zero and clear-tare are confirmed by the transmitter's acknowledge (its tare-change
+frame, ``0x380 + node_id``) and the status bits in the frames that follow it (tare active /
+at zero / tare inactive); a tare or zero is refused while the scale is unstable or faulted
+(:class:`~drivers.errors.TareRefused`).
+
+The tare's identity: every reading carries ``tare_seq``, the number of tare changes the
+driver has seen since it connected — every tare-change frame (whoever asked for the change:
+this driver, another node on the bus, a button on the device; a skip in the device's
+tare-change counter counts the changes it stands for) and every boot-up of the
+transmitter (a reboot loses the tare). A reader that compares ``tare_seq`` with the value
+at its own tare knows whether a reading is still net of that tare.
 """
 
 from __future__ import annotations
@@ -38,6 +46,7 @@ from drivers.scale.profile import (
     ScaleProfile,
     WeightFrame,
     decode_heartbeat,
+    decode_tare,
     decode_weight,
     encode_command,
     encode_nmt,
@@ -150,6 +159,8 @@ class ScaleDriver:
         self._latest_frame: WeightFrame | None = None
         self._seq = 0
         self._last_src: int | None = None
+        self._tare_seq = 0
+        self._last_tare_src: int | None = None
         self._last_frame_t = 0.0
         self._last_stale_t = 0.0
         self._polling = False
@@ -176,7 +187,7 @@ class ScaleDriver:
         if self._given_bus is None and self.receive_thread:
             self._bus.set_filters([
                 {"can_id": cob_id, "can_mask": 0x7FF, "extended": False}
-                for cob_id in (p.weight_cob_id, p.heartbeat_cob_id)
+                for cob_id in (p.weight_cob_id, p.tare_cob_id, p.heartbeat_cob_id)
             ])
         self._last_frame_t = self._last_stale_t = time.monotonic()
         self._stop.clear()
@@ -242,6 +253,7 @@ class ScaleDriver:
                 stale=state == ScaleState.STALE,
                 source_seq=frame.seq if frame else -1,
                 detail=detail,
+                tare_seq=self._tare_seq,
             )
             previous = self._latest.state if self._latest is not None else None
             if state.value != previous:  # before waiters wake: they see it logged
@@ -280,6 +292,9 @@ class ScaleDriver:
             if msg is not None and msg.arbitration_id == cfg.profile.heartbeat_cob_id:
                 self._on_heartbeat(msg)
                 msg = None
+            elif msg is not None and msg.arbitration_id == cfg.profile.tare_cob_id:
+                self._on_tare_frame(msg)
+                msg = None
             if msg is None or msg.arbitration_id != cfg.profile.weight_cob_id:
                 silent = now - self._last_frame_t
                 if silent > stale_after and now - self._last_stale_t >= cfg.period_s:
@@ -317,6 +332,7 @@ class ScaleDriver:
         n = 0
         profile = self.config.profile
         weight_id, heartbeat_id = profile.weight_cob_id, profile.heartbeat_cob_id
+        tare_id = profile.tare_cob_id
         budget = self.config.poll_max_frames
         want = budget if max_frames is None else max_frames
         for _ in range(budget):
@@ -339,6 +355,8 @@ class ScaleDriver:
                 n += 1
             elif arb == heartbeat_id:
                 self._on_heartbeat(msg)
+            elif arb == tare_id:
+                self._on_tare_frame(msg)
             else:
                 self.foreign_frames += 1
         if n < want and not self._flooded:
@@ -358,7 +376,9 @@ class ScaleDriver:
             return
         if state != NmtState.BOOT_UP:
             return
-        self._last_src = None  # its counter restarts with the boot
+        self._last_src = None  # its counters restart with the boot
+        self._last_tare_src = None
+        self._tare_changed(1, "the transmitter booted (its tare is lost)")
         if not self.config.send_nmt_start:
             logger.warning("scale node %d booted (pre-operational); send_nmt_start is off",
                            p.node_id)
@@ -369,6 +389,35 @@ class ScaleDriver:
             self._send(encode_nmt(NmtCommand.START, profile=p))
         except ScaleError as exc:
             logger.error("scale node %d: NMT start after boot-up failed: %s", p.node_id, exc)
+
+    def _on_tare_frame(self, msg: can.Message) -> None:
+        """The transmitter's acknowledge of a tare change: the tare identity moves on (by
+        the changes its counter says happened since its last acknowledge)."""
+        p = self.config.profile
+        try:
+            frame = decode_tare(msg, p)
+        except FrameError as exc:
+            logger.warning("scale node %d: %s; counted as a tare change", p.node_id, exc)
+            self._tare_changed(1, "undecodable tare frame")
+            return
+        last, self._last_tare_src = self._last_tare_src, frame.seq
+        changes = 1 if last is None else (frame.seq - last) % 256 or 1
+        self._tare_changed(changes, f"tare {frame.tare_g:.2f} g, "
+                                    f"tare {'active' if frame.tare_active else 'clear'}, "
+                                    f"device counter {frame.seq}")
+
+    def _tare_changed(self, changes: int, why: str) -> None:
+        with self._cond:
+            self._tare_seq += changes
+            seq = self._tare_seq
+        logger.info("scale node %d: tare changed (%s): tare identity now %d",
+                    self.config.profile.node_id, why, seq)
+
+    @property
+    def tare_seq(self) -> int:
+        """The tare identity now (see the module doc); readings carry it as ``tare_seq``."""
+        with self._cond:
+            return self._tare_seq
 
     # -- commands ------------------------------------------------------------------------
     def _send(self, msg: can.Message) -> None:
@@ -389,16 +438,21 @@ class ScaleDriver:
                 f"{last.state if last else 'silent'}, not ok and stable"
                 + (f" ({last.detail})" if last and last.detail else "")
             )
+        before = self.tare_seq
         self._send(encode_command(command, profile=self.config.profile))
-        reading = self.wait_reading(lambda r: r.usable and confirmed(r), timeout)
+        # Confirmed by the transmitter's acknowledge and then its status bits, so that the
+        # confirming reading carries the new tare's identity.
+        reading = self.wait_reading(
+            lambda r: r.usable and r.tare_seq > before and confirmed(r), timeout)
         if reading is None:
             now = self.latest()
             raise self._refused(
                 f"{command.name} not confirmed by the scale within {timeout} s "
                 f"(last reading: {now.state if now else 'none'})"
             )
-        logger.info("scale node %d: %s confirmed at %.2f g", self.config.profile.node_id,
-                    command.name, reading.grams)
+        logger.info("scale node %d: %s confirmed at %.2f g (tare identity %d)",
+                    self.config.profile.node_id, command.name, reading.grams,
+                    reading.tare_seq)
         return reading
 
     def _refused(self, message: str) -> TareRefused:

@@ -29,6 +29,11 @@ scale" section, from the Flintec PC6D's CANopen manual, unless another source is
   while unstable"); also while faulted (overload, underload, invalid), where the gross
   weight it would store is not a weight. A refused command sends nothing back: the
   driver sees no confirming status bit. Clear tare is always obeyed.
+- every tare, zero or clear it carries out — commanded on the bus or called directly (a
+  button on the device: :meth:`~EmulatedTransmitter.set_tare`, ``set_zero``,
+  ``clear_tare``) — is acknowledged with a tare-change frame on ``0x380 + node_id`` (the
+  PC6D's TPDO3 "on every tare change") carrying its tare-change counter, when operational;
+  the counter counts every change, so one made while it sent nothing shows as a skip.
 - at zero (status 0x0008) is judged on the *gross* weight (after zero, before tare), as
   the PC6D's zero bit is: within a quarter of a division of zero (``zero_band_g``, the
   centre-of-zero band of OIML R 76-1's zero indicator, ±0.25 e).
@@ -62,6 +67,7 @@ from drivers.scale.profile import (
     decode_command,
     decode_nmt,
     encode_heartbeat,
+    encode_tare,
     encode_weight,
 )
 from drivers.worker import Worker
@@ -240,6 +246,8 @@ class EmulatedTransmitter:
         self._zero_g = 0.0
         self._tare_g = 0.0
         self._tare_active = False
+        self.tare_changes = 0
+        """Tares, zeros and clears carried out since the boot (the TPDO3 counter)."""
         self._seq = 0
         self._cold = True
         self.streaming = self.config.autostart
@@ -367,6 +375,7 @@ class EmulatedTransmitter:
                 return False
             self._zero_g = self._gross() + self._zero_g
             self._tare_g, self._tare_active = 0.0, False
+            self._acknowledge()
             return True
 
     def set_tare(self) -> bool:
@@ -375,12 +384,25 @@ class EmulatedTransmitter:
             if self._refused("set tare"):
                 return False
             self._tare_g, self._tare_active = self._gross(), True
+            self._acknowledge()
             return True
 
     def clear_tare(self) -> bool:
         with self._lock:
             self._tare_g, self._tare_active = 0.0, False
+            self._acknowledge()
             return True
+
+    def _acknowledge(self) -> None:
+        """The tare changed: count it, and send the tare-change frame when operational."""
+        self.tare_changes += 1
+        if self._bus is None or not self.streaming or self.silent:
+            return
+        status = self.profile.status_bits.word(stable=self.stable,
+                                               tare_active=self._tare_active)
+        self._send(encode_tare(self._quantise(self._tare_g), status=status,
+                               seq=self.tare_changes % 256,
+                               channel=self.config.channel_number, profile=self.profile))
 
     def _handle(self, msg: can.Message) -> None:
         """One received frame: an NMT command or a scale command addressed to us."""

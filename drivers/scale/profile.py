@@ -12,6 +12,11 @@ through :class:`ScaleProfile`:
   0x8000 cold start;
 - command frame, COB-ID ``0x200 + node_id``, 2 data bytes ``[channel, command]``:
   0x02 set zero, 0x08 set tare, 0x04 clear tare (:class:`ScaleCommand`);
+- tare-change frame (the transmitter's acknowledge, TPDO3), COB-ID ``0x380 + node_id``,
+  sent on every tare, zero or clear it carries out, whoever asked (a command frame, a
+  button on the device): 8 data bytes laid out as the weight frame's, ``int32`` tare in
+  counts, ``uint16`` status after the change, ``uint8`` channel, ``uint8`` tare-change
+  counter (wraps at 256, restarts at boot);
 - stream start/stop through the standard CANopen NMT frame, COB-ID 0x000,
   ``[command specifier, node_id]`` (0x01 start, 0x02 stop; node 0 = all nodes);
 - the NMT error-control frame, COB-ID ``0x700 + node_id``, 1 byte: the node's NMT state
@@ -47,16 +52,19 @@ __all__ = [
     "NmtFrame",
     "NmtState",
     "ScaleCommand",
+    "TareFrame",
     "ScaleProfile",
     "StatusBits",
     "WeightFrame",
     "decode_command",
     "decode_heartbeat",
     "decode_nmt",
+    "decode_tare",
     "decode_weight",
     "encode_command",
     "encode_heartbeat",
     "encode_nmt",
+    "encode_tare",
     "encode_weight",
     "grams_to_counts",
 ]
@@ -174,7 +182,7 @@ class ScaleProfile:
 
     ``counts_per_gram``: weight counts per gram (default 100, i.e. 1 count = 0.01 g).
     ``byteorder``: of the multi-byte fields of the weight frame.
-    ``weight_base``/``command_base``: COB-ID bases, the node id is added.
+    ``weight_base``/``command_base``/``tare_base``: COB-ID bases, the node id is added.
     ``nmt_cob_id``: the NMT frame's COB-ID (CANopen: 0x000).
     """
 
@@ -183,6 +191,7 @@ class ScaleProfile:
     byteorder: Literal["little", "big"] = "little"
     weight_base: int = 0x180
     command_base: int = 0x200
+    tare_base: int = 0x380
     nmt_cob_id: int = 0x000
     heartbeat_base: int = 0x700
     status_bits: StatusBits = field(default_factory=StatusBits)
@@ -194,7 +203,8 @@ class ScaleProfile:
             raise FrameError(f"counts_per_gram={self.counts_per_gram!r} must be finite and > 0")
         if self.byteorder not in ("little", "big"):
             raise FrameError(f"byteorder={self.byteorder!r} is not 'little' or 'big'")
-        for name in ("weight_cob_id", "command_cob_id", "nmt_cob_id", "heartbeat_cob_id"):
+        for name in ("weight_cob_id", "command_cob_id", "tare_cob_id", "nmt_cob_id",
+                     "heartbeat_cob_id"):
             cob = getattr(self, name)
             if not 0 <= cob <= 0x7FF:
                 raise FrameError(f"{name}=0x{cob:X} is not an 11-bit CAN id")
@@ -208,6 +218,11 @@ class ScaleProfile:
     def command_cob_id(self) -> int:
         """COB-ID of the command frame (driver → scale)."""
         return self.command_base + self.node_id
+
+    @property
+    def tare_cob_id(self) -> int:
+        """COB-ID of the tare-change frame (the transmitter's acknowledge; scale → anyone)."""
+        return self.tare_base + self.node_id
 
     @property
     def heartbeat_cob_id(self) -> int:
@@ -241,6 +256,19 @@ class WeightFrame:
     cold_start: bool
     timestamp: float = 0.0
     """python-can's receive timestamp, seconds (``can.Message.timestamp``)."""
+
+
+@dataclass(frozen=True)
+class TareFrame:
+    """One decoded tare-change frame: the transmitter changed its tare or zero.
+    ``tare_g``: the tare now in effect (0 after a zero or clear); ``seq``: the device's
+    tare-change counter (0..255)."""
+
+    tare_g: float
+    status: int
+    channel: int
+    seq: int
+    tare_active: bool
 
 
 @dataclass(frozen=True)
@@ -295,6 +323,32 @@ def encode_weight(
         grams_to_counts(grams, profile), status, _byte("channel", channel), _byte("seq", seq)
     )
     return _frame(profile.weight_cob_id, data, timestamp)
+
+
+def encode_tare(
+    tare_g: float,
+    *,
+    status: int,
+    seq: int,
+    channel: int = 0,
+    profile: ScaleProfile = DEFAULT_PROFILE,
+) -> can.Message:
+    """A tare-change frame: tare ``tare_g`` now in effect, ``status`` after the change,
+    tare-change counter ``seq`` (0..255)."""
+    if not isinstance(status, int) or not 0 <= status <= 0xFFFF:
+        raise FrameError(f"status=0x{status:X} is not a 16-bit word")
+    data = profile._weight_struct.pack(
+        grams_to_counts(tare_g, profile), status, _byte("channel", channel), _byte("seq", seq)
+    )
+    return _frame(profile.tare_cob_id, data)
+
+
+def decode_tare(msg: can.Message, profile: ScaleProfile = DEFAULT_PROFILE) -> TareFrame:
+    """Decode a tare-change frame; anything else raises :class:`FrameError`."""
+    data = _check_standard(msg, profile.tare_cob_id, WEIGHT_FRAME_LENGTH, "tare frame")
+    counts, status, channel, seq = profile._weight_struct.unpack(data)
+    return TareFrame(counts / profile.counts_per_gram, status, channel, seq,
+                     bool(status & profile.status_bits.tare_active))
 
 
 def _frame(cob_id: int, data: bytes, timestamp: float = 0.0) -> CanFrame:
