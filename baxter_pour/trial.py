@@ -4,7 +4,13 @@ validate the parameters (:class:`~trajectories.tilt.TiltParams`) → plan
 (:func:`~trajectories.plan.plan_pour`, with the turntable's phase at the stream's start) →
 check the arm is enabled and at home and the scale healthy → tare → stream the plan at its
 rate while watching the arm (tracking error, a lost or holding endpoint) and the scale
-(stale, faulted) → wait for the scale to settle → a :class:`TrialOutcome`.
+(stale, faulted, re-tared) → wait for the scale to settle → a :class:`TrialOutcome`.
+
+Measurement integrity: the executor keeps the tare identity of its own tare's confirming
+reading (``WeightReading.tare_seq``) and compares it with every later reading (one
+integer comparison per reading); any other tare, zero or clear seen on the scale during
+the trial — from any node, or a button on the device — aborts it with the reason
+:data:`RETARED`, never a measurement.
 
 A trial that fails for any reason is reported as ``failed`` (nothing moved) or
 ``aborted`` (stopped mid-motion, the arm told to hold) with the reason, never as a
@@ -44,6 +50,7 @@ from trajectories.tilt import TiltParams
 
 __all__ = [
     "Clock",
+    "RETARED",
     "ExecutorConfig",
     "ScaleReader",
     "TrialError",
@@ -54,6 +61,9 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
+
+#: The reason (its start) of a trial aborted because the scale's tare changed under it.
+RETARED = "scale re-tared during the trial"
 
 #: Scale states that end a trial at once (STALE included: no frames means no measurement).
 FAULT_STATES = frozenset(
@@ -209,6 +219,8 @@ class TrialExecutor:
         self.turntable_phase = turntable_phase
         self.simulated = simulated
         self.on_step = on_step
+        self._tare_seq = -1
+        """The tare identity of this trial's own tare (-1: not tared yet)."""
 
     # ------------------------------------------------------------------ checks
     def _scale_reading(self, last_seq: int, last_new_t: float, status: TrialStatus,
@@ -218,6 +230,11 @@ class TrialExecutor:
             raise _Abort(status, "scale silent: no reading at all; is the scale node running?")
         if r.state in FAULT_STATES:
             raise _Abort(status, f"scale fault: {r.state}" + (f" ({r.detail})" if r.detail else ""))
+        if r.tare_seq != self._tare_seq:
+            raise _Abort(TrialStatus.ABORTED,
+                         f"{RETARED} (tare identity {self._tare_seq} at the trial's tare, "
+                         f"{r.tare_seq} in reading {r.seq}: a tare, zero or clear by another "
+                         "node or on the device)")
         if r.seq != last_seq:
             return r, now
         if now - last_new_t > self.config.scale_timeout_s:
@@ -300,10 +317,12 @@ class TrialExecutor:
             self._check_ready()
             timings["check"] = time.perf_counter() - t
             t = time.perf_counter()
+            self._tare_seq = -1
             try:
                 reading = self.scale.tare(self.clock, cfg.tare_timeout_s)
             except DriverError as exc:
                 raise _Abort(TrialStatus.FAILED, f"tare refused: {exc}") from exc
+            self._tare_seq = reading.tare_seq
             state["scale_state"] = reading.state
             timings["tare"] = time.perf_counter() - t
             t = time.perf_counter()

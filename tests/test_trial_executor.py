@@ -12,7 +12,7 @@ import can
 import pytest
 
 from baxter_pour.cell import SimCell
-from baxter_pour.trial import ExecutorConfig, TrialExecutor, TrialStatus
+from baxter_pour.trial import RETARED, ExecutorConfig, TrialExecutor, TrialStatus
 from drivers.arm.kinematic import KinematicArm
 from drivers.arm.watchdog import WatchdogConfig
 from drivers.errors import ArmError, JumpTooLarge, LimitViolation, TareRefused
@@ -50,12 +50,14 @@ class ScriptedScale:
         self.frozen = False
         self.tares = 0
         self.refuse_tare = False
+        self.tare_seq = 3  # the tare identity (changes seen by the driver)
 
     def latest(self) -> WeightReading:
         if not self.frozen:
             self.seq += 1
         return WeightReading(seq=self.seq, stamp_ns=0, grams=self.grams, state=self.state.value,
-                             stable=self.state == ScaleState.OK, tared=self.tares > 0)
+                             stable=self.state == ScaleState.OK, tared=self.tares > 0,
+                             tare_seq=self.tare_seq)
 
     def tare(self, clock: object, timeout_s: float) -> WeightReading:
         if self.refuse_tare:
@@ -159,6 +161,34 @@ def test_a_scale_going_stale_mid_pour_aborts_and_holds() -> None:
     assert arm.holds == 1
     assert out.measured_g is None
     assert 100 < len(arm.sent) < 130  # stopped within the timeout (0.2 s = 20 samples)
+
+
+def test_a_tare_identity_change_mid_pour_aborts_never_a_measurement() -> None:
+    """Another tare (another node, a button on the device) under the pour: the readings
+    are net of a tare that is not the trial's; aborted, the arm held, nothing measured."""
+    arm, scale = TrackingArm(CELL.home_q_rad), ScriptedScale(grams=0.0)
+    ex = _executor(arm, scale)
+    ex.on_step = lambda k, _st: setattr(scale, "tare_seq", 4) if k == 100 else None
+    out = ex.run(SHORT)
+    assert out.status is TrialStatus.ABORTED
+    assert out.reason.startswith(RETARED), out.reason
+    assert "tare identity 3 at the trial's tare, 4" in out.reason
+    assert out.measured_g is None
+    assert out.to_result("t1").measured_g is None
+    assert arm.holds == 1
+    assert len(arm.sent) == 101  # the very next reading
+
+
+def test_a_tare_identity_change_while_settling_aborts() -> None:
+    arm, scale = TrackingArm(CELL.home_q_rad), ScriptedScale()
+    ex = _executor(arm, scale)
+    plan_len = len(plan_pour(TiltParams(*SHORT), CELL).t)
+    # The last set point is sent: the change comes while the executor waits to settle.
+    ex.on_step = lambda k, _st: setattr(scale, "tare_seq", 9) if k == plan_len - 1 else None
+    out = ex.run(SHORT)
+    assert out.status is TrialStatus.ABORTED
+    assert out.reason.startswith(RETARED), out.reason
+    assert out.measured_g is None
 
 
 def test_a_lost_arm_endpoint_aborts_and_holds() -> None:
