@@ -49,8 +49,8 @@ from trajectories.plan import PourPlan, plan_pour
 from trajectories.tilt import TiltParams
 
 __all__ = [
-    "Clock",
     "RETARED",
+    "Clock",
     "ExecutorConfig",
     "ScaleReader",
     "TrialError",

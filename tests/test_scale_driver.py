@@ -140,6 +140,27 @@ def test_tare_zero_and_clear_are_confirmed(device: EmulatedTransmitter, scale: S
     assert scale.wait_reading(lambda r: r.grams == pytest.approx(0.0), 2.0) is not None
 
 
+def test_every_tare_change_moves_the_tare_identity(device: EmulatedTransmitter,
+                                                   scale: ScaleDriver) -> None:
+    """The driver's own tare, a button on the device, changes it made while it sent
+    nothing (a skip of its counter) and a reboot: each moves ``tare_seq`` on."""
+    device.set_load(200.0)
+    _wait_state(scale, ScaleState.OK)
+    t0 = scale.latest().tare_seq  # type: ignore[union-attr]
+    assert scale.tare().tare_seq == t0 + 1
+    assert device.set_tare()  # the device's own button: no command frame on the bus
+    assert scale.wait_reading(lambda r: r.tare_seq == t0 + 2, 2.0) is not None
+    device.streaming = False
+    assert device.set_zero()  # acknowledged by no frame
+    assert device.clear_tare()
+    device.streaming = True
+    assert device.clear_tare()
+    assert scale.wait_reading(lambda r: r.tare_seq == t0 + 5, 2.0) is not None
+    device.restart()  # the tare is lost with a reboot; the driver starts it again
+    assert scale.wait_reading(lambda r: r.tare_seq == t0 + 6 and r.usable, 2.0) is not None
+    assert scale.tare().tare_seq == t0 + 7
+
+
 def test_tare_is_refused_while_unstable(device: EmulatedTransmitter, scale: ScaleDriver) -> None:
     device.set_load(80.0, stable=False)
     _wait_state(scale, ScaleState.UNSTABLE)

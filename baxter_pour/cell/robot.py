@@ -180,7 +180,7 @@ class RobotCell(Cell):
                 raise CellError(f"[scale] section: {exc}") from exc
             node = ScaleNode(scfg, self.session, self.name, on_reading=self.reader.on_reading)
             stack.enter_context(node)
-            self.reader.driver = node.driver
+            self.reader.driver, self.reader.node = node.driver, node
             self._stack = stack
             self._clock = WallClock()
         except BaseException:
@@ -195,7 +195,7 @@ class RobotCell(Cell):
         if stack is not None:
             stack.close()
         self._arm = None
-        self.reader.driver = None
+        self.reader.driver = self.reader.node = None
 
     @property
     def arm(self) -> GuardedArm:
@@ -213,4 +213,6 @@ class RobotCell(Cell):
                         "will refuse the trial if it stays stale", self.name)
         ex = TrialExecutor(self._arm, self.reader, self._clock, self.geometry,
                            config=self.executor_config, simulated=False, on_step=self.on_step)
-        return log_outcome(self.name, ex.run(tilt))
+        # Only this trial's own tare reaches the scale while it runs.
+        with self.reader.trial_running(f"a trial of robot cell {self.name}"):
+            return log_outcome(self.name, ex.run(tilt))

@@ -2,14 +2,17 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 from collections.abc import Callable
+from contextlib import AbstractContextManager
 
 from drivers.clock import Clock, WallClock
 from drivers.errors import ScaleError
 from drivers.link.messages import WeightReading
 from drivers.scale.driver import ScaleDriver
+from drivers.scale.node import ScaleNode
 
 log = logging.getLogger(__name__)
 
@@ -19,12 +22,20 @@ __all__ = ["DriverScaleReader"]
 class DriverScaleReader:
     """The latest reading of a :class:`ScaleDriver` (fed by the driver's receive thread
     through :meth:`on_reading`) and a tare that lets a simulated clock run while the driver
-    waits for the transmitter's confirmation."""
+    waits for the transmitter's confirmation. ``node``: the driver's
+    :class:`~drivers.scale.node.ScaleNode` when the scale is served on the link."""
 
     def __init__(self) -> None:
         self._cond = threading.Condition()
         self._latest: WeightReading | None = None
         self.driver: ScaleDriver | None = None
+        self.node: ScaleNode | None = None
+
+    def trial_running(self, what: str) -> AbstractContextManager[None]:
+        """Around a trial: the link's tare requests are refused while it runs (only the
+        trial's own tare, through this reader, reaches the scale)."""
+        node = self.node
+        return node.trial_running(what) if node is not None else contextlib.nullcontext()
 
     def on_reading(self, reading: WeightReading) -> None:
         with self._cond:

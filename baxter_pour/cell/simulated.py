@@ -265,7 +265,7 @@ class SimCell(Cell):
                 node = _SimScaleNode(scfg, self.session, self.name, self.reader.on_reading,
                                      self.stamp_ns)
                 stack.enter_context(node)
-                self.reader.driver = node.driver
+                self.reader.driver, self.reader.node = node.driver, node
             else:
                 driver = ScaleDriver(scfg, on_reading=self.reader.on_reading,
                                      receive_thread=False)
@@ -295,7 +295,7 @@ class SimCell(Cell):
                 stack.close()
         finally:
             self._sim = self._arm = self._guarded = None
-            self.reader.driver = None
+            self.reader.driver = self.reader.node = None
             resources.untrack(self)
 
     # -- the streams -------------------------------------------------------------------
@@ -427,8 +427,10 @@ class SimCell(Cell):
     def run_trial(self, tilt: Tilt) -> TrialOutcome:
         """One pour; a cell that has poured before is reset first (as a technician
         refills the bottle and empties the cup before the next pour), so that between
-        trials the sim shows how the last one ended."""
-        with self._lock:
+        trials the sim shows how the last one ended. While it runs, the link's tare
+        requests are refused (:meth:`~drivers.scale.node.ScaleNode.trial_running`)."""
+        with self._lock, self.reader.trial_running(
+                f"trial {self.trials_run + 1} of sim cell {self.name}"):
             if self._dirty:
                 self.reset()
             self._time.anchor_onward(self.arm.sim_time_s())  # the trial's stamps start now

@@ -125,17 +125,21 @@ class AccessControl:
     for the node that receives arm commands (see :func:`lab_profile`).
 
     ``controller_users`` may do everything on ``pour/**`` (they alone may put arm
-    commands). ``node_users`` may subscribe to everything and publish, query and serve
-    everything *but* arm commands (states, readings, tare, trial, turntable, liveliness).
-    A peer that does not authenticate cannot connect at all (usrpwd); one that
-    authenticates as anything else is denied everything.
+    commands, and they alone may ask for a tare: a tare under a pour would be measured as
+    the pour). ``node_users`` may subscribe to everything and publish, query and serve
+    everything *but* arm commands and tare requests (states, readings, trial, turntable,
+    liveliness); they may serve the tare queryable (a scale node: its declaration and
+    replies in, the controllers' queries out) but never query it. A peer that does not
+    authenticate cannot connect at all (usrpwd); one that authenticates as anything else
+    is denied everything.
     """
 
     controller_users: tuple[str, ...] = ("controller",)
     node_users: tuple[str, ...] = ()
 
     def to_json(self) -> dict[str, Any]:
-        cell_keys = ["arm/*/state", "scale/**", "turntable/**", "trial", "alive/**"]
+        cell_keys = ["arm/*/state", "scale/weight", "turntable/**", "trial", "alive/**"]
+        tare = [f"{keys.PREFIX}/*/scale/tare"]
         rules: list[dict[str, Any]] = [
             {"id": "controller", "permission": "allow", "messages": _ALL_MESSAGES,
              "flows": ["ingress", "egress"], "key_exprs": [f"{keys.PREFIX}/**"]},
@@ -145,6 +149,13 @@ class AccessControl:
              "key_exprs": [f"{keys.PREFIX}/*/{k}" for k in cell_keys]},
             {"id": "node-subscribe", "permission": "allow", "messages": ["declare_subscriber"],
              "flows": ["ingress", "egress"], "key_exprs": [f"{keys.PREFIX}/**"]},
+            # Serving the tare, not asking for one (queries reach a node only outward).
+            {"id": "node-serve-tare-in", "permission": "allow",
+             "messages": ["declare_queryable", "reply"], "flows": ["ingress"],
+             "key_exprs": tare},
+            {"id": "node-serve-tare-out", "permission": "allow",
+             "messages": ["declare_queryable", "query"], "flows": ["egress"],
+             "key_exprs": tare},
         ]
         subjects: list[dict[str, Any]] = [
             {"id": "controllers", "usernames": list(self.controller_users)}
@@ -152,7 +163,8 @@ class AccessControl:
         policies: list[dict[str, Any]] = [{"rules": ["controller"], "subjects": ["controllers"]}]
         if self.node_users:
             subjects.append({"id": "nodes", "usernames": list(self.node_users)})
-            policies.append({"rules": ["node-publish", "node-subscribe"], "subjects": ["nodes"]})
+            policies.append({"rules": ["node-publish", "node-subscribe", "node-serve-tare-in",
+                                       "node-serve-tare-out"], "subjects": ["nodes"]})
         return {"enabled": True, "default_permission": "deny", "rules": rules,
                 "subjects": subjects, "policies": policies}
 

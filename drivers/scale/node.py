@@ -1,12 +1,22 @@
 """The scale as a link node: readings on ``pour/<cell>/scale/weight`` (every reading,
 faults included, with its state), tare/zero/clear on the ``pour/<cell>/scale/tare``
 queryable (:class:`~drivers.link.messages.TareRequest` →
-:class:`~drivers.link.messages.TareReply`)."""
+:class:`~drivers.link.messages.TareReply`).
+
+While a trial runs (:meth:`ScaleNode.trial_running`, entered by the cell around each
+trial) the queryable refuses every request with a reply saying so: only the trial's own
+controller may tare then, and it does so in process, on the driver. A request already
+being carried out when the trial starts is not undone, but its tare changes the tare
+identity the trial compares every reading with, so that trial aborts instead of
+measuring (:mod:`baxter_pour.trial`).
+"""
 
 from __future__ import annotations
 
+import contextlib
 import logging
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator
 from typing import Self
 
 import zenoh
@@ -36,6 +46,22 @@ class ScaleNode:
         self.driver = ScaleDriver(config, on_reading=self._publish,
                                   receive_thread=receive_thread)
         self.published = 0
+        self._trial: str | None = None
+        self._trial_lock = threading.Lock()
+        self.tares_refused = 0
+        """Tare requests refused because a trial was running."""
+
+    @contextlib.contextmanager
+    def trial_running(self, what: str) -> Iterator[None]:
+        """While the block runs, refuse every tare, zero and clear asked over the link
+        (``what``: the trial, named in the refusal)."""
+        with self._trial_lock:
+            self._trial = what
+        try:
+            yield
+        finally:
+            with self._trial_lock:
+                self._trial = None
 
     def start(self) -> Self:
         self._pub = self.session.publisher(keys.scale_weight(self.cell), STATE_QOS)
@@ -68,6 +94,17 @@ class ScaleNode:
         except MessageError as exc:
             logger.warning("scale node %s: malformed tare request rejected: %s", self.cell, exc)
             query.reply_err(str(exc).encode())
+            return
+        with self._trial_lock:
+            trial = self._trial
+            if trial is not None:
+                self.tares_refused += 1
+        if trial is not None:
+            detail = (f"{req.action} refused: {trial} is running on cell {self.cell}; only "
+                      "the trial's own controller may tare, zero or clear the scale until "
+                      "it ends")
+            logger.warning("scale node %s: %s", self.cell, detail)
+            query.reply(query.key_expr, encode(TareReply(req.action, False, detail)))
             return
         action = {"tare": self.driver.tare, "zero": self.driver.zero,
                   "clear": self.driver.clear_tare}[req.action]
