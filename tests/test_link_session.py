@@ -1,4 +1,5 @@
-"""Real Zenoh sessions on loopback: config, pub/sub with QoS, liveliness, auth + ACL."""
+"""Real Zenoh sessions on loopback: config, pub/sub with QoS, liveliness, auth + ACL
+(arm commands, and tare requests, for controllers only)."""
 
 from __future__ import annotations
 
@@ -190,3 +191,46 @@ def test_only_the_controller_identity_can_command_the_arm(dictionary: Path) -> N
         finally:
             for s in (ctrl, fake, obs, anon):
                 s.close()
+
+
+def test_the_lab_acl_gives_the_tare_to_controllers_only(dictionary: Path) -> None:
+    port, cell = free_port(), CELL
+    asked: queue.Queue[tuple[str, bytes]] = queue.Queue()
+
+    def answer(query: zenoh.Query) -> None:
+        payload = query.payload
+        asked.put((str(query.key_expr), bytes(payload.to_bytes()) if payload else b""))
+        query.reply(query.key_expr, b"yes")
+
+    tare = keys.scale_tare(cell)
+    with LinkSession(_lab(port, "arm", "arm-pw", dictionary), cell=cell, node="arm") as srv:
+        srv.queryable(tare, answer)
+        srv.queryable(keys.trial(cell), answer)
+        obs = LinkSession(_lab(free_port(), "observer", "obs-pw", dictionary, port),
+                          cell=cell, node="observer").open()
+        ctrl = LinkSession(_lab(free_port(), "controller", "ctrl-pw", dictionary, port),
+                           cell=cell, node="controller").open()
+        try:
+            # The observer's link is up and it may query what nodes may query...
+            assert _query_retrying(obs, keys.trial(cell), b"observer") == b"yes"
+            # ...but not the tare: the cell never sees the query.
+            with pytest.raises(SessionError, match="no reply"):
+                obs.query(tare, b"observer", timeout_s=1.0)
+            assert _query_retrying(ctrl, tare, b"controller") == b"yes"
+            seen = [asked.get_nowait() for _ in range(asked.qsize())]
+            assert (tare, b"controller") in seen
+            assert (tare, b"observer") not in seen, seen
+        finally:
+            ctrl.close()
+            obs.close()
+
+
+def _query_retrying(session: LinkSession, key: str, payload: bytes,
+                    attempts: int = 10) -> bytes:
+    """A query's reply, asked again while the freshly opened link comes up."""
+    for _ in range(attempts - 1):
+        try:
+            return session.query(key, payload, timeout_s=1.0)
+        except SessionError:
+            continue
+    return session.query(key, payload, timeout_s=1.0)

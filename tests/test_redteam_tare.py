@@ -7,34 +7,24 @@ measurement.
   and the driver, as a button on the transmitter would) aborts the trial with the reason
   "scale re-tared during the trial", and the store records no measurement;
 - in the lab profile's ACL an authenticated observer cannot even ask for a tare; the
-  controller can.
+  controller can (``tests/test_link_session.py``, with the other ACL tests).
 """
 
 from __future__ import annotations
 
-import queue
 import uuid
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
-import zenoh
 
 from baxter_pour.campaign import LinkRunner
 from baxter_pour.cell import CellController, SimCell
 from baxter_pour.store import TrialStore
 from baxter_pour.trial import RETARED, TrialStatus
-from drivers.link import SessionError, keys
+from drivers.link import keys
 from drivers.link.messages import JointState, TareReply, TareRequest, decode, encode
-from drivers.link.session import (
-    AccessControl,
-    Credentials,
-    LinkSession,
-    SessionConfig,
-    free_port,
-    lab_profile,
-    loopback_endpoint,
-)
+from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 from drivers.scale.emulator import EmulatedTransmitter
 
 #: A pour of about 400 g in the default cell.
@@ -140,69 +130,3 @@ def test_a_button_on_the_device_during_a_pour_aborts_the_trial(
     assert row["result_status"] == "aborted"
     assert row["measured_g"] is None
     assert RETARED in row["reason"]
-
-
-# ------------------------------------------------------------------ the lab profile's ACL
-
-
-@pytest.fixture
-def dictionary(tmp_path: Path) -> Path:
-    path = tmp_path / "zenoh-users.txt"
-    path.write_text("controller:ctrl-pw\ncell:cell-pw\nobserver:obs-pw\n")
-    return path
-
-
-def _lab(port: int, user: str, pw: str, dictionary: Path, *connect: int) -> SessionConfig:
-    """The cell (no ``connect``) enforces the ACL; the others connect with credentials."""
-    enforce = not connect
-    return lab_profile(
-        listen=(loopback_endpoint(port),),
-        connect=tuple(loopback_endpoint(p) for p in connect),
-        credentials=Credentials(user, pw),
-        dictionary_file=dictionary if enforce else None,
-        access_control=AccessControl(controller_users=("controller",),
-                                     node_users=("cell", "observer")) if enforce else None,
-    )
-
-
-def test_the_lab_acl_gives_the_tare_to_controllers_only(dictionary: Path) -> None:
-    port, cell = free_port(), "acl"
-    asked: queue.Queue[tuple[str, bytes]] = queue.Queue()
-
-    def answer(query: zenoh.Query) -> None:
-        payload = query.payload
-        asked.put((str(query.key_expr), bytes(payload.to_bytes()) if payload else b""))
-        query.reply(query.key_expr, b"yes")
-
-    tare = keys.scale_tare(cell)
-    with LinkSession(_lab(port, "cell", "cell-pw", dictionary), cell=cell, node="cell") as srv:
-        srv.queryable(tare, answer)
-        srv.queryable(keys.trial(cell), answer)
-        obs = LinkSession(_lab(free_port(), "observer", "obs-pw", dictionary, port),
-                          cell=cell, node="observer").open()
-        ctrl = LinkSession(_lab(free_port(), "controller", "ctrl-pw", dictionary, port),
-                           cell=cell, node="controller").open()
-        try:
-            # The observer's link is up and it may query what nodes may query...
-            assert _query_retrying(obs, keys.trial(cell), b"observer") == b"yes"
-            # ...but not the tare: the cell never sees the query.
-            with pytest.raises(SessionError, match="no reply"):
-                obs.query(tare, b"observer", timeout_s=1.0)
-            assert _query_retrying(ctrl, tare, b"controller") == b"yes"
-            seen = [asked.get_nowait() for _ in range(asked.qsize())]
-            assert (tare, b"controller") in seen
-            assert (tare, b"observer") not in seen, seen
-        finally:
-            ctrl.close()
-            obs.close()
-
-
-def _query_retrying(session: LinkSession, key: str, payload: bytes,
-                    attempts: int = 10) -> bytes:
-    """A query's reply, asked again while the freshly opened link comes up."""
-    for _ in range(attempts - 1):
-        try:
-            return session.query(key, payload, timeout_s=1.0)
-        except SessionError:
-            continue
-    return session.query(key, payload, timeout_s=1.0)

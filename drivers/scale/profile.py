@@ -306,6 +306,16 @@ def _byte(name: str, value: int) -> int:
     return value
 
 
+def _pdo_data(grams: float, status: int, channel: int, seq: int,
+              profile: ScaleProfile) -> bytes:
+    """The 8 bytes of a weight or tare-change frame (the same layout)."""
+    if not isinstance(status, int) or not 0 <= status <= 0xFFFF:
+        raise FrameError(f"status=0x{status:X} is not a 16-bit word")
+    return profile._weight_struct.pack(
+        grams_to_counts(grams, profile), status, _byte("channel", channel), _byte("seq", seq)
+    )
+
+
 def encode_weight(
     grams: float,
     *,
@@ -317,38 +327,15 @@ def encode_weight(
 ) -> can.Message:
     """A weight frame for ``grams`` with the raw 16-bit ``status`` word (see
     :meth:`StatusBits.word`) and sequence byte ``seq`` (0..255; the sender wraps it)."""
-    if not isinstance(status, int) or not 0 <= status <= 0xFFFF:
-        raise FrameError(f"status=0x{status:X} is not a 16-bit word")
-    data = profile._weight_struct.pack(
-        grams_to_counts(grams, profile), status, _byte("channel", channel), _byte("seq", seq)
-    )
-    return _frame(profile.weight_cob_id, data, timestamp)
+    return _frame(profile.weight_cob_id, _pdo_data(grams, status, channel, seq, profile),
+                  timestamp)
 
 
-def encode_tare(
-    tare_g: float,
-    *,
-    status: int,
-    seq: int,
-    channel: int = 0,
-    profile: ScaleProfile = DEFAULT_PROFILE,
-) -> can.Message:
+def encode_tare(tare_g: float, *, status: int, seq: int, channel: int = 0,
+                profile: ScaleProfile = DEFAULT_PROFILE) -> can.Message:
     """A tare-change frame: tare ``tare_g`` now in effect, ``status`` after the change,
     tare-change counter ``seq`` (0..255)."""
-    if not isinstance(status, int) or not 0 <= status <= 0xFFFF:
-        raise FrameError(f"status=0x{status:X} is not a 16-bit word")
-    data = profile._weight_struct.pack(
-        grams_to_counts(tare_g, profile), status, _byte("channel", channel), _byte("seq", seq)
-    )
-    return _frame(profile.tare_cob_id, data)
-
-
-def decode_tare(msg: can.Message, profile: ScaleProfile = DEFAULT_PROFILE) -> TareFrame:
-    """Decode a tare-change frame; anything else raises :class:`FrameError`."""
-    data = _check_standard(msg, profile.tare_cob_id, WEIGHT_FRAME_LENGTH, "tare frame")
-    counts, status, channel, seq = profile._weight_struct.unpack(data)
-    return TareFrame(counts / profile.counts_per_gram, status, channel, seq,
-                     bool(status & profile.status_bits.tare_active))
+    return _frame(profile.tare_cob_id, _pdo_data(tare_g, status, channel, seq, profile))
 
 
 def _frame(cob_id: int, data: bytes, timestamp: float = 0.0) -> CanFrame:
@@ -394,6 +381,14 @@ def decode_weight(msg: can.Message, profile: ScaleProfile = DEFAULT_PROFILE) -> 
         bool(status & bits.tare_active), bool(status & bits.invalid),
         bool(status & bits.cold_start), float(msg.timestamp),
     )
+
+
+def decode_tare(msg: can.Message, profile: ScaleProfile = DEFAULT_PROFILE) -> TareFrame:
+    """Decode a tare-change frame; anything else raises :class:`FrameError`."""
+    data = _check_standard(msg, profile.tare_cob_id, WEIGHT_FRAME_LENGTH, "tare frame")
+    counts, status, channel, seq = profile._weight_struct.unpack(data)
+    return TareFrame(counts / profile.counts_per_gram, status, channel, seq,
+                     bool(status & profile.status_bits.tare_active))
 
 
 def encode_command(
