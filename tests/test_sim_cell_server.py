@@ -163,8 +163,16 @@ def test_the_streams_go_on_during_a_trial_on_the_sims_time_line() -> None:
         t1 = time.monotonic()
     assert result.ok, result.reason
 
+    # After the trial the idle streams resume on the wall clock, and their first states can
+    # arrive before the client has the reply. The trial's messages are those received before
+    # its last turntable state: the one before the first turntable state stamped earlier
+    # than its predecessor (in an idle step the weight goes out before the states).
+    tt_rx = [(t, decode(b, TurntableState)) for t, b in list(got["tt"].queue) if t0 < t < t1]
+    end = next((t_prev for (_, a), (t_prev, prev) in zip(tt_rx[1:], tt_rx, strict=False)
+                if a.stamp_ns < prev.stamp_ns), t1)
+
     def during(q: queue.Queue[tuple[float, bytes]]) -> list[bytes]:
-        return [b for t, b in list(q.queue) if t0 < t < t1]
+        return [b for t, b in list(q.queue) if t0 < t <= end]
 
     arm = [decode(b, JointState) for b in during(got["arm"])]
     turns = [decode(b, TurntableState) for b in during(got["tt"])]
