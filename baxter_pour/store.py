@@ -18,12 +18,39 @@ pour, :data:`LIBRARY_INFO_KEYS`, e.g. a real cell's bottle and liquid as configu
 when opened (the columns are added, their old rows have NULL there: a pour of an unknown
 cell, never used as a library pour of a known one).
 
+Statuses (:data:`STATUSES`): ``started``, ``measured``, ``failed``, ``interrupted`` and
+``expired`` (the cell never started it: its request's deadline had passed). A ``failed``
+row says why in ``failure_kind`` (:data:`FAILURE_KINDS`): ``pour_failed`` (the cell ran it
+and the pour was bad: aborted, infeasible, missed), ``cell_lost`` (the cell stopped
+answering) or ``link_lost`` (the link or this process gave up first). A lost trial's
+outcome is unknown, so it is never a pour of the campaign: a resume redoes it
+(:data:`REDONE_KINDS`).
+
+Nothing measured is lost: the final write is retried (``busy_timeout_s`` per attempt,
+``write_attempts`` attempts with a doubling backoff); a database that stays unwritable (a
+lock held longer, a full disk) gets the result appended to the *journal* next to it
+(``<store>.journal``, one JSON line per result, fsync'd), which the next writable open (or
+the next write of this one) replays into the database, idempotently; until then this
+process's reads, and a read-only open's, see the journalled result. A ``started`` row is
+recovered as ``interrupted`` only when its process is gone: same host, and the pid is not
+running, or is a zombie, or runs a process started at another time (``/proc/<pid>/stat``
+field 22) or under another boot (the boot id).
+
+Opening: ``read_only=True`` (``trials list``, ``trials export``) opens an existing store
+with SQLite's ``mode=ro`` (no lock taken, no schema, recovery or journal writes). Every
+open runs ``PRAGMA quick_check``; a 0-byte file that this open did not just create is
+refused. Every database error is one :class:`StoreError` naming the file: exit code 2
+(:attr:`~baxter_pour.errors.ExitCode.USAGE`: a file that is missing, empty, corrupt, not a
+store) or 1 (:class:`StoreWriteError`, ``FAILED``: a write that failed and could not be
+journalled either; a journalled write is no error, it is logged).
+
 Export: :meth:`TrialStore.export_csv`, :meth:`TrialStore.export_json` (strict JSON,
 :mod:`baxter_pour.jsonio`).
 """
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import json
@@ -38,7 +65,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Self
 
 from baxter_pour import __version__, jsonio
-from baxter_pour.errors import StoreError
+from baxter_pour.errors import ExitCode, StoreError
 from baxter_pour.inputs import positive_grams
 from drivers import resources
 from trajectories.cell import CellGeometry
@@ -49,8 +76,31 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-__all__ = ["LIBRARY_INFO_KEYS", "TRIAL_COLUMNS", "StoreError", "TrialRow", "TrialStore",
-           "cell_digests"]
+__all__ = ["FAILURE_KINDS", "LIBRARY_INFO_KEYS", "REDONE_KINDS", "STATUSES", "TRIAL_COLUMNS",
+           "StoreError", "StoreWriteError", "TrialRow", "TrialStore", "cell_digests",
+           "journal_path"]
+
+#: A stored trial's statuses (the schema's CHECK, ``trials list --status``).
+STATUSES = ("started", "measured", "failed", "interrupted", "expired")
+#: Why a ``failed`` row failed (its ``failure_kind``).
+FAILURE_KINDS = ("pour_failed", "cell_lost", "link_lost")
+#: The failure kinds whose outcome is unknown: a resume redoes those trials.
+REDONE_KINDS = frozenset({"cell_lost", "link_lost"})
+#: The SQLite errors a write retries and then journals (locked, busy, full, I/O).
+_RETRIED = (sqlite3.OperationalError,)
+
+
+class StoreWriteError(StoreError):
+    """A write to the store failed after its retries and could not be journalled either
+    (exit 1: the command ran and failed)."""
+
+    exit_code = ExitCode.FAILED
+
+
+def journal_path(path: str | Path) -> Path:
+    """Where the store at ``path`` journals the results it could not write."""
+    p = Path(path)
+    return p.with_name(p.name + ".journal")
 
 PARAM_COLUMNS = ("t_f_s", "rate_f_rad_s", "t_s_s", "t_r_s", "rate_r_rad_s")
 
@@ -69,7 +119,7 @@ CREATE TABLE IF NOT EXISTS trials (
     simulated INTEGER NOT NULL,
     software_version TEXT NOT NULL,
     status TEXT NOT NULL
-        CHECK (status IN ('started', 'measured', 'failed', 'interrupted')),
+        CHECK (status IN ({", ".join(f"'{x}'" for x in STATUSES)})),
     result_status TEXT,
     reason TEXT,
     measured_g REAL,
@@ -85,7 +135,10 @@ CREATE TABLE IF NOT EXISTS trials (
     trial_finished_ns INTEGER,
     completed_ns INTEGER,
     geometry_digest TEXT,
-    library_digest TEXT
+    library_digest TEXT,
+    failure_kind TEXT,
+    owner_start_ticks INTEGER,
+    owner_boot_id TEXT
 );
 CREATE INDEX IF NOT EXISTS trials_campaign ON trials (campaign, role, search, status);
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -96,11 +149,15 @@ CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 _ADDED_COLUMNS: tuple[tuple[str, str], ...] = (
     ("geometry_digest", "TEXT"),
     ("library_digest", "TEXT"),
+    ("failure_kind", "TEXT"),
+    ("owner_start_ticks", "INTEGER"),
+    ("owner_boot_id", "TEXT"),
 )
 _INDEX_LIBRARY = ("CREATE INDEX IF NOT EXISTS trials_library "
                   "ON trials (library_digest, role, search, status)")
-#: The schema version written to ``meta`` (1: the first; 2: the digests).
-SCHEMA_VERSION = 2
+#: The schema version written to ``meta`` (1: the first; 2: the digests; 3: the
+#: ``expired`` status, ``failure_kind``, the owner's start time and boot id).
+SCHEMA_VERSION = 3
 
 #: Entries of a cell's description, besides its geometry, that decide how a pour turns
 #: out: a library poured with other values of them is another cell's library.
@@ -112,7 +169,7 @@ TRIAL_COLUMNS: tuple[str, ...] = (
     "reason", "measured_g", "scale_state", "tracking_error_rad", "plan_digest",
     "plan_duration_s", "timings_s", "owner_host", "owner_pid", "created_ns",
     "trial_started_ns", "trial_finished_ns", "completed_ns", "geometry_digest",
-    "library_digest",
+    "library_digest", "failure_kind", "owner_start_ticks", "owner_boot_id",
 )
 
 
@@ -152,45 +209,117 @@ class TrialRow:
         return tuple(float(self.values[c]) for c in PARAM_COLUMNS)
 
 
-def _pid_alive(pid: int) -> bool:
+def _proc_stat(pid: int | str) -> tuple[str, int] | None:
+    """``(state, start time in clock ticks since boot)`` of a process, from
+    ``/proc/<pid>/stat`` (fields 3 and 22); None if there is no such process (or no
+    ``/proc``)."""
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = text[text.rfind(")") + 2:].split()  # after "pid (comm) ": field 3 on
+    try:
+        return fields[0], int(fields[19])
+    except (IndexError, ValueError):
+        return None
+
+
+def _boot_id() -> str | None:
+    try:
+        return Path("/proc/sys/kernel/random/boot_id").read_text().strip() or None
+    except OSError:
+        return None
+
+
+def _pid_alive(pid: int, start_ticks: int | None = None, boot_id: str | None = None) -> bool:
+    """Whether the process that recorded (pid, start time, boot id) still runs: not when
+    the machine rebooted since, the pid is free, a zombie, or another process's (another
+    start time). Without ``/proc``: whether the pid exists."""
+    if boot_id is not None and _boot_id() not in (None, boot_id):
         return False
-    except PermissionError:
+    stat = _proc_stat(pid)
+    if stat is None:
+        if Path("/proc/self/stat").exists():
+            return False
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:
+            return True
         return True
-    return True
+    state, started = stat
+    if state in ("Z", "X"):
+        return False
+    return start_ticks is None or started == start_ticks
 
 
 class TrialStore:
-    """``with TrialStore(path) as store: row = store.begin(...); store.complete(row, o)``."""
+    """``with TrialStore(path) as store: row = store.begin(...); store.complete(row, o)``.
 
-    def __init__(self, path: str | Path) -> None:
+    ``read_only``: open an existing store without writing anything (see the module);
+    ``busy_timeout_s``, ``write_attempts``, ``backoff_s``: how long a write waits for a
+    lock, how often it is tried, the first pause between tries (doubling), before a
+    result goes to the journal."""
+
+    def __init__(self, path: str | Path, *, read_only: bool = False,
+                 busy_timeout_s: float = 10.0, write_attempts: int = 3,
+                 backoff_s: float = 0.25) -> None:
         self.path = Path(path)
+        self.journal = journal_path(self.path)
+        self.read_only = read_only
+        self.busy_timeout_s = busy_timeout_s
+        self.write_attempts = max(1, int(write_attempts))
+        self.backoff_s = backoff_s
         self._db: sqlite3.Connection | None = None
+        self._pending: dict[str, dict[str, Any]] = {}
         self.recovered: list[str] = []
         """trial_ids marked ``interrupted`` when this store was opened."""
+        self.replayed: list[str] = []
+        """trial_ids whose journalled results this store wrote into the database."""
 
     # -- lifecycle -------------------------------------------------------------------
     def open(self) -> Self:
         if self._db is not None:
             return self
-        if self.path.parent and not self.path.parent.exists():
+        creating = not self.path.exists()
+        if creating and self.read_only:
+            raise StoreError(f"no trial store at {self.path}; run a campaign first or pass "
+                             "--store PATH")
+        if not creating and self.path.is_file() and self.path.stat().st_size == 0:
+            raise StoreError(f"{self.path} is empty (0 bytes), not a trial store: remove it "
+                             "to start a new store there, or pass another --store")
+        if creating and self.path.parent and not self.path.parent.exists():
             self.path.parent.mkdir(parents=True, exist_ok=True)
         try:
-            db = sqlite3.connect(self.path, timeout=30.0, isolation_level=None,
-                                 check_same_thread=False)
+            if self.read_only:
+                db = sqlite3.connect(f"{self.path.resolve().as_uri()}?mode=ro", uri=True,
+                                     timeout=self.busy_timeout_s, isolation_level=None,
+                                     check_same_thread=False)
+            else:
+                db = sqlite3.connect(self.path, timeout=self.busy_timeout_s,
+                                     isolation_level=None, check_same_thread=False)
         except sqlite3.Error as exc:
             raise StoreError(f"cannot open the trial store {self.path}: {exc}") from exc
         try:
             db.row_factory = sqlite3.Row
-            mode = db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
-            if mode != "wal":
-                raise StoreError(f"{self.path}: SQLite refused WAL mode (got {mode!r})")
-            db.execute("PRAGMA synchronous=FULL")
-            db.execute("PRAGMA foreign_keys=ON")
-            db.executescript(_SCHEMA)
-            self._migrate(db)
+            check = db.execute("PRAGMA quick_check").fetchall()
+            if [tuple(r) for r in check] != [("ok",)]:
+                raise StoreError(f"{self.path} fails SQLite's integrity check "
+                                 f"({'; '.join(str(r[0]) for r in check[:3])}): restore it "
+                                 "from a copy or pass another --store")
+            if not self.read_only:
+                mode = db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
+                if mode != "wal":
+                    raise StoreError(f"{self.path}: SQLite refused WAL mode (got {mode!r})")
+                db.execute("PRAGMA synchronous=FULL")
+                db.execute("PRAGMA foreign_keys=ON")
+                db.executescript(_SCHEMA)
+                self._migrate(db)
+            elif db.execute("SELECT 1 FROM sqlite_master WHERE type = 'table' AND "
+                            "name = 'trials'").fetchone() is None:
+                raise StoreError(f"{self.path} is not a usable trial store: it has no "
+                                 "trials table")
         except sqlite3.DatabaseError as exc:
             db.close()
             raise StoreError(f"{self.path} is not a usable trial store: {exc}") from exc
@@ -199,20 +328,41 @@ class TrialStore:
             raise
         self._db = db
         resources.track(self, "trial-store", str(self.path))
-        self._recover()
+        try:
+            self._pending = self._read_journal()
+            if not self.read_only:
+                self._replay()
+                self._write(self._recover)
+        except BaseException:
+            self.close()
+            raise
         return self
 
     def _migrate(self, db: sqlite3.Connection) -> None:
-        """Add the columns a store of an older schema lacks (its rows keep their values;
-        the new columns read NULL)."""
+        """Bring a store of an older schema up to date: add the columns it lacks (its rows
+        keep their values; the new columns read NULL) and rebuild its table when its
+        status check lacks a status (the rows are copied as they are)."""
         have = {r["name"] for r in db.execute("PRAGMA table_info(trials)")}
         missing = [(c, t) for c, t in _ADDED_COLUMNS if c not in have]
-        if missing:
+        sql = db.execute("SELECT sql FROM sqlite_master WHERE type = 'table' AND "
+                         "name = 'trials'").fetchone()["sql"]
+        stale_check = any(f"'{x}'" not in sql for x in STATUSES)
+        if missing or stale_check:
             with self._tx(db):
                 for col, sql_type in missing:
                     db.execute(f"ALTER TABLE trials ADD COLUMN {col} {sql_type}")
-            log.info("trial store %s: migrated to schema %d (added %s)", self.path,
-                     SCHEMA_VERSION, ", ".join(c for c, _ in missing))
+                if stale_check:
+                    create = _SCHEMA.split(";")[0].replace(
+                        "CREATE TABLE IF NOT EXISTS trials", "CREATE TABLE trials_new")
+                    cols = ", ".join(TRIAL_COLUMNS)
+                    db.execute(create)
+                    db.execute(f"INSERT INTO trials_new ({cols}) SELECT {cols} FROM trials")
+                    db.execute("DROP TABLE trials")
+                    db.execute("ALTER TABLE trials_new RENAME TO trials")
+                    db.execute(_SCHEMA.split(";")[1])
+            log.info("trial store %s: migrated to schema %d (%s)", self.path, SCHEMA_VERSION,
+                     ", ".join([f"added {c}" for c, _ in missing]
+                               + (["statuses " + "/".join(STATUSES)] if stale_check else [])))
         db.execute(_INDEX_LIBRARY)
         db.execute("INSERT INTO meta (key, value) VALUES ('schema_version', ?) "
                    "ON CONFLICT(key) DO UPDATE SET value = excluded.value",
@@ -245,22 +395,48 @@ class TrialStore:
             return self.db
 
         def __exit__(self, exc_type: object, *exc: object) -> None:
-            self.db.execute("COMMIT" if exc_type is None else "ROLLBACK")
+            try:
+                if exc_type is None:
+                    self.db.execute("COMMIT")
+            finally:
+                if self.db.in_transaction:
+                    self.db.execute("ROLLBACK")
 
     @staticmethod
     def _tx(db: sqlite3.Connection) -> TrialStore._Tx:
         return TrialStore._Tx(db)
+
+    def _write(self, fn: Any, *args: Any) -> Any:
+        """``fn(*args)`` (one transaction), retried on a locked, busy or full database
+        with a doubling backoff; the last error if every attempt failed."""
+        if self.read_only:
+            raise StoreError(f"trial store {self.path} is open read-only")
+        pause = self.backoff_s
+        for attempt in range(1, self.write_attempts + 1):
+            try:
+                return fn(*args)
+            except _RETRIED as exc:
+                if attempt == self.write_attempts:
+                    raise
+                log.warning("trial store %s: write failed (%s), retry %d of %d in %.2f s",
+                            self.path, exc, attempt, self.write_attempts - 1, pause)
+                time.sleep(pause)
+                pause *= 2
+        raise AssertionError("unreachable")  # pragma: no cover
 
     def _recover(self) -> None:
         """Mark ``started`` rows of processes that are gone as ``interrupted``."""
         host = socket.gethostname()
         with self._tx(self.db) as db:
             rows = db.execute(
-                "SELECT trial_id, owner_host, owner_pid FROM trials WHERE status = 'started'"
+                "SELECT trial_id, owner_host, owner_pid, owner_start_ticks, owner_boot_id "
+                "FROM trials WHERE status = 'started'"
             ).fetchall()
             dead = [r["trial_id"] for r in rows
-                    if r["owner_host"] == host and (r["owner_pid"] == os.getpid()
-                                                    or not _pid_alive(r["owner_pid"]))]
+                    if r["owner_host"] == host and r["trial_id"] not in self._pending
+                    and (r["owner_pid"] == os.getpid()
+                         or not _pid_alive(r["owner_pid"], r["owner_start_ticks"],
+                                           r["owner_boot_id"]))]
             for tid in dead:
                 db.execute(
                     "UPDATE trials SET status = 'interrupted', reason = ?, completed_ns = ? "
@@ -273,6 +449,67 @@ class TrialStore:
             log.warning("trial store %s: trial %s marked interrupted (its process ended "
                         "before the result was recorded; not a measurement)", self.path, tid)
 
+    # -- the journal ---------------------------------------------------------------------
+    def _read_journal(self) -> dict[str, dict[str, Any]]:
+        """The journalled results by trial_id (the last line of a trial wins; a torn last
+        line, from a crash while appending, is skipped)."""
+        pending: dict[str, dict[str, Any]] = {}
+        try:
+            lines = self.journal.read_text().splitlines()
+        except FileNotFoundError:
+            return pending
+        except OSError as exc:
+            raise StoreError(f"cannot read the store's journal {self.journal}: {exc}") from exc
+        for n, line in enumerate(lines, 1):
+            try:
+                entry = json.loads(line)
+                pending[str(entry["trial_id"])] = dict(entry["values"])
+            except (ValueError, KeyError, TypeError) as exc:
+                log.warning("trial store journal %s: line %d skipped (%s)", self.journal, n,
+                            exc)
+        return pending
+
+    def _append_journal(self, trial_id: str, values: dict[str, Any]) -> None:
+        line = jsonio.dumps({"trial_id": trial_id, "values": values}) + "\n"
+        new = not self.journal.exists()
+        fd = os.open(self.journal, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        try:
+            os.write(fd, line.encode())
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        if new:
+            dir_fd = os.open(self.journal.parent, os.O_RDONLY)
+            try:
+                os.fsync(dir_fd)
+            finally:
+                os.close(dir_fd)
+
+    def _replay(self) -> None:
+        """Write the journalled results into the database (one transaction; a row already
+        completed is left as it is), then remove the journal."""
+        if not self._pending:
+            return
+
+        def apply() -> list[str]:
+            done = []
+            with self._tx(self.db) as db:
+                for tid, values in self._pending.items():
+                    sets = ", ".join(f"{k} = ?" for k in values)
+                    cur = db.execute(f"UPDATE trials SET {sets} WHERE trial_id = ? AND "
+                                     "status IN ('started', 'interrupted')",
+                                     [*values.values(), tid])
+                    if cur.rowcount == 1:
+                        done.append(tid)
+            return done
+
+        self.replayed = [*self.replayed, *self._write(apply)]
+        self._pending = {}
+        with contextlib.suppress(FileNotFoundError):
+            self.journal.unlink()
+        log.info("trial store %s: %d journalled result(s) written from %s", self.path,
+                 len(self.replayed), self.journal)
+
     # -- writes ----------------------------------------------------------------------
     def begin(self, *, trial_id: str, params: Sequence[float], cell: dict[str, Any],
               simulated: bool, role: str, campaign: str | None = None,
@@ -284,7 +521,8 @@ class TrialStore:
         naming the value otherwise), except that a ``target_g`` of exactly 0 is no target
         (the link's :class:`~drivers.link.messages.TrialRequest` has no null: a library
         pour's request says 0 g) and is recorded as NULL; the cell's digests are taken
-        from ``cell`` (see :func:`cell_digests`)."""
+        from ``cell`` (see :func:`cell_digests`). A store that stays unwritable is a
+        :class:`StoreWriteError`: nothing moves without its row."""
         p = [float(v) for v in params]
         if len(p) != len(PARAM_COLUMNS):
             raise StoreError(f"params has {len(p)} values, expected {len(PARAM_COLUMNS)}")
@@ -295,6 +533,7 @@ class TrialStore:
         if tol_g is not None:
             tol_g = positive_grams("tol_g", tol_g, error=StoreError)
         geometry_digest, library_digest = cell_digests(cell)
+        me = _proc_stat("self")
         values = {
             "trial_id": trial_id, "campaign": campaign, "role": role, "search": search,
             "target_g": target_g, "tol_g": tol_g, **dict(zip(PARAM_COLUMNS, p, strict=True)),
@@ -302,26 +541,44 @@ class TrialStore:
             "cell_config": jsonio.dumps(cell, sort_keys=True),
             "simulated": int(bool(simulated)), "software_version": __version__,
             "status": "started", "owner_host": socket.gethostname(), "owner_pid": os.getpid(),
+            "owner_start_ticks": me[1] if me else None, "owner_boot_id": _boot_id(),
             "created_ns": time.time_ns(), "geometry_digest": geometry_digest,
             "library_digest": library_digest,
         }
         cols = ", ".join(values)
         marks = ", ".join("?" for _ in values)
-        try:
+
+        def insert() -> None:
             with self._tx(self.db) as db:
-                db.execute(f"INSERT INTO trials ({cols}) VALUES ({marks})", list(values.values()))
+                db.execute(f"INSERT INTO trials ({cols}) VALUES ({marks})",
+                           list(values.values()))
+
+        try:
+            self._flush_journal()
+            self._write(insert)
         except sqlite3.IntegrityError as exc:
             raise StoreError(f"trial {trial_id!r} is already in the store: {exc}") from exc
+        except sqlite3.Error as exc:
+            log.error("trial store %s: trial %s not started, its row cannot be written: %s",
+                      self.path, trial_id, exc)
+            raise StoreWriteError(f"trial store {self.path}: cannot record trial "
+                                  f"{trial_id!r} before it starts ({exc}); nothing "
+                                  "moved") from exc
         return trial_id
 
     def complete(self, trial_id: str, outcome: TrialOutcome) -> None:
-        """Record the :class:`~baxter_pour.trial.TrialOutcome` of a started trial."""
+        """Record the :class:`~baxter_pour.trial.TrialOutcome` of a started trial (an
+        ``expired`` one as ``expired``, a failed one as ``pour_failed``)."""
         measured = outcome.ok and outcome.measured_g is not None
         err = outcome.tracking_error_rad
         dur = outcome.plan_duration_s
+        result_status = str(outcome.status.value)
+        status = ("measured" if measured else
+                  "expired" if result_status == "expired" else "failed")
         self._finish(trial_id, {
-            "status": "measured" if measured else "failed",
-            "result_status": str(outcome.status.value),
+            "status": status,
+            "failure_kind": "pour_failed" if status == "failed" else None,
+            "result_status": result_status,
             "reason": outcome.reason or None,
             "measured_g": outcome.measured_g if measured else None,
             "scale_state": outcome.scale_state or None,
@@ -333,49 +590,106 @@ class TrialStore:
             "trial_finished_ns": outcome.finished_ns or None,
         })
 
-    def fail(self, trial_id: str, reason: str) -> None:
-        """Record that a started trial failed without an outcome (cell or link error)."""
-        log.warning("trial %s failed without an outcome: %s", trial_id, reason)
+    def fail(self, trial_id: str, reason: str, *, kind: str = "cell_lost") -> None:
+        """Record that a started trial failed without an outcome; ``kind``: one of
+        :data:`FAILURE_KINDS` (a lost cell or link by default: redone on resume)."""
+        if kind not in FAILURE_KINDS:
+            raise StoreError(f"failure kind {kind!r} is not one of {', '.join(FAILURE_KINDS)}")
+        log.warning("trial %s failed without an outcome (%s): %s", trial_id, kind, reason)
         self._finish(trial_id, {"status": "failed", "result_status": "failed",
-                                "reason": reason})
+                                "failure_kind": kind, "reason": reason})
+
+    def _flush_journal(self) -> None:
+        """Replay what this store journalled, if the database takes it now (it stays
+        journalled otherwise)."""
+        if self._pending and not self.read_only:
+            try:
+                self._replay()
+            except sqlite3.Error as exc:
+                log.warning("trial store %s: journal %s not replayed yet (%s)", self.path,
+                            self.journal, exc)
 
     def _finish(self, trial_id: str, values: dict[str, Any]) -> None:
         values = {**values, "completed_ns": time.time_ns()}
         sets = ", ".join(f"{k} = ?" for k in values)
-        with self._tx(self.db) as db:
-            cur = db.execute(f"UPDATE trials SET {sets} WHERE trial_id = ? AND status = 'started'",
-                             [*values.values(), trial_id])
-            if cur.rowcount != 1:
-                row = db.execute("SELECT status FROM trials WHERE trial_id = ?",
-                                 (trial_id,)).fetchone()
-                raise StoreError(
-                    f"trial {trial_id!r} cannot be completed: "
-                    + ("not in the store" if row is None else f"its status is {row['status']!r}")
-                )
+
+        def update() -> None:
+            with self._tx(self.db) as db:
+                cur = db.execute(
+                    f"UPDATE trials SET {sets} WHERE trial_id = ? AND status = 'started'",
+                    [*values.values(), trial_id])
+                if cur.rowcount != 1:
+                    row = db.execute("SELECT status FROM trials WHERE trial_id = ?",
+                                     (trial_id,)).fetchone()
+                    raise StoreError(
+                        f"trial {trial_id!r} cannot be completed: "
+                        + ("not in the store" if row is None
+                           else f"its status is {row['status']!r}"))
+
+        self._flush_journal()
+        try:
+            self._write(update)
+        except sqlite3.Error as exc:
+            try:
+                self._append_journal(trial_id, values)
+            except OSError as jexc:
+                log.error("trial store %s: result of trial %s lost: the database refused it "
+                          "(%s) and so did its journal %s (%s); the result was %s", self.path,
+                          trial_id, exc, self.journal, jexc, jsonio.dumps(values))
+                raise StoreWriteError(
+                    f"trial store {self.path}: the result of trial {trial_id!r} could not be "
+                    f"written ({exc}) nor journalled to {self.journal} ({jexc}); it was "
+                    f"{jsonio.dumps(values)}") from exc
+            self._pending[trial_id] = values
+            log.warning("trial store %s: result of trial %s journalled to %s (the database "
+                        "refused it after %d attempts: %s); the next open writes it",
+                        self.path, trial_id, self.journal, self.write_attempts, exc)
 
     def set_meta(self, key: str, value: Any) -> None:
-        with self._tx(self.db) as db:
-            db.execute("INSERT INTO meta (key, value) VALUES (?, ?) "
-                       "ON CONFLICT(key) DO UPDATE SET value = excluded.value",
-                       (key, jsonio.dumps(value)))
+        def put() -> None:
+            with self._tx(self.db) as db:
+                db.execute("INSERT INTO meta (key, value) VALUES (?, ?) "
+                           "ON CONFLICT(key) DO UPDATE SET value = excluded.value",
+                           (key, jsonio.dumps(value)))
+
+        try:
+            self._write(put)
+        except sqlite3.Error as exc:
+            raise StoreWriteError(f"trial store {self.path}: cannot write {key!r}: "
+                                  f"{exc}") from exc
 
     def get_meta(self, key: str, default: Any = None) -> Any:
-        row = self.db.execute("SELECT value FROM meta WHERE key = ?", (key,)).fetchone()
-        return default if row is None else json.loads(row["value"])
+        rows = self._query("SELECT value FROM meta WHERE key = ?", (key,))
+        return default if not rows else json.loads(rows[0]["value"])
+
+    def _query(self, sql: str, args: Sequence[Any] = ()) -> list[sqlite3.Row]:
+        """The rows of a read; a database error is a :class:`StoreError` naming the file."""
+        try:
+            return self.db.execute(sql, args).fetchall()
+        except sqlite3.Error as exc:
+            raise StoreError(f"trial store {self.path}: cannot read it: {exc}") from exc
+
+    def _row(self, r: sqlite3.Row) -> dict[str, Any]:
+        """A row as a dict, with this store's journalled result of it, if any."""
+        d = dict(r)
+        return {**d, **self._pending[d["trial_id"]]} if d["trial_id"] in self._pending else d
 
     # -- reads -----------------------------------------------------------------------
     def trials(self, *, campaign: str | None = None, role: str | None = None,
                search: str | None = None, status: str | None = None,
                library_digest: str | None = None) -> list[TrialRow]:
-        """Trials in insertion order, filtered by every argument that is not None."""
+        """Trials in insertion order, filtered by every argument that is not None (with
+        the results this store journalled and has not written yet)."""
         where, args = [], []
         for col, val in (("campaign", campaign), ("role", role), ("search", search),
-                         ("status", status), ("library_digest", library_digest)):
+                         ("status", None if self._pending else status),
+                         ("library_digest", library_digest)):
             if val is not None:
                 where.append(f"{col} = ?")
                 args.append(val)
         sql = "SELECT * FROM trials" + (" WHERE " + " AND ".join(where) if where else "")
-        return [TrialRow(dict(r)) for r in self.db.execute(sql + " ORDER BY id", args)]
+        rows = [TrialRow(self._row(r)) for r in self._query(sql + " ORDER BY id", args)]
+        return [r for r in rows if status is None or r["status"] == status]
 
     def count(self, **filters: str | None) -> int:
         return len(self.trials(**filters))
@@ -394,19 +708,19 @@ class TrialStore:
     def _count_by(self, column: str, role: str) -> dict[str | None, int]:
         if column not in ("library_digest", "geometry_digest"):
             raise StoreError(f"cannot count trials by {column!r}")
-        rows = self.db.execute(
+        rows = self._query(
             f"SELECT {column} AS d, COUNT(*) AS n FROM trials WHERE role = ? AND "
             f"status = 'measured' GROUP BY {column} ORDER BY MIN(id)", (role,))
         return {r["d"]: int(r["n"]) for r in rows}
 
     def _rows(self) -> Iterator[dict[str, Any]]:
-        for r in self.db.execute("SELECT * FROM trials ORDER BY id"):
-            yield dict(r)
+        for r in self._query("SELECT * FROM trials ORDER BY id"):
+            yield self._row(r)
 
     def export_csv(self, path: str | Path) -> Path:
         p = Path(path)
         with p.open("w", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=TRIAL_COLUMNS)
+            w = csv.DictWriter(fh, fieldnames=TRIAL_COLUMNS, extrasaction="ignore")
             w.writeheader()
             for r in self._rows():
                 w.writerow(r)

@@ -108,7 +108,7 @@ def test_a_store_from_before_the_digests_is_migrated_and_still_read(tmp_path: Pa
         assert row["library_digest"] is None
         assert store.library_digests() == {None: 1}
         assert store.geometry_digests() == {None: 1}
-        assert store.get_meta("schema_version") == 2
+        assert store.get_meta("schema_version") == 3
         said: list[str] = []
         runner = _ScriptedRunner()
         ensure_library(store, runner, LibraryConfig(pours=7), campaign="c", say=said.append)
