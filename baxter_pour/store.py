@@ -205,6 +205,13 @@ class TrialRow:
         return self.values[key]
 
     @property
+    def lost(self) -> bool:
+        """Its trial's outcome is unknown (``failed`` as :data:`REDONE_KINDS`: the cell or
+        the link was lost): a resume redoes it."""
+        return self.values["status"] == "failed" and self.values.get(
+            "failure_kind") in REDONE_KINDS
+
+    @property
     def params(self) -> tuple[float, ...]:
         return tuple(float(self.values[c]) for c in PARAM_COLUMNS)
 
@@ -305,9 +312,10 @@ class TrialStore:
             db.row_factory = sqlite3.Row
             check = db.execute("PRAGMA quick_check").fetchall()
             if [tuple(r) for r in check] != [("ok",)]:
+                problems = [p for r in check for p in str(r[0]).splitlines() if p.strip()]
                 raise StoreError(f"{self.path} fails SQLite's integrity check "
-                                 f"({'; '.join(str(r[0]) for r in check[:3])}): restore it "
-                                 "from a copy or pass another --store")
+                                 f"({len(problems)} problem(s), first: {problems[0]}): "
+                                 "restore it from a copy or pass another --store")
             if not self.read_only:
                 mode = db.execute("PRAGMA journal_mode=WAL").fetchone()[0]
                 if mode != "wal":

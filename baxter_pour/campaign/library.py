@@ -111,12 +111,13 @@ class Library:
 def _stored_draws(store: TrialStore, digest: str | None,
                   draws: FloatArray) -> dict[int, TrialRow]:
     """The cell's finished library rows that are draws of this sequence, by draw index
-    (a row whose parameters are not the draw's is another seed's)."""
+    (a row whose parameters are not the draw's is another seed's; a lost pour, whose
+    outcome is unknown, is no row of its draw: it is poured again)."""
     found: dict[int, TrialRow] = {}
     if digest is None:
         return found
     for row in store.trials(role="library", library_digest=digest):
-        if row["status"] not in ("measured", "failed"):
+        if row["status"] not in ("measured", "failed") or row.lost:
             continue
         try:
             i = int(str(row["search"]).removeprefix("draw-"))

@@ -23,11 +23,17 @@ from baxter_pour.cell import (
     request_trial,
     wait_for_info,
 )
-from baxter_pour.errors import CampaignError
+from baxter_pour.errors import CampaignError, CellUnreachable
 from baxter_pour.store import TrialStore, cell_digests
 from baxter_pour.trial import ExecutorConfig, TrialOutcome
+from drivers.link.errors import LinkError, SessionError
 from drivers.link.messages import CellInfo, TrialRequest
-from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
+from drivers.link.session import (
+    LinkSession,
+    SessionConfig,
+    free_port,
+    loopback_endpoint,
+)
 
 log = logging.getLogger(__name__)
 
@@ -74,8 +80,18 @@ class LinkRunner:
         return self._info
 
     def describe(self) -> dict[str, Any]:
-        """The cell's identity as JSON values (what the store records of each pour)."""
-        return dict(msgspec.to_builtins(self.info))
+        """The cell's description now, as JSON values (what the store records of each
+        pour: asked afresh each time, one query, since a cell's details change from trial
+        to trial, e.g. a sim's seed); its identity (:attr:`info`) stays the cached one."""
+        if self._info is None:
+            return dict(msgspec.to_builtins(self.info))
+        try:
+            info = describe_cell(self.session, self.cell)
+        except SessionError as exc:
+            log.error("cell %s: no description (%s)", self.cell, exc)
+            raise CellUnreachable(f"cell {self.cell} does not describe itself any more "
+                                  f"({exc}): is it still running?") from exc
+        return dict(msgspec.to_builtins(info))
 
     def run(self, trial_id: str, params: Sequence[float], target_g: float,
             options: Options) -> TrialOutcome:
@@ -146,7 +162,13 @@ def embedded_sim_cell(name: str = "sim", *, seed: int = 0,
 def recorded_trial(store: TrialStore, runner: TrialRunner, params: Sequence[float], *,
                    role: str, campaign: str, search: str | None, target_g: float | None,
                    tol_g: float | None) -> TrialOutcome:
-    """Record a ``started`` row, run the pour, record its outcome (or the error)."""
+    """Record a ``started`` row (with the cell's description of this trial), run the pour,
+    record its outcome (or the error).
+
+    A pour whose result never came back is recorded as lost (``failed`` with a
+    ``failure_kind`` of ``cell_lost`` when the cell stopped answering, ``link_lost``
+    otherwise: a resume redoes it), and the campaign stops: no reply from the cell is a
+    :class:`~baxter_pour.errors.CellUnreachable` (exit 3) naming the cell and the trial."""
     trial_id = uuid.uuid4().hex
     info = runner.describe()
     store.begin(trial_id=trial_id, params=params, cell=info,
@@ -155,8 +177,21 @@ def recorded_trial(store: TrialStore, runner: TrialRunner, params: Sequence[floa
     try:
         outcome = runner.run(trial_id, params, target_g if target_g is not None else 0.0,
                              {"campaign": campaign, "role": role})
+    except SessionError as exc:
+        store.fail(trial_id, f"no result: the cell stopped answering: {exc}",
+                   kind="cell_lost")
+        log.error("cell %s: no result of trial %s (%s); recorded as lost, a resume redoes "
+                  "it", runner.cell, trial_id, exc)
+        raise CellUnreachable(
+            f"cell {runner.cell} gave no result of trial {trial_id} ({exc}): the cell or its "
+            "link was lost; the trial is recorded as lost and a resume against a running "
+            "cell redoes it") from exc
+    except (LinkError, CellUnreachable) as exc:
+        store.fail(trial_id, f"no result: the link was lost: {type(exc).__name__}: {exc}",
+                   kind="link_lost")
+        raise
     except BaseException as exc:
-        store.fail(trial_id, f"no result: {type(exc).__name__}: {exc}")
+        store.fail(trial_id, f"no result: {type(exc).__name__}: {exc}", kind="link_lost")
         raise
     store.complete(trial_id, outcome)
     return outcome

@@ -122,7 +122,7 @@ def run_search(store: TrialStore, runner: TrialRunner, X0: FloatArray, y0: Float
             ids.append(str(row["trial_id"]))
             history.append(float(row["measured_g"]))
             consecutive_failures = 0
-        elif row["status"] == "failed":
+        elif row["status"] == "failed" and not row.lost:
             failures += 1
             consecutive_failures += 1
             reason = str(row["reason"])

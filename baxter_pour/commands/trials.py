@@ -1,4 +1,4 @@
-"""``baxter-pour trials``: list or export the trial store."""
+"""``baxter-pour trials``: list or export the trial store (opened read-only)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from baxter_pour.campaign import (
 from baxter_pour.commands import common
 from baxter_pour.errors import CampaignError
 from baxter_pour.inputs import at_least
-from baxter_pour.store import TRIAL_COLUMNS, TrialStore
+from baxter_pour.store import STATUSES, TRIAL_COLUMNS, TrialStore
 
 log = logging.getLogger(__name__)
 
@@ -21,10 +21,9 @@ __all__ = ["register"]
 
 
 def run_trials(args: argparse.Namespace) -> int:
-    if not Path(args.store).exists():
-        raise FileNotFoundError(f"no trial store at {args.store}; run a campaign first or "
-                                "pass --store PATH")
-    with TrialStore(args.store) as store:
+    # Read-only: no lock taken, nothing recovered or replayed (a missing, empty or
+    # damaged store is a StoreError, exit 2).
+    with TrialStore(args.store, read_only=True) as store:
         if args.action == "export":
             if not args.out:
                 raise CampaignError("trials export needs --out FILE.csv or FILE.json")
@@ -65,7 +64,7 @@ def register(subparsers: Any) -> None:
                    help=f"trial store (default {common.DEFAULT_STORE})")
     p.add_argument("--campaign", default=None, help="only this campaign")
     p.add_argument("--status", default=None,
-                   choices=("started", "measured", "failed", "interrupted"))
+                   choices=STATUSES)
     p.add_argument("--last", type=int, default=50, help="list the last N (default 50)")
     p.add_argument("--out", default=None, help="export: FILE.csv or FILE.json")
     p.set_defaults(func=run_trials)
