@@ -319,8 +319,8 @@ def test_a_cell_killed_under_learn_is_redone_on_resume_every_draw_once(
                 "--connect-timeout", "120", "--store", str(store)]
 
     def cell(endpoint: str, n: int) -> list[str]:
-        return [*_CLI, "cell", "--sim", "--cell", "c", "--listen", endpoint,
-                "--store", str(tmp_path / f"cell{n}.db")]
+        return [*_CLI, "--log-level", "INFO", "cell", "--sim", "--cell", "c",  # "requested"
+                "--listen", endpoint, "--store", str(tmp_path / f"cell{n}.db")]
 
     first_ep = f"tcp/127.0.0.1:{free_port()}"
     with running(cell(first_ep, 1)) as sim:
