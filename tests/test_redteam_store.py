@@ -16,7 +16,7 @@ from typing import Any, cast
 
 import pytest
 
-from baxter_pour.campaign import LinkRunner, recorded_trial, wait_for_cell
+from baxter_pour.campaign import recorded_trial
 from baxter_pour.campaign.runner import embedded_sim_cell
 from baxter_pour.cli import main
 from baxter_pour.errors import ExitCode
@@ -167,7 +167,8 @@ def test_started_rows_are_recovered_by_process_start_time_not_pid_alone(
                             stdin=subprocess.PIPE)
     try:
         live_stat, dead_stat = _proc_stat(live.pid), _proc_stat(dead.pid)
-        assert live_stat is not None and dead_stat is not None
+        assert live_stat is not None
+        assert dead_stat is not None
         _own(db, "live", live.pid, live_stat[1])
         _own(db, "reused", live.pid, live_stat[1] + 1)  # same pid, another process
         _own(db, "zombie", dead.pid, dead_stat[1])
@@ -176,7 +177,8 @@ def test_started_rows_are_recovered_by_process_start_time_not_pid_alone(
         dead.stdin.close()
         os.waitid(os.P_PID, dead.pid, os.WEXITED | os.WNOWAIT)  # exited, not reaped
         stat = _proc_stat(dead.pid)
-        assert stat is not None and stat[0] == "Z"
+        assert stat is not None
+        assert stat[0] == "Z"
         with TrialStore(db) as store:
             assert sorted(store.recovered) == ["reboot", "reused", "zombie"]
             assert {r["trial_id"]: r["status"] for r in store.trials()}["live"] == "started"
@@ -228,7 +230,8 @@ def test_an_empty_file_is_refused_not_made_a_store(
     assert empty.stat().st_size == 0
     assert main(["trials", "list", "--store", str(empty)]) == ExitCode.USAGE
     err = capsys.readouterr().err
-    assert len(err.strip().splitlines()) == 1 and "empty.db is empty" in err
+    assert len(err.strip().splitlines()) == 1
+    assert "empty.db is empty" in err
     with TrialStore(tmp_path / "new.db") as store:  # a store created now is fine
         assert store.trials() == []
 
@@ -248,11 +251,13 @@ def test_a_missing_or_damaged_store_is_one_line_exit_2(
         data[k] = 0x5A
     db.write_bytes(bytes(data))
     capsys.readouterr()
-    with pytest.raises(StoreError, match="t.db"):
+    with pytest.raises(StoreError, match=r"t\.db"):
         TrialStore(db).open()
     assert main(["trials", "list", "--store", str(db)]) == ExitCode.USAGE
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "t.db" in err[0] and "Traceback" not in err[0], err
+    assert len(err) == 1, err
+    assert "t.db" in err[0]
+    assert "Traceback" not in err[0]
 
 
 # -- 5. statuses, migration, description per trial ------------------------------------
@@ -280,7 +285,8 @@ def test_a_store_of_schema_2_gets_the_new_statuses(tmp_path: Path) -> None:
     old = (_SCHEMA.replace(", 'expired'", "")
            .replace(",\n    failure_kind TEXT,\n    owner_start_ticks INTEGER,\n"
                     "    owner_boot_id TEXT", ""))
-    assert "expired" not in old and "failure_kind" not in old
+    assert "expired" not in old
+    assert "failure_kind" not in old
     con = sqlite3.connect(db)
     con.executescript(old)
     con.execute(
