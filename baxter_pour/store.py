@@ -458,23 +458,39 @@ class TrialStore:
                         "before the result was recorded; not a measurement)", self.path, tid)
 
     # -- the journal ---------------------------------------------------------------------
-    def _read_journal(self) -> dict[str, dict[str, Any]]:
+    def _journal_files(self) -> list[Path]:
+        """The journal and the journals claimed by a replay that has not finished (a
+        replay first renames the journal, so that a line appended meanwhile goes to a new
+        journal, not into the one being removed)."""
+        claimed = sorted(self.journal.parent.glob(self.journal.name + ".replay-*"))
+        return [*claimed, *([self.journal] if self.journal.exists() else [])]
+
+    def _read_journal(self, files: Sequence[Path] | None = None) -> dict[str, dict[str, Any]]:
         """The journalled results by trial_id (the last line of a trial wins; a torn last
-        line, from a crash while appending, is skipped)."""
+        line, from a crash while appending, and any column that is not a trial column
+        are skipped)."""
         pending: dict[str, dict[str, Any]] = {}
-        try:
-            lines = self.journal.read_text().splitlines()
-        except FileNotFoundError:
-            return pending
-        except OSError as exc:
-            raise StoreError(f"cannot read the store's journal {self.journal}: {exc}") from exc
-        for n, line in enumerate(lines, 1):
+        writable = set(TRIAL_COLUMNS) - {"id", "trial_id"}
+        for path in self._journal_files() if files is None else files:
             try:
-                entry = json.loads(line)
-                pending[str(entry["trial_id"])] = dict(entry["values"])
-            except (ValueError, KeyError, TypeError) as exc:
-                log.warning("trial store journal %s: line %d skipped (%s)", self.journal, n,
-                            exc)
+                lines = path.read_text().splitlines()
+            except FileNotFoundError:
+                continue
+            except OSError as exc:
+                raise StoreError(f"cannot read the store's journal {path}: {exc}") from exc
+            for n, line in enumerate(lines, 1):
+                try:
+                    entry = json.loads(line)
+                    values = dict(entry["values"])
+                    tid = str(entry["trial_id"])
+                except (ValueError, KeyError, TypeError) as exc:
+                    log.warning("trial store journal %s: line %d skipped (%s)", path, n, exc)
+                    continue
+                bad = sorted(set(values) - writable)
+                if bad:
+                    log.warning("trial store journal %s: line %d: not trial columns, "
+                                "skipped: %s", path, n, ", ".join(bad))
+                pending[tid] = {k: v for k, v in values.items() if k in writable}
         return pending
 
     def _append_journal(self, trial_id: str, values: dict[str, Any]) -> None:
@@ -496,11 +512,18 @@ class TrialStore:
     def _replay(self) -> None:
         """Write the journalled results into the database (one transaction; a row already
         completed is left as it is), then remove the journal."""
+        if self.journal.exists():
+            claimed = self.journal.with_name(
+                f"{self.journal.name}.replay-{os.getpid()}-{time.time_ns()}")
+            with contextlib.suppress(FileNotFoundError):
+                os.replace(self.journal, claimed)
+        files = self._journal_files()
+        self._pending = {**self._read_journal(files), **self._pending}
         if not self._pending:
             return
 
-        def apply() -> list[str]:
-            done = []
+        def apply() -> tuple[list[str], list[str]]:
+            done, orphans = [], []
             with self._tx(self.db) as db:
                 for tid, values in self._pending.items():
                     sets = ", ".join(f"{k} = ?" for k in values)
@@ -509,14 +532,23 @@ class TrialStore:
                                      [*values.values(), tid])
                     if cur.rowcount == 1:
                         done.append(tid)
-            return done
+                    elif db.execute("SELECT 1 FROM trials WHERE trial_id = ?",
+                                    (tid,)).fetchone() is None:
+                        orphans.append(tid)
+            return done, orphans
 
-        self.replayed = [*self.replayed, *self._write(apply)]
+        done, orphans = self._write(apply)
+        self.replayed = [*self.replayed, *done]
+        for tid in orphans:  # never dropped: kept for a database that has the row
+            log.warning("trial store %s: journalled result of trial %s kept in %s: the "
+                        "database has no such trial", self.path, tid, self.journal)
+            self._append_journal(tid, self._pending[tid])
         self._pending = {}
-        with contextlib.suppress(FileNotFoundError):
-            self.journal.unlink()
+        for path in files:
+            with contextlib.suppress(FileNotFoundError):
+                path.unlink()
         log.info("trial store %s: %d journalled result(s) written from %s", self.path,
-                 len(self.replayed), self.journal)
+                 len(self.replayed), ", ".join(str(f) for f in files))
 
     # -- writes ----------------------------------------------------------------------
     def begin(self, *, trial_id: str, params: Sequence[float], cell: dict[str, Any],

@@ -124,6 +124,7 @@ def test_journal_replay_is_idempotent_and_skips_a_torn_line(tmp_path: Path) -> N
         _begin(store, "a")
         store.complete("a", _outcome(50.0))
         _begin(store, "b")
+        _begin(store, "c")
     # A journal of an already written result (a crash between the replay's commit and
     # the journal's removal), a pending one, and a line torn by a crash while appending.
     journal_path(db).write_text(
@@ -131,12 +132,31 @@ def test_journal_replay_is_idempotent_and_skips_a_torn_line(tmp_path: Path) -> N
         + "\n" + json.dumps({"trial_id": "b", "values": {"status": "measured",
                                                          "measured_g": 75.0}})
         + "\n" + '{"trial_id": "c", "val')
+    # A journal claimed by a replay that crashed, with a key that is no column (it
+    # would be spliced into the UPDATE).
+    claimed = journal_path(db).with_name(journal_path(db).name + ".replay-1-1")
+    claimed.write_text(json.dumps({"trial_id": "c", "values": {
+        "status": "measured", "measured_g": 1.0,
+        "status = 'measured', measured_g = 5 WHERE 1 --": 0}}) + "\n")
     with TrialStore(db) as store:
-        assert store.replayed == ["b"]
+        assert sorted(store.replayed) == ["b", "c"]
         assert [(r["trial_id"], r["measured_g"]) for r in store.trials()] == [
-            ("a", 50.0), ("b", 75.0)]
+            ("a", 50.0), ("b", 75.0), ("c", 1.0)]
+    assert not claimed.exists()
+    assert not journal_path(db).exists()
     with TrialStore(db) as store:
         assert store.replayed == []
+
+
+def test_a_journalled_result_of_a_row_not_in_the_database_is_kept(tmp_path: Path) -> None:
+    db = tmp_path / "t.db"
+    with TrialStore(db) as store:
+        _begin(store, "a")
+    journal_path(db).write_text(json.dumps(
+        {"trial_id": "elsewhere", "values": {"status": "measured", "measured_g": 3.0}}) + "\n")
+    with TrialStore(db) as store:
+        assert store.replayed == []
+    assert "elsewhere" in journal_path(db).read_text()  # not dropped
 
 
 # -- 3. recovery by process start time --------------------------------------------------
