@@ -90,8 +90,12 @@ def test_cell_digests_come_from_the_description() -> None:
 
 def test_a_store_from_before_the_digests_is_migrated_and_still_read(tmp_path: Path) -> None:
     db = tmp_path / "old.db"
-    old_schema = _SCHEMA.replace(",\n    geometry_digest TEXT,\n    library_digest TEXT", "")
+    old_schema = (_SCHEMA.replace(",\n    geometry_digest TEXT,\n    library_digest TEXT", "")
+                  .replace(",\n    failure_kind TEXT,\n    owner_start_ticks INTEGER,\n"
+                           "    owner_boot_id TEXT", "")
+                  .replace(", 'expired'", ""))  # schema 1: no digests, no `expired`
     assert "geometry_digest" not in old_schema
+    assert "expired" not in old_schema
     con = sqlite3.connect(db)
     con.executescript(old_schema)
     con.execute(
@@ -109,6 +113,8 @@ def test_a_store_from_before_the_digests_is_migrated_and_still_read(tmp_path: Pa
         assert store.library_digests() == {None: 1}
         assert store.geometry_digests() == {None: 1}
         assert store.get_meta("schema_version") == 3
+        assert "'expired'" in store.db.execute(
+            "SELECT sql FROM sqlite_master WHERE name = 'trials'").fetchone()[0]
         said: list[str] = []
         runner = _ScriptedRunner()
         ensure_library(store, runner, LibraryConfig(pours=7), campaign="c", say=said.append)

@@ -21,7 +21,6 @@ from baxter_pour.campaign.runner import embedded_sim_cell
 from baxter_pour.cli import main
 from baxter_pour.errors import ExitCode
 from baxter_pour.store import (
-    _SCHEMA,
     STATUSES,
     StoreError,
     TrialStore,
@@ -298,29 +297,6 @@ def test_an_expired_trial_is_recorded_as_expired(tmp_path: Path) -> None:
         with pytest.raises(StoreError, match="'gone'"):
             store.fail("z", "no reply", kind="gone")
     assert "expired" in STATUSES
-
-
-def test_a_store_of_schema_2_gets_the_new_statuses(tmp_path: Path) -> None:
-    db = tmp_path / "old.db"
-    old = (_SCHEMA.replace(", 'expired'", "")
-           .replace(",\n    failure_kind TEXT,\n    owner_start_ticks INTEGER,\n"
-                    "    owner_boot_id TEXT", ""))
-    assert "expired" not in old
-    assert "failure_kind" not in old
-    con = sqlite3.connect(db)
-    con.executescript(old)
-    con.execute(
-        "INSERT INTO trials (trial_id, role, t_f_s, rate_f_rad_s, t_s_s, t_r_s, "
-        "rate_r_rad_s, cell, cell_config, simulated, software_version, status, measured_g, "
-        "owner_host, owner_pid, created_ns) VALUES ('old1', 'library', 1, 0.5, 1, 1, 0.5, "
-        "'sim', '{}', 1, '0.0', 'measured', 120.0, 'h', 1, 1)")
-    con.commit()
-    con.close()
-    with TrialStore(db) as store:
-        assert store.trials()[0]["measured_g"] == 120.0
-        _begin(store, "x")
-        store.complete("x", _outcome(None, cast(Any, SimpleNamespace(value="expired"))))
-        assert store.trials()[1]["status"] == "expired"
 
 
 @pytest.mark.slow
