@@ -312,7 +312,7 @@ def test_each_row_records_the_cell_description_of_its_own_trial(tmp_path: Path) 
 # -- 2. a cell killed under `learn --cell` ---------------------------------------------
 @pytest.mark.slow
 def test_a_cell_killed_under_learn_is_redone_on_resume_every_draw_once(
-        tmp_path: Path) -> None:
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     store = tmp_path / "trials.db"
 
     def learn(endpoint: str) -> list[str]:
@@ -362,4 +362,6 @@ def test_a_cell_killed_under_learn_is_redone_on_resume_every_draw_once(
             if st == "measured" or (st == "failed" and kind == "pour_failed")]
     assert sorted(done) == sorted(f"draw-{i}" for i in range(8)), rows  # each once
     assert ("draw-2", "failed", "cell_lost") in rows
+    assert main(["trials", "list", "--store", str(store)]) == 0
+    assert "failed (cell_lost)" in capsys.readouterr().out
     assert not [r for r in rows if r[1] == "started"]

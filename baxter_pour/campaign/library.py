@@ -117,7 +117,11 @@ def _stored_draws(store: TrialStore, digest: str | None,
     if digest is None:
         return found
     for row in store.trials(role="library", library_digest=digest):
-        if row["status"] not in ("measured", "failed") or row.lost:
+        if row.lost:
+            log.info("library %s: %s was lost (%s: %s); it is poured again", digest[:12],
+                     row["search"], row["failure_kind"], row["reason"])
+            continue
+        if row["status"] not in ("measured", "failed"):
             continue
         try:
             i = int(str(row["search"]).removeprefix("draw-"))

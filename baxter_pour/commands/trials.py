@@ -42,7 +42,8 @@ def run_trials(args: argparse.Namespace) -> int:
         listed = rows[-args.last:]
         shown = [{
             "id": r["id"], "campaign": r["campaign"] or "", "role": r["role"],
-            "search": r["search"] or "", "status": r["status"],
+            "search": r["search"] or "",
+            "status": r["status"] + (f" ({r['failure_kind']})" if r.lost else ""),
             "grams": r["measured_g"],
             "params": " ".join(f"{v:.3f}" for v in r.params),
             "sim": "yes" if r["simulated"] else "no",
