@@ -82,15 +82,16 @@ class LinkRunner:
     def describe(self) -> dict[str, Any]:
         """The cell's description now, as JSON values (what the store records of each
         pour: asked afresh each time, one query, since a cell's details change from trial
-        to trial, e.g. a sim's seed); its identity (:attr:`info`) stays the cached one."""
+        to trial, e.g. a sim's seed; the first one if it does not answer); its identity
+        (:attr:`info`) stays the cached one."""
         if self._info is None:
             return dict(msgspec.to_builtins(self.info))
         try:
             info = describe_cell(self.session, self.cell)
-        except SessionError as exc:
-            log.error("cell %s: no description (%s)", self.cell, exc)
-            raise CellUnreachable(f"cell {self.cell} does not describe itself any more "
-                                  f"({exc}): is it still running?") from exc
+        except SessionError as exc:  # the trial itself says whether the cell is gone
+            log.warning("cell %s: no fresh description (%s); recording its first one",
+                        self.cell, exc)
+            info = self._info
         return dict(msgspec.to_builtins(info))
 
     def run(self, trial_id: str, params: Sequence[float], target_g: float,
