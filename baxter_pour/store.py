@@ -328,6 +328,12 @@ class TrialStore:
                             "name = 'trials'").fetchone() is None:
                 raise StoreError(f"{self.path} is not a usable trial store: it has no "
                                  "trials table")
+        except sqlite3.OperationalError as exc:
+            db.close()
+            if "locked" in str(exc) or "busy" in str(exc):
+                raise StoreWriteError(f"trial store {self.path}: {exc} (another process "
+                                      f"held it for over {self.busy_timeout_s:g} s)") from exc
+            raise StoreError(f"{self.path} is not a usable trial store: {exc}") from exc
         except sqlite3.DatabaseError as exc:
             db.close()
             raise StoreError(f"{self.path} is not a usable trial store: {exc}") from exc
@@ -339,12 +345,23 @@ class TrialStore:
         try:
             self._pending = self._read_journal()
             if not self.read_only:
-                self._replay()
-                self._write(self._recover)
+                self._open_writes()
         except BaseException:
             self.close()
             raise
         return self
+
+    def _open_writes(self) -> None:
+        """Replay the journal and recover the rows of processes that are gone; a database
+        that stays locked defers both to the next open (logged; reads and the journal
+        still work)."""
+        for what, step in (("journal replay", self._replay),
+                           ("recovery", lambda: self._write(self._recover))):
+            try:
+                step()
+            except sqlite3.Error as exc:
+                log.warning("trial store %s: %s deferred to the next open: %s", self.path,
+                            what, exc)
 
     def _migrate(self, db: sqlite3.Connection) -> None:
         """Bring a store of an older schema up to date: add the columns it lacks (its rows

@@ -23,6 +23,7 @@ from baxter_pour.errors import ExitCode
 from baxter_pour.store import (
     STATUSES,
     StoreError,
+    StoreWriteError,
     TrialStore,
     _proc_stat,
     journal_path,
@@ -156,6 +157,21 @@ def test_a_journalled_result_of_a_row_not_in_the_database_is_kept(tmp_path: Path
     with TrialStore(db) as store:
         assert store.replayed == []
     assert "elsewhere" in journal_path(db).read_text()  # not dropped
+
+
+def test_a_store_locked_at_open_is_one_error_of_exit_1(tmp_path: Path) -> None:
+    db = tmp_path / "t.db"
+    with TrialStore(db):
+        pass
+    locker = sqlite3.connect(db, isolation_level=None)
+    try:
+        locker.execute("BEGIN EXCLUSIVE")
+        with pytest.raises(StoreWriteError, match=r"t\.db: database is locked") as err:
+            _fast(db).open()
+        assert err.value.exit_code == ExitCode.FAILED
+    finally:
+        locker.execute("ROLLBACK")
+        locker.close()
 
 
 # -- 3. recovery by process start time --------------------------------------------------
