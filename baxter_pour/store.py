@@ -41,8 +41,9 @@ with SQLite's ``mode=ro`` (no lock taken, no schema, recovery or journal writes)
 open runs ``PRAGMA quick_check``; a 0-byte file that this open did not just create is
 refused. Every database error is one :class:`StoreError` naming the file: exit code 2
 (:attr:`~baxter_pour.errors.ExitCode.USAGE`: a file that is missing, empty, corrupt, not a
-store) or 1 (:class:`StoreWriteError`, ``FAILED``: a write that failed and could not be
-journalled either; a journalled write is no error, it is logged).
+store) or 1 (:class:`StoreWriteError`, ``FAILED``: a store locked past the busy timeout
+when opened or when a trial is to start, a result that could not be written nor journalled;
+a journalled result is no error, it is logged).
 
 Export: :meth:`TrialStore.export_csv`, :meth:`TrialStore.export_json` (strict JSON,
 :mod:`baxter_pour.jsonio`).
