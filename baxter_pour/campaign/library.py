@@ -111,11 +111,16 @@ class Library:
 def _stored_draws(store: TrialStore, digest: str | None,
                   draws: FloatArray) -> dict[int, TrialRow]:
     """The cell's finished library rows that are draws of this sequence, by draw index
-    (a row whose parameters are not the draw's is another seed's)."""
+    (a row whose parameters are not the draw's is another seed's; a lost pour, whose
+    outcome is unknown, is no row of its draw: it is poured again)."""
     found: dict[int, TrialRow] = {}
     if digest is None:
         return found
     for row in store.trials(role="library", library_digest=digest):
+        if row.lost:
+            log.info("library %s: %s was lost (%s: %s); it is poured again", digest[:12],
+                     row["search"], row["failure_kind"], row["reason"])
+            continue
         if row["status"] not in ("measured", "failed"):
             continue
         try:
