@@ -657,6 +657,13 @@ class TrialStore:
         self._finish(trial_id, {"status": "failed", "result_status": "failed",
                                 "failure_kind": kind, "reason": reason})
 
+    def expire(self, trial_id: str, reason: str) -> None:
+        """Record that the cell never started a started trial (its request's deadline passed
+        while it waited): ``expired``, nothing moved, and a resume asks for it again."""
+        log.warning("trial %s expired: %s", trial_id, reason)
+        self._finish(trial_id, {"status": "expired", "result_status": "expired",
+                                "reason": reason})
+
     def _flush_journal(self) -> None:
         """Replay what this store journalled, if the database takes it now (it stays
         journalled otherwise)."""

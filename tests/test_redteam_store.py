@@ -381,3 +381,30 @@ def test_a_cell_killed_under_learn_is_redone_on_resume_every_draw_once(
     assert main(["trials", "list", "--store", str(store)]) == 0
     assert "failed (cell_lost)" in capsys.readouterr().out
     assert not [r for r in rows if r[1] == "started"]
+
+
+def test_a_trial_the_cell_never_started_is_recorded_expired_and_redone(tmp_path: Path) -> None:
+    """A cell that let the request's deadline pass before starting it: the client's row is
+    ``expired`` (not measured, not a failed pour), and the error exits 3."""
+    from baxter_pour.cell import TrialExpired
+
+    class _Expiring:
+        cell = "sim"
+
+        def describe(self) -> dict[str, Any]:
+            return {"name": "sim", "simulated": True}
+
+        def run(self, trial_id: str, params: Any, target_g: float,
+                options: dict[str, Any]) -> TrialOutcome:
+            raise TrialExpired(f"cell sim: trial {trial_id} expired before it started")
+
+    with TrialStore(tmp_path / "t.db") as store:
+        with pytest.raises(TrialExpired) as info:
+            recorded_trial(store, cast(Any, _Expiring()), [1.0, 0.5, 0.5, 1.0, 0.5],
+                           role="library", campaign="c", search=None, target_g=None,
+                           tol_g=None)
+        (row,) = store.trials()
+    assert info.value.exit_code == ExitCode.UNREACHABLE
+    assert row["status"] == "expired"
+    assert row["measured_g"] is None
+    assert not row.lost  # not a lost pour either: the cell never moved

@@ -18,6 +18,7 @@ import msgspec
 from baxter_pour.cell import (
     CellController,
     SimCell,
+    TrialExpired,
     describe_cell,
     outcome_from_result,
     request_trial,
@@ -178,6 +179,9 @@ def recorded_trial(store: TrialStore, runner: TrialRunner, params: Sequence[floa
     try:
         outcome = runner.run(trial_id, params, target_g if target_g is not None else 0.0,
                              {"campaign": campaign, "role": role})
+    except TrialExpired as exc:  # the cell never started it: nothing moved
+        store.expire(trial_id, str(exc))
+        raise
     except SessionError as exc:
         store.fail(trial_id, f"no result: the cell stopped answering: {exc}",
                    kind="cell_lost")

@@ -13,7 +13,7 @@ from typing import Any
 
 import msgspec
 
-from baxter_pour.errors import CellError, CellUnreachable
+from baxter_pour.errors import CellError, CellUnreachable, ExitCode
 from baxter_pour.trial import TrialOutcome, TrialStatus
 from drivers.link import KeyNameError, MessageError, SessionError, keys
 from drivers.link.messages import CellInfo, TrialRequest, TrialResult, decode_json, encode_json
@@ -30,7 +30,9 @@ __all__ = ["TrialExpired", "cells_alive", "describe_cell", "outcome_from_result"
 
 class TrialExpired(CellError):
     """The cell did not start the trial: its deadline passed while it waited (nothing
-    moved; the pour may be asked for again)."""
+    moved; the pour may be asked for again). The cell did not serve it in time: exit 3."""
+
+    exit_code = ExitCode.UNREACHABLE
 
 
 def cells_alive(session: LinkSession, *, timeout_s: float = 0.5) -> list[str]:
