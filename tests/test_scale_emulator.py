@@ -159,8 +159,8 @@ def test_faults_refuse_a_tare_and_set_their_bits(channel: str, bus: can.BusABC) 
     [
         (lambda: TransmitterConfig(rate_hz=500.0), "rate_hz=500.0"),
         (lambda: TransmitterConfig(interface="pcan"), "interface='pcan'"),  # type: ignore[arg-type]
-        (lambda: TransmitterConfig(interface="udp_multicast"),  # type: ignore[arg-type]
-         "interface='udp_multicast'"),
+        (lambda: TransmitterConfig(interface="kvaser"),  # type: ignore[arg-type]
+         "interface='kvaser'"),
         (lambda: TransmitterConfig(noise_std_g=-1.0), "noise_std_g=-1.0"),
         (lambda: TransmitterConfig(channel_number=256), "channel_number=256"),
     ],
