@@ -133,6 +133,12 @@ class JointLimits:
         position range (NaN and infinities are outside, an unknown joint is refused), or
         None when all are inside. The caller raises its own typed error with it."""
         lower, upper = self._bounds
+        if tuple(names) == self.joint_names:  # in the limits' own order: no look-ups
+            for q, lo, hi in zip(positions_rad, lower, upper, strict=True):
+                if not lo <= q <= hi:  # NaN and infinities fail too (the bounds are finite)
+                    break
+            else:
+                return None
         index = self._index
         for name, q in zip(names, positions_rad, strict=True):
             i = index.get(name)

@@ -70,12 +70,6 @@ class Watchdog:
         self._waiting_reason = "waiting for the controller's liveliness token"
         self.last_seq = -1
         self._arm = self.joint_names[0].split("_", 1)[0] if self.joint_names else "?"
-        # The limits in joint order (finite: JointLimits refuses others), for the
-        # per-command check's fast path: a value inside its range passes; anything else
-        # (NaN, infinity, outside) goes to check_positions, which names the joint.
-        self._bounds = tuple(
-            (float(limits.lower_rad[i]), float(limits.upper_rad[i]))
-            for i in (known_joint(limits, n) for n in self.joint_names))
 
     @property
     def status(self) -> ArmStatus:
@@ -148,10 +142,7 @@ class Watchdog:
         if len(positions) != len(self.joint_names):
             raise CommandRejected(f"{len(positions)} positions for the arm's "
                                   f"{len(self.joint_names)} joints {self.joint_names}")
-        for q, (lo, hi) in zip(positions, self._bounds, strict=True):
-            if not lo <= q <= hi:  # NaN and infinities fail too (the bounds are finite)
-                check_positions(self.limits, self.joint_names, positions)
-                break
+        check_positions(self.limits, self.joint_names, positions)
         ref = self._reference if self._status == ArmStatus.TRACKING else measured
         if ref is not None:
             step = self.config.max_step_rad
