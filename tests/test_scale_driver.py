@@ -379,29 +379,3 @@ def test_a_poll_is_bounded_under_a_flood(channel: str,
     assert sum("drained again" in r.getMessage() for r in caplog.records) == 1
     with pytest.raises(ScaleError, match="poll_max_frames=0"):
         ScaleConfig(poll_max_frames=0)
-
-
-def test_nothing_waiting_is_known_only_for_the_virtual_bus(channel: str) -> None:
-    """The cheap empty check the polls use before a receive: exact on python-can's
-    virtual bus, "unknown" (False: receive to find out) on any other."""
-    from drivers.scale.driver import nothing_waiting
-
-    class OtherBus(can.BusABC):
-        def __init__(self) -> None:
-            super().__init__(channel=None)
-
-        def send(self, msg: can.Message, timeout: float | None = None) -> None:
-            pass
-
-    with can.Bus(interface="virtual", channel=channel) as rx, \
-            can.Bus(interface="virtual", channel=channel) as tx:
-        assert nothing_waiting(rx)
-        tx.send(_FOREIGN)
-        assert not nothing_waiting(rx)
-        assert rx.recv(timeout=0.0) is not None
-        assert nothing_waiting(rx)
-    other = OtherBus()
-    try:
-        assert not nothing_waiting(other)
-    finally:
-        other.shutdown()

@@ -33,7 +33,6 @@ from dataclasses import dataclass, field
 from typing import Any, Self
 
 import can
-from can.interfaces.virtual import VirtualBus
 
 from drivers import resources
 from drivers.errors import FrameError, NotConnected, ScaleConfigError, ScaleError, TareRefused
@@ -52,7 +51,7 @@ from drivers.scale.profile import (
     encode_nmt,
 )
 
-__all__ = ["ScaleConfig", "ScaleDriver", "nothing_waiting", "reading_state"]
+__all__ = ["ScaleConfig", "ScaleDriver", "reading_state"]
 
 logger = logging.getLogger(__name__)
 
@@ -96,15 +95,6 @@ class ScaleConfig:
                                 ("bitrate", self.bitrate)) if v is not None}
         kw.update(self.bus_kwargs)
         return kw
-
-
-def nothing_waiting(bus: can.BusABC) -> bool:
-    """True when ``bus`` is known to hold no received frame now: python-can's ``virtual``
-    bus keeps them in its ``queue``. A ``recv(timeout=0)`` on an empty bus costs an
-    exception inside python-can; this check is a lock and a length. Any other bus:
-    False (unknown: receive to find out)."""
-    q = bus.queue if isinstance(bus, VirtualBus) else None
-    return q is not None and q.empty()
 
 
 def reading_state(frame: WeightFrame, gap: int) -> tuple[ScaleState, str]:
@@ -339,7 +329,7 @@ class ScaleDriver:
             if n >= want:
                 return n
             try:
-                msg = None if nothing_waiting(bus) else bus.recv(timeout=0.0)
+                msg = bus.recv(timeout=0.0)
             except can.CanError as exc:
                 self._emit(self._last_grams(), ScaleState.BUS_ERROR, None, f"CanError: {exc}")
                 return n

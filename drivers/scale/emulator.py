@@ -57,7 +57,7 @@ import numpy as np
 
 from drivers import resources
 from drivers.errors import FrameError, ScaleConfigError, ScaleError
-from drivers.scale.driver import ScaleConfig, nothing_waiting
+from drivers.scale.driver import ScaleConfig
 from drivers.scale.profile import (
     DEFAULT_PROFILE,
     NmtCommand,
@@ -443,7 +443,7 @@ class EmulatedTransmitter:
             return
         limit = self.config.serve_max_frames
         for _ in range(limit):
-            msg = None if nothing_waiting(bus) else bus.recv(timeout=0.0)
+            msg = bus.recv(timeout=0.0)
             if msg is None:
                 if self._flooded:
                     self._flooded = False
