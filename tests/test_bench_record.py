@@ -121,18 +121,3 @@ def test_sim_and_trial_benches_write_their_figures(
     from baxter_pour.bench import report
 
     assert "|" in report.render(doc, f"{bench}.json")
-
-
-def test_legacy_tilt_spellings_translate_to_the_shared_tilt_options() -> None:
-    assert record.current_spelling(
-        "baxter-pour bench plan --repeats 50 --params 2.0 0.9 3.0 2.0 0.9 --out x") == (
-        "baxter-pour bench plan --repeats 50 --t-f 2.0 --rate-f 0.9 --t-s 3.0 --t-r 2.0 "
-        "--rate-r 0.9 --out x")
-    assert record.current_spelling(
-        "baxter-pour bench trial --tilt 1.88,0.97,0.34,1.77,0.98 --repeats 11") == (
-        "baxter-pour bench trial --t-f 1.88 --rate-f 0.97 --t-s 0.34 --t-r 1.77 "
-        "--rate-r 0.98 --repeats 11")
-    same = "baxter-pour bench sim --repeats 3 --t-f 2.0"
-    assert record.current_spelling(same) == same
-    with pytest.raises(record.RecordError, match="expected 5 tilt values"):
-        record.current_spelling("baxter-pour bench trial --tilt 1,2")

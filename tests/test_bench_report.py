@@ -63,10 +63,7 @@ def test_the_documented_commands_made_the_committed_records() -> None:
     records = _records()
     assert set(by_bench) == set(records)
     for bench, doc in records.items():
-        # Records from before the one tilt spelling name --params / --tilt: compared by
-        # their parsed values.
-        assert _parsed(by_bench[bench]) == _parsed(record.current_spelling(doc["command"])), (
-            bench)
+        assert _parsed(by_bench[bench]) == _parsed(doc["command"]), bench
 
 
 def test_fill_needs_its_markers() -> None:

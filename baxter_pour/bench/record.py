@@ -11,9 +11,7 @@ A record is a JSON object::
      "figures": {...}}                                        # the bench's own medians, ratios
 
 Nothing in it names the host. The command line is rebuilt from the parsed options (so it
-reproduces the run whatever spelling was typed). Records made before the tilt parameters
-had one spelling (``bench plan --params A B C D E``, ``bench trial --tilt a,b,c,d,e``) keep
-their command as run; :func:`current_spelling` translates it to today's options.
+reproduces the run whatever spelling was typed).
 ``git.dirty`` says whether the tracked and untracked files differ from the revision,
 ignoring the committed records under ``docs/benchmarks/`` themselves (rewriting them
 must not mark the next run dirty).
@@ -43,7 +41,6 @@ __all__ = [
     "RecordError",
     "add_out_argument",
     "command_line",
-    "current_spelling",
     "envelope",
     "git_revision",
     "machine",
@@ -108,37 +105,6 @@ def command_line(args: argparse.Namespace) -> str:
         elif value is not None:
             words += [flag, *_format_value(action, value)]
     return shlex.join(words)
-
-
-#: The tilt parameters' spellings before the shared tilt options (``--t-f ... --rate-r``):
-#: the option and how many words its five values took.
-LEGACY_TILT_OPTIONS: dict[str, int] = {"--params": 5, "--tilt": 1}
-
-
-def current_spelling(command: str) -> str:
-    """``command`` with a legacy tilt option (:data:`LEGACY_TILT_OPTIONS`) rewritten as the
-    shared tilt options, the values unchanged (so an old record's command parses today)."""
-    from baxter_pour.options import TILT_OPTIONS
-
-    words = shlex.split(command)
-    out: list[str] = []
-    k = 0
-    while k < len(words):
-        n = LEGACY_TILT_OPTIONS.get(words[k])
-        if n is None:
-            out.append(words[k])
-            k += 1
-            continue
-        values = words[k + 1:k + 1 + n]
-        if n == 1:
-            values = values[0].split(",") if values else []
-        if len(values) != len(TILT_OPTIONS):
-            raise RecordError(f"{words[k]} in {command!r}: expected {len(TILT_OPTIONS)} tilt "
-                              f"values, got {values}")
-        for (flag, _dest, _what, _unit), value in zip(TILT_OPTIONS, values, strict=True):
-            out += [flag, value]
-        k += 1 + n
-    return shlex.join(out)
 
 
 def _git(*argv: str) -> str | None:
