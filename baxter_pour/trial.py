@@ -42,7 +42,14 @@ from drivers.arm.stream import StreamAborted, StreamProgress, stream_joint_traje
 from drivers.clock import Clock, WallClock
 from drivers.errors import DriverError
 from drivers.limits import SETTLE_MAX_S, SETTLE_MIN_S
-from drivers.link.messages import ArmStatus, JointState, ScaleState, TrialResult, WeightReading
+from drivers.link.messages import (
+    HARDWARE_STATES,
+    ArmStatus,
+    JointState,
+    ScaleState,
+    TrialResult,
+    WeightReading,
+)
 from trajectories.cell import CellGeometry
 from trajectories.errors import PlanningError
 from trajectories.plan import PourPlan, plan_pour
@@ -253,6 +260,10 @@ class TrialExecutor:
         if st.status == ArmStatus.DISABLED:
             raise _Abort(TrialStatus.FAILED, "arm is disabled: enable it (the cell node "
                                              "enables it on start) and retry")
+        if st.status in HARDWARE_STATES:
+            raise _Abort(TrialStatus.FAILED, f"arm is {st.status}"
+                         + (f" ({st.reason})" if st.reason else "")
+                         + ": clear it on the robot, reset and enable, then retry")
         by_name = dict(zip(st.names, st.positions_rad, strict=True))
         missing = [n for n in self.arm.joint_names if n not in by_name]
         if missing:

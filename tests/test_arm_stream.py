@@ -3,11 +3,12 @@ reason, the progress of an aborted stream."""
 
 from __future__ import annotations
 
+import msgspec
 import pytest
 
 from drivers.arm.kinematic import KinematicArm
 from drivers.arm.stream import StreamAborted, StreamProgress, stream_joint_trajectory
-from drivers.link.messages import JointState
+from drivers.link.messages import ArmStatus, JointState
 
 JOINTS = ("a", "b")
 
@@ -94,3 +95,27 @@ def test_a_state_that_stops_changing_is_a_lost_endpoint() -> None:
                                 [[0.0, 0.0]] * n, [[0.0, 0.0]] * n, t_start_s=10.0,
                                 period_s=0.01, arm_state_timeout_s=0.25)
     assert 20 <= len(arm.sent) <= 27
+
+
+class EstopArm(KinematicArm):
+    """Its robot reports an e-stop from the third state read on."""
+
+    reads = 0
+
+    def read_state(self, timeout_s: float = 1.0) -> JointState:
+        st = super().read_state(timeout_s)
+        self.reads += 1
+        if self.reads < 3:
+            return st
+        return msgspec.structs.replace(st, status=ArmStatus.ESTOP.value,
+                                       reason="e-stop button pressed")
+
+
+def test_a_hardware_state_mid_stream_aborts_naming_it() -> None:
+    arm = EstopArm(JOINTS, [0.0, 0.0])
+    arm.connect()
+    arm.enable()
+    with pytest.raises(StreamAborted, match="arm estop during the pour: e-stop button pressed"):
+        stream_joint_trajectory(arm, ManualClock(), [0.0, 0.01, 0.02, 0.03], [[0.0, 0.0]] * 4,
+                                [[0.0, 0.0]] * 4, t_start_s=10.0, period_s=0.01)
+    assert len(arm.sent) == 2

@@ -6,12 +6,12 @@ streamed the same way wherever it runs.
 
 Per sample ``k`` (time ``t_s[k]``, s from the stream's start ``t_start_s`` on the clock's
 time line): sleep until it is due → read the arm's state (a state that stopped changing for
-``arm_state_timeout_s`` is a lost endpoint) → from the second sample on, a holding or
-disabled arm ends the stream → the tracking error, max over joints of |measured −
-planned| (rad) at that instant, must stay within ``tracking_error_max_rad`` → the caller's
-``before_send`` check → send the set point (positions rad, velocities rad/s) →
-``after_send``. One period after the last sample the stream ends (the arm then holds on
-its own after its command timeout).
+``arm_state_timeout_s`` is a lost endpoint) → from the second sample on, a holding arm or
+one in a hardware state (disabled, e-stop, stopped, error, not ready) ends the stream →
+the tracking error, max over joints of |measured − planned| (rad) at that instant, must
+stay within ``tracking_error_max_rad`` → the caller's ``before_send`` check → send the set
+point (positions rad, velocities rad/s) → ``after_send``. One period after the last
+sample the stream ends (the arm then holds on its own after its command timeout).
 
 Anything that stops the stream raises :class:`StreamAborted` with the reason;
 :class:`StreamProgress` (passed in, updated in place) tells how far it got.
@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from drivers.arm.interface import ArmInterface
 from drivers.clock import Clock
 from drivers.errors import ArmError, DriverError
-from drivers.link.messages import ArmStatus, JointState
+from drivers.link.messages import HARDWARE_STATES, ArmStatus, JointState
 
 __all__ = ["StreamAborted", "StreamProgress", "stream_joint_trajectory"]
 
@@ -85,7 +85,7 @@ def stream_joint_trajectory(
     last_st: JointState | None = None
     last_st_t = clock.now_s()
     sleep_until, now_s, read_state, send = clock.sleep_until, clock.now_s, arm.read_state, arm.send
-    sub, holding, disabled = operator.sub, ArmStatus.HOLDING, ArmStatus.DISABLED
+    sub, holding, hardware = operator.sub, ArmStatus.HOLDING, HARDWARE_STATES
     for k, (q_k, qd_k, t_k) in enumerate(zip(q_rad, qd_rad_s, t_s, strict=True)):
         try:
             sleep_until(t_start_s + t_k)
@@ -108,8 +108,9 @@ def stream_joint_trajectory(
         if k > 0:
             if st.status == holding:
                 raise _aborted("arm endpoint holds" + (f": {st.reason}" if st.reason else ""))
-            if st.status == disabled:
-                raise _aborted("arm disabled during the pour")
+            if st.status in hardware:
+                raise _aborted(f"arm {st.status} during the pour"
+                               + (f": {st.reason}" if st.reason else ""))
         if st.names != arm_names:
             raise _aborted(f"arm state joints {st.names} are not in the plan's order "
                            f"{arm_names}")

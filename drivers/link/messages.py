@@ -39,6 +39,7 @@ import msgspec
 from drivers.link.errors import MessageError, VersionError
 
 __all__ = [
+    "HARDWARE_STATES",
     "MAJOR",
     "MINOR",
     "OPTIONS_MAX_KEYS",
@@ -160,6 +161,23 @@ class ArmStatus(StrEnum):
     """Following the command stream."""
     HOLDING = "holding"
     """Stopped tracking and holding position: see ``JointState.reason``."""
+    # The robot's own states (Baxter's ``robot/state``, baxter_core_msgs/AssemblyState): a
+    # hardware state wins over the watchdog's (a disabled arm is not "tracking").
+    ESTOP = "estop"
+    """The robot's e-stop is engaged (AssemblyState.estop_button or a stopped robot with an
+    e-stop source): motors off until released and reset."""
+    STOPPED = "stopped"
+    """The robot stopped itself (AssemblyState.stopped, no e-stop): reset, then enable."""
+    ERROR = "error"
+    """The robot reports an error (AssemblyState.error)."""
+    NOT_READY = "not_ready"
+    """Enabled but not ready (AssemblyState.ready false on RSDK 1.2: e.g. homing)."""
+
+
+#: The states an arm reports from its hardware; none of them can follow a command stream.
+HARDWARE_STATES: frozenset[str] = frozenset(
+    s.value for s in (ArmStatus.DISABLED, ArmStatus.ESTOP, ArmStatus.STOPPED,
+                      ArmStatus.ERROR, ArmStatus.NOT_READY))
 
 
 class JointState(_Message, frozen=True):
