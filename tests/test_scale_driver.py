@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import logging
 import queue
+import threading
 from collections.abc import Iterator
 from typing import Any
 
@@ -379,3 +380,55 @@ def test_a_poll_is_bounded_under_a_flood(channel: str,
     assert sum("drained again" in r.getMessage() for r in caplog.records) == 1
     with pytest.raises(ScaleError, match="poll_max_frames=0"):
         ScaleConfig(poll_max_frames=0)
+
+
+def test_a_tare_begun_on_a_stepped_transmitter_is_confirmed_without_waiting(
+        channel: str) -> None:
+    """``begin_tare`` sends the command at once and ``confirmation()`` never blocks: an
+    owner that steps the transmitter itself (a simulated clock) runs it until the tare is
+    confirmed, with no helper thread and the same number of frame periods every time."""
+    cfg = ScaleConfig(interface="virtual", channel=channel, period_s=PERIOD)
+
+    def periods_to_confirm() -> tuple[int, WeightReading]:
+        device = EmulatedTransmitter(
+            TransmitterConfig.exact(can_channel=channel, rate_hz=1.0 / PERIOD),
+            real_time=False)
+        with device, ScaleDriver(cfg, receive_thread=False) as driver:
+            device.set_load(250.0)
+            t = 0.0
+            for _ in range(int(device.config.stable_window_s / PERIOD) + 2):
+                t += PERIOD
+                device.tick(t)
+                driver.poll()
+            threads = threading.active_count()
+            pending = driver.begin_tare()
+            assert device.commands == []  # sent, not yet served: the device runs on ticks
+            n = 0
+            while (reading := pending.confirmation()) is None:
+                assert n < 20, f"tare not confirmed after {n} periods: {driver.latest()}"
+                t += PERIOD
+                device.tick(t)
+                driver.poll()
+                n += 1
+            assert threading.active_count() == threads
+            return n, reading
+
+    n1, r1 = periods_to_confirm()
+    n2, r2 = periods_to_confirm()
+    assert n1 == n2 >= 1
+    assert r1.tared
+    assert r1.grams == pytest.approx(0.0)
+    assert r1.tare_seq == r2.tare_seq >= 1
+
+
+def test_a_begun_tare_is_refused_at_once_while_unstable_and_names_why(channel: str) -> None:
+    cfg = ScaleConfig(interface="virtual", channel=channel, period_s=PERIOD)
+    device = EmulatedTransmitter(
+        TransmitterConfig.exact(can_channel=channel, rate_hz=1.0 / PERIOD), real_time=False)
+    with device, ScaleDriver(cfg, receive_thread=False) as driver:
+        device.set_load(300.0, stable=False)  # moving
+        device.tick(PERIOD)
+        driver.poll()
+        with pytest.raises(TareRefused, match="SET_TARE refused: scale is unstable"):
+            driver.begin_tare()
+        assert device.commands == []  # refused before anything went on the bus

@@ -59,29 +59,15 @@ class DriverScaleReader:
             raise ScaleError("scale reader has no driver (the cell is not started)")
         if isinstance(clock, WallClock):
             return driver.tare(timeout_s)
-        # A simulated transmitter answers only as its sim advances: let the driver wait
-        # for the confirmation on a helper thread while this one runs the clock.
-        box: list[WeightReading | BaseException] = []
-        done = threading.Event()
-
-        def work() -> None:
-            try:
-                box.append(driver.tare(timeout_s))
-            except BaseException as exc:  # handed to the caller below
-                box.append(exc)
-            finally:
-                done.set()
-
-        th = threading.Thread(target=work, name="scale-tare", daemon=True)
-        th.start()
+        # A simulated transmitter answers only as its sim advances, and its frames reach
+        # the driver only when this thread runs the clock: send the tare, then run the clock
+        # a frame period at a time until a reading confirms it (no thread, no wall-clock
+        # wait: the tare takes the same sim time on every run).
+        pending = driver.begin_tare()
         deadline = clock.now_s() + timeout_s
         period = driver.config.period_s
-        while not done.wait(0.001):
-            if clock.now_s() < deadline:
-                clock.sleep_until(clock.now_s() + period)
-        th.join()
-        result = box[0]
-        if isinstance(result, BaseException):
-            log.warning("scale tare failed: %s", result)
-            raise result
-        return result
+        while (reading := pending.confirmation()) is None:
+            if clock.now_s() >= deadline:
+                raise pending.timed_out(timeout_s)
+            clock.sleep_until(clock.now_s() + period)
+        return reading

@@ -51,7 +51,7 @@ from drivers.scale.profile import (
     encode_nmt,
 )
 
-__all__ = ["ScaleConfig", "ScaleDriver", "reading_state"]
+__all__ = ["PendingCommand", "ScaleConfig", "ScaleDriver", "reading_state"]
 
 logger = logging.getLogger(__name__)
 
@@ -110,6 +110,48 @@ def reading_state(frame: WeightFrame, gap: int) -> tuple[ScaleState, str]:
     if not frame.stable:
         return ScaleState.UNSTABLE, ""
     return ScaleState.OK, ""
+
+
+def _tared(reading: WeightReading) -> bool:
+    return reading.tared
+
+
+class PendingCommand:
+    """A tare, zero or clear-tare sent to the transmitter and not confirmed yet (made by
+    :meth:`ScaleDriver.begin_tare`)."""
+
+    def __init__(self, driver: ScaleDriver, command: ScaleCommand,
+                 confirmed: Callable[[WeightReading], bool], tare_seq_before: int) -> None:
+        self._driver = driver
+        self.command = command
+        self._confirmed = confirmed
+        self._before = tare_seq_before
+
+    def confirms(self, reading: WeightReading) -> bool:
+        """``reading`` confirms the command: usable, after the transmitter acknowledged a
+        tare change (a newer tare identity), with the command's status bits."""
+        return reading.usable and reading.tare_seq > self._before and self._confirmed(reading)
+
+    def confirmation(self) -> WeightReading | None:
+        """The latest reading if it confirms the command (logged once), else None."""
+        latest = self._driver.latest()
+        if latest is None or not self.confirms(latest):
+            return None
+        return self.done(latest)
+
+    def done(self, reading: WeightReading) -> WeightReading:
+        logger.info("scale node %d: %s confirmed at %.2f g (tare identity %d)",
+                    self._driver.config.profile.node_id, self.command.name, reading.grams,
+                    reading.tare_seq)
+        return reading
+
+    def timed_out(self, timeout_s: float) -> TareRefused:
+        """The error (logged) for a command not confirmed within ``timeout_s``."""
+        now = self._driver.latest()
+        return self._driver._refused(
+            f"{self.command.name} not confirmed by the scale within {timeout_s} s "
+            f"(last reading: {now.state if now else 'none'})"
+        )
 
 
 class ScaleDriver:
@@ -421,6 +463,16 @@ class ScaleDriver:
     def _command(self, command: ScaleCommand, confirmed: Callable[[WeightReading], bool],
                  needs_stable: bool, timeout_s: float | None) -> WeightReading:
         timeout = self.config.confirm_timeout_s if timeout_s is None else timeout_s
+        pending = self._begin(command, confirmed, needs_stable)
+        # Confirmed by the transmitter's acknowledge and then its status bits, so that the
+        # confirming reading carries the new tare's identity.
+        reading = self.wait_reading(pending.confirms, timeout)
+        if reading is None:
+            raise pending.timed_out(timeout)
+        return pending.done(reading)
+
+    def _begin(self, command: ScaleCommand, confirmed: Callable[[WeightReading], bool],
+               needs_stable: bool) -> PendingCommand:
         last = self.latest()
         if needs_stable and (last is None or last.state != ScaleState.OK):
             raise self._refused(
@@ -428,22 +480,9 @@ class ScaleDriver:
                 f"{last.state if last else 'silent'}, not ok and stable"
                 + (f" ({last.detail})" if last and last.detail else "")
             )
-        before = self.tare_seq
+        pending = PendingCommand(self, command, confirmed, self.tare_seq)
         self._send(encode_command(command, profile=self.config.profile))
-        # Confirmed by the transmitter's acknowledge and then its status bits, so that the
-        # confirming reading carries the new tare's identity.
-        reading = self.wait_reading(
-            lambda r: r.usable and r.tare_seq > before and confirmed(r), timeout)
-        if reading is None:
-            now = self.latest()
-            raise self._refused(
-                f"{command.name} not confirmed by the scale within {timeout} s "
-                f"(last reading: {now.state if now else 'none'})"
-            )
-        logger.info("scale node %d: %s confirmed at %.2f g (tare identity %d)",
-                    self.config.profile.node_id, command.name, reading.grams,
-                    reading.tare_seq)
-        return reading
+        return pending
 
     def _refused(self, message: str) -> TareRefused:
         logger.warning("scale node %d: %s", self.config.profile.node_id, message)
@@ -451,7 +490,14 @@ class ScaleDriver:
 
     def tare(self, timeout_s: float | None = None) -> WeightReading:
         """Tare (net = 0 from now); the confirming reading. Refused while unstable."""
-        return self._command(ScaleCommand.SET_TARE, lambda r: r.tared, True, timeout_s)
+        return self._command(ScaleCommand.SET_TARE, _tared, True, timeout_s)
+
+    def begin_tare(self) -> PendingCommand:
+        """:meth:`tare` without waiting: the command is sent now (or refused now, while
+        unstable); :meth:`PendingCommand.confirmation` tells when it is confirmed. For an
+        owner that receives the frames itself (``receive_thread=False``), e.g. on a
+        simulated clock, which has to advance the transmitter while it waits."""
+        return self._begin(ScaleCommand.SET_TARE, _tared, True)
 
     def zero(self, timeout_s: float | None = None) -> WeightReading:
         """Set zero (gross); confirmed by the at-zero bit. Refused while unstable."""
