@@ -22,6 +22,7 @@ from trajectories.limits import LEFT_ARM_JOINTS, JointLimits, urdf_joint_limits
 
 __all__ = [
     "BAXTER_COMMAND_TIMEOUT_S",
+    "BAXTER_DEFAULT_SPEED_RATIO",
     "BAXTER_LEFT_JOINTS",
     "SETTLE_MAX_S",
     "SETTLE_MIN_S",
@@ -38,6 +39,12 @@ logger = logging.getLogger(__name__)
 #: joint_command_timeout``, baxter_interface ``Limb``; RSDK 1.x default 0.2 s). The
 #: watchdog, the bridge's setting on Baxter and the simulated arm all use this one value.
 BAXTER_COMMAND_TIMEOUT_S = 0.2
+
+#: Baxter's POSITION_MODE speed ratio when nobody set one: the SDK's documented default
+#: (baxter_interface ``Limb.set_joint_position_speed``: "The default ratio is 0.3"). The
+#: ratio is robot-global and persists after the program that set it ends, so the Baxter
+#: driver puts it back on close.
+BAXTER_DEFAULT_SPEED_RATIO = 0.3
 
 #: After a pour's motion, wait at least this long for the liquid and the scale (s) ...
 SETTLE_MIN_S = 1.0

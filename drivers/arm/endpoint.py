@@ -3,8 +3,13 @@
 Subscribes to ``pour/<cell>/arm/<limb>/command``, watches the controller's liveliness
 token ``pour/<cell>/alive/<controller>``, forwards accepted commands to the arm, and
 publishes :class:`~drivers.link.messages.JointState` on ``.../state`` at
-``state_rate_hz`` with the watchdog's status and reason. Every arm (the Baxter bridge, the
-simulated arm) is served by this one class, so the contract tests cover them all.
+``state_rate_hz`` with the watchdog's status and reason — unless the arm reports a hardware
+state (disabled, e-stop, stopped, error, not ready): that one wins, with the arm's reason,
+and the watchdog holds. Every arm (the Baxter bridge, the simulated arm) is served by this
+one class, so the contract tests cover them all.
+
+Closing stops serving and never disables the arm (a disabled Baxter goes limp holding the
+bottle): only an explicit ``disable()`` on the arm does.
 """
 
 from __future__ import annotations
@@ -23,7 +28,14 @@ from drivers.arm.watchdog import Watchdog, WatchdogConfig
 from drivers.errors import ArmError, CommandRejected, DriverError
 from drivers.limits import JointLimits
 from drivers.link import MessageError, keys
-from drivers.link.messages import ArmStatus, JointCommand, JointState, decode, encode
+from drivers.link.messages import (
+    HARDWARE_STATES,
+    ArmStatus,
+    JointCommand,
+    JointState,
+    decode,
+    encode,
+)
 from drivers.link.session import STATE_QOS, LinkSession
 from drivers.worker import Worker
 
@@ -94,8 +106,7 @@ class ArmEndpoint:
                 self.session.undeclare(entity)
         self._entities.clear()
         try:
-            self.arm.hold()
-            self.arm.disable()
+            self.arm.hold()  # never disable: see the module doc
         finally:
             self.arm.close()
             resources.untrack(self)
@@ -148,6 +159,10 @@ class ArmEndpoint:
         with self._pub_lock:
             self._seq += 1
             seq = self._seq
+        if st.status in HARDWARE_STATES:  # the robot's own state wins
+            status, reason = st.status, st.reason
+        else:
+            status, reason = self.watchdog.status.value, self.watchdog.reason
         out = JointState(
             seq=seq,
             stamp_ns=time.time_ns(),
@@ -155,8 +170,8 @@ class ArmEndpoint:
             positions_rad=st.positions_rad,
             velocities_rad_s=st.velocities_rad_s,
             efforts_nm=st.efforts_nm,
-            status=self.watchdog.status.value,
-            reason=self.watchdog.reason,
+            status=status,
+            reason=reason,
             command_seq=self.watchdog.last_seq,
         )
         self._state_pub.put(encode(out))
@@ -168,7 +183,11 @@ class ArmEndpoint:
             if self.watchdog.poll():
                 self.arm.hold()
             try:
-                self._last_state = self.arm.read_state(timeout_s=period)
+                st = self._last_state = self.arm.read_state(timeout_s=period)
+                if st.status in HARDWARE_STATES and self.watchdog.status == ArmStatus.TRACKING:
+                    self.watchdog.hold(f"arm {st.status}"
+                                       + (f": {st.reason}" if st.reason else ""))
+                    self.arm.hold()
             except ArmError as exc:
                 if self.last_error is None or str(self.last_error) != str(exc):
                     logger.warning("arm endpoint %s/%s: no state: %s", self.config.cell,

@@ -6,6 +6,12 @@ link: commands outside the limits or jumping further than ``max_step_rad`` are r
 (:class:`~drivers.errors.CommandRejected`, the arm holds), and no command for
 ``timeout_s`` *on the given clock* (sim time for a SIM_TIME arm) makes it hold and report.
 There is no liveliness token in process, so ``require_controller_token`` defaults off.
+
+The arm's own hardware status (disabled, e-stop, stopped, error, not ready: the
+``HARDWARE_STATES``) wins over the watchdog's in :meth:`GuardedArm.read_state`: a robot
+e-stopped mid-pour reads ``estop`` with the robot's reason, never "tracking"; the
+watchdog then holds, so that a command after the recovery is measured from the measured
+pose. :attr:`GuardedArm.status` is the watchdog's own.
 """
 
 from __future__ import annotations
@@ -23,7 +29,7 @@ from drivers.arm.interface import ArmInterface
 from drivers.arm.watchdog import Watchdog, WatchdogConfig
 from drivers.errors import CommandRejected
 from drivers.limits import JointLimits
-from drivers.link.messages import ArmStatus, JointState
+from drivers.link.messages import HARDWARE_STATES, ArmStatus, JointState
 
 __all__ = ["IN_PROCESS_WATCHDOG", "GuardedArm"]
 
@@ -74,6 +80,10 @@ class GuardedArm(ArmInterface):
     def disable(self) -> None:
         self.arm.disable()
 
+    def reset(self) -> None:
+        self.watchdog.hold("arm reset requested", requested=True)
+        self.arm.reset()
+
     def send(self, positions_rad: Sequence[float],
              velocities_rad_s: Sequence[float] | None = None) -> None:
         """Validate and forward one set point (rad, rad/s, in :attr:`joint_names` order);
@@ -116,18 +126,24 @@ class GuardedArm(ArmInterface):
         self.arm.hold()
 
     def read_state(self, timeout_s: float = 1.0) -> JointState:
-        """The arm's state with the watchdog's status, reason and last accepted seq."""
+        """The arm's state with the watchdog's status and reason (unless the arm reports a
+        hardware state: that one wins) and the watchdog's last accepted seq."""
         self.poll()
         st = self.arm.read_state(timeout_s)
         # ``st`` was validated when the arm built it (finite numbers, names, lengths); only
         # status, reason and command_seq change, and those come from the watchdog (an
         # ArmStatus, a str, an int): a shallow copy with them set, instead of a second
         # validated construction per state (~3 us each, one per streamed sample).
-        status = self.watchdog.status
-        assert isinstance(status, ArmStatus)
         out = copy.copy(st)
-        _force_setattr(out, "status", status.value)
-        _force_setattr(out, "reason", self.watchdog.reason)
+        if st.status in HARDWARE_STATES:
+            if self.watchdog.status == ArmStatus.TRACKING:
+                self.watchdog.hold(f"arm {st.status}" + (f": {st.reason}" if st.reason else ""))
+                self.arm.hold()
+        else:
+            status = self.watchdog.status
+            assert isinstance(status, ArmStatus)
+            _force_setattr(out, "status", status.value)
+            _force_setattr(out, "reason", self.watchdog.reason)
         _force_setattr(out, "command_seq", self.watchdog.last_seq)
         return out
 

@@ -3,6 +3,13 @@
 Lifecycle: construct (no side effects) → :meth:`ArmInterface.connect` → :meth:`enable` →
 :meth:`send` set points at the control rate / :meth:`read_state` → :meth:`hold` or
 :meth:`disable` → :meth:`close`. Implementations are context managers.
+
+:meth:`~ArmInterface.enable` is idempotent and cheap on an enabled arm (a cell calls it
+before every trial). :meth:`~ArmInterface.close` never disables: a disabled arm goes limp,
+with whatever it holds; only an explicit :meth:`~ArmInterface.disable` does. A state's
+``status`` is one of the hardware states (``HARDWARE_STATES``: disabled, e-stop, stopped,
+error, not ready) when the arm reports one, with its ``reason``; guards in front of an
+arm (the watchdog's) report their own status only when the hardware reports none.
 """
 
 from __future__ import annotations
@@ -37,6 +44,11 @@ class ArmInterface(abc.ABC):
     def disable(self) -> None:
         """Disable the motors."""
 
+    def reset(self) -> None:
+        """Clear the arm's hardware faults (a stopped robot), leaving it disabled; ArmError
+        if it cannot. An arm without hardware faults: just :meth:`disable`."""
+        self.disable()
+
     @abc.abstractmethod
     def send(self, positions_rad: Sequence[float],
              velocities_rad_s: Sequence[float] | None = None) -> None:
@@ -53,7 +65,7 @@ class ArmInterface(abc.ABC):
 
     @abc.abstractmethod
     def close(self) -> None:
-        """Release everything (idempotent)."""
+        """Release everything (idempotent); never disables the arm."""
 
     def __enter__(self) -> Self:
         self.connect()

@@ -59,8 +59,7 @@ class KinematicArm(ArmInterface):
         with self._lock:
             self._seq += 1
             return JointState(self._seq, time.time_ns(), list(self.joint_names), list(self._q),
-                              list(self._qd), [], "idle")
+                              list(self._qd), [], "idle" if self.enabled else "disabled")
 
     def close(self) -> None:
-        self._connected = False
-        self.enabled = False
+        self._connected = False  # the motors stay as they are: closing never disables
