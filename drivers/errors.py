@@ -11,14 +11,20 @@ import logging
 __all__ = [
     "ArmError",
     "CommandRejected",
+    "CommandReplayed",
+    "CommandStale",
     "DriverError",
     "FrameError",
     "JumpTooLarge",
     "LimitViolation",
     "NotConnected",
+    "RateLimitExceeded",
     "ScaleConfigError",
     "ScaleError",
     "TareRefused",
+    "UnknownController",
+    "VelocityInconsistent",
+    "VelocityLimitExceeded",
 ]
 
 logger = logging.getLogger(__name__)
@@ -62,3 +68,28 @@ class LimitViolation(CommandRejected):
 
 class JumpTooLarge(CommandRejected):
     """A commanded position further than the configured step from the previous command."""
+
+
+class VelocityLimitExceeded(CommandRejected):
+    """A commanded (feed-forward) joint velocity above the joint's URDF limit."""
+
+
+class VelocityInconsistent(CommandRejected):
+    """A commanded velocity the set point's step over the command period does not explain."""
+
+
+class RateLimitExceeded(CommandRejected):
+    """Set points that together move a joint faster than its velocity limit (per second,
+    however finely the motion is cut into commands)."""
+
+
+class CommandReplayed(CommandRejected):
+    """A command whose sequence number does not increase (replayed or reordered)."""
+
+
+class CommandStale(CommandRejected):
+    """A command whose stamp is too old or in the future."""
+
+
+class UnknownController(CommandRejected):
+    """A command from a controller other than the one the arm is bound to (or none)."""

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import pytest
 import zenoh
 
-from drivers.arm.endpoint import ArmEndpoint, ArmEndpointConfig
+from drivers.arm.endpoint import ArmEndpoint, ArmEndpointConfig, declare_controller
 from drivers.arm.kinematic import KinematicArm
 from drivers.arm.watchdog import WatchdogConfig
 from drivers.limits import BAXTER_LEFT_JOINTS, JointLimits, baxter_left_arm_limits
@@ -119,9 +119,12 @@ class Controller:
             cell=target.cell, node="controller",
         )
         self.seq = 0
+        self.controller_id = ""
 
     def __enter__(self) -> Controller:
         self.session.open()
+        if self.session.node == "controller":  # a controller: its own token, named in commands
+            self.controller_id = declare_controller(self.session)
         self.session.subscribe(keys.arm_state(self.t.cell, self.t.limb), self._on_state)
         self.pub = self.session.publisher(keys.arm_command(self.t.cell, self.t.limb),
                                           COMMAND_QOS)
@@ -139,7 +142,8 @@ class Controller:
     def send(self, positions: list[float], names: tuple[str, ...] | None = None) -> int:
         self.seq += 1
         self.pub.put(encode(JointCommand(self.seq, time.time_ns(),
-                                         list(names or self.t.joint_names), positions)))
+                                         list(names or self.t.joint_names), positions,
+                                         controller_id=self.controller_id)))
         return self.seq
 
     def wait(self, pred: Callable[[JointState], bool], timeout_s: float = 3.0) -> JointState:

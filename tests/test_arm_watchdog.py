@@ -23,7 +23,8 @@ _MID = [(lo + hi) / 2 for lo, hi in zip(_LO, _HI, strict=True)]
 
 
 def _watchdog(step_rad: float = 100.0) -> Watchdog:
-    return Watchdog(WatchdogConfig(max_step_rad=step_rad, require_controller_token=False),
+    return Watchdog(WatchdogConfig(max_step_rad=step_rad, rate_window_s=math.inf,
+                                   require_controller_token=False),
                     _LIMITS, BAXTER_LEFT_JOINTS, clock=lambda: 0.0)
 
 

@@ -117,7 +117,7 @@ def test_unknown_major_version_is_a_version_error() -> None:
 
 
 def test_newer_minor_with_trailing_fields_decodes() -> None:
-    cmd = decode(_raw(MAJOR, "joint_command", [1, 2, ["a"], [0.5], [], "future"],
+    cmd = decode(_raw(MAJOR, "joint_command", [1, 2, ["a"], [0.5], [], "", "future"],
                       minor=MINOR + 1), JointCommand)
     assert cmd == JointCommand(1, 2, ["a"], [0.5])
     assert type(cmd) is JointCommand
@@ -146,7 +146,7 @@ def test_a_newer_minor_service_message_with_an_extra_field_decodes(
 
 
 @pytest.mark.parametrize(("cls", "kind", "fields"), [
-    (JointCommand, "joint_command", [1, 2, ["a"], [0.5], []]),
+    (JointCommand, "joint_command", [1, 2, ["a"], [0.5], [], ""]),
     (JointState, "joint_state", [1, 2, ["a"], [0.5], [0.0], [], "idle", "", -1]),
     (WeightReading, "weight_reading", [1, 2, 10.0, "ok", True, False, False, False, True,
                                        False, 3, "", 0]),

@@ -1,7 +1,10 @@
 """Serve an :class:`~drivers.arm.interface.ArmInterface` on the link, behind the watchdog.
 
-Subscribes to ``pour/<cell>/arm/<limb>/command``, watches the controller's liveliness
-token ``pour/<cell>/alive/<controller>``, forwards accepted commands to the arm, and
+Subscribes to ``pour/<cell>/arm/<limb>/command``, watches the controller sessions'
+liveliness tokens ``pour/<cell>/alive/<controller>/<id>`` (the watchdog binds to one: see
+:mod:`drivers.arm.watchdog`; a controller declares its token with
+:func:`declare_controller` and names the id in every command), forwards accepted
+commands to the arm, and
 publishes :class:`~drivers.link.messages.JointState` on ``.../state`` at
 ``state_rate_hz`` with the watchdog's status and reason — unless the arm reports a hardware
 state (disabled, e-stop, stopped, error, not ready): that one wins, with the arm's reason,
@@ -25,7 +28,7 @@ import zenoh
 from drivers import resources
 from drivers.arm.interface import ArmInterface
 from drivers.arm.watchdog import Watchdog, WatchdogConfig
-from drivers.errors import ArmError, CommandRejected, DriverError
+from drivers.errors import ArmError, CommandRejected, DriverError, UnknownController
 from drivers.limits import JointLimits
 from drivers.link import MessageError, keys
 from drivers.link.messages import (
@@ -39,10 +42,21 @@ from drivers.link.messages import (
 from drivers.link.session import STATE_QOS, LinkSession
 from drivers.worker import Worker
 
-__all__ = ["ArmEndpoint", "ArmEndpointConfig"]
+__all__ = ["ArmEndpoint", "ArmEndpointConfig", "declare_controller"]
 
 # Holds and rejections are logged by the watchdog; the endpoint logs the arm's faults.
 logger = logging.getLogger(__name__)
+
+
+def declare_controller(session: LinkSession, node: str = "controller") -> str:
+    """Declare this session's controller token ``pour/<cell>/alive/<node>/<id>`` (``id``:
+    the Zenoh session's id; the token lives until the session closes) and return the id,
+    which every :class:`JointCommand` of this controller carries as ``controller_id``."""
+    controller_id = str(session.raw.zid())
+    token = session.raw.liveliness().declare_token(
+        keys.controller_alive(session.cell, node, controller_id))
+    session._declare(token)  # the session keeps it (a dropped token is undeclared)
+    return controller_id
 
 
 @dataclass(frozen=True)
@@ -89,8 +103,8 @@ class ArmEndpoint:
         self._state_pub = self.session.publisher(keys.arm_state(cfg.cell, cfg.limb), STATE_QOS)
         self._entities.append(self._state_pub)
         self._entities.append(self.session.watch_liveliness(
-            keys.alive(cfg.cell, cfg.controller_node),
-            lambda _key, alive: self._on_controller(alive),
+            keys.controller_alive_all(cfg.cell, cfg.controller_node),
+            lambda key, alive: self._on_controller(key.rsplit("/", 1)[-1], alive),
         ))
         self._entities.append(
             self.session.subscribe(keys.arm_command(cfg.cell, cfg.limb), self._on_command)
@@ -118,9 +132,9 @@ class ArmEndpoint:
         self.close()
 
     # -- callbacks (Zenoh threads: short, never raise) -------------------------------------
-    def _on_controller(self, alive: bool) -> None:
+    def _on_controller(self, controller_id: str, alive: bool) -> None:
         was = self.watchdog.status
-        self.watchdog.controller_alive(alive)
+        self.watchdog.controller_token(controller_id, alive)
         if was == ArmStatus.TRACKING and self.watchdog.status == ArmStatus.HOLDING:
             self.arm.hold()
             self._publish_state()
@@ -129,12 +143,11 @@ class ArmEndpoint:
         try:
             cmd = decode(sample.payload.to_bytes(), JointCommand)
             measured = self._last_state.positions_rad if self._last_state else None
-            positions = self.watchdog.accept(cmd, self._measured_in_order(measured))
-            velocities = None
-            if cmd.velocities_rad_s:
-                by_name = dict(zip(cmd.names, cmd.velocities_rad_s, strict=True))
-                velocities = [by_name[n] for n in self.arm.joint_names]
+            positions, velocities = self.watchdog.accept_command(
+                cmd, self._measured_in_order(measured))
             self.arm.send(positions, velocities)
+        except UnknownController:
+            self.rejected += 1  # not our controller's: the arm carries on (logged)
         except (MessageError, CommandRejected) as exc:
             # Reported, not swallowed: the next state carries status HOLDING and the reason.
             self.rejected += 1

@@ -2,7 +2,8 @@
 
 For a controller in the same process as the arm — the trial executor stepping a
 ``sim.arm.SimArm`` in SIM_TIME — so that it meets the same rules as a controller on the
-link: commands outside the limits or jumping further than ``max_step_rad`` are rejected
+link (the watchdog's rules: limits, steps, rate per second, velocities; not the link-only
+seq, stamp and controller checks): a bad command is rejected
 (:class:`~drivers.errors.CommandRejected`, the arm holds), and no command for
 ``timeout_s`` *on the given clock* (sim time for a SIM_TIME arm) makes it hold and report.
 There is no liveliness token in process, so ``require_controller_token`` defaults off.
@@ -19,7 +20,6 @@ from __future__ import annotations
 import copy
 import itertools
 import logging
-import math
 import time
 from collections.abc import Callable, Sequence
 
@@ -96,12 +96,6 @@ class GuardedArm(ArmInterface):
         seq = next(self._seq)
         positions = list(map(float, positions_rad))
         velocities = list(map(float, velocities_rad_s)) if velocities_rad_s else None
-        if velocities is not None and (len(velocities) != len(positions)
-                                       or not math.isfinite(sum(velocities))):
-            self.watchdog.hold(f"rejected command seq {seq}: bad velocities {velocities}")
-            self.arm.hold()
-            raise CommandRejected(f"command seq {seq}: velocities_rad_s {velocities} must be "
-                                  f"{len(positions)} finite numbers")
         # The measured pose is the jump reference only when not tracking (the first command,
         # after a hold): then wait for a fresh state. While tracking the watchdog measures
         # jumps from the last accepted command, so no state is read (a read costs a state
@@ -115,7 +109,7 @@ class GuardedArm(ArmInterface):
             measured = [by_name[n] for n in self.joint_names]
         try:
             self.watchdog.accept_positions(seq, positions, measured,
-                                           now if measured is None else None)
+                                           now if measured is None else None, velocities)
         except CommandRejected:
             self.arm.hold()
             raise

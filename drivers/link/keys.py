@@ -10,6 +10,7 @@
 | ``pour/<cell>/trial``              | queryable, JSON trial request → result | client → cell |
 | ``pour/<cell>/info``               | queryable → :class:`~.messages.CellInfo` | client → cell |
 | ``pour/<cell>/alive/<node>``       | liveliness token                 | every node         |
+| ``pour/<cell>/alive/<node>/<id>``  | liveliness token of one controller session | controller |
 
 Cell and node names: 1–64 characters of ``[A-Za-z0-9_-]`` starting with a letter or a
 digit (no ``/``, ``*``, ``$``, ``?``, ``#``, which are key-expression syntax). Limbs are
@@ -35,6 +36,8 @@ __all__ = [
     "cell_all",
     "cell_info",
     "cell_of_alive",
+    "controller_alive",
+    "controller_alive_all",
     "node_of_alive",
     "scale_tare",
     "scale_weight",
@@ -115,6 +118,17 @@ def cell_info(cell: str) -> str:
 def alive(cell: str, node: str) -> str:
     """The liveliness token of one node of the cell."""
     return f"{_cell(cell)}/alive/{validate_name(node, 'node')}"
+
+
+def controller_alive(cell: str, node: str, controller_id: str) -> str:
+    """The liveliness token of one controller session (``controller_id``: its session's
+    id): an arm binds to one of these (see :mod:`drivers.arm.watchdog`)."""
+    return f"{alive(cell, node)}/{validate_name(controller_id, 'controller id')}"
+
+
+def controller_alive_all(cell: str, node: str) -> str:
+    """Every controller session's token of ``node`` (the last chunk is its id)."""
+    return f"{alive(cell, node)}/*"
 
 
 def alive_all(cell: str) -> str:

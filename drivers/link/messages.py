@@ -39,6 +39,7 @@ import msgspec
 from drivers.link.errors import MessageError, VersionError
 
 __all__ = [
+    "CONTROLLER_ID_MAX_CHARS",
     "HARDWARE_STATES",
     "MAJOR",
     "MINOR",
@@ -67,9 +68,9 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 MAJOR = 1
-MINOR = 2
+MINOR = 3
 """1.2: ``TrialRequest.deadline_ns``, the ``expired`` trial status,
-``WeightReading.tare_seq``."""
+``WeightReading.tare_seq``. 1.3: ``JointCommand.controller_id``."""
 
 #: Field limits of a :class:`TrialRequest` (the service's payload limit is the cell's).
 TRIAL_ID_MAX_CHARS = 64
@@ -77,6 +78,8 @@ OPTIONS_MAX_KEYS = 16
 OPTION_KEY_MAX_CHARS = 64
 OPTION_VALUE_MAX_CHARS = 256
 _TRIAL_ID = re.compile(r"[A-Za-z0-9_-]+")
+#: Longest ``JointCommand.controller_id`` (a Zenoh session id is 32 hex digits at most).
+CONTROLLER_ID_MAX_CHARS = 64
 #: A :class:`TrialResult`'s status: ``expired`` = never started, its deadline had passed.
 TRIAL_STATUSES = ("ok", "failed", "aborted", "expired")
 
@@ -131,6 +134,9 @@ class JointCommand(_Message, frozen=True):
     ``positions_rad``: target joint angles, radians, one per name. ``velocities_rad_s``:
     feed-forward joint velocities, rad/s, either one per name or empty (none).
     ``seq`` increases by one per command of a stream; ``stamp_ns`` is the sender's clock.
+    Since 1.3: ``controller_id``, the sending controller's identity (the id in its
+    liveliness token ``pour/<cell>/alive/<controller>/<id>``, see
+    :mod:`drivers.arm.watchdog`): 0-64 characters of ``[A-Za-z0-9_-]``, empty: none.
     """
 
     KIND = "joint_command"
@@ -139,9 +145,14 @@ class JointCommand(_Message, frozen=True):
     names: list[str]
     positions_rad: list[float]
     velocities_rad_s: list[float] = []
+    controller_id: str = ""
 
     def __post_init__(self) -> None:
         _nonneg("seq", self.seq)
+        cid = self.controller_id
+        if cid and (len(cid) > CONTROLLER_ID_MAX_CHARS or _TRIAL_ID.fullmatch(cid) is None):
+            raise MessageError(f"controller_id {_clip(cid)} is not 0-"
+                               f"{CONTROLLER_ID_MAX_CHARS} characters of [A-Za-z0-9_-]")
         _names(self.names)
         _same_length(self.names, positions_rad=self.positions_rad)
         if self.velocities_rad_s:
@@ -171,7 +182,8 @@ class ArmStatus(StrEnum):
     ERROR = "error"
     """The robot reports an error (AssemblyState.error)."""
     NOT_READY = "not_ready"
-    """Enabled but not ready (AssemblyState.ready false on RSDK 1.2: e.g. homing)."""
+    """Enabled but not ready (AssemblyState.ready false on RSDK 1.2: e.g. homing), or the
+    robot's state is unknown (its robot/state went stale: the reason says so)."""
 
 
 #: The states an arm reports from its hardware; none of them can follow a command stream.
