@@ -122,6 +122,8 @@ class Watchdog:
         self._cap = [v * config.rate_window_s for v in self._vmax]
         self._budget = list(self._cap)  # rad each joint may still move now (rate limit)
         self._scratch = list(self._cap)
+        self._step, self._tol = config.max_step_rad, config.velocity_step_tol_rad
+        self._period_s = config.period_s
         self._clock = clock
         self._wall_ns = wall_clock_ns
         self._lock = threading.Lock()
@@ -253,59 +255,82 @@ class Watchdog:
     def _validate(self, positions: Sequence[float], velocities: Sequence[float] | None,
                   measured: Sequence[float] | None, now: float) -> None:
         """Raise the first rule ``positions`` (and ``velocities``) break; the joints'
-        rate budgets after this command go to ``self._scratch``."""
+        rate budgets after this command go to ``self._scratch``. One pass over the joints
+        that only detects a breach; :meth:`_breach` then says which rule and why."""
         n = len(self.joint_names)
         if len(positions) != n:
             raise CommandRejected(f"{len(positions)} positions for the arm's "
                                   f"{n} joints {self.joint_names}")
         check_positions(self.limits, self.joint_names, positions)
         vmax, cap, new = self._vmax, self._cap, self._scratch
-        if velocities is not None:
-            if len(velocities) != n or not math.isfinite(sum(velocities)):
-                raise CommandRejected(f"velocities_rad_s {list(velocities)} must be {n} "
+        if velocities is not None and (len(velocities) != n
+                                       or not math.isfinite(sum(velocities))):
+            raise CommandRejected(f"velocities_rad_s {list(velocities)} must be {n} "
                                       "finite numbers")
-            for i in range(n):
-                if abs(velocities[i]) > vmax[i]:
-                    raise VelocityLimitExceeded(
-                        f"joint {self.joint_names[i]} velocity {velocities[i]:+.4f} rad/s "
-                        f"exceeds its limit {vmax[i]} rad/s")
         tracking = self._status == ArmStatus.TRACKING and self._last_command_t is not None
         ref = self._reference if tracking else measured
         if ref is None or len(ref) != n:
             new[:] = cap  # no reference: nothing moved yet
+            if velocities is not None:
+                for i, (v, vm) in enumerate(zip(velocities, vmax, strict=True)):
+                    if abs(v) > vm:
+                        self._breach(i, 0.0, 0.0, 0.0, v, positions)
             return
         if tracking:
             dt = now - self._last_command_t  # type: ignore[operator]
             dt = dt if dt > 0.0 else 0.0
             budget = self._budget
-        else:
-            dt, budget = self.config.period_s, cap
-        step, tol = self.config.max_step_rad, self.config.velocity_step_tol_rad
-        for i in range(n):
-            d = positions[i] - ref[i]
-            ad = d if d >= 0.0 else -d
-            if ad > step:
-                q, r = positions[i], ref[i]
-                raise JumpTooLarge(
-                    f"joint {self.joint_names[i]} jumps {d:+.4f} rad (from {r:.4f} to "
-                    f"{q:.4f}), more than the {step} rad step allowed")
-            b = budget[i] + vmax[i] * dt if tracking else cap[i]
-            if b > cap[i]:
-                b = cap[i]
-            if ad > b:
-                raise RateLimitExceeded(
-                    f"joint {self.joint_names[i]} moves {d:+.4f} rad {dt:.4f} s after the "
-                    f"last command: faster than its {vmax[i]} rad/s limit allows (it may "
-                    f"move {b:.4f} rad now; at most {cap[i]:.4f} rad in a burst)")
+        else:  # the budget is full (b + vm * dt is clipped to the cap below)
+            dt, budget = self._period_s, cap
+        step, tol = self._step, self._tol
+        i = 0
+        if velocities is None:
+            for q, r, vm, c, b in zip(positions, ref, vmax, cap, budget, strict=True):
+                d = q - r
+                ad = abs(d)
+                b += vm * dt
+                if b > c:
+                    b = c
+                if ad > step or ad > b:
+                    self._breach(i, d, b, dt, None, ref)
+                new[i] = b - ad
+                i += 1
+            return
+        for q, r, v, vm, c, b in zip(positions, ref, velocities, vmax, cap, budget,
+                                     strict=True):
+            d = q - r
+            ad = abs(d)
+            b += vm * dt
+            if b > c:
+                b = c
+            if ad > step or ad > b or abs(v * dt - d) > ad + tol or abs(v) > vm:
+                self._breach(i, d, b, dt, v, ref)
             new[i] = b - ad
-            if velocities is not None:
-                off = velocities[i] * dt - d  # what the velocity implies, beyond the step
-                if (off if off >= 0.0 else -off) > ad + tol:
-                    raise VelocityInconsistent(
-                        f"joint {self.joint_names[i]} velocity {velocities[i]:+.4f} rad/s "
-                        f"over {dt:.4f} s implies {velocities[i] * dt:+.4f} rad, but the "
-                        f"set point steps {d:+.4f} rad (allowed: within {ad + tol:.4f} rad "
-                        "of the step)")
+            i += 1
+
+    def _breach(self, i: int, d: float, b: float, dt: float, v: float | None,
+                ref: Sequence[float]) -> None:
+        """Raise the rule joint ``i`` breaks, in the module doc's order: velocity ``v``
+        (rad/s), step ``d`` (rad) from ``ref[i]``, budget ``b`` (rad), ``dt`` (s) since
+        the last command."""
+        name, vm, step = self.joint_names[i], self._vmax[i], self._step
+        if v is not None and abs(v) > vm:
+            raise VelocityLimitExceeded(f"joint {name} velocity {v:+.4f} rad/s exceeds its "
+                                        f"limit {vm} rad/s")
+        if abs(d) > step:
+            r = ref[i]
+            raise JumpTooLarge(f"joint {name} jumps {d:+.4f} rad (from {r:.4f} to "
+                               f"{r + d:.4f}), more than the {step} rad step allowed")
+        if abs(d) > b:
+            raise RateLimitExceeded(
+                f"joint {name} moves {d:+.4f} rad {dt:.4f} s after the last command: "
+                f"faster than its {vm} rad/s limit allows (it may move {b:.4f} rad now; at "
+                f"most {self._cap[i]:.4f} rad in a burst)")
+        assert v is not None
+        raise VelocityInconsistent(
+            f"joint {name} velocity {v:+.4f} rad/s over {dt:.4f} s implies {v * dt:+.4f} "
+            f"rad, but the set point steps {d:+.4f} rad (allowed: within "
+            f"{abs(d) + self._tol:.4f} rad of the step)")
 
     def controller_token(self, controller_id: str, alive: bool) -> None:
         """Controller ``controller_id``'s liveliness token appeared (True) or vanished
