@@ -9,11 +9,14 @@ The rules are driven on the watchdog itself (hand-driven clocks), through the in
 from __future__ import annotations
 
 import logging
+import queue
 import time
+from pathlib import Path
 
 import pytest
 from test_arm_contract import HOME, WATCHDOG, Controller, kinematic_endpoint
 
+from drivers.arm.endpoint import declare_controller
 from drivers.arm.guarded import GuardedArm
 from drivers.arm.kinematic import KinematicArm
 from drivers.arm.watchdog import Watchdog, WatchdogConfig
@@ -26,7 +29,9 @@ from drivers.errors import (
     VelocityLimitExceeded,
 )
 from drivers.limits import BAXTER_LEFT_JOINTS, baxter_left_arm_limits
+from drivers.link import keys
 from drivers.link.messages import ArmStatus, JointCommand, encode
+from drivers.link.session import LinkSession, free_port, wait_matching
 
 LIMITS = baxter_left_arm_limits()
 VMAX = [float(v) for v in LIMITS.velocity_rad_s]  # URDF: 1.5 shoulders/elbows, 4 wrists
@@ -286,3 +291,37 @@ def test_a_controller_id_is_a_short_plain_name(bad: str) -> None:
     with pytest.raises(MessageError, match="controller_id"):
         JointCommand(1, 2, ["a"], [0.5], controller_id=bad)
     assert JointCommand(1, 2, ["a"], [0.5], controller_id="0123abcdef").controller_id
+
+
+def test_only_a_controller_user_can_declare_the_token_an_arm_binds_to(tmp_path: Path) -> None:
+    """With the lab profile a node user (authenticated, not a controller) may declare its
+    own token but not a controller session's: the arm never sees it, so never binds to it."""
+    from test_link_session import _lab
+
+    dictionary = tmp_path / "zenoh-users.txt"
+    dictionary.write_text("controller:ctrl-pw\narm:arm-pw\nobserver:obs-pw\n")
+    port, cell = free_port(), "acl"
+    tokens: queue.Queue[tuple[str, bool]] = queue.Queue()
+    weights: queue.Queue[bytes] = queue.Queue()
+    with LinkSession(_lab(port, "arm", "arm-pw", dictionary), cell=cell, node="arm") as arm:
+        arm.watch_liveliness(keys.controller_alive_all(cell, "controller"),
+                             lambda k, a: tokens.put((k, a)))
+        arm.subscribe(keys.scale_weight(cell), lambda s: weights.put(s.payload.to_bytes()))
+        obs = LinkSession(_lab(free_port(), "observer", "obs-pw", dictionary, port), cell=cell,
+                          node="observer").open()
+        ctrl = LinkSession(_lab(free_port(), "controller", "ctrl-pw", dictionary, port),
+                           cell=cell, node="controller").open()
+        try:
+            rogue = declare_controller(obs)
+            # a sentinel after the token, on a key the observer may publish, on the same link
+            obs_pub = obs.publisher(keys.scale_weight(cell))
+            assert wait_matching(obs_pub, 5.0)
+            obs_pub.put(b"sentinel")
+            assert weights.get(timeout=5.0) == b"sentinel"
+            real = declare_controller(ctrl)
+            assert tokens.get(timeout=5.0) == (keys.controller_alive(cell, "controller", real),
+                                               True)
+            assert tokens.empty(), f"the arm saw {tokens.get_nowait()} (rogue {rogue})"
+        finally:
+            ctrl.close()
+            obs.close()

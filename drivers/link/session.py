@@ -128,7 +128,8 @@ class AccessControl:
     commands, and they alone may ask for a tare: a tare under a pour would be measured as
     the pour). ``node_users`` may subscribe to everything and publish, query and serve
     everything *but* arm commands and tare requests (states, readings, trial, turntable,
-    liveliness); they may serve the tare queryable (a scale node: its declaration and
+    their own liveliness token ``alive/<node>``, not a controller's ``alive/<node>/<id>``);
+    they may serve the tare queryable (a scale node: its declaration and
     replies in, the controllers' queries out) but never query it. A peer that does not
     authenticate cannot connect at all (usrpwd); one that authenticates as anything else
     is denied everything.
@@ -138,7 +139,9 @@ class AccessControl:
     node_users: tuple[str, ...] = ()
 
     def to_json(self) -> dict[str, Any]:
-        cell_keys = ["arm/*/state", "scale/weight", "turntable/**", "trial", "alive/**"]
+        # alive/*, not alive/**: only a controller user may declare a controller session's
+        # token alive/<node>/<id>, the one an arm binds to (drivers.arm.watchdog).
+        cell_keys = ["arm/*/state", "scale/weight", "turntable/**", "trial", "alive/*"]
         tare = [f"{keys.PREFIX}/*/scale/tare"]
         rules: list[dict[str, Any]] = [
             {"id": "controller", "permission": "allow", "messages": _ALL_MESSAGES,
