@@ -1,10 +1,18 @@
 """Serve an :class:`~drivers.arm.interface.ArmInterface` on the link, behind the watchdog.
 
-Subscribes to ``pour/<cell>/arm/<limb>/command``, watches the controller's liveliness
-token ``pour/<cell>/alive/<controller>``, forwards accepted commands to the arm, and
+Subscribes to ``pour/<cell>/arm/<limb>/command``, watches the controller sessions'
+liveliness tokens ``pour/<cell>/alive/<controller>/<id>`` (the watchdog binds to one: see
+:mod:`drivers.arm.watchdog`; a controller declares its token with
+:func:`declare_controller` and names the id in every command), forwards accepted
+commands to the arm, and
 publishes :class:`~drivers.link.messages.JointState` on ``.../state`` at
-``state_rate_hz`` with the watchdog's status and reason. Every arm (the Baxter bridge, the
-simulated arm) is served by this one class, so the contract tests cover them all.
+``state_rate_hz`` with the watchdog's status and reason — unless the arm reports a hardware
+state (disabled, e-stop, stopped, error, not ready): that one wins, with the arm's reason,
+and the watchdog holds. Every arm (the Baxter bridge, the simulated arm) is served by this
+one class, so the contract tests cover them all.
+
+Closing stops serving and never disables the arm (a disabled Baxter goes limp holding the
+bottle): only an explicit ``disable()`` on the arm does.
 """
 
 from __future__ import annotations
@@ -20,17 +28,35 @@ import zenoh
 from drivers import resources
 from drivers.arm.interface import ArmInterface
 from drivers.arm.watchdog import Watchdog, WatchdogConfig
-from drivers.errors import ArmError, CommandRejected, DriverError
+from drivers.errors import ArmError, CommandRejected, DriverError, UnknownController
 from drivers.limits import JointLimits
 from drivers.link import MessageError, keys
-from drivers.link.messages import ArmStatus, JointCommand, JointState, decode, encode
+from drivers.link.messages import (
+    HARDWARE_STATES,
+    ArmStatus,
+    JointCommand,
+    JointState,
+    decode,
+    encode,
+)
 from drivers.link.session import STATE_QOS, LinkSession
 from drivers.worker import Worker
 
-__all__ = ["ArmEndpoint", "ArmEndpointConfig"]
+__all__ = ["ArmEndpoint", "ArmEndpointConfig", "declare_controller"]
 
 # Holds and rejections are logged by the watchdog; the endpoint logs the arm's faults.
 logger = logging.getLogger(__name__)
+
+
+def declare_controller(session: LinkSession, node: str = "controller") -> str:
+    """Declare this session's controller token ``pour/<cell>/alive/<node>/<id>`` (``id``:
+    the Zenoh session's id; the token lives until the session closes) and return the id,
+    which every :class:`JointCommand` of this controller carries as ``controller_id``."""
+    controller_id = str(session.raw.zid())
+    token = session.raw.liveliness().declare_token(
+        keys.controller_alive(session.cell, node, controller_id))
+    session._declare(token)  # the session keeps it (a dropped token is undeclared)
+    return controller_id
 
 
 @dataclass(frozen=True)
@@ -77,8 +103,8 @@ class ArmEndpoint:
         self._state_pub = self.session.publisher(keys.arm_state(cfg.cell, cfg.limb), STATE_QOS)
         self._entities.append(self._state_pub)
         self._entities.append(self.session.watch_liveliness(
-            keys.alive(cfg.cell, cfg.controller_node),
-            lambda _key, alive: self._on_controller(alive),
+            keys.controller_alive_all(cfg.cell, cfg.controller_node),
+            lambda key, alive: self._on_controller(key.rsplit("/", 1)[-1], alive),
         ))
         self._entities.append(
             self.session.subscribe(keys.arm_command(cfg.cell, cfg.limb), self._on_command)
@@ -94,8 +120,7 @@ class ArmEndpoint:
                 self.session.undeclare(entity)
         self._entities.clear()
         try:
-            self.arm.hold()
-            self.arm.disable()
+            self.arm.hold()  # never disable: see the module doc
         finally:
             self.arm.close()
             resources.untrack(self)
@@ -107,9 +132,9 @@ class ArmEndpoint:
         self.close()
 
     # -- callbacks (Zenoh threads: short, never raise) -------------------------------------
-    def _on_controller(self, alive: bool) -> None:
+    def _on_controller(self, controller_id: str, alive: bool) -> None:
         was = self.watchdog.status
-        self.watchdog.controller_alive(alive)
+        self.watchdog.controller_token(controller_id, alive)
         if was == ArmStatus.TRACKING and self.watchdog.status == ArmStatus.HOLDING:
             self.arm.hold()
             self._publish_state()
@@ -118,12 +143,11 @@ class ArmEndpoint:
         try:
             cmd = decode(sample.payload.to_bytes(), JointCommand)
             measured = self._last_state.positions_rad if self._last_state else None
-            positions = self.watchdog.accept(cmd, self._measured_in_order(measured))
-            velocities = None
-            if cmd.velocities_rad_s:
-                by_name = dict(zip(cmd.names, cmd.velocities_rad_s, strict=True))
-                velocities = [by_name[n] for n in self.arm.joint_names]
+            positions, velocities = self.watchdog.accept_command(
+                cmd, self._measured_in_order(measured))
             self.arm.send(positions, velocities)
+        except UnknownController:
+            self.rejected += 1  # not our controller's: the arm carries on (logged)
         except (MessageError, CommandRejected) as exc:
             # Reported, not swallowed: the next state carries status HOLDING and the reason.
             self.rejected += 1
@@ -148,6 +172,10 @@ class ArmEndpoint:
         with self._pub_lock:
             self._seq += 1
             seq = self._seq
+        if st.status in HARDWARE_STATES:  # the robot's own state wins
+            status, reason = st.status, st.reason
+        else:
+            status, reason = self.watchdog.status.value, self.watchdog.reason
         out = JointState(
             seq=seq,
             stamp_ns=time.time_ns(),
@@ -155,8 +183,8 @@ class ArmEndpoint:
             positions_rad=st.positions_rad,
             velocities_rad_s=st.velocities_rad_s,
             efforts_nm=st.efforts_nm,
-            status=self.watchdog.status.value,
-            reason=self.watchdog.reason,
+            status=status,
+            reason=reason,
             command_seq=self.watchdog.last_seq,
         )
         self._state_pub.put(encode(out))
@@ -168,7 +196,11 @@ class ArmEndpoint:
             if self.watchdog.poll():
                 self.arm.hold()
             try:
-                self._last_state = self.arm.read_state(timeout_s=period)
+                st = self._last_state = self.arm.read_state(timeout_s=period)
+                if st.status in HARDWARE_STATES and self.watchdog.status == ArmStatus.TRACKING:
+                    self.watchdog.hold(f"arm {st.status}"
+                                       + (f": {st.reason}" if st.reason else ""))
+                    self.arm.hold()
             except ArmError as exc:
                 if self.last_error is None or str(self.last_error) != str(exc):
                     logger.warning("arm endpoint %s/%s: no state: %s", self.config.cell,

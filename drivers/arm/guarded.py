@@ -2,10 +2,17 @@
 
 For a controller in the same process as the arm — the trial executor stepping a
 ``sim.arm.SimArm`` in SIM_TIME — so that it meets the same rules as a controller on the
-link: commands outside the limits or jumping further than ``max_step_rad`` are rejected
+link (the watchdog's rules: limits, steps, rate per second, velocities; not the link-only
+seq, stamp and controller checks): a bad command is rejected
 (:class:`~drivers.errors.CommandRejected`, the arm holds), and no command for
 ``timeout_s`` *on the given clock* (sim time for a SIM_TIME arm) makes it hold and report.
 There is no liveliness token in process, so ``require_controller_token`` defaults off.
+
+The arm's own hardware status (disabled, e-stop, stopped, error, not ready: the
+``HARDWARE_STATES``) wins over the watchdog's in :meth:`GuardedArm.read_state`: a robot
+e-stopped mid-pour reads ``estop`` with the robot's reason, never "tracking"; the
+watchdog then holds, so that a command after the recovery is measured from the measured
+pose. :attr:`GuardedArm.status` is the watchdog's own.
 """
 
 from __future__ import annotations
@@ -13,7 +20,6 @@ from __future__ import annotations
 import copy
 import itertools
 import logging
-import math
 import time
 from collections.abc import Callable, Sequence
 
@@ -23,7 +29,7 @@ from drivers.arm.interface import ArmInterface
 from drivers.arm.watchdog import Watchdog, WatchdogConfig
 from drivers.errors import CommandRejected
 from drivers.limits import JointLimits
-from drivers.link.messages import ArmStatus, JointState
+from drivers.link.messages import HARDWARE_STATES, ArmStatus, JointState
 
 __all__ = ["IN_PROCESS_WATCHDOG", "GuardedArm"]
 
@@ -74,6 +80,10 @@ class GuardedArm(ArmInterface):
     def disable(self) -> None:
         self.arm.disable()
 
+    def reset(self) -> None:
+        self.watchdog.hold("arm reset requested", requested=True)
+        self.arm.reset()
+
     def send(self, positions_rad: Sequence[float],
              velocities_rad_s: Sequence[float] | None = None) -> None:
         """Validate and forward one set point (rad, rad/s, in :attr:`joint_names` order);
@@ -86,12 +96,6 @@ class GuardedArm(ArmInterface):
         seq = next(self._seq)
         positions = list(map(float, positions_rad))
         velocities = list(map(float, velocities_rad_s)) if velocities_rad_s else None
-        if velocities is not None and (len(velocities) != len(positions)
-                                       or not math.isfinite(sum(velocities))):
-            self.watchdog.hold(f"rejected command seq {seq}: bad velocities {velocities}")
-            self.arm.hold()
-            raise CommandRejected(f"command seq {seq}: velocities_rad_s {velocities} must be "
-                                  f"{len(positions)} finite numbers")
         # The measured pose is the jump reference only when not tracking (the first command,
         # after a hold): then wait for a fresh state. While tracking the watchdog measures
         # jumps from the last accepted command, so no state is read (a read costs a state
@@ -105,7 +109,7 @@ class GuardedArm(ArmInterface):
             measured = [by_name[n] for n in self.joint_names]
         try:
             self.watchdog.accept_positions(seq, positions, measured,
-                                           now if measured is None else None)
+                                           now if measured is None else None, velocities)
         except CommandRejected:
             self.arm.hold()
             raise
@@ -116,18 +120,24 @@ class GuardedArm(ArmInterface):
         self.arm.hold()
 
     def read_state(self, timeout_s: float = 1.0) -> JointState:
-        """The arm's state with the watchdog's status, reason and last accepted seq."""
+        """The arm's state with the watchdog's status and reason (unless the arm reports a
+        hardware state: that one wins) and the watchdog's last accepted seq."""
         self.poll()
         st = self.arm.read_state(timeout_s)
         # ``st`` was validated when the arm built it (finite numbers, names, lengths); only
         # status, reason and command_seq change, and those come from the watchdog (an
         # ArmStatus, a str, an int): a shallow copy with them set, instead of a second
         # validated construction per state (~3 us each, one per streamed sample).
-        status = self.watchdog.status
-        assert isinstance(status, ArmStatus)
         out = copy.copy(st)
-        _force_setattr(out, "status", status.value)
-        _force_setattr(out, "reason", self.watchdog.reason)
+        if st.status in HARDWARE_STATES:
+            if self.watchdog.status == ArmStatus.TRACKING:
+                self.watchdog.hold(f"arm {st.status}" + (f": {st.reason}" if st.reason else ""))
+                self.arm.hold()
+        else:
+            status = self.watchdog.status
+            assert isinstance(status, ArmStatus)
+            _force_setattr(out, "status", status.value)
+            _force_setattr(out, "reason", self.watchdog.reason)
         _force_setattr(out, "command_seq", self.watchdog.last_seq)
         return out
 
