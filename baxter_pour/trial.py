@@ -13,8 +13,11 @@ the trial — from any node, or a button on the device — aborts it with the re
 :data:`RETARED`, never a measurement.
 
 A trial that fails for any reason is reported as ``failed`` (nothing moved) or
-``aborted`` (stopped mid-motion, the arm told to hold) with the reason, never as a
-measurement: ``measured_g`` is None then.
+``aborted`` (stopped mid-motion) with the reason, never as a measurement: ``measured_g``
+is None then. After an abort the bottle must not stay tilted while liquid keeps pouring:
+with the arm link healthy the executor retreats (a jerk-limited Ruckig move straight home,
+the bottle upright, through the same streaming loop) and holds; with the arm lost,
+disabled or e-stopped it only holds. The reason says which.
 
 The executor talks to an :class:`~drivers.arm.interface.ArmInterface`, a
 :class:`ScaleReader` and a :class:`Clock`. With :class:`WallClock` it paces a real cell;
@@ -87,7 +90,9 @@ class TrialStatus(StrEnum):
     scale not ready, tare refused)."""
     ABORTED = "aborted"
     """Stopped during or after the motion (tracking error, lost endpoint, scale fault,
-    scale not settling); the arm was told to hold."""
+    scale not settling): with the arm link healthy the arm retreated home (bottle
+    upright, :meth:`TrialExecutor.retreat`) and holds; a lost or e-stopped arm was only
+    told to hold. The reason says which."""
 
 
 class ScaleReader(Protocol):
@@ -360,9 +365,12 @@ class TrialExecutor:
             timings["settle"] = time.perf_counter() - t
             return outcome(TrialStatus.OK, "", grams)
         except _Abort as abort:
+            reason = abort.reason
             if state["moving"]:
-                self._hold()
-            return outcome(abort.status, abort.reason, None)
+                t = time.perf_counter()
+                reason += self.retreat()
+                timings["retreat"] = time.perf_counter() - t
+            return outcome(abort.status, reason, None)
         except BaseException:
             if state["moving"]:
                 self._hold()
@@ -370,6 +378,74 @@ class TrialExecutor:
 
     def _hold(self) -> None:
         self.arm.hold()
+
+    # ------------------------------------------------------------------ after an abort
+    def _arm_lost(self) -> str:
+        """Why the arm cannot be moved now ("" when it can): no state, a hardware state
+        (disabled, e-stop, stopped, error, not ready), or a state that stopped changing
+        (waited for at most ``arm_state_timeout_s`` on the clock)."""
+        clock, timeout_s = self.clock, self.config.arm_state_timeout_s
+        try:
+            first = self.arm.read_state(timeout_s=timeout_s)
+            if first.status in HARDWARE_STATES:
+                return f"arm {first.status}" + (f": {first.reason}" if first.reason else "")
+            t0 = clock.now_s()
+            period_s = 1.0 / self.config.rate_hz
+            while True:
+                clock.sleep_until(clock.now_s() + period_s)
+                st = self.arm.read_state(timeout_s=timeout_s)
+                if st.seq != first.seq or st.stamp_ns != first.stamp_ns:
+                    return ""
+                if clock.now_s() - t0 > timeout_s:
+                    return f"arm lost: no new joint state for {clock.now_s() - t0:.3f} s"
+        except DriverError as exc:
+            return f"arm lost: {exc}"
+
+    def retreat(self) -> str:
+        """After a pour aborted while moving: with the arm link healthy, hold, then a
+        jerk-limited move (Ruckig, :func:`~trajectories.move.plan_joint_move`) from where
+        the arm stopped straight to the cell's home pose (the bottle upright), streamed
+        through the one streaming loop, then hold; with the arm lost or in a hardware
+        state, hold only. Returns what was done, to append to the abort's reason."""
+        self._hold()
+        why = self._arm_lost()
+        if why:
+            logger.warning("after the abort: holding in place, no retreat (%s)", why)
+            return f"; arm held in place, no retreat ({why})"
+        try:
+            st = self.arm.read_state(timeout_s=self.config.arm_state_timeout_s)
+            done = self.move_to(st, self.cell.home_q_rad, "retreat")
+        except (DriverError, PlanningError, TrialError) as exc:
+            self._hold()
+            logger.warning("after the abort: retreat failed, holding: %s", exc)
+            return f"; retreat to upright failed, arm holding ({exc})"
+        self._hold()
+        logger.warning("after the abort: %s, holding", done)
+        return f"; {done}, holding"
+
+    def move_to(self, state: JointState, target_rad: Any, what: str) -> str:
+        """Move the arm at rest from ``state`` to ``target_rad`` (rad, in the arm's joint
+        order; the cell's home pose): a Ruckig move through the streaming loop (tracking
+        checked against ``tracking_error_max_rad``). :class:`~drivers.arm.stream.
+        StreamAborted`, :class:`~trajectories.errors.PlanningError` or :class:`TrialError`
+        if it cannot; returns what it did."""
+        from trajectories.move import plan_joint_move
+
+        by_name = dict(zip(state.names, state.positions_rad, strict=True))
+        try:
+            q0 = [by_name[n] for n in self.arm.joint_names]
+        except KeyError as exc:
+            raise TrialError(f"{what}: arm state lacks joint {exc}") from exc
+        cfg = self.config
+        move = plan_joint_move(q0, list(target_rad), rate_hz=cfg.rate_hz)
+        logger.info("%s: %.2f s jerk-limited move to %s", what, move.duration_s,
+                    [round(v, 4) for v in move.end_rad])
+        stream_joint_trajectory(
+            self.arm, self.clock, move.t_s, move.q_rad, move.qd_rad_s,
+            t_start_s=self.clock.now_s(), period_s=1.0 / cfg.rate_hz,
+            tracking_error_max_rad=cfg.tracking_error_max_rad,
+            arm_state_timeout_s=cfg.arm_state_timeout_s)
+        return f"{what} to home (bottle upright) in {move.duration_s:.2f} s"
 
     def _stream(self, plan: PourPlan, t_start: float, state: dict[str, Any]) -> None:
         """The plan through the one streaming loop (:mod:`drivers.arm.stream`), with the

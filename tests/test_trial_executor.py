@@ -158,9 +158,12 @@ def test_a_scale_going_stale_mid_pour_aborts_and_holds() -> None:
     out = ex.run(SHORT)
     assert out.status is TrialStatus.ABORTED
     assert "scale stale" in out.reason
-    assert arm.holds == 1
+    assert arm.holds == 2  # before and after the retreat home
+    assert "retreat to home" in out.reason
+    assert arm.sent[-1] == pytest.approx(CELL.home_q_rad, abs=1e-9)
     assert out.measured_g is None
-    assert 100 < len(arm.sent) < 130  # stopped within the timeout (0.2 s = 20 samples)
+    # The pour stopped within the timeout (0.2 s = 20 samples).
+    assert 100 < out.samples_streamed < 130
 
 
 def test_a_tare_identity_change_mid_pour_aborts_never_a_measurement() -> None:
@@ -175,8 +178,8 @@ def test_a_tare_identity_change_mid_pour_aborts_never_a_measurement() -> None:
     assert "tare identity 3 at the trial's tare, 4" in out.reason
     assert out.measured_g is None
     assert out.to_result("t1").measured_g is None
-    assert arm.holds == 1
-    assert len(arm.sent) == 101  # the very next reading
+    assert arm.holds == 2  # before and after the retreat home
+    assert out.samples_streamed == 101  # the very next reading
 
 
 def test_a_tare_identity_change_while_settling_aborts() -> None:
@@ -197,7 +200,8 @@ def test_a_lost_arm_endpoint_aborts_and_holds() -> None:
     out = _executor(arm, scale).run(SHORT)
     assert out.status is TrialStatus.ABORTED
     assert "arm endpoint lost" in out.reason
-    assert arm.holds == 1
+    assert "arm held in place, no retreat (arm lost" in out.reason
+    assert arm.holds == 1  # hold only: nothing is sent to a lost arm
     assert len(arm.sent) < 80
 
 
@@ -208,7 +212,7 @@ def test_a_tracking_error_beyond_the_threshold_aborts() -> None:
     assert out.status is TrialStatus.ABORTED
     assert "tracking error" in out.reason
     assert out.tracking_error_rad > 0.05
-    assert arm.holds == 1
+    assert arm.holds == 2  # before and after the retreat home
 
 
 # --------------------------------------------------------------------- the simulated cell
