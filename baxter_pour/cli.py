@@ -38,6 +38,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "baxter_pour.commands.learn",
     "baxter_pour.commands.trial",
     "baxter_pour.commands.cell",
+    "baxter_pour.commands.home",
     "baxter_pour.commands.trials",
 )
 

@@ -12,7 +12,9 @@ Two kinds of cell behind one :class:`Cell` interface (:mod:`.interface`):
 :mod:`.client` has the client side (:func:`wait_for_info`, :func:`describe_cell`,
 :func:`request_trial`, :func:`outcome_from_result`); a cell's identity is its
 :func:`cell_info`, served on ``pour/<cell>/info``. :class:`DriverScaleReader`
-(:mod:`.scale_reader`) is the executor's view of the scale driver.
+(:mod:`.scale_reader`) is the executor's view of the scale driver. Between pours a robot
+cell waits for its operator (:class:`OperatorDesk`, :mod:`.operator`; answered with
+:func:`confirm_operator`); :func:`request_home` moves a running cell's arm home.
 """
 
 from __future__ import annotations
@@ -21,15 +23,26 @@ import logging
 
 from baxter_pour.cell.client import (
     TrialExpired,
+    confirm_operator,
     describe_cell,
+    operator_status,
     outcome_from_result,
+    request_home,
     request_trial,
     wait_for_info,
+    wait_until_ready,
 )
 from baxter_pour.cell.interface import Cell, Tilt
+from baxter_pour.cell.operator import OperatorDesk
 from baxter_pour.cell.robot import RobotCell, RobotCellConfig
 from baxter_pour.cell.scale_reader import DriverScaleReader
-from baxter_pour.cell.service import CellBusy, CellController, RequestRefused, cell_info
+from baxter_pour.cell.service import (
+    CellBusy,
+    CellController,
+    CellPreparing,
+    RequestRefused,
+    cell_info,
+)
 from baxter_pour.cell.simulated import SimCell
 from baxter_pour.errors import CellError
 
@@ -40,7 +53,9 @@ __all__ = [
     "CellBusy",
     "CellController",
     "CellError",
+    "CellPreparing",
     "DriverScaleReader",
+    "OperatorDesk",
     "RequestRefused",
     "RobotCell",
     "RobotCellConfig",
@@ -48,8 +63,12 @@ __all__ = [
     "Tilt",
     "TrialExpired",
     "cell_info",
+    "confirm_operator",
     "describe_cell",
+    "operator_status",
     "outcome_from_result",
+    "request_home",
     "request_trial",
     "wait_for_info",
+    "wait_until_ready",
 ]

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import queue
 import time
 from collections.abc import Sequence
@@ -13,19 +14,33 @@ from typing import Any
 
 import msgspec
 
+from baxter_pour.cell.operator import confirm_command
+from baxter_pour.cell.service import CellPreparing
 from baxter_pour.errors import CellError, CellUnreachable, ExitCode
 from baxter_pour.trial import TrialOutcome, TrialStatus
 from drivers.link import KeyNameError, MessageError, SessionError, keys
-from drivers.link.messages import CellInfo, TrialRequest, TrialResult, decode_json, encode_json
+from drivers.link.messages import (
+    CellInfo,
+    HomeReply,
+    OperatorConfirm,
+    OperatorStatus,
+    TrialRequest,
+    TrialResult,
+    decode_json,
+    encode_json,
+)
 from drivers.link.session import LinkSession
 
 log = logging.getLogger(__name__)
 
 #: The node that serves a cell's trials and identity (``baxter-pour cell``).
 CONTROLLER_NODE = "controller"
+#: A trial refused because the cell is between pours names this error kind.
+_PREPARING = CellPreparing.__name__
 
-__all__ = ["TrialExpired", "cells_alive", "describe_cell", "outcome_from_result",
-           "request_trial", "unreachable", "wait_for_info", "wait_for_queryable"]
+__all__ = ["TrialExpired", "cells_alive", "confirm_operator", "describe_cell",
+           "operator_status", "outcome_from_result", "request_home", "request_trial",
+           "unreachable", "wait_for_info", "wait_for_queryable", "wait_until_ready"]
 
 
 class TrialExpired(CellError):
@@ -65,20 +80,81 @@ def request_trial(session: LinkSession, cell: str, req: TrialRequest, *,
                   timeout_s: float = 120.0) -> TrialResult:
     """Ask ``cell`` for one trial over the link and wait up to ``timeout_s`` for its
     result. A request without a deadline gets one: now + ``timeout_s`` (wall clock), so
-    the cell never starts the pour after this client stopped waiting.
+    the cell never starts the pour after this client stopped waiting. A cell between
+    pours (moving home, waiting for the operator) refuses at once with
+    :class:`~baxter_pour.cell.service.CellPreparing`: this waits until it is ready
+    (:func:`wait_until_ready`, logging what the operator must do) and asks again.
 
     :class:`TrialExpired` if the cell answers that the deadline passed before it could
     start; :class:`~drivers.link.SessionError` on no reply or an error reply (e.g. the
     cell is busy)."""
-    if req.deadline_ns is None:
-        req = msgspec.structs.replace(req, deadline_ns=time.time_ns() + round(timeout_s * 1e9))
-    reply = session.query(keys.trial(cell), encode_json(req), timeout_s=timeout_s)
+    own_deadline = req.deadline_ns is None
+    while True:
+        if own_deadline:
+            req = msgspec.structs.replace(
+                req, deadline_ns=time.time_ns() + round(timeout_s * 1e9))
+        try:
+            reply = session.query(keys.trial(cell), encode_json(req), timeout_s=timeout_s)
+            break
+        except SessionError as exc:
+            if _PREPARING not in str(exc):
+                raise
+            # The cell is between pours (moving home, or the operator empties the cup and
+            # refills the bottle): wait for it, however long the operator takes, then ask
+            # again (with a fresh deadline when it is ours).
+            wait_until_ready(session, cell)
     result = decode_json(reply, TrialResult)
     if result.status == "expired":
         log.warning("cell %s: trial %s expired: %s", cell, req.trial_id, result.detail)
         raise TrialExpired(f"cell {cell}: trial {req.trial_id} was not started: "
                            f"{result.detail}")
     return result
+
+
+def operator_status(session: LinkSession, cell: str, *,
+                    timeout_s: float = 5.0) -> OperatorStatus:
+    """What ``cell`` is doing between pours (``pour/<cell>/operator/status``)."""
+    return decode_json(session.query(keys.operator_status(cell), timeout_s=timeout_s),
+                       OperatorStatus)
+
+
+def wait_until_ready(session: LinkSession, cell: str, *, poll_s: float = 0.5,
+                     timeout_s: float = math.inf) -> OperatorStatus:
+    """Block until ``cell`` is ready for a trial (its operator status says ``ready``),
+    polling every ``poll_s``; the wait for the operator is logged with what to do (once
+    per step). :class:`~drivers.link.SessionError` if the cell stops answering or
+    ``timeout_s`` passes."""
+    t0 = time.monotonic()
+    said = ""
+    while True:
+        st = operator_status(session, cell)
+        if st.state == "ready":
+            if said:
+                log.info("cell %s is ready again after %.1f s", cell, time.monotonic() - t0)
+            return st
+        if st.state == "waiting" and st.step_id != said:
+            said = st.step_id
+            log.warning("cell %s waits for the operator (%s): %s; confirm at the cell or "
+                        "run `%s`", cell, st.reason, st.instructions, confirm_command(cell))
+        if time.monotonic() - t0 > timeout_s:
+            raise SessionError(f"cell {cell} still {st.state} after {timeout_s} s")
+        time.sleep(poll_s)
+
+
+def confirm_operator(session: LinkSession, cell: str, *, operator: str = "",
+                     step_id: str = "", timeout_s: float = 5.0) -> OperatorStatus:
+    """Answer ``cell``'s operator step (``pour/<cell>/operator/confirm``): the step
+    confirmed; :class:`~drivers.link.SessionError` naming why if the cell refuses (e.g.
+    nothing to confirm)."""
+    reply = session.query(keys.operator_confirm(cell),
+                          encode_json(OperatorConfirm(step_id=step_id, operator=operator)),
+                          timeout_s=timeout_s)
+    return decode_json(reply, OperatorStatus)
+
+
+def request_home(session: LinkSession, cell: str, *, timeout_s: float = 120.0) -> HomeReply:
+    """Ask ``cell`` to move its arm home (``pour/<cell>/home``, after any running trial)."""
+    return decode_json(session.query(keys.home(cell), timeout_s=timeout_s), HomeReply)
 
 
 def describe_cell(session: LinkSession, cell: str, *, timeout_s: float = 5.0) -> CellInfo:

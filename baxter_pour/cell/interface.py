@@ -7,6 +7,7 @@ import logging
 from collections.abc import Sequence
 from typing import Any, Self
 
+from baxter_pour.errors import CellError
 from baxter_pour.trial import TrialOutcome
 from trajectories.cell import CellGeometry
 from trajectories.tilt import TiltParams
@@ -38,6 +39,31 @@ class Cell(abc.ABC):
     def after_trial(self) -> None:
         """Called by the controller after a result was sent (e.g. reset a simulated cell)."""
         return None
+
+    def prepare_next(self, reason: str) -> None:
+        """Make the cell ready for the next pour (``reason``: what it follows, e.g. an
+        aborted trial). A cell calls it itself before every trial but its first and after
+        an abort: the simulated cell resets its sim in place; the robot cell moves the arm
+        home (a Ruckig move through its watchdog) and waits for the operator to empty the
+        cup and refill the bottle. This default (a cell with nothing to prepare) does
+        nothing."""
+        return None
+
+    def home(self) -> str:
+        """Move the arm home between trials (``baxter-pour home``); what was done.
+        :class:`~baxter_pour.errors.CellError` if this cell cannot."""
+        raise CellError(f"cell {self.name} cannot move its arm home")
+
+    def interrupt(self) -> None:
+        """Stop waiting between pours (e.g. for the operator): the trial service is
+        closing. By default there is nothing to stop."""
+        return None
+
+    def busy(self) -> str:
+        """Why the cell cannot start a trial now ("" when it can): e.g. preparing the next
+        pour or waiting for the operator. The trial service answers a request with it at
+        once, so a client waits for the operator instead of timing out."""
+        return ""
 
     def describe(self) -> dict[str, Any]:
         """Cell and configuration (JSON values), for the trial store."""

@@ -6,26 +6,30 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import logging
+import threading
 import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Self
+from typing import Any, Self, TextIO
 
 from baxter_pour.cell.interface import Cell, Tilt, log_outcome
+from baxter_pour.cell.operator import OperatorDesk
 from baxter_pour.cell.scale_reader import DriverScaleReader
-from baxter_pour.errors import CellError
+from baxter_pour.errors import CellError, TrialError
 from baxter_pour.trial import ExecutorConfig, TrialExecutor, TrialOutcome
 from drivers.arm.guarded import IN_PROCESS_WATCHDOG, GuardedArm
 from drivers.arm.watchdog import WatchdogConfig
 from drivers.clock import WallClock
+from drivers.errors import DriverError
 from drivers.limits import baxter_left_arm_limits
 from drivers.link import keys
-from drivers.link.messages import JointState, ScaleState
+from drivers.link.messages import HARDWARE_STATES, JointState, ScaleState
 from drivers.link.session import LinkSession, SessionConfig
 from drivers.scale.driver import ScaleConfig
 from drivers.scale.node import ScaleNode
 from trajectories.cell import CellGeometry
+from trajectories.errors import PlanningError
 
 log = logging.getLogger(__name__)
 
@@ -137,11 +141,20 @@ class RobotCell(Cell):
     ArmEndpoint` in between), so the arm is wrapped in the endpoints' watchdog
     (:class:`~drivers.arm.guarded.GuardedArm`, wall clock): a set point outside the joint
     limits or stepping more than ``max_step_rad`` never reaches Baxter.
+
+    Between pours (:meth:`prepare_next`, after every trial: from the trial service's
+    ``after_trial`` once the result is sent, else at the start of the next trial): the arm
+    moves home (a Ruckig move through the watchdog and the one streaming loop), then the
+    cell waits for the operator to empty the cup and refill the bottle
+    (:class:`~baxter_pour.cell.operator.OperatorDesk`: Enter on ``terminal``, or
+    ``baxter-pour confirm`` over Zenoh). Before every trial the arm is enabled again
+    (``enable`` re-sends Baxter's one-shot settings).
     """
 
     simulated = False
 
-    def __init__(self, config: RobotCellConfig, session: LinkSession) -> None:
+    def __init__(self, config: RobotCellConfig, session: LinkSession, *,
+                 terminal: TextIO | None = None) -> None:
         self.config = config
         self.name = config.name
         self.geometry = config.geometry
@@ -155,6 +168,11 @@ class RobotCell(Cell):
         self._stack: contextlib.ExitStack | None = None
         self._arm: GuardedArm | None = None
         self.on_step: Callable[[int, JointState], None] | None = None
+        self.operator = OperatorDesk(self.name, session, terminal=terminal)
+        self.trials_run = 0
+        self._pending = ""
+        """Why the next pour must be prepared first ("" = ready: nothing poured yet)."""
+        self._lock = threading.RLock()
 
     def start(self) -> Self:
         if self._stack is not None:
@@ -180,6 +198,7 @@ class RobotCell(Cell):
                 raise CellError(f"[scale] section: {exc}") from exc
             node = ScaleNode(scfg, self.session, self.name, on_reading=self.reader.on_reading)
             stack.enter_context(node)
+            stack.enter_context(self.operator)
             self.reader.driver, self.reader.node = node.driver, node
             self._stack = stack
             self._clock = WallClock()
@@ -204,15 +223,95 @@ class RobotCell(Cell):
             raise CellError(f"robot cell {self.name!r} is not started")
         return self._arm
 
+    def _executor(self) -> TrialExecutor:
+        return TrialExecutor(self.arm, self.reader, self._clock, self.geometry,
+                             config=self.executor_config, simulated=False,
+                             on_step=self.on_step)
+
     def run_trial(self, tilt: Tilt) -> TrialOutcome:
         if self._arm is None:
             raise CellError(f"robot cell {self.name!r} is not started")
-        # The first reading after start may take a frame period to arrive.
-        if not self.reader.wait_for(lambda r: r.state != ScaleState.STALE, 1.0):
-            log.warning("robot cell %s: no current scale reading after 1 s; the executor "
-                        "will refuse the trial if it stays stale", self.name)
-        ex = TrialExecutor(self._arm, self.reader, self._clock, self.geometry,
-                           config=self.executor_config, simulated=False, on_step=self.on_step)
-        # Only this trial's own tare reaches the scale while it runs.
-        with self.reader.trial_running(f"a trial of robot cell {self.name}"):
-            return log_outcome(self.name, ex.run(tilt))
+        with self._lock:
+            if self._pending:
+                self.prepare_next(self._pending)
+            try:
+                self._arm.enable()  # Baxter's one-shot settings again, before every trial
+            except DriverError as exc:  # the executor refuses a disabled arm, saying so
+                log.warning("robot cell %s: enable before the trial failed: %s", self.name,
+                            exc)
+            # The first reading after start may take a frame period to arrive.
+            if not self.reader.wait_for(lambda r: r.state != ScaleState.STALE, 1.0):
+                log.warning("robot cell %s: no current scale reading after 1 s; the "
+                            "executor will refuse the trial if it stays stale", self.name)
+            ex = self._executor()
+            self.trials_run += 1
+            # Only this trial's own tare reaches the scale while it runs.
+            with self.reader.trial_running(f"a trial of robot cell {self.name}"):
+                outcome = log_outcome(self.name, ex.run(tilt))
+            # Whatever happened, the next pour starts from home with a full bottle and an
+            # empty cup; until then the cell is busy preparing it.
+            self._pending = (f"after trial {self.trials_run} ({outcome.status.value}"
+                             + (f": {outcome.reason}" if outcome.reason else "") + ")")
+            self.operator.set_state("preparing")
+            return outcome
+
+    def after_trial(self) -> None:
+        """The trial service sent the result: prepare the next pour now (home, then the
+        operator), while the client decides what to pour next."""
+        with self._lock:
+            if self._pending:
+                self.prepare_next(self._pending)
+
+    def busy(self) -> str:
+        return self.operator.busy()
+
+    def interrupt(self) -> None:
+        self.operator.cancel()
+
+    def prepare_next(self, reason: str) -> None:
+        """Home (a Ruckig move through the watchdog), then the operator step: block until
+        the operator confirms that the cup is empty and the bottle full. :class:`CellError`
+        if the arm cannot go home (the next trial tries again)."""
+        with self._lock:
+            self.operator.set_state("preparing")
+            try:
+                log.info("robot cell %s: preparing the next pour (%s)", self.name, reason)
+                self._move_home(reason)
+                self.operator.wait_for_operator(reason)
+                self._pending = ""
+            finally:
+                self.operator.set_state("ready")
+
+    def home(self) -> str:
+        with self._lock:
+            return self._move_home("home requested")
+
+    def _move_home(self, reason: str) -> str:
+        arm = self.arm
+        try:
+            arm.enable()
+            st = arm.read_state(timeout_s=self.executor_config.arm_state_timeout_s)
+            if st.status in HARDWARE_STATES:
+                raise CellError(f"robot cell {self.name}: cannot move home ({reason}): arm "
+                                f"{st.status}" + (f" ({st.reason})" if st.reason else "")
+                                + "; clear it on the robot, reset and enable")
+            by_name = dict(zip(st.names, st.positions_rad, strict=True))
+            off = max(abs(by_name[n] - h) for n, h in zip(arm.joint_names,
+                                                         self.geometry.home_q_rad,
+                                                         strict=True))
+            if off <= self.executor_config.home_tolerance_rad:
+                done = f"already home (within {off:.4f} rad)"
+                log.info("robot cell %s: %s (%s)", self.name, done, reason)
+                return done
+            arm.hold()  # the move starts from the measured pose, at rest
+            done = self._executor().move_to(st, self.geometry.home_q_rad, "home")
+        except (DriverError, PlanningError, TrialError, KeyError) as exc:
+            with contextlib.suppress(DriverError):
+                arm.hold()
+            log.error("robot cell %s: move home failed (%s): %s", self.name, reason, exc)
+            raise CellError(f"robot cell {self.name}: move home failed ({reason}): {exc}") \
+                from exc
+        with contextlib.suppress(DriverError):
+            arm.hold()
+        log.info("robot cell %s: %s (%s)", self.name, done, reason)
+        return done

@@ -7,13 +7,17 @@ optional :class:`~baxter_pour.store.TrialStore` (``started`` before anything mov
 ``served``, no campaign: the request's options are the client's bookkeeping, never the
 cell's), answers ``pour/<cell>/info`` with the cell's
 :class:`~drivers.link.messages.CellInfo` (:func:`cell_info`), and holds the liveliness
-token ``pour/<cell>/alive/controller`` through its session.
+token ``pour/<cell>/alive/controller`` through its session. ``pour/<cell>/home`` moves the
+arm home (:meth:`~baxter_pour.cell.interface.Cell.home`), queued as a job on the same
+worker, so never beside a trial; its reply is a :class:`~drivers.link.messages.HomeReply`.
 
 The service is bounded. On the Zenoh callback, before anything waits: a request over
 ``max_request_bytes`` (default :data:`MAX_REQUEST_BYTES`) is refused before it is decoded;
 one that does not decode or validate (see :class:`~drivers.link.messages.TrialRequest`'s
 field limits), whose ``deadline_ns`` has passed, or whose ``trial_id`` is already waiting
-is answered at once; beyond ``max_waiting`` (default :data:`MAX_WAITING`) trials waiting
+is answered at once; so is one that arrives while the cell prepares the next pour or waits
+for the operator (:class:`CellPreparing`, saying what to do: the client waits, not times
+out); beyond ``max_waiting`` (default :data:`MAX_WAITING`) trials waiting
 behind the running one, the reply is "busy". A trial whose deadline passes while it waits
 is never started (result status ``expired``): the deadline is also how a client that went
 away is dropped. Every query is finalised (an explicit ``drop``) on every path, and errors
@@ -43,13 +47,21 @@ from baxter_pour.errors import CellError
 from baxter_pour.store import TrialStore
 from drivers import resources
 from drivers.link import MessageError, keys
-from drivers.link.messages import CellInfo, TrialRequest, TrialResult, decode_json, encode_json
+from drivers.link.messages import (
+    CellInfo,
+    HomeReply,
+    TrialRequest,
+    TrialResult,
+    decode_json,
+    encode_json,
+)
 from drivers.link.session import LinkSession
 
 log = logging.getLogger(__name__)
 
 __all__ = ["ERROR_RING", "MAX_REQUEST_BYTES", "MAX_WAITING", "SERVED_ROLE", "CellBusy",
-           "CellController", "RequestRefused", "ServiceError", "cell_info", "config_digest"]
+           "CellController", "CellPreparing", "RequestRefused", "ServiceError", "cell_info",
+           "config_digest"]
 
 #: Default limit of a trial request's payload, bytes (checked before it is decoded).
 MAX_REQUEST_BYTES = 64 * 1024
@@ -72,6 +84,18 @@ class CellBusy(RequestRefused):
     """A trial request refused because ``max_waiting`` trials already wait."""
 
 
+class CellPreparing(RequestRefused):
+    """A trial request refused at once because the cell is preparing the next pour
+    (moving home) or waiting for the operator (:meth:`~baxter_pour.cell.interface.Cell.
+    busy` says which and what to do): not a timeout; the client waits on
+    ``pour/<cell>/operator/status`` and asks again (:func:`~baxter_pour.cell.client.
+    request_trial` does)."""
+
+
+#: The id a move-home job takes in the queue (one at a time).
+_HOME_JOB = "home"
+
+
 @dataclass(frozen=True)
 class ServiceError:
     """A short record of one request that ended in an error: the exception's type name,
@@ -92,8 +116,13 @@ class ServiceError:
 @dataclass(frozen=True)
 class _Job:
     query: zenoh.Query
-    request: TrialRequest
+    request: TrialRequest | None
+    """None: a move home (``pour/<cell>/home``)."""
     received_ns: int
+
+    @property
+    def id(self) -> str:
+        return self.request.trial_id if self.request is not None else _HOME_JOB
 
 
 def config_digest(cell: Cell) -> str:
@@ -145,6 +174,7 @@ class CellController:
         self._thread: threading.Thread | None = None
         self._qbl: zenoh.Queryable | None = None
         self._info: zenoh.Queryable | None = None
+        self._home: zenoh.Queryable | None = None
         self.served = 0
         self.expired = 0
         self.error_count = 0
@@ -159,6 +189,7 @@ class CellController:
         resources.track(self, "cell-controller", self.cell.name)
         self._thread.start()
         self._qbl = self.session.queryable(keys.trial(self.cell.name), self._on_trial)
+        self._home = self.session.queryable(keys.home(self.cell.name), self._on_home)
         # Last: a client that finds the info queryable finds the trial service too.
         self._info = self.session.queryable(keys.cell_info(self.cell.name), self._on_info)
         log.info("cell %s: serving %s and %s (requests up to %d bytes, %d waiting)",
@@ -179,14 +210,15 @@ class CellController:
 
     def close(self) -> None:
         if self.session.is_open:
-            for entity in (self._qbl, self._info):
+            for entity in (self._qbl, self._info, self._home):
                 if entity is not None:
                     self.session.undeclare(entity)
-        self._qbl = self._info = None
+        self._qbl = self._info = self._home = None
         if self._thread is not None:
             with self._cv:
                 self._stopping = True
                 self._cv.notify_all()
+            self.cell.interrupt()  # a wait for the operator ends: the service closes
             self._thread.join(timeout=60.0)
             self._thread = None
         resources.untrack(self)
@@ -232,6 +264,28 @@ class CellController:
             if not queued:
                 query.drop()
 
+    def _on_home(self, query: zenoh.Query) -> None:
+        """A move home, queued as a job (after the running trial, never beside it)."""
+        queued = False
+        try:
+            with self._cv:
+                if self._stopping:
+                    raise RequestRefused("move home refused: the cell is closing")
+                if _HOME_JOB in self._ids:
+                    raise RequestRefused("a move home is already waiting or running")
+                if len(self._ids) > self.max_waiting:
+                    raise CellBusy(f"busy: move home refused, {len(self._waiting)} job(s) "
+                                   "already wait behind the running one; retry later")
+                self._waiting.append(_Job(query, None, time.time_ns()))
+                self._ids.add(_HOME_JOB)
+                self._cv.notify_all()
+            queued = True
+        except RequestRefused as exc:
+            self._refuse(query, exc, logging.WARNING, "move home refused")
+        finally:
+            if not queued:
+                query.drop()
+
     def _admit(self, query: zenoh.Query) -> bool:
         """Queue ``query``'s trial (True), or answer it now (False; raises to refuse)."""
         payload = query.payload
@@ -244,6 +298,10 @@ class CellController:
         if req.deadline_ns is not None and req.deadline_ns <= now:
             self._expire(query, req, now)
             return False
+        busy = self.cell.busy()
+        if busy:
+            raise CellPreparing(f"trial {req.trial_id} not started: {busy}; ask again when "
+                                f"{keys.operator_status(self.cell.name)} says ready")
         with self._cv:
             if self._stopping:
                 raise RequestRefused(f"trial {req.trial_id}: the cell is closing")
@@ -286,8 +344,11 @@ class CellController:
                 # comes before anything else the cell does.
                 job.query.drop()
                 with self._cv:
-                    self._ids.discard(job.request.trial_id)
+                    self._ids.discard(job.id)
+            was_trial = job.request is not None
             del job
+            if not was_trial:
+                continue
             try:
                 # The next pour gets ready while the result travels.
                 self.cell.after_trial()
@@ -296,6 +357,9 @@ class CellController:
 
     def _serve(self, job: _Job) -> None:
         req, query = job.request, job.query
+        if req is None:
+            self._serve_home(query)
+            return
         now = time.time_ns()
         if req.deadline_ns is not None and req.deadline_ns <= now:
             self._expire(query, req, now)
@@ -308,6 +372,17 @@ class CellController:
         with contextlib.suppress(zenoh.ZError):
             query.reply(query.key_expr, encode_json(result))
         self.served += 1
+
+    def _serve_home(self, query: zenoh.Query) -> None:
+        name = self.cell.name
+        log.info("cell %s: move home requested", name)
+        try:
+            reply = HomeReply(cell=name, ok=True, detail=self.cell.home()[:500])
+        except Exception as exc:  # reported to the client, recorded for the operator
+            record = self._record(exc, logging.ERROR, "move home failed")
+            reply = HomeReply(cell=name, ok=False, detail=f"{record.kind}: {record.message}")
+        with contextlib.suppress(zenoh.ZError):
+            query.reply(query.key_expr, encode_json(reply))
 
     def execute(self, req: TrialRequest) -> TrialResult:
         """Run one requested trial (recorded in the store when there is one, as what the

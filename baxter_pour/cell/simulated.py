@@ -407,6 +407,18 @@ class SimCell(Cell):
         self._warm_up_scale()
         self._dirty = False
 
+    def prepare_next(self, reason: str) -> None:
+        """The next pour of a simulated cell: :meth:`reset` (``reason`` is for the log;
+        the sim needs no operator)."""
+        self.reset()
+
+    def home(self) -> str:
+        """The arm home between trials: a sim reset in place (bottle refilled, cup emptied
+        too), the next trial then starts from it."""
+        with self._lock:
+            self.prepare_next("home requested")
+        return f"sim cell {self.name} reset: arm at home"
+
     def _warm_up_scale(self) -> None:
         """A newly opened or reset sim's first frames went out before the driver read them:
         run it a few frame periods, so that the driver has a current reading. Opening and
@@ -432,7 +444,7 @@ class SimCell(Cell):
         with self._lock, self.reader.trial_running(
                 f"trial {self.trials_run + 1} of sim cell {self.name}"):
             if self._dirty:
-                self.reset()
+                self.prepare_next(f"before trial {self.trials_run + 1}")
             self._time.anchor_onward(self.arm.sim_time_s())  # the trial's stamps start now
             self.trials_run += 1
             self._dirty = True

@@ -6,7 +6,8 @@
 - :mod:`.sim`: ``sim render``;
 - :mod:`.status`: ``status`` (a cell's live nodes and the age of its readings);
 - :mod:`.scale`: ``scale`` (the CAN scale as a node of a cell);
-- :mod:`.loop`: the closed loop: ``cell``, ``trial``, ``learn``, ``campaign``, ``trials``.
+- :mod:`.loop`: the closed loop: ``cell``, ``trial``, ``learn``, ``campaign``, ``trials``;
+- :mod:`.home`: ``home`` (a running cell's arm home) and ``confirm`` (its operator step).
 
 The ``bench`` commands are in :mod:`baxter_pour.bench`.
 """

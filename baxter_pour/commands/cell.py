@@ -9,6 +9,7 @@ import errno
 import logging
 import signal
 import socket
+import sys
 import threading
 from pathlib import Path
 from typing import Any
@@ -86,7 +87,10 @@ def run_cell(args: argparse.Namespace) -> int:
                                        listen=tuple(args.listen or rc.listen),
                                        connect=tuple(args.connect or rc.connect))
             session = stack.enter_context(_open_session(scfg, rc.name))
-            cell = stack.enter_context(RobotCell(rc, session))
+            # The operator confirms each step between pours with Enter here (when this runs
+            # in a terminal) or with `baxter-pour confirm` over Zenoh.
+            terminal = sys.stdin if sys.stdin is not None and sys.stdin.isatty() else None
+            cell = stack.enter_context(RobotCell(rc, session, terminal=terminal))
         else:
             if args.config is not None:
                 raise CommandError("--config FILE is the robot cell's: use it with --robot")

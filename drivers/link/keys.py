@@ -9,6 +9,9 @@
 | ``pour/<cell>/turntable/state``    | :class:`~.messages.TurntableState` | turntable → anyone |
 | ``pour/<cell>/trial``              | queryable, JSON trial request → result | client → cell |
 | ``pour/<cell>/info``               | queryable → :class:`~.messages.CellInfo` | client → cell |
+| ``pour/<cell>/home``               | queryable → :class:`~.messages.HomeReply` | client → cell |
+| ``pour/<cell>/operator/status``    | queryable → ``OperatorStatus``   | anyone → cell      |
+| ``pour/<cell>/operator/confirm``   | queryable, ``OperatorConfirm``   | operator → cell    |
 | ``pour/<cell>/alive/<node>``       | liveliness token                 | every node         |
 
 Cell and node names: 1–64 characters of ``[A-Za-z0-9_-]`` starting with a letter or a
@@ -35,7 +38,10 @@ __all__ = [
     "cell_all",
     "cell_info",
     "cell_of_alive",
+    "home",
     "node_of_alive",
+    "operator_confirm",
+    "operator_status",
     "scale_tare",
     "scale_weight",
     "trial",
@@ -110,6 +116,26 @@ def cell_info(cell: str) -> str:
     """The cell's identity queryable: a JSON :class:`~.messages.CellInfo` (name, real or
     simulated, geometry and config digests, software version, host and pid serving it)."""
     return f"{_cell(cell)}/info"
+
+
+def home(cell: str) -> str:
+    """The cell's move-home queryable (JSON :class:`~.messages.HomeReply`): the arm goes
+    home through the cell service, between trials."""
+    return f"{_cell(cell)}/home"
+
+
+def operator_status(cell: str) -> str:
+    """What the cell waits for between pours (JSON :class:`~.messages.OperatorStatus`):
+    ready, preparing (moving home) or waiting for the operator to empty the cup and refill
+    the bottle."""
+    return f"{_cell(cell)}/operator/status"
+
+
+def operator_confirm(cell: str) -> str:
+    """The operator's confirmation of the step the cell waits for (JSON
+    :class:`~.messages.OperatorConfirm` → :class:`~.messages.OperatorStatus`); a key of its
+    own so that access control can allow it to the operator only."""
+    return f"{_cell(cell)}/operator/confirm"
 
 
 def alive(cell: str, node: str) -> str:

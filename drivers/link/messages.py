@@ -42,6 +42,8 @@ __all__ = [
     "HARDWARE_STATES",
     "MAJOR",
     "MINOR",
+    "OPERATOR_STATES",
+    "OPERATOR_TEXT_MAX_CHARS",
     "OPTIONS_MAX_KEYS",
     "OPTION_KEY_MAX_CHARS",
     "OPTION_VALUE_MAX_CHARS",
@@ -49,8 +51,11 @@ __all__ = [
     "TRIAL_STATUSES",
     "ArmStatus",
     "CellInfo",
+    "HomeReply",
     "JointCommand",
     "JointState",
+    "OperatorConfirm",
+    "OperatorStatus",
     "ScaleState",
     "TareReply",
     "TareRequest",
@@ -522,7 +527,8 @@ def decode(data: bytes | bytearray | memoryview, cls: type[T]) -> T:
     return _decode_body(dec, cls, env.body, env.kind, env.major, env.minor)
 
 
-def encode_json(msg: TrialRequest | TrialResult | CellInfo) -> bytes:
+def encode_json(msg: TrialRequest | TrialResult | CellInfo | OperatorStatus | OperatorConfirm
+                | HomeReply) -> bytes:
     """A service message → JSON bytes in the versioned envelope."""
     return _json_encoder.encode(
         _JsonEnvelope((MAJOR, MINOR), msg.KIND, msgspec.Raw(_json_encoder.encode(msg)))
@@ -541,3 +547,77 @@ def decode_json(data: bytes | bytearray | memoryview | str, cls: type[T]) -> T:
     _check_envelope(major, minor, env.kind, cls.KIND)  # type: ignore[attr-defined]
     dec = _decoder(_json_decoders, msgspec.json.Decoder, cls, minor)
     return _decode_body(dec, cls, env.body, env.kind, major, minor)
+
+
+# ---------------------------------------------------------------- the cell between pours
+
+#: What a cell is doing between pours (:class:`OperatorStatus.state`): ``ready`` for a
+#: trial, ``preparing`` the next pour (moving home), ``waiting`` for the operator.
+OPERATOR_STATES = ("ready", "preparing", "waiting")
+#: At most this many characters in an operator message's text fields.
+OPERATOR_TEXT_MAX_CHARS = 500
+
+
+def _text(field: str, value: str, limit: int = OPERATOR_TEXT_MAX_CHARS) -> None:
+    if len(value) > limit:
+        raise MessageError(f"{field} {_clip(value)} is longer than {limit} characters")
+
+
+class OperatorStatus(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """What a cell waits for between pours (JSON, the reply of
+    ``pour/<cell>/operator/status`` and ``.../confirm``): ``state`` one of
+    :data:`OPERATOR_STATES`; while ``waiting``, the pending step's ``step_id``, what to do
+    (``instructions``), why (``reason``: which pour it follows, an abort) and since when
+    (``since_ns``, wall clock); ``confirmed_by``: who confirmed the step this reply
+    answers (a confirmation's reply)."""
+
+    KIND: ClassVar[str] = "operator_status"
+    cell: str
+    state: str
+    step_id: str = ""
+    instructions: str = ""
+    reason: str = ""
+    since_ns: int = 0
+    confirmed_by: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.cell:
+            raise MessageError("operator status: cell is empty")
+        if self.state not in OPERATOR_STATES:
+            raise MessageError(f"operator status: state {_clip(self.state)} is not one of "
+                               f"{', '.join(OPERATOR_STATES)}")
+        for field in ("step_id", "instructions", "reason", "confirmed_by"):
+            _text(f"operator status: {field}", getattr(self, field))
+        _nonneg("since_ns", self.since_ns)
+
+
+class OperatorConfirm(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The operator's confirmation (JSON, to ``pour/<cell>/operator/confirm``): the
+    ``step_id`` confirmed (empty: whatever step is pending now) and who confirms
+    (``operator``, e.g. ``user@host``, for the cell's log)."""
+
+    KIND: ClassVar[str] = "operator_confirm"
+    step_id: str = ""
+    operator: str = ""
+
+    def __post_init__(self) -> None:
+        if self.step_id and (len(self.step_id) > TRIAL_ID_MAX_CHARS
+                             or _TRIAL_ID.fullmatch(self.step_id) is None):
+            raise MessageError(f"step_id {_clip(self.step_id)} is not 1-{TRIAL_ID_MAX_CHARS} "
+                               "characters of [A-Za-z0-9_-]")
+        _text("operator", self.operator, TRIAL_ID_MAX_CHARS)
+
+
+class HomeReply(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """The reply of ``pour/<cell>/home`` (JSON): whether the arm reached home, and what
+    was done (``detail``)."""
+
+    KIND: ClassVar[str] = "home_reply"
+    cell: str
+    ok: bool
+    detail: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.cell:
+            raise MessageError("home reply: cell is empty")
+        _text("home reply: detail", self.detail)
