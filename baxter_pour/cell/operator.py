@@ -24,6 +24,7 @@ import select
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from typing import Self, TextIO
 
 import zenoh
@@ -68,6 +69,9 @@ class OperatorDesk:
         self._closed = False
         self._entities: list[zenoh.Queryable] = []
         self.steps_confirmed = 0
+        #: Called with the step when a wait starts (progress displays, tests); must not
+        #: block.
+        self.on_wait: Callable[[OperatorStatus], None] | None = None
 
     # -- lifecycle ---------------------------------------------------------------------
     def start(self) -> Self:
@@ -136,6 +140,8 @@ class OperatorDesk:
         where = "press Enter here, or run" if self._tty() else "run"
         log.warning("cell %s waits for the operator (%s): %s; %s `%s`", self.cell, reason,
                     instructions, where, confirm_command(self.cell))
+        if self.on_wait is not None:
+            self.on_wait(step)
         if self._tty():
             assert self.terminal is not None
             print(f"cell {self.cell}: {instructions}; press Enter when done", flush=True)
