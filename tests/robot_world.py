@@ -57,12 +57,19 @@ class PouringWorld:
         self.refill()
 
     def refill(self) -> None:
+        """The operator empties the cup and refills the bottle; returns once the
+        transmitter has measured the emptied cup (two frames later: its filtered value is
+        what a tare takes)."""
         with self.lock:
             self.bottle_g = BOTTLE_G
             self.cup_g = 0.0
             self._last_t: float | None = None
             self._last_flow_t = 0.0
+            frames = self.device.frames_sent
             self.device.set_load(CUP_G, stable=True)
+        deadline = time.monotonic() + 2.0
+        while self.device.frames_sent < frames + 2 and time.monotonic() < deadline:
+            threading.Event().wait(self.device.period_s / 2)
 
     def tilt_rad(self, q: Any) -> float:
         R, _ = self.arm.spout_fk_batch(np.atleast_2d(np.asarray(q, dtype=float)))
@@ -101,14 +108,13 @@ class PouringBaxter(FakeBaxter):
 
 @contextlib.contextmanager
 def refill_on_confirm(world: PouringWorld) -> Iterator[None]:
-    """The operator's physical step: when a cell's operator step is confirmed, the cup was
-    emptied and the bottle refilled (in this process's cells)."""
+    """The operator's physical step: before a cell's operator step is confirmed, the cup
+    is emptied and the bottle refilled (in this process's cells)."""
     original = OperatorDesk.wait_for_operator
 
     def wait(self: OperatorDesk, reason: str, **kw: Any) -> str:
-        who = original(self, reason, **kw)
-        world.refill()
-        return who
+        world.refill()  # what the operator does before confirming
+        return original(self, reason, **kw)
 
     OperatorDesk.wait_for_operator = wait  # type: ignore[method-assign]
     try:
