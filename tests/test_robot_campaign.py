@@ -41,7 +41,8 @@ EXAMPLE = ROOT / "baxter_pour" / "examples" / "robot-cell.toml"
 SHORT = (0.3, 0.5, 0.3, 0.3, 0.5)  # a short pour (about 5 s of plan)
 #: The smallest library the learners start from (n + 2 for the five tilt parameters).
 LIBRARY_POURS = 7
-TARGET_G, TOL_G = 200.0, 60.0
+#: No library pour lands within tolerance (85-389 g): the learner pours.
+TARGET_G, TOL_G = 250.0, 40.0
 
 
 def _config(tmp_path: Path, *, baxter_port: int, listen_port: int, channel: str) -> Path:
@@ -175,11 +176,12 @@ def test_a_whole_campaign_runs_against_the_fake_baxter_in_process(tmp_path: Path
                                  campaign="robot")
             s = run_search(store, runner, lib.X, lib.y, target_g=TARGET_G, tol_g=TOL_G,
                            method="local", campaign="robot", search="robot/local",
-                           max_pours=3, ids0=lib.trial_ids, show=False)
+                           max_pours=4, ids0=lib.trial_ids, show=False)
         rows = store.trials()
     assert len(lib.y) == LIBRARY_POURS
     assert len(set(np.round(lib.y, 1))) == LIBRARY_POURS  # the pours differ: a response
     assert all(row["status"] == "measured" for row in rows), [r["reason"] for r in rows]
+    assert s.pours >= 1  # the learner poured
     assert len(rows) == LIBRARY_POURS + s.pours
     assert s.success, s.summary()
     # An operator step after every pour but the last (which the service's close ends).
@@ -208,7 +210,7 @@ def test_learn_against_a_robot_cell_process_completes_a_campaign(tmp_path: Path)
                          loopback_endpoint(cell_port), "--connect-timeout", "60",
                          "--store", str(tmp_path / "trials.db"), "--library-pours",
                          str(LIBRARY_POURS), "--target", str(TARGET_G), "--tol", str(TOL_G),
-                         "--max-pours", "3"])
+                         "--max-pours", "4"])
         assert code == 0
         assert len(op.confirmed) >= LIBRARY_POURS - 1
         with TrialStore(tmp_path / "trials.db") as store:
