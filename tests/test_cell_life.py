@@ -13,6 +13,7 @@ from typing import Any, Self
 
 import numpy as np
 import pytest
+from test_trial_executor import CELL, JOINTS, SHORT, ManualClock
 
 from baxter_pour.cell import (
     CellController,
@@ -33,26 +34,8 @@ from drivers.arm.kinematic import KinematicArm
 from drivers.link import SessionError
 from drivers.link.messages import ArmStatus, JointState, ScaleState, TrialRequest, WeightReading
 from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
-from trajectories.cell import CellGeometry
 from trajectories.limits import urdf_joint_limits
 from trajectories.robot import load_arm
-
-CELL = CellGeometry()
-JOINTS = ("left_s0", "left_s1", "left_e0", "left_e1", "left_w0", "left_w1", "left_w2")
-SHORT = (0.3, 0.5, 0.3, 0.3, 0.5)  # a short pour (about 5 s of plan)
-
-
-class ManualClock:
-    simulated = True
-
-    def __init__(self) -> None:
-        self.t = 0.0
-
-    def now_s(self) -> float:
-        return self.t
-
-    def sleep_until(self, t_s: float) -> None:
-        self.t = max(self.t, t_s)
 
 
 class Scale:
@@ -352,3 +335,22 @@ def test_the_sim_cell_prepares_each_pour_after_the_first_with_its_reset(
         assert reasons == []
         assert cell.run_trial(SHORT).ok
     assert reasons == ["before trial 2"]
+
+
+def test_the_operator_messages_validate_themselves() -> None:
+    from drivers.link import MessageError
+    from drivers.link.messages import (
+        OperatorConfirm,
+        OperatorStatus,
+        decode_json,
+        encode_json,
+    )
+
+    st = OperatorStatus(cell="life", state="waiting", step_id="abc", instructions="x")
+    assert decode_json(encode_json(st), OperatorStatus) == st
+    with pytest.raises(MessageError, match="'sleeping' is not one of ready, preparing"):
+        OperatorStatus(cell="life", state="sleeping")
+    with pytest.raises(MessageError, match="step_id"):
+        OperatorConfirm(step_id="a/b")
+    with pytest.raises(MessageError, match="longer than 64"):
+        OperatorConfirm(operator="x" * 65)

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from robot_world import PouringBaxter, lab
+from test_robot_cell import _config
 
 from baxter_pour.campaign import LibraryConfig, LinkRunner, ensure_library, run_search
 from baxter_pour.campaign.runner import wait_for_cell
@@ -37,24 +38,11 @@ from drivers.link.messages import JointState
 from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 
 ROOT = Path(__file__).resolve().parents[1]
-EXAMPLE = ROOT / "baxter_pour" / "examples" / "robot-cell.toml"
 SHORT = (0.3, 0.5, 0.3, 0.3, 0.5)  # a short pour (about 5 s of plan)
 #: The smallest library the learners start from (n + 2 for the five tilt parameters).
 LIBRARY_POURS = 7
 #: No library pour lands within tolerance (85-389 g): the learner pours.
 TARGET_G, TOL_G = 250.0, 40.0
-
-
-def _config(tmp_path: Path, *, baxter_port: int, listen_port: int, channel: str) -> Path:
-    text = EXAMPLE.read_text()
-    text = text.replace('"tcp/127.0.0.1:7447"', f'"{loopback_endpoint(baxter_port)}"')
-    text = text.replace('"tcp/127.0.0.1:7460"', f'"{loopback_endpoint(listen_port)}"')
-    text = text.replace('interface = "socketcan"', 'interface = "virtual"')
-    text = text.replace('channel = "can0"', f'channel = "{channel}"')
-    text = text.replace("settle_min_s = 1.0", "settle_min_s = 0.3")
-    path = tmp_path / "robot.toml"
-    path.write_text(text)
-    return path
 
 
 class ZenohOperator:
@@ -147,9 +135,11 @@ def test_after_an_aborted_pour_the_next_trial_homes_first(tmp_path: Path) -> Non
         held = np.asarray(cell.arm.read_state().positions_rad)
         off = np.max(np.abs(held - np.asarray(cell.geometry.home_q_rad)))
         assert off > 0.2  # left mid-pour
-        n_before = len(fake.commands)
+        n_before, enables_before = len(fake.commands), fake.enable_requests
         second = cell.run_trial(SHORT)
         assert second.status is TrialStatus.OK, second.reason
+        # Enabled again before the trial (the settings re-sent), not only at start.
+        assert fake.enable_requests > enables_before
         assert len(op.confirmed) == 1  # one operator step, before the second pour
         # The move home went first: commands from the held pose to home, each step small.
         home_move = np.asarray([c.command for c in fake.commands[n_before:]])
