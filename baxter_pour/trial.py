@@ -429,15 +429,20 @@ class TrialExecutor:
         checked against ``tracking_error_max_rad``). :class:`~drivers.arm.stream.
         StreamAborted`, :class:`~trajectories.errors.PlanningError` or :class:`TrialError`
         if it cannot; returns what it did."""
+        from trajectories.limits import urdf_joint_limits
         from trajectories.move import plan_joint_move
 
+        limits = urdf_joint_limits()
+        if tuple(self.arm.joint_names) != tuple(limits.joint_names):
+            raise TrialError(f"{what}: the arm's joints {self.arm.joint_names} are not the "
+                             f"planner's {limits.joint_names}")
         by_name = dict(zip(state.names, state.positions_rad, strict=True))
         try:
             q0 = [by_name[n] for n in self.arm.joint_names]
         except KeyError as exc:
             raise TrialError(f"{what}: arm state lacks joint {exc}") from exc
         cfg = self.config
-        move = plan_joint_move(q0, list(target_rad), rate_hz=cfg.rate_hz)
+        move = plan_joint_move(q0, list(target_rad), limits, rate_hz=cfg.rate_hz)
         logger.info("%s: %.2f s jerk-limited move to %s", what, move.duration_s,
                     [round(v, 4) for v in move.end_rad])
         stream_joint_trajectory(

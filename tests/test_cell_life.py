@@ -354,3 +354,25 @@ def test_the_operator_messages_validate_themselves() -> None:
         OperatorConfirm(step_id="a/b")
     with pytest.raises(MessageError, match="longer than 64"):
         OperatorConfirm(operator="x" * 65)
+
+
+def test_a_joint_move_is_jerk_limited_from_start_to_target_at_rest() -> None:
+    from trajectories.errors import InfeasiblePour
+    from trajectories.move import plan_joint_move
+
+    limits = urdf_joint_limits()
+    start = list(CELL.home_q_rad)
+    start[0] += 0.4
+    start[5] -= 0.3
+    move = plan_joint_move(start, CELL.home_q_rad, limits, rate_hz=100.0)
+    q, qd = np.asarray(move.q_rad), np.asarray(move.qd_rad_s)
+    assert q[0] == pytest.approx(start)
+    assert q[-1] == pytest.approx(list(CELL.home_q_rad), abs=1e-12)
+    assert np.all(qd[-1] == 0.0)
+    assert move.t_s[1] - move.t_s[0] == pytest.approx(0.01)
+    assert move.t_s[-1] >= move.duration_s > 0.3
+    assert np.all(np.abs(qd) <= limits.velocity_rad_s * (1 + 1e-6))
+    acc = np.diff(qd, axis=0) / 0.01
+    assert np.all(np.abs(acc) <= limits.acceleration_rad_s2 * 1.05)
+    with pytest.raises(InfeasiblePour, match="target pose"):
+        plan_joint_move(start, [float("nan")] * 7, limits)
