@@ -24,14 +24,16 @@ from baxter_pour.cell import (
     operator_status,
     request_home,
     request_trial,
+    wait_for_info,
 )
 from baxter_pour.cell import client as client_module
+from baxter_pour.cell.client import wait_for_queryable
 from baxter_pour.cell.interface import Cell, Tilt
 from baxter_pour.cli import main
 from baxter_pour.errors import CellError
 from baxter_pour.trial import ExecutorConfig, TrialExecutor, TrialOutcome, TrialStatus
 from drivers.arm.kinematic import KinematicArm
-from drivers.link import SessionError
+from drivers.link import SessionError, keys
 from drivers.link.messages import ArmStatus, JointState, ScaleState, TrialRequest, WeightReading
 from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 from trajectories.limits import urdf_joint_limits
@@ -156,6 +158,8 @@ def test_the_operator_step_blocks_until_it_is_answered_over_zenoh(
     done: list[str] = []
     with OperatorDesk("life", server) as desk:
         desk.on_wait = lambda _st: waiting.set()
+        # The client's session reaches the desk (a query before that gets no reply).
+        assert wait_for_queryable(client, keys.operator_confirm("life"), 10.0)
         assert operator_status(client, "life").state == "ready"
         with pytest.raises(SessionError, match="nothing to confirm"):
             confirm_operator(client, "life")
@@ -262,6 +266,7 @@ def test_the_service_says_the_cell_waits_for_the_operator_and_the_client_waits(
     monkeypatch.setattr(client_module, "wait_until_ready", wait_until_ready)
     with OperatorCell("life", server) as cell, CellController(cell, server):
         cell.operator.on_wait = lambda _st: waiting.set()
+        wait_for_info(client, "life", 10.0)
         first = request_trial(client, "life", TrialRequest(trial_id="t1", tilt=list(SHORT),
                                                            target_g=0.0), timeout_s=10.0)
         assert first.measured_g == 101.0
@@ -311,6 +316,7 @@ def test_home_over_zenoh_moves_a_running_cell_home(
     with SimCell("life", session=server) as cell, CellController(cell, server):
         out = cell.run_trial(SHORT)
         assert out.ok, out.reason
+        assert wait_for_queryable(client, keys.home("life"), 10.0)
         reply = request_home(client, "life", timeout_s=60.0)
         assert reply.ok, reply.detail
         assert "arm at home" in reply.detail

@@ -66,18 +66,19 @@ class ZenohOperator:
 
     def _run(self) -> None:
         while not self.stop.is_set():
-            if self.poll_s is None:
-                if not self.step.wait(0.5):
-                    continue
-                self.step.clear()
-            else:
+            if self.poll_s is not None:
                 self.stop.wait(self.poll_s)
-            with contextlib.suppress(SessionError):
+            elif not self.step.wait(0.5):
+                continue
+            try:
                 st = operator_status(self.session, self.cell, timeout_s=2.0)
                 if st.state == "waiting":
                     done = confirm_operator(self.session, self.cell, operator="tester",
                                             step_id=st.step_id, timeout_s=2.0)
                     self.confirmed.append(done.step_id)
+                    self.step.clear()
+            except SessionError:  # not reached yet, or the step ended: look again
+                self.stop.wait(0.05)
 
     def __enter__(self) -> ZenohOperator:
         self.session.open()
