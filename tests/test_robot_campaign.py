@@ -77,6 +77,8 @@ class ZenohOperator:
                                             step_id=st.step_id, timeout_s=2.0)
                     self.confirmed.append(done.step_id)
                     self.step.clear()
+                else:
+                    self.stop.wait(0.05)
             except SessionError:  # not reached yet, or the step ended: look again
                 self.stop.wait(0.05)
 
