@@ -173,6 +173,19 @@ class TrialOutcome:
     def ok(self) -> bool:
         return self.status is TrialStatus.OK
 
+    @classmethod
+    def failed(cls, tilt: Any, reason: str, *, simulated: bool) -> TrialOutcome:
+        """A trial that failed before the executor ran (nothing moved for it), e.g. the
+        cell could not prepare the pour."""
+        raw = tilt.to_array() if isinstance(tilt, TiltParams) else tilt
+        now = time.time_ns()
+        logger.warning("trial failed: %s", reason)
+        return cls(status=TrialStatus.FAILED, reason=reason,
+                   params=tuple(float(v) for v in np.asarray(raw, dtype=float).reshape(-1)),
+                   measured_g=None, scale_state="", tracking_error_rad=math.nan,
+                   plan_digest="", plan_duration_s=math.nan, started_ns=now,
+                   finished_ns=now, timings_s={}, simulated=simulated)
+
     def to_result(self, trial_id: str) -> TrialResult:
         return TrialResult(
             trial_id=trial_id,

@@ -133,8 +133,15 @@ def test_after_an_aborted_pour_the_next_trial_homes_first(tmp_path: Path) -> Non
         assert first.status is TrialStatus.ABORTED, first.reason
         assert "arm endpoint lost" in first.reason
         assert "arm held in place, no retreat (arm lost" in first.reason
-        lost.clear()
         cell.on_step = None
+        # Still lost: the pour cannot be prepared (the move home aborts): failed, nothing
+        # poured, and the cell tries again before the next trial.
+        unprepared = cell.run_trial(SHORT)
+        assert unprepared.status is TrialStatus.FAILED
+        assert "could not be prepared" in unprepared.reason
+        assert "move home failed" in unprepared.reason
+        assert op.confirmed == []
+        lost.clear()
         held = np.asarray(cell.arm.read_state().positions_rad)
         off = np.max(np.abs(held - np.asarray(cell.geometry.home_q_rad)))
         assert off > 0.2  # left mid-pour

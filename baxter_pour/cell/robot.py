@@ -233,7 +233,11 @@ class RobotCell(Cell):
             raise CellError(f"robot cell {self.name!r} is not started")
         with self._lock:
             if self._pending:
-                self.prepare_next(self._pending)
+                try:
+                    self.prepare_next(self._pending)
+                except CellError as exc:  # nothing moved for this trial: say why
+                    return log_outcome(self.name, TrialOutcome.failed(
+                        tilt, f"the pour could not be prepared: {exc}", simulated=False))
             try:
                 self._arm.enable()  # Baxter's one-shot settings again, before every trial
             except DriverError as exc:  # the executor refuses a disabled arm, saying so
