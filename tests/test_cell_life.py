@@ -382,3 +382,28 @@ def test_a_joint_move_is_jerk_limited_from_start_to_target_at_rest() -> None:
     assert np.all(np.abs(acc) <= limits.acceleration_rad_s2 * 1.05)
     with pytest.raises(InfeasiblePour, match="target pose"):
         plan_joint_move(start, [float("nan")] * 7, limits)
+
+
+def test_the_operator_step_is_confirmed_with_enter_on_the_cells_terminal() -> None:
+    import os
+
+    master, slave = os.openpty()
+    terminal = os.fdopen(slave, "r")
+    waiting = threading.Event()
+    done: list[str] = []
+    try:
+        desk = OperatorDesk("life", terminal=terminal).start()
+        desk.on_wait = lambda _st: waiting.set()
+        waiter = threading.Thread(target=lambda: done.append(desk.wait_for_operator("t")))
+        waiter.start()
+        try:
+            assert waiting.wait(10.0)
+            assert waiter.is_alive()
+            os.write(master, b"\n")
+        finally:
+            waiter.join(10.0)
+        assert done == ["terminal"]
+        desk.close()
+    finally:
+        terminal.close()
+        os.close(master)
