@@ -234,7 +234,11 @@ def test_failed_20_mb_requests_are_answered_at_once_and_their_memory_released(
     payload = _envelope(_request(trial_id="x" * (20 * MB)))
     with TrialStore(tmp_path / "cell.db") as store, \
             serving(cell, store, **limits) as (ctl, client):
-        for _ in range(4):  # Zenoh's per-thread buffers reach their size (then stay)
+        # Zenoh's per-thread receive buffers reach their size, then stay: one more of its
+        # threads taking a 20 MB query for the first time is 20 MB of RSS that is no leak
+        # (seen after 4 warm-up requests), so warm every thread up first.
+        warm_up = 12
+        for _ in range(warm_up):
             _ask(client, cell.name, payload)
         rss0 = _rss_bytes()
         for i in range(8):
@@ -249,8 +253,8 @@ def test_failed_20_mb_requests_are_answered_at_once_and_their_memory_released(
             assert elapsed < bound_s, f"request {i}: answered after {elapsed * 1e3:.0f} ms"
         growth = _rss_bytes() - rss0
         assert growth < 20 * MB, f"RSS grew {growth / MB:.1f} MB over 8 failed requests"
-        assert len(ctl.errors) == 13
-        assert ctl.error_count == 13
+        assert len(ctl.errors) == 1 + warm_up + 8  # serving()'s own warm-up query first
+        assert ctl.error_count == 1 + warm_up + 8
         assert all(isinstance(e, ServiceError) and len(e.message) <= 200 for e in ctl.errors)
         assert store.trials() == []
 
