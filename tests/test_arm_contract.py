@@ -70,9 +70,10 @@ def kinematic_endpoint() -> Iterator[Target]:
 def fake_baxter_endpoint() -> Iterator[Target]:
     from drivers.baxter.fake import fake_baxter_cell
 
-    with fake_baxter_cell(cell="contract-baxter", home_rad=HOME, watchdog=WATCHDOG) as (
-        port, _fake
-    ):
+    # drop_first=0: the contract sends single commands; the lost first message of a new
+    # bridge link is tested in test_baxter_bridge.py.
+    with fake_baxter_cell(cell="contract-baxter", home_rad=HOME, watchdog=WATCHDOG,
+                          drop_first=0) as (port, _fake):
         yield Target("contract-baxter", "left", port, BAXTER_LEFT_JOINTS, HOME,
                      baxter_left_arm_limits(), WATCHDOG)
 

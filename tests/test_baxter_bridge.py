@@ -19,7 +19,8 @@ HOME = [0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0]
 def test_joint_command_key_has_the_hex_type_and_md5() -> None:
     assert ros1.JOINT_COMMAND.hex == "6261787465725f636f72655f6d7367732f4a6f696e74436f6d6d616e64"
     assert ros1.JOINT_COMMAND.md5 == "19bfec8434dd568ab3c633d187c36f2e"
-    assert ros1.bridge_key(ros1.JOINT_COMMAND, "/robot/limb/left/joint_command") == (
+    assert ros1.bridge_key(ros1.JOINT_COMMAND, "/robot/limb/left/joint_command",
+                           ros1.BridgeFormat.NAMESPACED, "*") == (
         "6261787465725f636f72655f6d7367732f4a6f696e74436f6d6d616e64/"
         "19bfec8434dd568ab3c633d187c36f2e/*/robot/limb/left/joint_command"
     )
@@ -57,19 +58,19 @@ def test_connect_sets_timeout_and_speed_enable_is_confirmed_and_commands_arrive(
         )
         arm = BaxterArm(BaxterConfig(command_timeout_s=0.25, speed_ratio=0.8), session)
         with session, arm:
+            arm.enable(timeout_s=5.0)  # re-sends the settings the fake lost at first
+            assert fake.enabled
             assert fake.got_timeout.wait(5.0)
             assert fake.got_speed_ratio.wait(5.0)
             assert fake.command_timeout_s == pytest.approx(0.25)
             assert fake.speed_ratio == pytest.approx(0.8)
-            arm.enable(timeout_s=5.0)
-            assert fake.enabled
             state = arm.read_state(timeout_s=5.0)
             assert state.names == list(arm.joint_names)
             assert state.positions_rad == pytest.approx(HOME)
             q = list(HOME)
             q[0] = 0.3
-            arm.send(q)
-            for _ in range(200):  # each read waits for the fake's next joint_states
+            for _ in range(200):  # streamed, as the executor does; each read waits for the
+                arm.send(q)      # fake's next joint_states
                 state = arm.read_state(timeout_s=1.0)
                 if state.positions_rad[0] == pytest.approx(0.3):
                     break
@@ -93,7 +94,7 @@ def test_enable_without_confirmation_is_an_arm_error() -> None:
         with pytest.raises(NotConnected):
             arm.send(HOME)
         with session, arm:
-            fake.estop = True
+            fake.press_estop()
             with pytest.raises(ArmError, match="did not confirm enabled=True"):
                 arm.enable(timeout_s=0.3)
 
@@ -104,7 +105,7 @@ def test_an_unconfirmed_enable_is_re_sent_until_confirmed(
     re-sends (with the one-shot settings) until robot/state confirms, logging each retry."""
     port = free_port()
     with FakeBaxter(port) as fake:
-        fake.drop_enables = 2
+        fake.drop_first = 2
         session = LinkSession(
             SessionConfig(listen=(loopback_endpoint(free_port()),),
                           connect=(loopback_endpoint(port),)),
@@ -114,7 +115,8 @@ def test_an_unconfirmed_enable_is_re_sent_until_confirmed(
         with session, arm, caplog.at_level(logging.INFO, logger="drivers.baxter.arm"):
             arm.enable(timeout_s=5.0)
             assert fake.enabled
-            assert fake.enable_requests >= 3
+            assert fake.dropped["robot/set_super_enable"] == 2  # the first two were lost
+            assert fake.enable_requests >= 1
     retries = [r for r in caplog.records if "re-sending" in r.getMessage()]
     assert len(retries) >= 2
     assert "enabled=True not confirmed after 1 send(s)" in retries[0].getMessage()

@@ -104,7 +104,9 @@ def test_a_robot_cell_pours_against_a_fake_baxter_and_a_virtual_scale(tmp_path: 
     assert result.scale_state == "ok"
     assert commands_at_ramp_end.is_set()
     # Every streamed sample reached the fake Baxter as a ROS1 JointCommand, in order.
-    assert len(commands) == len(steps) > RAMP_STEPS
+    # (the fake bridge loses the first one, as the real one does before Baxter's TCPROS link)
+    lost = fake.dropped.get("robot/limb/left/joint_command", 0)
+    assert len(commands) + lost == len(steps) > RAMP_STEPS
     assert result.plan_duration_s is not None
     assert result.timings_s["stream"] >= 0.9 * result.plan_duration_s  # paced in wall time
     assert result.tracking_error_rad is not None

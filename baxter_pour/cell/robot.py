@@ -46,7 +46,7 @@ class RobotCellConfig:
         listen = ["tcp/127.0.0.1:7460"]
         loopback_only = true            # false: endpoints on other hosts allowed
         [baxter]                        # any BaxterConfig field
-        namespace = "*"
+        namespace = "baxter"            # the bridge's --bridge_namespace (never *)
         speed_ratio = 1.0
         [scale]                         # any ScaleConfig field, plus the profile's node_id
         interface = "socketcan"

@@ -32,6 +32,7 @@ import zenoh
 
 from drivers.arm.interface import ArmInterface
 from drivers.baxter import ros1
+from drivers.baxter.discovery import BridgeInfo, discover_bridge
 from drivers.errors import ArmError, NotConnected
 from drivers.limits import BAXTER_COMMAND_TIMEOUT_S, BAXTER_LEFT_JOINTS
 from drivers.link.messages import JointState
@@ -49,13 +50,21 @@ logger = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class BaxterConfig:
-    """``namespace``: zenoh-bridge-ros1's namespace (``*`` unless it was started with one).
+    """``namespace``: zenoh-bridge-ros1's ``--bridge_namespace`` (a NAMESPACED bridge; never
+    ``*``: commands there reach every bridge); None: the one discovery finds.
+    ``bridge_format``: ``"namespaced"`` or ``"legacy"`` (:class:`~drivers.baxter.ros1.
+    BridgeFormat`); None: as discovered; set, a bridge of the other format is an error.
+    ``discover``: read the format, namespace and md5s from the bridge's beacons at connect
+    (False: the configured format and namespace, the RSDK 1.2 definitions).
     ``command_timeout_s``: Baxter's joint_command_timeout. ``speed_ratio``: POSITION_MODE
     speed (0–1; Baxter's default 0.3 is too slow for a time-optimal trajectory)."""
 
     limb: str = "left"
     joint_names: tuple[str, ...] = BAXTER_LEFT_JOINTS
-    namespace: str = "*"
+    namespace: str | None = None
+    bridge_format: str | None = None
+    discover: bool = True
+    discovery_timeout_s: float = 3.0
     mode: int = POSITION_MODE
     command_timeout_s: float = BAXTER_COMMAND_TIMEOUT_S
     speed_ratio: float = 1.0
@@ -74,9 +83,24 @@ class BaxterConfig:
             raise ArmError(f"command_timeout_s {self.command_timeout_s} must be > 0")
         if not self.resend_period_s > 0:
             raise ArmError(f"resend_period_s {self.resend_period_s} must be > 0")
+        if not self.discovery_timeout_s > 0:
+            raise ArmError(f"discovery_timeout_s {self.discovery_timeout_s} must be > 0")
+        formats = [f.value for f in ros1.BridgeFormat]
+        if self.bridge_format is not None and self.bridge_format not in formats:
+            raise ArmError(f"bridge_format {self.bridge_format!r} is not one of {formats}")
+        if self.namespace is not None:
+            ros1.check_command_namespace(self.namespace)
+        if self.format is ros1.BridgeFormat.LEGACY and self.namespace is not None:
+            raise ArmError(f"namespace {self.namespace!r} with bridge_format 'legacy': a "
+                           f"released bridge has no namespace ({self.format.layout})")
+        if not self.discover and (self.format is None or (
+                self.format is ros1.BridgeFormat.NAMESPACED and self.namespace is None)):
+            raise ArmError("discover = false needs bridge_format (and, namespaced, the "
+                           "namespace) in the cell's [baxter] section")
 
-    def key(self, ros_type: ros1.RosType, topic: str) -> str:
-        return ros1.bridge_key(ros_type, topic, self.namespace)
+    @property
+    def format(self) -> ros1.BridgeFormat | None:
+        return None if self.bridge_format is None else ros1.BridgeFormat(self.bridge_format)
 
 
 class BaxterArm(ArmInterface):
@@ -100,19 +124,21 @@ class BaxterArm(ArmInterface):
         c = self.config
         limb = f"robot/limb/{c.limb}"
         s = self.session
-        self._cmd_pub = s.publisher(c.key(ros1.JOINT_COMMAND, f"{limb}/joint_command"),
+        self._resolve_bridge()
+        self._cmd_pub = s.publisher(self._key(ros1.JOINT_COMMAND, f"{limb}/joint_command"),
                                     COMMAND_QOS)
-        self._enable_pub = s.publisher(c.key(ros1.BOOL, "robot/set_super_enable"), SERVICE_QOS)
+        self._enable_pub = s.publisher(self._key(ros1.BOOL, "robot/set_super_enable"),
+                                       SERVICE_QOS)
         self._entities += [self._cmd_pub, self._enable_pub]
-        self._entities.append(s.subscribe(c.key(ros1.JOINT_STATE, "robot/joint_states"),
+        self._entities.append(s.subscribe(self._key(ros1.JOINT_STATE, "robot/joint_states"),
                                           self._on_joint_states))
-        self._entities.append(s.subscribe(c.key(ros1.ASSEMBLY_STATE, "robot/state"),
+        self._entities.append(s.subscribe(self._key(ros1.ASSEMBLY_STATE, "robot/state"),
                                           self._on_robot_state))
         f64 = ros1.FLOAT64.cls()
         self._settings: list[tuple[zenoh.Publisher, bytes]] = []
         for topic, value in (("joint_command_timeout", c.command_timeout_s),
                              ("set_speed_ratio", c.speed_ratio)):
-            pub = s.publisher(c.key(ros1.FLOAT64, f"{limb}/{topic}"), SERVICE_QOS)
+            pub = s.publisher(self._key(ros1.FLOAT64, f"{limb}/{topic}"), SERVICE_QOS)
             self._entities.append(pub)
             if not wait_matching(pub, c.connect_timeout_s):
                 raise self._fault(f"nobody subscribes to {limb}/{topic} on the bridge within "
@@ -123,6 +149,46 @@ class BaxterArm(ArmInterface):
             raise self._fault(f"nobody subscribes to robot/set_super_enable within "
                               f"{c.connect_timeout_s} s")
         self._connected = True
+
+    # -- keys: the bridge's format, namespace and the robot's md5s ------------------------
+    _TOPICS = ("robot/joint_states", "robot/state", "robot/set_super_enable")
+
+    def _resolve_bridge(self) -> None:
+        """The format, namespace and per-topic types the keys use: discovered (checked
+        against the configuration) or configured."""
+        c = self.config
+        self._types: dict[str, ros1.RosType] = {}
+        self.bridge: BridgeInfo | None = None
+        if not c.discover:
+            assert c.format is not None  # BaxterConfig checks it
+            self._format, self._namespace = c.format, c.namespace
+            return
+        info = discover_bridge(self.session, c.discovery_timeout_s, namespace=c.namespace,
+                               topics=(*self._TOPICS, f"robot/limb/{c.limb}/joint_command"))
+        if c.format is not None and info.format is not c.format:
+            raise self._fault(
+                f"the bridge speaks {info.format.value} keys ({info.format.layout}), the cell "
+                f"is configured for {c.format.value} ({c.format.layout}): set [baxter] "
+                f"bridge_format = {info.format.value!r} or run the other bridge")
+        if info.namespace is not None:
+            ros1.check_command_namespace(info.namespace)
+        self.bridge = info
+        self._format, self._namespace = info.format, info.namespace
+
+    def _key(self, expected: ros1.RosType, topic: str) -> str:
+        """The key of ``topic``, with the definition the robot uses for it (by its md5 in
+        discovery; :class:`~drivers.baxter.ros1.UnknownMd5` naming both sums if unknown)."""
+        md5 = None if self.bridge is None else self.bridge.md5(topic)
+        ros_type = ros1.resolve(expected, md5, topic)
+        if ros_type is not expected:
+            logger.info("baxter %s arm: %s uses %s %s (md5 %s)", self.config.limb, topic,
+                        ros_type.name, ros_type.release, ros_type.md5)
+        self._types[topic.strip("/")] = ros_type
+        return ros1.bridge_key(ros_type, topic, self._format, self._namespace)
+
+    def _type(self, topic: str, default: ros1.RosType) -> ros1.RosType:
+        """The definition :meth:`_key` chose for ``topic``."""
+        return self._types.get(topic, default)
 
     def _fault(self, message: str) -> ArmError:
         logger.error("baxter %s arm: %s", self.config.limb, message)
@@ -160,7 +226,7 @@ class BaxterArm(ArmInterface):
             self._state_lock.notify_all()
 
     def _on_robot_state(self, sample: zenoh.Sample) -> None:
-        msg = ros1.from_sample(ros1.ASSEMBLY_STATE, sample)
+        msg = ros1.from_sample(self._type("robot/state", ros1.ASSEMBLY_STATE), sample)
         if msg is None:
             return
         with self._enabled_cond:
