@@ -109,3 +109,59 @@ def test_a_discovered_wildcard_namespace_is_refused(port: int) -> None:
         with pytest.raises(ArmError, match="is a wildcard"):
             arm.connect()
         arm.close()
+
+
+# -- RSDK versions: the md5 the robot uses picks the definition ---------------------------
+def test_an_rsdk_1_1_robot_state_arrives_and_enable_is_confirmed(port: int) -> None:
+    with FakeBaxter(port, rsdk="1.1", home_rad=HOME) as fake, _session(port) as s:
+        arm = BaxterArm(BaxterConfig(), s)
+        with arm:
+            assert arm.bridge is not None
+            assert arm.bridge.md5("robot/state") == ros1.ASSEMBLY_STATE_RSDK_1_1.md5
+            assert ros1.ASSEMBLY_STATE_RSDK_1_1.md5 != ros1.ASSEMBLY_STATE.md5
+            arm.enable(timeout_s=5.0)
+            assert fake.enabled
+    msg = ros1.deserialize(ros1.ASSEMBLY_STATE_RSDK_1_1, ros1.serialize(
+        ros1.ASSEMBLY_STATE_RSDK_1_1, fake.assembly_state()))
+    assert ros1.assembly_ready(msg) is None  # RSDK 1.1 has no ready field
+
+
+def test_an_unknown_md5_is_an_error_naming_both_sums(port: int) -> None:
+    odd = "0123456789abcdef0123456789abcdef"
+    with FakeBaxter(port, md5_override={"baxter_core_msgs/AssemblyState": odd}), \
+            _session(port) as s:
+        arm = BaxterArm(BaxterConfig(), s)
+        with pytest.raises(ros1.UnknownMd5) as err:
+            arm.connect()
+        arm.close()
+    message = str(err.value)
+    assert odd in message
+    assert ros1.ASSEMBLY_STATE.md5 in message
+    assert ros1.ASSEMBLY_STATE_RSDK_1_1.md5 in message
+    assert "robot/state" in message
+
+
+def test_the_fake_drops_the_first_enable_and_the_re_send_gets_through(port: int) -> None:
+    with FakeBaxter(port) as fake, _session(port) as s:  # drop_first=1: the robot's way
+        with BaxterArm(BaxterConfig(resend_period_s=0.05), s) as arm:
+            arm.enable(timeout_s=5.0)
+        assert fake.dropped["robot/set_super_enable"] == 1
+        assert fake.enabled
+
+
+def test_a_bridge_without_beacons_is_not_found_by_the_driver(port: int) -> None:
+    with FakeBaxter(port, beacons=False), _session(port) as s:
+        arm = BaxterArm(BaxterConfig(discovery_timeout_s=0.3), s)
+        with pytest.raises(BridgeNotFound, match=r"within 0\.3 s"):
+            arm.connect()
+        arm.close()
+
+
+def test_discovery_can_be_off_with_the_format_configured(port: int) -> None:
+    with FakeBaxter(port, beacons=False, bridge_format="legacy") as fake, _session(port) as s:
+        with BaxterArm(BaxterConfig(discover=False, bridge_format="legacy"), s) as arm:
+            assert arm.bridge is None
+            arm.enable(timeout_s=5.0)
+        assert fake.enabled
+    with pytest.raises(ArmError, match="discover = false needs bridge_format"):
+        BaxterConfig(discover=False)

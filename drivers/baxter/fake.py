@@ -120,12 +120,17 @@ class FakeBaxter:
     """``FakeBaxter(port, bridge_format="legacy", rsdk="1.1", ...)``; see the module doc.
 
     Events a test triggers: :meth:`press_estop`, :meth:`release_estop`, :meth:`disable`,
-    :meth:`fault`, :meth:`set_ready`, :meth:`reconnect`."""
+    :meth:`fault`, :meth:`set_ready`, :meth:`reconnect`. Faults to inject (e.g. for
+    ``doctor``): no bridge (do not open it, or ``beacons=False``), the other key format
+    (``bridge_format``), an RSDK 1.1 robot (``rsdk="1.1"``), a wildcard bridge
+    (``namespace="*"``), an unknown robot version (``md5_override``), e-stop, disabled, not
+    ready, slow ``joint_states`` (``rate_hz``), lost first messages (``drop_first``)."""
 
     def __init__(self, port: int, *, bridge_format: FakeFormat | str = FakeFormat.NAMESPACED,
                  namespace: str = "baxter", rsdk: str = "1.2", rate_hz: float = 100.0,
                  home_rad: Sequence[float] | None = None, limb: str = "left",
-                 drop_first: int = 1, beacons: bool = True, gripper_every: int = 10) -> None:
+                 drop_first: int = 1, beacons: bool = True, gripper_every: int = 10,
+                 md5_override: dict[str, str] | None = None) -> None:
         if rsdk not in ("1.1", "1.2"):
             raise ValueError(f"rsdk {rsdk!r} is not '1.1' or '1.2'")
         if rate_hz <= 0:
@@ -139,7 +144,10 @@ class FakeBaxter:
         self.drop_first = drop_first
         """Messages lost on each subscribed topic before the TCPROS link is up."""
         self.beacons = beacons
+        """False: no discovery beacons (a bridge whose discovery is blocked)."""
         self.gripper_every = gripper_every
+        self.md5_override = dict(md5_override or {})
+        """type name -> md5 the robot claims (a robot software version nobody vendored)."""
         self._types = _store(rsdk)
         self.q = dict.fromkeys(ALL_JOINTS, 0.0)
         if home_rad is not None:
@@ -163,7 +171,12 @@ class FakeBaxter:
         self.dropped: dict[str, int] = {}
         self.in_command_mode = False
         self._last_cmd_t = 0.0
+        self._mode_start_t = 0.0
         self._lock = threading.Lock()
+        self._put_lock = threading.Lock()
+        """One put at a time (a Zenoh publisher is not shared across threads) and none once
+        closing; events, callbacks and the worker all publish."""
+        self._closing = False
         self._worker = Worker("fake-baxter", self._run)
         self.session = LinkSession(SessionConfig(listen=(loopback_endpoint(port),)),
                                    cell="fake-baxter", node="baxter")
@@ -173,6 +186,8 @@ class FakeBaxter:
 
     # -- the bridge's keys (module doc), independently of drivers.baxter.ros1 -------------
     def _md5(self, type_name: str) -> str:
+        if type_name in self.md5_override:
+            return self.md5_override[type_name]
         version = self.rsdk if type_name.startswith("baxter_core_msgs/") else ""
         if type_name == "baxter_core_msgs/JointCommand":
             version = "1.2"  # unchanged since RSDK 1.0
@@ -229,6 +244,8 @@ class FakeBaxter:
 
     def close(self) -> None:
         self._worker.stop()
+        with self._put_lock:
+            self._closing = True
         self.session.close()
         resources.untrack(self)
 
@@ -321,9 +338,11 @@ class FakeBaxter:
             self.commands.append(msg)
             if not self.enabled:
                 return
+            self._last_cmd_t = time.monotonic()
+            if not self.in_command_mode:
+                self._mode_start_t = self._last_cmd_t  # motion starts now, not at the tick
             self.in_command_mode = True
             self.mode = int(msg.mode)
-            self._last_cmd_t = time.monotonic()
             for n, v in zip(msg.names, msg.command, strict=True):
                 if n in self.q:
                     self.target[n] = float(v)
@@ -385,8 +404,13 @@ class FakeBaxter:
                 fields["ready"] = self.ready
         return self._cls("baxter_core_msgs/AssemblyState")(**fields)
 
+    def _put(self, publisher: zenoh.Publisher, payload: bytes) -> None:
+        with self._put_lock:
+            if not self._closing:
+                publisher.put(payload)
+
     def _publish_assembly(self) -> None:
-        self._as.put(self._ser("baxter_core_msgs/AssemblyState", self.assembly_state()))
+        self._put(self._as, self._ser("baxter_core_msgs/AssemblyState", self.assembly_state()))
 
     def _header(self, seq: int) -> Any:
         ts = self._types.types
@@ -402,20 +426,22 @@ class FakeBaxter:
         js = self._cls("sensor_msgs/JointState")
         msg = js(header=self._header(seq), name=list(ALL_JOINTS), position=q,
                  velocity=np.zeros_like(q), effort=np.zeros_like(q))
-        self._js.put(self._ser("sensor_msgs/JointState", msg))
+        self._put(self._js, self._ser("sensor_msgs/JointState", msg))
         if self.gripper_every and seq % self.gripper_every == 0:
             one = np.zeros(1)
             grip = js(header=self._header(seq), name=[f"{self.limb[0]}_gripper_l_finger_joint"],
                       position=one, velocity=one, effort=one)
-            self._js.put(self._ser("sensor_msgs/JointState", grip))
+            self._put(self._js, self._ser("sensor_msgs/JointState", grip))
 
     def _publish_beacons(self) -> None:
-        for key in self._beacon_keys:
-            self.session.raw.put(key, b"", priority=zenoh.Priority.BACKGROUND,
-                                 congestion_control=zenoh.CongestionControl.DROP)
+        with self._put_lock:
+            for key in self._beacon_keys if not self._closing else ():
+                self.session.raw.put(key, b"", priority=zenoh.Priority.BACKGROUND,
+                                     congestion_control=zenoh.CongestionControl.DROP)
 
-    def _step(self, dt: float) -> None:
+    def _step(self, last: float, now: float) -> None:
         with self._lock:
+            dt = now - max(last, self._mode_start_t)
             if self.in_command_mode and (
                     time.monotonic() - self._last_cmd_t > self.command_timeout_s):
                 self._hold()  # Baxter drops out of command mode, holds
@@ -439,7 +465,7 @@ class FakeBaxter:
             if self.beacons and now >= next_beacon:
                 self._publish_beacons()
                 next_beacon = now + BEACON_PERIOD_S
-            self._step(now - last)
+            self._step(last, now)
             last = now
             seq += 1
             self._publish_joints(seq)
