@@ -152,8 +152,8 @@ def discover_bridge(session: LinkSession, timeout_s: float, *, namespace: str | 
         with collector.cond:
             if not collector.cond.wait_for(lambda: collector.first_t is not None, timeout_s):
                 message = (f"no zenoh-bridge-ros1 discovery beacon ({DISCOVERY_KEY_EXPR}) "
-                           f"within {timeout_s} s: is the bridge running, reachable from "
-                           f"this host and connected to Baxter's ROS master?")
+                           f"within {timeout_s} s: is zenoh-bridge-ros1 reachable? (running, "
+                           f"reachable from this host, connected to Baxter's ROS master)")
                 logger.error(message)
                 raise BridgeNotFound(message)
             assert collector.first_t is not None
