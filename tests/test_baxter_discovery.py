@@ -72,6 +72,7 @@ def test_discovery_tells_format_namespace_and_md5s(port: int, fmt: str, ns: str 
                                                             JC_MD5)
     assert {"robot/state", "robot/joint_states"} <= info.publishers
     assert "robot/set_super_enable" in info.subscribers
+    assert info.rsdk() == "RSDK 1.2"
 
 
 def test_no_beacon_is_bridge_not_found(port: int) -> None:
@@ -118,6 +119,7 @@ def test_an_rsdk_1_1_robot_state_arrives_and_enable_is_confirmed(port: int) -> N
         with arm:
             assert arm.bridge is not None
             assert arm.bridge.md5("robot/state") == ros1.ASSEMBLY_STATE_RSDK_1_1.md5
+            assert arm.bridge.rsdk() == "RSDK 1.0/1.1"
             assert ros1.ASSEMBLY_STATE_RSDK_1_1.md5 != ros1.ASSEMBLY_STATE.md5
             arm.enable(timeout_s=5.0)
             assert fake.enabled

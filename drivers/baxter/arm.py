@@ -152,13 +152,15 @@ class BaxterArm(ArmInterface):
 
     # -- keys: the bridge's format, namespace and the robot's md5s ------------------------
     _TOPICS = ("robot/joint_states", "robot/state", "robot/set_super_enable")
+    bridge: BridgeInfo | None = None
+    """What discovery found at connect (None before, or with ``discover = false``)."""
 
     def _resolve_bridge(self) -> None:
         """The format, namespace and per-topic types the keys use: discovered (checked
         against the configuration) or configured."""
         c = self.config
         self._types: dict[str, ros1.RosType] = {}
-        self.bridge: BridgeInfo | None = None
+        self.bridge = None
         if not c.discover:
             assert c.format is not None  # BaxterConfig checks it
             self._format, self._namespace = c.format, c.namespace

@@ -31,7 +31,7 @@ from typing import Any
 
 import zenoh
 
-from drivers.baxter.ros1 import BridgeFormat
+from drivers.baxter.ros1 import ASSEMBLY_STATE, BridgeFormat, resolve
 from drivers.errors import ArmError
 from drivers.link.session import LinkSession
 
@@ -53,6 +53,7 @@ BEACON_PERIOD_S = 1.0
 PUBLISHER_CLASS = "pub"
 SUBSCRIBER_CLASS = "sub"
 WILDCARD_NAMESPACE = "*"
+ROBOT_STATE_TOPIC = "robot/state"
 PROBE_MIN_S = 0.5
 """Behind ``*``, wait at least this long for a data sample that tells the key format."""
 
@@ -78,6 +79,13 @@ class BridgeInfo:
     def md5(self, topic: str) -> str | None:
         entry = self.topics.get(topic.strip("/"))
         return None if entry is None else entry[1]
+
+    def rsdk(self) -> str | None:
+        """The robot's software release as its ``robot/state`` md5 tells (``"RSDK 1.2"``,
+        ``"RSDK 1.0/1.1"``); None if the bridge does not bridge it;
+        :class:`~drivers.baxter.ros1.UnknownMd5` (both sums) if no vendored one matches."""
+        md5 = self.md5(ROBOT_STATE_TOPIC)
+        return None if md5 is None else resolve(ASSEMBLY_STATE, md5, ROBOT_STATE_TOPIC).release
 
     def describe(self) -> str:
         where = "" if self.namespace is None else f" namespace {self.namespace!r}"
