@@ -14,14 +14,7 @@ import zenoh
 
 from drivers.baxter import ros1
 from drivers.baxter.fake import ALL_JOINTS, URDF_VELOCITY_RAD_S, FakeBaxter
-from drivers.link.session import (
-    SERVICE_QOS,
-    LinkSession,
-    SessionConfig,
-    free_port,
-    loopback_endpoint,
-    wait_matching,
-)
+from drivers.link import session as link
 
 HOME = [0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0]
 ORDER = ["head_nod", "head_pan", "left_e0", "left_e1", "left_s0", "left_s1", "left_w0",
@@ -34,9 +27,9 @@ class Operator:
 
     def __init__(self, fake: FakeBaxter) -> None:
         self.fake = fake
-        self.session = LinkSession(
-            SessionConfig(listen=(loopback_endpoint(free_port()),),
-                          connect=(loopback_endpoint(fake.port),)),
+        self.session = link.LinkSession(
+            link.SessionConfig(listen=(link.loopback_endpoint(link.free_port()),),
+                          connect=(link.loopback_endpoint(fake.port),)),
             cell="bx", node="operator")
         self.cond = threading.Condition()
         self.states: list[Any] = []
@@ -63,8 +56,9 @@ class Operator:
 
     def put(self, t: ros1.RosType, topic: str, **fields: Any) -> None:
         if topic not in self.pubs:
-            self.pubs[topic] = self.session.publisher(self.fake.key(t.name, topic), SERVICE_QOS)
-            assert wait_matching(self.pubs[topic], 5.0), f"the fake does not subscribe {topic}"
+            key = self.fake.key(t.name, topic)
+            self.pubs[topic] = self.session.publisher(key, link.SERVICE_QOS)
+            assert link.wait_matching(self.pubs[topic], 5.0), f"the fake ignores {topic}"
         self.pubs[topic].put(ros1.serialize(t, t.cls()(**fields)))
 
     def state_where(self, test: Callable[[Any], bool], timeout_s: float = 5.0) -> Any:
@@ -88,7 +82,7 @@ class Operator:
 
 @pytest.fixture
 def fake() -> Iterator[FakeBaxter]:
-    with FakeBaxter(free_port(), home_rad=HOME, drop_first=0) as f:
+    with FakeBaxter(link.free_port(), home_rad=HOME, drop_first=0) as f:
         yield f
 
 
@@ -183,7 +177,7 @@ def test_joint_state_publish_rate_changes_the_rate(fake: FakeBaxter) -> None:
 
 
 def test_the_first_messages_of_a_new_link_are_lost_then_pass() -> None:
-    with FakeBaxter(free_port(), drop_first=2) as fake, Operator(fake) as op:
+    with FakeBaxter(link.free_port(), drop_first=2) as fake, Operator(fake) as op:
         for _ in range(3):
             op.put(ros1.FLOAT64, "robot/limb/left/set_speed_ratio", data=0.7)
         assert fake.got_speed_ratio.wait(5.0)

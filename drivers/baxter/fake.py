@@ -258,11 +258,15 @@ class FakeBaxter:
     # -- events a test triggers -----------------------------------------------------------
     def press_estop(self) -> None:
         """The red button: disabled and stopped until released and reset."""
+        self._assert_stop(ESTOP_BUTTON_PRESSED, ESTOP_SOURCE_USER)
+
+    def _assert_stop(self, button: int, source: int, *, error: bool = False) -> None:
         with self._lock:
             self.enabled = False
             self.stopped = True
-            self.estop_button = ESTOP_BUTTON_PRESSED
-            self.estop_source = ESTOP_SOURCE_USER
+            self.error = self.error or error
+            self.estop_button = button
+            self.estop_source = source
             self._hold()
         self._publish_assembly()
 
@@ -282,14 +286,7 @@ class FakeBaxter:
 
     def fault(self) -> None:
         """A joint fault: the motor controller asserts the e-stop (source FAULT)."""
-        with self._lock:
-            self.enabled = False
-            self.stopped = True
-            self.error = True
-            self.estop_button = ESTOP_BUTTON_UNKNOWN
-            self.estop_source = ESTOP_SOURCE_FAULT
-            self._hold()
-        self._publish_assembly()
+        self._assert_stop(ESTOP_BUTTON_UNKNOWN, ESTOP_SOURCE_FAULT, error=True)
 
     def set_ready(self, ready: bool) -> None:
         """``ready`` False: enabled but not ready to operate (e.g. homing; RSDK 1.2)."""
@@ -375,13 +372,8 @@ class FakeBaxter:
         self._publish_assembly()
 
     def _on_stop(self, msg: Any) -> None:
-        with self._lock:
-            self.enabled = False
-            self.stopped = True
-            self.estop_button = ESTOP_BUTTON_UNKNOWN  # "asserted by a non-user source"
-            self.estop_source = ESTOP_SOURCE_UNKNOWN
-            self._hold()
-        self._publish_assembly()
+        # AssemblyState: button UNKNOWN "when estop was asserted by a non-user source"
+        self._assert_stop(ESTOP_BUTTON_UNKNOWN, ESTOP_SOURCE_UNKNOWN)
 
     def _on_timeout(self, msg: Any) -> None:
         self.command_timeout_s = float(msg.data)
