@@ -14,6 +14,8 @@ from drivers.errors import ArmError, NotConnected
 from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 
 HOME = [0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0]
+NS = "baxter"
+"""The fake bridge's namespace, configured as a lab would (no waiting for other bridges)."""
 
 
 def test_joint_command_key_has_the_hex_type_and_md5() -> None:
@@ -56,7 +58,8 @@ def test_connect_sets_timeout_and_speed_enable_is_confirmed_and_commands_arrive(
                           connect=(loopback_endpoint(port),)),
             cell="bx", node="arm",
         )
-        arm = BaxterArm(BaxterConfig(command_timeout_s=0.25, speed_ratio=0.8), session)
+        arm = BaxterArm(BaxterConfig(namespace=NS, command_timeout_s=0.25, speed_ratio=0.8),
+                        session)
         with session, arm:
             arm.enable(timeout_s=5.0)  # re-sends the settings the fake lost at first
             assert fake.enabled
@@ -90,7 +93,7 @@ def test_enable_without_confirmation_is_an_arm_error() -> None:
                           connect=(loopback_endpoint(port),)),
             cell="bx", node="arm",
         )
-        arm = BaxterArm(BaxterConfig(), session)
+        arm = BaxterArm(BaxterConfig(namespace=NS), session)
         with pytest.raises(NotConnected):
             arm.send(HOME)
         with session, arm:
@@ -111,7 +114,7 @@ def test_an_unconfirmed_enable_is_re_sent_until_confirmed(
                           connect=(loopback_endpoint(port),)),
             cell="bx", node="arm",
         )
-        arm = BaxterArm(BaxterConfig(resend_period_s=0.05), session)
+        arm = BaxterArm(BaxterConfig(namespace=NS, resend_period_s=0.05), session)
         with session, arm, caplog.at_level(logging.INFO, logger="drivers.baxter.arm"):
             arm.enable(timeout_s=5.0)
             assert fake.enabled

@@ -167,3 +167,17 @@ def test_discovery_can_be_off_with_the_format_configured(port: int) -> None:
         assert fake.enabled
     with pytest.raises(ArmError, match="discover = false needs bridge_format"):
         BaxterConfig(discover=False)
+
+
+def test_two_bridges_need_the_namespace_and_it_picks_one() -> None:
+    port_a, port_b = free_port(), free_port()
+    with FakeBaxter(port_a, namespace="robot_a"), FakeBaxter(port_b, namespace="robot_b"):
+        session = LinkSession(SessionConfig(listen=(loopback_endpoint(free_port()),),
+                                            connect=(loopback_endpoint(port_a),
+                                                     loopback_endpoint(port_b))),
+                              cell="bx", node="arm")
+        with session:
+            with pytest.raises(ArmError, match=r"namespaces seen: \['robot_a', 'robot_b'\]"):
+                discover_bridge(session, 5.0, topics=("robot/state",))
+            info = discover_bridge(session, 5.0, namespace="robot_b", topics=("robot/state",))
+    assert (info.format, info.namespace) == (BridgeFormat.NAMESPACED, "robot_b")

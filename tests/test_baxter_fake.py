@@ -156,6 +156,7 @@ def test_position_mode_is_limited_by_the_speed_ratio_raw_mode_is_not(fake: FakeB
             t, msg = op.joint_state_where(lambda m: True)
             q = float(msg.position[4])
             assert q <= 0.5 * URDF_VELOCITY_RAD_S["s0"] * (t - t0) + 1e-9  # never faster
+            assert 0.0 <= float(msg.velocity[4]) <= 0.5 * URDF_VELOCITY_RAD_S["s0"] + 1e-9
             if q > 0.2:
                 break
         else:

@@ -150,8 +150,10 @@ def discover_bridge(session: LinkSession, timeout_s: float, *, namespace: str | 
     """The bridge whose beacons arrive on ``session`` (:class:`BridgeNotFound` if none does
     within ``timeout_s``). ``namespace``: pick the bridge of that beacon namespace when
     several answer (``*`` for released bridges); with several and no choice, an
-    :class:`ArmError` names them. Beacons are gathered until every one of ``topics`` is
-    seen or for one and a half beacon periods after the first one."""
+    :class:`ArmError` names them. Beacons are gathered for one and a half beacon periods
+    after the first one or, with ``namespace`` given, until every one of ``topics`` is seen.
+    Two released (LEGACY) bridges on one network both say ``*`` and cannot be told apart:
+    give each robot a namespaced bridge."""
     collector = _Collector()
     entities: list[Any] = [session.subscribe(DISCOVERY_KEY_EXPR, collector.on_beacon)]
     wanted = {t.strip("/") for t in topics}
@@ -168,8 +170,9 @@ def discover_bridge(session: LinkSession, timeout_s: float, *, namespace: str | 
             end = collector.first_t + 1.5 * BEACON_PERIOD_S
 
             def complete() -> bool:
+                # Without a namespace, another bridge may still answer: wait the window.
                 seen = {b.topic for b in _select(collector.beacons.values(), namespace)}
-                return bool(wanted) and wanted <= seen
+                return namespace is not None and bool(wanted) and wanted <= seen
 
             collector.cond.wait_for(complete, max(0.0, end - time.monotonic()))
             beacons = list(collector.beacons.values())

@@ -150,6 +150,8 @@ class FakeBaxter:
         """type name -> md5 the robot claims (a robot software version nobody vendored)."""
         self._types = _store(rsdk)
         self.q = dict.fromkeys(ALL_JOINTS, 0.0)
+        self.qd = dict.fromkeys(ALL_JOINTS, 0.0)
+        """Each joint's velocity over the last tick, rad/s (joint_states' velocity)."""
         if home_rad is not None:
             for j, v in zip(_ARM, home_rad, strict=True):
                 self.q[f"{limb}_{j}"] = float(v)
@@ -415,9 +417,10 @@ class FakeBaxter:
     def _publish_joints(self, seq: int) -> None:
         with self._lock:
             q = np.array([self.q[n] for n in ALL_JOINTS], dtype=np.float64)
+            qd = np.array([self.qd[n] for n in ALL_JOINTS], dtype=np.float64)
         js = self._cls("sensor_msgs/JointState")
         msg = js(header=self._header(seq), name=list(ALL_JOINTS), position=q,
-                 velocity=np.zeros_like(q), effort=np.zeros_like(q))
+                 velocity=qd, effort=np.zeros_like(q))
         self._put(self._js, self._ser("sensor_msgs/JointState", msg))
         if self.gripper_every and seq % self.gripper_every == 0:
             one = np.zeros(1)
@@ -433,19 +436,22 @@ class FakeBaxter:
 
     def _step(self, last: float, now: float) -> None:
         with self._lock:
+            for name in self.qd:
+                self.qd[name] = 0.0
             dt = now - max(last, self._mode_start_t)
             if self.in_command_mode and (
                     time.monotonic() - self._last_cmd_t > self.command_timeout_s):
                 self._hold()  # Baxter drops out of command mode, holds
                 logger.info("fake baxter: no command for %s s: out of command mode, holding",
                             self.command_timeout_s)
-            if not (self.enabled and self.in_command_mode):
+            if not (self.enabled and self.in_command_mode) or dt <= 0:
                 return
             for name, goal in self.target.items():
                 joint = name.partition("_")[2]
                 step = self.speed_ratio * URDF_VELOCITY_RAD_S.get(joint, 1.5) * dt
                 q = self.q[name]
                 self.q[name] = min(goal, q + step) if goal >= q else max(goal, q - step)
+                self.qd[name] = (self.q[name] - q) / dt
 
     def _run(self) -> None:
         seq = 0
@@ -492,7 +498,8 @@ def fake_baxter_cell(
         with session, ArmEndpoint(
             ArmEndpointConfig(cell=cell, watchdog=watchdog or WatchdogConfig()),
             session,
-            BaxterArm(BaxterConfig(), session),
+            BaxterArm(BaxterConfig(namespace=fake.namespace if fake.format is
+                                   FakeFormat.NAMESPACED else None), session),
             baxter_left_arm_limits(),
         ):
             yield link_port, fake
