@@ -181,3 +181,15 @@ def test_two_bridges_need_the_namespace_and_it_picks_one() -> None:
                 discover_bridge(session, 5.0, topics=("robot/state",))
             info = discover_bridge(session, 5.0, namespace="robot_b", topics=("robot/state",))
     assert (info.format, info.namespace) == (BridgeFormat.NAMESPACED, "robot_b")
+
+
+def test_the_fake_cell_takes_driver_options() -> None:
+    from drivers.baxter.fake import fake_baxter_cell
+
+    with fake_baxter_cell(cell="bx-legacy", home_rad=HOME, bridge_format="legacy",
+                          baxter={"bridge_format": "legacy"}) as (_port, fake):
+        assert fake.format.value == "legacy"  # the endpoint's arm connected to it
+    with pytest.raises(ArmError, match="the bridge speaks legacy keys"), fake_baxter_cell(
+            cell="bx-legacy", home_rad=HOME, bridge_format="legacy",
+            baxter={"bridge_format": "namespaced"}):
+        pass

@@ -82,3 +82,17 @@ def test_the_fake_bridge_keys_md5s_and_beacons_equal_the_golden_ones(label: str)
     assert namespaced.beacon_key(kind, golden["type"], golden["topic"]) == (
         keys["beacon_namespaced"])
     assert legacy.beacon_key(kind, golden["type"], golden["topic"]) == keys["beacon_legacy"]
+
+
+@pytest.mark.parametrize("label", sorted(TYPES))
+def test_discovery_parses_the_golden_beacon_keys(label: str) -> None:
+    from drivers.baxter import discovery
+
+    golden = MESSAGES[label]
+    for key, namespace in (("beacon_namespaced", "lab1"), ("beacon_legacy", "*")):
+        beacon = discovery._parse(golden["keys"][key])
+        assert beacon is not None
+        assert (beacon.type_name, beacon.md5, beacon.namespace, beacon.topic) == (
+            golden["type"], golden["md5"], namespace, golden["topic"])
+    assert discovery._parse("ros1_discovery_info/*/srv/00/md5/*/a") is None  # services
+    assert discovery._parse("ros1_discovery_info/*/pub/zz/md5/*/a") is None  # not hex

@@ -476,12 +476,14 @@ class FakeBaxter:
 
 @contextlib.contextmanager
 def fake_baxter_cell(
-    *, cell: str, home_rad: Sequence[float], watchdog: Any = None, **fake_options: Any
+    *, cell: str, home_rad: Sequence[float], watchdog: Any = None,
+    baxter: dict[str, Any] | None = None, **fake_options: Any
 ) -> Iterator[tuple[int, FakeBaxter]]:
     """A fake Baxter plus the real bridge-side arm endpoint serving ``cell`` on the link.
 
     Yields ``(port, fake)``: the controller connects to ``port``. ``fake_options`` go to
-    :class:`FakeBaxter` (``bridge_format``, ``namespace``, ``rsdk``, ``drop_first``...).
+    :class:`FakeBaxter` (``bridge_format``, ``namespace``, ``rsdk``, ``drop_first``...),
+    ``baxter`` to the driver's ``BaxterConfig`` (default: the fake's namespace, if any).
     """
     from drivers.arm.endpoint import ArmEndpoint, ArmEndpointConfig
     from drivers.arm.watchdog import WatchdogConfig
@@ -498,8 +500,9 @@ def fake_baxter_cell(
         with session, ArmEndpoint(
             ArmEndpointConfig(cell=cell, watchdog=watchdog or WatchdogConfig()),
             session,
-            BaxterArm(BaxterConfig(namespace=fake.namespace if fake.format is
-                                   FakeFormat.NAMESPACED else None), session),
+            BaxterArm(BaxterConfig(**(baxter if baxter is not None else {
+                "namespace": fake.namespace if fake.format is FakeFormat.NAMESPACED else None
+            })), session),
             baxter_left_arm_limits(),
         ):
             yield link_port, fake
