@@ -191,3 +191,30 @@ def test_the_first_messages_of_a_new_link_are_lost_then_pass() -> None:
         with op.cond:
             assert op.cond.wait_for(lambda: fake.speed_ratio == pytest.approx(0.9), 5.0)
         assert fake.dropped["robot/limb/left/set_speed_ratio"] == 2
+
+
+def test_the_fake_runs_as_a_process_with_faults_until_terminated() -> None:
+    import subprocess
+    import sys
+
+    port = link.free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "drivers.baxter.fake", "--port", str(port), "--rsdk", "1.1",
+         "--estop", "--bridge-format", "legacy"],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        assert proc.stdout.readline().startswith("fake baxter on tcp/127.0.0.1:")
+        probe = FakeBaxter(port, bridge_format="legacy", rsdk="1.1")  # for its keys only
+        with Operator(probe) as op:
+            s = op.state_where(lambda m: m.stopped)
+            assert (s.enabled, s.estop_button) == (False, 1)
+    finally:
+        proc.terminate()
+        assert proc.wait(timeout=10) == 0
+
+
+def test_the_fake_can_start_enabled_as_after_enable_robot() -> None:
+    assert FakeBaxter(0).assembly_state().enabled is False  # as after power-on
+    started = FakeBaxter(0, enabled=True).assembly_state()
+    assert (started.enabled, started.ready) == (True, True)

@@ -35,9 +35,11 @@ holds.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import enum
 import logging
+import signal
 import threading
 import time
 from collections.abc import Iterator, Sequence
@@ -130,7 +132,7 @@ class FakeBaxter:
                  namespace: str = "baxter", rsdk: str = "1.2", rate_hz: float = 100.0,
                  home_rad: Sequence[float] | None = None, limb: str = "left",
                  drop_first: int = 1, beacons: bool = True, gripper_every: int = 10,
-                 md5_override: dict[str, str] | None = None) -> None:
+                 md5_override: dict[str, str] | None = None, enabled: bool = False) -> None:
         if rsdk not in ("1.1", "1.2"):
             raise ValueError(f"rsdk {rsdk!r} is not '1.1' or '1.2'")
         if rate_hz <= 0:
@@ -157,7 +159,8 @@ class FakeBaxter:
                 self.q[f"{limb}_{j}"] = float(v)
         self.target: dict[str, float] = {}
         self.mode = POSITION_MODE
-        self.enabled = False
+        self.enabled = enabled
+        """At start: False as after power-on; True as after ``enable_robot.py -e``."""
         self.stopped = False
         self.error = False
         self.ready_flag = True
@@ -506,3 +509,43 @@ def fake_baxter_cell(
             baxter_left_arm_limits(),
         ):
             yield link_port, fake
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m drivers.baxter.fake --port N [fault options]``: a fake Baxter + bridge
+    until SIGINT/SIGTERM, for trying ``baxter-pour doctor`` or a cell by hand or from a
+    test's subprocess. Prints one line ``fake baxter on <endpoint>`` once it listens."""
+    parser = argparse.ArgumentParser(prog="python -m drivers.baxter.fake",
+                                     description=main.__doc__)
+    parser.add_argument("--port", type=int, required=True, help="loopback port to listen on")
+    parser.add_argument("--bridge-format", choices=[f.value for f in FakeFormat],
+                        default=FakeFormat.NAMESPACED.value)
+    parser.add_argument("--namespace", default="baxter", help="bridge namespace (namespaced)")
+    parser.add_argument("--rsdk", choices=("1.1", "1.2"), default="1.2")
+    parser.add_argument("--rate-hz", type=float, default=100.0, help="joint_states rate")
+    parser.add_argument("--drop-first", type=int, default=1,
+                        help="messages lost per topic before the link is up")
+    parser.add_argument("--home", type=float, nargs=7, metavar="RAD", help="left arm start")
+    parser.add_argument("--no-beacons", action="store_true", help="no discovery beacons")
+    parser.add_argument("--enabled", action="store_true", help="start enabled")
+    parser.add_argument("--estop", action="store_true", help="start with the e-stop pressed")
+    parser.add_argument("--not-ready", action="store_true", help="enabled but not ready")
+    args = parser.parse_args(argv)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    with FakeBaxter(args.port, bridge_format=args.bridge_format, namespace=args.namespace,
+                    rsdk=args.rsdk, rate_hz=args.rate_hz, home_rad=args.home,
+                    drop_first=args.drop_first, beacons=not args.no_beacons,
+                    enabled=args.enabled) as fake:
+        if args.estop:
+            fake.press_estop()
+        if args.not_ready:
+            fake.set_ready(False)
+        print(f"fake baxter on {loopback_endpoint(args.port)}", flush=True)
+        stop.wait()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
