@@ -3,6 +3,8 @@ built from the bridge's source (drivers/baxter/fake.py), and the driver meeting 
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from drivers.baxter import ros1
@@ -193,3 +195,16 @@ def test_the_fake_cell_takes_driver_options() -> None:
             cell="bx-legacy", home_rad=HOME, bridge_format="legacy",
             baxter={"bridge_format": "namespaced"}):
         pass
+
+
+def test_a_cell_toml_with_a_wildcard_namespace_is_refused_by_the_cli(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from baxter_pour.cli import main
+
+    cfg = tmp_path / "robot.toml"
+    cfg.write_text(f'name = "lab1"\n[baxter]\nnamespace = "*"\n[zenoh]\n'
+                   f'listen = ["{loopback_endpoint(free_port())}"]\n')
+    assert main(["cell", "--robot", "--config", str(cfg), "--duration", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "bridge namespace '*' is a wildcard" in err
+    assert "--bridge_namespace" in err
