@@ -83,10 +83,12 @@ def test_no_beacon_is_bridge_not_found(port: int) -> None:
     assert issubclass(BridgeNotFound, ArmError)
 
 
-def test_the_driver_meets_a_legacy_bridge_and_its_state_arrives(port: int) -> None:
+def test_the_driver_meets_a_legacy_bridge_and_its_state_arrives(
+        port: int, caplog: pytest.LogCaptureFixture) -> None:
     with FakeBaxter(port, bridge_format="legacy", home_rad=HOME), _session(port) as s:
         arm = BaxterArm(BaxterConfig(), s)
         with arm:
+            assert "every legacy zenoh-bridge-ros1 on this Zenoh network" in caplog.text
             assert arm.bridge is not None
             assert arm.bridge.format is BridgeFormat.LEGACY
             arm.enable(timeout_s=5.0)

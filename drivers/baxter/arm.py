@@ -176,6 +176,10 @@ class BaxterArm(ArmInterface):
             ros1.check_command_namespace(info.namespace)
         self.bridge = info
         self._format, self._namespace = info.format, info.namespace
+        if info.format is ros1.BridgeFormat.LEGACY:
+            logger.warning("baxter %s arm: a legacy bridge has no namespace: every legacy "
+                           "zenoh-bridge-ros1 on this Zenoh network gets these commands "
+                           "(one robot per network, or a namespaced bridge)", c.limb)
 
     def _key(self, expected: ros1.RosType, topic: str) -> str:
         """The key of ``topic``, with the definition the robot uses for it (by its md5 in
