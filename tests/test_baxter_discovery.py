@@ -181,9 +181,11 @@ def test_two_bridges_need_the_namespace_and_it_picks_one() -> None:
                                                      loopback_endpoint(port_b))),
                               cell="bx", node="arm")
         with session:
+            info = discover_bridge(session, 5.0, namespace="robot_b", topics=("robot/state",))
+            assert discover_bridge(session, 5.0, namespace="robot_a").namespace == "robot_a"
+            # both are connected now: without a namespace, both answer within the window
             with pytest.raises(ArmError, match=r"namespaces seen: \['robot_a', 'robot_b'\]"):
                 discover_bridge(session, 5.0, topics=("robot/state",))
-            info = discover_bridge(session, 5.0, namespace="robot_b", topics=("robot/state",))
     assert (info.format, info.namespace) == (BridgeFormat.NAMESPACED, "robot_b")
 
 

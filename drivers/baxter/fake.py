@@ -161,13 +161,11 @@ class FakeBaxter:
         self.mode = POSITION_MODE
         self.enabled = enabled
         """At start: False as after power-on; True as after ``enable_robot.py -e``."""
-        self.stopped = False
-        self.error = False
+        self.stopped = self.error = False
         self.ready_flag = True
         self.estop_button = ESTOP_BUTTON_UNPRESSED
         self.estop_source = ESTOP_SOURCE_NONE
-        self.enable_requests = 0
-        self.resets = 0
+        self.enable_requests = self.resets = 0
         self.command_timeout_s = DEFAULT_COMMAND_TIMEOUT_S
         self.speed_ratio = DEFAULT_SPEED_RATIO
         self.commands: list[Any] = []
