@@ -210,6 +210,8 @@ def bridge() -> FakeBridge:
 
 
 def _arm(bridge: FakeBridge, **cfg: Any) -> BaxterArm:
+    # This bridge answers no discovery: its format and namespace are configured.
+    cfg = {"discover": False, "bridge_format": "namespaced", "namespace": "baxter", **cfg}
     arm = BaxterArm(BaxterConfig(resend_period_s=0.01, **cfg), bridge)  # type: ignore[arg-type]
     arm.connect()
     bridge.publish_state()

@@ -145,11 +145,13 @@ def test_after_an_aborted_pour_the_next_trial_homes_first(tmp_path: Path) -> Non
         held = np.asarray(cell.arm.read_state().positions_rad)
         off = np.max(np.abs(held - np.asarray(cell.geometry.home_q_rad)))
         assert off > 0.2  # left mid-pour
-        n_before, enables_before = len(fake.commands), fake.enable_requests
+        speed_topic = "robot/limb/left/set_speed_ratio"
+        n_before, settings_before = len(fake.commands), fake.received.get(speed_topic, 0)
         second = cell.run_trial(SHORT)
         assert second.status is TrialStatus.OK, second.reason
-        # Enabled again before the trial (the settings re-sent), not only at start.
-        assert fake.enable_requests > enables_before
+        # Enabled again before the trial: the robot is still enabled, so only the one-shot
+        # settings go out again (the speed ratio among them), not only at start.
+        assert fake.received.get(speed_topic, 0) > settings_before
         assert len(op.confirmed) == 1  # one operator step, before the second pour
         # The move home went first: commands from the held pose to home, each step small.
         home_move = np.asarray([c.command for c in fake.commands[n_before:]])
