@@ -432,3 +432,18 @@ def test_a_begun_tare_is_refused_at_once_while_unstable_and_names_why(channel: s
         with pytest.raises(TareRefused, match="SET_TARE refused: scale is unstable"):
             driver.begin_tare()
         assert device.commands == []  # refused before anything went on the bus
+
+
+def test_readings_are_stamped_by_the_given_clock(channel: str) -> None:
+    """``stamp_ns``: the readings' stamps come from the owner's clock (a simulated cell's
+    time line), not the wall clock."""
+    got: list[WeightReading] = []
+    ticks = iter(range(1_000, 10_000, 10))
+    cfg = ScaleConfig(interface="virtual", channel=channel, period_s=PERIOD)
+    with ScaleDriver(cfg, on_reading=got.append, receive_thread=False,
+                     stamp_ns=lambda: next(ticks)) as driver, \
+            can.Bus(interface="virtual", channel=channel) as tx:
+        for seq in range(3):
+            tx.send(encode_weight(5.0, status=0x0010, seq=seq))
+        assert driver.poll() == 3
+    assert [r.stamp_ns for r in got] == [1_000, 1_010, 1_020]

@@ -55,7 +55,7 @@ from drivers.arm.guarded import IN_PROCESS_WATCHDOG, GuardedArm
 from drivers.arm.watchdog import WatchdogConfig
 from drivers.limits import baxter_left_arm_limits
 from drivers.link import keys
-from drivers.link.messages import JointState, TurntableState, WeightReading, encode
+from drivers.link.messages import JointState, TurntableState, encode
 from drivers.link.session import STATE_QOS, LinkSession
 from drivers.scale.driver import ScaleConfig, ScaleDriver
 from drivers.scale.node import ScaleNode
@@ -123,20 +123,6 @@ class _TimeLine:
         stamp = self.origin_ns + round(t_s * 1e9)
         self.last_ns = max(self.last_ns, stamp)
         return stamp
-
-
-class _SimScaleNode(ScaleNode):
-    """The cell's scale node: every reading published with a stamp on the cell's time
-    line (the driver stamps with the wall clock, which a trial outruns)."""
-
-    def __init__(self, config: ScaleConfig, session: LinkSession, cell: str,
-                 on_reading: Callable[[WeightReading], None], stamp_ns: Callable[[], int]
-                 ) -> None:
-        super().__init__(config, session, cell, on_reading=on_reading, receive_thread=False)
-        self._stamp_ns = stamp_ns
-
-    def _publish(self, reading: WeightReading) -> None:
-        super()._publish(msgspec.structs.replace(reading, stamp_ns=self._stamp_ns()))
 
 
 class SimCell(Cell):
@@ -262,13 +248,16 @@ class SimCell(Cell):
             self._time.anchor(arm.sim_time_s())
             self._next_state_s = arm.sim_time_s()
             if self.session is not None:
-                node = _SimScaleNode(scfg, self.session, self.name, self.reader.on_reading,
-                                     self.stamp_ns)
+                # Every reading stamped on the cell's time line (the wall clock, which a
+                # trial outruns, would not place it in sim time).
+                node = ScaleNode(scfg, self.session, self.name,
+                                 on_reading=self.reader.on_reading, receive_thread=False,
+                                 stamp_ns=self.stamp_ns)
                 stack.enter_context(node)
                 self.reader.driver, self.reader.node = node.driver, node
             else:
                 driver = ScaleDriver(scfg, on_reading=self.reader.on_reading,
-                                     receive_thread=False)
+                                     receive_thread=False, stamp_ns=self.stamp_ns)
                 stack.enter_context(driver)
                 self.reader.driver = driver
             self._stack = stack

@@ -252,6 +252,10 @@ class ScaleState(StrEnum):
     """One or more frames were lost (sequence byte skipped); ``detail`` says how many."""
 
 
+#: ScaleState's values, for a membership test per reading.
+_SCALE_STATE_VALUES: frozenset[str] = frozenset(s.value for s in ScaleState)
+
+
 class WeightReading(_Message, frozen=True):
     """One scale reading (scale → anyone). ``grams``: net weight when ``tared``, else gross.
 
@@ -282,7 +286,7 @@ class WeightReading(_Message, frozen=True):
         _nonneg("seq", self.seq)
         _nonneg("tare_seq", self.tare_seq)
         _finite("grams", [self.grams])
-        if self.state not in ScaleState.__members__.values():
+        if self.state not in _SCALE_STATE_VALUES:
             raise MessageError(
                 f"state {self.state!r} is not one of {[s.value for s in ScaleState]}"
             )

@@ -169,6 +169,9 @@ class ScaleDriver:
     ``recv(timeout=0)`` answers None when the first waiting frame fails a software
     filter, even if wanted frames wait behind it, so a bus filter would end a poll at the
     first foreign frame.
+
+    ``stamp_ns()``: each reading's stamp, ns since the epoch (default the wall clock; a
+    simulated cell stamps on its own time line).
     """
 
     def __init__(
@@ -178,9 +181,11 @@ class ScaleDriver:
         bus: can.BusABC | None = None,
         *,
         receive_thread: bool = True,
+        stamp_ns: Callable[[], int] = time.time_ns,
     ) -> None:
         self.config = config
         self.receive_thread = receive_thread
+        self._stamp_ns = stamp_ns
         self.on_reading = on_reading
         self._given_bus = bus
         self._bus: can.BusABC | None = None
@@ -274,7 +279,7 @@ class ScaleDriver:
             self._seq += 1
             reading = WeightReading(
                 seq=self._seq,
-                stamp_ns=time.time_ns(),
+                stamp_ns=self._stamp_ns(),
                 grams=grams,
                 state=state.value,
                 stable=bool(frame and frame.stable),

@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import threading
+import time
 from collections.abc import Callable, Iterator
 from typing import Self
 
@@ -36,15 +37,17 @@ logger = logging.getLogger(__name__)
 class ScaleNode:
     def __init__(self, config: ScaleConfig, session: LinkSession, cell: str,
                  on_reading: Callable[[WeightReading], None] | None = None, *,
-                 receive_thread: bool = True) -> None:
+                 receive_thread: bool = True,
+                 stamp_ns: Callable[[], int] = time.time_ns) -> None:
         """``on_reading``: also called (receive thread) with every reading published.
         ``receive_thread=False``: the owner calls ``node.driver.poll()`` (see
-        :class:`ScaleDriver`)."""
+        :class:`ScaleDriver`). ``stamp_ns()``: the readings' stamps (ns; default the wall
+        clock)."""
         self.session = session
         self.on_reading = on_reading
         self.cell = keys.validate_name(cell, "cell")
         self.driver = ScaleDriver(config, on_reading=self._publish,
-                                  receive_thread=receive_thread)
+                                  receive_thread=receive_thread, stamp_ns=stamp_ns)
         self.published = 0
         self._trial: str | None = None
         self._trial_lock = threading.Lock()

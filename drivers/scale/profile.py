@@ -231,8 +231,12 @@ class ScaleProfile:
 
     @property
     def _weight_struct(self) -> struct.Struct:
-        return struct.Struct(("<" if self.byteorder == "little" else ">") + "iHBB")
+        return _WEIGHT_STRUCTS[self.byteorder]
 
+
+#: The weight / tare-change frame layout (int32 counts, uint16 status, channel, seq) in
+#: each byte order: built once, not per frame.
+_WEIGHT_STRUCTS = {"little": struct.Struct("<iHBB"), "big": struct.Struct(">iHBB")}
 
 DEFAULT_PROFILE = ScaleProfile()
 
