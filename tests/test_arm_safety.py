@@ -109,14 +109,15 @@ def test_a_set_point_at_the_current_position_with_15_rad_s_is_rejected() -> None
     # implies 0.039 rad, the set point moves none.
     v[4] = 3.9
     with pytest.raises(VelocityInconsistent, match=r"left_w0 velocity \+3\.9000 rad/s over "
-                                                   r"0\.0100 s implies \+0\.0390 rad"):
+                                                   r"the 0\.01 s sample period implies "
+                                                   r"\+0\.0390 rad"):
         guarded.send(HOME, v)
     # ... nor a velocity against the step, while tracking.
     guarded.send(HOME)
     clocks.t += 0.01
     q = list(HOME)
     q[4] += 0.01
-    v[4] = -1.0
+    v[4] = -1.5  # implies -0.015 rad over the period: 0.025 rad against the +0.01 step
     with pytest.raises(VelocityInconsistent, match="left_w0"):
         guarded.send(q, v)
     assert arm.sent == [HOME]
@@ -134,6 +135,22 @@ def test_a_plan_s_samples_pass_even_late_or_early() -> None:
         q = [a + b * 0.01 for a, b in zip(q, v, strict=True)]
         guarded.send(q, v)
     assert len(arm.sent) == 8
+    assert guarded.watchdog.status == ArmStatus.TRACKING
+
+
+def test_a_stream_that_falls_behind_is_not_refused_for_it() -> None:
+    """A loaded controller sends its planned samples late (44 ms after the last here,
+    seen on a loaded CI machine): each is still one planned step, consistent with its
+    velocity over the sample period, so it passes; the rate budget bounds the catch-up."""
+    clocks = Clocks()
+    guarded, arm = _guarded(clocks)
+    q, v = list(HOME), [0.0, 0.0, 0.0, 0.6, 0.0, 0.0, 0.0]
+    guarded.send(q, [0.0] * 7)
+    for k, gap_s in enumerate([0.01, 0.044, 0.01, 0.002, 0.002, 0.01], start=1):
+        clocks.t += gap_s
+        q = [a + b * 0.01 for a, b in zip(q, v, strict=True)]
+        guarded.send(q, v)
+        assert len(arm.sent) == k + 1
     assert guarded.watchdog.status == ArmStatus.TRACKING
 
 

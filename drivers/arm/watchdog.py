@@ -17,11 +17,13 @@ with a typed error (a :class:`~drivers.errors.CommandRejected`) naming the offen
   as one big step (:class:`RateLimitExceeded`), while a late sample followed by an early
   one is not;
 - feed-forward velocities above the URDF limits (:class:`VelocityLimitExceeded`) or that
-  the step does not explain: over the interval ``dt`` since the last accepted command
-  (``period_s`` for the first command after a hold), the distance ``v·dt`` the velocity
-  implies may be at most twice the step plus ``velocity_step_tol_rad`` and never more
-  than ``velocity_step_tol_rad`` against it (:class:`VelocityInconsistent`) — a set point
-  at the current position with 15 rad/s is refused, a sample a period late is not;
+  the step does not explain: over the controller's sample period ``period_s``, the
+  distance ``v·period_s`` the velocity implies may be at most twice the step plus
+  ``velocity_step_tol_rad`` and never more than ``velocity_step_tol_rad`` against it
+  (:class:`VelocityInconsistent`) — a set point at the current position with 15 rad/s is
+  refused. The period, not the time since the last command: a stream that falls behind
+  (a loaded host) sends its planned samples late, each still one planned step apart, and
+  is not refused for it (the rate budget above bounds how fast it may catch up);
 - on the link only (a :class:`JointCommand`): a sequence number not above the last
   accepted one (:class:`CommandReplayed`), a stamp more than ``stamp_tolerance_s`` old or
   ahead of this host's wall clock (:class:`CommandStale`), a command not naming the bound
@@ -88,8 +90,9 @@ class WatchdogConfig:
     """Each joint may move at most its velocity limit times this in a burst (s): the
     budget of the per-second rate limit (absorbs a late sample followed by an early one)."""
     period_s: float = 0.01
-    """The interval assumed for the first command after a hold (s; the controller's
-    100 Hz): what its feed-forward velocity must be consistent with."""
+    """The controller's sample period (s; 100 Hz): what a set point's feed-forward
+    velocity must be consistent with, and the interval assumed for the first command after
+    a hold."""
     velocity_step_tol_rad: float = 0.01
     """Slack of the velocity/step consistency check (rad)."""
     stamp_tolerance_s: float = 0.2
@@ -282,7 +285,7 @@ class Watchdog:
             budget = self._budget
         else:  # the budget is full (b + vm * dt is clipped to the cap below)
             dt, budget = self._period_s, cap
-        step, tol = self._step, self._tol
+        step, tol, period = self._step, self._tol, self._period_s
         i = 0
         if velocities is None:
             for q, r, vm, c, b in zip(positions, ref, vmax, cap, budget, strict=True):
@@ -303,7 +306,7 @@ class Watchdog:
             b += vm * dt
             if b > c:
                 b = c
-            if ad > step or ad > b or abs(v * dt - d) > ad + tol or abs(v) > vm:
+            if ad > step or ad > b or abs(v * period - d) > ad + tol or abs(v) > vm:
                 self._breach(i, d, b, dt, v, ref)
             new[i] = b - ad
             i += 1
@@ -327,10 +330,11 @@ class Watchdog:
                 f"faster than its {vm} rad/s limit allows (it may move {b:.4f} rad now; at "
                 f"most {self._cap[i]:.4f} rad in a burst)")
         assert v is not None
+        period = self._period_s
         raise VelocityInconsistent(
-            f"joint {name} velocity {v:+.4f} rad/s over {dt:.4f} s implies {v * dt:+.4f} "
-            f"rad, but the set point steps {d:+.4f} rad (allowed: within "
-            f"{abs(d) + self._tol:.4f} rad of the step)")
+            f"joint {name} velocity {v:+.4f} rad/s over the {period} s sample period "
+            f"implies {v * period:+.4f} rad, but the set point steps {d:+.4f} rad (allowed: "
+            f"within {abs(d) + self._tol:.4f} rad of the step)")
 
     def controller_token(self, controller_id: str, alive: bool) -> None:
         """Controller ``controller_id``'s liveliness token appeared (True) or vanished
