@@ -56,7 +56,7 @@ class RobotCellConfig:
         interface = "socketcan"
         channel = "can0"
         node_id = 1
-        period_s = 0.02
+        period_s = 0.05                 # the transmitter's frame period (a PC6D: 20 Hz)
         [executor]                      # optional: any ExecutorConfig field
         tracking_error_max_rad = 0.15
         [watchdog]                      # optional: WatchdogConfig's max_step_rad, timeout_s

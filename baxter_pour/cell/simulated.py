@@ -76,6 +76,8 @@ SIM_STREAM_RATE_HZ = 50.0
 #: At most this much sim time per tick between trials, s: after a stall (a trial just
 #: ended, a slow machine) the sim does not jump ahead to catch up.
 _IDLE_MAX_STEP_S = 0.1
+#: A reset sim runs at most this many scale frame periods for a usable reading.
+_WARM_UP_MAX_FRAMES = 5
 #: Highest ``stream_rate_hz`` accepted, Hz.
 _STREAM_RATE_MAX_HZ = 1000.0
 
@@ -410,10 +412,22 @@ class SimCell(Cell):
 
     def _warm_up_scale(self) -> None:
         """A newly opened or reset sim's first frames went out before the driver read them:
-        run it a few frame periods, so that the driver has a current reading. Opening and
-        resetting do the same here, so a reset cell pours as a fresh cell of that seed."""
+        run it a frame period at a time until the driver has a current, usable reading
+        (the first frame after a reset may be a counter gap: the transmitter's counter
+        restarted), at most ``_WARM_UP_MAX_FRAMES`` periods. Opening and resetting do the
+        same here, so a reset cell pours as a fresh cell of that seed."""
+        period = 1.0 / self.sim.config.scale.rate_hz
         with self._lock:
-            self._clock.sleep_until(self.arm.sim_time_s() + 3 / self.sim.config.scale.rate_hz)
+            before = self.reader.latest()
+            seq = before.seq if before is not None else -1
+            for _ in range(_WARM_UP_MAX_FRAMES):
+                self._clock.sleep_until(self.arm.sim_time_s() + period)
+                r = self.reader.latest()
+                if r is not None and r.seq > seq and r.usable:
+                    return
+            log.warning("sim cell %s: no usable scale reading %d frame periods after a reset "
+                        "(last: %s)", self.name, _WARM_UP_MAX_FRAMES,
+                        r.state if r is not None else "none")
 
     def executor(self) -> TrialExecutor:
         def phase(t_s: float) -> float:

@@ -78,7 +78,7 @@ class ScaleConfig:
     bitrate: int | None = None
     bus_kwargs: dict[str, Any] = field(default_factory=dict)
     profile: ScaleProfile = DEFAULT_PROFILE
-    period_s: float = 0.02
+    period_s: float = 0.05  # a PC6D's default (20 Hz): see the emulator's rate_hz
     stale_periods: int = 3
     confirm_timeout_s: float = 1.0
     send_nmt_start: bool = True

@@ -109,7 +109,10 @@ class TransmitterConfig:
     hold up the period's frame (the rest is served at the next tick).
     """
 
-    rate_hz: float = 50.0
+    # The Flintec PC6D's default (its CANopen manual: communication cycle period 0x1006 =
+    # 50 000 us, i.e. 20 Hz; DESIGN.md "The CAN scale"): the emulated device sends what a
+    # real one does out of the box; a cell configured faster sets its own rate.
+    rate_hz: float = 20.0
     noise_std_g: float = 0.05
     filter_time_constant_s: float = 0.05
     resolution_g: float = 0.1
