@@ -7,10 +7,15 @@ takes it (``baxter-pour trial``, ``plan``, ``sim render``, ``learn``, ``campaign
   checked while parsing: a NaN, negative or out-of-range value is a usage error naming
   the option, exit 2, before anything moves);
 - session: :func:`add_session_arguments` (``--listen``, ``--connect``, each checked to be
-  a Zenoh endpoint ``PROTO/HOST:PORT`` while parsing, see :func:`endpoint`) with
+  a Zenoh endpoint ``PROTO/HOST:PORT`` while parsing, see :func:`endpoint`, and
+  ``--zenoh-config FILE``, :func:`add_zenoh_config_argument`) with
   :func:`client_session_config` (a client: a free loopback port of its own, connecting to
   a local cell on :data:`DEFAULT_CELL_PORT` unless told otherwise) and
-  :func:`server_session_config` (a node others connect to, listening on its port);
+  :func:`server_session_config` (a node others connect to, listening on its port). Every
+  command that opens a session has them. A ``--zenoh-config`` file is the session's base
+  (TLS, usrpwd credentials, access control); its endpoints stand in for the defaults; the
+  session stays on loopback unless the file gives this node usrpwd credentials (then it
+  is the lab network's profile, see :func:`~drivers.link.session.lab_profile`);
 - the cell: :func:`add_cell_argument` (``--cell NAME``: always a cell *name*; files are
   ``--geometry FILE`` (:func:`add_geometry_argument`) and ``--config FILE``).
 - help: :class:`HelpFormatter`, the one formatter of every parser and subparser
@@ -29,7 +34,14 @@ from typing import Any
 
 from baxter_pour.errors import CommandError
 from drivers.link.errors import SessionError
-from drivers.link.session import SessionConfig, free_port, loopback_endpoint
+from drivers.link.session import (
+    SessionConfig,
+    file_endpoints,
+    file_has_credentials,
+    free_port,
+    load_zenoh_config,
+    loopback_endpoint,
+)
 from trajectories.cell import CellGeometry
 from trajectories.tilt import TILT_PARAM_BOUNDS, TILT_PARAM_NAMES
 
@@ -48,6 +60,7 @@ __all__ = [
     "add_geometry_argument",
     "add_session_arguments",
     "add_tilt_arguments",
+    "add_zenoh_config_argument",
     "client_session_config",
     "endpoint",
     "format_default",
@@ -168,13 +181,29 @@ endpoint.__name__ = "endpoint"
 def add_session_arguments(parser: argparse.ArgumentParser, *, listen_help: str,
                           connect_help: str | None = None) -> None:
     """``--listen ENDPOINT`` and ``--connect ENDPOINT`` (both repeatable, checked with
-    :func:`endpoint`)."""
+    :func:`endpoint`) and ``--zenoh-config FILE`` (:func:`add_zenoh_config_argument`)."""
     parser.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                         type=endpoint, help=listen_help)
     parser.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
                         type=endpoint,
                         help=connect_help or "Zenoh endpoint of a peer to connect to, e.g. "
                         f"{ENDPOINT_EXAMPLE} (repeatable)")
+    add_zenoh_config_argument(parser)
+
+
+#: Help of ``--zenoh-config``.
+ZENOH_CONFIG_HELP = (
+    "a Zenoh configuration file (JSON5, as Zenoh's own tools read -c FILE) the session "
+    "starts from: TLS, usrpwd credentials, access control; --listen/--connect and "
+    "multicast scouting off are applied on top and a contradicting setting is refused; "
+    "endpoints on other hosts only with usrpwd credentials in it (see docs/lab-robot.md)")
+
+
+def add_zenoh_config_argument(parser: argparse.ArgumentParser) -> None:
+    """``--zenoh-config FILE`` (see :data:`ZENOH_CONFIG_HELP`; read by
+    :func:`client_session_config` and :func:`server_session_config`)."""
+    parser.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
+                        help=ZENOH_CONFIG_HELP)
 
 
 #: Help of ``--listen`` for a client (:func:`client_session_config`).
@@ -190,11 +219,15 @@ def add_client_session_arguments(parser: argparse.ArgumentParser) -> None:
                           connect_help=CLIENT_CONNECT_HELP)
 
 
-def _session_config(listen: tuple[str, ...], connect: tuple[str, ...]) -> SessionConfig:
-    """A loopback-only :class:`SessionConfig` (the command line's sessions are), or a
-    :class:`CommandError` naming the option and endpoint that leaves the host."""
+def _session_config(listen: tuple[str, ...], connect: tuple[str, ...],
+                    zenoh_config: Path | None = None, *, loopback_only: bool = True
+                    ) -> SessionConfig:
+    """A :class:`SessionConfig` (loopback-only unless told otherwise), or a
+    :class:`CommandError` naming the option and endpoint that leaves the host, or what is
+    wrong with the ``--zenoh-config`` file."""
     try:
-        return SessionConfig(listen=listen, connect=connect)
+        return SessionConfig(listen=listen, connect=connect, zenoh_config=zenoh_config,
+                             loopback_only=loopback_only)
     except SessionError as exc:
         for flag, eps in (("--listen", listen), ("--connect", connect)):
             for ep in eps:
@@ -203,23 +236,45 @@ def _session_config(listen: tuple[str, ...], connect: tuple[str, ...]) -> Sessio
                 except SessionError:
                     raise CommandError(
                         f"{flag} {ep} is not on this host: this command talks on loopback "
-                        f"only (e.g. {ENDPOINT_EXAMPLE}); a lab network is configured in "
-                        "the robot cell's TOML (see docs/lab.md)") from exc
+                        f"only (e.g. {ENDPOINT_EXAMPLE}) unless its --zenoh-config gives it "
+                        "usrpwd credentials (see docs/lab-robot.md)") from exc
+        if zenoh_config is not None:
+            raise CommandError(f"--zenoh-config: {exc}") from exc
         raise CommandError(f"no usable Zenoh session: {exc}") from exc
+
+
+def _with_file(args: argparse.Namespace, listen: tuple[str, ...], connect: tuple[str, ...]
+               ) -> SessionConfig:
+    """The session of ``--listen``/``--connect`` (else the file's endpoints, else the
+    given defaults) on top of ``--zenoh-config`` if given."""
+    path: Path | None = getattr(args, "zenoh_config", None)
+    if path is None:
+        return _session_config(tuple(args.listen or listen), tuple(args.connect or connect))
+    try:
+        cfg = load_zenoh_config(path)
+    except SessionError as exc:
+        raise CommandError(f"--zenoh-config: {exc}") from None
+    file_listen, file_connect = file_endpoints(cfg)
+    lab = file_has_credentials(cfg)
+    log.info("session on top of %s (%s)", path,
+             "usrpwd credentials: the lab profile" if lab else "loopback only")
+    return _session_config(tuple(args.listen or file_listen or listen),
+                           tuple(args.connect or file_connect or connect), path,
+                           loopback_only=not lab)
 
 
 def client_session_config(args: argparse.Namespace) -> SessionConfig:
     """A client's session: ``--listen`` or a free loopback port; ``--connect`` or the
-    local cell on :data:`DEFAULT_CELL_PORT` (read when called)."""
-    return _session_config(tuple(args.listen or [loopback_endpoint(free_port())]),
-                           tuple(args.connect or [loopback_endpoint(DEFAULT_CELL_PORT)]))
+    local cell on :data:`DEFAULT_CELL_PORT` (read when called); on top of
+    ``--zenoh-config`` (whose endpoints stand in for those defaults)."""
+    return _with_file(args, (loopback_endpoint(free_port()),),
+                      (loopback_endpoint(DEFAULT_CELL_PORT),))
 
 
 def server_session_config(args: argparse.Namespace, listen_port: int) -> SessionConfig:
     """A serving node's session: ``--listen`` or loopback ``listen_port``; ``--connect``
-    or no peers (the clients connect to it)."""
-    return _session_config(tuple(args.listen or [loopback_endpoint(listen_port)]),
-                           tuple(args.connect or ()))
+    or no peers (the clients connect to it); on top of ``--zenoh-config``."""
+    return _with_file(args, (loopback_endpoint(listen_port),), ())
 
 
 # -- help --------------------------------------------------------------------------------

@@ -21,8 +21,9 @@ from drivers.arm.watchdog import WatchdogConfig
 from drivers.clock import WallClock
 from drivers.limits import baxter_left_arm_limits
 from drivers.link import keys
+from drivers.link.errors import SessionError
 from drivers.link.messages import JointState, ScaleState
-from drivers.link.session import LinkSession, SessionConfig
+from drivers.link.session import AccessControl, Credentials, LinkSession, SessionConfig
 from drivers.scale.driver import ScaleConfig
 from drivers.scale.node import ScaleNode
 from trajectories.cell import CellGeometry
@@ -32,7 +33,9 @@ log = logging.getLogger(__name__)
 __all__ = ["RobotCell", "RobotCellConfig"]
 
 _ROBOT_SECTIONS = ("name", "geometry", "zenoh", "baxter", "scale", "executor", "watchdog")
-_ZENOH_KEYS = ("connect", "listen", "loopback_only")
+_ZENOH_KEYS = ("connect", "listen", "loopback_only", "config", "user", "password_file",
+               "dictionary_file", "access_control")
+_ACL_KEYS = ("controller_users", "node_users")
 
 
 @dataclass(frozen=True)
@@ -45,6 +48,13 @@ class RobotCellConfig:
         connect = ["tcp/127.0.0.1:7447"]  # zenoh-bridge-ros1 (and the other nodes)
         listen = ["tcp/127.0.0.1:7460"]
         loopback_only = true            # false: endpoints on other hosts allowed
+        config = "zenoh.json5"          # optional: a Zenoh config file, relative to this one
+        user = "controller"             # optional: usrpwd identity (with password_file)
+        password_file = "controller.pw" # the password's file (one line), relative
+        dictionary_file = "users.txt"   # optional: user:password lines accepted from peers
+        [zenoh.access_control]          # optional: the lab ACL (needs dictionary_file)
+        controller_users = ["controller"]
+        node_users = ["learner"]
         [baxter]                        # any BaxterConfig field
         namespace = "*"
         speed_ratio = 1.0
@@ -68,6 +78,10 @@ class RobotCellConfig:
     executor: dict[str, Any]
     watchdog: dict[str, Any] = dataclasses.field(default_factory=dict)
     loopback_only: bool = True
+    zenoh_config: Path | None = None
+    credentials: Credentials | None = None
+    dictionary_file: Path | None = None
+    access_control: AccessControl | None = None
 
     @classmethod
     def from_toml(cls, path: str | Path) -> RobotCellConfig:
@@ -90,31 +104,30 @@ class RobotCellConfig:
         if "geometry" in data:
             gp = Path(data["geometry"])
             geometry = CellGeometry.from_toml(gp if gp.is_absolute() else p.parent / gp)
-        z = data.get("zenoh", {})
-        unknown = set(z) - set(_ZENOH_KEYS)
-        if unknown:
-            raise CellError(f"{p}: [zenoh] section: unknown keys {sorted(unknown)}; known: "
-                            f"{list(_ZENOH_KEYS)}")
-        loopback_only = z.get("loopback_only", True)
-        if not isinstance(loopback_only, bool):
-            raise CellError(f"{p}: [zenoh] loopback_only must be true or false, got "
-                            f"{loopback_only!r}")
-        return cls(
+        z = _zenoh_section(p, data.get("zenoh", {}))
+        config = cls(
             name=keys.validate_name(str(data["name"]), "cell"),
             geometry=geometry,
-            connect=tuple(z.get("connect", ())),
-            listen=tuple(z.get("listen", ("tcp/127.0.0.1:7450",))),
             baxter=dict(data.get("baxter", {})),
             scale=dict(data.get("scale", {})),
             executor=dict(data.get("executor", {})),
             watchdog=dict(data.get("watchdog", {})),
-            loopback_only=loopback_only,
+            **z,
         )
+        try:
+            config.session_config()
+        except SessionError as exc:
+            raise CellError(f"{p}: [zenoh] {exc}") from None
+        return config
 
     def session_config(self) -> SessionConfig:
-        """The controller's Zenoh session of this cell."""
+        """The controller's Zenoh session of this cell (on top of its ``config`` file, with
+        its credentials and access control)."""
         return SessionConfig(listen=self.listen, connect=self.connect,
-                             loopback_only=self.loopback_only)
+                             loopback_only=self.loopback_only, zenoh_config=self.zenoh_config,
+                             credentials=self.credentials,
+                             dictionary_file=self.dictionary_file,
+                             access_control=self.access_control)
 
     def watchdog_config(self) -> WatchdogConfig:
         """The in-process watchdog the controller puts in front of Baxter (no liveliness
@@ -128,6 +141,70 @@ class RobotCellConfig:
             raise CellError(f"[watchdog] section: {exc}") from exc
         except ValueError as exc:
             raise CellError(f"[watchdog] section: {exc}") from exc
+
+
+def _zenoh_section(p: Path, z: dict[str, Any]) -> dict[str, Any]:
+    """RobotCellConfig's session fields from the TOML's [zenoh] table (``p``: the TOML,
+    which relative file names are relative to); each bad key or value a CellError naming
+    it."""
+    where = f"{p}: [zenoh]"
+    unknown = set(z) - set(_ZENOH_KEYS)
+    if unknown:
+        raise CellError(f"{where} section: unknown keys {sorted(unknown)}; known: "
+                        f"{list(_ZENOH_KEYS)}")
+    loopback_only = z.get("loopback_only", True)
+    if not isinstance(loopback_only, bool):
+        raise CellError(f"{where} loopback_only must be true or false, got "
+                        f"{loopback_only!r}")
+    endpoints = {}
+    for name, default in (("connect", ()), ("listen", ("tcp/127.0.0.1:7450",))):
+        value = z.get(name, default)
+        if not isinstance(value, list | tuple) or not all(isinstance(e, str) for e in value):
+            raise CellError(f"{where} {name} must be a list of endpoints such as "
+                            f"[\"tcp/127.0.0.1:7447\"], got {value!r}")
+        endpoints[name] = tuple(value)
+
+    def file(name: str) -> Path | None:
+        value = z.get(name)
+        if value is None:
+            return None
+        if not isinstance(value, str) or not value:
+            raise CellError(f"{where} {name} must be a file name, got {value!r}")
+        f = Path(value) if Path(value).is_absolute() else p.parent / value
+        if not f.is_file():
+            raise CellError(f"{where} {name} = {value!r}: no such file {f}")
+        return f
+
+    user, password_file = z.get("user"), file("password_file")
+    if (user is None) != (password_file is None):
+        raise CellError(f"{where} user and password_file go together (usrpwd), got "
+                        f"user={user!r}, password_file={z.get('password_file')!r}")
+    credentials = None
+    if user is not None and password_file is not None:
+        if not isinstance(user, str) or not user or ":" in user:
+            raise CellError(f"{where} user must be a name without ':', got {user!r}")
+        lines = password_file.read_text().splitlines()
+        if not lines or not lines[0].strip():
+            raise CellError(f"{where} password_file {password_file} is empty")
+        credentials = Credentials(user, lines[0].strip())
+    acl = z.get("access_control")
+    access_control = None
+    if acl is not None:
+        if not isinstance(acl, dict) or set(acl) - set(_ACL_KEYS):
+            raise CellError(f"{where}.access_control must be a table of "
+                            f"{list(_ACL_KEYS)}, got {acl!r}")
+        lists = {}
+        for name in _ACL_KEYS:
+            users = acl.get(name, ["controller"] if name == "controller_users" else [])
+            if not isinstance(users, list) or not all(isinstance(u, str) and u
+                                                      for u in users):
+                raise CellError(f"{where}.access_control {name} must be a list of user "
+                                f"names, got {users!r}")
+            lists[name] = tuple(users)
+        access_control = AccessControl(**lists)
+    return {"loopback_only": loopback_only, **endpoints, "zenoh_config": file("config"),
+            "credentials": credentials, "dictionary_file": file("dictionary_file"),
+            "access_control": access_control}
 
 
 class RobotCell(Cell):

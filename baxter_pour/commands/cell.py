@@ -84,7 +84,8 @@ def run_cell(args: argparse.Namespace) -> int:
                                    f"({rc.name!r})")
             scfg = dataclasses.replace(rc.session_config(),
                                        listen=tuple(args.listen or rc.listen),
-                                       connect=tuple(args.connect or rc.connect))
+                                       connect=tuple(args.connect or rc.connect),
+                                       zenoh_config=args.zenoh_config or rc.zenoh_config)
             session = stack.enter_context(_open_session(scfg, rc.name))
             cell = stack.enter_context(RobotCell(rc, session))
         else:

@@ -10,6 +10,17 @@ command keys; non-loopback endpoints are allowed there.
 :class:`LinkSession` is the one way the project opens a Zenoh session: a context manager
 that declares the node's liveliness token, tracks itself in :mod:`drivers.resources`
 and undeclares everything it declared on close.
+
+A Zenoh configuration file (JSON5, read with ``zenoh.Config.from_file`` as Zenoh's own
+tools read ``-c FILE``: :func:`load_zenoh_config`) can be the base of any session
+(``SessionConfig.zenoh_config``): TLS, credentials, access control, timeouts — whatever
+this module does not name. The project's own settings are applied on top of it, and a
+file setting that contradicts one of them is refused (:func:`file_conflicts`) rather
+than silently overridden: a file that turns multicast scouting on where this node keeps
+it off, that names another mode, other credentials, or its own access control beside
+``SessionConfig.access_control``. Endpoints are the exception: ``listen``/``connect``
+replace the file's (the command line's and the TOML's endpoints win), and the
+loopback-only check then runs on the effective config.
 """
 
 from __future__ import annotations
@@ -17,6 +28,7 @@ from __future__ import annotations
 import json
 import logging
 import queue
+import re
 import socket
 import threading
 import time
@@ -43,8 +55,12 @@ __all__ = [
     "Qos",
     "SessionConfig",
     "effective_settings",
+    "file_conflicts",
+    "file_endpoints",
+    "file_has_credentials",
     "free_port",
     "lab_profile",
+    "load_zenoh_config",
     "loopback_endpoint",
     "wait_matching",
 ]
@@ -57,6 +73,56 @@ _LOOPBACK_HOSTS = ("127.0.0.1", "[::1]", "localhost")
 AUDITED_SETTINGS = ("mode", "listen/endpoints", "connect/endpoints",
                     "scouting/multicast/enabled")
 MULTICAST_SCOUTING = "scouting/multicast/enabled"
+#: Where the usrpwd settings live in a Zenoh config.
+USRPWD = "transport/auth/usrpwd"
+#: Zenoh's own source location at the end of its error messages (`` at /root/...rs:12.``).
+_RUST_LOCATION = re.compile(r"\s+at \S+\.rs:\d+\.?\s*$")
+
+
+def load_zenoh_config(path: str | Path) -> zenoh.Config:
+    """A Zenoh configuration file (JSON5), as ``zenoh.Config.from_file`` reads it; a
+    missing or invalid file is a :class:`SessionError` naming it and Zenoh's reason."""
+    p = Path(path)
+    if not p.is_file():
+        raise SessionError(f"Zenoh config {p}: no such file")
+    try:
+        return zenoh.Config.from_file(str(p))
+    except zenoh.ZError as exc:
+        reason = _RUST_LOCATION.sub("", str(exc)).strip()
+        logger.error("Zenoh config %s refused: %s", p, reason)
+        raise SessionError(f"Zenoh config {p} is not a valid Zenoh config (JSON5): "
+                           f"{reason}") from None
+
+
+def _json(cfg: zenoh.Config, path: str) -> Any:
+    raw = cfg.get_json(path)
+    return json.loads(raw) if raw else None
+
+
+def _endpoint_list(value: Any) -> list[str]:
+    """Endpoints as a list: Zenoh allows a list or one list per mode."""
+    lists = value.values() if isinstance(value, dict) else [value or []]
+    return [ep for eps in lists for ep in (eps or [])]
+
+
+_DEFAULT_ENDPOINTS = {path: _endpoint_list(_json(zenoh.Config(), path))
+                      for path in ("listen/endpoints", "connect/endpoints")}
+
+
+def file_endpoints(cfg: zenoh.Config) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """``(listen, connect)`` endpoints a loaded Zenoh config names itself (empty where it
+    leaves Zenoh's defaults)."""
+    out = []
+    for path in ("listen/endpoints", "connect/endpoints"):
+        eps = _endpoint_list(_json(cfg, path))
+        out.append(() if eps == _DEFAULT_ENDPOINTS[path] else tuple(eps))
+    return out[0], out[1]
+
+
+def file_has_credentials(cfg: zenoh.Config) -> bool:
+    """Whether a loaded Zenoh config gives this node a usrpwd identity (user + password)."""
+    auth = _json(cfg, USRPWD) or {}
+    return bool(auth.get("user")) and bool(auth.get("password"))
 
 
 def _host(endpoint: str) -> str:
@@ -181,6 +247,9 @@ class SessionConfig:
     from its peers) turn on usrpwd authentication; ``access_control`` adds ACL rules.
     ``extra`` is merged last: Zenoh config paths (``"transport/unicast/lowlatency"``) to
     JSON values, for what this dataclass does not name.
+    ``zenoh_config``: a Zenoh configuration file (JSON5) the session starts from; every
+    setting above is applied on top, a contradicting file setting is refused (see the
+    module doc and :func:`file_conflicts`).
     """
 
     listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
@@ -196,6 +265,7 @@ class SessionConfig:
     drops commands when the sender catches up after a scheduling stall (measured with
     ``baxter-pour bench link`` at 1 kHz). Commands still drop on real congestion."""
     extra: dict[str, Any] = field(default_factory=dict)
+    zenoh_config: Path | None = None
 
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client", "router"):
@@ -207,10 +277,21 @@ class SessionConfig:
             raise SessionError(
                 "access_control needs a usrpwd dictionary_file to identify connecting peers"
             )
+        if self.zenoh_config is not None:
+            self.to_zenoh()  # the file's errors and conflicts now, not at open()
 
     def to_zenoh(self) -> zenoh.Config:
-        """The equivalent :class:`zenoh.Config`."""
-        cfg = zenoh.Config()
+        """The equivalent :class:`zenoh.Config` (on top of ``zenoh_config`` if set)."""
+        if self.zenoh_config is None:
+            cfg = zenoh.Config()
+        else:
+            cfg = load_zenoh_config(self.zenoh_config)
+            conflicts = file_conflicts(cfg, self)
+            if conflicts:
+                logger.error("Zenoh config %s refused: %s", self.zenoh_config,
+                             "; ".join(conflicts))
+                raise SessionError(f"Zenoh config {self.zenoh_config}: "
+                                   + "; ".join(conflicts))
         entries: dict[str, Any] = {
             "mode": self.mode,
             "listen/endpoints": list(self.listen),
@@ -218,13 +299,12 @@ class SessionConfig:
             "scouting/multicast/enabled": self.multicast_scouting,
             "transport/link/tx/queue/size/real_time": self.realtime_queue_batches,
         }
+        # Field by field: a file's other usrpwd fields stay (e.g. its dictionary_file).
         if self.credentials is not None:
-            auth: dict[str, str] = {
-                "user": self.credentials.user, "password": self.credentials.password
-            }
-            if self.dictionary_file is not None:
-                auth["dictionary_file"] = str(Path(self.dictionary_file).resolve())
-            entries["transport/auth/usrpwd"] = auth
+            entries[f"{USRPWD}/user"] = self.credentials.user
+            entries[f"{USRPWD}/password"] = self.credentials.password
+        if self.dictionary_file is not None:
+            entries[f"{USRPWD}/dictionary_file"] = str(Path(self.dictionary_file).resolve())
         if self.access_control is not None:
             entries["access_control"] = self.access_control.to_json()
         entries.update(self.extra)
@@ -233,7 +313,7 @@ class SessionConfig:
                 cfg.insert_json5(path, json.dumps(value))
             except zenoh.ZError as exc:
                 raise SessionError(f"zenoh rejects config {path}={value!r}: {exc}") from None
-        if self.loopback_only and self.extra:
+        if self.loopback_only and (self.extra or self.zenoh_config is not None):
             eff = effective_settings(cfg)
             _check_loopback(eff["listen/endpoints"], eff["connect/endpoints"],
                             bool(eff[MULTICAST_SCOUTING]), str(eff["mode"]))
@@ -244,12 +324,46 @@ def effective_settings(cfg: zenoh.Config) -> dict[str, Any]:
     """The :data:`AUDITED_SETTINGS` of a Zenoh config, decoded from its JSON."""
     out: dict[str, Any] = {}
     for path in AUDITED_SETTINGS:
-        raw = cfg.get_json(path)
-        value = json.loads(raw) if raw else None
+        value = _json(cfg, path)
         if path.endswith("/endpoints"):  # a list, or per mode {"peer": [...], ...}
-            lists = value.values() if isinstance(value, dict) else [value or []]
-            value = [ep for eps in lists for ep in (eps or [])]
+            value = _endpoint_list(value)
         out[path] = value
+    return out
+
+
+def file_conflicts(cfg: zenoh.Config, config: SessionConfig) -> list[str]:
+    """What a loaded Zenoh config file sets against ``config``'s own settings, one
+    sentence each saying what to change (empty: none). Settings the file leaves unset
+    (``null`` in Zenoh's config) never conflict."""
+    out: list[str] = []
+    mode = _json(cfg, "mode")
+    if mode is not None and mode != config.mode:
+        out.append(f"it sets mode {mode!r} but this node runs as {config.mode!r}: remove "
+                   "mode from the file")
+    multicast = _json(cfg, MULTICAST_SCOUTING)
+    if multicast is not None and bool(multicast) != config.multicast_scouting:
+        where = ("a loopback-only profile (multicast reaches every interface)"
+                 if config.loopback_only else "this node's profile")
+        out.append(f"it sets {MULTICAST_SCOUTING} = {json.dumps(multicast)} but "
+                   f"{where} keeps it {json.dumps(config.multicast_scouting)}: remove it "
+                   "from the file (peers are found through explicit connect endpoints)")
+    auth = _json(cfg, USRPWD) or {}
+    if config.credentials is not None:
+        for name, ours in (("user", config.credentials.user),
+                           ("password", config.credentials.password)):
+            if auth.get(name) not in (None, ours):
+                shown = auth[name] if name == "user" else "***"
+                out.append(f"it sets {USRPWD}/{name} = {shown!r} but the session's "
+                           f"credentials say {ours if name == 'user' else '***'!r}: give "
+                           "the credentials in one place")
+    if config.dictionary_file is not None and auth.get("dictionary_file") not in (
+            None, str(Path(config.dictionary_file).resolve())):
+        out.append(f"it sets {USRPWD}/dictionary_file = {auth['dictionary_file']!r} but "
+                   f"the session's is {str(config.dictionary_file)!r}: give it in one place")
+    acl = _json(cfg, "access_control") or {}
+    if config.access_control is not None and acl.get("enabled"):
+        out.append("it enables access_control and the session has its own access-control "
+                   "rules: give the rules in one place")
     return out
 
 
