@@ -220,8 +220,8 @@ def add_client_session_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _session_config(listen: tuple[str, ...], connect: tuple[str, ...],
-                    zenoh_config: Path | None = None, *, loopback_only: bool = True
-                    ) -> SessionConfig:
+                    zenoh_config: Path | None = None, *, loopback_only: bool = True,
+                    labels: tuple[str, str] = ("--listen", "--connect")) -> SessionConfig:
     """A :class:`SessionConfig` (loopback-only unless told otherwise), or a
     :class:`CommandError` naming the option and endpoint that leaves the host, or what is
     wrong with the ``--zenoh-config`` file."""
@@ -229,7 +229,7 @@ def _session_config(listen: tuple[str, ...], connect: tuple[str, ...],
         return SessionConfig(listen=listen, connect=connect, zenoh_config=zenoh_config,
                              loopback_only=loopback_only)
     except SessionError as exc:
-        for flag, eps in (("--listen", listen), ("--connect", connect)):
+        for flag, eps in zip(labels, (listen, connect), strict=True):
             for ep in eps:
                 try:
                     SessionConfig(listen=(ep,))
@@ -258,9 +258,12 @@ def _with_file(args: argparse.Namespace, listen: tuple[str, ...], connect: tuple
     lab = file_has_credentials(cfg)
     log.info("session on top of %s (%s)", path,
              "usrpwd credentials: the lab profile" if lab else "loopback only")
+    labels = tuple(flag if given else f"--zenoh-config {path}: {name} endpoint"
+                   for flag, name, given in (("--listen", "listen", args.listen),
+                                             ("--connect", "connect", args.connect)))
     return _session_config(tuple(args.listen or file_listen or listen),
                            tuple(args.connect or file_connect or connect), path,
-                           loopback_only=not lab)
+                           loopback_only=not lab, labels=(labels[0], labels[1]))
 
 
 def client_session_config(args: argparse.Namespace) -> SessionConfig:

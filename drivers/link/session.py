@@ -18,9 +18,9 @@ this module does not name. The project's own settings are applied on top of it, 
 file setting that contradicts one of them is refused (:func:`file_conflicts`) rather
 than silently overridden: a file that turns multicast scouting on where this node keeps
 it off, that names another mode, other credentials, or its own access control beside
-``SessionConfig.access_control``. Endpoints are the exception: ``listen``/``connect``
-replace the file's (the command line's and the TOML's endpoints win), and the
-loopback-only check then runs on the effective config.
+``SessionConfig.access_control``. Endpoints are the exception: ``listen``/``connect``,
+where given, replace the file's (the command line's and the TOML's endpoints win), and
+the loopback-only check then runs on the effective config.
 """
 
 from __future__ import annotations
@@ -77,6 +77,7 @@ MULTICAST_SCOUTING = "scouting/multicast/enabled"
 USRPWD = "transport/auth/usrpwd"
 #: Zenoh's own source location at the end of its error messages (`` at /root/...rs:12.``).
 _RUST_LOCATION = re.compile(r"\s+at \S+\.rs:\d+\.?\s*$")
+_CONFIG_DUMP = re.compile(r"Invalid configuration: \{.*\}", flags=re.S)
 
 
 def load_zenoh_config(path: str | Path) -> zenoh.Config:
@@ -89,6 +90,10 @@ def load_zenoh_config(path: str | Path) -> zenoh.Config:
         return zenoh.Config.from_file(str(p))
     except zenoh.ZError as exc:
         reason = _RUST_LOCATION.sub("", str(exc)).strip()
+        # Zenoh's validation error prints the whole effective config: keep the sentence.
+        reason = _CONFIG_DUMP.sub("Invalid configuration (Zenoh's validation refuses a "
+                                  "combination, e.g. a usrpwd user without a password)",
+                                  reason)
         logger.error("Zenoh config %s refused: %s", p, reason)
         raise SessionError(f"Zenoh config {p} is not a valid Zenoh config (JSON5): "
                            f"{reason}") from None
@@ -270,7 +275,7 @@ class SessionConfig:
     def __post_init__(self) -> None:
         if self.mode not in ("peer", "client", "router"):
             raise SessionError(f"mode {self.mode!r} is not peer, client or router")
-        if self.loopback_only:
+        if self.loopback_only and self.zenoh_config is None:  # else on the effective config
             _check_loopback(list(self.listen), list(self.connect), self.multicast_scouting,
                             self.mode)
         if self.access_control is not None and self.dictionary_file is None:
@@ -294,11 +299,13 @@ class SessionConfig:
                                    + "; ".join(conflicts))
         entries: dict[str, Any] = {
             "mode": self.mode,
-            "listen/endpoints": list(self.listen),
-            "connect/endpoints": list(self.connect),
             "scouting/multicast/enabled": self.multicast_scouting,
             "transport/link/tx/queue/size/real_time": self.realtime_queue_batches,
         }
+        # Endpoints given replace the file's; where none are given, the file's stand.
+        for path, eps in (("listen/endpoints", self.listen), ("connect/endpoints", self.connect)):
+            if eps or self.zenoh_config is None:
+                entries[path] = list(eps)
         # Field by field: a file's other usrpwd fields stay (e.g. its dictionary_file).
         if self.credentials is not None:
             entries[f"{USRPWD}/user"] = self.credentials.user

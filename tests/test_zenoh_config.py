@@ -1,0 +1,182 @@
+"""Zenoh configuration files: ``SessionConfig.zenoh_config``, ``--zenoh-config FILE`` on
+every command that opens a session, and the robot TOML's [zenoh] section (config file,
+credentials, access control)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import pytest
+
+from baxter_pour import options
+from baxter_pour.cell.robot import RobotCellConfig
+from baxter_pour.cli import build_parser, main
+from baxter_pour.errors import CellError, CommandError, ExitCode
+from drivers.link.errors import SessionError
+from drivers.link.session import (
+    AccessControl,
+    Credentials,
+    LinkSession,
+    SessionConfig,
+    free_port,
+    loopback_endpoint,
+)
+
+#: The commands that open a Zenoh session (doctor and home when present).
+SESSION_COMMANDS = ("cell", "scale", "status", "trial", "learn", "campaign", "doctor", "home")
+
+
+def _write(tmp_path: Path, text: str, name: str = "zenoh.json5") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def _get(cfg: SessionConfig, path: str) -> object:
+    return json.loads(cfg.to_zenoh().get_json(path))
+
+
+def test_a_file_is_the_base_and_our_settings_go_on_top(tmp_path: Path) -> None:
+    f = _write(tmp_path, """{ // JSON5, comments and all
+        listen: { endpoints: ["tcp/127.0.0.1:1"] },
+        queries_default_timeout: 1234,
+        transport: { auth: { usrpwd: { user: "learner", password: "pw" } } },
+    }""")
+    ours = loopback_endpoint(free_port())
+    cfg = SessionConfig(listen=(ours,), zenoh_config=f)
+    assert _get(cfg, "queries_default_timeout") == 1234  # the file's own setting stays
+    assert _get(cfg, "listen/endpoints") == [ours]  # ours replace the file's
+    assert _get(cfg, "scouting/multicast/enabled") is False
+    assert _get(cfg, "transport/auth/usrpwd/user") == "learner"
+    with LinkSession(cfg, cell="zc", node="n") as s:
+        assert s.is_open
+
+
+@pytest.mark.parametrize("text, needle", [
+    ("{ scouting: { multicast: { enabled: true } } }",
+     r"scouting/multicast/enabled = true but a loopback-only profile .* keeps it false"),
+    ('{ mode: "client" }', r"mode 'client' but this node runs as 'peer'"),
+    ('{ listen: { endpoints: ["tcp/192.0.2.1:7447"] } }', r"not on loopback"),
+    ('{ transport: { auth: { usrpwd: { user: "someone", password: "x" } } } }',
+     r"usrpwd/user = 'someone' but the session's credentials say 'controller'"),
+    ("{ access_control: { enabled: true } }", r"access_control .* one place"),
+])
+def test_a_contradicting_file_is_refused(tmp_path: Path, text: str, needle: str) -> None:
+    f = _write(tmp_path, text)
+    users = _write(tmp_path, "controller:pw\n", "users.txt")
+    listen = () if "listen" in text else (loopback_endpoint(free_port()),)
+    kw: dict[str, object] = {}
+    if "usrpwd" in text:
+        kw = {"credentials": Credentials("controller", "pw")}
+    if "access_control" in text:
+        kw = {"credentials": Credentials("controller", "pw"), "dictionary_file": users,
+              "access_control": AccessControl()}
+    with pytest.raises(SessionError, match=needle):
+        SessionConfig(listen=listen, zenoh_config=f, **kw)  # type: ignore[arg-type]
+
+
+def test_a_bad_file_is_named_with_zenohs_reason(tmp_path: Path) -> None:
+    with pytest.raises(SessionError, match=r"nope\.json5: no such file"):
+        SessionConfig(zenoh_config=tmp_path / "nope.json5")
+    bad = _write(tmp_path, "{ bogus: 1 }")
+    with pytest.raises(SessionError, match=r"not a valid Zenoh config .*unknown field `bogus`") \
+            as info:
+        SessionConfig(zenoh_config=bad)
+    assert ".rs:" not in str(info.value)  # no Rust source location
+    half = _write(tmp_path, '{ transport: { auth: { usrpwd: { user: "u" } } } }')
+    with pytest.raises(SessionError, match=r"validation refuses .*usrpwd user without") \
+            as info:
+        SessionConfig(zenoh_config=half)
+    assert len(str(info.value)) < 300  # not the whole config dumped
+
+
+def _subparsers(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    return dict(sub.choices)
+
+
+def test_every_command_that_opens_a_session_takes_zenoh_config() -> None:
+    commands = _subparsers(build_parser())
+    present = [c for c in SESSION_COMMANDS if c in commands]
+    assert {"cell", "scale", "status", "trial", "learn"} <= set(present)
+    for name, p in commands.items():
+        flags = {f for a in p._actions for f in a.option_strings}
+        if "--connect" in flags or name in present:
+            assert "--zenoh-config" in flags, f"baxter-pour {name} has no --zenoh-config"
+
+
+def _client(argv: list[str]) -> SessionConfig:
+    args = build_parser().parse_args(["status", "--cell", "x", *argv])
+    return options.client_session_config(args)
+
+
+def test_the_cli_file_gives_endpoints_and_credentials_lift_loopback(tmp_path: Path) -> None:
+    plain = _write(tmp_path, '{ connect: { endpoints: ["tcp/127.0.0.1:7999"] } }', "a.json5")
+    cfg = _client(["--zenoh-config", str(plain)])
+    assert cfg.connect == ("tcp/127.0.0.1:7999",) and cfg.loopback_only
+    assert _client(["--zenoh-config", str(plain), "--connect", "tcp/127.0.0.1:7000"]
+                   ).connect == ("tcp/127.0.0.1:7000",)
+    far = '{ connect: { endpoints: ["tcp/192.0.2.10:7460"] }%s }'
+    with pytest.raises(CommandError, match=r"--zenoh-config .*b\.json5: connect endpoint "
+                       r"tcp/192\.0\.2\.10:7460 is not on this host"):
+        _client(["--zenoh-config", str(_write(tmp_path, far % "", "b.json5"))])
+    lab = _write(tmp_path, far % ', transport: { auth: { usrpwd: { user: "learner", '
+                                 'password: "pw" } } }', "c.json5")
+    cfg = _client(["--zenoh-config", str(lab)])
+    assert cfg.connect == ("tcp/192.0.2.10:7460",) and not cfg.loopback_only
+    assert _get(cfg, "scouting/multicast/enabled") is False
+
+
+def test_a_refused_file_is_a_usage_error_before_anything_opens(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    f = _write(tmp_path, "{ scouting: { multicast: { enabled: true } } }")
+    code = main(["status", "--cell", "x", "--zenoh-config", str(f)])
+    assert code == ExitCode.USAGE
+    assert "multicast" in capsys.readouterr().err
+
+
+# -- the robot TOML's [zenoh] -------------------------------------------------------------
+
+def _toml(tmp_path: Path, zenoh: str) -> Path:
+    return _write(tmp_path, f'name = "lab1"\n[zenoh]\n{zenoh}\n', "cell.toml")
+
+
+def test_the_toml_names_a_config_file_credentials_and_access_control(tmp_path: Path) -> None:
+    (tmp_path / "sub").mkdir()
+    _write(tmp_path, "{ queries_default_timeout: 4321 }", "sub/zenoh.json5")
+    _write(tmp_path, "s3cret\n", "controller.pw")
+    _write(tmp_path, "controller:s3cret\nlearner:pw\n", "users.txt")
+    rc = RobotCellConfig.from_toml(_toml(tmp_path, """
+config = "sub/zenoh.json5"
+user = "controller"
+password_file = "controller.pw"
+dictionary_file = "users.txt"
+[zenoh.access_control]
+node_users = ["learner"]
+"""))
+    assert rc.zenoh_config == tmp_path / "sub" / "zenoh.json5"
+    assert rc.credentials == Credentials("controller", "s3cret")
+    assert "s3cret" not in repr(rc)
+    assert rc.access_control == AccessControl(controller_users=("controller",),
+                                              node_users=("learner",))
+    cfg = rc.session_config()
+    assert _get(cfg, "queries_default_timeout") == 4321
+    assert _get(cfg, "transport/auth/usrpwd/user") == "controller"
+    assert _get(cfg, "access_control/enabled") is True
+
+
+@pytest.mark.parametrize("zenoh, needle", [
+    ('config = "missing.json5"', r"config = 'missing.json5': no such file"),
+    ('user = "controller"', r"user and password_file go together"),
+    ("listen = \"tcp/127.0.0.1:1\"", r"listen must be a list of endpoints"),
+    ("[zenoh.access_control]\nnode_users = [\"x\"]", r"access_control needs a usrpwd "
+                                                    r"dictionary_file"),
+    ("[zenoh.access_control]\nadmins = [\"x\"]", r"must be a table of"),
+    ('config = "multicast.json5"', r"\[zenoh\] Zenoh config .*multicast"),
+])
+def test_a_bad_zenoh_section_is_refused(tmp_path: Path, zenoh: str, needle: str) -> None:
+    _write(tmp_path, "{ scouting: { multicast: { enabled: true } } }", "multicast.json5")
+    with pytest.raises(CellError, match=needle):
+        RobotCellConfig.from_toml(_toml(tmp_path, zenoh))
