@@ -128,7 +128,8 @@ def test_the_bridge_config_bridges_only_the_cells_topics_and_guards_each_command
     assert ros1["bridge_namespace"] == NAMESPACE
     assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False
     acl = _json(cfg, "access_control")
-    assert acl["enabled"] and acl["default_permission"] == "deny"
+    assert acl["enabled"]
+    assert acl["default_permission"] == "deny"
     rules = {r["id"]: r for r in acl["rules"]}
     commands = {f"*/*/{NAMESPACE}{t}" for t in BAXTER_SUBSCRIBES}
     assert set(rules["baxter-commands"]["key_exprs"]) == commands

@@ -54,7 +54,7 @@ def test_a_file_is_the_base_and_our_settings_go_on_top(tmp_path: Path) -> None:
         assert s.is_open
 
 
-@pytest.mark.parametrize("text, needle", [
+@pytest.mark.parametrize(("text", "needle"), [
     ("{ scouting: { multicast: { enabled: true } } }",
      r"scouting/multicast/enabled = true but a loopback-only profile .* keeps it false"),
     ('{ mode: "client" }', r"mode 'client' but this node runs as 'peer'"),
@@ -115,7 +115,8 @@ def _client(argv: list[str]) -> SessionConfig:
 def test_the_cli_file_gives_endpoints_and_credentials_lift_loopback(tmp_path: Path) -> None:
     plain = _write(tmp_path, '{ connect: { endpoints: ["tcp/127.0.0.1:7999"] } }', "a.json5")
     cfg = _client(["--zenoh-config", str(plain)])
-    assert cfg.connect == ("tcp/127.0.0.1:7999",) and cfg.loopback_only
+    assert cfg.connect == ("tcp/127.0.0.1:7999",)
+    assert cfg.loopback_only
     assert _client(["--zenoh-config", str(plain), "--connect", "tcp/127.0.0.1:7000"]
                    ).connect == ("tcp/127.0.0.1:7000",)
     far = '{ connect: { endpoints: ["tcp/192.0.2.10:7460"] }%s }'
@@ -125,7 +126,8 @@ def test_the_cli_file_gives_endpoints_and_credentials_lift_loopback(tmp_path: Pa
     lab = _write(tmp_path, far % ', transport: { auth: { usrpwd: { user: "learner", '
                                  'password: "pw" } } }', "c.json5")
     cfg = _client(["--zenoh-config", str(lab)])
-    assert cfg.connect == ("tcp/192.0.2.10:7460",) and not cfg.loopback_only
+    assert cfg.connect == ("tcp/192.0.2.10:7460",)
+    assert not cfg.loopback_only
     assert _get(cfg, "scouting/multicast/enabled") is False
 
 
@@ -167,7 +169,7 @@ node_users = ["learner"]
     assert _get(cfg, "access_control/enabled") is True
 
 
-@pytest.mark.parametrize("zenoh, needle", [
+@pytest.mark.parametrize(("zenoh", "needle"), [
     ('config = "missing.json5"', r"config = 'missing.json5': no such file"),
     ('user = "controller"', r"user and password_file go together"),
     ("listen = \"tcp/127.0.0.1:1\"", r"listen must be a list of endpoints"),
