@@ -9,11 +9,13 @@ import json
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from baxter_pour import options
 from baxter_pour.cell.robot import RobotCellConfig
 from baxter_pour.cli import build_parser, main
 from baxter_pour.errors import CellError, CommandError, ExitCode
+from drivers.link import keys
 from drivers.link.errors import SessionError
 from drivers.link.session import (
     AccessControl,
@@ -182,3 +184,51 @@ def test_a_bad_zenoh_section_is_refused(tmp_path: Path, zenoh: str, needle: str)
     _write(tmp_path, "{ scouting: { multicast: { enabled: true } } }", "multicast.json5")
     with pytest.raises(CellError, match=needle):
         RobotCellConfig.from_toml(_toml(tmp_path, zenoh))
+
+
+def test_a_toml_lab_session_lets_its_node_users_ask_who_the_cell_is(tmp_path: Path) -> None:
+    """Credentials and ACL from the TOML, end to end: a learner (a node user) connects with
+    its usrpwd identity and may ask the cell's info and trial, not the tare; a peer
+    without credentials cannot connect."""
+    port = free_port()
+    _write(tmp_path, "ctrl-pw\n", "controller.pw")
+    _write(tmp_path, "controller:ctrl-pw\nlearner:learn-pw\n", "users.txt")
+    rc = RobotCellConfig.from_toml(_toml(tmp_path, f"""
+listen = ["{loopback_endpoint(port)}"]
+user = "controller"
+password_file = "controller.pw"
+dictionary_file = "users.txt"
+[zenoh.access_control]
+node_users = ["learner"]
+"""))
+    asked: list[str] = []
+
+    def answer(query: zenoh.Query) -> None:
+        asked.append(str(query.key_expr))
+        query.reply(query.key_expr, b"lab1")
+
+    def client(creds: Credentials | None) -> LinkSession:
+        return LinkSession(SessionConfig(listen=(loopback_endpoint(free_port()),),
+                                         connect=(loopback_endpoint(port),),
+                                         credentials=creds), cell="lab1", node="learner")
+
+    with LinkSession(rc.session_config(), cell="lab1", node="controller") as cell:
+        for key in (keys.cell_info("lab1"), keys.trial("lab1"), keys.scale_tare("lab1")):
+            cell.queryable(key, answer)
+        with client(Credentials("learner", "learn-pw")) as learner, client(None) as anon:
+            assert _query_retrying(learner, keys.cell_info("lab1")) == b"lab1"
+            assert learner.query(keys.trial("lab1"), timeout_s=2.0) == b"lab1"
+            with pytest.raises(SessionError, match="no reply"):
+                learner.query(keys.scale_tare("lab1"), timeout_s=0.5)
+            assert str(anon.raw.zid()) not in {str(z) for z in cell.raw.info.peers_zid()}
+    assert keys.scale_tare("lab1") not in asked
+
+
+def _query_retrying(session: LinkSession, key: str, attempts: int = 10) -> bytes:
+    """A query's reply, asked again while the freshly opened link comes up."""
+    for _ in range(attempts - 1):
+        try:
+            return session.query(key, timeout_s=1.0)
+        except SessionError:
+            continue
+    return session.query(key, timeout_s=1.0)

@@ -198,8 +198,8 @@ class AccessControl:
     ``controller_users`` may do everything on ``pour/**`` (they alone may put arm
     commands, and they alone may ask for a tare: a tare under a pour would be measured as
     the pour). ``node_users`` may subscribe to everything and publish, query and serve
-    everything *but* arm commands and tare requests (states, readings, trial, turntable,
-    liveliness); they may serve the tare queryable (a scale node: its declaration and
+    everything *but* arm commands and tare requests (states, readings, trial, the cell's
+    info record, turntable, liveliness); they may serve the tare queryable (a scale node: its declaration and
     replies in, the controllers' queries out) but never query it. A peer that does not
     authenticate cannot connect at all (usrpwd); one that authenticates as anything else
     is denied everything.
@@ -209,7 +209,8 @@ class AccessControl:
     node_users: tuple[str, ...] = ()
 
     def to_json(self) -> dict[str, Any]:
-        cell_keys = ["arm/*/state", "scale/weight", "turntable/**", "trial", "alive/**"]
+        cell_keys = ["arm/*/state", "scale/weight", "turntable/**", "trial", "info",
+                     "alive/**"]
         tare = [f"{keys.PREFIX}/*/scale/tare"]
         rules: list[dict[str, Any]] = [
             {"id": "controller", "permission": "allow", "messages": _ALL_MESSAGES,
