@@ -199,8 +199,8 @@ class AccessControl:
     commands, and they alone may ask for a tare: a tare under a pour would be measured as
     the pour). ``node_users`` may subscribe to everything and publish, query and serve
     everything *but* arm commands and tare requests (states, readings, trial, the cell's
-    info record, turntable, liveliness); they may serve the tare queryable (a scale node: its declaration and
-    replies in, the controllers' queries out) but never query it. A peer that does not
+    info record, turntable, liveliness); they may serve the tare queryable (a scale node:
+    its declaration and replies in, the controllers' queries out) but never query it. A peer that does not
     authenticate cannot connect at all (usrpwd); one that authenticates as anything else
     is denied everything.
     """
