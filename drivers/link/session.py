@@ -200,9 +200,9 @@ class AccessControl:
     the pour). ``node_users`` may subscribe to everything and publish, query and serve
     everything *but* arm commands and tare requests (states, readings, trial, the cell's
     info record, turntable, liveliness); they may serve the tare queryable (a scale node:
-    its declaration and replies in, the controllers' queries out) but never query it. A peer that does not
-    authenticate cannot connect at all (usrpwd); one that authenticates as anything else
-    is denied everything.
+    its declaration and replies in, the controllers' queries out) but never query it. A
+    peer that does not authenticate cannot connect at all (usrpwd); one that authenticates
+    as anything else is denied everything.
     """
 
     controller_users: tuple[str, ...] = ("controller",)
