@@ -56,7 +56,7 @@ class RobotCellConfig:
         controller_users = ["controller"]
         node_users = ["learner"]
         [baxter]                        # any BaxterConfig field
-        namespace = "*"
+        namespace = "baxter"            # the bridge's --bridge_namespace (never *)
         speed_ratio = 1.0
         [scale]                         # any ScaleConfig field, plus the profile's node_id
         interface = "socketcan"
