@@ -1,0 +1,199 @@
+"""``baxter-pour doctor`` against the fake Baxter (drivers/baxter/fake.py, behind its fake
+bridge) and an emulated transmitter on python-can's virtual bus, in process (the virtual
+bus is per process): all checks pass against a healthy robot, and each injected fault
+makes exactly its one check fail, with a non-zero exit status."""
+
+from __future__ import annotations
+
+import json
+import re
+import threading
+import uuid
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+from baxter_pour.cli import main
+from baxter_pour.errors import ExitCode
+from drivers.baxter.fake import FakeBaxter
+from drivers.link import keys
+from drivers.link.messages import TurntableState, encode
+from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
+from drivers.scale.emulator import EmulatedTransmitter, TransmitterConfig
+from trajectories.cell import CellGeometry
+
+CELL = "lab1"
+NAMESPACE = "baxter"
+
+
+def _toml(tmp_path: Path, baxter_port: int, channel: str, baxter: str = "") -> Path:
+    path = tmp_path / "lab1.toml"
+    path.write_text(f"""name = "{CELL}"
+[zenoh]
+connect = ["{loopback_endpoint(baxter_port)}"]
+listen = ["{loopback_endpoint(free_port())}"]
+[baxter]
+namespace = "{NAMESPACE}"
+{baxter}
+[scale]
+interface = "virtual"
+channel = "{channel}"
+node_id = 1
+period_s = 0.02
+""")
+    return path
+
+
+@pytest.fixture
+def scale() -> Iterator[str]:
+    """An emulated transmitter at 50 Hz with a steady load; yields its virtual channel."""
+    channel = f"doctor-{uuid.uuid4().hex[:8]}"
+    device = EmulatedTransmitter(TransmitterConfig.exact(can_channel=channel, rate_hz=50.0),
+                                 real_time=True)
+    device.set_load(212.0, stable=True)
+    with device:
+        yield channel
+
+
+@pytest.fixture
+def turntable() -> Iterator[Callable[[int], None]]:
+    """Call with a port to publish pour/lab1/turntable/state at 100 Hz into it."""
+    stop = threading.Event()
+    threads: list[threading.Thread] = []
+    speed = CellGeometry().turntable_speed_rad_s
+
+    def start(port: int) -> None:
+        def run() -> None:
+            with LinkSession(SessionConfig(listen=(loopback_endpoint(free_port()),),
+                                           connect=(loopback_endpoint(port),)),
+                             cell=CELL, node="turntable") as s:
+                pub = s.publisher(keys.turntable_state(CELL))
+                k = 0
+                while not stop.wait(0.01):  # the publisher's own pace, not a sync
+                    k += 1
+                    pub.put(encode(TurntableState(seq=k, stamp_ns=k, angle_rad=0.01 * k % 3.0,
+                                                  speed_rad_s=speed)))
+
+        t = threading.Thread(target=run, name="test-turntable")
+        t.start()
+        threads.append(t)
+
+    yield start
+    stop.set()
+    for t in threads:
+        t.join()
+
+
+def _doctor(toml: Path, *extra: str, capsys: pytest.CaptureFixture[str]
+            ) -> tuple[int, str, dict[str, str]]:
+    code = main(["doctor", "--robot", str(toml), "--timeout", "5", "--window", "0.5", *extra])
+    out = capsys.readouterr().out
+    rows = dict(re.findall(r"^(\w+)\s+(pass|FAIL|warn|skip)\s", out, flags=re.M))
+    return code, out, rows
+
+
+def _enabled(fake: FakeBaxter) -> FakeBaxter:
+    with fake._lock:
+        fake.enabled = True
+    return fake
+
+
+@pytest.mark.slow
+def test_a_healthy_robot_passes_every_check_and_the_tiny_move(
+        tmp_path: Path, scale: str, turntable: Callable[[int], None],
+        capsys: pytest.CaptureFixture[str]) -> None:
+    port = free_port()
+    home = CellGeometry().home_q_rad
+    with FakeBaxter(port, namespace=NAMESPACE, home_rad=home) as fake:
+        _enabled(fake)
+        turntable(port)
+        out_json = tmp_path / "out" / "doctor.json"
+        code, out, rows = _doctor(_toml(tmp_path, port, scale), "--move", "--yes",
+                                  "--json", str(out_json), capsys=capsys)
+        moved = [c for c in fake.commands if c.names]
+    assert code == ExitCode.OK, out
+    assert rows == dict.fromkeys(("bridge", "rsdk", "robot", "joint_states", "clock", "move",
+                                  "scale", "turntable"), "pass"), out
+    assert "namespaced bridge" in out
+    assert "RSDK 1.2" in out
+    assert "8 passed, 0 failed" in out
+    # The move went out and back through the real driver.
+    assert moved, "no JointCommand reached the robot"
+    w2 = list(moved[0].names).index("left_w2")
+    peak = max(abs(c.command[w2] - home[6]) for c in moved)
+    assert peak == pytest.approx(0.05, abs=1e-3)
+    assert fake.enabled  # the doctor never disables
+    report = json.loads(out_json.read_text())
+    assert report["ok"] is True
+    assert [c["name"] for c in report["checks"]][:2] == ["bridge", "rsdk"]
+    assert {c["status"] for c in report["checks"]} == {"pass"}
+
+
+def test_an_rsdk_1_1_robot_is_recognised_by_its_md5(
+        tmp_path: Path, scale: str, capsys: pytest.CaptureFixture[str]) -> None:
+    port = free_port()
+    with FakeBaxter(port, namespace=NAMESPACE, rsdk="1.1") as fake:
+        _enabled(fake)
+        code, out, rows = _doctor(_toml(tmp_path, port, scale), capsys=capsys)
+    assert rows["rsdk"] == "pass", out
+    assert "RSDK 1.0/1.1" in out
+    assert rows["robot"] == "pass", out  # no `ready` in 1.1: enabled is enough
+    assert rows["turntable"] == "warn"  # no turntable node: open loop, not a failure
+    assert rows["move"] == "skip"
+    assert code == ExitCode.OK, out
+
+
+def _fault_estop(fake: FakeBaxter) -> None:
+    _enabled(fake)
+    fake.press_estop()
+
+
+def _fault_not_ready(fake: FakeBaxter) -> None:
+    _enabled(fake)
+    fake.set_ready(False)
+
+
+#: fault → (FakeBaxter options, what to do to it, [baxter] lines, the check that fails, its
+#: reason, the exit status)
+FAULTS: dict[str, tuple[dict[str, object], Callable[[FakeBaxter], object], str, str, str,
+                        ExitCode]] = {
+    "no bridge": ({}, _enabled, "", "bridge", r"no zenoh-bridge-ros1 discovery beacon",
+                  ExitCode.UNREACHABLE),
+    "other format": ({"bridge_format": "legacy"}, _enabled, 'bridge_format = "namespaced"',
+                     "bridge", r"legacy", ExitCode.FAILED),
+    "e-stop": ({}, _fault_estop, "", "robot", r"e-stop pressed", ExitCode.FAILED),
+    "disabled": ({}, lambda fake: None, "", "robot", r"disabled", ExitCode.FAILED),
+    "not ready": ({}, _fault_not_ready, "", "robot", r"not ready", ExitCode.FAILED),
+    "low joint_states rate": ({"rate_hz": 10.0}, _enabled, "", "joint_states",
+                              r"robot/joint_states at \d+\.\d Hz \(< 50 Hz\)",
+                              ExitCode.FAILED),
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fault", list(FAULTS))
+def test_each_fault_fails_its_one_check(fault: str, tmp_path: Path, scale: str,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    options, inject, baxter, check, reason, exit_code = FAULTS[fault]
+    port = free_port()
+    toml = _toml(tmp_path, port, scale, baxter)
+    if fault == "no bridge":
+        code, out, rows = _doctor(toml, "--timeout", "1", capsys=capsys)
+    else:
+        with FakeBaxter(port, namespace=NAMESPACE, **options) as fake:  # type: ignore[arg-type]
+            inject(fake)
+            code, out, rows = _doctor(toml, capsys=capsys)
+    failed = [name for name, status in rows.items() if status == "FAIL"]
+    assert failed == [check], out
+    assert re.search(rf"^{check}\s+FAIL\s+.*{reason}", out, flags=re.M), out
+    assert re.search(rf"^  {check}: \S", out, flags=re.M), "no fix printed"
+    assert code == exit_code, out
+    assert rows["scale"] == "pass", out
+
+
+def test_a_missing_toml_is_a_usage_error(tmp_path: Path,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    code = main(["doctor", "--robot", str(tmp_path / "lab1.toml")])
+    assert code == ExitCode.USAGE
+    assert "lab1.toml" in capsys.readouterr().err
