@@ -186,13 +186,20 @@ def test_a_bad_zenoh_section_is_refused(tmp_path: Path, zenoh: str, needle: str)
         RobotCellConfig.from_toml(_toml(tmp_path, zenoh))
 
 
-def test_a_toml_lab_session_lets_its_node_users_ask_who_the_cell_is(tmp_path: Path) -> None:
-    """Credentials and ACL from the TOML, end to end: a learner (a node user) connects with
-    its usrpwd identity and may ask the cell's info and trial, not the tare; a peer
-    without credentials cannot connect."""
+#: The operator step's and the move home's keys (drivers.link.keys on the cell-life side:
+#: operator_status, operator_confirm, home), spelled out: the ACL must name them.
+OPERATOR_STATUS, OPERATOR_CONFIRM, HOME = (f"pour/lab1/{k}" for k in (
+    "operator/status", "operator/confirm", "home"))
+
+
+def test_a_toml_lab_session_gives_each_user_its_rights(tmp_path: Path) -> None:
+    """Credentials and ACL from the TOML, end to end: a learner (a node user) may ask the
+    cell's info, trial and operator status, not the tare, the move home or the operator's
+    confirmation; the operator may also confirm; a peer without credentials cannot
+    connect."""
     port = free_port()
     _write(tmp_path, "ctrl-pw\n", "controller.pw")
-    _write(tmp_path, "controller:ctrl-pw\nlearner:learn-pw\n", "users.txt")
+    _write(tmp_path, "controller:ctrl-pw\nlearner:learn-pw\noperator:op-pw\n", "users.txt")
     rc = RobotCellConfig.from_toml(_toml(tmp_path, f"""
 listen = ["{loopback_endpoint(port)}"]
 user = "controller"
@@ -200,35 +207,49 @@ password_file = "controller.pw"
 dictionary_file = "users.txt"
 [zenoh.access_control]
 node_users = ["learner"]
+operator_users = ["operator"]
 """))
-    asked: list[str] = []
+    asked: list[tuple[str, str]] = []
 
     def answer(query: zenoh.Query) -> None:
-        asked.append(str(query.key_expr))
+        payload = query.payload
+        asked.append((str(query.key_expr), payload.to_string() if payload else ""))
         query.reply(query.key_expr, b"lab1")
 
-    def client(creds: Credentials | None) -> LinkSession:
+    def client(node: str, creds: Credentials | None) -> LinkSession:
         return LinkSession(SessionConfig(listen=(loopback_endpoint(free_port()),),
                                          connect=(loopback_endpoint(port),),
-                                         credentials=creds), cell="lab1", node="learner")
+                                         credentials=creds), cell="lab1", node=node)
 
+    allowed = {"learner": (keys.cell_info("lab1"), keys.trial("lab1"), OPERATOR_STATUS),
+               "operator": (keys.cell_info("lab1"), OPERATOR_STATUS, OPERATOR_CONFIRM)}
+    denied = {"learner": (keys.scale_tare("lab1"), HOME, OPERATOR_CONFIRM),
+              "operator": (keys.scale_tare("lab1"), HOME)}
     with LinkSession(rc.session_config(), cell="lab1", node="controller") as cell:
-        for key in (keys.cell_info("lab1"), keys.trial("lab1"), keys.scale_tare("lab1")):
+        for key in (keys.cell_info("lab1"), keys.trial("lab1"), keys.scale_tare("lab1"),
+                    OPERATOR_STATUS, OPERATOR_CONFIRM, HOME):
             cell.queryable(key, answer)
-        with client(Credentials("learner", "learn-pw")) as learner, client(None) as anon:
-            assert _query_retrying(learner, keys.cell_info("lab1")) == b"lab1"
-            assert learner.query(keys.trial("lab1"), timeout_s=2.0) == b"lab1"
-            with pytest.raises(SessionError, match="no reply"):
-                learner.query(keys.scale_tare("lab1"), timeout_s=0.5)
+        with client("learner", Credentials("learner", "learn-pw")) as learner, \
+                client("operator", Credentials("operator", "op-pw")) as operator, \
+                client("anon", None) as anon:
+            for who, s in (("learner", learner), ("operator", operator)):
+                assert _query_retrying(s, keys.cell_info("lab1"), who) == b"lab1"
+                for key in allowed[who]:
+                    assert s.query(key, who.encode(), timeout_s=2.0) == b"lab1", (who, key)
+                for key in denied[who]:
+                    with pytest.raises(SessionError, match="no reply"):
+                        s.query(key, who.encode(), timeout_s=0.3)
             assert str(anon.raw.zid()) not in {str(z) for z in cell.raw.info.peers_zid()}
-    assert keys.scale_tare("lab1") not in asked
+    for who, keys_denied in denied.items():
+        for key in keys_denied:
+            assert (key, who) not in asked
 
 
-def _query_retrying(session: LinkSession, key: str, attempts: int = 10) -> bytes:
+def _query_retrying(session: LinkSession, key: str, who: str, attempts: int = 10) -> bytes:
     """A query's reply, asked again while the freshly opened link comes up."""
     for _ in range(attempts - 1):
         try:
-            return session.query(key, timeout_s=1.0)
+            return session.query(key, who.encode(), timeout_s=1.0)
         except SessionError:
             continue
-    return session.query(key, timeout_s=1.0)
+    return session.query(key, who.encode(), timeout_s=1.0)

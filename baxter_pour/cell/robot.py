@@ -35,7 +35,7 @@ __all__ = ["RobotCell", "RobotCellConfig"]
 _ROBOT_SECTIONS = ("name", "geometry", "zenoh", "baxter", "scale", "executor", "watchdog")
 _ZENOH_KEYS = ("connect", "listen", "loopback_only", "config", "user", "password_file",
                "dictionary_file", "access_control")
-_ACL_KEYS = ("controller_users", "node_users")
+_ACL_KEYS = ("controller_users", "node_users", "operator_users")
 
 
 @dataclass(frozen=True)
@@ -54,7 +54,8 @@ class RobotCellConfig:
         dictionary_file = "users.txt"   # optional: user:password lines accepted from peers
         [zenoh.access_control]          # optional: the lab ACL (needs dictionary_file)
         controller_users = ["controller"]
-        node_users = ["learner"]
+        node_users = ["learner"]        # ask for trials and info, read every stream
+        operator_users = ["operator"]   # also confirm the operator step
         [baxter]                        # any BaxterConfig field
         namespace = "baxter"            # the bridge's --bridge_namespace (never *)
         speed_ratio = 1.0

@@ -200,17 +200,21 @@ class AccessControl:
     the pour). ``node_users`` may subscribe to everything and publish, query and serve
     everything *but* arm commands and tare requests (states, readings, trial, the cell's
     info record, turntable, liveliness); they may serve the tare queryable (a scale node:
-    its declaration and replies in, the controllers' queries out) but never query it. A
-    peer that does not authenticate cannot connect at all (usrpwd); one that authenticates
-    as anything else is denied everything.
+    its declaration and replies in, the controllers' queries out) but never query it.
+    They may ask what the cell waits for between pours (``operator/status``), not move the
+    arm home (``home``: controllers only, like the tare). ``operator_users`` have the node
+    users' rights and may also confirm the operator step (``operator/confirm``: cup
+    emptied, bottle refilled). A peer that does not authenticate cannot connect at all
+    (usrpwd); one that authenticates as anything else is denied everything.
     """
 
     controller_users: tuple[str, ...] = ("controller",)
     node_users: tuple[str, ...] = ()
+    operator_users: tuple[str, ...] = ()
 
     def to_json(self) -> dict[str, Any]:
         cell_keys = ["arm/*/state", "scale/weight", "turntable/**", "trial", "info",
-                     "alive/**"]
+                     "operator/status", "alive/**"]
         tare = [f"{keys.PREFIX}/*/scale/tare"]
         rules: list[dict[str, Any]] = [
             {"id": "controller", "permission": "allow", "messages": _ALL_MESSAGES,
@@ -228,15 +232,24 @@ class AccessControl:
             {"id": "node-serve-tare-out", "permission": "allow",
              "messages": ["declare_queryable", "query"], "flows": ["egress"],
              "key_exprs": tare},
+            {"id": "operator-confirm", "permission": "allow",
+             "messages": ["query", "reply", "declare_queryable"],
+             "flows": ["ingress", "egress"],
+             "key_exprs": [f"{keys.PREFIX}/*/operator/confirm"]},
         ]
         subjects: list[dict[str, Any]] = [
             {"id": "controllers", "usernames": list(self.controller_users)}
         ]
         policies: list[dict[str, Any]] = [{"rules": ["controller"], "subjects": ["controllers"]}]
+        node_rules = ["node-publish", "node-subscribe", "node-serve-tare-in",
+                      "node-serve-tare-out"]
         if self.node_users:
             subjects.append({"id": "nodes", "usernames": list(self.node_users)})
-            policies.append({"rules": ["node-publish", "node-subscribe", "node-serve-tare-in",
-                                       "node-serve-tare-out"], "subjects": ["nodes"]})
+            policies.append({"rules": node_rules, "subjects": ["nodes"]})
+        if self.operator_users:
+            subjects.append({"id": "operators", "usernames": list(self.operator_users)})
+            policies.append({"rules": [*node_rules, "operator-confirm"],
+                             "subjects": ["operators"]})
         return {"enabled": True, "default_permission": "deny", "rules": rules,
                 "subjects": subjects, "policies": policies}
 
