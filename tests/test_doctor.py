@@ -10,7 +10,9 @@ import re
 import threading
 import uuid
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -57,13 +59,13 @@ def scale() -> Iterator[str]:
 
 
 @pytest.fixture
-def turntable() -> Iterator[Callable[[int], None]]:
-    """Call with a port to publish pour/lab1/turntable/state at 100 Hz into it."""
+def turntable() -> Iterator[Callable[..., None]]:
+    """Call with a port (and a speed, rad/s: default the geometry's) to publish
+    pour/lab1/turntable/state at 100 Hz into it."""
     stop = threading.Event()
     threads: list[threading.Thread] = []
-    speed = CellGeometry().turntable_speed_rad_s
 
-    def start(port: int) -> None:
+    def start(port: int, speed: float = CellGeometry().turntable_speed_rad_s) -> None:
         def run() -> None:
             with LinkSession(SessionConfig(listen=(loopback_endpoint(free_port()),),
                                            connect=(loopback_endpoint(port),)),
@@ -101,7 +103,7 @@ def _enabled(fake: FakeBaxter) -> FakeBaxter:
 
 @pytest.mark.slow
 def test_a_healthy_robot_passes_every_check_and_the_tiny_move(
-        tmp_path: Path, scale: str, turntable: Callable[[int], None],
+        tmp_path: Path, scale: str, turntable: Callable[..., None],
         capsys: pytest.CaptureFixture[str]) -> None:
     port = free_port()
     home = CellGeometry().home_q_rad
@@ -154,42 +156,86 @@ def _fault_not_ready(fake: FakeBaxter) -> None:
     fake.set_ready(False)
 
 
-#: fault → (FakeBaxter options, what to do to it, [baxter] lines, the check that fails, its
-#: reason, the exit status)
-FAULTS: dict[str, tuple[dict[str, object], Callable[[FakeBaxter], object], str, str, str,
-                        ExitCode]] = {
-    "no bridge": ({}, _enabled, "", "bridge", r"no zenoh-bridge-ros1 discovery beacon",
-                  ExitCode.UNREACHABLE),
-    "other format": ({"bridge_format": "legacy"}, _enabled, 'bridge_format = "namespaced"',
-                     "bridge", r"legacy", ExitCode.FAILED),
-    "e-stop": ({}, _fault_estop, "", "robot", r"e-stop pressed", ExitCode.FAILED),
-    "disabled": ({}, lambda fake: None, "", "robot", r"disabled", ExitCode.FAILED),
-    "not ready": ({}, _fault_not_ready, "", "robot", r"not ready", ExitCode.FAILED),
-    "low joint_states rate": ({"rate_hz": 10.0}, _enabled, "", "joint_states",
-                              r"robot/joint_states at \d+\.\d Hz \(< 50 Hz\)",
-                              ExitCode.FAILED),
+class _UnknownMd5Baxter(FakeBaxter):
+    """A robot whose AssemblyState is of a definition nobody vendored."""
+
+    def _md5(self, type_name: str) -> str:
+        if type_name == "baxter_core_msgs/AssemblyState":
+            return "0123456789abcdef0123456789abcdef"
+        return super()._md5(type_name)
+
+
+class _SkewedBaxter(FakeBaxter):
+    """A robot whose clock is 2 s behind this host's."""
+
+    def _header(self, seq: int) -> Any:
+        h = super()._header(seq)
+        ts = self._types.types
+        return ts["std_msgs/msg/Header"](seq=h.seq, frame_id=h.frame_id, stamp=ts[
+            "builtin_interfaces/msg/Time"](sec=h.stamp.sec - 2, nanosec=h.stamp.nanosec))
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One injected fault: the fake (class, options, what to do to it), the TOML's
+    ``[baxter]`` lines, the one check that must fail, its reason, the exit status."""
+
+    check: str
+    reason: str
+    exit_code: ExitCode = ExitCode.FAILED
+    options: dict[str, Any] = field(default_factory=dict)
+    inject: Callable[[FakeBaxter], object] = _enabled
+    baxter: str = ""
+    cls: type[FakeBaxter] = FakeBaxter
+    bridge: bool = True
+    scale: bool = True
+    turntable_speed_rad_s: float | None = None
+
+
+FAULTS = {
+    "no bridge": Fault("bridge", r"no zenoh-bridge-ros1 discovery beacon", ExitCode.UNREACHABLE,
+                       bridge=False),
+    "other format": Fault("bridge", r"legacy", options={"bridge_format": "legacy"},
+                          baxter='bridge_format = "namespaced"'),
+    "RSDK unknown": Fault("rsdk", r"the robot uses md5 0123456789abcdef0123456789abcdef for "
+                                  r"baxter_core_msgs/AssemblyState", cls=_UnknownMd5Baxter),
+    "topics not bridged": Fault("rsdk", r"does not bridge \['robot/limb/left/joint_command'",
+                                options={"limb": "right"}),
+    "e-stop": Fault("robot", r"e-stop pressed", inject=_fault_estop),
+    "disabled": Fault("robot", r"disabled", inject=lambda fake: None),
+    "not ready": Fault("robot", r"not ready", inject=_fault_not_ready),
+    "low joint_states rate": Fault("joint_states",
+                                   r"robot/joint_states at \d+\.\d Hz \(< 50 Hz\)",
+                                   options={"rate_hz": 10.0}),
+    "clock skew": Fault("clock", r"stamps are \+2\d{3}\.\d ms from this host", cls=_SkewedBaxter),
+    "no scale": Fault("scale", r"no weight frames", scale=False),
+    "turntable speed": Fault("turntable", r"turning at 1\.000 rad/s, the geometry says",
+                             turntable_speed_rad_s=1.0),
 }
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("fault", list(FAULTS))
 def test_each_fault_fails_its_one_check(fault: str, tmp_path: Path, scale: str,
+                                        turntable: Callable[..., None],
                                         capsys: pytest.CaptureFixture[str]) -> None:
-    options, inject, baxter, check, reason, exit_code = FAULTS[fault]
+    f = FAULTS[fault]
     port = free_port()
-    toml = _toml(tmp_path, port, scale, baxter)
-    if fault == "no bridge":
+    channel = scale if f.scale else f"nothing-{uuid.uuid4().hex[:8]}"
+    toml = _toml(tmp_path, port, channel, f.baxter)
+    if not f.bridge:
         code, out, rows = _doctor(toml, "--timeout", "1", capsys=capsys)
     else:
-        with FakeBaxter(port, namespace=NAMESPACE, **options) as fake:  # type: ignore[arg-type]
-            inject(fake)
+        with f.cls(port, namespace=NAMESPACE, **f.options) as fake:
+            f.inject(fake)
+            if f.turntable_speed_rad_s is not None:
+                turntable(port, f.turntable_speed_rad_s)
             code, out, rows = _doctor(toml, capsys=capsys)
     failed = [name for name, status in rows.items() if status == "FAIL"]
-    assert failed == [check], out
-    assert re.search(rf"^{check}\s+FAIL\s+.*{reason}", out, flags=re.M), out
-    assert re.search(rf"^  {check}: \S", out, flags=re.M), "no fix printed"
-    assert code == exit_code, out
-    assert rows["scale"] == "pass", out
+    assert failed == [f.check], out
+    assert re.search(rf"^{f.check}\s+FAIL\s+.*{f.reason}", out, flags=re.M), out
+    assert re.search(rf"^  {f.check}: \S", out, flags=re.M), "no fix printed"
+    assert code == f.exit_code, out
 
 
 def test_a_missing_toml_is_a_usage_error(tmp_path: Path,
