@@ -130,6 +130,17 @@ class RobotCellConfig:
                              dictionary_file=self.dictionary_file,
                              access_control=self.access_control)
 
+    def scale_config(self) -> ScaleConfig:
+        """The ``[scale]`` section: any ScaleConfig field, plus the profile's node_id."""
+        from drivers.scale.profile import ScaleProfile
+
+        s = dict(self.scale)
+        profile = ScaleProfile(node_id=int(s.pop("node_id", 1)))
+        try:
+            return ScaleConfig(profile=profile, **s)
+        except TypeError as exc:
+            raise CellError(f"[scale] section: {exc}") from exc
+
     def watchdog_config(self) -> WatchdogConfig:
         """The in-process watchdog the controller puts in front of Baxter (no liveliness
         token in process)."""
@@ -238,7 +249,6 @@ class RobotCell(Cell):
         if self._stack is not None:
             return self
         from drivers.baxter.arm import BaxterArm, BaxterConfig
-        from drivers.scale.profile import ScaleProfile
 
         stack = contextlib.ExitStack()
         try:
@@ -250,12 +260,7 @@ class RobotCell(Cell):
             stack.enter_context(arm)
             arm.enable()
             self._arm = GuardedArm(arm, baxter_left_arm_limits(), self.watchdog)
-            s = dict(self.config.scale)
-            profile = ScaleProfile(node_id=int(s.pop("node_id", 1)))
-            try:
-                scfg = ScaleConfig(profile=profile, **s)
-            except TypeError as exc:
-                raise CellError(f"[scale] section: {exc}") from exc
+            scfg = self.config.scale_config()
             node = ScaleNode(scfg, self.session, self.name, on_reading=self.reader.on_reading)
             stack.enter_context(node)
             self.reader.driver, self.reader.node = node.driver, node

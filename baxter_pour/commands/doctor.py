@@ -270,7 +270,7 @@ class Doctor:
             msg = ros1.deserialize(self.types["robot/state"], got_state[-1][1])
             self.add(self._robot_check(msg))
         # joint_states
-        names = self.rc_arm_joints()
+        names = list(self.baxter.joint_names)
         if not got_joints:
             self.add(Check("joint_states", Status.FAIL,
                            f"no robot/joint_states within {timeout} s",
@@ -291,31 +291,27 @@ class Doctor:
                            data=data, fix="the robot's joint names; the cell's [baxter] limb"))
             self.skip("clock", "needs the arm's joint states")
             return
-        elif rate < self.args.min_joint_rate_hz:
-            self.add(Check("joint_states", Status.FAIL, data=data,
-                           reason=f"robot/joint_states at {rate:.1f} Hz (< "
-                                  f"{self.args.min_joint_rate_hz:g} Hz)",
-                           fix="robot/joint_state_publish_rate (the cell sets 100 Hz when it "
-                               "connects); the bridge host's load and network"))
-        else:
-            self.add(Check("joint_states", Status.PASS, data=data,
-                           reason=f"{rate:.1f} Hz, {len(msgs[-1][1].name)} joints"))
-        skews = [(t - (m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)) / 1e9
-                 for t, m in msgs]
-        skew = statistics.median(skews)
-        data = {"skew_s": skew}
-        if abs(skew) > self.args.max_skew_s:
-            self.add(Check("clock", Status.FAIL, data=data,
-                           reason=f"joint_states stamps are {skew * 1e3:+.1f} ms from this "
-                                  f"host's clock (> {self.args.max_skew_s * 1e3:g} ms)",
-                           fix="synchronise Baxter's and this host's clocks (NTP or chrony "
-                               "against the same server)"))
-        else:
-            self.add(Check("clock", Status.PASS, data=data,
-                           reason=f"joint_states stamps {skew * 1e3:+.1f} ms from this host"))
+        self.verdict("joint_states", rate >= self.args.min_joint_rate_hz, data,
+                     passed=f"{rate:.1f} Hz, {len(msgs[-1][1].name)} joints",
+                     failed=f"robot/joint_states at {rate:.1f} Hz (< "
+                            f"{self.args.min_joint_rate_hz:g} Hz)",
+                     fix="robot/joint_state_publish_rate (the cell sets 100 Hz when it "
+                         "connects); the bridge host's load and network")
+        skew = statistics.median(
+            (t - (m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)) / 1e9
+            for t, m in msgs)
+        self.verdict("clock", abs(skew) <= self.args.max_skew_s, {"skew_s": skew},
+                     passed=f"joint_states stamps {skew * 1e3:+.1f} ms from this host",
+                     failed=f"joint_states stamps are {skew * 1e3:+.1f} ms from this "
+                            f"host's clock (> {self.args.max_skew_s * 1e3:g} ms)",
+                     fix="synchronise Baxter's and this host's clocks (NTP or chrony "
+                         "against the same server)")
 
-    def rc_arm_joints(self) -> list[str]:
-        return list(self.baxter.joint_names)
+    def verdict(self, name: str, ok: bool, data: dict[str, Any], *, passed: str,
+                failed: str, fix: str) -> None:
+        """Check ``name`` passes (reason ``passed``) if ``ok``, else fails with ``fix``."""
+        self.add(Check(name, Status.PASS, passed, data=data) if ok
+                 else Check(name, Status.FAIL, failed, fix, data))
 
     def _robot_check(self, msg: Any) -> Check:
         ready = getattr(msg, "ready", None)  # RSDK 1.2 only
@@ -359,12 +355,12 @@ class Doctor:
                            "answer y on the terminal, or pass --yes"))
             return
         try:
-            self.add(self._move(joint))
+            self._move(joint)
         except DriverError as exc:
             self.add(Check("move", Status.FAIL, f"the motion stopped: {exc}",
                            "the reason above; the robot's state and the cell's [watchdog]"))
 
-    def _move(self, joint: str) -> Check:
+    def _move(self, joint: str) -> None:
         from drivers.arm.guarded import GuardedArm
         from drivers.arm.stream import stream_joint_trajectory
         from drivers.baxter.arm import BaxterArm
@@ -409,29 +405,21 @@ class Doctor:
                 if back <= MOVE_TOLERANCE_RAD and peak[0] >= MOVE_RAD - MOVE_TOLERANCE_RAD:
                     break
                 clock.sleep_until(clock.now_s() + 1.0 / rate_hz)
-        data = {"joint": joint, "peak_rad": peak[0], "back_rad": back}
-        if peak[0] < MOVE_RAD - MOVE_TOLERANCE_RAD or back > MOVE_TOLERANCE_RAD:
-            return Check("move", Status.FAIL, data=data,
-                         reason=f"{joint} reached {peak[0]:.4f} of {MOVE_RAD} rad and ended "
-                                f"{back:.4f} rad from its start",
-                         fix="the robot did not follow: speed_ratio, the command timeout, "
-                             "Baxter's command mode")
-        return Check("move", Status.PASS, data=data,
-                     reason=f"{joint} out {peak[0]:.4f} rad and back (within "
-                            f"{back:.4f} rad)")
+        self.verdict("move", peak[0] >= MOVE_RAD - MOVE_TOLERANCE_RAD
+                     and back <= MOVE_TOLERANCE_RAD,
+                     {"joint": joint, "peak_rad": peak[0], "back_rad": back},
+                     passed=f"{joint} out {peak[0]:.4f} rad and back (within {back:.4f} rad)",
+                     failed=f"{joint} reached {peak[0]:.4f} of {MOVE_RAD} rad and ended "
+                            f"{back:.4f} rad from its start",
+                     fix="the robot did not follow: speed_ratio, the command timeout, "
+                         "Baxter's command mode")
 
     # -- scale and turntable ------------------------------------------------------------
     def check_scale(self) -> None:
         from drivers.link.messages import ScaleState
-        from drivers.scale.driver import ScaleConfig, ScaleDriver
-        from drivers.scale.profile import ScaleProfile
+        from drivers.scale.driver import ScaleDriver
 
-        s = dict(self.rc.scale)
-        profile = ScaleProfile(node_id=int(s.pop("node_id", 1)))
-        try:
-            cfg = ScaleConfig(profile=profile, **s)
-        except TypeError as exc:
-            raise CellError(f"[scale] section: {exc}") from exc
+        cfg = self.rc.scale_config()
         readings: list[Any] = []
         where = f"{cfg.interface or 'python-can default'}:{cfg.channel or ''}"
         try:
