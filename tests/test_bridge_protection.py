@@ -142,3 +142,44 @@ def test_the_bridge_config_bridges_only_the_cells_topics_and_guards_each_command
     for policy in acl["policies"]:
         if puts_in & set(policy["rules"]):
             assert [subjects[s] for s in policy["subjects"]] == [["controller"]]
+
+
+def test_a_cell_under_its_own_acl_still_talks_to_the_protected_bridge(
+        users: Path, tmp_path: Path) -> None:
+    """Both access controls at once: the controller's session from a robot TOML with
+    credentials and [zenoh.access_control] (the bridge named by its Zenoh id, since the
+    link the controller opens carries no user name) against the bridge's own config:
+    commands reach the bridge, the robot's state reaches the controller."""
+    from baxter_pour.cell.robot import RobotCellConfig
+
+    bridge_id = json.loads(load_zenoh_config(BRIDGE_CONFIG).get_json("id"))
+    port = free_port()
+    (tmp_path / "controller.pw").write_text("ctrl-pw\n")
+    toml = tmp_path / "cell.toml"
+    toml.write_text(f"""name = "{CELL}"
+[zenoh]
+connect = ["{loopback_endpoint(port)}"]
+listen = ["{loopback_endpoint(free_port())}"]
+user = "controller"
+password_file = "controller.pw"
+dictionary_file = "{users}"
+[zenoh.access_control]
+node_users = ["learner"]
+bridge_ids = ["{bridge_id}"]
+""")
+    rc = RobotCellConfig.from_toml(toml)
+    forwarded: queue.Queue[bytes] = queue.Queue()
+    states: queue.Queue[bytes] = queue.Queue()
+    with LinkSession(_bridge(port, users), cell=CELL, node="bridge") as bridge, \
+            LinkSession(rc.session_config(), cell=CELL, node="controller") as ctrl:
+        assert str(bridge.raw.zid()) == bridge_id
+        bridge.subscribe(JOINT_COMMAND_KEY, lambda s: forwarded.put(s.payload.to_bytes()))
+        ctrl.subscribe(JOINT_STATES_KEY, lambda s: states.put(s.payload.to_bytes()))
+        command = ctrl.publisher(JOINT_COMMAND_KEY, COMMAND_QOS)
+        state = bridge.publisher(JOINT_STATES_KEY)
+        assert wait_matching(command, 5.0)
+        assert wait_matching(state, 5.0)
+        command.put(b"command")
+        state.put(b"state")
+        assert forwarded.get(timeout=5.0) == b"command"
+        assert states.get(timeout=5.0) == b"state"

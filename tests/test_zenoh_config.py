@@ -159,12 +159,14 @@ password_file = "controller.pw"
 dictionary_file = "users.txt"
 [zenoh.access_control]
 node_users = ["learner"]
+bridge_ids = ["ba47e401"]
 """))
     assert rc.zenoh_config == tmp_path / "sub" / "zenoh.json5"
     assert rc.credentials == Credentials("controller", "s3cret")
     assert "s3cret" not in repr(rc)
     assert rc.access_control == AccessControl(controller_users=("controller",),
-                                              node_users=("learner",))
+                                              node_users=("learner",),
+                                              bridge_ids=("ba47e401",))
     cfg = rc.session_config()
     assert _get(cfg, "queries_default_timeout") == 4321
     assert _get(cfg, "transport/auth/usrpwd/user") == "controller"
@@ -175,8 +177,10 @@ node_users = ["learner"]
     ('config = "missing.json5"', r"config = 'missing.json5': no such file"),
     ('user = "controller"', r"user and password_file go together"),
     ("listen = \"tcp/127.0.0.1:1\"", r"listen must be a list of endpoints"),
-    ("[zenoh.access_control]\nnode_users = [\"x\"]", r"access_control needs a usrpwd "
-                                                    r"dictionary_file"),
+    ("[zenoh.access_control]\nnode_users = [\"x\"]\nbridge_ids = [\"ba47e401\"]",
+     r"access_control needs a usrpwd dictionary_file"),
+    ("[zenoh.access_control]\nnode_users = [\"x\"]", r"needs bridge_ids"),
+    ("[zenoh.access_control]\nbridge_ids = [\"0ab\"]", r"bridge id '0ab' is not a Zenoh id"),
     ("[zenoh.access_control]\nadmins = [\"x\"]", r"must be a table of"),
     ('config = "multicast.json5"', r"\[zenoh\] Zenoh config .*multicast"),
 ])
@@ -208,6 +212,7 @@ dictionary_file = "users.txt"
 [zenoh.access_control]
 node_users = ["learner"]
 operator_users = ["operator"]
+bridge_ids = ["ba47e401"]
 """))
     asked: list[tuple[str, str]] = []
 

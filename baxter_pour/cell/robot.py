@@ -35,7 +35,7 @@ __all__ = ["RobotCell", "RobotCellConfig"]
 _ROBOT_SECTIONS = ("name", "geometry", "zenoh", "baxter", "scale", "executor", "watchdog")
 _ZENOH_KEYS = ("connect", "listen", "loopback_only", "config", "user", "password_file",
                "dictionary_file", "access_control")
-_ACL_KEYS = ("controller_users", "node_users", "operator_users")
+_ACL_KEYS = ("controller_users", "node_users", "operator_users", "bridge_ids")
 
 
 @dataclass(frozen=True)
@@ -56,6 +56,7 @@ class RobotCellConfig:
         controller_users = ["controller"]
         node_users = ["learner"]        # ask for trials and info, read every stream
         operator_users = ["operator"]   # also confirm the operator step
+        bridge_ids = ["ba47e401"]       # the bridge's Zenoh id (its config's id)
         [baxter]                        # any BaxterConfig field
         namespace = "baxter"            # the bridge's --bridge_namespace (never *)
         speed_ratio = 1.0
@@ -210,10 +211,18 @@ def _zenoh_section(p: Path, z: dict[str, Any]) -> dict[str, Any]:
             users = acl.get(name, ["controller"] if name == "controller_users" else [])
             if not isinstance(users, list) or not all(isinstance(u, str) and u
                                                       for u in users):
-                raise CellError(f"{where}.access_control {name} must be a list of user "
-                                f"names, got {users!r}")
+                raise CellError(f"{where}.access_control {name} must be a list of "
+                                f"non-empty strings, got {users!r}")
             lists[name] = tuple(users)
-        access_control = AccessControl(**lists)
+        if not lists["bridge_ids"]:
+            raise CellError(f"{where}.access_control needs bridge_ids = [\"<id>\"]: the Zenoh "
+                            "id of zenoh-bridge-ros1 (the id in its config; usrpwd names only "
+                            "the side that connects, so the controller's own link to the "
+                            "bridge is denied without it)")
+        try:
+            access_control = AccessControl(**lists)
+        except SessionError as exc:
+            raise CellError(f"{where}.access_control: {exc}") from None
     return {"loopback_only": loopback_only, **endpoints, "zenoh_config": file("config"),
             "credentials": credentials, "dictionary_file": file("dictionary_file"),
             "access_control": access_control}

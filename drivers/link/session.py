@@ -206,11 +206,26 @@ class AccessControl:
     users' rights and may also confirm the operator step (``operator/confirm``: cup
     emptied, bottle refilled). A peer that does not authenticate cannot connect at all
     (usrpwd); one that authenticates as anything else is denied everything.
+
+    ``bridge_ids``: the Zenoh ids of the zenoh-bridge-ros1s this node talks to (each
+    bridge's fixed ``id`` in its own config). usrpwd authenticates only the side that
+    connects, so the link a robot cell's controller opens to its bridge carries no user
+    name and would fall to the default (deny): a rule for those ids lets through
+    Baxter's bridged topics (both key formats) and the bridge's discovery beacons, and
+    nothing of ``pour/**``. A zid is claimed, not proven: any user of this node's
+    dictionary could claim a bridge's id, so keep the dictionary to trusted users.
     """
 
     controller_users: tuple[str, ...] = ("controller",)
     node_users: tuple[str, ...] = ()
     operator_users: tuple[str, ...] = ()
+    bridge_ids: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        for zid in self.bridge_ids:
+            if not re.fullmatch(r"[1-9a-f][0-9a-f]{0,31}", zid):
+                raise SessionError(f"bridge id {zid!r} is not a Zenoh id (1 to 32 lower-case "
+                                   "hex digits, no leading 0), e.g. the bridge config's id")
 
     def to_json(self) -> dict[str, Any]:
         cell_keys = ["arm/*/state", "scale/weight", "turntable/**", "trial", "info",
@@ -236,6 +251,11 @@ class AccessControl:
              "messages": ["query", "reply", "declare_queryable"],
              "flows": ["ingress", "egress"],
              "key_exprs": [f"{keys.PREFIX}/*/operator/confirm"]},
+            # zenoh-bridge-ros1's keys: <hex type>/<md5>/[<namespace>/]<topic>, Baxter's
+            # topics all under robot/ (drivers.baxter.ros1), and its discovery beacons.
+            {"id": "bridge", "permission": "allow", "messages": _ALL_MESSAGES,
+             "flows": ["ingress", "egress"],
+             "key_exprs": ["*/*/robot/**", "*/*/*/robot/**", "ros1_discovery_info/**"]},
         ]
         subjects: list[dict[str, Any]] = [
             {"id": "controllers", "usernames": list(self.controller_users)}
@@ -246,6 +266,9 @@ class AccessControl:
         if self.node_users:
             subjects.append({"id": "nodes", "usernames": list(self.node_users)})
             policies.append({"rules": node_rules, "subjects": ["nodes"]})
+        if self.bridge_ids:
+            subjects.append({"id": "bridges", "zids": list(self.bridge_ids)})
+            policies.append({"rules": ["bridge"], "subjects": ["bridges"]})
         if self.operator_users:
             subjects.append({"id": "operators", "usernames": list(self.operator_users)})
             policies.append({"rules": [*node_rules, "operator-confirm"],
