@@ -258,3 +258,21 @@ def _query_retrying(session: LinkSession, key: str, who: str, attempts: int = 10
         except SessionError:
             continue
     return session.query(key, who.encode(), timeout_s=1.0)
+
+
+def test_credentials_need_authentication_on_the_other_end(tmp_path: Path) -> None:
+    """Zenoh links a peer with usrpwd credentials only to one with usrpwd set up (the
+    runbook says so: a controller with `user` needs a bridge with a dictionary). The open
+    returns once its connect endpoints were tried, so the peers are known by then."""
+    users = _write(tmp_path, "controller:pw\n", "users.txt")
+    for dictionary, linked in ((None, False), (users, True)):
+        port = free_port()
+        with LinkSession(SessionConfig(listen=(loopback_endpoint(port),),
+                                       dictionary_file=dictionary), cell="zc",
+                         node="listener") as listener, \
+                LinkSession(SessionConfig(listen=(loopback_endpoint(free_port()),),
+                                          connect=(loopback_endpoint(port),),
+                                          credentials=Credentials("controller", "pw")),
+                            cell="zc", node="peer") as peer:
+            assert (str(peer.raw.zid()) in {str(z) for z in listener.raw.info.peers_zid()}
+                    ) is linked, dictionary
