@@ -24,6 +24,7 @@ from drivers.link.session import (
     SessionConfig,
     free_port,
     loopback_endpoint,
+    wait_matching,
 )
 
 #: The commands that open a Zenoh session (doctor and home when present).
@@ -262,10 +263,9 @@ def _query_retrying(session: LinkSession, key: str, who: str, attempts: int = 10
 
 def test_credentials_need_authentication_on_the_other_end(tmp_path: Path) -> None:
     """Zenoh links a peer with usrpwd credentials only to one with usrpwd set up (the
-    runbook says so: a controller with `user` needs a bridge with a dictionary). The open
-    returns once its connect endpoints were tried, so the peers are known by then."""
+    runbook says so: a controller with `user` needs a bridge with a dictionary)."""
     users = _write(tmp_path, "controller:pw\n", "users.txt")
-    for dictionary, linked in ((None, False), (users, True)):
+    for dictionary, linked in ((users, True), (None, False)):
         port = free_port()
         with LinkSession(SessionConfig(listen=(loopback_endpoint(port),),
                                        dictionary_file=dictionary), cell="zc",
@@ -274,5 +274,6 @@ def test_credentials_need_authentication_on_the_other_end(tmp_path: Path) -> Non
                                           connect=(loopback_endpoint(port),),
                                           credentials=Credentials("controller", "pw")),
                             cell="zc", node="peer") as peer:
-            assert (str(peer.raw.zid()) in {str(z) for z in listener.raw.info.peers_zid()}
-                    ) is linked, dictionary
+            listener.subscribe("zc/probe", lambda s: None)
+            pub = peer.publisher("zc/probe")
+            assert wait_matching(pub, 5.0 if linked else 0.5) is linked, dictionary
