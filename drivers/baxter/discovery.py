@@ -31,7 +31,7 @@ from typing import Any
 
 import zenoh
 
-from drivers.baxter.ros1 import BridgeFormat
+from drivers.baxter.ros1 import ASSEMBLY_STATE, BridgeFormat, resolve
 from drivers.errors import ArmError
 from drivers.link.session import LinkSession
 
@@ -53,6 +53,7 @@ BEACON_PERIOD_S = 1.0
 PUBLISHER_CLASS = "pub"
 SUBSCRIBER_CLASS = "sub"
 WILDCARD_NAMESPACE = "*"
+ROBOT_STATE_TOPIC = "robot/state"
 PROBE_MIN_S = 0.5
 """Behind ``*``, wait at least this long for a data sample that tells the key format."""
 
@@ -78,6 +79,13 @@ class BridgeInfo:
     def md5(self, topic: str) -> str | None:
         entry = self.topics.get(topic.strip("/"))
         return None if entry is None else entry[1]
+
+    def rsdk(self) -> str | None:
+        """The robot's software release as its ``robot/state`` md5 tells (``"RSDK 1.2"``,
+        ``"RSDK 1.0/1.1"``); None if the bridge does not bridge it;
+        :class:`~drivers.baxter.ros1.UnknownMd5` (both sums) if no vendored one matches."""
+        md5 = self.md5(ROBOT_STATE_TOPIC)
+        return None if md5 is None else resolve(ASSEMBLY_STATE, md5, ROBOT_STATE_TOPIC).release
 
     def describe(self) -> str:
         where = "" if self.namespace is None else f" namespace {self.namespace!r}"
@@ -142,8 +150,10 @@ def discover_bridge(session: LinkSession, timeout_s: float, *, namespace: str | 
     """The bridge whose beacons arrive on ``session`` (:class:`BridgeNotFound` if none does
     within ``timeout_s``). ``namespace``: pick the bridge of that beacon namespace when
     several answer (``*`` for released bridges); with several and no choice, an
-    :class:`ArmError` names them. Beacons are gathered until every one of ``topics`` is
-    seen or for one and a half beacon periods after the first one."""
+    :class:`ArmError` names them. Beacons are gathered for one and a half beacon periods
+    after the first one or, with ``namespace`` given, until every one of ``topics`` is seen.
+    Two released (LEGACY) bridges on one network both say ``*`` and cannot be told apart:
+    give each robot a namespaced bridge."""
     collector = _Collector()
     entities: list[Any] = [session.subscribe(DISCOVERY_KEY_EXPR, collector.on_beacon)]
     wanted = {t.strip("/") for t in topics}
@@ -152,16 +162,17 @@ def discover_bridge(session: LinkSession, timeout_s: float, *, namespace: str | 
         with collector.cond:
             if not collector.cond.wait_for(lambda: collector.first_t is not None, timeout_s):
                 message = (f"no zenoh-bridge-ros1 discovery beacon ({DISCOVERY_KEY_EXPR}) "
-                           f"within {timeout_s} s: is the bridge running, reachable from "
-                           f"this host and connected to Baxter's ROS master?")
+                           f"within {timeout_s} s: is zenoh-bridge-ros1 reachable? (running, "
+                           f"reachable from this host, connected to Baxter's ROS master)")
                 logger.error(message)
                 raise BridgeNotFound(message)
             assert collector.first_t is not None
             end = collector.first_t + 1.5 * BEACON_PERIOD_S
 
             def complete() -> bool:
+                # Without a namespace, another bridge may still answer: wait the window.
                 seen = {b.topic for b in _select(collector.beacons.values(), namespace)}
-                return bool(wanted) and wanted <= seen
+                return namespace is not None and bool(wanted) and wanted <= seen
 
             collector.cond.wait_for(complete, max(0.0, end - time.monotonic()))
             beacons = list(collector.beacons.values())

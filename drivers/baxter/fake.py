@@ -35,9 +35,11 @@ holds.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import enum
 import logging
+import signal
 import threading
 import time
 from collections.abc import Iterator, Sequence
@@ -120,12 +122,17 @@ class FakeBaxter:
     """``FakeBaxter(port, bridge_format="legacy", rsdk="1.1", ...)``; see the module doc.
 
     Events a test triggers: :meth:`press_estop`, :meth:`release_estop`, :meth:`disable`,
-    :meth:`fault`, :meth:`set_ready`, :meth:`reconnect`."""
+    :meth:`fault`, :meth:`set_ready`, :meth:`reconnect`. Faults to inject (e.g. for
+    ``doctor``): no bridge (do not open it, or ``beacons=False``), the other key format
+    (``bridge_format``), an RSDK 1.1 robot (``rsdk="1.1"``), a wildcard bridge
+    (``namespace="*"``), an unknown robot version (``md5_override``), e-stop, disabled, not
+    ready, slow ``joint_states`` (``rate_hz``), lost first messages (``drop_first``)."""
 
     def __init__(self, port: int, *, bridge_format: FakeFormat | str = FakeFormat.NAMESPACED,
                  namespace: str = "baxter", rsdk: str = "1.2", rate_hz: float = 100.0,
                  home_rad: Sequence[float] | None = None, limb: str = "left",
-                 drop_first: int = 1, beacons: bool = True, gripper_every: int = 10) -> None:
+                 drop_first: int = 1, beacons: bool = True, gripper_every: int = 10,
+                 md5_override: dict[str, str] | None = None, enabled: bool = False) -> None:
         if rsdk not in ("1.1", "1.2"):
             raise ValueError(f"rsdk {rsdk!r} is not '1.1' or '1.2'")
         if rate_hz <= 0:
@@ -139,15 +146,21 @@ class FakeBaxter:
         self.drop_first = drop_first
         """Messages lost on each subscribed topic before the TCPROS link is up."""
         self.beacons = beacons
+        """False: no discovery beacons (a bridge whose discovery is blocked)."""
         self.gripper_every = gripper_every
+        self.md5_override = dict(md5_override or {})
+        """type name -> md5 the robot claims (a robot software version nobody vendored)."""
         self._types = _store(rsdk)
         self.q = dict.fromkeys(ALL_JOINTS, 0.0)
+        self.qd = dict.fromkeys(ALL_JOINTS, 0.0)
+        """Each joint's velocity over the last tick, rad/s (joint_states' velocity)."""
         if home_rad is not None:
             for j, v in zip(_ARM, home_rad, strict=True):
                 self.q[f"{limb}_{j}"] = float(v)
         self.target: dict[str, float] = {}
         self.mode = POSITION_MODE
-        self.enabled = False
+        self.enabled = enabled
+        """At start: False as after power-on; True as after ``enable_robot.py -e``."""
         self.stopped = False
         self.error = False
         self.ready_flag = True
@@ -163,7 +176,12 @@ class FakeBaxter:
         self.dropped: dict[str, int] = {}
         self.in_command_mode = False
         self._last_cmd_t = 0.0
+        self._mode_start_t = 0.0
         self._lock = threading.Lock()
+        self._put_lock = threading.Lock()
+        """One put at a time (a Zenoh publisher is not shared across threads) and none once
+        closing; events, callbacks and the worker all publish."""
+        self._closing = False
         self._worker = Worker("fake-baxter", self._run)
         self.session = LinkSession(SessionConfig(listen=(loopback_endpoint(port),)),
                                    cell="fake-baxter", node="baxter")
@@ -173,6 +191,8 @@ class FakeBaxter:
 
     # -- the bridge's keys (module doc), independently of drivers.baxter.ros1 -------------
     def _md5(self, type_name: str) -> str:
+        if type_name in self.md5_override:
+            return self.md5_override[type_name]
         version = self.rsdk if type_name.startswith("baxter_core_msgs/") else ""
         if type_name == "baxter_core_msgs/JointCommand":
             version = "1.2"  # unchanged since RSDK 1.0
@@ -229,6 +249,8 @@ class FakeBaxter:
 
     def close(self) -> None:
         self._worker.stop()
+        with self._put_lock:
+            self._closing = True
         self.session.close()
         resources.untrack(self)
 
@@ -241,11 +263,15 @@ class FakeBaxter:
     # -- events a test triggers -----------------------------------------------------------
     def press_estop(self) -> None:
         """The red button: disabled and stopped until released and reset."""
+        self._assert_stop(ESTOP_BUTTON_PRESSED, ESTOP_SOURCE_USER)
+
+    def _assert_stop(self, button: int, source: int, *, error: bool = False) -> None:
         with self._lock:
             self.enabled = False
             self.stopped = True
-            self.estop_button = ESTOP_BUTTON_PRESSED
-            self.estop_source = ESTOP_SOURCE_USER
+            self.error = self.error or error
+            self.estop_button = button
+            self.estop_source = source
             self._hold()
         self._publish_assembly()
 
@@ -265,14 +291,7 @@ class FakeBaxter:
 
     def fault(self) -> None:
         """A joint fault: the motor controller asserts the e-stop (source FAULT)."""
-        with self._lock:
-            self.enabled = False
-            self.stopped = True
-            self.error = True
-            self.estop_button = ESTOP_BUTTON_UNKNOWN
-            self.estop_source = ESTOP_SOURCE_FAULT
-            self._hold()
-        self._publish_assembly()
+        self._assert_stop(ESTOP_BUTTON_UNKNOWN, ESTOP_SOURCE_FAULT, error=True)
 
     def set_ready(self, ready: bool) -> None:
         """``ready`` False: enabled but not ready to operate (e.g. homing; RSDK 1.2)."""
@@ -321,9 +340,11 @@ class FakeBaxter:
             self.commands.append(msg)
             if not self.enabled:
                 return
+            self._last_cmd_t = time.monotonic()
+            if not self.in_command_mode:
+                self._mode_start_t = self._last_cmd_t  # motion starts now, not at the tick
             self.in_command_mode = True
             self.mode = int(msg.mode)
-            self._last_cmd_t = time.monotonic()
             for n, v in zip(msg.names, msg.command, strict=True):
                 if n in self.q:
                     self.target[n] = float(v)
@@ -356,13 +377,8 @@ class FakeBaxter:
         self._publish_assembly()
 
     def _on_stop(self, msg: Any) -> None:
-        with self._lock:
-            self.enabled = False
-            self.stopped = True
-            self.estop_button = ESTOP_BUTTON_UNKNOWN  # "asserted by a non-user source"
-            self.estop_source = ESTOP_SOURCE_UNKNOWN
-            self._hold()
-        self._publish_assembly()
+        # AssemblyState: button UNKNOWN "when estop was asserted by a non-user source"
+        self._assert_stop(ESTOP_BUTTON_UNKNOWN, ESTOP_SOURCE_UNKNOWN)
 
     def _on_timeout(self, msg: Any) -> None:
         self.command_timeout_s = float(msg.data)
@@ -385,8 +401,13 @@ class FakeBaxter:
                 fields["ready"] = self.ready
         return self._cls("baxter_core_msgs/AssemblyState")(**fields)
 
+    def _put(self, publisher: zenoh.Publisher, payload: bytes) -> None:
+        with self._put_lock:
+            if not self._closing:
+                publisher.put(payload)
+
     def _publish_assembly(self) -> None:
-        self._as.put(self._ser("baxter_core_msgs/AssemblyState", self.assembly_state()))
+        self._put(self._as, self._ser("baxter_core_msgs/AssemblyState", self.assembly_state()))
 
     def _header(self, seq: int) -> Any:
         ts = self._types.types
@@ -399,35 +420,41 @@ class FakeBaxter:
     def _publish_joints(self, seq: int) -> None:
         with self._lock:
             q = np.array([self.q[n] for n in ALL_JOINTS], dtype=np.float64)
+            qd = np.array([self.qd[n] for n in ALL_JOINTS], dtype=np.float64)
         js = self._cls("sensor_msgs/JointState")
         msg = js(header=self._header(seq), name=list(ALL_JOINTS), position=q,
-                 velocity=np.zeros_like(q), effort=np.zeros_like(q))
-        self._js.put(self._ser("sensor_msgs/JointState", msg))
+                 velocity=qd, effort=np.zeros_like(q))
+        self._put(self._js, self._ser("sensor_msgs/JointState", msg))
         if self.gripper_every and seq % self.gripper_every == 0:
             one = np.zeros(1)
             grip = js(header=self._header(seq), name=[f"{self.limb[0]}_gripper_l_finger_joint"],
                       position=one, velocity=one, effort=one)
-            self._js.put(self._ser("sensor_msgs/JointState", grip))
+            self._put(self._js, self._ser("sensor_msgs/JointState", grip))
 
     def _publish_beacons(self) -> None:
-        for key in self._beacon_keys:
-            self.session.raw.put(key, b"", priority=zenoh.Priority.BACKGROUND,
-                                 congestion_control=zenoh.CongestionControl.DROP)
+        with self._put_lock:
+            for key in self._beacon_keys if not self._closing else ():
+                self.session.raw.put(key, b"", priority=zenoh.Priority.BACKGROUND,
+                                     congestion_control=zenoh.CongestionControl.DROP)
 
-    def _step(self, dt: float) -> None:
+    def _step(self, last: float, now: float) -> None:
         with self._lock:
+            for name in self.qd:
+                self.qd[name] = 0.0
+            dt = now - max(last, self._mode_start_t)
             if self.in_command_mode and (
                     time.monotonic() - self._last_cmd_t > self.command_timeout_s):
                 self._hold()  # Baxter drops out of command mode, holds
                 logger.info("fake baxter: no command for %s s: out of command mode, holding",
                             self.command_timeout_s)
-            if not (self.enabled and self.in_command_mode):
+            if not (self.enabled and self.in_command_mode) or dt <= 0:
                 return
             for name, goal in self.target.items():
                 joint = name.partition("_")[2]
                 step = self.speed_ratio * URDF_VELOCITY_RAD_S.get(joint, 1.5) * dt
                 q = self.q[name]
                 self.q[name] = min(goal, q + step) if goal >= q else max(goal, q - step)
+                self.qd[name] = (self.q[name] - q) / dt
 
     def _run(self) -> None:
         seq = 0
@@ -439,7 +466,7 @@ class FakeBaxter:
             if self.beacons and now >= next_beacon:
                 self._publish_beacons()
                 next_beacon = now + BEACON_PERIOD_S
-            self._step(now - last)
+            self._step(last, now)
             last = now
             seq += 1
             self._publish_joints(seq)
@@ -452,12 +479,14 @@ class FakeBaxter:
 
 @contextlib.contextmanager
 def fake_baxter_cell(
-    *, cell: str, home_rad: Sequence[float], watchdog: Any = None, **fake_options: Any
+    *, cell: str, home_rad: Sequence[float], watchdog: Any = None,
+    baxter: dict[str, Any] | None = None, **fake_options: Any
 ) -> Iterator[tuple[int, FakeBaxter]]:
     """A fake Baxter plus the real bridge-side arm endpoint serving ``cell`` on the link.
 
     Yields ``(port, fake)``: the controller connects to ``port``. ``fake_options`` go to
-    :class:`FakeBaxter` (``bridge_format``, ``namespace``, ``rsdk``, ``drop_first``...).
+    :class:`FakeBaxter` (``bridge_format``, ``namespace``, ``rsdk``, ``drop_first``...),
+    ``baxter`` to the driver's ``BaxterConfig`` (default: the fake's namespace, if any).
     """
     from drivers.arm.endpoint import ArmEndpoint, ArmEndpointConfig
     from drivers.arm.watchdog import WatchdogConfig
@@ -474,7 +503,49 @@ def fake_baxter_cell(
         with session, ArmEndpoint(
             ArmEndpointConfig(cell=cell, watchdog=watchdog or WatchdogConfig()),
             session,
-            BaxterArm(BaxterConfig(), session),
+            BaxterArm(BaxterConfig(**(baxter if baxter is not None else {
+                "namespace": fake.namespace if fake.format is FakeFormat.NAMESPACED else None
+            })), session),
             baxter_left_arm_limits(),
         ):
             yield link_port, fake
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m drivers.baxter.fake --port N [fault options]``: a fake Baxter + bridge
+    until SIGINT/SIGTERM, for trying ``baxter-pour doctor`` or a cell by hand or from a
+    test's subprocess. Prints one line ``fake baxter on <endpoint>`` once it listens."""
+    parser = argparse.ArgumentParser(prog="python -m drivers.baxter.fake",
+                                     description=main.__doc__)
+    parser.add_argument("--port", type=int, required=True, help="loopback port to listen on")
+    parser.add_argument("--bridge-format", choices=[f.value for f in FakeFormat],
+                        default=FakeFormat.NAMESPACED.value)
+    parser.add_argument("--namespace", default="baxter", help="bridge namespace (namespaced)")
+    parser.add_argument("--rsdk", choices=("1.1", "1.2"), default="1.2")
+    parser.add_argument("--rate-hz", type=float, default=100.0, help="joint_states rate")
+    parser.add_argument("--drop-first", type=int, default=1,
+                        help="messages lost per topic before the link is up")
+    parser.add_argument("--home", type=float, nargs=7, metavar="RAD", help="left arm start")
+    parser.add_argument("--no-beacons", action="store_true", help="no discovery beacons")
+    parser.add_argument("--enabled", action="store_true", help="start enabled")
+    parser.add_argument("--estop", action="store_true", help="start with the e-stop pressed")
+    parser.add_argument("--not-ready", action="store_true", help="enabled but not ready")
+    args = parser.parse_args(argv)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    with FakeBaxter(args.port, bridge_format=args.bridge_format, namespace=args.namespace,
+                    rsdk=args.rsdk, rate_hz=args.rate_hz, home_rad=args.home,
+                    drop_first=args.drop_first, beacons=not args.no_beacons,
+                    enabled=args.enabled) as fake:
+        if args.estop:
+            fake.press_estop()
+        if args.not_ready:
+            fake.set_ready(False)
+        print(f"fake baxter on {loopback_endpoint(args.port)}", flush=True)
+        stop.wait()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
