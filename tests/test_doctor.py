@@ -95,10 +95,8 @@ def _doctor(toml: Path, *extra: str, capsys: pytest.CaptureFixture[str]
     return code, out, rows
 
 
-def _enabled(fake: FakeBaxter) -> FakeBaxter:
-    with fake._lock:
-        fake.enabled = True
-    return fake
+def _as_is(fake: FakeBaxter) -> None:
+    """No fault: the fake as it starts."""
 
 
 @pytest.mark.slow
@@ -107,8 +105,7 @@ def test_a_healthy_robot_passes_every_check_and_the_tiny_move(
         capsys: pytest.CaptureFixture[str]) -> None:
     port = free_port()
     home = CellGeometry().home_q_rad
-    with FakeBaxter(port, namespace=NAMESPACE, home_rad=home) as fake:
-        _enabled(fake)
+    with FakeBaxter(port, namespace=NAMESPACE, home_rad=home, enabled=True) as fake:
         turntable(port)
         out_json = tmp_path / "out" / "doctor.json"
         code, out, rows = _doctor(_toml(tmp_path, port, scale), "--move", "--yes",
@@ -135,8 +132,7 @@ def test_a_healthy_robot_passes_every_check_and_the_tiny_move(
 def test_an_rsdk_1_1_robot_is_recognised_by_its_md5(
         tmp_path: Path, scale: str, capsys: pytest.CaptureFixture[str]) -> None:
     port = free_port()
-    with FakeBaxter(port, namespace=NAMESPACE, rsdk="1.1") as fake:
-        _enabled(fake)
+    with FakeBaxter(port, namespace=NAMESPACE, rsdk="1.1", enabled=True):
         code, out, rows = _doctor(_toml(tmp_path, port, scale), capsys=capsys)
     assert rows["rsdk"] == "pass", out
     assert "RSDK 1.0/1.1" in out
@@ -144,25 +140,6 @@ def test_an_rsdk_1_1_robot_is_recognised_by_its_md5(
     assert rows["turntable"] == "warn"  # no turntable node: open loop, not a failure
     assert rows["move"] == "skip"
     assert code == ExitCode.OK, out
-
-
-def _fault_estop(fake: FakeBaxter) -> None:
-    _enabled(fake)
-    fake.press_estop()
-
-
-def _fault_not_ready(fake: FakeBaxter) -> None:
-    _enabled(fake)
-    fake.set_ready(False)
-
-
-class _UnknownMd5Baxter(FakeBaxter):
-    """A robot whose AssemblyState is of a definition nobody vendored."""
-
-    def _md5(self, type_name: str) -> str:
-        if type_name == "baxter_core_msgs/AssemblyState":
-            return "0123456789abcdef0123456789abcdef"
-        return super()._md5(type_name)
 
 
 class _SkewedBaxter(FakeBaxter):
@@ -183,8 +160,8 @@ class Fault:
     check: str
     reason: str
     exit_code: ExitCode = ExitCode.FAILED
-    options: dict[str, Any] = field(default_factory=dict)
-    inject: Callable[[FakeBaxter], object] = _enabled
+    options: dict[str, Any] = field(default_factory=lambda: {"enabled": True})
+    inject: Callable[[FakeBaxter], object] = _as_is
     baxter: str = ""
     cls: type[FakeBaxter] = FakeBaxter
     bridge: bool = True
@@ -195,18 +172,22 @@ class Fault:
 FAULTS = {
     "no bridge": Fault("bridge", r"no zenoh-bridge-ros1 discovery beacon", ExitCode.UNREACHABLE,
                        bridge=False),
-    "other format": Fault("bridge", r"legacy", options={"bridge_format": "legacy"},
+    "other format": Fault("bridge", r"legacy",
+                          options={"bridge_format": "legacy", "enabled": True},
                           baxter='bridge_format = "namespaced"'),
     "RSDK unknown": Fault("rsdk", r"the robot uses md5 0123456789abcdef0123456789abcdef for "
-                                  r"baxter_core_msgs/AssemblyState", cls=_UnknownMd5Baxter),
+                                  r"baxter_core_msgs/AssemblyState",
+                          options={"enabled": True, "md5_override": {
+                              "baxter_core_msgs/AssemblyState":
+                                  "0123456789abcdef0123456789abcdef"}}),
     "topics not bridged": Fault("rsdk", r"does not bridge \['robot/limb/left/joint_command'",
-                                options={"limb": "right"}),
-    "e-stop": Fault("robot", r"e-stop pressed", inject=_fault_estop),
-    "disabled": Fault("robot", r"disabled", inject=lambda fake: None),
-    "not ready": Fault("robot", r"not ready", inject=_fault_not_ready),
+                                options={"limb": "right", "enabled": True}),
+    "e-stop": Fault("robot", r"e-stop pressed", inject=FakeBaxter.press_estop),
+    "disabled": Fault("robot", r"disabled", options={}),
+    "not ready": Fault("robot", r"not ready", inject=lambda fake: fake.set_ready(False)),
     "low joint_states rate": Fault("joint_states",
                                    r"robot/joint_states at \d+\.\d Hz \(< 50 Hz\)",
-                                   options={"rate_hz": 10.0}),
+                                   options={"rate_hz": 10.0, "enabled": True}),
     "clock skew": Fault("clock", r"stamps are \+2\d{3}\.\d ms from this host", cls=_SkewedBaxter),
     "no scale": Fault("scale", r"no weight frames", scale=False),
     "turntable speed": Fault("turntable", r"turning at 1\.000 rad/s, the geometry says",
