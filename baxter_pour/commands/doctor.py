@@ -41,12 +41,18 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from baxter_pour import jsonio, options
 from baxter_pour.errors import CellError, ExitCode
 from drivers.errors import DriverError
 from drivers.link.session import LinkSession, free_port, loopback_endpoint
+
+if TYPE_CHECKING:
+    from baxter_pour.cell.robot import RobotCellConfig
+    from drivers.baxter.arm import BaxterConfig
+    from drivers.baxter.discovery import BridgeInfo
+    from drivers.baxter.ros1 import RosType
 
 log = logging.getLogger(__name__)
 
@@ -134,13 +140,13 @@ def _rate_hz(times_ns: list[int]) -> float:
 class Doctor:
     """The checks of one robot cell (``args``: the parsed ``doctor`` options)."""
 
-    def __init__(self, args: argparse.Namespace, session: LinkSession, rc: Any,
-                 baxter: Any, confirm: Callable[[str], bool]) -> None:
+    def __init__(self, args: argparse.Namespace, session: LinkSession, rc: RobotCellConfig,
+                 baxter: BaxterConfig, confirm: Callable[[str], bool]) -> None:
         self.args, self.session, self.rc, self.baxter = args, session, rc, baxter
         self.confirm = confirm
         self.results: list[Check] = []
-        self.bridge: Any = None
-        self.types: dict[str, Any] = {}
+        self.bridge: BridgeInfo | None = None
+        self.types: dict[str, RosType] = {}
         self.robot_ok = False
         self.unreachable = False
         """No bridge answered (exit 3)."""
@@ -156,13 +162,15 @@ class Doctor:
         self.add(Check(name, Status.SKIP, why))
 
     def run(self) -> list[Check]:
-        if self.check_bridge() and self.check_rsdk():
+        bridge = self.check_bridge()
+        if bridge and self.check_rsdk():
             self.check_robot_streams()
             self.check_move()
         else:
+            why = "needs the bridge" if not bridge else "needs known message definitions"
             for name in ("rsdk", "robot", "joint_states", "clock", "move"):
                 if name not in {c.name for c in self.results}:
-                    self.skip(name, "needs the bridge" if name != "move" or self.args.move
+                    self.skip(name, why if name != "move" or self.args.move
                               else "not asked (--move)")
         self.check_scale()
         self.check_turntable()
@@ -209,10 +217,17 @@ class Doctor:
         self.add(Check("bridge", Status.PASS, info.describe(), data=data))
         return True
 
+    @property
+    def found(self) -> BridgeInfo:
+        """The bridge :meth:`check_bridge` found (it passed)."""
+        if self.bridge is None:
+            raise RuntimeError("doctor: no bridge found yet (check_bridge first)")
+        return self.bridge
+
     def check_rsdk(self) -> bool:
         from drivers.baxter import ros1
 
-        info, wanted = self.bridge, _topics(self.baxter.limb)
+        info, wanted = self.found, _topics(self.baxter.limb)
         missing = [t for t in wanted if info.md5(t) is None]
         if missing:
             self.add(Check("rsdk", Status.FAIL, f"the bridge does not bridge {missing}",
@@ -238,7 +253,7 @@ class Doctor:
     def _key(self, topic: str) -> str:
         from drivers.baxter import ros1
 
-        info = self.bridge
+        info = self.found
         return str(ros1.bridge_key(self.types[topic], topic, info.format, info.namespace))
 
     @contextmanager
