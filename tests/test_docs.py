@@ -244,7 +244,7 @@ RUNS: dict[str, Run] = {
         ("--connect", "{dead}", "--timeout", "1"), _LAB, _NO_LAB1, ExitCode.UNREACHABLE,
         "lab"),
     "baxter-pour trial --cell lab1 --t-f 1.0 --rate-f 0.5 --t-s 0.5 --t-r 1.0 --rate-r 0.5":
-        Run(("--connect", "{dead}", "--connect-timeout", "1", "--store", "{tmp}/lab.db"),
+        Run(("--connect", "{dead}", "--connect-timeout", "1", "--store", "{tmp}/lab-trial.db"),
             f"{_LAB}; its store in scratch, not the repo's out/", _NO_LAB1,
             ExitCode.UNREACHABLE, "lab"),
     "baxter-pour scale --interface virtual --emulate 120 --cell sim1 --duration 5": Run(
