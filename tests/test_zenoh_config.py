@@ -277,3 +277,17 @@ def test_credentials_need_authentication_on_the_other_end(tmp_path: Path) -> Non
             listener.subscribe("zc/probe", lambda s: None)
             pub = peer.publisher("zc/probe")
             assert wait_matching(pub, 5.0 if linked else 0.5) is linked, dictionary
+
+
+def test_other_hosts_without_credentials_are_logged(tmp_path: Path,
+                                                    caplog: pytest.LogCaptureFixture) -> None:
+    with caplog.at_level("WARNING", logger="baxter_pour.cell.robot"):
+        RobotCellConfig.from_toml(_toml(tmp_path, "loopback_only = false"))
+    assert "without credentials" in caplog.text
+    caplog.clear()
+    _write(tmp_path, "pw\n", "c.pw")
+    _write(tmp_path, "c:pw\n", "users.txt")
+    with caplog.at_level("WARNING", logger="baxter_pour.cell.robot"):
+        RobotCellConfig.from_toml(_toml(tmp_path, 'loopback_only = false\nuser = "c"\n'
+                                                  'password_file = "c.pw"'))
+    assert "without credentials" not in caplog.text

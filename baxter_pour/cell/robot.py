@@ -23,7 +23,14 @@ from drivers.limits import baxter_left_arm_limits
 from drivers.link import keys
 from drivers.link.errors import SessionError
 from drivers.link.messages import JointState, ScaleState
-from drivers.link.session import AccessControl, Credentials, LinkSession, SessionConfig
+from drivers.link.session import (
+    AccessControl,
+    Credentials,
+    LinkSession,
+    SessionConfig,
+    file_has_credentials,
+    load_zenoh_config,
+)
 from drivers.scale.driver import ScaleConfig
 from drivers.scale.node import ScaleNode
 from trajectories.cell import CellGeometry
@@ -120,6 +127,12 @@ class RobotCellConfig:
             config.session_config()
         except SessionError as exc:
             raise CellError(f"{p}: [zenoh] {exc}") from None
+        if not config.loopback_only and config.credentials is None and not (
+                config.zenoh_config is not None
+                and file_has_credentials(load_zenoh_config(config.zenoh_config))):
+            log.warning("%s: [zenoh] loopback_only = false without credentials: any host "
+                        "that reaches these endpoints joins the cell (a trusted, isolated "
+                        "network only; see docs/lab-robot.md)", p)
         return config
 
     def session_config(self) -> SessionConfig:
