@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from baxter_pour.cell.robot import RobotCellConfig
 from drivers.link.session import (
     COMMAND_QOS,
     Credentials,
@@ -29,6 +30,7 @@ from drivers.link.session import (
     loopback_endpoint,
     wait_matching,
 )
+from tests.test_zenoh_config import lab_toml
 
 ROOT = Path(__file__).resolve().parents[1]
 BRIDGE_CONFIG = ROOT / "docs" / "examples" / "zenoh-bridge-ros1.json5"
@@ -150,24 +152,12 @@ def test_a_cell_under_its_own_acl_still_talks_to_the_protected_bridge(
     credentials and [zenoh.access_control] (the bridge named by its Zenoh id, since the
     link the controller opens carries no user name) against the bridge's own config:
     commands reach the bridge, the robot's state reaches the controller."""
-    from baxter_pour.cell.robot import RobotCellConfig
-
     bridge_id = json.loads(load_zenoh_config(BRIDGE_CONFIG).get_json("id"))
     port = free_port()
-    (tmp_path / "controller.pw").write_text("ctrl-pw\n")
-    toml = tmp_path / "cell.toml"
-    toml.write_text(f"""name = "{CELL}"
-[zenoh]
-connect = ["{loopback_endpoint(port)}"]
-listen = ["{loopback_endpoint(free_port())}"]
-user = "controller"
-password_file = "controller.pw"
-dictionary_file = "{users}"
-[zenoh.access_control]
-node_users = ["learner"]
-bridge_ids = ["{bridge_id}"]
-""")
-    rc = RobotCellConfig.from_toml(toml)
+    rc = RobotCellConfig.from_toml(lab_toml(
+        tmp_path, f'connect = ["{loopback_endpoint(port)}"]\n'
+                  f'listen = ["{loopback_endpoint(free_port())}"]',
+        users=users.read_text(), acl=f'node_users = ["learner"]\nbridge_ids = ["{bridge_id}"]'))
     forwarded: queue.Queue[bytes] = queue.Queue()
     states: queue.Queue[bytes] = queue.Queue()
     with LinkSession(_bridge(port, users), cell=CELL, node="bridge") as bridge, \

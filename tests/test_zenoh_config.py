@@ -148,23 +148,27 @@ def _toml(tmp_path: Path, zenoh: str) -> Path:
     return _write(tmp_path, f'name = "lab1"\n[zenoh]\n{zenoh}\n', "cell.toml")
 
 
-def test_the_toml_names_a_config_file_credentials_and_access_control(tmp_path: Path) -> None:
-    (tmp_path / "sub").mkdir()
-    _write(tmp_path, "{ queries_default_timeout: 4321 }", "sub/zenoh.json5")
-    _write(tmp_path, "s3cret\n", "controller.pw")
-    _write(tmp_path, "controller:s3cret\nlearner:pw\n", "users.txt")
-    rc = RobotCellConfig.from_toml(_toml(tmp_path, """
-config = "sub/zenoh.json5"
+def lab_toml(tmp_path: Path, zenoh: str = "", *, users: str = "controller:ctrl-pw\n",
+             acl: str = 'node_users = ["learner"]\nbridge_ids = ["ba47e401"]') -> Path:
+    """A robot TOML whose [zenoh] has ``zenoh``, the controller's credentials (password
+    ``ctrl-pw`` in a file), the dictionary ``users`` and ``[zenoh.access_control]`` ``acl``."""
+    _write(tmp_path, "ctrl-pw\n", "controller.pw")
+    _write(tmp_path, users, "users.txt")
+    return _toml(tmp_path, f"""{zenoh}
 user = "controller"
 password_file = "controller.pw"
 dictionary_file = "users.txt"
 [zenoh.access_control]
-node_users = ["learner"]
-bridge_ids = ["ba47e401"]
-"""))
+{acl}""")
+
+
+def test_the_toml_names_a_config_file_credentials_and_access_control(tmp_path: Path) -> None:
+    (tmp_path / "sub").mkdir()
+    _write(tmp_path, "{ queries_default_timeout: 4321 }", "sub/zenoh.json5")
+    rc = RobotCellConfig.from_toml(lab_toml(tmp_path, 'config = "sub/zenoh.json5"'))
     assert rc.zenoh_config == tmp_path / "sub" / "zenoh.json5"
-    assert rc.credentials == Credentials("controller", "s3cret")
-    assert "s3cret" not in repr(rc)
+    assert rc.credentials == Credentials("controller", "ctrl-pw")
+    assert "ctrl-pw" not in repr(rc)
     assert rc.access_control == AccessControl(controller_users=("controller",),
                                               node_users=("learner",),
                                               bridge_ids=("ba47e401",))
@@ -203,18 +207,11 @@ def test_a_toml_lab_session_gives_each_user_its_rights(tmp_path: Path) -> None:
     confirmation; the operator may also confirm; a peer without credentials cannot
     connect."""
     port = free_port()
-    _write(tmp_path, "ctrl-pw\n", "controller.pw")
-    _write(tmp_path, "controller:ctrl-pw\nlearner:learn-pw\noperator:op-pw\n", "users.txt")
-    rc = RobotCellConfig.from_toml(_toml(tmp_path, f"""
-listen = ["{loopback_endpoint(port)}"]
-user = "controller"
-password_file = "controller.pw"
-dictionary_file = "users.txt"
-[zenoh.access_control]
-node_users = ["learner"]
-operator_users = ["operator"]
-bridge_ids = ["ba47e401"]
-"""))
+    rc = RobotCellConfig.from_toml(lab_toml(
+        tmp_path, f'listen = ["{loopback_endpoint(port)}"]',
+        users="controller:ctrl-pw\nlearner:learn-pw\noperator:op-pw\n",
+        acl='node_users = ["learner"]\noperator_users = ["operator"]\n'
+            'bridge_ids = ["ba47e401"]'))
     asked: list[tuple[str, str]] = []
 
     def answer(query: zenoh.Query) -> None:
