@@ -196,7 +196,8 @@ ZENOH_CONFIG_HELP = (
     "a Zenoh configuration file (JSON5, as Zenoh's own tools read -c FILE) the session "
     "starts from: TLS, usrpwd credentials, access control; --listen/--connect and "
     "multicast scouting off are applied on top and a contradicting setting is refused; "
-    "endpoints on other hosts only with usrpwd credentials in it (see docs/lab-robot.md)")
+    "endpoints on other hosts need usrpwd credentials in it, or a robot TOML's "
+    "loopback_only = false (see docs/lab-robot.md)")
 
 
 def add_zenoh_config_argument(parser: argparse.ArgumentParser) -> None:
