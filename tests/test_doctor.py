@@ -175,6 +175,8 @@ FAULTS = {
     "other format": Fault("bridge", r"legacy",
                           options={"bridge_format": "legacy", "enabled": True},
                           baxter='bridge_format = "namespaced"'),
+    "other robot": Fault("bridge", r"no zenoh-bridge-ros1 of namespace 'baxter' answers",
+                         options={"namespace": "robot2", "enabled": True}),
     "RSDK unknown": Fault("rsdk", r"the robot uses md5 0123456789abcdef0123456789abcdef for "
                                   r"baxter_core_msgs/AssemblyState",
                           options={"enabled": True, "md5_override": {
@@ -207,7 +209,7 @@ def test_each_fault_fails_its_one_check(fault: str, tmp_path: Path, scale: str,
     if not f.bridge:
         code, out, rows = _doctor(toml, "--timeout", "1", capsys=capsys)
     else:
-        with f.cls(port, namespace=NAMESPACE, **f.options) as fake:
+        with f.cls(port, **{"namespace": NAMESPACE, **f.options}) as fake:
             f.inject(fake)
             if f.turntable_speed_rad_s is not None:
                 turntable(port, f.turntable_speed_rad_s)
