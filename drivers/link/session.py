@@ -199,7 +199,8 @@ class AccessControl:
     commands, and they alone may ask for a tare: a tare under a pour would be measured as
     the pour). ``node_users`` may subscribe to everything and publish, query and serve
     everything *but* arm commands and tare requests (states, readings, trial, the cell's
-    info record, turntable, liveliness); they may serve the tare queryable (a scale node:
+    info record, turntable, their own liveliness token ``alive/<node>``, not a
+    controller's ``alive/<node>/<id>``); they may serve the tare queryable (a scale node:
     its declaration and replies in, the controllers' queries out) but never query it.
     They may ask what the cell waits for between pours (``operator/status``), not move the
     arm home (``home``: controllers only, like the tare). ``operator_users`` have the node
@@ -228,8 +229,10 @@ class AccessControl:
                                    "hex digits, no leading 0), e.g. the bridge config's id")
 
     def to_json(self) -> dict[str, Any]:
+        # alive/*, not alive/**: only a controller user may declare a controller session's
+        # token alive/<node>/<id>, the one an arm binds to (drivers.arm.watchdog).
         cell_keys = ["arm/*/state", "scale/weight", "turntable/**", "trial", "info",
-                     "operator/status", "alive/**"]
+                     "operator/status", "alive/*"]
         tare = [f"{keys.PREFIX}/*/scale/tare"]
         rules: list[dict[str, Any]] = [
             {"id": "controller", "permission": "allow", "messages": _ALL_MESSAGES,
