@@ -40,6 +40,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "baxter_pour.commands.cell",
     "baxter_pour.commands.home",
     "baxter_pour.commands.trials",
+    "baxter_pour.commands.doctor",
 )
 
 

@@ -227,6 +227,16 @@ RUNS: dict[str, Run] = {
     "--duration 5": Run(
         ("--listen", "{free}"), f"{_LAB}; {_OWN_PORT}", r"cannot open CAN bus .*can0",
         ExitCode.USAGE, "lab"),
+    "baxter-pour doctor --robot baxter_pour/examples/robot-cell.toml": Run(
+        ("--connect", "{dead}", "--listen", "{free}", "--timeout", "1", "--window", "0.2"),
+        f"{_LAB}; {_OWN_PORT}", r"bridge\s+FAIL\s+no zenoh-bridge-ros1 discovery beacon",
+        ExitCode.UNREACHABLE, "lab"),
+    "baxter-pour doctor --robot lab1.toml": Run(
+        expect=r"lab1\.toml", exit_code=ExitCode.USAGE, kind="lab",
+        why=f"{_LAB}: the runbook's own TOML, written in the lab"),
+    "baxter-pour doctor --robot lab1.toml --move --json out/doctor.json": Run(
+        expect=r"lab1\.toml", exit_code=ExitCode.USAGE, kind="lab",
+        why=f"{_LAB}: the runbook's own TOML, written in the lab"),
     "baxter-pour --log-level INFO cell --robot --config lab1.toml": Run(
         expect=r"lab1\.toml", exit_code=ExitCode.USAGE, kind="lab",
         why=f"{_LAB}: the runbook's own TOML, written in the lab"),
@@ -234,7 +244,7 @@ RUNS: dict[str, Run] = {
         ("--connect", "{dead}", "--timeout", "1"), _LAB, _NO_LAB1, ExitCode.UNREACHABLE,
         "lab"),
     "baxter-pour trial --cell lab1 --t-f 1.0 --rate-f 0.5 --t-s 0.5 --t-r 1.0 --rate-r 0.5":
-        Run(("--connect", "{dead}", "--connect-timeout", "1", "--store", "{tmp}/lab.db"),
+        Run(("--connect", "{dead}", "--connect-timeout", "1", "--store", "{tmp}/lab-trial.db"),
             f"{_LAB}; its store in scratch, not the repo's out/", _NO_LAB1,
             ExitCode.UNREACHABLE, "lab"),
     "baxter-pour scale --interface virtual --emulate 120 --cell sim1 --duration 5": Run(
