@@ -214,7 +214,7 @@ RUNS: dict[str, Run] = {
         r"wrote .*link.json"),
     "baxter-pour bench sim --out docs/benchmarks": Run(
         ("--repeats", "1", "--out", "{tmp}/bench"), _SHORT, r"wrote .*sim.json"),
-    "baxter-pour bench trial --repeats 11 --out docs/benchmarks": Run(
+    "baxter-pour bench trial --repeats 21 --out docs/benchmarks": Run(
         ("--repeats", "1", "--out", "{tmp}/bench"), _SHORT, r"wrote .*trial.json"),
     "baxter-pour bench learner --sizes 25,50,100 --seeds 1 --targets 51 --methods local,gpr "
     "--speed-sizes 100,1000 --speed-targets 4 --jobs 1 --out docs/benchmarks": Run(
