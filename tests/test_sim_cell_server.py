@@ -190,8 +190,16 @@ def test_the_streams_go_on_during_a_trial_on_the_sims_time_line() -> None:
     assert 0.7 * 50.0 <= (len(turns) - 1) / span_s <= 1.05 * 50.0, (len(turns), span_s)
     assert weights, "no weight during the trial"
     stamps = [w.stamp_ns for w in weights]
-    assert stamps == sorted(stamps)
-    assert turns[0].stamp_ns - 1e9 <= stamps[-1] <= turns[-1].stamp_ns + 1e9  # one time line
+    # Each subscription's callback takes its own receive time, so those of two keys are
+    # not ordered: the first idle reading after the trial (on the wall clock again, so
+    # stamped back) can be timed just before the trial's last turntable state (seen once
+    # in CI). The trial's readings are the run up to the first stamp that goes back; it
+    # must be all but such a straggler, and span the whole motion on the sim's time line.
+    k = next((i for i in range(1, len(stamps)) if stamps[i] < stamps[i - 1]), len(stamps))
+    assert len(stamps) - k <= 2, (k, len(stamps))
+    run = stamps[:k]
+    assert run[-1] - run[0] >= 0.9 * (turns[-1].stamp_ns - turns[0].stamp_ns)
+    assert turns[0].stamp_ns - 1e9 <= run[-1] <= turns[-1].stamp_ns + 1e9  # one time line
 
 
 def test_refusals_and_rejected_requests_leave_a_log_line_with_their_reason(
