@@ -85,6 +85,10 @@ def add_real_argument(p: argparse.ArgumentParser) -> None:
 def add_timeouts(p: argparse.ArgumentParser) -> None:
     p.add_argument("--trial-timeout", type=float, default=300.0, metavar="S",
                    help="seconds to wait for one trial's result (default 300)")
+    add_connect_timeout(p)
+
+
+def add_connect_timeout(p: argparse.ArgumentParser) -> None:
     p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
                    help="seconds to wait for the cell to appear and answer (default 10; "
                         "exit 3 if it does not)")

@@ -329,30 +329,36 @@ class Doctor:
                  else Check(name, Status.FAIL, failed, fix, data))
 
     def _robot_check(self, msg: Any) -> Check:
+        """The robot's ``robot/state`` judged by the arm driver's own reading of it
+        (:func:`~drivers.baxter.arm.assembly_status`), with the fix for each state."""
+        from drivers.baxter.arm import ESTOP_BUTTON_PRESSED, assembly_status
+        from drivers.link.messages import ArmStatus
+
         ready = getattr(msg, "ready", None)  # RSDK 1.2 only
         data = {"enabled": bool(msg.enabled), "stopped": bool(msg.stopped),
                 "error": bool(msg.error), "estop_button": int(msg.estop_button),
                 "estop_source": int(msg.estop_source), "ready": ready}
         reset_enable = ("release the e-stop, reset (rosrun baxter_tools enable_robot.py -r), "
                         f"then enable ({RUNBOOK} section 9)")
-        if msg.estop_button == 1:  # AssemblyState.ESTOP_BUTTON_PRESSED
-            return Check("robot", Status.FAIL, "e-stop pressed", reset_enable, data)
-        if msg.stopped:
-            return Check("robot", Status.FAIL, f"stopped (e-stop source {msg.estop_source}"
-                         f", button {msg.estop_button})", reset_enable, data)
-        if msg.error:
-            return Check("robot", Status.FAIL, "the robot reports an error",
-                         "check the robot's log, then reset and enable", data)
-        if not msg.enabled:
-            return Check("robot", Status.FAIL, "disabled",
-                         "enable it (rosrun baxter_tools enable_robot.py -e; the cell "
-                         "enables it when it starts)", data)
-        if ready is False:
-            return Check("robot", Status.FAIL, "enabled but not ready (homing?)",
-                         "wait for the robot to finish homing, then run doctor again", data)
-        self.robot_ok = True
-        return Check("robot", Status.PASS, "enabled, not stopped, no error" + (
-            ", ready" if ready else ""), data=data)
+        status, _ = assembly_status(msg)
+        if status is None:
+            self.robot_ok = True
+            return Check("robot", Status.PASS, "enabled, not stopped, no error" + (
+                ", ready" if ready else ""), data=data)
+        if status in (ArmStatus.ESTOP, ArmStatus.STOPPED):
+            reason = ("e-stop pressed" if msg.estop_button == ESTOP_BUTTON_PRESSED else
+                      f"stopped (e-stop source {msg.estop_source}, button {msg.estop_button})")
+            return Check("robot", Status.FAIL, reason, reset_enable, data)
+        reason, fix = {
+            ArmStatus.ERROR: ("the robot reports an error",
+                              "check the robot's log, then reset and enable"),
+            ArmStatus.DISABLED: ("disabled", "enable it (rosrun baxter_tools enable_robot.py "
+                                             "-e; the cell enables it when it starts)"),
+            ArmStatus.NOT_READY: ("enabled but not ready (homing?)",
+                                  "wait for the robot to finish homing, then run doctor "
+                                  "again"),
+        }[status]
+        return Check("robot", Status.FAIL, reason, fix, data)
 
     # -- a tiny motion -----------------------------------------------------------------
     def check_move(self) -> None:

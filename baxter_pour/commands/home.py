@@ -56,11 +56,6 @@ def run_confirm(args: argparse.Namespace) -> int:
     return int(ExitCode.OK)
 
 
-def _timeout(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
-                   help="seconds to wait for the cell to appear (exit 3 if it does not)")
-
-
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "home", help="move a running cell's arm home",
@@ -69,7 +64,7 @@ def register(subparsers: Any) -> None:
                     "is running. A real robot cell needs --real.",
         epilog=_EXIT_CODES)
     options.add_cell_argument(p)
-    _timeout(p)
+    common.add_connect_timeout(p)
     p.add_argument("--timeout", type=float, default=120.0, metavar="S",
                    help="seconds to wait for the arm to get home")
     common.add_real_argument(p)
@@ -83,7 +78,7 @@ def register(subparsers: Any) -> None:
                     "Zenoh, when that is done.",
         epilog=_EXIT_CODES)
     options.add_cell_argument(p)
-    _timeout(p)
+    common.add_connect_timeout(p)
     p.add_argument("--step", default=None,
                    help="the step id to confirm (default: whichever the cell waits for)")
     p.add_argument("--operator", default=None,
