@@ -26,9 +26,19 @@ from drivers.link.session import (
     loopback_endpoint,
     wait_matching,
 )
+from drivers.resources import opened
 
 #: The commands that open a Zenoh session (doctor and home when present).
 SESSION_COMMANDS = ("cell", "scale", "status", "trial", "learn", "campaign", "doctor", "home")
+
+
+#: A Zenoh config that turns multicast scouting on: written to a file only to be refused;
+#: no session is ever opened with it (each test using it checks the open audit).
+MULTICAST_ON = "{ scouting: { multicast: { enabled: true } } }"
+
+
+def _sessions_opened() -> int:
+    return len(opened("zenoh-session"))
 
 
 def _write(tmp_path: Path, text: str, name: str = "zenoh.json5") -> Path:
@@ -58,7 +68,7 @@ def test_a_file_is_the_base_and_our_settings_go_on_top(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(("text", "needle"), [
-    ("{ scouting: { multicast: { enabled: true } } }",
+    (MULTICAST_ON,
      r"scouting/multicast/enabled = true but a loopback-only profile .* keeps it false"),
     ('{ mode: "client" }', r"mode 'client' but this node runs as 'peer'"),
     ('{ listen: { endpoints: ["tcp/192.0.2.1:7447"] } }', r"not on loopback"),
@@ -76,8 +86,10 @@ def test_a_contradicting_file_is_refused(tmp_path: Path, text: str, needle: str)
     if "access_control" in text:
         kw = {"credentials": Credentials("controller", "pw"), "dictionary_file": users,
               "access_control": AccessControl()}
+    before = _sessions_opened()
     with pytest.raises(SessionError, match=needle):
         SessionConfig(listen=listen, zenoh_config=f, **kw)  # type: ignore[arg-type]
+    assert _sessions_opened() == before
 
 
 def test_a_bad_file_is_named_with_zenohs_reason(tmp_path: Path) -> None:
@@ -136,8 +148,10 @@ def test_the_cli_file_gives_endpoints_and_credentials_lift_loopback(tmp_path: Pa
 
 def test_a_refused_file_is_a_usage_error_before_anything_opens(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    f = _write(tmp_path, "{ scouting: { multicast: { enabled: true } } }")
+    f = _write(tmp_path, MULTICAST_ON)
+    before = _sessions_opened()
     code = main(["status", "--cell", "x", "--zenoh-config", str(f)])
+    assert _sessions_opened() == before
     assert code == ExitCode.USAGE
     assert "multicast" in capsys.readouterr().err
 
@@ -190,9 +204,11 @@ def test_the_toml_names_a_config_file_credentials_and_access_control(tmp_path: P
     ('config = "multicast.json5"', r"\[zenoh\] Zenoh config .*multicast"),
 ])
 def test_a_bad_zenoh_section_is_refused(tmp_path: Path, zenoh: str, needle: str) -> None:
-    _write(tmp_path, "{ scouting: { multicast: { enabled: true } } }", "multicast.json5")
+    _write(tmp_path, MULTICAST_ON, "multicast.json5")
+    before = _sessions_opened()
     with pytest.raises(CellError, match=needle):
         RobotCellConfig.from_toml(_toml(tmp_path, zenoh))
+    assert _sessions_opened() == before
 
 
 #: The operator step's and the move home's keys (drivers.link.keys on the cell-life side:
