@@ -48,7 +48,8 @@ def _drain(bus: can.BusABC) -> list[can.Message]:
 
 
 def test_frames_decode_to_the_simulated_weight_within_noise(listener: can.BusABC) -> None:
-    cfg = SimConfig(scale=ScaleConfig(can_channel=_CHANNEL, rate_hz=50.0, noise_std_g=0.2))
+    cfg = SimConfig(scale=ScaleConfig(can_channel=_CHANNEL, rate_hz=50.0, noise_std_g=0.2,
+                                      frame_counter=True))  # to count lost frames
     plan = synthetic_pour_plan(cfg, TiltParams(1.8, 1.0, 1.0, 2.0, 1.0))
     profile = ScaleProfile(node_id=cfg.scale.node_id)
     with PourSim(cfg, seed=1) as sim:
@@ -103,8 +104,7 @@ def test_the_scale_boots_pre_operational_until_started(listener: can.BusABC) -> 
         sim.step(0.2)
         frames = [decode_weight(m, profile) for m in _drain(listener)]
         assert len(frames) == pytest.approx(0.2 * cfg.scale.rate_hz, abs=1)
-        assert frames[0].seq == 0
-        assert frames[0].cold_start
+        assert {f.seq for f in frames} == {0}  # the PC6D's zero byte: no frame counter
         sim.reset()
         sim.step(0.2)
         assert [decode_heartbeat(m, profile) for m in _drain(listener)] == [NmtState.BOOT_UP]
