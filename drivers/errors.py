@@ -10,6 +10,7 @@ import logging
 
 __all__ = [
     "ArmError",
+    "Cia301Error",
     "CommandRejected",
     "CommandReplayed",
     "CommandStale",
@@ -36,6 +37,11 @@ class DriverError(Exception):
 
 class NotConnected(DriverError):
     """An operation needs ``connect()`` first (or the device was closed)."""
+
+
+class Cia301Error(DriverError, ValueError):
+    """A CANopen object, mapping, frame or setting that does not fit (the message names
+    the object and the value): :mod:`drivers.cia301`'s errors."""
 
 
 class ScaleError(DriverError):
