@@ -107,11 +107,12 @@ class PdoEntry:
         return cls(var.index, var.subindex, data_type, width, var.name)
 
 
-def _odd_decoder(raw: Callable[[bytes], tuple[Any, ...]], odd: Sequence[tuple[int, bool]]
-                 ) -> Callable[[bytes], tuple[Any, ...]]:
+def _odd_decoder(raw: Callable[[bytes | bytearray], tuple[Any, ...]],
+                 odd: Sequence[tuple[int, bool]]
+                 ) -> Callable[[bytes | bytearray], tuple[Any, ...]]:
     """Wrap ``raw`` (an unpack) to turn the odd-width fields (given as ``(position,
     signed)``) from bytes into ints."""
-    def decode(data: bytes) -> tuple[Any, ...]:
+    def decode(data: bytes | bytearray) -> tuple[Any, ...]:
         values = list(raw(data))
         for pos, signed in odd:
             values[pos] = int.from_bytes(values[pos], "little", signed=signed)
@@ -145,7 +146,7 @@ class PdoCodec:
     not fit). :meth:`position` finds a mapped object's place in the tuple.
     """
 
-    decode: Callable[[bytes], tuple[Any, ...]]
+    decode: Callable[[bytes | bytearray], tuple[Any, ...]]
     encode: Callable[..., bytes]
 
     def __init__(self, entries: Iterable[PdoEntry]) -> None:

@@ -78,14 +78,23 @@ class Cia301Network:
     def unroute(self, cob_id: int) -> None:
         self._routes.pop(cob_id, None)
 
-    def dispatch(self, msg: can.Message) -> None:
-        """One received frame to its route, or to canopen."""
+    def dispatch(self, msg: can.Message) -> bool:
+        """One received frame to its route, or to canopen; False when nobody wanted it
+        (no route, no canopen subscriber: a foreign frame)."""
         self.dispatched += 1
-        handler = self._routes.get(msg.arbitration_id)
+        arb = msg.arbitration_id
+        handler = self._routes.get(arb)
         if handler is not None:
             handler(msg)
-        elif not (msg.is_error_frame or msg.is_extended_id):
-            self.network.notify(msg.arbitration_id, msg.data, msg.timestamp)
+            return True
+        if msg.is_error_frame or msg.is_extended_id or arb not in self.network.subscribers:
+            return False
+        self.network.notify(arb, msg.data, msg.timestamp)
+        return True
+
+    def to_canopen(self, msg: can.Message) -> None:
+        """Hand a routed frame on to canopen after all (a route that only wanted some)."""
+        self.network.notify(msg.arbitration_id, msg.data, msg.timestamp)
 
     def send(self, cob_id: int, data: bytes) -> None:
         """Send a standard data frame (raises ``can.CanError`` as python-can does)."""

@@ -73,9 +73,10 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 MAJOR = 1
-MINOR = 3
+MINOR = 4
 """1.2: ``TrialRequest.deadline_ns``, the ``expired`` trial status,
-``WeightReading.tare_seq``. 1.3: ``JointCommand.controller_id``."""
+``WeightReading.tare_seq``. 1.3: ``JointCommand.controller_id``. 1.4: the scale states
+``not_operational`` and ``device_fault`` (CANopen NMT and EMCY)."""
 
 #: Field limits of a :class:`TrialRequest` (the service's payload limit is the cell's).
 TRIAL_ID_MAX_CHARS = 64
@@ -249,7 +250,15 @@ class ScaleState(StrEnum):
     BUS_ERROR = "bus_error"
     """python-can raised a CanError; ``detail`` has its message."""
     COUNTER_GAP = "counter_gap"
-    """One or more frames were lost (sequence byte skipped); ``detail`` says how many."""
+    """One or more frames were lost (the frame counter skipped; only when the device maps
+    one, an optional feature); ``detail`` says how many."""
+    NOT_OPERATIONAL = "not_operational"
+    """Since 1.4: the transmitter is not NMT operational (it booted — power cycle, replug —
+    or reports pre-operational/stopped); the driver restarts it and readings resume by
+    themselves. ``grams`` is the last value seen, no measurement; ``detail`` says why."""
+    DEVICE_FAULT = "device_fault"
+    """Since 1.4: the transmitter signalled an EMCY fault (until its error-reset EMCY);
+    ``detail`` has the EMCY code and text."""
 
 
 #: ScaleState's values, for a membership test per reading.
@@ -259,8 +268,9 @@ _SCALE_STATE_VALUES: frozenset[str] = frozenset(s.value for s in ScaleState)
 class WeightReading(_Message, frozen=True):
     """One scale reading (scale → anyone). ``grams``: net weight when ``tared``, else gross.
 
-    ``source_seq``: the CAN frame's sequence byte (0..255; -1 when there is no frame, e.g.
-    stale or bus error). ``state`` is a :class:`ScaleState` value. Since 1.2:
+    ``source_seq``: the CAN frame's frame counter (0..255; -1 when there is no frame, e.g.
+    stale or bus error, or the device maps no frame counter: a real transmitter has
+    none). ``state`` is a :class:`ScaleState` value. Since 1.2:
     ``tare_seq``, the tare's identity: how many tare changes (tares, zeros, clears — from
     anyone, the device's own buttons included — and reboots) the driver has seen since it
     connected; a reading whose ``tare_seq`` differs from an earlier one's is net of

@@ -1,22 +1,42 @@
-"""The CAN scale driver: python-can bus → :class:`~drivers.link.messages.WeightReading`.
+"""The CAN scale driver: a CANopen load-cell transmitter → :class:`WeightReading`.
 
-Faults are explicit states (:class:`~drivers.link.messages.ScaleState`), never a
-silent number: no frame for ``stale_periods`` periods → STALE; the transmitter's invalid /
+The device is described by its EDS (``ScaleConfig.eds``; default the emulated
+transmitter's, :mod:`drivers.scale.eds`) and driven through ``canopen``
+(:mod:`drivers.cia301`):
+
+- at connect, SDO configuration of what the lab asks for (TPDO1 mapping: net weight as
+  INTEGER32 counts with decimals, or REAL32 grams, the status word, the channel and a
+  zero byte or the optional frame counter; transmission type and event timer, or every
+  n-th SYNC; producer heartbeat time; weight decimals), written only where the device
+  differs, then read back — a mismatch is a :class:`~drivers.errors.ScaleConfigError`
+  naming the object, the value wanted and the value read — then NMT start. With
+  ``configure=False`` nothing is written: the layout is the EDS's default mapping (a
+  device configured by its own tool);
+- PDO frames are decoded from the mapping READ BACK, by a codec compiled once
+  (:class:`~drivers.cia301.PdoCodec`, one ``struct`` unpack per frame);
+- NMT state from boot-up and heartbeat frames: a boot-up (power cycle, replug) is
+  reported as a ``not_operational`` reading (never a measurement), the tare identity moves
+  on (the tare is lost), the device is configured again (from a helper thread: SDO
+  blocks) and started; readings resume by themselves. Heartbeat loss (when
+  ``heartbeat_ms`` is set) → STALE;
+- EMCY → DEVICE_FAULT (code and text in ``detail``) until the device's error-reset EMCY.
+
+Faults are explicit states (:class:`~drivers.link.messages.ScaleState`), never a silent
+number: no frame for ``stale_periods`` periods → STALE; the transmitter's invalid /
 overload / underload bits → INVALID / OVERLOAD / UNDERLOAD; a python-can ``CanError`` →
-BUS_ERROR; a skipped sequence byte → COUNTER_GAP (for that reading); a frame on the
-weight COB-ID that does not decode → INVALID with the decoder's message.
+BUS_ERROR; a skipped frame counter → COUNTER_GAP (only when the mapping has the
+optional counter object); a frame on the weight COB-ID that does not decode → INVALID.
 
-The transmitter's NMT boot-up frame (``0x700 + node_id``: it was powered up or reset and
-is pre-operational, CiA 301) is answered with an NMT start again when ``send_nmt_start``;
-its sequence counter restarts, so no gap is reported across the boot.
-
-Tare, zero and clear-tare are confirmed by the transmitter's acknowledge (its tare-change
-frame, ``0x380 + node_id``) and the status bits in the frames that follow it (tare active /
-at zero / tare inactive); a tare or zero is refused while the scale is unstable or faulted
-(:class:`~drivers.errors.TareRefused`).
+Tare, zero and clear-tare cannot lie: a command is confirmed only by a FRESH reading (one
+decoded after the command was sent) that is ok (stable) with its net within
+``zero_band_g`` (tare, zero) or untared (clear), AND — where the device has a tare
+acknowledge (TPDO3 in its EDS) — a new acknowledge saying so, else the tare bit going off
+then on after the command. Where the EDS has the SDO tare command object the command is
+an SDO write, and an SDO abort is a :class:`~drivers.errors.TareRefused` naming it; else
+it is the RPDO command frame ``[channel, command]``.
 
 The tare's identity: every reading carries ``tare_seq``, the number of tare changes the
-driver has seen since it connected — every tare-change frame (whoever asked for the change:
+driver has seen since it connected — every tare acknowledge (whoever asked for the change:
 this driver, another node on the bus, a button on the device; a skip in the device's
 tare-change counter counts the changes it stands for) and every boot-up of the
 transmitter (a reboot loses the tare). A reader that compares ``tare_seq`` with the value
@@ -26,32 +46,48 @@ at its own tare knows whether a reading is still net of that tare.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Self
+from pathlib import Path
+from typing import Any, Literal, Self
 
 import can
+import canopen
+from canopen.objectdictionary import ObjectDictionary, ODVariable
+from canopen.sdo.exceptions import SdoAbortedError, SdoError
 
 from drivers import resources
-from drivers.errors import FrameError, NotConnected, ScaleConfigError, ScaleError, TareRefused
-from drivers.link.messages import ScaleState, WeightReading
-from drivers.scale.profile import (
-    DEFAULT_PROFILE,
+from drivers.cia301 import Cia301Network, EmcyFault, NmtEvent, NmtTracker, PdoCodec, decode_emcy
+from drivers.cia301.cob import (
+    EMCY_BASE,
+    HEARTBEAT_BASE,
+    HEARTBEAT_TIME_INDEX,
+    NMT_COB_ID,
+    RPDO_COMM_INDEX,
+    SDO_RX_BASE,
+    SDO_TX_BASE,
+    TPDO_COMM_INDEX,
+    TPDO_MAP_INDEX,
     NmtCommand,
     NmtState,
-    ScaleCommand,
-    ScaleProfile,
-    WeightFrame,
-    decode_heartbeat,
-    decode_tare,
-    decode_weight,
-    encode_command,
-    encode_nmt,
+    cob_id,
 )
+from drivers.cia301.sdo import SdoAnswer, download_answer, expedited_download
+from drivers.errors import (
+    Cia301Error,
+    NotConnected,
+    ScaleConfigError,
+    ScaleError,
+    TareRefused,
+)
+from drivers.link.messages import ScaleState, WeightReading
+from drivers.scale.eds import TRANSMITTER_EDS
+from drivers.scale.profile import DEFAULT_PROFILE, ScaleCommand, ScaleProfile, WeightFrame
 
-__all__ = ["PendingCommand", "ScaleConfig", "ScaleDriver", "reading_state"]
+__all__ = ["PendingCommand", "ScaleConfig", "ScaleDriver", "ScaleLayout", "reading_state"]
 
 logger = logging.getLogger(__name__)
 
@@ -59,18 +95,44 @@ logger = logging.getLogger(__name__)
 _ROUTINE = frozenset({ScaleState.OK, ScaleState.UNSTABLE})
 _ROUTINE_VALUES = frozenset({None, *(s.value for s in _ROUTINE)})
 
+#: TPDO1 carries the weight, TPDO3 the tare acknowledge; RPDO1 the command frame.
+_WEIGHT_TPDO, _TARE_TPDO, _COMMAND_RPDO = 0, 2, 0
+#: Transmission type 0xFF: event-driven (with the event timer); 1..240: every n-th SYNC.
+EVENT_DRIVEN = 0xFF
+SYNC_MAX = 240
+#: Sub-indices of a PDO communication record (CiA 301 §7.5.2.35).
+_COB_SUB, _TRANS_SUB, _EVENT_SUB = 1, 2, 5
+#: Bit 31 of a PDO COB-ID entry: the PDO is not valid (off while its mapping changes).
+_PDO_INVALID = 0x80000000
+_COB_MASK = 0x7FF
+WEIGHT_KINDS = ("counts", "real32")
+MAX_DECIMALS = 9
+
 
 @dataclass(frozen=True)
 class ScaleConfig:
-    """The bus and the transmitter.
+    """The bus, the transmitter and what the lab asks of it.
 
     ``interface``/``channel``/``bitrate``: python-can's; any left ``None`` is taken from
     python-can's own configuration (``~/.canrc``, ``can.ini``, ``CAN_INTERFACE``,
     ``CAN_CHANNEL``, ``CAN_BITRATE``…), since they go to ``can.Bus(**kwargs)`` only when
-    set. ``bus_kwargs``: further python-can arguments. ``period_s``: the transmitter's
-    frame period (s); a reading is STALE after ``stale_periods`` periods without a frame.
-    ``poll_max_frames``: the most frames (of any id) one :meth:`ScaleDriver.poll`
-    receives, so that a flood on the bus cannot keep it from returning.
+    set (on SocketCAN the bitrate is set with ``ip link``, not here). ``bus_kwargs``:
+    further python-can arguments. ``eds``: the device's EDS/DCF file.
+
+    ``period_s``: the transmitter's frame period (s), configured as its TPDO1 event timer
+    (event-driven) — a reading is STALE after ``stale_periods`` periods without a frame;
+    ``sync_every``: 0 = event-driven, 1..240 = a frame every n-th SYNC instead (the SYNC
+    producer is the lab's; ``period_s`` is then the SYNC period times n).
+    ``weight``: ``"counts"`` (INTEGER32, counts = grams * 10**decimals; ``decimals``: write
+    this, None = keep the device's) or ``"real32"`` (grams). ``heartbeat_ms``: the producer
+    heartbeat time to configure (0 = off, the PC6D's default); when set, its loss is
+    STALE. ``frame_counter``: map the optional frame counter (off by default: real
+    transmitters have none) and report gaps. ``configure``: False = write nothing, use the
+    EDS's default mapping. ``sdo_timeout_s``: per SDO answer. ``sdo_tare``: tare through
+    the SDO command object where the EDS has one. ``zero_band_g``: |net| a tare or zero
+    must read back within. ``poll_max_frames``: the most frames (of any id) one
+    :meth:`ScaleDriver.poll` receives, so that a flood on the bus cannot keep it from
+    returning.
     """
 
     interface: str | None = None
@@ -78,17 +140,48 @@ class ScaleConfig:
     bitrate: int | None = None
     bus_kwargs: dict[str, Any] = field(default_factory=dict)
     profile: ScaleProfile = DEFAULT_PROFILE
-    period_s: float = 0.05  # a PC6D's default (20 Hz): see the emulator's rate_hz
+    eds: str | Path = TRANSMITTER_EDS
+    period_s: float = 0.05  # a PC6D's default (20 Hz)
     stale_periods: int = 3
     confirm_timeout_s: float = 1.0
     send_nmt_start: bool = True
     poll_max_frames: int = 10_000
+    configure: bool = True
+    weight: Literal["counts", "real32"] = "counts"
+    decimals: int | None = None
+    sync_every: int = 0
+    heartbeat_ms: int = 0
+    frame_counter: bool = False
+    sdo_timeout_s: float = 0.3
+    sdo_tare: bool = True
+    zero_band_g: float = 0.5
 
     def __post_init__(self) -> None:
-        if (not isinstance(self.poll_max_frames, int) or isinstance(self.poll_max_frames, bool)
-                or self.poll_max_frames < 1):
-            raise ScaleConfigError(
-                f"poll_max_frames={self.poll_max_frames!r} must be an integer >= 1")
+        def integer(name: str, lo: int, hi: int) -> None:
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or not lo <= value <= hi:
+                raise ScaleConfigError(f"{name}={value!r} must be an integer in {lo}..{hi}")
+
+        integer("poll_max_frames", 1, 2**31)
+        integer("stale_periods", 1, 1000)
+        integer("sync_every", 0, SYNC_MAX)
+        integer("heartbeat_ms", 0, 0xFFFF)
+        if self.decimals is not None:
+            integer("decimals", 0, MAX_DECIMALS)
+        for name in ("period_s", "confirm_timeout_s", "sdo_timeout_s", "zero_band_g"):
+            value = getattr(self, name)
+            if not isinstance(value, int | float) or not math.isfinite(value) or value <= 0:
+                raise ScaleConfigError(f"{name}={value!r} must be a finite number > 0")
+        if self.weight not in WEIGHT_KINDS:
+            raise ScaleConfigError(f"weight={self.weight!r} is not one of {WEIGHT_KINDS}")
+        if self.sync_every == 0 and not 1 <= self.event_timer_ms <= 0xFFFF:
+            raise ScaleConfigError(f"period_s={self.period_s!r} is not an event timer of "
+                                   "1..65535 ms")
+
+    @property
+    def event_timer_ms(self) -> int:
+        """TPDO1's event timer for ``period_s`` (ms)."""
+        return round(self.period_s * 1000)
 
     def can_kwargs(self) -> dict[str, Any]:
         kw = {k: v for k, v in (("interface", self.interface), ("channel", self.channel),
@@ -106,34 +199,91 @@ def reading_state(frame: WeightFrame, gap: int) -> tuple[ScaleState, str]:
     if frame.underload:
         return ScaleState.UNDERLOAD, f"underload bit set (status 0x{frame.status:04X})"
     if gap:
-        return ScaleState.COUNTER_GAP, f"{gap} frame(s) lost before seq {frame.seq}"
+        return ScaleState.COUNTER_GAP, f"{gap} frame(s) lost before counter {frame.seq}"
     if not frame.stable:
         return ScaleState.UNSTABLE, ""
     return ScaleState.OK, ""
 
 
-def _tared(reading: WeightReading) -> bool:
-    return reading.tared
+@dataclass(frozen=True)
+class ScaleLayout:
+    """What the device's frames are, as read back (or as the EDS defaults say).
+
+    ``weight``: TPDO1's codec and the positions of the weight, status, channel and frame
+    counter in it (-1: not mapped); ``divisor``: raw weight / divisor = grams (10**decimals
+    for counts, 1 for REAL32). ``tare``: TPDO3's codec (None: the device has no tare
+    acknowledge) and its positions. ``command_cob_id``: RPDO1's.
+    """
+
+    weight_cob_id: int
+    weight: PdoCodec
+    weight_pos: int
+    status_pos: int
+    channel_pos: int
+    counter_pos: int
+    divisor: float
+    command_cob_id: int
+    tare_cob_id: int | None = None
+    tare: PdoCodec | None = None
+    tare_value_pos: int = -1
+    tare_status_pos: int = -1
+    tare_counter_pos: int = -1
+    sdo_tare: bool = False
+
+    @property
+    def real32(self) -> bool:
+        return self.weight.entries[self.weight_pos].is_float
+
+    def describe(self) -> str:
+        unit = "REAL32 grams" if self.real32 else f"counts / {self.divisor:g}"
+        return (f"TPDO1 0x{self.weight_cob_id:03X} {self.weight!r} ({unit}), tare acknowledge "
+                + ("none" if self.tare_cob_id is None else f"0x{self.tare_cob_id:03X}"))
 
 
 class PendingCommand:
     """A tare, zero or clear-tare sent to the transmitter and not confirmed yet (made by
-    :meth:`ScaleDriver.begin_tare`)."""
+    :meth:`ScaleDriver.begin_tare`); see the module doc for what confirms it."""
 
-    def __init__(self, driver: ScaleDriver, command: ScaleCommand,
-                 confirmed: Callable[[WeightReading], bool], tare_seq_before: int) -> None:
+    def __init__(self, driver: ScaleDriver, command: ScaleCommand) -> None:
         self._driver = driver
         self.command = command
-        self._confirmed = confirmed
-        self._before = tare_seq_before
+        self._seq_before = driver._seq
+        self._acks_before = driver._acks
+        self._has_ack = driver._layout is not None and driver._layout.tare is not None
+        self.refusal: TareRefused | None = None
+        """Set when the device refused the command (an SDO abort)."""
+
+    def _acknowledged(self, wanted_tare: bool | None) -> bool:
+        """A new tare acknowledge with the wanted tare state (None: any) where the device
+        has one, else (tare) the tare bit cleared and set again after the command."""
+        d = self._driver
+        if self._has_ack:
+            ack = d._last_ack
+            return d._acks > self._acks_before and ack is not None and (
+                wanted_tare is None or ack == wanted_tare)
+        if self.command == ScaleCommand.SET_TARE:
+            return d._untared_seq > self._seq_before
+        return True
 
     def confirms(self, reading: WeightReading) -> bool:
-        """``reading`` confirms the command: usable, after the transmitter acknowledged a
-        tare change (a newer tare identity), with the command's status bits."""
-        return reading.usable and reading.tare_seq > self._before and self._confirmed(reading)
+        """``reading`` confirms the command (fresh, and as the module doc says)."""
+        if self.refusal is not None or reading.seq <= self._seq_before:
+            return False
+        band = self._driver.config.zero_band_g
+        if self.command == ScaleCommand.CLEAR_TARE:
+            return reading.usable and not reading.tared and self._acknowledged(False)
+        if reading.state != ScaleState.OK or abs(reading.grams) > band:
+            return False
+        if self.command == ScaleCommand.SET_TARE:
+            return reading.tared and self._acknowledged(True)
+        frame = self._driver._latest_frame  # SET_ZERO: the at-zero bit of this frame
+        return frame is not None and frame.at_zero and self._acknowledged(None)
 
     def confirmation(self) -> WeightReading | None:
-        """The latest reading if it confirms the command (logged once), else None."""
+        """The latest reading if it confirms the command (logged once), else None; raises
+        the refusal if the device refused it."""
+        if self.refusal is not None:
+            raise self.refusal
         latest = self._driver.latest()
         if latest is None or not self.confirms(latest):
             return None
@@ -148,10 +298,13 @@ class PendingCommand:
     def timed_out(self, timeout_s: float) -> TareRefused:
         """The error (logged) for a command not confirmed within ``timeout_s``."""
         now = self._driver.latest()
+        last = (f"{now.state}, {now.grams:.2f} g, {'tared' if now.tared else 'untared'}"
+                if now else "none")
+        ack = ("no new tare acknowledge" if self._has_ack
+               and self._driver._acks == self._acks_before else "")
         return self._driver._refused(
             f"{self.command.name} not confirmed by the scale within {timeout_s} s "
-            f"(last reading: {now.state if now else 'none'})"
-        )
+            f"(last reading: {last}" + (f"; {ack}" if ack else "") + ")")
 
 
 class ScaleDriver:
@@ -164,14 +317,16 @@ class ScaleDriver:
     ``receive_thread=False``: no thread; the owner calls :meth:`poll` to receive every
     frame waiting on the bus, in its own thread. The simulated cell does this after each
     step of its simulated clock, so readings are exactly in step with sim time (and the
-    owner judges staleness on that clock: :meth:`poll` never reports STALE). A polled
-    driver filters in software, not with the bus's filters: python-can's
+    owner judges staleness on that clock: :meth:`poll` never reports a silent bus as
+    STALE). A polled driver filters in software, not with the bus's filters: python-can's
     ``recv(timeout=0)`` answers None when the first waiting frame fails a software
-    filter, even if wanted frames wait behind it, so a bus filter would end a poll at the
-    first foreign frame.
+    filter, even if wanted frames wait behind it. Its connect-time SDO configuration runs
+    with a receive thread for the while (``canopen``'s SDO client blocks): an emulated
+    device ticked by the same owner serves its frames from a thread meanwhile
+    (its ``background_service()``).
 
     ``stamp_ns()``: each reading's stamp, ns since the epoch (default the wall clock; a
-    simulated cell stamps on its own time line).
+    simulated cell stamps on its own time line); heartbeat loss is judged on it too.
     """
 
     def __init__(
@@ -189,62 +344,101 @@ class ScaleDriver:
         self.on_reading = on_reading
         self._given_bus = bus
         self._bus: can.BusABC | None = None
+        self._net: Cia301Network | None = None
+        self._node: canopen.RemoteNode | None = None
+        self._od: ObjectDictionary | None = None
         self._thread: threading.Thread | None = None
+        self._helper: threading.Thread | None = None
         self._stop = threading.Event()
         self._cond = threading.Condition()
         self._latest: WeightReading | None = None
         self._latest_frame: WeightFrame | None = None
+        self._layout: ScaleLayout | None = None
+        self._weight_id = -1  # no weight frame is decoded before the layout is known
         self._seq = 0
+        self._untared_seq = 0
         self._last_src: int | None = None
         self._tare_seq = 0
         self._last_tare_src: int | None = None
+        self._acks = 0
+        self._last_ack: bool | None = None  # tare active per the last acknowledge
+        self._fault: EmcyFault | None = None
+        self._sdo_pending: PendingCommand | None = None
+        self._nmt = NmtTracker(config.profile.node_id, now_s=self._now_s)
+        self._emcy_texts = dict(config.profile.emcy_texts)
         self._last_frame_t = 0.0
         self._last_stale_t = 0.0
         self._polling = False
         self.foreign_frames = 0
         """Frames of other ids a poll received (and dropped)."""
+        self.boots = 0
+        """Boot-ups of the transmitter seen since connect."""
         self._flooded = False
+
+    def _now_s(self) -> float:
+        return self._stamp_ns() * 1e-9
 
     # -- lifecycle -----------------------------------------------------------------------
     def connect(self) -> Self:
-        if self._thread is not None:
+        if self._net is not None:
             return self
+        cfg = self.config
+        od = self._load_od()
         if self._given_bus is not None:
             self._bus = self._given_bus
         else:
             try:
-                self._bus = can.Bus(**self.config.can_kwargs())
+                self._bus = can.Bus(**cfg.can_kwargs())
             except (can.CanError, OSError, ValueError, ImportError) as exc:
-                raise ScaleError(
-                    f"cannot open CAN bus {self.config.can_kwargs()!r}: {exc}"
-                ) from exc
+                raise ScaleError(f"cannot open CAN bus {cfg.can_kwargs()!r}: {exc}") from exc
             resources.track(self._bus, "can-bus", f"scale {self._bus.channel_info}")
-        p = self.config.profile
-        # A shared bus keeps its own filters; a polled driver filters in software.
-        if self._given_bus is None and self.receive_thread:
-            self._bus.set_filters([
-                {"can_id": cob_id, "can_mask": 0x7FF, "extended": False}
-                for cob_id in (p.weight_cob_id, p.tare_cob_id, p.heartbeat_cob_id)
-            ])
+        node_id = cfg.profile.node_id
+        self._od = od
+        self._net = net = Cia301Network(self._bus, f"scale-{node_id}")
+        self._node = net.add_remote(node_id, od)
+        self._node.sdo.RESPONSE_TIMEOUT = cfg.sdo_timeout_s
+        net.route(cob_id(HEARTBEAT_BASE, node_id), self._on_heartbeat)
+        net.route(cob_id(EMCY_BASE, node_id), self._on_emcy)
+        net.route(cob_id(SDO_TX_BASE, node_id), self._on_sdo_answer)
         self._last_frame_t = self._last_stale_t = time.monotonic()
         self._stop.clear()
-        resources.track(self, "scale-driver", f"node {p.node_id}")
-        if self.receive_thread:
-            self._thread = threading.Thread(target=self._run, name="scale-driver",
-                                            daemon=True)
-            self._thread.start()
-        else:
-            self._polling = True
-        if self.config.send_nmt_start:
-            self._send(encode_nmt(NmtCommand.START, profile=p))
+        resources.track(self, "scale-driver", f"node {node_id}")
+        try:
+            if self.receive_thread:
+                self._thread = threading.Thread(target=self._run, name="scale-driver",
+                                                daemon=True)
+                self._thread.start()
+                self._set_layout(self._configure())
+            else:
+                with net.background():
+                    self._set_layout(self._configure())
+                self._polling = True
+            if cfg.send_nmt_start:
+                self._send_nmt(NmtCommand.START)
+        except BaseException:
+            self.close()
+            raise
+        self._nmt.arm(cfg.heartbeat_ms / 1000)
         return self
+
+    def _load_od(self) -> ObjectDictionary:
+        eds = self.config.eds
+        try:
+            return canopen.import_od(str(eds), self.config.profile.node_id)
+        except (OSError, ValueError, KeyError) as exc:
+            raise ScaleConfigError(f"cannot read the scale's EDS {eds}: {exc}") from exc
 
     def close(self) -> None:
         self._polling = False
         self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5.0)
-            self._thread = None
+        for name in ("_thread", "_helper"):
+            thread = getattr(self, name)
+            if thread is not None and thread is not threading.current_thread():
+                thread.join(timeout=5.0)
+            setattr(self, name, None)
+        if self._net is not None:
+            self._net.close()
+            self._net = None
         if self._bus is not None and self._given_bus is None:
             self._bus.shutdown()
             resources.untrack(self._bus)
@@ -256,6 +450,222 @@ class ScaleDriver:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    # -- configuration (SDO) -------------------------------------------------------------
+    @property
+    def layout(self) -> ScaleLayout | None:
+        """The frame layout in use (None before connect)."""
+        return self._layout
+
+    def _var(self, index: int, sub: int = 0) -> ODVariable | None:
+        assert self._od is not None
+        return self._od.get_variable(index, sub)
+
+    def _require(self, index: int, sub: int, what: str) -> ODVariable:
+        var = self._var(index, sub)
+        if var is None:
+            raise ScaleConfigError(f"{what} 0x{index:04X}sub{sub} is not in the EDS "
+                                   f"{self.config.eds}")
+        return var
+
+    def _read(self, index: int, sub: int, what: str) -> Any:
+        assert self._node is not None
+        var = self._node.sdo.get_variable(index, sub)
+        if var is None:
+            raise ScaleConfigError(f"{what} 0x{index:04X}sub{sub} is not in the EDS "
+                                   f"{self.config.eds}")
+        try:
+            return var.raw
+        except SdoAbortedError as exc:
+            raise ScaleConfigError(f"reading {what} 0x{index:04X}sub{sub}: the device "
+                                   f"aborted: {exc}") from exc
+        except SdoError as exc:
+            raise ScaleError(f"reading {what} 0x{index:04X}sub{sub} from scale node "
+                             f"{self.config.profile.node_id}: {exc}") from exc
+
+    def _write(self, index: int, sub: int, value: int, what: str) -> None:
+        assert self._node is not None
+        var = self._node.sdo.get_variable(index, sub)
+        if var is None or not var.od.writable:
+            raise ScaleConfigError(
+                f"{what} 0x{index:04X}sub{sub}: wanted {value:#x}, but the EDS "
+                f"{self.config.eds} has it {'missing' if var is None else 'read-only'}")
+        logger.debug("scale node %d: SDO write %s 0x%04Xsub%d = %#x",
+                     self.config.profile.node_id, what, index, sub, value)
+        try:
+            var.raw = value
+        except SdoAbortedError as exc:
+            raise ScaleConfigError(f"writing {what} 0x{index:04X}sub{sub} = {value:#x}: the "
+                                   f"device refused: {exc}") from exc
+        except SdoError as exc:
+            raise ScaleError(f"writing {what} 0x{index:04X}sub{sub} to scale node "
+                             f"{self.config.profile.node_id}: {exc}") from exc
+
+    def _wanted_mapping(self) -> list[int]:
+        cfg, o = self.config, self.config.profile.objects
+        weight = o.net_real32 if cfg.weight == "real32" else o.net_counts
+        last = o.frame_counter if cfg.frame_counter else o.zero_byte
+        names = ("net weight", "status word", "channel",
+                 "frame counter" if cfg.frame_counter else "zero byte")
+        variables = [self._require(index, 0, name)
+                     for index, name in zip((weight, o.status, o.channel, last), names,
+                                            strict=True)]
+        try:
+            return PdoCodec.from_variables(variables).mapping_values()
+        except Cia301Error as exc:
+            raise ScaleConfigError(f"TPDO1 mapping {variables}: {exc}") from exc
+
+    def _configure(self) -> ScaleLayout:
+        """Configure the device as asked (``configure``), verify and return its layout."""
+        cfg = self.config
+        if not cfg.configure:
+            return self._layout_from_eds()
+        comm, mapping = TPDO_COMM_INDEX + _WEIGHT_TPDO, TPDO_MAP_INDEX + _WEIGHT_TPDO
+        wanted_map = self._wanted_mapping()
+        wanted: list[tuple[int, int, int, str]] = [
+            (comm, _TRANS_SUB, EVENT_DRIVEN if cfg.sync_every == 0 else cfg.sync_every,
+             "TPDO1 transmission type")]
+        if cfg.sync_every == 0 and self._var(comm, _EVENT_SUB) is not None:
+            wanted.append((comm, _EVENT_SUB, cfg.event_timer_ms, "TPDO1 event timer (ms)"))
+        if self._var(HEARTBEAT_TIME_INDEX, 0) is not None or cfg.heartbeat_ms:
+            wanted.append((HEARTBEAT_TIME_INDEX, 0, cfg.heartbeat_ms,
+                           "producer heartbeat time (ms)"))
+        decimals_index = cfg.profile.objects.decimals
+        if cfg.decimals is not None and cfg.weight == "counts":
+            wanted.append((decimals_index, 0, cfg.decimals, "weight decimals"))
+        current_map = self._read_mapping(mapping)
+        todo = [w for w in wanted if self._read(w[0], w[1], w[3]) != w[2]]
+        if current_map != wanted_map or todo:
+            logger.info("scale node %d: configuring by SDO: %s", cfg.profile.node_id,
+                        ", ".join([f"TPDO1 mapping {[hex(v) for v in wanted_map]}"]
+                                  * (current_map != wanted_map)
+                                  + [f"{w[3]} = {w[2]}" for w in todo]))
+            self._send_nmt(NmtCommand.PRE_OPERATIONAL)
+            if current_map != wanted_map:
+                self._write_mapping(comm, mapping, wanted_map)
+            for index, sub, value, what in todo:
+                self._write(index, sub, value, what)
+        # Read back everything asked for: what the device does is what it reports.
+        got_map = self._read_mapping(mapping)
+        if got_map != wanted_map:
+            sub = next(i for i, (w, g) in enumerate(
+                zip([len(wanted_map), *wanted_map], [len(got_map), *got_map],
+                    strict=False)) if w != g)
+            raise ScaleConfigError(
+                f"TPDO1 mapping 0x{mapping:04X}sub{sub}: wanted "
+                f"{[hex(v) for v in wanted_map]}, read {[hex(v) for v in got_map]}")
+        for index, sub, value, what in wanted:
+            got = self._read(index, sub, what)
+            if got != value:
+                raise ScaleConfigError(f"{what} 0x{index:04X}sub{sub}: wanted {value}, "
+                                       f"read {got}")
+        return self._layout_from(got_map, self._read(comm, _COB_SUB, "TPDO1 COB-ID"),
+                                 self._read_decimals(), read=self._read)
+
+    def _read_mapping(self, mapping: int) -> list[int]:
+        n = self._read(mapping, 0, "number of mapped objects")
+        return [self._read(mapping, sub, f"mapped object {sub}") for sub in range(1, n + 1)]
+
+    def _write_mapping(self, comm: int, mapping: int, values: Sequence[int]) -> None:
+        """CiA 301 §7.5.2.36's sequence: PDO invalid, count 0, entries, count, valid."""
+        cob = self._read(comm, _COB_SUB, "TPDO1 COB-ID")
+        self._write(comm, _COB_SUB, cob | _PDO_INVALID, "TPDO1 COB-ID (invalid)")
+        self._write(mapping, 0, 0, "number of mapped objects")
+        for sub, value in enumerate(values, 1):
+            self._write(mapping, sub, value, f"mapped object {sub}")
+        self._write(mapping, 0, len(values), "number of mapped objects")
+        self._write(comm, _COB_SUB, cob & ~_PDO_INVALID, "TPDO1 COB-ID (valid)")
+
+    def _read_decimals(self) -> int:
+        index = self.config.profile.objects.decimals
+        if self._var(index, 0) is None:
+            return 0
+        return int(self._read(index, 0, "weight decimals"))
+
+    def _eds_default(self, index: int, sub: int, what: str) -> Any:
+        return self._require(index, sub, what).default
+
+    def _layout_from_eds(self) -> ScaleLayout:
+        """The layout the EDS's defaults describe (``configure=False``)."""
+        mapping = TPDO_MAP_INDEX + _WEIGHT_TPDO
+        n = self._eds_default(mapping, 0, "number of mapped objects")
+        values = [self._eds_default(mapping, s, "mapped object") for s in range(1, n + 1)]
+        decimals_var = self._var(self.config.profile.objects.decimals, 0)
+        decimals = self.config.decimals if self.config.decimals is not None else (
+            int(decimals_var.default or 0) if decimals_var is not None else 0)
+        return self._layout_from(
+            values, self._eds_default(TPDO_COMM_INDEX + _WEIGHT_TPDO, _COB_SUB, "COB-ID"),
+            decimals, read=self._eds_default)
+
+    def _layout_from(self, mapping: Sequence[int], weight_cob: int, decimals: int,
+                     read: Callable[[int, int, str], Any]) -> ScaleLayout:
+        """The layout of TPDO1 ``mapping`` and (where the EDS has them) TPDO3 and the SDO
+        tare command, their COB-IDs read with ``read`` (SDO, or the EDS's defaults)."""
+        assert self._od is not None
+        o = self.config.profile.objects
+        try:
+            codec = PdoCodec.from_mapping(self._od, mapping)
+        except Cia301Error as exc:
+            raise ScaleConfigError(f"TPDO1 mapping: {exc}") from exc
+        pos = codec.position
+        weight_pos = pos(o.net_counts)
+        if weight_pos is None:
+            weight_pos = pos(o.net_real32)
+        status_pos = pos(o.status)
+        if weight_pos is None or status_pos is None:
+            raise ScaleConfigError(
+                f"TPDO1 {codec!r} maps no net weight (0x{o.net_counts:04X} or "
+                f"0x{o.net_real32:04X}) or no status word (0x{o.status:04X})")
+        real32 = codec.entries[weight_pos].is_float
+        tare_fields: dict[str, Any] = {}
+        tare_comm = TPDO_COMM_INDEX + _TARE_TPDO
+        if self._var(tare_comm, _COB_SUB) is not None:
+            tmap = TPDO_MAP_INDEX + _TARE_TPDO
+            n = read(tmap, 0, "TPDO3 number of mapped objects")
+            try:
+                tare = PdoCodec.from_mapping(
+                    self._od, [read(tmap, s, "TPDO3 mapped object") for s in range(1, n + 1)])
+            except Cia301Error as exc:
+                raise ScaleConfigError(f"TPDO3 (tare acknowledge) mapping: {exc}") from exc
+            value_pos, tstatus_pos = tare.position(o.tare_counts), tare.position(o.status)
+            if value_pos is None or tstatus_pos is None:
+                raise ScaleConfigError(f"TPDO3 {tare!r} maps no tare value or status word")
+            counter = tare.position(o.tare_counter)
+            tare_fields = dict(
+                tare_cob_id=int(read(tare_comm, _COB_SUB, "TPDO3 COB-ID")) & _COB_MASK,
+                tare=tare, tare_value_pos=value_pos, tare_status_pos=tstatus_pos,
+                tare_counter_pos=-1 if counter is None else counter)
+        command_cob = int(read(RPDO_COMM_INDEX + _COMMAND_RPDO, _COB_SUB, "RPDO1 COB-ID"))
+        tare_command = self._var(o.tare_command, 0)
+        layout = ScaleLayout(
+            weight_cob_id=int(weight_cob) & _COB_MASK, weight=codec, weight_pos=weight_pos,
+            status_pos=status_pos, channel_pos=_or_minus(pos(o.channel)),
+            counter_pos=_or_minus(pos(o.frame_counter)),
+            divisor=1.0 if real32 else float(10 ** decimals),
+            command_cob_id=command_cob & _COB_MASK,
+            sdo_tare=tare_command is not None and tare_command.writable, **tare_fields)
+        logger.info("scale node %d: %s", self.config.profile.node_id, layout.describe())
+        return layout
+
+    def _set_layout(self, layout: ScaleLayout) -> None:
+        net = self._net
+        assert net is not None
+        old = self._layout
+        if old is not None and old.tare_cob_id is not None:
+            net.unroute(old.tare_cob_id)
+        if layout.tare_cob_id is not None:
+            net.route(layout.tare_cob_id, self._on_tare_frame)
+        self._layout = layout
+        self._weight_id = layout.weight_cob_id
+        # A shared bus keeps its own filters; a polled driver filters in software.
+        if self._given_bus is None and self.receive_thread and self._bus is not None:
+            node = self.config.profile.node_id
+            ids = [layout.weight_cob_id, cob_id(HEARTBEAT_BASE, node), cob_id(EMCY_BASE, node),
+                   cob_id(SDO_TX_BASE, node)]
+            if layout.tare_cob_id is not None:
+                ids.append(layout.tare_cob_id)
+            self._bus.set_filters([{"can_id": i, "can_mask": _COB_MASK, "extended": False}
+                                   for i in ids])
 
     # -- readings ------------------------------------------------------------------------
     def latest(self) -> WeightReading | None:
@@ -277,6 +687,9 @@ class ScaleDriver:
               detail: str = "") -> None:
         with self._cond:
             self._seq += 1
+            tared = bool(frame and frame.tare_active)
+            if frame is not None and not tared:
+                self._untared_seq = self._seq
             reading = WeightReading(
                 seq=self._seq,
                 stamp_ns=self._stamp_ns(),
@@ -286,7 +699,7 @@ class ScaleDriver:
                 overload=bool(frame and frame.overload),
                 underload=bool(frame and frame.underload),
                 invalid=bool(frame and frame.invalid) or state == ScaleState.INVALID,
-                tared=bool(frame and frame.tare_active),
+                tared=tared,
                 stale=state == ScaleState.STALE,
                 source_seq=frame.seq if frame else -1,
                 detail=detail,
@@ -317,44 +730,67 @@ class ScaleDriver:
     def _run(self) -> None:
         cfg = self.config
         assert self._bus is not None
+        assert self._net is not None
+        bus, net = self._bus, self._net
         stale_after = cfg.period_s * cfg.stale_periods
         while not self._stop.is_set():
             try:
-                msg = self._bus.recv(timeout=cfg.period_s)
+                msg = bus.recv(timeout=cfg.period_s)
             except can.CanError as exc:
                 self._emit(self._last_grams(), ScaleState.BUS_ERROR, None, f"CanError: {exc}")
                 self._stop.wait(cfg.period_s)
                 continue
             now = time.monotonic()
-            if msg is not None and msg.arbitration_id == cfg.profile.heartbeat_cob_id:
-                self._on_heartbeat(msg)
-                msg = None
-            elif msg is not None and msg.arbitration_id == cfg.profile.tare_cob_id:
-                self._on_tare_frame(msg)
-                msg = None
-            if msg is None or msg.arbitration_id != cfg.profile.weight_cob_id:
-                silent = now - self._last_frame_t
-                if silent > stale_after and now - self._last_stale_t >= cfg.period_s:
-                    self._last_stale_t = now  # one STALE reading per period while silent
-                    self._emit(self._last_grams(), ScaleState.STALE, None,
-                               f"no weight frame for {silent:.3f} s "
-                               f"(> {cfg.stale_periods} periods of {cfg.period_s} s)")
+            if msg is not None and msg.arbitration_id == self._weight_id:
+                self._last_frame_t = now
+                self._handle(msg)
                 continue
-            self._last_frame_t = now
-            self._handle(msg)
+            if msg is not None:
+                net.dispatch(msg)
+            self._check_heartbeat()
+            silent = now - self._last_frame_t
+            if silent > stale_after and now - self._last_stale_t >= cfg.period_s:
+                self._last_stale_t = now  # one STALE reading per period while silent
+                self._emit(self._last_grams(), ScaleState.STALE, None,
+                           f"no weight frame for {silent:.3f} s "
+                           f"(> {cfg.stale_periods} periods of {cfg.period_s} s)")
 
     def _handle(self, msg: can.Message) -> None:
-        """One weight frame → one reading."""
-        cfg = self.config
-        try:
-            frame = decode_weight(msg, cfg.profile)
-        except FrameError as exc:
-            self._emit(self._last_grams(), ScaleState.INVALID, None, str(exc))
+        """One weight frame → one reading (the per-frame path: one unpack, no canopen)."""
+        layout = self._layout
+        assert layout is not None
+        data = msg.data
+        if len(data) != layout.weight.size or msg.is_remote_frame or msg.is_extended_id:
+            self._emit(self._last_grams(), ScaleState.INVALID, None,
+                       f"weight frame 0x{msg.arbitration_id:X} of {len(data)} bytes "
+                       f"{bytes(data).hex()}, the mapping has {layout.weight.size}")
             return
-        gap = 0 if self._last_src is None else (frame.seq - self._last_src - 1) % 256
-        self._last_src = frame.seq
+        values = layout.weight.decode(data)
+        raw = values[layout.weight_pos]
+        grams = raw / layout.divisor
+        if grams != grams or grams in (math.inf, -math.inf):
+            self._emit(self._last_grams(), ScaleState.INVALID, None,
+                       f"weight {grams!r} g is not finite")
+            return
+        status = values[layout.status_pos]
+        bits = self.config.profile.status_bits
+        seq = values[layout.counter_pos] if layout.counter_pos >= 0 else -1
+        frame = WeightFrame(
+            raw, grams, status, values[layout.channel_pos] if layout.channel_pos >= 0 else 0,
+            seq, bool(status & bits.underload), bool(status & bits.overload),
+            bool(status & bits.at_zero), bool(status & bits.stable),
+            bool(status & bits.tare_active), bool(status & bits.invalid),
+            bool(status & bits.cold_start), float(msg.timestamp),
+        )
+        gap = 0
+        if seq >= 0:
+            gap = 0 if self._last_src is None else (seq - self._last_src - 1) % 256
+            self._last_src = seq
+        if self._fault is not None:
+            self._emit(grams, ScaleState.DEVICE_FAULT, frame, str(self._fault))
+            return
         state, detail = reading_state(frame, gap)
-        self._emit(frame.grams, state, frame, detail)
+        self._emit(grams, state, frame, detail)
 
     def poll(self, max_frames: int | None = None) -> int:
         """``receive_thread=False``: receive the frames waiting on the bus now (no
@@ -363,15 +799,15 @@ class ScaleDriver:
         ``config.poll_max_frames`` frames in all (the rest waits for the next poll); the
         number of weight frames handled. An owner that knows how many frames were sent
         (a simulated transmitter) passes that and saves the final empty receive."""
-        bus = self._bus
-        if not self._polling or bus is None:
+        bus, net = self._bus, self._net
+        if not self._polling or bus is None or net is None:
             raise NotConnected("ScaleDriver.poll: connect(), with receive_thread=False, first")
         n = 0
-        profile = self.config.profile
-        weight_id, heartbeat_id = profile.weight_cob_id, profile.heartbeat_cob_id
-        tare_id = profile.tare_cob_id
+        weight_id = self._weight_id
         budget = self.config.poll_max_frames
         want = budget if max_frames is None else max_frames
+        if self._nmt.timeout_s > 0:
+            self._check_heartbeat()
         for _ in range(budget):
             if n >= want:
                 return n
@@ -383,65 +819,147 @@ class ScaleDriver:
             if msg is None:
                 if self._flooded:
                     self._flooded = False
-                    logger.info("scale node %d: the bus is drained again", profile.node_id)
+                    logger.info("scale node %d: the bus is drained again",
+                                self.config.profile.node_id)
                 return n
-            arb = msg.arbitration_id
-            if arb == weight_id:
+            if msg.arbitration_id == weight_id:
                 self._last_frame_t = time.monotonic()
                 self._handle(msg)
                 n += 1
-            elif arb == heartbeat_id:
-                self._on_heartbeat(msg)
-            elif arb == tare_id:
-                self._on_tare_frame(msg)
-            else:
+            elif not net.dispatch(msg):
                 self.foreign_frames += 1
         if n < want and not self._flooded:
             self._flooded = True
             logger.warning("scale node %d: a poll stopped after poll_max_frames = %d frames "
                            "(%d weight frames): the rest waits for the next poll",
-                           profile.node_id, budget, n)
+                           self.config.profile.node_id, budget, n)
         return n
 
+    # -- NMT, EMCY, tare acknowledge -----------------------------------------------------
+    @property
+    def nmt_state(self) -> NmtState | None:
+        """The transmitter's NMT state as its last error-control frame said (None: none
+        seen; the PC6D sends no heartbeat by default)."""
+        return self._nmt.state
+
+    @property
+    def fault(self) -> EmcyFault | None:
+        """The active EMCY fault (None when none, or after its error reset)."""
+        return self._fault
+
+    def _check_heartbeat(self) -> None:
+        if self._nmt.check() is NmtEvent.HEARTBEAT_LOST:
+            self._emit(self._last_grams(), ScaleState.STALE, None,
+                       f"heartbeat lost: none for {self._nmt.silent_s:.3f} s (producer "
+                       f"time {self.config.heartbeat_ms} ms)")
+
     def _on_heartbeat(self, msg: can.Message) -> None:
-        """An NMT error-control frame: after a boot-up, start the transmitter again."""
-        p = self.config.profile
+        """An NMT error-control frame: after a boot-up, configure and start it again."""
+        node = self.config.profile.node_id
         try:
-            state = decode_heartbeat(msg, p)
-        except FrameError as exc:
-            logger.warning("scale node %d: %s", p.node_id, exc)
+            event = self._nmt.on_frame(msg.data)
+        except Cia301Error as exc:
+            logger.warning("scale node %d: %s", node, exc)
             return
-        if state != NmtState.BOOT_UP:
-            return
-        self._last_src = None  # its counters restart with the boot
-        self._last_tare_src = None
-        self._tare_changed(1, "the transmitter booted (its tare is lost)")
+        if event is NmtEvent.BOOT_UP:
+            self.boots += 1
+            self._last_src = None  # its counters restart with the boot
+            self._last_tare_src = None
+            self._fault = None  # a boot clears the device's error state (CiA 301)
+            self._tare_changed(1, "the transmitter booted (its tare is lost)")
+            self._emit(self._last_grams(), ScaleState.NOT_OPERATIONAL, None,
+                       "the transmitter booted (power cycle, replug or reset): "
+                       "pre-operational, its tare is lost"
+                       + ("; configuring and starting it again" if self.config.send_nmt_start
+                          else "; send_nmt_start is off"))
+            self._restart()
+        elif event is not None and self._nmt.state != NmtState.OPERATIONAL:
+            state = self._nmt.state.name.lower() if self._nmt.state else "unknown"
+            self._emit(self._last_grams(), ScaleState.NOT_OPERATIONAL, None,
+                       f"the transmitter reports NMT {state}"
+                       + ("; starting it again" if self.config.send_nmt_start else ""))
+            if self.config.send_nmt_start:
+                self._send_nmt_logged(NmtCommand.START)
+
+    def _restart(self) -> None:
+        """After a boot-up: configure (SDO, from a helper thread: it blocks while this
+        driver's receiving goes on) and start the device."""
         if not self.config.send_nmt_start:
             logger.warning("scale node %d booted (pre-operational); send_nmt_start is off",
-                           p.node_id)
+                           self.config.profile.node_id)
             return
-        logger.info("scale node %d booted (pre-operational): NMT start sent again",
-                     p.node_id)
+        if not self.config.configure:
+            logger.info("scale node %d booted: NMT start sent again",
+                        self.config.profile.node_id)
+            self._send_nmt_logged(NmtCommand.START)
+            return
+        if self._helper is not None and self._helper.is_alive():
+            logger.warning("scale node %d booted again while being configured",
+                           self.config.profile.node_id)
+            return
+        self._weight_id = -1  # its frames wait for the verified layout
+        self._helper = threading.Thread(target=self._reconfigure, name="scale-configure",
+                                        daemon=True)
+        self._helper.start()
+
+    def _reconfigure(self) -> None:
+        node = self.config.profile.node_id
         try:
-            self._send(encode_nmt(NmtCommand.START, profile=p))
+            self._set_layout(self._configure())
+            if not self._stop.is_set():
+                self._send_nmt(NmtCommand.START)
+                logger.info("scale node %d booted: configured and NMT start sent again", node)
         except ScaleError as exc:
-            logger.error("scale node %d: NMT start after boot-up failed: %s", p.node_id, exc)
+            if self._stop.is_set():
+                return
+            logger.error("scale node %d: configuring it after its boot-up failed: %s", node,
+                         exc)
+            self._emit(self._last_grams(), ScaleState.NOT_OPERATIONAL, None,
+                       f"configuring the transmitter after its boot-up failed: {exc}")
+
+    def _on_emcy(self, msg: can.Message) -> None:
+        """An EMCY: a typed fault until the device's error-reset EMCY."""
+        node = self.config.profile.node_id
+        try:
+            fault = decode_emcy(msg.data, msg.timestamp, self._emcy_texts)
+        except Cia301Error as exc:
+            logger.warning("scale node %d: %s", node, exc)
+            return
+        if fault.is_reset:
+            if self._fault is not None:
+                logger.info("scale node %d: EMCY error reset (was %s)", node, self._fault)
+            self._fault = None
+            return
+        self._fault = fault
+        self._emit(self._last_grams(), ScaleState.DEVICE_FAULT, None, str(fault))
 
     def _on_tare_frame(self, msg: can.Message) -> None:
         """The transmitter's acknowledge of a tare change: the tare identity moves on (by
         the changes its counter says happened since its last acknowledge)."""
-        p = self.config.profile
-        try:
-            frame = decode_tare(msg, p)
-        except FrameError as exc:
-            logger.warning("scale node %d: %s; counted as a tare change", p.node_id, exc)
+        layout = self._layout
+        node = self.config.profile.node_id
+        if layout is None or layout.tare is None or len(msg.data) != layout.tare.size:
+            logger.warning("scale node %d: undecodable tare frame %s; counted as a tare "
+                           "change", node, bytes(msg.data).hex())
             self._tare_changed(1, "undecodable tare frame")
             return
-        last, self._last_tare_src = self._last_tare_src, frame.seq
-        changes = 1 if last is None else (frame.seq - last) % 256 or 1
-        self._tare_changed(changes, f"tare {frame.tare_g:.2f} g, "
-                                    f"tare {'active' if frame.tare_active else 'clear'}, "
-                                    f"device counter {frame.seq}")
+        values = layout.tare.decode(msg.data)
+        status = values[layout.tare_status_pos]
+        tare_active = bool(status & self.config.profile.status_bits.tare_active)
+        changes = 1
+        counter = -1
+        if layout.tare_counter_pos >= 0:
+            counter = values[layout.tare_counter_pos]
+            last, self._last_tare_src = self._last_tare_src, counter
+            changes = 1 if last is None else (counter - last) % 256 or 1
+        with self._cond:
+            self._acks += 1
+            self._last_ack = tare_active
+        tare_g = values[layout.tare_value_pos] / (
+            1.0 if layout.tare.entries[layout.tare_value_pos].is_float else layout.divisor)
+        self._tare_changed(changes, f"tare {tare_g:.2f} g, "
+                                    f"tare {'active' if tare_active else 'clear'}, "
+                                    f"device counter {counter}")
 
     def _tare_changed(self, changes: int, why: str) -> None:
         with self._cond:
@@ -457,27 +975,60 @@ class ScaleDriver:
             return self._tare_seq
 
     # -- commands ------------------------------------------------------------------------
-    def _send(self, msg: can.Message) -> None:
-        if self._bus is None:
+    def _send(self, cob: int, data: bytes) -> None:
+        if self._net is None:
             raise NotConnected("ScaleDriver: call connect() first")
         try:
-            self._bus.send(msg)
+            self._net.send(cob, data)
         except can.CanError as exc:
-            raise ScaleError(f"cannot send {msg}: {exc}") from exc
+            raise ScaleError(f"cannot send 0x{cob:03X}#{data.hex()}: {exc}") from exc
 
-    def _command(self, command: ScaleCommand, confirmed: Callable[[WeightReading], bool],
-                 needs_stable: bool, timeout_s: float | None) -> WeightReading:
+    def _send_nmt(self, command: NmtCommand) -> None:
+        self._send(NMT_COB_ID, bytes([int(command), self.config.profile.node_id]))
+
+    def _send_nmt_logged(self, command: NmtCommand) -> None:
+        try:
+            self._send_nmt(command)
+        except ScaleError as exc:
+            logger.error("scale node %d: NMT %s failed: %s", self.config.profile.node_id,
+                         command.name, exc)
+
+    def _on_sdo_answer(self, msg: can.Message) -> None:
+        """SDO server frames: the answer to this driver's own tare write, or canopen's."""
+        pending = self._sdo_pending
+        answer = download_answer(msg.data) if pending is not None else None
+        if (pending is None or answer is None
+                or (answer.index, answer.subindex) != (self.config.profile.objects
+                                                       .tare_command, 0)):
+            assert self._net is not None
+            self._net.to_canopen(msg)
+            return
+        self._sdo_pending = None
+        if answer.abort is not None:
+            self._sdo_refused(pending, answer)
+
+    def _sdo_refused(self, pending: PendingCommand, answer: SdoAnswer) -> None:
+        pending.refusal = self._refused(
+            f"{pending.command.name} refused by the scale: SDO abort {answer.text}")
+        with self._cond:
+            self._cond.notify_all()
+
+    def _command(self, command: ScaleCommand, needs_stable: bool,
+                 timeout_s: float | None) -> WeightReading:
         timeout = self.config.confirm_timeout_s if timeout_s is None else timeout_s
-        pending = self._begin(command, confirmed, needs_stable)
-        # Confirmed by the transmitter's acknowledge and then its status bits, so that the
-        # confirming reading carries the new tare's identity.
-        reading = self.wait_reading(pending.confirms, timeout)
-        if reading is None:
+        pending = self._begin(command, needs_stable)
+        with self._cond:
+            self._cond.wait_for(
+                lambda: pending.refusal is not None or (
+                    self._latest is not None and pending.confirms(self._latest)), timeout)
+            reading = self._latest
+        if pending.refusal is not None:
+            raise pending.refusal
+        if reading is None or not pending.confirms(reading):
             raise pending.timed_out(timeout)
         return pending.done(reading)
 
-    def _begin(self, command: ScaleCommand, confirmed: Callable[[WeightReading], bool],
-               needs_stable: bool) -> PendingCommand:
+    def _begin(self, command: ScaleCommand, needs_stable: bool) -> PendingCommand:
         last = self.latest()
         if needs_stable and (last is None or last.state != ScaleState.OK):
             raise self._refused(
@@ -485,8 +1036,20 @@ class ScaleDriver:
                 f"{last.state if last else 'silent'}, not ok and stable"
                 + (f" ({last.detail})" if last and last.detail else "")
             )
-        pending = PendingCommand(self, command, confirmed, self.tare_seq)
-        self._send(encode_command(command, profile=self.config.profile))
+        layout = self._layout
+        if layout is None:
+            raise NotConnected("ScaleDriver: call connect() first")
+        pending = PendingCommand(self, command)
+        if layout.sdo_tare and self.config.sdo_tare:
+            # Answered in the receive path (no blocking: a polled owner keeps ticking).
+            self._sdo_pending = pending
+            self._send(cob_id(SDO_RX_BASE, self.config.profile.node_id),
+                       expedited_download(self.config.profile.objects.tare_command, 0,
+                                          bytes([int(command)])))
+        else:
+            frame = self._latest_frame
+            channel = frame.channel if frame is not None else 0
+            self._send(layout.command_cob_id, bytes([channel & 0xFF, int(command)]))
         return pending
 
     def _refused(self, message: str) -> TareRefused:
@@ -495,23 +1058,23 @@ class ScaleDriver:
 
     def tare(self, timeout_s: float | None = None) -> WeightReading:
         """Tare (net = 0 from now); the confirming reading. Refused while unstable."""
-        return self._command(ScaleCommand.SET_TARE, _tared, True, timeout_s)
+        return self._command(ScaleCommand.SET_TARE, True, timeout_s)
 
     def begin_tare(self) -> PendingCommand:
         """:meth:`tare` without waiting: the command is sent now (or refused now, while
         unstable); :meth:`PendingCommand.confirmation` tells when it is confirmed. For an
         owner that receives the frames itself (``receive_thread=False``), e.g. on a
         simulated clock, which has to advance the transmitter while it waits."""
-        return self._begin(ScaleCommand.SET_TARE, _tared, True)
+        return self._begin(ScaleCommand.SET_TARE, True)
 
     def zero(self, timeout_s: float | None = None) -> WeightReading:
-        """Set zero (gross); confirmed by the at-zero bit. Refused while unstable."""
-        return self._command(
-            ScaleCommand.SET_ZERO,
-            lambda r: bool(self._latest_frame is not None and self._latest_frame.at_zero),
-            True, timeout_s,
-        )
+        """Set zero (gross); confirmed by a fresh at-zero reading. Refused while unstable."""
+        return self._command(ScaleCommand.SET_ZERO, True, timeout_s)
 
     def clear_tare(self, timeout_s: float | None = None) -> WeightReading:
-        """Back to gross weight; confirmed by the tare bit clearing."""
-        return self._command(ScaleCommand.CLEAR_TARE, lambda r: not r.tared, False, timeout_s)
+        """Back to gross weight; confirmed by a fresh untared reading."""
+        return self._command(ScaleCommand.CLEAR_TARE, False, timeout_s)
+
+
+def _or_minus(pos: int | None) -> int:
+    return -1 if pos is None else pos

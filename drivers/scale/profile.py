@@ -1,32 +1,31 @@
-"""The CAN scale's frame profile: the ONE place that knows the bytes on the bus.
+"""The CAN scale's profile: what the transmitter's EDS does not say.
 
-Default profile (DESIGN.md's CAN scale facts, modelled on the Flintec PC6D's TPDO1 — a
-CiA 401 generic I/O device, type 0x00040191, not CiA 461), every parameter configurable
-through :class:`ScaleProfile`:
+The EDS (``ScaleConfig.eds``, :mod:`drivers.scale.eds`) describes the objects: their
+types, defaults, access and the default PDO mappings; the driver configures and reads back
+the actual mapping over SDO and decodes with a codec compiled from it
+(:class:`drivers.cia301.PdoCodec`). What an EDS cannot say lives here, once
+(:class:`ScaleProfile`), every parameter configurable for another transmitter:
 
-- weight frame, COB-ID ``0x180 + node_id``, 8 data bytes, little-endian by default:
-  ``int32`` weight in counts (default 1 count = 0.01 g), ``uint16`` status, ``uint8``
-  channel, ``uint8`` sequence (wraps at 256; the PC6D has no counter, its last byte is 0);
-- status bits (:class:`StatusBits`): 0x0001 underload, 0x0002 overload, 0x0008 at zero,
-  0x0010 stable (no motion), 0x0020 tare active, 0x0080 invalid (e.g. broken wire),
-  0x8000 cold start;
-- command frame, COB-ID ``0x200 + node_id``, 2 data bytes ``[channel, command]``:
-  0x02 set zero, 0x08 set tare, 0x04 clear tare (:class:`ScaleCommand`);
-- tare-change frame (the transmitter's acknowledge, TPDO3), COB-ID ``0x380 + node_id``,
-  sent on every tare, zero or clear it carries out, whoever asked (a command frame, a
-  button on the device): 8 data bytes laid out as the weight frame's, ``int32`` tare in
-  counts, ``uint16`` status after the change, ``uint8`` channel, ``uint8`` tare-change
-  counter (wraps at 256, restarts at boot);
-- stream start/stop through the standard CANopen NMT frame, COB-ID 0x000,
-  ``[command specifier, node_id]`` (0x01 start, 0x02 stop; node 0 = all nodes);
-- the NMT error-control frame, COB-ID ``0x700 + node_id``, 1 byte: the node's NMT state
-  (CiA 301: 0x00 boot-up, sent once after every power-up or reset, after which the node is
-  pre-operational; 0x04 stopped, 0x05 operational, 0x7F pre-operational in heartbeats).
+- the node id;
+- what the manufacturer-specific objects MEAN (:class:`ScaleObjects`: which index is the
+  net weight in counts, the status word, the weight decimals, the SDO tare command…; the
+  defaults are the emulated transmitter's EDS, modelled on the Flintec PC6D);
+- the status word's bits (:class:`StatusBits`, the PC6D's manual): 0x0001 underload,
+  0x0002 overload, 0x0008 at zero, 0x0010 stable (no motion), 0x0020 tare active, 0x0080
+  invalid (e.g. broken wire), 0x8000 cold start;
+- the command byte of the RPDO command frame ``[channel, command]`` (:class:`ScaleCommand`,
+  the PC6D's): 0x02 set zero, 0x08 set tare, 0x04 clear tare; the same codes written to the
+  SDO tare command object where the device has one;
+- the texts of the device-specific EMCY codes (``emcy_texts``).
 
-Both directions live here: the driver decodes weight frames and encodes commands, the
-emulated transmitter (:mod:`drivers.scale.emulator`, also the one under the MuJoCo cup)
-encodes weight frames and decodes commands. Decoders never raise anything but
-:class:`~drivers.errors.FrameError`.
+CiA 301's own numbers (NMT, heartbeat, EMCY, the pre-defined connection set) are in
+:mod:`drivers.cia301.cob`; :class:`NmtCommand`/:class:`NmtState` are re-exported here.
+
+LEGACY (until :mod:`drivers.scale.emulator` is rebuilt on ``canopen``'s local node, issue
+14): the fixed-layout encoders/decoders below (``encode_weight``, ``decode_weight``,
+``encode_tare``…, ``counts_per_gram``, ``byteorder``, the COB-ID bases) are the old
+emulator's; the driver no longer uses them. Remove them with it. Decoders never raise
+anything but :class:`~drivers.errors.FrameError`.
 """
 
 from __future__ import annotations
@@ -41,6 +40,7 @@ from typing import Literal, TypeVar
 
 import can
 
+from drivers.cia301.cob import NmtCommand, NmtState
 from drivers.errors import FrameError
 
 __all__ = [
@@ -52,6 +52,7 @@ __all__ = [
     "NmtFrame",
     "NmtState",
     "ScaleCommand",
+    "ScaleObjects",
     "ScaleProfile",
     "StatusBits",
     "TareFrame",
@@ -116,25 +117,6 @@ class ScaleCommand(IntEnum):
     SET_TARE = 0x08
 
 
-class NmtCommand(IntEnum):
-    """CANopen NMT command specifiers used by the scale (start/stop the weight stream)."""
-
-    START = 0x01
-    STOP = 0x02
-    PRE_OPERATIONAL = 0x80
-    RESET_NODE = 0x81
-    RESET_COMMUNICATION = 0x82
-
-
-class NmtState(IntEnum):
-    """The state byte of the NMT error-control frame (CiA 301 §7.2.8.3.2)."""
-
-    BOOT_UP = 0x00
-    STOPPED = 0x04
-    OPERATIONAL = 0x05
-    PRE_OPERATIONAL = 0x7F
-
-
 @dataclass(frozen=True)
 class StatusBits:
     """Bit masks of the 16-bit status word; each configurable for another transmitter."""
@@ -177,10 +159,50 @@ class StatusBits:
 
 
 @dataclass(frozen=True)
-class ScaleProfile:
-    """Everything about the scale's frames that differs between transmitters.
+class ScaleObjects:
+    """The meaning of the transmitter's objects: their indices (sub-index 0 each but the
+    command record's). The EDS has their types and defaults; the defaults here are the
+    emulated transmitter's EDS (``drivers/scale/eds/baxter-pour-transmitter.eds``)."""
 
-    ``counts_per_gram``: weight counts per gram (default 100, i.e. 1 count = 0.01 g).
+    net_counts: int = 0x2100
+    """Net weight, INTEGER32 counts (counts = grams * 10**decimals)."""
+    status: int = 0x2101
+    channel: int = 0x2102
+    zero_byte: int = 0x2103
+    """Always 0 (the PC6D's last TPDO1 byte: no sequence counter)."""
+    tare_counts: int = 0x2104
+    tare_counter: int = 0x2105
+    """The tare-change counter of the tare acknowledge (TPDO3), wraps at 256."""
+    frame_counter: int = 0x2106
+    """Optional: a frame counter (wraps at 256), mapped instead of the zero byte."""
+    decimals: int = 0x2107
+    unit: int = 0x2108
+    tare_command: int = 0x2111
+    """SDO tare command (write a :class:`ScaleCommand` byte; abort = refused)."""
+    net_real32: int = 0x6403
+    """Net weight, REAL32 grams."""
+
+    def __post_init__(self) -> None:
+        for name, index in vars(self).items():
+            if not isinstance(index, int) or not 0x1000 <= index <= 0xFFFF:
+                raise FrameError(f"object {name}=0x{index:X} is not an object index "
+                                 "(0x1000..0xFFFF)")
+
+
+#: Device-specific EMCY texts of the emulated transmitter's EDS family (issue 14's list;
+#: the CiA 301 classes' texts come from canopen).
+EMCY_TEXTS: tuple[tuple[int, str], ...] = ((0xFF01, "load cell broken wire"),)
+
+
+@dataclass(frozen=True)
+class ScaleProfile:
+    """Everything about the scale that differs between transmitters and is not in the EDS.
+
+    ``objects``: what the manufacturer objects mean; ``status_bits``: the status word;
+    ``emcy_texts``: the device's own EMCY code texts, ``(code, text)`` pairs.
+
+    Legacy (the old emulator's fixed layout): ``counts_per_gram``: weight counts per gram
+    (default 100, i.e. 1 count = 0.01 g).
     ``byteorder``: of the multi-byte fields of the weight frame.
     ``weight_base``/``command_base``/``tare_base``: COB-ID bases, the node id is added.
     ``nmt_cob_id``: the NMT frame's COB-ID (CANopen: 0x000).
@@ -195,6 +217,8 @@ class ScaleProfile:
     nmt_cob_id: int = 0x000
     heartbeat_base: int = 0x700
     status_bits: StatusBits = field(default_factory=StatusBits)
+    objects: ScaleObjects = field(default_factory=ScaleObjects)
+    emcy_texts: tuple[tuple[int, str], ...] = EMCY_TEXTS
 
     def __post_init__(self) -> None:
         if not isinstance(self.node_id, int) or not 1 <= self.node_id <= 127:
