@@ -1,4 +1,5 @@
-"""The CAN scale driver on python-can's virtual bus against the emulated transmitter."""
+"""The CAN scale driver on python-can's virtual bus against the emulated transmitter
+(the driver's CANopen behaviour against a bare canopen node: test_scale_canopen.py)."""
 
 from __future__ import annotations
 
@@ -33,10 +34,18 @@ from drivers.resources import opened
 from drivers.scale.driver import ScaleConfig, ScaleDriver
 from drivers.scale.emulator import EmulatedTransmitter, TransmitterConfig
 from drivers.scale.node import ScaleNode
-from drivers.scale.profile import ScaleProfile, encode_weight
+from drivers.scale.profile import ScaleProfile
 
 _channels = itertools.count()
 PERIOD = 0.01
+
+
+def _weight(driver: ScaleDriver, grams: float, status: int = 0x0010) -> can.Message:
+    """A TPDO1 frame of the EDS's default layout (net counts, status, channel, zero)."""
+    layout = driver.layout
+    assert layout is not None
+    return can.Message(arbitration_id=layout.weight_cob_id, is_extended_id=False,
+                       data=layout.weight.encode(round(grams * layout.divisor), status, 0, 0))
 
 
 def _transmitter(channel: str, **overrides: Any) -> EmulatedTransmitter:
@@ -84,7 +93,7 @@ def test_nmt_start_then_ok_readings_with_grams(device: EmulatedTransmitter,
     assert r is not None
     assert r.state == ScaleState.OK
     assert r.stable
-    assert 0 <= r.source_seq <= 255
+    assert r.source_seq == -1  # the PC6D's layout: no frame counter
 
 
 def test_unstable_load_is_its_own_state(device: EmulatedTransmitter, scale: ScaleDriver) -> None:
@@ -118,11 +127,15 @@ def test_silence_is_stale_after_three_periods(device: EmulatedTransmitter,
     _wait_state(scale, ScaleState.OK)
 
 
-def test_lost_frames_are_a_counter_gap(device: EmulatedTransmitter, scale: ScaleDriver) -> None:
-    _wait_state(scale, ScaleState.OK)
-    device.skip_next = 3
-    r = _wait_state(scale, ScaleState.COUNTER_GAP)
-    assert "3 frame(s) lost" in r.detail
+def test_lost_frames_are_a_counter_gap(channel: str, device: EmulatedTransmitter) -> None:
+    """Only where the lab maps the (optional) frame counter."""
+    cfg = ScaleConfig(interface="virtual", channel=channel, period_s=PERIOD,
+                      frame_counter=True)
+    with ScaleDriver(cfg) as scale:
+        _wait_state(scale, ScaleState.OK)
+        device.skip_next = 3
+        r = _wait_state(scale, ScaleState.COUNTER_GAP)
+        assert "3 frame(s) lost" in r.detail
 
 
 def test_tare_zero_and_clear_are_confirmed(device: EmulatedTransmitter, scale: ScaleDriver) -> None:
@@ -183,7 +196,7 @@ def test_tare_without_confirmation_is_refused(device: EmulatedTransmitter,
         real(msg)
 
     device._handle = refuse  # type: ignore[method-assign]
-    with pytest.raises(TareRefused, match="not confirmed"):
+    with pytest.raises(TareRefused, match=r"SET_TARE (refused by the scale|not confirmed)"):
         scale.tare(timeout_s=0.2)
 
 
@@ -202,7 +215,7 @@ def test_bus_error_is_a_state(channel: str) -> None:
 
     bus = FailingBus()
     try:
-        with ScaleDriver(ScaleConfig(period_s=PERIOD), bus=bus) as s:
+        with ScaleDriver(ScaleConfig(period_s=PERIOD, configure=False), bus=bus) as s:
             r = _wait_state(s, ScaleState.BUS_ERROR)
             assert "bus off" in r.detail
     finally:
@@ -213,23 +226,23 @@ def test_malformed_frame_on_the_weight_id_is_invalid(channel: str, scale: ScaleD
     with can.Bus(interface="virtual", channel=channel) as bus:
         bus.send(can.Message(arbitration_id=0x181, is_extended_id=False, data=b"\x01\x02"))
         r = _wait_state(scale, ScaleState.INVALID)
-    assert "2 data bytes" in r.detail
+    assert "of 2 bytes 0102, the mapping has 8" in r.detail
 
 
 def test_poll_stops_after_the_weight_frames_asked_for(channel: str) -> None:
     """``poll(max_frames=n)`` handles exactly n waiting weight frames, leaving the rest
     for the next poll; ``poll()`` drains the bus."""
     got: list[WeightReading] = []
-    cfg = ScaleConfig(interface="virtual", channel=channel, period_s=PERIOD)
+    cfg = ScaleConfig(interface="virtual", channel=channel, period_s=PERIOD, configure=False)
     with ScaleDriver(cfg, on_reading=got.append, receive_thread=False) as driver, \
             can.Bus(interface="virtual", channel=channel) as tx:
         for seq in range(5):
-            tx.send(encode_weight(10.0 * seq, status=0x0010, seq=seq))
+            tx.send(_weight(driver, 10.0 * seq))
         assert driver.poll(max_frames=2) == 2
         assert [r.grams for r in got] == [0.0, 10.0]
         assert driver.poll(max_frames=0) == 0
         assert driver.poll() == 3
-        assert [r.source_seq for r in got] == [0, 1, 2, 3, 4]
+        assert [r.grams for r in got] == [0.0, 10.0, 20.0, 30.0, 40.0]
         assert driver.poll() == 0
 
 
@@ -250,11 +263,15 @@ def test_env_vars_choose_the_bus(monkeypatch: pytest.MonkeyPatch, channel: str) 
         assert s.wait_reading(lambda r: r.grams == pytest.approx(7.0), 2.0) is not None
 
 
-def test_other_node_id_and_profile(channel: str) -> None:
-    prof = ScaleProfile(node_id=7, counts_per_gram=10.0, byteorder="big")
-    with _transmitter(channel, profile=prof) as dev, \
+def test_other_node_id_and_decimals(channel: str) -> None:
+    """Node 7, one decimal: the device's 0x2107 read back by SDO scales the counts."""
+    prof = ScaleProfile(node_id=7)
+    with _transmitter(channel, node_id=7, decimals=1) as dev, \
             ScaleDriver(ScaleConfig(interface="virtual", channel=channel, profile=prof,
                                     period_s=PERIOD)) as s:
+        assert s.layout is not None
+        assert s.layout.divisor == 10.0
+        assert s.layout.weight_cob_id == 0x187
         dev.set_load(12.3)
         assert s.wait_reading(lambda r: r.grams == pytest.approx(12.3), 2.0) is not None
 
@@ -338,22 +355,22 @@ def test_poll_drains_the_weight_frames_behind_foreign_ones(channel: str) -> None
     """Issue 12: a foreign frame first on the bus used to end the poll (a bus filter makes
     python-can's ``recv(timeout=0)`` answer None); every waiting frame is received."""
     got: list[WeightReading] = []
-    cfg = ScaleConfig(interface="virtual", channel=channel, period_s=PERIOD)
+    cfg = ScaleConfig(interface="virtual", channel=channel, period_s=PERIOD, configure=False)
     with ScaleDriver(cfg, on_reading=got.append, receive_thread=False) as driver, \
             can.Bus(interface="virtual", channel=channel) as tx:
         for seq in range(5):
             for _ in range(400):  # 2000 foreign frames, the weight frames between them
                 tx.send(_FOREIGN)
-            tx.send(encode_weight(10.0 * seq, status=0x0010, seq=seq))
+            tx.send(_weight(driver, 10.0 * seq))
         tx.send(_FOREIGN)
         assert driver.poll() == 5
-        assert [r.source_seq for r in got] == [0, 1, 2, 3, 4]
+        assert [r.grams for r in got] == [0.0, 10.0, 20.0, 30.0, 40.0]
         assert {r.state for r in got} == {ScaleState.OK.value}
         assert driver.foreign_frames == 2001
         # With the number of weight frames given, it stops right after the last of them.
-        for seq in range(5, 7):
+        for _ in range(5, 7):
             tx.send(_FOREIGN)
-            tx.send(encode_weight(1.0, status=0x0010, seq=seq))
+            tx.send(_weight(driver, 1.0))
         assert driver.poll(max_frames=2) == 2
         assert driver.foreign_frames == 2003
 
@@ -364,12 +381,12 @@ def test_a_poll_is_bounded_under_a_flood(channel: str,
     returning), the rest at the next polls; one warning per flood, one line when drained."""
     got: list[WeightReading] = []
     cfg = ScaleConfig(interface="virtual", channel=channel, period_s=PERIOD,
-                      poll_max_frames=100)
+                      poll_max_frames=100, configure=False)
     with ScaleDriver(cfg, on_reading=got.append, receive_thread=False) as driver, \
             can.Bus(interface="virtual", channel=channel) as tx:
         for _ in range(250):
             tx.send(_FOREIGN)
-        tx.send(encode_weight(7.0, status=0x0010, seq=0))
+        tx.send(_weight(driver, 7.0))
         with caplog.at_level(logging.INFO, logger="drivers.scale.driver"):
             assert [driver.poll(), driver.poll(), driver.poll(), driver.poll()] == [0, 0, 1, 0]
         assert driver.foreign_frames == 250
@@ -393,25 +410,29 @@ def test_a_tare_begun_on_a_stepped_transmitter_is_confirmed_without_waiting(
         device = EmulatedTransmitter(
             TransmitterConfig.exact(can_channel=channel, rate_hz=1.0 / PERIOD),
             real_time=False)
-        with device, ScaleDriver(cfg, receive_thread=False) as driver:
-            device.set_load(250.0)
-            t = 0.0
-            for _ in range(int(device.config.stable_window_s / PERIOD) + 2):
-                t += PERIOD
-                device.tick(t)
-                driver.poll()
-            threads = threading.active_count()
-            pending = driver.begin_tare()
-            assert device.commands == []  # sent, not yet served: the device runs on ticks
-            n = 0
-            while (reading := pending.confirmation()) is None:
-                assert n < 20, f"tare not confirmed after {n} periods: {driver.latest()}"
-                t += PERIOD
-                device.tick(t)
-                driver.poll()
-                n += 1
-            assert threading.active_count() == threads
-            return n, reading
+        driver = ScaleDriver(cfg, receive_thread=False)
+        with device:
+            with device.background_service():
+                driver.connect()
+            with driver:
+                device.set_load(250.0)
+                t = 0.0
+                for _ in range(int(device.config.stable_window_s / PERIOD) + 2):
+                    t += PERIOD
+                    device.tick(t)
+                    driver.poll()
+                threads = threading.active_count()
+                pending = driver.begin_tare()
+                assert device.commands == []  # sent, not yet served: the device runs on ticks
+                n = 0
+                while (reading := pending.confirmation()) is None:
+                    assert n < 20, f"tare not confirmed after {n} periods: {driver.latest()}"
+                    t += PERIOD
+                    device.tick(t)
+                    driver.poll()
+                    n += 1
+                assert threading.active_count() == threads
+                return n, reading
 
     n1, r1 = periods_to_confirm()
     n2, r2 = periods_to_confirm()
@@ -425,13 +446,17 @@ def test_a_begun_tare_is_refused_at_once_while_unstable_and_names_why(channel: s
     cfg = ScaleConfig(interface="virtual", channel=channel, period_s=PERIOD)
     device = EmulatedTransmitter(
         TransmitterConfig.exact(can_channel=channel, rate_hz=1.0 / PERIOD), real_time=False)
-    with device, ScaleDriver(cfg, receive_thread=False) as driver:
-        device.set_load(300.0, stable=False)  # moving
-        device.tick(PERIOD)
-        driver.poll()
-        with pytest.raises(TareRefused, match="SET_TARE refused: scale is unstable"):
-            driver.begin_tare()
-        assert device.commands == []  # refused before anything went on the bus
+    driver = ScaleDriver(cfg, receive_thread=False)
+    with device:
+        with device.background_service():
+            driver.connect()
+        with driver:
+            device.set_load(300.0, stable=False)  # moving
+            device.tick(PERIOD)
+            driver.poll()
+            with pytest.raises(TareRefused, match="SET_TARE refused: scale is unstable"):
+                driver.begin_tare()
+            assert device.commands == []  # refused before anything went on the bus
 
 
 def test_readings_are_stamped_by_the_given_clock(channel: str) -> None:
@@ -439,11 +464,12 @@ def test_readings_are_stamped_by_the_given_clock(channel: str) -> None:
     time line), not the wall clock."""
     got: list[WeightReading] = []
     ticks = iter(range(1_000, 10_000, 10))
-    cfg = ScaleConfig(interface="virtual", channel=channel, period_s=PERIOD)
+    cfg = ScaleConfig(interface="virtual", channel=channel, period_s=PERIOD, configure=False)
     with ScaleDriver(cfg, on_reading=got.append, receive_thread=False,
                      stamp_ns=lambda: next(ticks)) as driver, \
             can.Bus(interface="virtual", channel=channel) as tx:
-        for seq in range(3):
-            tx.send(encode_weight(5.0, status=0x0010, seq=seq))
+        start = next(ticks)  # (the heartbeat tracker's own clock read at connect)
+        for _ in range(3):
+            tx.send(_weight(driver, 5.0))
         assert driver.poll() == 3
-    assert [r.stamp_ns for r in got] == [1_000, 1_010, 1_020]
+    assert [r.stamp_ns for r in got] == [start + 10, start + 20, start + 30]
