@@ -1,11 +1,10 @@
 """The scale driver on canopen against a bare CANopen transmitter serving the EDS.
 
-Issue 14's "what it must show" for the scale: a real-layout TPDO with no counter reads ok;
-a REAL32 mapping reads the right grams; a reboot mid-session → readings resume with a
-state change and no measurement lost or invented; the dropped second tare is refused.
-Each runs against :class:`scale_device.BareTransmitter` (canopen's local node serving
-the emulated transmitter's EDS, frames sent when the test says), polled on an injected
-clock unless the behaviour is the receive thread's.
+Configuration and read-back, NMT, heartbeat, EMCY, the optional frame counter and the
+tare, each against :class:`scale_device.BareTransmitter` (canopen's local node serving the
+emulated transmitter's EDS, frames sent when the test says), polled on an injected clock
+unless the behaviour is the receive thread's. Issue 14's "what it must show" against this
+node and the emulator: test_scale_contract.py.
 """
 
 from __future__ import annotations
@@ -92,33 +91,8 @@ def polled(dev: BareTransmitter, channel: str, clock: Clock) -> Iterator[Polled]
     p.close()
 
 
-# -- what it must show ----------------------------------------------------------------
-def test_a_real_layout_tpdo_without_a_counter_reads_ok(polled: Polled) -> None:
-    """The PC6D's TPDO1 (weight, status, source, zero byte): every frame ok, none a gap."""
-    readings = [polled.frame(123.45) for _ in range(5)]
-    assert [r.state for r in readings] == [ScaleState.OK] * 5
-    assert [r.grams for r in readings] == [pytest.approx(123.45)] * 5
-    assert {r.source_seq for r in readings} == {-1}  # no counter on the device
-    assert polled.driver.layout is not None
-    assert polled.driver.layout.counter_pos == -1
-
-
-def test_a_real32_mapping_reads_the_right_grams(dev: BareTransmitter, channel: str,
-                                                clock: Clock) -> None:
-    p = Polled(dev, channel, clock, weight="real32")
-    try:
-        # the driver mapped 0x6403 (REAL32 grams) into TPDO1 and read it back
-        assert dev.node.sdo[0x1A00][1].raw == 0x64030020
-        r = p.frame(123.25)
-        assert r.state == ScaleState.OK
-        assert r.grams == 123.25
-        assert p.frame(-0.5).grams == -0.5
-        assert struct.unpack_from("<f", dev.send_weight())[0] == -0.5  # really a float
-    finally:
-        p.close()
-
-
-def test_a_reboot_mid_session_resumes_with_a_state_change_and_nothing_lost_or_invented(
+# -- the receive thread (the robot cell's mode) -------------------------------------
+def test_a_reboot_under_the_receive_thread_resumes_with_nothing_lost_or_invented(
         dev: BareTransmitter, channel: str) -> None:
     got: list[WeightReading] = []
     driver = ScaleDriver(ScaleConfig(interface="virtual", channel=channel, period_s=1.0,
@@ -155,27 +129,6 @@ def test_a_reboot_mid_session_resumes_with_a_state_change_and_nothing_lost_or_in
     assert not reboot.usable
     assert reboot.tare_seq == tare_seq + 1  # the tare is lost: a new tare identity
     assert driver.boots == 1
-
-
-def test_the_dropped_second_tare_is_refused(polled: Polled) -> None:
-    """Tare at 200 g, load 300 g, the transmitter drops the second tare: refused, not
-    "confirmed" by the tare bit still set from the first (net 100 g)."""
-    dev, driver = polled.dev, polled.driver
-    polled.frame(200.0)
-    first = _tare(polled)
-    assert first.grams == 0.0
-    assert first.tared
-    polled.frame(300.0)
-    dev.drop_commands = True
-    pending = driver.begin_tare()
-    for _ in range(10):
-        reading = polled.frame()
-        assert pending.confirmation() is None
-    assert reading.tared  # the first tare's bit, still set
-    assert reading.grams == pytest.approx(100.0)
-    with pytest.raises(TareRefused, match=r"not confirmed.*no new tare acknowledge"):
-        raise pending.timed_out(1.0)
-    assert dev.commands == [ScaleCommand.SET_TARE] * 2
 
 
 def test_the_dropped_second_tare_is_refused_by_tare_too(dev: BareTransmitter,

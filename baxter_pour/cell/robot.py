@@ -122,7 +122,7 @@ class RobotCellConfig:
             name=keys.validate_name(str(data["name"]), "cell"),
             geometry=geometry,
             baxter=dict(data.get("baxter", {})),
-            scale=dict(data.get("scale", {})),
+            scale=_scale_section(p, data.get("scale", {})),
             executor=dict(data.get("executor", {})),
             watchdog=dict(data.get("watchdog", {})),
             **z,
@@ -149,14 +149,17 @@ class RobotCellConfig:
                              access_control=self.access_control)
 
     def scale_config(self) -> ScaleConfig:
-        """The ``[scale]`` section: any ScaleConfig field, plus the profile's node_id."""
+        """The ``[scale]`` section: any ScaleConfig field (``eds`` relative to the TOML),
+        plus the profile's node_id."""
         from drivers.scale.profile import ScaleProfile
 
         s = dict(self.scale)
-        profile = ScaleProfile(node_id=int(s.pop("node_id", 1)))
         try:
+            profile = ScaleProfile(node_id=s.pop("node_id", 1))
             return ScaleConfig(profile=profile, **s)
         except TypeError as exc:
+            raise CellError(f"[scale] section: {exc}") from exc
+        except (ValueError, DriverError) as exc:  # ScaleConfigError, FrameError: named
             raise CellError(f"[scale] section: {exc}") from exc
 
     def watchdog_config(self) -> WatchdogConfig:
@@ -171,6 +174,21 @@ class RobotCellConfig:
             raise CellError(f"[watchdog] section: {exc}") from exc
         except ValueError as exc:
             raise CellError(f"[watchdog] section: {exc}") from exc
+
+
+def _scale_section(p: Path, scale: dict[str, Any]) -> dict[str, Any]:
+    """The ``[scale]`` table with its ``eds`` file relative to the TOML ``p`` (the cell's
+    files live beside it), checked to exist."""
+    scale = dict(scale)
+    if "eds" in scale:
+        value = scale["eds"]
+        if not isinstance(value, str) or not value:
+            raise CellError(f"{p}: [scale] eds must be a file name, got {value!r}")
+        f = Path(value) if Path(value).is_absolute() else p.parent / value
+        if not f.is_file():
+            raise CellError(f"{p}: [scale] eds = {value!r}: no such file {f}")
+        scale["eds"] = f
+    return scale
 
 
 def _zenoh_section(p: Path, z: dict[str, Any]) -> dict[str, Any]:

@@ -480,8 +480,7 @@ class ScaleDriver:
             raise ScaleConfigError(f"reading {what} 0x{index:04X}sub{sub}: the device "
                                    f"aborted: {exc}") from exc
         except SdoError as exc:
-            raise ScaleError(f"reading {what} 0x{index:04X}sub{sub} from scale node "
-                             f"{self.config.profile.node_id}: {exc}") from exc
+            raise self._no_answer(f"reading {what} 0x{index:04X}sub{sub}", exc) from exc
 
     def _write(self, index: int, sub: int, value: int, what: str) -> None:
         assert self._node is not None
@@ -498,8 +497,12 @@ class ScaleDriver:
             raise ScaleConfigError(f"writing {what} 0x{index:04X}sub{sub} = {value:#x}: the "
                                    f"device refused: {exc}") from exc
         except SdoError as exc:
-            raise ScaleError(f"writing {what} 0x{index:04X}sub{sub} to scale node "
-                             f"{self.config.profile.node_id}: {exc}") from exc
+            raise self._no_answer(f"writing {what} 0x{index:04X}sub{sub}", exc) from exc
+
+    def _no_answer(self, what: str, exc: SdoError) -> ScaleError:
+        return ScaleError(
+            f"scale node {self.config.profile.node_id} did not answer SDO ({what}: {exc}): "
+            "not on the bus, another node id or bitrate, or not powered")
 
     def _wanted_mapping(self) -> list[int]:
         cfg, o = self.config, self.config.profile.objects
