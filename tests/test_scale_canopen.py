@@ -343,3 +343,24 @@ def test_an_acknowledged_tare_whose_net_is_not_zero_is_not_confirmed(
         polled.frame()
         assert pending.confirmation() is None
     assert polled.readings[-1].grams == pytest.approx(30.0)
+
+
+def test_a_tare_is_confirmed_by_a_reading_after_its_acknowledge_never_before(
+        polled: Polled) -> None:
+    """A second tare at the same load: the frame the device sent before it carried out
+    the command already reads net 0 with the tare bit set (the first tare's). Taking it,
+    with the acknowledge that follows it, as the confirmation would give the trial the
+    old tare identity, and its next reading the new one ("re-tared during the trial")."""
+    dev, driver = polled.dev, polled.driver
+    polled.frame(212.0)
+    _tare(polled)
+    pending = driver.begin_tare()
+    dev.send_weight()  # the frame before the command: net 0, tared (the first tare)
+    dev.serve()  # the command carried out: its acknowledge follows that frame
+    assert driver.poll() == 1
+    assert polled.readings[-1].grams == 0.0
+    assert polled.readings[-1].tared
+    assert pending.confirmation() is None
+    reading = polled.frame()
+    assert pending.confirmation() == reading
+    assert reading.tare_seq == driver.tare_seq == 2

@@ -253,14 +253,15 @@ class PendingCommand:
         self.refusal: TareRefused | None = None
         """Set when the device refused the command (an SDO abort)."""
 
-    def _acknowledged(self, wanted_tare: bool | None) -> bool:
-        """A new tare acknowledge with the wanted tare state (None: any) where the device
-        has one, else (tare) the tare bit cleared and set again after the command."""
+    def _acknowledged(self, reading: WeightReading, wanted_tare: bool | None) -> bool:
+        """A new tare acknowledge with the wanted tare state (None: any), received before
+        ``reading`` (so that the reading carries its tare identity), where the device has
+        one; else (tare) the tare bit cleared and set again after the command."""
         d = self._driver
         if self._has_ack:
             ack = d._last_ack
-            return d._acks > self._acks_before and ack is not None and (
-                wanted_tare is None or ack == wanted_tare)
+            return (d._acks > self._acks_before and reading.seq > d._ack_reading_seq
+                    and ack is not None and (wanted_tare is None or ack == wanted_tare))
         if self.command == ScaleCommand.SET_TARE:
             return d._untared_seq > self._seq_before
         return True
@@ -271,13 +272,13 @@ class PendingCommand:
             return False
         band = self._driver.config.zero_band_g
         if self.command == ScaleCommand.CLEAR_TARE:
-            return reading.usable and not reading.tared and self._acknowledged(False)
+            return reading.usable and not reading.tared and self._acknowledged(reading, False)
         if reading.state != ScaleState.OK or abs(reading.grams) > band:
             return False
         if self.command == ScaleCommand.SET_TARE:
-            return reading.tared and self._acknowledged(True)
+            return reading.tared and self._acknowledged(reading, True)
         frame = self._driver._latest_frame  # SET_ZERO: the at-zero bit of this frame
-        return frame is not None and frame.at_zero and self._acknowledged(None)
+        return frame is not None and frame.at_zero and self._acknowledged(reading, None)
 
     def confirmation(self) -> WeightReading | None:
         """The latest reading if it confirms the command (logged once), else None; raises
@@ -362,6 +363,7 @@ class ScaleDriver:
         self._last_tare_src: int | None = None
         self._acks = 0
         self._last_ack: bool | None = None  # tare active per the last acknowledge
+        self._ack_reading_seq = 0  # the reading seq when the last acknowledge came
         self._fault: EmcyFault | None = None
         self._sdo_pending: PendingCommand | None = None
         self._nmt = NmtTracker(config.profile.node_id, now_s=self._now_s)
@@ -955,19 +957,23 @@ class ScaleDriver:
             counter = values[layout.tare_counter_pos]
             last, self._last_tare_src = self._last_tare_src, counter
             changes = 1 if last is None else (counter - last) % 256 or 1
-        with self._cond:
-            self._acks += 1
-            self._last_ack = tare_active
         tare_g = values[layout.tare_value_pos] / (
             1.0 if layout.tare.entries[layout.tare_value_pos].is_float else layout.divisor)
         self._tare_changed(changes, f"tare {tare_g:.2f} g, "
                                     f"tare {'active' if tare_active else 'clear'}, "
-                                    f"device counter {counter}")
+                                    f"device counter {counter}", ack=tare_active)
 
-    def _tare_changed(self, changes: int, why: str) -> None:
+    def _tare_changed(self, changes: int, why: str, ack: bool | None = None) -> None:
+        """The tare identity moves on by ``changes``; ``ack``: this is the device's
+        acknowledge, saying the tare is active (True) or not (False). One lock: a waiter
+        never sees the acknowledge without the identity it brings."""
         with self._cond:
             self._tare_seq += changes
             seq = self._tare_seq
+            if ack is not None:
+                self._acks += 1
+                self._last_ack = ack
+                self._ack_reading_seq = self._seq
         logger.info("scale node %d: tare changed (%s): tare identity now %d",
                     self.config.profile.node_id, why, seq)
 
