@@ -140,6 +140,8 @@ class BareTransmitter:
 
     def _acknowledge(self) -> None:
         self.tare_counter = (self.tare_counter + 1) % 256
+        if 0x1802 not in self.node.object_dictionary:
+            return  # a device without a tare acknowledge
         cob, codec = self._codec(2)
         o = self.profile.objects
         fields = {o.tare_counts: round(self.tare_g * 10 ** self.decimals),

@@ -13,6 +13,7 @@ import itertools
 import logging
 import struct
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -21,7 +22,7 @@ from scale_device import BareTransmitter
 from drivers.errors import ScaleConfigError, TareRefused
 from drivers.link.messages import ScaleState, WeightReading
 from drivers.scale.driver import ScaleConfig, ScaleDriver
-from drivers.scale.eds import PC6D_EDS
+from drivers.scale.eds import PC6D_EDS, TRANSMITTER_EDS
 from drivers.scale.profile import ScaleCommand
 
 _channels = itertools.count()
@@ -364,3 +365,44 @@ def test_a_tare_is_confirmed_by_a_reading_after_its_acknowledge_never_before(
     reading = polled.frame()
     assert pending.confirmation() == reading
     assert reading.tare_seq == driver.tare_seq == 2
+
+
+def _eds_without_tare_acknowledge(tmp_path: Path) -> Path:
+    """The transmitter's EDS without TPDO3 (0x1802/0x1A02) and without the SDO tare."""
+    text = TRANSMITTER_EDS.read_text()
+    kept, skip = [], False
+    for line in text.splitlines():
+        if line.startswith("["):
+            skip = line.startswith(("[1802", "[1A02", "[2111"))
+        if not skip and line.strip() not in ("5=0x1802", "7=0x1A02", "9=0x2111"):
+            kept.append(line)
+    path = tmp_path / "no-ack.eds"
+    path.write_text("\n".join(kept).replace("SupportedObjects=9\n1=0x1017",
+                                            "SupportedObjects=6\n1=0x1017") + "\n")
+    return path
+
+
+def test_without_a_tare_acknowledge_a_second_tare_clears_first_then_sees_the_bit_set(
+        channel: str, clock: Clock, tmp_path: Path) -> None:
+    eds = _eds_without_tare_acknowledge(tmp_path)
+    with BareTransmitter(channel, eds=eds) as dev:
+        p = Polled(dev, channel, clock, eds=eds)
+        try:
+            assert p.driver.layout is not None
+            assert p.driver.layout.tare is None
+            assert not p.driver.layout.sdo_tare
+            p.frame(200.0)
+            assert _tare(p).grams == 0.0  # untared before: the bit goes on
+            p.frame(300.0)
+            assert _tare(p).grams == 0.0
+            assert dev.commands == [ScaleCommand.SET_TARE, ScaleCommand.CLEAR_TARE,
+                                    ScaleCommand.SET_TARE]
+            dev.drop_commands = True  # now the clear is lost: never confirmed
+            p.frame(350.0)
+            pending = p.driver.begin_tare()
+            for _ in range(5):
+                p.frame()
+                assert pending.confirmation() is None
+            assert p.readings[-1].tared
+        finally:
+            p.close()

@@ -252,6 +252,10 @@ class PendingCommand:
         self._has_ack = driver._layout is not None and driver._layout.tare is not None
         self.refusal: TareRefused | None = None
         """Set when the device refused the command (an SDO abort)."""
+        self.clearing = False
+        """A tare on a device without a tare acknowledge while a tare is active: the
+        driver clears it first, and sends the tare once a fresh reading is untared (the
+        tare bit off, then on)."""
 
     def _acknowledged(self, reading: WeightReading, wanted_tare: bool | None) -> bool:
         """A new tare acknowledge with the wanted tare state (None: any), received before
@@ -263,12 +267,19 @@ class PendingCommand:
             return (d._acks > self._acks_before and reading.seq > d._ack_reading_seq
                     and ack is not None and (wanted_tare is None or ack == wanted_tare))
         if self.command == ScaleCommand.SET_TARE:
-            return d._untared_seq > self._seq_before
+            # the bit was off at the command (or since), and is on in this fresh reading
+            return d._untared_seq >= self._seq_before
         return True
 
     def confirms(self, reading: WeightReading) -> bool:
         """``reading`` confirms the command (fresh, and as the module doc says)."""
         if self.refusal is not None or reading.seq <= self._seq_before:
+            return False
+        if self.clearing:
+            if reading.usable and not reading.tared:  # off: now the tare itself
+                self.clearing = False
+                self._seq_before = reading.seq
+                self._driver._send_command(ScaleCommand.SET_TARE, self)
             return False
         band = self._driver.config.zero_band_g
         if self.command == ScaleCommand.CLEAR_TARE:
@@ -1049,8 +1060,23 @@ class ScaleDriver:
         if layout is None:
             raise NotConnected("ScaleDriver: call connect() first")
         pending = PendingCommand(self, command)
+        if command == ScaleCommand.SET_TARE and layout.tare is None and last is not None \
+                and last.tared:
+            pending.clearing = True
+            logger.info("scale node %d: no tare acknowledge on this device: clearing the "
+                        "active tare first, so that the tare bit goes off, then on",
+                        self.config.profile.node_id)
+            self._send_command(ScaleCommand.CLEAR_TARE, pending)
+        else:
+            self._send_command(command, pending)
+        return pending
+
+    def _send_command(self, command: ScaleCommand, pending: PendingCommand) -> None:
+        """The SDO tare command where the EDS has one (answered in the receive path: no
+        blocking, a polled owner keeps ticking), else the RPDO command frame."""
+        layout = self._layout
+        assert layout is not None
         if layout.sdo_tare and self.config.sdo_tare:
-            # Answered in the receive path (no blocking: a polled owner keeps ticking).
             self._sdo_pending = pending
             self._send(cob_id(SDO_RX_BASE, self.config.profile.node_id),
                        expedited_download(self.config.profile.objects.tare_command, 0,
@@ -1059,7 +1085,6 @@ class ScaleDriver:
             frame = self._latest_frame
             channel = frame.channel if frame is not None else 0
             self._send(layout.command_cob_id, bytes([channel & 0xFF, int(command)]))
-        return pending
 
     def _refused(self, message: str) -> TareRefused:
         logger.warning("scale node %d: %s", self.config.profile.node_id, message)
