@@ -251,8 +251,9 @@ def test_env_vars_choose_the_bus(monkeypatch: pytest.MonkeyPatch, channel: str) 
 
 
 def test_other_node_id_and_profile(channel: str) -> None:
-    prof = ScaleProfile(node_id=7, counts_per_gram=10.0, byteorder="big")
-    with _transmitter(channel, profile=prof) as dev, \
+    # CANopen PDOs are little-endian (CiA 301): the device's scaling is its 0x2107 decimals.
+    prof = ScaleProfile(node_id=7, counts_per_gram=10.0)
+    with _transmitter(channel, node_id=7, decimals=1) as dev, \
             ScaleDriver(ScaleConfig(interface="virtual", channel=channel, profile=prof,
                                     period_s=PERIOD)) as s:
         dev.set_load(12.3)

@@ -68,8 +68,10 @@ def bus(channel: str) -> Iterator[can.BusABC]:
 
 
 def _tx(channel: str, **overrides: Any) -> EmulatedTransmitter:
-    """A transmitter ticked by hand (``with`` opens and closes it)."""
-    return EmulatedTransmitter(TransmitterConfig.exact(can_channel=channel, **overrides))
+    """A transmitter ticked by hand (``with`` opens and closes it), with the contract's
+    default mapping (the PC6D's zero byte, no frame counter) unless told otherwise."""
+    return EmulatedTransmitter(TransmitterConfig.exact(
+        can_channel=channel, **{"frame_counter": False, **overrides}))
 
 
 def _drain(bus: can.BusABC) -> list[can.Message]:
@@ -421,6 +423,12 @@ def test_the_sdo_tare_command_is_refused_with_an_abort(channel: str, bus: can.Bu
             tx.stable = True
             sdo.sdo[0x2111].raw = Command.SET_TARE
             assert sdo.sdo[0x2105].raw == 1  # tare-change counter
+            tx.drop_commands = 1
+            sdo.sdo.RESPONSE_TIMEOUT = 0.2
+            with pytest.raises(canopen.SdoCommunicationError):
+                sdo.sdo[0x2111].raw = Command.SET_TARE  # lost: no answer
+            assert sdo.sdo[0x2105].raw == 1  # nor a tare
+            assert tx.commands == [Command.SET_TARE] * 3
         assert tx.reading is not None
         _ticks(tx, 1, 80.0)
         assert tx.reading.tare_active

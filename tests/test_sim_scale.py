@@ -94,7 +94,7 @@ def test_tare_and_zero_commands_over_can(listener: can.BusABC) -> None:
 def test_the_scale_boots_pre_operational_until_started(listener: can.BusABC) -> None:
     """CiA 301: a boot-up frame, then no weight frames until an NMT start; a reset of the
     sim reboots the transmitter (boot-up again, pre-operational again)."""
-    cfg = SimConfig(scale=ScaleConfig(can_channel=_CHANNEL))
+    cfg = SimConfig(scale=ScaleConfig(can_channel=_CHANNEL, frame_counter=False))
     profile = cfg.scale.profile
     with PourSim(cfg) as sim:
         sim.step(0.2)

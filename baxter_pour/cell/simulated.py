@@ -249,6 +249,12 @@ class SimCell(Cell):
                                period_s=period)
             self._time.anchor(arm.sim_time_s())
             self._next_state_s = arm.sim_time_s()
+            # The driver configures the transmitter over SDO as it connects, blocking for
+            # each answer: the transmitter (ticked by this thread) serves its frames from
+            # a thread for the while; ticks serve them again after it.
+            service = contextlib.ExitStack()
+            stack.callback(service.close)
+            service.enter_context(sim.scale.background_service())
             if self.session is not None:
                 # Every reading stamped on the cell's time line (the wall clock, which a
                 # trial outruns, would not place it in sim time).
@@ -262,6 +268,7 @@ class SimCell(Cell):
                                      receive_thread=False, stamp_ns=self.stamp_ns)
                 stack.enter_context(driver)
                 self.reader.driver = driver
+            service.close()
             self._stack = stack
             resources.track(self, "sim-cell", self.name)
             self._clock = _SyncedSimClock(self)

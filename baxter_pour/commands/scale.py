@@ -1,11 +1,13 @@
-"""``baxter-pour scale``: run the CAN scale as a node of a cell."""
+"""``baxter-pour scale``: run the CANopen scale as a node of a cell."""
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import logging
 import threading
+from pathlib import Path
 from typing import Any
 
 from baxter_pour.errors import CommandError
@@ -15,31 +17,77 @@ from baxter_pour.options import (
     add_session_arguments,
     server_session_config,
 )
+from drivers.errors import ScaleConfigError
 from drivers.link.messages import ScaleState, WeightReading
 from drivers.link.session import LinkSession
 from drivers.scale.driver import ScaleConfig
+from drivers.scale.eds import PC6D_EDS, TRANSMITTER_EDS, check_eds
 from drivers.scale.emulator import EmulatedTransmitter, TransmitterConfig
 from drivers.scale.node import ScaleNode
 from drivers.scale.profile import ScaleProfile
 
 log = logging.getLogger(__name__)
 
-__all__ = ["register"]
+__all__ = ["register", "scale_config"]
+
+#: The PC6D's out-of-the-box frame period (0x1006 = 50 000 us; DESIGN.md "The CAN scale").
+DEFAULT_PERIOD_S = 0.05
+#: CANopen node ids (CiA 301: 1..127).
+NODE_ID_RANGE = (1, 127)
+
+
+def node_id(text: str) -> int:
+    """The ``type=`` of ``--node-id``: an integer (decimal or 0x..) in 1..127."""
+    try:
+        value = int(text, 0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--node-id {text!r}: not an integer") from None
+    lo, hi = NODE_ID_RANGE
+    if not lo <= value <= hi:
+        raise argparse.ArgumentTypeError(f"--node-id {value}: a CANopen node id is {lo}..{hi}")
+    return value
+
+
+def period_s(text: str) -> float:
+    """The ``type=`` of ``--period``: seconds, finite and > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--period {text!r}: not a number") from None
+    if not 0.0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"--period {value}: must be > 0 s")
+    return value
+
+
+def _driver_config(**kwargs: Any) -> ScaleConfig:
+    """A ScaleConfig of the fields it has (``eds`` reaches a driver that reads EDS files;
+    the one before issue 14's has a fixed layout and no such field)."""
+    names = {f.name for f in dataclasses.fields(ScaleConfig)}
+    return ScaleConfig(**{k: v for k, v in kwargs.items() if k in names})
 
 
 def scale_config(args: argparse.Namespace) -> tuple[ScaleConfig, TransmitterConfig | None]:
     """The driver's config, and with ``--emulate`` the emulated transmitter's, from which
-    the driver's bus, channel, profile and period then derive (one channel for both)."""
-    profile = ScaleProfile(node_id=args.node_id, counts_per_gram=args.counts_per_gram,
-                           byteorder=args.byteorder)
+    the driver's bus, channel, node and period then derive (one channel for both)."""
+    eds = Path(args.eds) if args.eds is not None else TRANSMITTER_EDS
     if args.emulate is None:
-        return ScaleConfig(interface=args.interface, channel=args.channel,
-                           bitrate=args.bitrate, profile=profile, period_s=args.period), None
+        try:
+            check_eds(eds)
+        except ScaleConfigError as exc:
+            raise CommandError(f"--eds {eds}: {exc}") from exc
+        return _driver_config(interface=args.interface, channel=args.channel,
+                              bitrate=args.bitrate, profile=ScaleProfile(node_id=args.node_id),
+                              period_s=args.period, eds=eds), None
     if args.interface != "virtual":
         raise CommandError(f"--emulate needs --interface virtual (got --interface "
                            f"{args.interface})")
     channel = {} if args.channel is None else {"can_channel": args.channel}
-    transmitter = TransmitterConfig.exact(profile, rate_hz=1.0 / args.period, **channel)
+    try:
+        transmitter = TransmitterConfig.exact(node_id=args.node_id, eds=eds,
+                                              rate_hz=1.0 / args.period, **channel)
+    except ScaleConfigError as exc:
+        raise CommandError(f"--emulate with --eds {eds} --period {args.period:g}: "
+                           f"{exc}") from exc
     return transmitter.driver_config(bitrate=args.bitrate), transmitter
 
 
@@ -59,10 +107,12 @@ def run_scale(args: argparse.Namespace) -> int:
 
     with contextlib.ExitStack() as stack:
         if transmitter is not None:
-            # Boots pre-operational; the driver's NMT start (on opening) starts it.
+            # Boots pre-operational; the driver's configuration and NMT start (on opening)
+            # start it. Real time: its loop answers the driver's SDO requests.
             dev = stack.enter_context(EmulatedTransmitter(transmitter, real_time=True))
             dev.set_load(args.emulate)
-            log.info("scale %s: emulated transmitter on virtual channel %s, %g g", args.cell,
+            log.info("scale %s: emulated transmitter node %d (%s) on virtual channel %s, "
+                     "%g g", args.cell, transmitter.node_id, Path(transmitter.eds).name,
                      transmitter.can_channel, args.emulate)
         session = stack.enter_context(LinkSession(
             server_session_config(args, DEFAULT_SCALE_PORT), cell=args.cell, node="scale"))
@@ -75,11 +125,12 @@ def run_scale(args: argparse.Namespace) -> int:
 
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
-        "scale", help="run the CAN scale driver as a node of a cell",
-        description="Reads the CANopen weighing transmitter over python-can and publishes "
-                    "its readings on pour/<cell>/scale/weight; prints one line per change "
-                    "of the scale's state. With --interface virtual --emulate GRAMS it also "
-                    "runs an emulated transmitter on the same virtual channel (no hardware).")
+        "scale", help="run the CANopen scale driver as a node of a cell",
+        description="Reads the CANopen weighing transmitter over python-can (described by "
+                    "its EDS file) and publishes its readings on pour/<cell>/scale/weight; "
+                    "prints one line per change of the scale's state. With --interface "
+                    "virtual --emulate GRAMS it also runs the emulated transmitter on the "
+                    "same virtual channel (no hardware).")
     p.add_argument("--interface", default=None,
                    help="python-can interface (socketcan, virtual, ...; default: python-can's "
                         "config/env)")
@@ -87,14 +138,17 @@ def register(subparsers: Any) -> None:
                    help="python-can channel (can0, ...; with --emulate: the emulator's "
                         "virtual channel by default)")
     p.add_argument("--bitrate", type=int, default=None, metavar="BIT_S",
-                   help="CAN bitrate, bit/s (SocketCAN: set with ip link instead)")
-    p.add_argument("--node-id", type=int, default=1, help="CANopen node id")
-    p.add_argument("--counts-per-gram", type=float, default=100.0,
-                   help="transmitter counts per g")
-    p.add_argument("--byteorder", choices=("little", "big"), default="little",
-                   help="byte order of the weight in the PDO")
-    p.add_argument("--period", type=float, default=0.02, metavar="S",
-                   help="transmitter frame period, s (stale after 3)")
+                   help="CAN bitrate, bit/s, for interfaces that take one (SocketCAN: set "
+                        "it with ip link instead)")
+    p.add_argument("--node-id", type=node_id, default=1,
+                   help="the transmitter's CANopen node id, 1..127 (default 1)")
+    p.add_argument("--eds", type=Path, default=None, metavar="FILE",
+                   help=f"the transmitter's EDS/DCF file (default: the emulated "
+                        f"transmitter's {TRANSMITTER_EDS.name}; a Flintec PC6D: "
+                        f"{PC6D_EDS.name} in {PC6D_EDS.parent})")
+    p.add_argument("--period", type=period_s, default=DEFAULT_PERIOD_S, metavar="S",
+                   help=f"transmitter frame period, s (stale after 3; default "
+                        f"{DEFAULT_PERIOD_S:g}, a PC6D's 20 Hz)")
     p.add_argument("--emulate", type=float, default=None, metavar="GRAMS",
                    help="with --interface virtual: also run an emulated scale with this "
                         "load, g")

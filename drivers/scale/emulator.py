@@ -59,9 +59,9 @@ CANopen manual), "CiA 301" the CANopen application layer (v4.2):
 - a tare or zero is refused while the reading is unstable (PC6D: "a tare is refused while
   unstable"); also while faulted (overload, underload, invalid), where the gross weight it
   would store is not a weight. A refused RPDO command sends nothing back. Clear tare is
-  always obeyed. ``drop_commands`` (a count, or True for all): a command frame that is
-  received (listed in :attr:`commands`) and not obeyed, nothing acknowledged — a
-  transmitter that lost it.
+  always obeyed. ``drop_commands`` (a count, or True for all): a command that is received
+  (listed in :attr:`commands`) and not obeyed, nothing acknowledged — a transmitter that
+  lost it (an SDO tare request is then not answered either: the client times out).
 - every tare, zero or clear it carries out — commanded on the bus or called directly (a
   button on the device: :meth:`set_tare`, ``set_zero``, ``clear_tare``) — is acknowledged
   with TPDO3 on ``0x380 + node`` (PC6D: "on every tare change"): INTEGER32 tare in counts,
@@ -100,7 +100,7 @@ from canopen.sdo import SdoAbortedError
 from drivers import resources
 from drivers.errors import ScaleConfigError, ScaleError
 from drivers.scale.driver import ScaleConfig
-from drivers.scale.eds import TRANSMITTER_EDS
+from drivers.scale.eds import SCALE_OBJECTS, TRANSMITTER_EDS, check_eds
 from drivers.scale.profile import CanFrame, ScaleProfile
 from drivers.worker import Worker
 
@@ -137,10 +137,15 @@ NMT_COB_ID = 0x000
 SYNC_COB_ID = 0x080
 HEARTBEAT_BASE = 0x700
 GUARD_TOGGLE = 0x80
+_SDO_INITIATE_DOWNLOAD = 0x20  # the client command specifier 1, in bits 5..7
 ABORT_VALUE_RANGE = 0x06090030
 ABORT_NOT_MAPPABLE = 0x06040041
 ABORT_PDO_TOO_LONG = 0x06040042
 ABORT_DEVICE_STATE = 0x08000022
+#: The objects the emulator serves with behaviour of its own: an EDS it serves has them.
+EMULATED_OBJECTS = (*SCALE_OBJECTS, *((i, 0) for i in (
+    0x1001, 0x1017, 0x2100, 0x2101, 0x2102, 0x2103, 0x2104, 0x2105, 0x2106, 0x2107, 0x2111,
+    0x6403)), (0x1400, 1), (0x1800, 5), (0x1802, 1), (0x1A02, 0))
 #: The 64 bits a CAN PDO carries (CiA 301 §7.2.2).
 _PDO_MAX_BITS = 64
 
@@ -216,6 +221,13 @@ _SLOTS = {(OD_NET_COUNTS, 0): 0, (OD_STATUS, 0): 1, (OD_CHANNEL, 0): 2,
           (OD_FRAME_COUNTER, 0): 6, (OD_NET_REAL32, 0): 7}
 
 
+#: TRANSITIONAL (issue 14, remove when the EDS-reading driver lands): the driver before it
+#: reads TPDO1's last byte as a frame counter and has no ``frame_counter`` setting; with it
+#: the emulator maps its optional frame counter by default so that driver reads it. With
+#: the new driver this is False: the contract's default mapping has the PC6D's zero byte.
+_COUNTING_DRIVER = "frame_counter" not in {f.name for f in dataclasses.fields(ScaleConfig)}
+
+
 def _check(name: str, value: float, *, positive: bool) -> None:
     if (not isinstance(value, int | float) or not math.isfinite(value)
             or value < 0 or (positive and value == 0)):
@@ -260,7 +272,7 @@ class TransmitterConfig:
     node_id: int = 1
     eds: Path = TRANSMITTER_EDS
     decimals: int = 2
-    frame_counter: bool = False
+    frame_counter: bool = _COUNTING_DRIVER
     heartbeat_ms: int = 0
     channel_number: int = 0
     interface: Literal["virtual", "socketcan"] | None = "virtual"
@@ -294,8 +306,7 @@ class TransmitterConfig:
             raise ScaleConfigError(
                 f"interface={self.interface!r} must be one of {INTERFACES} or None "
                 "(an emulated transmitter stays on this host)")
-        if not Path(self.eds).is_file():
-            raise ScaleConfigError(f"eds={str(self.eds)!r} is not a file")
+        check_eds(self.eds, EMULATED_OBJECTS)
 
     @classmethod
     def exact(cls, **overrides: Any) -> Self:
@@ -543,6 +554,12 @@ class EmulatedTransmitter:
     def _on_sdo(self, can_id: int, data: bytearray, timestamp: float) -> None:
         if self._nmt == NmtState.STOPPED:
             return  # CiA 301: no SDO in stopped
+        if (len(data) == 8 and data[0] & 0xE0 == _SDO_INITIATE_DOWNLOAD
+                and data[1] | data[2] << 8 == OD_TARE_COMMAND and self._dropping()):
+            # A lost tare request: received, neither obeyed nor answered.
+            with contextlib.suppress(ValueError):
+                self.commands.append(Command(data[4]))
+            return
         self._pending_apply = None
         self.node.sdo.on_request(can_id, data, timestamp)
         if self._pending_apply is not None:
@@ -873,14 +890,20 @@ class EmulatedTransmitter:
                            self.node_id, byte)
             return
         self.commands.append(command)
-        if self.drop_commands is True or self.drop_commands > 0:
-            if self.drop_commands is not True:
-                self.drop_commands -= 1
-            self.dropped_commands += 1
-            logger.warning("emulated scale node %d: %s dropped (fault injected)",
-                           self.node_id, command.name)
+        if self._dropping():
             return
         self._obey(command)
+
+    def _dropping(self) -> bool:
+        """The command now received is one to drop (``drop_commands``); counts it."""
+        if self.drop_commands is not True and self.drop_commands <= 0:
+            return False
+        if self.drop_commands is not True:
+            self.drop_commands -= 1
+        self.dropped_commands += 1
+        logger.warning("emulated scale node %d: a command dropped (fault injected)",
+                       self.node_id)
+        return True
 
     def _sdo_command(self, value: int) -> None:
         try:
