@@ -94,7 +94,7 @@ def test_tare_and_zero_commands_over_can(listener: can.BusABC) -> None:
 def test_the_scale_boots_pre_operational_until_started(listener: can.BusABC) -> None:
     """CiA 301: a boot-up frame, then no weight frames until an NMT start; a reset of the
     sim reboots the transmitter (boot-up again, pre-operational again)."""
-    cfg = SimConfig(scale=ScaleConfig(can_channel=_CHANNEL))
+    cfg = SimConfig(scale=ScaleConfig(can_channel=_CHANNEL, frame_counter=False))
     profile = cfg.scale.profile
     with PourSim(cfg) as sim:
         sim.step(0.2)
@@ -127,20 +127,26 @@ def test_a_foreign_flood_does_not_make_the_polled_reading_stale(listener: can.Bu
     cfg = SimConfig(scale=ScaleConfig(can_channel=_CHANNEL, rate_hz=50.0))
     foreign = can.Message(arbitration_id=0x123, is_extended_id=False, data=b"\x00" * 8)
     got: list[WeightReading] = []
-    with PourSim(cfg, seed=1) as sim, ScaleDriver(
-            cfg.scale.driver_config(), on_reading=got.append, receive_thread=False) as driver:
-        polled = sim.scale_frames_sent
-        for _ in range(500):  # 1 s of sim time in 2 ms steps, 4 foreign frames per step
-            for _ in range(4):
-                listener.send(foreign)
-            sim.step(0.002)
-            sent = sim.scale_frames_sent
-            if sent != polled:
-                driver.poll(max_frames=sent - polled)
-                polled = sent
-        driver.poll()
-        assert driver.foreign_frames == 2000
-        assert len(got) == sim.scale_frames_sent >= 49
+    # The frame counter mapped (an optional feature) to see that none is lost; the
+    # driver's SDO configuration inside the transmitter's background service.
+    driver = ScaleDriver(cfg.scale.driver_config(frame_counter=True), on_reading=got.append,
+                         receive_thread=False)
+    with PourSim(cfg, seed=1) as sim:
+        with sim.scale.background_service():
+            driver.connect()
+        with driver:
+            polled = sim.scale_frames_sent
+            for _ in range(500):  # 1 s of sim time in 2 ms steps, 4 foreign frames per step
+                for _ in range(4):
+                    listener.send(foreign)
+                sim.step(0.002)
+                sent = sim.scale_frames_sent
+                if sent != polled:
+                    driver.poll(max_frames=sent - polled)
+                    polled = sent
+            driver.poll()
+            assert driver.foreign_frames == 2000
+            assert len(got) == sim.scale_frames_sent >= 49
     assert [r.source_seq for r in got] == list(range(len(got)))
     assert {r.state for r in got} <= {ScaleState.OK.value, ScaleState.UNSTABLE.value}
 
