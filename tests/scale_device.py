@@ -30,6 +30,7 @@ from drivers.cia301.cob import EMCY_BASE, HEARTBEAT_BASE, NMT_COB_ID, RPDO_BASES
 from drivers.cia301.sdo import SDO_ABORT_DEVICE_STATE
 from drivers.scale.eds import TRANSMITTER_EDS
 from drivers.scale.profile import DEFAULT_PROFILE, ScaleCommand, ScaleProfile
+from drivers.worker import Worker
 
 
 class BareTransmitter:
@@ -82,20 +83,17 @@ class BareTransmitter:
     def streaming(self, period_s: float) -> Iterator[None]:
         """Serve and send a weight frame every ``period_s`` (the device's own rate, on
         the wall clock) from a thread while the block runs."""
-        stop = threading.Event()
-
         def run() -> None:
-            while not stop.wait(period_s):
+            while not worker.stop_event.wait(period_s):
                 self.serve()
                 self.send_weight()
 
-        thread = threading.Thread(target=run, name="bare-transmitter", daemon=True)
-        thread.start()
+        worker = Worker("bare-transmitter", run)
+        worker.start()
         try:
             yield
         finally:
-            stop.set()
-            thread.join()
+            worker.stop()
 
     # -- the object dictionary as the device holds it --------------------------------
     @property

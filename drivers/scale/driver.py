@@ -86,6 +86,7 @@ from drivers.errors import (
 from drivers.link.messages import ScaleState, WeightReading
 from drivers.scale.eds import TRANSMITTER_EDS
 from drivers.scale.profile import DEFAULT_PROFILE, ScaleCommand, ScaleProfile, WeightFrame
+from drivers.worker import Worker
 
 __all__ = ["PendingCommand", "ScaleConfig", "ScaleDriver", "ScaleLayout", "reading_state"]
 
@@ -359,9 +360,11 @@ class ScaleDriver:
         self._net: Cia301Network | None = None
         self._node: canopen.RemoteNode | None = None
         self._od: ObjectDictionary | None = None
-        self._thread: threading.Thread | None = None
-        self._helper: threading.Thread | None = None
-        self._stop = threading.Event()
+        node = config.profile.node_id
+        self._rx = Worker(f"scale-driver-{node}", self._run)
+        self._helper = Worker(f"scale-configure-{node}", self._reconfigure)
+        self._configuring = threading.Event()
+        self._closing = threading.Event()
         self._cond = threading.Condition()
         self._latest: WeightReading | None = None
         self._latest_frame: WeightFrame | None = None
@@ -414,13 +417,11 @@ class ScaleDriver:
         net.route(cob_id(EMCY_BASE, node_id), self._on_emcy)
         net.route(cob_id(SDO_TX_BASE, node_id), self._on_sdo_answer)
         self._last_frame_t = self._last_stale_t = time.monotonic()
-        self._stop.clear()
+        self._closing.clear()
         resources.track(self, "scale-driver", f"node {node_id}")
         try:
             if self.receive_thread:
-                self._thread = threading.Thread(target=self._run, name="scale-driver",
-                                                daemon=True)
-                self._thread.start()
+                self._rx.start()
                 self._set_layout(self._configure())
             else:
                 with net.background():
@@ -443,12 +444,9 @@ class ScaleDriver:
 
     def close(self) -> None:
         self._polling = False
-        self._stop.set()
-        for name in ("_thread", "_helper"):
-            thread = getattr(self, name)
-            if thread is not None and thread is not threading.current_thread():
-                thread.join(timeout=5.0)
-            setattr(self, name, None)
+        self._closing.set()
+        self._rx.stop()
+        self._helper.stop()
         if self._net is not None:
             self._net.close()
             self._net = None
@@ -749,12 +747,13 @@ class ScaleDriver:
         assert self._net is not None
         bus, net = self._bus, self._net
         stale_after = cfg.period_s * cfg.stale_periods
-        while not self._stop.is_set():
+        stop = self._rx.stop_event
+        while not stop.is_set():
             try:
                 msg = bus.recv(timeout=cfg.period_s)
             except can.CanError as exc:
                 self._emit(self._last_grams(), ScaleState.BUS_ERROR, None, f"CanError: {exc}")
-                self._stop.wait(cfg.period_s)
+                stop.wait(cfg.period_s)
                 continue
             now = time.monotonic()
             if msg is not None and msg.arbitration_id == self._weight_id:
@@ -909,29 +908,31 @@ class ScaleDriver:
                         self.config.profile.node_id)
             self._send_nmt_logged(NmtCommand.START)
             return
-        if self._helper is not None and self._helper.is_alive():
+        if self._configuring.is_set():
             logger.warning("scale node %d booted again while being configured",
                            self.config.profile.node_id)
             return
         self._weight_id = -1  # its frames wait for the verified layout
-        self._helper = threading.Thread(target=self._reconfigure, name="scale-configure",
-                                        daemon=True)
+        self._helper.stop()  # (the last one's thread, finished: joined)
+        self._configuring.set()
         self._helper.start()
 
     def _reconfigure(self) -> None:
         node = self.config.profile.node_id
         try:
             self._set_layout(self._configure())
-            if not self._stop.is_set():
+            if not self._closing.is_set():
                 self._send_nmt(NmtCommand.START)
                 logger.info("scale node %d booted: configured and NMT start sent again", node)
         except ScaleError as exc:
-            if self._stop.is_set():
+            if self._closing.is_set():
                 return
             logger.error("scale node %d: configuring it after its boot-up failed: %s", node,
                          exc)
             self._emit(self._last_grams(), ScaleState.NOT_OPERATIONAL, None,
                        f"configuring the transmitter after its boot-up failed: {exc}")
+        finally:
+            self._configuring.clear()
 
     def _on_emcy(self, msg: can.Message) -> None:
         """An EMCY: a typed fault until the device's error-reset EMCY."""
