@@ -406,3 +406,28 @@ def test_without_a_tare_acknowledge_a_second_tare_clears_first_then_sees_the_bit
             assert p.readings[-1].tared
         finally:
             p.close()
+
+
+def test_a_polled_driver_whose_owner_serves_the_device_reconfigures_within_the_poll(
+        dev: BareTransmitter, channel: str, clock: Clock) -> None:
+    """The simulated cell's way: ``serve_device`` (the transmitter's background service)
+    around the SDO exchanges; a boot-up is answered inside the poll that saw it, so no
+    time passes on the owner's clock and the next frame is a measurement again."""
+    got: list[WeightReading] = []
+    driver = ScaleDriver(ScaleConfig(interface="virtual", channel=channel, period_s=PERIOD,
+                                     weight="real32"), on_reading=got.append,
+                         receive_thread=False, stamp_ns=clock, serve_device=dev.background)
+    with driver:
+        dev.serve()
+        dev.load_g = 5.5
+        dev.send_weight()
+        driver.poll()
+        dev.boot()
+        driver.poll()  # boot-up: configured (REAL32 again) and started, in this poll
+        assert got[-1].state == ScaleState.NOT_OPERATIONAL
+        assert dev.node.sdo[0x1A00][1].raw == 0x64030020
+        dev.serve()
+        assert dev.nmt_state == "OPERATIONAL"
+        dev.send_weight()
+        driver.poll()
+    assert [(r.state, r.grams) for r in got if r.usable] == [("ok", 5.5), ("ok", 5.5)]

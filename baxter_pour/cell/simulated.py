@@ -255,17 +255,24 @@ class SimCell(Cell):
             service = contextlib.ExitStack()
             stack.callback(service.close)
             service.enter_context(sim.scale.background_service())
+
+            def serve() -> contextlib.AbstractContextManager[None]:
+                # A reset boots the transmitter: the driver configures it again inside
+                # this, within the poll that saw the boot-up (no sim time passes).
+                return sim.scale.background_service()
+
             if self.session is not None:
                 # Every reading stamped on the cell's time line (the wall clock, which a
                 # trial outruns, would not place it in sim time).
                 node = ScaleNode(scfg, self.session, self.name,
                                  on_reading=self.reader.on_reading, receive_thread=False,
-                                 stamp_ns=self.stamp_ns)
+                                 stamp_ns=self.stamp_ns, serve_device=serve)
                 stack.enter_context(node)
                 self.reader.driver, self.reader.node = node.driver, node
             else:
                 driver = ScaleDriver(scfg, on_reading=self.reader.on_reading,
-                                     receive_thread=False, stamp_ns=self.stamp_ns)
+                                     receive_thread=False, stamp_ns=self.stamp_ns,
+                                     serve_device=serve)
                 stack.enter_context(driver)
                 self.reader.driver = driver
             service.close()

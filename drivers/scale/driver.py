@@ -45,11 +45,13 @@ at its own tare knows whether a reading is still net of that tare.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Self
@@ -340,6 +342,13 @@ class ScaleDriver:
 
     ``stamp_ns()``: each reading's stamp, ns since the epoch (default the wall clock; a
     simulated cell stamps on its own time line); heartbeat loss is judged on it too.
+
+    ``serve_device()``: for a polled driver whose owner also runs the device (a simulated
+    cell): a context manager in which the device serves its frames by itself (the
+    emulated transmitter's ``background_service``). The driver enters it around its
+    blocking SDO exchanges — at connect, and when the device booted: it is configured
+    again within that poll, taking no time on the owner's clock. Without it, a polled
+    driver configures a booted device from a helper thread while the owner keeps polling.
     """
 
     def __init__(
@@ -350,8 +359,10 @@ class ScaleDriver:
         *,
         receive_thread: bool = True,
         stamp_ns: Callable[[], int] = time.time_ns,
+        serve_device: Callable[[], AbstractContextManager[object]] | None = None,
     ) -> None:
         self.config = config
+        self._serve_device = serve_device
         self.receive_thread = receive_thread
         self._stamp_ns = stamp_ns
         self.on_reading = on_reading
@@ -424,7 +435,7 @@ class ScaleDriver:
                 self._rx.start()
                 self._set_layout(self._configure())
             else:
-                with net.background():
+                with self._serving():
                     self._set_layout(self._configure())
                 self._polling = True
             if cfg.send_nmt_start:
@@ -434,6 +445,17 @@ class ScaleDriver:
             raise
         self._nmt.arm(cfg.heartbeat_ms / 1000)
         return self
+
+    @contextlib.contextmanager
+    def _serving(self) -> Iterator[None]:
+        """Polled: around a blocking SDO exchange, this driver's receive thread and (the
+        owner's ``serve_device``) the device's."""
+        assert self._net is not None
+        with contextlib.ExitStack() as stack:
+            if self._serve_device is not None:
+                stack.enter_context(self._serve_device())
+            stack.enter_context(self._net.background())
+            yield
 
     def _load_od(self) -> ObjectDictionary:
         eds = self.config.eds
@@ -913,8 +935,14 @@ class ScaleDriver:
                            self.config.profile.node_id)
             return
         self._weight_id = -1  # its frames wait for the verified layout
-        self._helper.stop()  # (the last one's thread, finished: joined)
         self._configuring.set()
+        if not self.receive_thread and self._serve_device is not None:
+            # The owner serves its device on demand: configure now, in the poll, taking no
+            # time on the owner's clock (a simulated cell stays deterministic).
+            with self._serving():
+                self._reconfigure()
+            return
+        self._helper.stop()  # (the last one's thread, finished: joined)
         self._helper.start()
 
     def _reconfigure(self) -> None:

@@ -18,6 +18,7 @@ import logging
 import threading
 import time
 from collections.abc import Callable, Iterator
+from contextlib import AbstractContextManager
 from typing import Self
 
 import zenoh
@@ -38,16 +39,19 @@ class ScaleNode:
     def __init__(self, config: ScaleConfig, session: LinkSession, cell: str,
                  on_reading: Callable[[WeightReading], None] | None = None, *,
                  receive_thread: bool = True,
-                 stamp_ns: Callable[[], int] = time.time_ns) -> None:
+                 stamp_ns: Callable[[], int] = time.time_ns,
+                 serve_device: Callable[[], AbstractContextManager[object]] | None = None
+                 ) -> None:
         """``on_reading``: also called (receive thread) with every reading published.
         ``receive_thread=False``: the owner calls ``node.driver.poll()`` (see
-        :class:`ScaleDriver`). ``stamp_ns()``: the readings' stamps (ns; default the wall
-        clock)."""
+        :class:`ScaleDriver`, also for ``serve_device``). ``stamp_ns()``: the readings'
+        stamps (ns; default the wall clock)."""
         self.session = session
         self.on_reading = on_reading
         self.cell = keys.validate_name(cell, "cell")
         self.driver = ScaleDriver(config, on_reading=self._publish,
-                                  receive_thread=receive_thread, stamp_ns=stamp_ns)
+                                  receive_thread=receive_thread, stamp_ns=stamp_ns,
+                                  serve_device=serve_device)
         self.published = 0
         self._trial: str | None = None
         self._trial_lock = threading.Lock()
