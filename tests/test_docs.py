@@ -227,6 +227,10 @@ RUNS: dict[str, Run] = {
     "--duration 5": Run(
         ("--listen", "{free}"), f"{_LAB}; {_OWN_PORT}", r"cannot open CAN bus .*can0",
         ExitCode.USAGE, "lab"),
+    "baxter-pour scale --interface socketcan --channel can0 --node-id 1 --eds "
+    "drivers/scale/eds/flintec-pc6d.eds --cell lab1 --duration 5": Run(
+        ("--listen", "{free}"), f"{_LAB}; {_OWN_PORT}", r"cannot open CAN bus .*can0",
+        ExitCode.USAGE, "lab"),
     "baxter-pour doctor --robot baxter_pour/examples/robot-cell.toml": Run(
         ("--connect", "{dead}", "--listen", "{free}", "--timeout", "1", "--window", "0.2"),
         f"{_LAB}; {_OWN_PORT}", r"bridge\s+FAIL\s+no zenoh-bridge-ros1 discovery beacon",
@@ -234,7 +238,7 @@ RUNS: dict[str, Run] = {
     "baxter-pour doctor --robot lab1.toml": Run(
         expect=r"lab1\.toml", exit_code=ExitCode.USAGE, kind="lab",
         why=f"{_LAB}: the runbook's own TOML, written in the lab"),
-    "baxter-pour doctor --robot lab1.toml --move --json out/doctor.json": Run(
+    "baxter-pour doctor --robot lab1.toml --move --tare --json out/doctor.json": Run(
         expect=r"lab1\.toml", exit_code=ExitCode.USAGE, kind="lab",
         why=f"{_LAB}: the runbook's own TOML, written in the lab"),
     "baxter-pour --log-level INFO cell --robot --config lab1.toml": Run(

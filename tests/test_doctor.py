@@ -5,6 +5,7 @@ makes exactly its one check fail, with a non-zero exit status."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
 import threading
@@ -22,6 +23,7 @@ from drivers.baxter.fake import FakeBaxter
 from drivers.link import keys
 from drivers.link.messages import TurntableState, encode
 from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
+from drivers.scale.eds import TRANSMITTER_EDS
 from drivers.scale.emulator import EmulatedTransmitter, TransmitterConfig
 from trajectories.cell import CellGeometry
 
@@ -47,15 +49,26 @@ period_s = 0.02
     return path
 
 
-@pytest.fixture
-def scale() -> Iterator[str]:
-    """An emulated transmitter at 50 Hz with a steady load; yields its virtual channel."""
+def _transmitter(**overrides: Any) -> EmulatedTransmitter:
+    """An emulated transmitter at 50 Hz with a steady load, on a virtual channel of its
+    own, ticking in real time."""
     channel = f"doctor-{uuid.uuid4().hex[:8]}"
-    device = EmulatedTransmitter(TransmitterConfig.exact(can_channel=channel, rate_hz=50.0),
-                                 real_time=True)
+    device = EmulatedTransmitter(TransmitterConfig.exact(
+        can_channel=channel, rate_hz=50.0, **overrides), real_time=True)
     device.set_load(212.0, stable=True)
-    with device:
-        yield channel
+    return device
+
+
+@pytest.fixture
+def device() -> Iterator[EmulatedTransmitter]:
+    with _transmitter() as d:
+        yield d
+
+
+@pytest.fixture
+def scale(device: EmulatedTransmitter) -> str:
+    """The emulated transmitter's virtual channel."""
+    return device.config.can_channel
 
 
 @pytest.fixture
@@ -108,15 +121,18 @@ def test_a_healthy_robot_passes_every_check_and_the_tiny_move(
     with FakeBaxter(port, namespace=NAMESPACE, home_rad=home, enabled=True) as fake:
         turntable(port)
         out_json = tmp_path / "out" / "doctor.json"
-        code, out, rows = _doctor(_toml(tmp_path, port, scale), "--move", "--yes",
+        code, out, rows = _doctor(_toml(tmp_path, port, scale), "--move", "--tare", "--yes",
                                   "--json", str(out_json), capsys=capsys)
         moved = [c for c in fake.commands if c.names]
     assert code == ExitCode.OK, out
     assert rows == dict.fromkeys(("bridge", "rsdk", "robot", "joint_states", "clock", "move",
-                                  "scale", "turntable"), "pass"), out
+                                  "scale", "scale_nmt", "scale_frames", "scale_mapping",
+                                  "scale_tare", "turntable"), "pass"), out
     assert "namespaced bridge" in out
     assert "RSDK 1.2" in out
-    assert "8 passed, 0 failed" in out
+    assert "device type 0x00040191 (CiA 401)" in out
+    assert "pre-operational" in out or "operational" in out
+    assert "12 passed, 0 failed" in out
     # The move went out and back through the real driver.
     assert moved, "no JointCommand reached the robot"
     w2 = list(moved[0].names).index("left_w2")
@@ -139,6 +155,7 @@ def test_an_rsdk_1_1_robot_is_recognised_by_its_md5(
     assert rows["robot"] == "pass", out  # no `ready` in 1.1: enabled is enough
     assert rows["turntable"] == "warn"  # no turntable node: open loop, not a failure
     assert rows["move"] == "skip"
+    assert rows["scale_tare"] == "skip"  # not asked: the doctor leaves the tare alone
     assert code == ExitCode.OK, out
 
 
@@ -167,6 +184,30 @@ class Fault:
     bridge: bool = True
     scale: bool = True
     turntable_speed_rad_s: float | None = None
+    #: The emulated transmitter's settings (another device) and what to do to it.
+    transmitter: Callable[[Path], dict[str, Any]] | None = None
+    device: Callable[[EmulatedTransmitter], object] = lambda d: None
+    extra: tuple[str, ...] = ()
+
+
+def _other_device_type_eds(tmp: Path) -> Path:
+    """The transmitter's EDS with another device type (a CiA 402 drive's 0x00020192)."""
+    path = tmp / "other-device.eds"
+    path.write_text(TRANSMITTER_EDS.read_text().replace("DefaultValue=0x00040191",
+                                                        "DefaultValue=0x00020192"))
+    return path
+
+
+def _no_error_control(d: EmulatedTransmitter) -> None:
+    d.node_guarding = False
+
+
+def _broken_wire(d: EmulatedTransmitter) -> None:
+    d.invalid = True
+
+
+def _drops_commands(d: EmulatedTransmitter) -> None:
+    d.drop_commands = True
 
 
 FAULTS = {
@@ -191,7 +232,17 @@ FAULTS = {
                                    r"robot/joint_states at \d+\.\d Hz \(< 50 Hz\)",
                                    options={"rate_hz": 10.0, "enabled": True}),
     "clock skew": Fault("clock", r"stamps are \+2\d{3}\.\d ms from this host", cls=_SkewedBaxter),
-    "no scale": Fault("scale", r"no weight frames", scale=False),
+    "no scale": Fault("scale", r"node 1 does not answer", scale=False),
+    "scale of another type": Fault(
+        "scale", r"node 1 is device type 0x00020192, its EDS baxter-pour-transmitter.eds "
+                 r"says 0x00040191",
+        transmitter=lambda tmp: {"eds": _other_device_type_eds(tmp)}),
+    "scale without error control": Fault("scale_nmt", r"no heartbeat in 0\.5 s and no "
+                                                      r"answer to node guarding",
+                                         device=_no_error_control),
+    "scale broken wire": Fault("scale_frames", r"scale invalid", device=_broken_wire),
+    "scale drops the tare": Fault("scale_tare", r"the tare failed", device=_drops_commands,
+                                  extra=("--tare", "--yes", "--timeout", "2")),
     "turntable speed": Fault("turntable", r"turning at 1\.000 rad/s, the geometry says",
                              turntable_speed_rad_s=1.0),
 }
@@ -200,20 +251,26 @@ FAULTS = {
 @pytest.mark.slow
 @pytest.mark.parametrize("fault", list(FAULTS))
 def test_each_fault_fails_its_one_check(fault: str, tmp_path: Path, scale: str,
+                                        device: EmulatedTransmitter,
                                         turntable: Callable[..., None],
                                         capsys: pytest.CaptureFixture[str]) -> None:
     f = FAULTS[fault]
     port = free_port()
-    channel = scale if f.scale else f"nothing-{uuid.uuid4().hex[:8]}"
-    toml = _toml(tmp_path, port, channel, f.baxter)
-    if not f.bridge:
-        code, out, rows = _doctor(toml, "--timeout", "1", capsys=capsys)
-    else:
-        with f.cls(port, **{"namespace": NAMESPACE, **f.options}) as fake:
-            f.inject(fake)
-            if f.turntable_speed_rad_s is not None:
-                turntable(port, f.turntable_speed_rad_s)
-            code, out, rows = _doctor(toml, capsys=capsys)
+    with contextlib.ExitStack() as stack:
+        if f.transmitter is not None:
+            other = _transmitter(**f.transmitter(tmp_path))
+            scale = stack.enter_context(other).config.can_channel
+        f.device(device)
+        channel = scale if f.scale else f"nothing-{uuid.uuid4().hex[:8]}"
+        toml = _toml(tmp_path, port, channel, f.baxter)
+        if not f.bridge:
+            code, out, rows = _doctor(toml, "--timeout", "1", *f.extra, capsys=capsys)
+        else:
+            with f.cls(port, **{"namespace": NAMESPACE, **f.options}) as fake:
+                f.inject(fake)
+                if f.turntable_speed_rad_s is not None:
+                    turntable(port, f.turntable_speed_rad_s)
+                code, out, rows = _doctor(toml, *f.extra, capsys=capsys)
     failed = [name for name, status in rows.items() if status == "FAIL"]
     assert failed == [f.check], out
     assert re.search(rf"^{f.check}\s+FAIL\s+.*{f.reason}", out, flags=re.M), out
@@ -226,3 +283,40 @@ def test_a_missing_toml_is_a_usage_error(tmp_path: Path,
     code = main(["doctor", "--robot", str(tmp_path / "lab1.toml")])
     assert code == ExitCode.USAGE
     assert "lab1.toml" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("asked", "reason"),
+    [
+        ({"weight": "real32"}, r"the weight 0x6403 is not mapped"),
+        ({"period_s": 0.05}, r"event timer 20 ms, \[scale\] period_s says 50 ms"),
+        ({"frame_counter": True}, r"the frame counter 0x2106 is not mapped"),
+        ({}, None),
+    ],
+)
+def test_the_mapping_check_reads_tpdo1_back(asked: dict[str, Any], reason: str | None) -> None:
+    """``scale_mapping`` against what the lab asks (the driver's settings), read back over
+    SDO from a transmitter with the default mapping at 50 Hz."""
+    from types import SimpleNamespace
+
+    from baxter_pour.commands.doctor import Doctor, Status, _ScaleProbe
+
+    cfg = SimpleNamespace(**{"weight": "counts", "frame_counter": False, "period_s": 0.02,
+                             **asked})
+    args = SimpleNamespace(window=0.5, timeout=2.0, tare=False, yes=False)
+    doctor = Doctor(args, None, SimpleNamespace(name=CELL), None,  # type: ignore[arg-type]
+                    confirm=lambda q: False)
+    with _transmitter(frame_counter=False) as d, \
+            _ScaleProbe({"interface": "virtual", "channel": d.config.can_channel}, 1,
+                        TRANSMITTER_EDS, 0.5) as probe:
+        doctor.check_scale_mapping(probe, cfg)
+    (check,) = doctor.results
+    assert check.name == "scale_mapping"
+    if reason is None:
+        assert check.status is Status.PASS, check
+        assert "0x2100 Net weight (counts) (32 bits)" in check.reason
+        assert "every 20 ms" in check.reason
+    else:
+        assert check.status is Status.FAIL, check
+        assert re.search(reason, check.reason), check
+        assert check.fix

@@ -17,12 +17,19 @@ on a failure the fix), printed as a table and written by ``--json FILE``:
 - ``move`` (``--move`` only, after a yes on the terminal or ``--yes``): :data:`MOVE_JOINT`
   out by :data:`MOVE_RAD` and back through the cell's own watchdog and streaming loop,
   and the joint states follow;
-- ``scale``: the ``[scale]`` transmitter's readings, their state and rate;
+- ``scale``: the ``[scale]`` transmitter answers SDO reads of its device type (0x1000, as
+  its EDS says) and identity (0x1018); without it the other scale checks are skipped;
+- ``scale_nmt``: its NMT state, from its heartbeat or else node guarding;
+- ``scale_frames``: its readings through the driver, their state and rate;
+- ``scale_mapping``: TPDO1 read back over SDO: the weight and status mapped, the frame
+  counter only if asked, the event timer the configured period;
+- ``scale_tare`` (``--tare`` only, after a yes or ``--yes``): a tare confirmed by a fresh
+  stable reading at net zero (it changes the transmitter's tare);
 - ``turntable``: ``pour/<cell>/turntable/state``, fresh and turning at the geometry's
   speed; none at all is a warning (the robot cell plans with the geometry's phase).
 
 The robot's checks are skipped when the bridge is not seen (only ``bridge`` fails then).
-The doctor only reads, except for ``--move``; it never disables the robot.
+The doctor only reads, except for ``--move`` and ``--tare``; it never disables the robot.
 """
 
 from __future__ import annotations
@@ -82,7 +89,10 @@ class Check:
 
 
 #: The checks, in the order they run and print.
-CHECKS = ("bridge", "rsdk", "robot", "joint_states", "clock", "move", "scale", "turntable")
+#: The scale's checks, in their order (``scale``, the device found, gates the others).
+SCALE_CHECKS = ("scale", "scale_nmt", "scale_frames", "scale_mapping", "scale_tare")
+CHECKS = ("bridge", "rsdk", "robot", "joint_states", "clock", "move", *SCALE_CHECKS,
+          "turntable")
 
 #: Default lowest joint_states rate, Hz: half of Baxter's default publish rate (100 Hz,
 #: ``robot/joint_state_publish_rate``; the SDK's joint trajectory action sets it).
@@ -104,6 +114,10 @@ MIN_RATE_FRACTION = 0.5
 TURNTABLE_RATE_HZ = 50.0
 #: A turntable turning this much faster or slower than the geometry says fails (fraction).
 TURNTABLE_SPEED_TOLERANCE = 0.1
+#: The longest wait for one SDO answer of the scale, s (``--timeout`` if shorter).
+SCALE_SDO_TIMEOUT_S = 0.5
+#: The longest wait for a node-guarding answer, s.
+SCALE_GUARD_TIMEOUT_S = 0.5
 #: Where the runbook says how to fix each check.
 RUNBOOK = "docs/lab-robot.md"
 
@@ -135,6 +149,94 @@ def _rate_hz(times_ns: list[int]) -> float:
     if len(times_ns) < 2 or times_ns[-1] == times_ns[0]:
         return 0.0
     return (len(times_ns) - 1) / ((times_ns[-1] - times_ns[0]) / 1e9)
+
+
+class _ScaleProbe:
+    """A ``canopen`` master of its own on the scale's bus (the doctor's SDO client): reads
+    objects, the NMT state from heartbeats or a node-guarding request."""
+
+    def __init__(self, can_kwargs: dict[str, Any], node_id: int, eds: Path,
+                 sdo_timeout_s: float) -> None:
+        import canopen
+
+        from drivers.errors import ScaleError
+        from drivers.scale.eds import check_eds
+
+        check_eds(eds)
+        self.node_id, self.eds = node_id, eds
+        self.network = canopen.Network()
+        try:
+            self.network.connect(**can_kwargs)
+        except Exception as exc:  # python-can raises whatever its interface met
+            raise ScaleError(f"cannot open CAN bus {can_kwargs!r}: {exc}") from exc
+        self.node = self.network.add_node(node_id, str(eds))
+        self.node.sdo.RESPONSE_TIMEOUT = sdo_timeout_s
+        self.node.sdo.MAX_RETRIES = 1  # one request, no retry (canopen counts the first)
+        self._beats: list[int] = []
+        self._beat = threading.Event()
+        self.node.nmt.add_heartbeat_callback(self._on_beat)
+
+    def _on_beat(self, state: int) -> None:
+        self._beats.append(state)
+        self._beat.set()
+
+    def __enter__(self) -> _ScaleProbe:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.network.disconnect()
+
+    def od_default(self, index: int, sub: int = 0) -> Any:
+        var = self.node.object_dictionary.get_variable(index, sub)
+        return None if var is None else var.default
+
+    def read(self, index: int, sub: int = 0, *, default: Any = ...) -> Any:
+        """An SDO read; ``default``: returned on an abort (else a ScaleError)."""
+        import canopen
+
+        from drivers.errors import ScaleError
+
+        var = self.node.object_dictionary.get_variable(index, sub)
+        try:
+            raw = self.node.sdo.upload(index, sub)
+            return var.decode_raw(raw) if var is not None else int.from_bytes(raw, "little")
+        except canopen.SdoAbortedError as exc:
+            if default is not ...:
+                return default
+            raise ScaleError(f"SDO read of 0x{index:04X}sub{sub} aborted: {exc}") from exc
+        except canopen.SdoCommunicationError as exc:
+            raise ScaleError(f"no SDO answer to a read of 0x{index:04X}sub{sub} ({exc})"
+                             ) from exc
+
+    def tpdo1_mapping(self) -> list[int]:
+        n = self.read(0x1A00, 0)
+        return [self.read(0x1A00, sub) for sub in range(1, n + 1)]
+
+    def describe(self, entry: int) -> str:
+        index, sub = entry >> 16, (entry >> 8) & 0xFF
+        var = self.node.object_dictionary.get_variable(index, sub)
+        name = var.name if var is not None else "?"
+        return f"0x{index:04X} {name} ({entry & 0xFF} bits)"
+
+    def guard(self) -> str | None:
+        """A node-guarding request (CiA 301: a remote frame on 0x700 + node): the state
+        of the answer, or None."""
+        from canopen.nmt import NMT_STATES
+
+        self._beat.clear()
+        self.network.send_message(0x700 + self.node_id, b"", remote=True)
+        if not self._beat.wait(SCALE_GUARD_TIMEOUT_S):
+            return None
+        return NMT_STATES.get(self._beats[-1] & 0x7F, f"0x{self._beats[-1]:02X}")
+
+    def nmt_state(self, window_s: float) -> tuple[str | None, str]:
+        """The NMT state: from a heartbeat within ``window_s``, else node guarding."""
+        from canopen.nmt import NMT_STATES
+
+        if self._beats or self._beat.wait(window_s):
+            state = self._beats[-1]
+            return NMT_STATES.get(state, f"0x{state:02X}"), "heartbeat"
+        return self.guard(), "node guarding"
 
 
 class Doctor:
@@ -437,20 +539,106 @@ class Doctor:
 
     # -- scale and turntable ------------------------------------------------------------
     def check_scale(self) -> None:
+        """The transmitter: found over SDO, its NMT state, its frames (through the
+        driver), its mapping read back, and with ``--tare`` a tare round trip. Without
+        the device the rest is skipped; each other check fails alone."""
+        from drivers.scale.eds import TRANSMITTER_EDS
+
+        cfg = self.rc.scale_config()
+        where = f"{cfg.interface or 'python-can default'}:{cfg.channel or ''}"
+        # The driver before issue 14 has no eds setting: the emulated transmitter's then.
+        eds = Path(getattr(cfg, "eds", TRANSMITTER_EDS))
+        try:
+            probe = _ScaleProbe(cfg.can_kwargs(), cfg.profile.node_id, eds,
+                                min(self.args.timeout, SCALE_SDO_TIMEOUT_S))
+        except DriverError as exc:
+            self.add(Check("scale", Status.FAIL, str(exc), data={"bus": where},
+                           fix="bring the interface up (sudo ip link set can0 up type can "
+                               f"bitrate 250000; {RUNBOOK} section 4), check [scale]"))
+            self._skip_scale("needs the transmitter")
+            return
+        with probe:
+            if not self.check_scale_device(probe, where):
+                self._skip_scale("needs the transmitter")
+                return
+            self.check_scale_nmt(probe)
+            self.check_scale_frames(cfg, where)
+            self.check_scale_mapping(probe, cfg)
+        self.check_scale_tare(cfg)
+
+    def _skip_scale(self, why: str) -> None:
+        for name in SCALE_CHECKS[1:]:
+            self.skip(name, why)
+
+    def check_scale_device(self, probe: _ScaleProbe, where: str) -> bool:
+        """``scale``: the node answers SDO reads of its device type and identity, and the
+        device type is the EDS's."""
+        node = probe.node_id
+        try:
+            device_type = probe.read(0x1000)
+        except DriverError as exc:
+            state = probe.guard()
+            why = (f"; it answers node guarding as {state.lower()}"
+                   + (" (SDO is off while stopped)" if state == "STOPPED" else "")
+                   if state else "")
+            self.add(Check("scale", Status.FAIL, f"node {node} does not answer on {where}: "
+                           f"{exc}{why}", data={"bus": where, "node_id": node},
+                           fix="the transmitter's power, wiring, termination, bitrate (sudo "
+                               "ip link set can0 up type can bitrate 250000) and node id "
+                               f"([scale] node_id; candump can0); {RUNBOOK} section 4"))
+            return False
+        ident = {name: probe.read(0x1018, sub, default=None)
+                 for sub, name in enumerate(("vendor_id", "product_code", "revision",
+                                             "serial"), start=1)}
+        data = {"bus": where, "node_id": node, "device_type": f"0x{device_type:08X}",
+                "eds": str(probe.eds), **{k: None if v is None else f"0x{v:08X}"
+                                          for k, v in ident.items()}}
+        want = probe.od_default(0x1000)
+        shown = ", ".join(f"{k} {v}" for k, v in data.items()
+                          if k in ident and v is not None)
+        self.verdict("scale", device_type == want, data,
+                     passed=f"node {node}: device type 0x{device_type:08X}"
+                            f" (CiA {device_type & 0xFFFF}), {shown}",
+                     failed=f"node {node} is device type 0x{device_type:08X}, its EDS "
+                            f"{probe.eds.name} says 0x{want:08X}",
+                     fix="[scale] eds: the EDS of this transmitter (or the node id of the "
+                         f"scale, not of another device); {RUNBOOK} section 4")
+        return True
+
+    def check_scale_nmt(self, probe: _ScaleProbe) -> None:
+        """``scale_nmt``: the node's NMT state from its heartbeat, else node guarding."""
+        state, how = probe.nmt_state(self.args.window)
+        data = {"state": state, "via": how}
+        if state is None:
+            self.add(Check("scale_nmt", Status.FAIL, data=data,
+                           reason=f"no heartbeat in {self.args.window:g} s and no answer to "
+                                  "node guarding",
+                           fix="a heartbeat producer time (0x1017, [scale] heartbeat_ms) or "
+                               "node guarding on the transmitter"))
+        elif state == "STOPPED":
+            self.add(Check("scale_nmt", Status.FAIL, data=data,
+                           reason=f"NMT stopped ({how}): it sends no weight frames",
+                           fix="the scale node starts it at connect; power-cycle it if "
+                               "another master stopped it"))
+        else:
+            note = (" (the scale node starts it)" if state == "PRE-OPERATIONAL" else "")
+            self.add(Check("scale_nmt", Status.PASS, f"{state.lower()}{note}, seen by "
+                           f"{how}", data=data))
+
+    def check_scale_frames(self, cfg: Any, where: str) -> None:
+        """``scale_frames``: the driver's readings: fresh, not faulted, at the rate the
+        configured period says."""
         from drivers.link.messages import ScaleState
         from drivers.scale.driver import ScaleDriver
 
-        cfg = self.rc.scale_config()
         readings: list[Any] = []
-        where = f"{cfg.interface or 'python-can default'}:{cfg.channel or ''}"
         try:
             with ScaleDriver(cfg, on_reading=readings.append):
                 threading.Event().wait(self.args.window)
                 got = list(readings)
         except DriverError as exc:
-            self.add(Check("scale", Status.FAIL, str(exc), data={"bus": where},
-                           fix="bring the interface up (sudo ip link set can0 up type can "
-                               f"bitrate ...; {RUNBOOK} section 4), check [scale]"))
+            self.add(Check("scale_frames", Status.FAIL, str(exc), data={"bus": where},
+                           fix="the reason above; [scale] in the cell's TOML"))
             return
         fresh = [r for r in got if r.state != ScaleState.STALE]
         nominal = 1.0 / cfg.period_s
@@ -458,18 +646,18 @@ class Doctor:
         data = {"bus": where, "readings": len(fresh), "rate_hz": rate,
                 "state": fresh[-1].state if fresh else None}
         if not fresh:
-            self.add(Check("scale", Status.FAIL, data=data,
+            self.add(Check("scale_frames", Status.FAIL, data=data,
                            reason=f"no weight frames on {where} in {self.args.window} s",
-                           fix="the transmitter's power, wiring, termination, bitrate and "
-                               "node id ([scale] node_id; candump can0)"))
+                           fix="the transmitter's TPDO1 (its COB-ID and mapping) and NMT "
+                               "state (scale_nmt)"))
         elif fresh[-1].state not in (ScaleState.OK, ScaleState.UNSTABLE):
             last = fresh[-1]
-            self.add(Check("scale", Status.FAIL, data=data,
+            self.add(Check("scale_frames", Status.FAIL, data=data,
                            reason=f"scale {last.state}" + (f" ({last.detail})"
                                                            if last.detail else ""),
-                           fix="the transmitter (load, overload, its error bits)"))
+                           fix="the transmitter (load, overload, its error bits and EMCY)"))
         elif rate < MIN_RATE_FRACTION * nominal:
-            self.add(Check("scale", Status.FAIL, data=data,
+            self.add(Check("scale_frames", Status.FAIL, data=data,
                            reason=f"{rate:.1f} readings/s (the transmitter's period says "
                                   f"{nominal:g})",
                            fix="the transmitter's event timer (0x1800 sub 5) and [scale] "
@@ -477,8 +665,85 @@ class Doctor:
         else:
             last = fresh[-1]
             status = Status.PASS if last.state == ScaleState.OK else Status.WARN
-            self.add(Check("scale", status, data=data,
+            self.add(Check("scale_frames", status, data=data,
                            reason=f"{last.grams:.1f} g, {last.state}, {rate:.1f} readings/s"))
+
+    def check_scale_mapping(self, probe: _ScaleProbe, cfg: Any) -> None:
+        """``scale_mapping``: TPDO1 read back over SDO (after the driver configured it):
+        valid, the weight object and the status mapped, the frame counter only if asked,
+        the event timer the configured period."""
+        try:
+            mapping = probe.tpdo1_mapping()
+            cob = probe.read(0x1800, 1)
+            transmission = probe.read(0x1800, 2)
+            timer_ms = probe.read(0x1800, 5, default=None)
+        except DriverError as exc:
+            self.add(Check("scale_mapping", Status.FAIL, f"reading TPDO1 back: {exc}",
+                           fix="the transmitter's SDO server (scale check)"))
+            return
+        objects = [entry >> 16 for entry in mapping]
+        weight_obj = 0x6403 if getattr(cfg, "weight", "counts") == "real32" else 0x2100
+        # The driver before issue 14 has no frame_counter setting: it reads one always.
+        counter = bool(getattr(cfg, "frame_counter", True))
+        period_ms = round(cfg.period_s * 1000.0)
+        data = {"mapping": [f"0x{e:08X}" for e in mapping], "cob_id": f"0x{cob:08X}",
+                "transmission_type": transmission, "event_timer_ms": timer_ms}
+        problems = []
+        if cob & 0x80000000:
+            problems.append(f"TPDO1 is disabled (COB-ID 0x{cob:08X})")
+        if weight_obj not in objects:
+            problems.append(f"the weight 0x{weight_obj:04X} is not mapped")
+        if 0x2101 not in objects:
+            problems.append("the status 0x2101 is not mapped")
+        if (0x2106 in objects) != counter:
+            problems.append("the frame counter 0x2106 is " + ("not mapped" if counter else
+                            "mapped, [scale] does not ask for it"))
+        if transmission >= 0xFE and timer_ms is not None and timer_ms != period_ms:
+            problems.append(f"event timer {timer_ms} ms, [scale] period_s says {period_ms} ms")
+        shown = ", ".join(probe.describe(e) for e in mapping)
+        self.verdict("scale_mapping", not problems, data,
+                     passed=f"TPDO1 0x{cob & 0x7FF:03X}: {shown}; "
+                            + (f"every {timer_ms} ms" if transmission >= 0xFE
+                               else f"every {transmission} SYNC"),
+                     failed="; ".join(problems) + f" (TPDO1: {shown})",
+                     fix="[scale] in the cell's TOML (the scale node configures the "
+                         "transmitter at connect) or the transmitter's own settings")
+
+    def check_scale_tare(self, cfg: Any) -> None:
+        """``scale_tare`` (``--tare`` only, after a yes or ``--yes``): a tare through the
+        driver, confirmed by a fresh stable reading at net zero. It changes the
+        transmitter's tare, so it is asked for like ``--move``."""
+        from drivers.scale.driver import ScaleDriver
+
+        if not self.args.tare:
+            self.skip("scale_tare", "not asked (--tare)")
+            return
+        question = f"tare the scale of cell {self.rc.name} (its tare changes)? [y/N] "
+        if not (self.args.yes or self.confirm(question)):
+            self.add(Check("scale_tare", Status.FAIL, "not confirmed",
+                           "answer y on the terminal, or pass --yes"))
+            return
+        t0 = time.monotonic()
+        try:
+            with ScaleDriver(cfg) as driver:
+                if driver.wait_reading(lambda r: r.usable, self.args.timeout) is None:
+                    last = driver.latest()
+                    self.add(Check("scale_tare", Status.FAIL,
+                                   "no usable reading to tare in "
+                                   f"{self.args.timeout:g} s (last: "
+                                   f"{last.state if last else 'none'})",
+                                   fix="the scale_frames check"))
+                    return
+                reading = driver.tare(self.args.timeout)
+        except DriverError as exc:
+            self.add(Check("scale_tare", Status.FAIL, f"the tare failed: {exc}",
+                           fix="an empty, still platform; the transmitter's command channel "
+                               "and its tare acknowledge (TPDO3)"))
+            return
+        took = time.monotonic() - t0
+        self.add(Check("scale_tare", Status.PASS,
+                       f"tared: {reading.grams:.2f} g net, confirmed in {took:.2f} s",
+                       data={"grams": reading.grams, "took_s": took}))
 
     def check_turntable(self) -> None:
         from drivers.link import keys
@@ -583,8 +848,9 @@ def register(subparsers: Any) -> None:
         description="Reads the robot cell's TOML and checks, one after another: the bridge "
                     "(discovery, key format, namespace), the robot's message versions (RSDK, "
                     "by md5), robot/state (enabled, e-stop, ready), the joint_states rate, "
-                    "the clock skew, with --move a tiny motion, the CAN scale and the "
-                    "turntable. Each check prints pass or FAIL with the reason and the fix "
+                    "the clock skew, with --move a tiny motion, the CANopen scale (found, "
+                    "NMT state, frames, mapping, with --tare a tare) and the turntable. "
+                    "Each check prints pass or FAIL with the reason and the fix "
                     f"(see {RUNBOOK}).",
         epilog=f"exit codes: {ExitCode.OK:d} every check passed (warnings allowed), "
                f"{ExitCode.FAILED:d} a check failed, {ExitCode.USAGE:d} a bad TOML or option, "
@@ -594,7 +860,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--move", action="store_true",
                    help=f"also move the wrist ({MOVE_JOINT}) {MOVE_RAD} rad and back, after a "
                         "yes on the terminal")
-    p.add_argument("--yes", action="store_true", help="--move without asking")
+    p.add_argument("--tare", action="store_true",
+                   help="also tare the scale (it changes the transmitter's tare), after a yes "
+                        "on the terminal")
+    p.add_argument("--yes", action="store_true", help="--move and --tare without asking")
     p.add_argument("--json", type=Path, default=None, metavar="FILE",
                    help="also write the results to this JSON file")
     p.add_argument("--timeout", type=float, default=5.0, metavar="S",

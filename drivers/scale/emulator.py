@@ -585,6 +585,9 @@ class EmulatedTransmitter:
             """True: send no frames at all (the driver must report STALE)."""
             self.skip_next = 0
             """Skip this many frame-counter values (seen only when 0x2106 is mapped)."""
+            self.node_guarding = True
+            """False: node-guarding requests go unanswered (no error control at all while
+            the heartbeat is off)."""
             self.drop_commands: int | bool = 0
             """Command frames to receive and not obey (True: all of them)."""
             self.commands: list[Command] = []
@@ -926,7 +929,8 @@ class EmulatedTransmitter:
     def _handle(self, msg: can.Message) -> None:
         """One received frame: to canopen's dispatch (our subscriptions above)."""
         if msg.is_remote_frame:
-            if msg.arbitration_id == self.heartbeat_cob_id and self._bus is not None:
+            if (msg.arbitration_id == self.heartbeat_cob_id and self._bus is not None
+                    and self.node_guarding):
                 self._send_raw(self.heartbeat_cob_id,
                                bytes([self._guard_toggle | self._nmt]))
                 self._guard_toggle ^= GUARD_TOGGLE
