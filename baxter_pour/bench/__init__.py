@@ -22,6 +22,7 @@ BENCH_MODULES: tuple[str, ...] = (
     "baxter_pour.bench.sim",
     "baxter_pour.bench.link",
     "baxter_pour.bench.trial",
+    "baxter_pour.bench.scale",
     "baxter_pour.bench.report",
 )
 

@@ -143,6 +143,25 @@ def _trial(f: dict[str, Any]) -> list[str]:
         f"{f['paired_ratio']:.3f}, fastest / fastest {f['fastest_ratio']:.3f}.")]
 
 
+def _scale(f: dict[str, Any]) -> list[str]:
+    decode = _table(["TPDO1 decode (8 bytes)", "µs per frame"], [
+        ["bare `struct` unpack (the floor)", _f(f["bare_unpack_us"])],
+        ["`canopen` PdoMap (`on_message` + every variable's `raw`)", _f(f["canopen_pdo_us"])],
+        ["the driver's per-frame path (poll − python-can recv)", _f(f["driver_frame_us"])],
+    ])
+    latency = _table(["frame on the bus →", "median µs", "received"], [
+        ["raw python-can receive", _f(f["raw_recv_latency_us_median"], ".0f"),
+         f"{f['raw_received']} / {f['frames']}"],
+        ["`WeightReading` on a Zenoh subscriber (loopback)",
+         _f(f["reading_latency_us_median"], ".0f"), f"{f['zenoh_received']} / {f['frames']}"],
+    ])
+    return [decode, latency, (
+        f"canopen / driver {f['canopen_vs_driver']:.1f}×, driver / bare unpack "
+        f"{f['driver_vs_bare']:.1f}×; a reading reaches Zenoh in "
+        f"{f['latency_ratio']:.1f}× the raw receive latency (p99 "
+        f"{_f(f['reading_latency_us_p99'], '.0f')} µs).")]
+
+
 def _learner(f: dict[str, Any]) -> list[str]:
     by = {(r["method"], r["size"]): r for r in f["results"]}
     rows = []
@@ -169,6 +188,7 @@ def _learner(f: dict[str, Any]) -> list[str]:
 #: One renderer per bench: the figures → Markdown blocks (tables, notes), in order.
 RENDERERS: dict[str, Callable[[dict[str, Any]], list[str]]] = {
     "plan": _plan, "sim": _sim, "link": _link, "trial": _trial, "learner": _learner,
+    "scale": _scale,
 }
 
 
