@@ -102,7 +102,7 @@ def bench_driver_poll(frames: int) -> tuple[float, float]:
     with _transmitter(channel) as tx, \
             can.Bus(interface="virtual", channel=channel, receive_own_messages=False) as raw:
         with tx.background_service():  # the driver may configure it over SDO
-            driver = ScaleDriver(tx.config.driver_config(stale_periods=10**6),
+            driver = ScaleDriver(tx.config.driver_config(),
                                  on_reading=got.append, receive_thread=False).connect()
         try:
             tx.tick(0.0)  # serves the NMT start
