@@ -412,6 +412,7 @@ class EmulatedTransmitter:
         self._rng = rng if rng is not None else np.random.default_rng(0)
         self._bus: can.BusABC | None = None
         self._lock = threading.RLock()
+        self._operational = threading.Event()
         self._worker = Worker(f"emulated-scale-{config.can_channel}", self._run)
         self._service = Worker(f"emulated-scale-sdo-{config.can_channel}", self._serve_loop)
         self.node = canopen.LocalNode(config.node_id, str(config.eds))
@@ -620,7 +621,8 @@ class EmulatedTransmitter:
         self._pending_apply = None
         self._sync_count = 0
         self._guard_toggle = 0
-        self._nmt = NmtState.OPERATIONAL if self.config.autostart else NmtState.PRE_OPERATIONAL
+        self._set_nmt(NmtState.OPERATIONAL if self.config.autostart
+                      else NmtState.PRE_OPERATIONAL)
         self.boots = getattr(self, "boots", -1) + 1
         """Boots since construction (power-ups and NMT resets)."""
         if self._bus is not None:
@@ -686,7 +688,7 @@ class EmulatedTransmitter:
         """The device drops to pre-operational on its own: no PDOs until a new NMT start."""
         with self._lock:
             logger.info("emulated scale node %d: pre-operational on its own", self.node_id)
-            self._nmt = NmtState.PRE_OPERATIONAL
+            self._set_nmt(NmtState.PRE_OPERATIONAL)
 
     @contextlib.contextmanager
     def background_service(self) -> Iterator[None]:
@@ -715,6 +717,18 @@ class EmulatedTransmitter:
                     self._handle(msg)
 
     # -- NMT state -------------------------------------------------------------------------
+    def _set_nmt(self, state: NmtState) -> None:
+        self._nmt = state
+        if state == NmtState.OPERATIONAL:
+            self._operational.set()
+        else:
+            self._operational.clear()
+
+    def wait_operational(self, timeout_s: float) -> bool:
+        """Block until the node is NMT operational (True) or ``timeout_s`` passes: for an
+        owner whose driver restarts the node from another thread."""
+        return self._operational.wait(timeout_s)
+
     @property
     def profile(self) -> ScaleProfile:
         """The reader's profile at power-on (:attr:`TransmitterConfig.profile`)."""
@@ -731,7 +745,7 @@ class EmulatedTransmitter:
 
     @streaming.setter
     def streaming(self, on: bool) -> None:
-        self._nmt = NmtState.OPERATIONAL if on else NmtState.PRE_OPERATIONAL
+        self._set_nmt(NmtState.OPERATIONAL if on else NmtState.PRE_OPERATIONAL)
 
     # -- inputs --------------------------------------------------------------------------
     def add_sample(self, grams: float) -> None:
@@ -868,11 +882,11 @@ class EmulatedTransmitter:
             return
         cmd = data[0]
         if cmd == _NMT_START:
-            self._nmt = NmtState.OPERATIONAL
+            self._set_nmt(NmtState.OPERATIONAL)
         elif cmd == _NMT_STOP:
-            self._nmt = NmtState.STOPPED
+            self._set_nmt(NmtState.STOPPED)
         elif cmd == _NMT_PRE_OP:
-            self._nmt = NmtState.PRE_OPERATIONAL
+            self._set_nmt(NmtState.PRE_OPERATIONAL)
         elif cmd == _NMT_RESET_NODE:
             logger.info("emulated scale node %d: NMT reset node", self.node_id)
             self._boot(full=True)
