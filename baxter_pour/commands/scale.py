@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import dataclasses
 import logging
 import threading
 from pathlib import Path
@@ -22,7 +21,11 @@ from drivers.link.messages import ScaleState, WeightReading
 from drivers.link.session import LinkSession
 from drivers.scale.driver import ScaleConfig
 from drivers.scale.eds import PC6D_EDS, TRANSMITTER_EDS, check_eds
-from drivers.scale.emulator import EmulatedTransmitter, TransmitterConfig
+from drivers.scale.emulator import (
+    EmulatedTransmitter,
+    TransmitterConfig,
+    driver_scale_config,
+)
 from drivers.scale.node import ScaleNode
 from drivers.scale.profile import ScaleProfile
 
@@ -59,13 +62,6 @@ def period_s(text: str) -> float:
     return value
 
 
-def _driver_config(**kwargs: Any) -> ScaleConfig:
-    """A ScaleConfig of the fields it has (``eds`` reaches a driver that reads EDS files;
-    the one before issue 14's has a fixed layout and no such field)."""
-    names = {f.name for f in dataclasses.fields(ScaleConfig)}
-    return ScaleConfig(**{k: v for k, v in kwargs.items() if k in names})
-
-
 def scale_config(args: argparse.Namespace) -> tuple[ScaleConfig, TransmitterConfig | None]:
     """The driver's config, and with ``--emulate`` the emulated transmitter's, from which
     the driver's bus, channel, node and period then derive (one channel for both)."""
@@ -75,9 +71,9 @@ def scale_config(args: argparse.Namespace) -> tuple[ScaleConfig, TransmitterConf
             check_eds(eds)
         except ScaleConfigError as exc:
             raise CommandError(f"--eds {eds}: {exc}") from exc
-        return _driver_config(interface=args.interface, channel=args.channel,
-                              bitrate=args.bitrate, profile=ScaleProfile(node_id=args.node_id),
-                              period_s=args.period, eds=eds), None
+        return driver_scale_config(
+            interface=args.interface, channel=args.channel, bitrate=args.bitrate,
+            profile=ScaleProfile(node_id=args.node_id), period_s=args.period, eds=eds), None
     if args.interface != "virtual":
         raise CommandError(f"--emulate needs --interface virtual (got --interface "
                            f"{args.interface})")

@@ -115,6 +115,7 @@ __all__ = [
     "ScaleReading",
     "Status",
     "TransmitterConfig",
+    "driver_scale_config",
 ]
 
 logger = logging.getLogger(__name__)
@@ -228,6 +229,14 @@ _SLOTS = {(OD_NET_COUNTS, 0): 0, (OD_STATUS, 0): 1, (OD_CHANNEL, 0): 2,
 _COUNTING_DRIVER = "frame_counter" not in {f.name for f in dataclasses.fields(ScaleConfig)}
 
 
+def driver_scale_config(**settings: Any) -> ScaleConfig:
+    """The driver's ScaleConfig of those ``settings`` it has. TRANSITIONAL (issue 14): the
+    driver before it has no ``eds`` or ``frame_counter``; the EDS-reading one takes them
+    (then this is ``ScaleConfig(**settings)``)."""
+    names = {f.name for f in dataclasses.fields(ScaleConfig)}
+    return ScaleConfig(**{k: v for k, v in settings.items() if k in names})
+
+
 def _check(name: str, value: float, *, positive: bool) -> None:
     if (not isinstance(value, int | float) or not math.isfinite(value)
             or value < 0 or (positive and value == 0)):
@@ -337,8 +346,9 @@ class TransmitterConfig:
         frame period, derived here so that neither side states them twice."""
         if self.interface is None:
             raise ScaleConfigError("interface=None: this transmitter sends on no bus")
-        derived = ScaleConfig(interface=self.interface, channel=self.can_channel,
-                              profile=self.profile, period_s=self.period_s)
+        derived = driver_scale_config(interface=self.interface, channel=self.can_channel,
+                                      profile=self.profile, period_s=self.period_s,
+                                      eds=self.eds, frame_counter=self.frame_counter)
         return dataclasses.replace(derived, **overrides)
 
     @property
