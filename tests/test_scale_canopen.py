@@ -431,3 +431,24 @@ def test_a_polled_driver_whose_owner_serves_the_device_reconfigures_within_the_p
         dev.send_weight()
         driver.poll()
     assert [(r.state, r.grams) for r in got if r.usable] == [("ok", 5.5), ("ok", 5.5)]
+
+
+def test_a_dropped_second_tare_with_a_tare_change_frame_all_the_same_is_refused(
+        polled: Polled) -> None:
+    """Before issue 14 this one "succeeded" at net 100 g: the tare bit was still set from
+    the first tare and a tare-change frame (another node's, the device's) arrived."""
+    dev, driver = polled.dev, polled.driver
+    polled.frame(200.0)
+    _tare(polled)
+    polled.frame(300.0)
+    dev.drop_commands = True
+    pending = driver.begin_tare()
+    dev.serve()
+    dev._acknowledge()  # a tare-change frame, but the tare is still the first one
+    for _ in range(10):
+        reading = polled.frame()
+        assert pending.confirmation() is None
+    assert reading.tared
+    assert reading.grams == pytest.approx(100.0)
+    with pytest.raises(TareRefused, match=r"SET_TARE not confirmed .*100\.00 g, tared"):
+        raise pending.timed_out(1.0)
