@@ -423,6 +423,8 @@ class EmulatedTransmitter:
         self._bus: can.BusABC | None = None
         self._lock = threading.RLock()
         self._operational = threading.Event()
+        self._nmt = NmtState.BOOT_UP
+        self._send_now = False
         self._worker = Worker(f"emulated-scale-{config.can_channel}", self._run)
         self._service = Worker(f"emulated-scale-sdo-{config.can_channel}", self._serve_loop)
         self.node = canopen.LocalNode(config.node_id, str(config.eds))
@@ -728,8 +730,12 @@ class EmulatedTransmitter:
 
     # -- NMT state -------------------------------------------------------------------------
     def _set_nmt(self, state: NmtState) -> None:
+        started = state == NmtState.OPERATIONAL != self._nmt
         self._nmt = state
         if state == NmtState.OPERATIONAL:
+            # Real time: the first TPDO1 goes out at once, the event timer runs from it
+            # (as a device that transmits on entering operational).
+            self._send_now = self._send_now or started
             self._operational.set()
         else:
             self._operational.clear()
@@ -1104,6 +1110,9 @@ class EmulatedTransmitter:
         deadline = time.monotonic() + self.period_s
         while not stop.is_set():
             now = time.monotonic()
+            if self._send_now:
+                self._send_now = False
+                deadline = now
             remaining = deadline - now
             if self._heartbeat_ms:
                 with self._lock:
