@@ -22,6 +22,9 @@ __all__ = [
     "ScaleConfigError",
     "ScaleError",
     "TareRefused",
+    "TurntableConfigError",
+    "TurntableError",
+    "TurntableStale",
     "UnknownController",
     "VelocityInconsistent",
     "VelocityLimitExceeded",
@@ -93,3 +96,21 @@ class CommandStale(CommandRejected):
 
 class UnknownController(CommandRejected):
     """A command from a controller other than the one the arm is bound to (or none)."""
+
+
+class TurntableError(DriverError):
+    """The turntable's source failed (no drive on the bus, a mapping without its position,
+    a device of another profile)."""
+
+
+class TurntableConfigError(TurntableError, ValueError):
+    """A turntable setting out of its range (the message names it)."""
+
+
+class TurntableStale(TurntableError):
+    """No current turntable state: none yet, or the latest is ``age_s`` old (or the source
+    judges itself stale: heartbeat lost, drive not operational); the message says which."""
+
+    def __init__(self, message: str, age_s: float) -> None:
+        super().__init__(message)
+        self.age_s = age_s
