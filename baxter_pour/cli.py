@@ -35,6 +35,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "baxter_pour.commands.sim",
     "baxter_pour.commands.status",
     "baxter_pour.commands.scale",
+    "baxter_pour.commands.turntable",
     "baxter_pour.commands.learn",
     "baxter_pour.commands.trial",
     "baxter_pour.commands.cell",

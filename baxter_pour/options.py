@@ -50,6 +50,7 @@ log = logging.getLogger(__name__)
 __all__ = [
     "DEFAULT_CELL_PORT",
     "DEFAULT_SCALE_PORT",
+    "DEFAULT_TURNTABLE_PORT",
     "ENDPOINT_EXAMPLE",
     "TILT_OPTIONS",
     "HelpFormatter",
@@ -76,6 +77,8 @@ __all__ = [
 DEFAULT_CELL_PORT = 7460
 #: The loopback port ``baxter-pour scale`` listens on by default.
 DEFAULT_SCALE_PORT = 7448
+#: The loopback port ``baxter-pour turntable`` listens on by default.
+DEFAULT_TURNTABLE_PORT = 7449
 
 #: The five tilt parameters' options: (option, args attribute, what it is, unit), in
 #: :data:`TILT_PARAM_NAMES` order.

@@ -363,6 +363,9 @@ class TrialExecutor:
                 plan = self.plan(params, t_start)
             except PlanningError as exc:
                 raise _Abort(TrialStatus.FAILED, f"infeasible pour: {exc}") from exc
+            except DriverError as exc:  # no current turntable state: nothing moved
+                raise _Abort(TrialStatus.FAILED, f"refused at the stream's start: {exc}") \
+                    from exc
             timings["plan"] = time.perf_counter() - t
             state["digest"] = plan.digest()
             state["duration"] = plan.duration_s

@@ -2,11 +2,14 @@
 fake Baxter does not pour, so a small test-side model pours for it. The bottle's flow grows
 with its tilt (forward kinematics of the commanded pose, the planner's tilt convention),
 the cup collects it on an emulated CAN transmitter on python-can's virtual bus, and the
-operator's step between pours (empty the cup, refill the bottle) resets the model.
+operator's step between pours (empty the cup, refill the bottle) resets the model. The
+turntable is the emulated CiA 402 drive (drivers/turntable/emulator.py) on the same bus, read
+by a turntable node (``baxter-pour turntable``'s) that publishes its state to the cell.
 
 Run as a script, it is a robot cell's whole lab in one process:
-``python tests/robot_world.py CONFIG BAXTER_PORT`` starts the fake Baxter on loopback
-``BAXTER_PORT`` and the transmitter on the config's virtual channel, then runs
+``python tests/robot_world.py CONFIG BAXTER_PORT TURNTABLE_PORT`` starts the fake Baxter on
+loopback ``BAXTER_PORT``, the transmitter and the drive on the config's virtual channel and
+the turntable node listening on ``TURNTABLE_PORT``, then runs
 ``baxter-pour cell --robot --config CONFIG`` (the cell's own command line) in the same
 process, so the cell's scale driver and the transmitter share the virtual bus.
 """
@@ -27,7 +30,10 @@ import zenoh
 
 from baxter_pour.cell.operator import OperatorDesk
 from drivers.baxter.fake import FakeBaxter
+from drivers.link.session import LinkSession, SessionConfig, loopback_endpoint
 from drivers.scale.emulator import EmulatedTransmitter, TransmitterConfig
+from drivers.turntable.emulator import DriveModel, EmulatedDrive
+from drivers.turntable.node import TurntableConfig, TurntableNode
 from trajectories.cell import CellGeometry
 from trajectories.robot import load_arm
 
@@ -53,6 +59,8 @@ class PouringWorld:
         self.geometry = geometry or CellGeometry()
         self.arm = load_arm(self.geometry.bottle)
         self.device = device
+        self.turntable: EmulatedDrive | None = None
+        """The emulated drive the cup rides on (set by :func:`lab`)."""
         self.lock = threading.Lock()
         self.refill()
 
@@ -124,27 +132,48 @@ def refill_on_confirm(world: PouringWorld) -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def lab(channel: str, baxter_port: int, geometry: CellGeometry | None = None
+def turntable_node(channel: str, port: int, geometry: CellGeometry, *, cell: str = "lab1",
+                   phase_rad: float = 0.0) -> Iterator[EmulatedDrive]:
+    """The emulated drive (turning at the geometry's speed from ``phase_rad``) on the
+    virtual CAN ``channel`` and a turntable node publishing its state for ``cell`` from a
+    session listening on loopback ``port`` (the cell's config connects to it)."""
+    drive = EmulatedDrive(DriveModel(channel=channel, speed_rad_s=geometry.turntable_speed_rad_s,
+                                     phase_rad=phase_rad))
+    session = LinkSession(SessionConfig(listen=(loopback_endpoint(port),)), cell=cell,
+                          node="turntable")
+    with drive, session, TurntableNode(TurntableConfig(interface="virtual", channel=channel),
+                                       session, cell):
+        yield drive
+
+
+@contextlib.contextmanager
+def lab(channel: str, baxter_port: int, geometry: CellGeometry | None = None, *,
+        turntable_port: int | None = None, phase_rad: float = 0.0
         ) -> Iterator[tuple[PouringBaxter, PouringWorld]]:
     """The fake Baxter on ``baxter_port`` and the pouring world on the virtual CAN
-    ``channel``, the operator's refills included."""
+    ``channel``, the operator's refills included; with ``turntable_port``, the turntable
+    (:func:`turntable_node`, in ``world.turntable``)."""
     geometry = geometry or CellGeometry()
     device = EmulatedTransmitter(TransmitterConfig.exact(can_channel=channel, rate_hz=50.0),
                                  real_time=True)
-    with PouringBaxter(baxter_port, home_rad=geometry.home_q_rad) as fake, device:
-        world = PouringWorld(device, geometry)
-        fake.world = world
-        with refill_on_confirm(world):
-            yield fake, world
+    with contextlib.ExitStack() as stack:
+        drive = (None if turntable_port is None else stack.enter_context(
+            turntable_node(channel, turntable_port, geometry, phase_rad=phase_rad)))
+        with PouringBaxter(baxter_port, home_rad=geometry.home_q_rad) as fake, device:
+            world = PouringWorld(device, geometry)
+            world.turntable = drive
+            fake.world = world
+            with refill_on_confirm(world):
+                yield fake, world
 
 
 def main(argv: list[str]) -> int:
     from baxter_pour.cli import main as cli_main
 
-    config, baxter_port = Path(argv[0]), int(argv[1])
+    config, baxter_port, turntable_port = Path(argv[0]), int(argv[1]), int(argv[2])
     channel = tomllib.loads(config.read_text())["scale"]["channel"]
-    with lab(channel, baxter_port):
-        return cli_main(["cell", "--robot", "--config", str(config), *argv[2:]])
+    with lab(channel, baxter_port, turntable_port=turntable_port):
+        return cli_main(["cell", "--robot", "--config", str(config), *argv[3:]])
 
 
 if __name__ == "__main__":

@@ -97,11 +97,12 @@ class ZenohOperator:
 def robot_cell(tmp_path: Path) -> Iterator[tuple[RobotCell, PouringBaxter, int]]:
     """A RobotCell of the example config (loopback, virtual CAN) against the fake Baxter
     and the pouring world, its trial service running; yields (cell, fake, its port)."""
-    baxter_port, cell_port = free_port(), free_port()
+    baxter_port, cell_port, turntable_port = free_port(), free_port(), free_port()
     channel = f"robot-campaign-{uuid.uuid4().hex[:8]}"
     rc = RobotCellConfig.from_toml(_config(tmp_path, baxter_port=baxter_port,
-                                           listen_port=cell_port, channel=channel))
-    with lab(channel, baxter_port) as (fake, _world):
+                                           listen_port=cell_port, channel=channel,
+                                           turntable_port=turntable_port))
+    with lab(channel, baxter_port, turntable_port=turntable_port) as (fake, _world):
         session = LinkSession(rc.session_config(), cell=rc.name, node="controller")
         with session, RobotCell(rc, session) as cell, CellController(cell, session):
             yield cell, fake, cell_port
@@ -195,15 +196,16 @@ def test_learn_against_a_robot_cell_process_completes_a_campaign(tmp_path: Path)
     """``baxter-pour learn --cell lab1`` against ``baxter-pour cell --robot`` in another
     process (with its fake Baxter and its transmitter: tests/robot_world.py), the operator
     step answered over Zenoh from this process."""
-    baxter_port, cell_port = free_port(), free_port()
+    baxter_port, cell_port, turntable_port = free_port(), free_port(), free_port()
     channel = f"robot-learn-{uuid.uuid4().hex[:8]}"
     config = _config(tmp_path, baxter_port=baxter_port, listen_port=cell_port,
-                     channel=channel)
+                     channel=channel, turntable_port=turntable_port)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(
         [str(ROOT), *filter(None, [os.environ.get("PYTHONPATH")])]))
     proc = subprocess.Popen(
         [sys.executable, str(ROOT / "tests" / "robot_world.py"), str(config),
-         str(baxter_port)], env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+         str(baxter_port), str(turntable_port)], env=env, stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True)
     try:
         with ZenohOperator("lab1", cell_port) as op:

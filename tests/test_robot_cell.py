@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from robot_world import turntable_node
 
 from baxter_pour.cell import CellController, RobotCell, RobotCellConfig, request_trial
 from drivers.baxter.fake import FakeBaxter
@@ -33,9 +34,13 @@ RAMP_STEPS = 50
 """Streamed samples over which the load ramps (unstable) to CUP_G + POURED_G."""
 
 
-def _config(tmp_path: Path, *, baxter_port: int, listen_port: int, channel: str) -> Path:
+def _config(tmp_path: Path, *, baxter_port: int, listen_port: int, channel: str,
+            turntable_port: int) -> Path:
+    """The example config on loopback and the virtual CAN ``channel`` (the scale's and the
+    turntable drive's bus), connecting to the fake Baxter and to the turntable node."""
     text = EXAMPLE.read_text()
-    text = text.replace('"tcp/127.0.0.1:7447"', f'"{loopback_endpoint(baxter_port)}"')
+    text = text.replace('"tcp/127.0.0.1:7447"', f'"{loopback_endpoint(baxter_port)}", '
+                                                 f'"{loopback_endpoint(turntable_port)}"')
     text = text.replace('"tcp/127.0.0.1:7460"', f'"{loopback_endpoint(listen_port)}"')
     text = text.replace('interface = "socketcan"', 'interface = "virtual"')
     text = text.replace('channel = "can0"', f'channel = "{channel}"')
@@ -57,10 +62,11 @@ def test_the_example_config_parses_with_every_section() -> None:
 @pytest.mark.slow
 def test_a_robot_cell_pours_against_a_fake_baxter_and_a_virtual_scale(tmp_path: Path) -> None:
     geometry = CellGeometry()
-    baxter_port, cell_port = free_port(), free_port()
+    baxter_port, cell_port, turntable_port = free_port(), free_port(), free_port()
     channel = f"robot-cell-{uuid.uuid4().hex[:8]}"
     rc = RobotCellConfig.from_toml(_config(tmp_path, baxter_port=baxter_port,
-                                           listen_port=cell_port, channel=channel))
+                                           listen_port=cell_port, channel=channel,
+                                           turntable_port=turntable_port))
     assert rc.geometry == geometry
     device = EmulatedTransmitter(TransmitterConfig.exact(can_channel=channel, rate_hz=50.0),
                                  real_time=True)
@@ -76,7 +82,8 @@ def test_a_robot_cell_pours_against_a_fake_baxter_and_a_virtual_scale(tmp_path: 
         if frac >= 1.0:
             commands_at_ramp_end.set()
 
-    with FakeBaxter(baxter_port, home_rad=geometry.home_q_rad) as fake, device:
+    with turntable_node(channel, turntable_port, geometry), \
+            FakeBaxter(baxter_port, home_rad=geometry.home_q_rad) as fake, device:
         session = LinkSession(rc.session_config(), cell=rc.name, node="controller")
         client = LinkSession(SessionConfig(listen=(loopback_endpoint(free_port()),),
                                            connect=(loopback_endpoint(cell_port),)),

@@ -1,4 +1,5 @@
-"""The robot cell: Baxter over zenoh-bridge-ros1 and the CAN scale, paced by the wall clock,
+"""The robot cell: Baxter over zenoh-bridge-ros1, the CAN scale and the turntable's state
+(``pour/<cell>/turntable/state``, from ``baxter-pour turntable``), paced by the wall clock,
 configured by a TOML file (:class:`RobotCellConfig`)."""
 
 from __future__ import annotations
@@ -17,11 +18,11 @@ from baxter_pour.cell.interface import Cell, Tilt, log_outcome
 from baxter_pour.cell.operator import OperatorDesk
 from baxter_pour.cell.scale_reader import DriverScaleReader
 from baxter_pour.errors import CellError, TrialError
-from baxter_pour.trial import ExecutorConfig, TrialExecutor, TrialOutcome
+from baxter_pour.trial import ExecutorConfig, TrialExecutor, TrialOutcome, TurntablePhase
 from drivers.arm.guarded import IN_PROCESS_WATCHDOG, GuardedArm
 from drivers.arm.watchdog import WatchdogConfig
 from drivers.clock import WallClock
-from drivers.errors import DriverError
+from drivers.errors import DriverError, TurntableConfigError
 from drivers.limits import baxter_left_arm_limits
 from drivers.link import keys
 from drivers.link.errors import SessionError
@@ -36,6 +37,8 @@ from drivers.link.session import (
 )
 from drivers.scale.driver import ScaleConfig
 from drivers.scale.node import ScaleNode
+from drivers.turntable.follower import LinkTurntable
+from drivers.turntable.node import TurntableConfig
 from trajectories.cell import CellGeometry
 from trajectories.errors import PlanningError
 
@@ -43,7 +46,8 @@ log = logging.getLogger(__name__)
 
 __all__ = ["RobotCell", "RobotCellConfig"]
 
-_ROBOT_SECTIONS = ("name", "geometry", "zenoh", "baxter", "scale", "executor", "watchdog")
+_ROBOT_SECTIONS = ("name", "geometry", "zenoh", "baxter", "scale", "turntable", "executor",
+                   "watchdog")
 _ZENOH_KEYS = ("connect", "listen", "loopback_only", "config", "user", "password_file",
                "dictionary_file", "access_control")
 _ACL_KEYS = ("controller_users", "node_users", "operator_users", "bridge_ids")
@@ -76,6 +80,9 @@ class RobotCellConfig:
         channel = "can0"
         node_id = 1
         period_s = 0.05                 # the transmitter's frame period (a PC6D: 20 Hz)
+        [turntable]                     # any TurntableConfig field (drivers.turntable.node)
+        node_id = 5                     # the drive (read by baxter-pour turntable, doctor)
+        max_age_s = 0.1                 # a pour is refused on an older turntable state
         [executor]                      # optional: any ExecutorConfig field
         tracking_error_max_rad = 0.15
         [watchdog]                      # optional: WatchdogConfig's max_step_rad, timeout_s
@@ -90,6 +97,7 @@ class RobotCellConfig:
     scale: dict[str, Any]
     executor: dict[str, Any]
     watchdog: dict[str, Any] = dataclasses.field(default_factory=dict)
+    turntable: dict[str, Any] = dataclasses.field(default_factory=dict)
     loopback_only: bool = True
     zenoh_config: Path | None = None
     credentials: Credentials | None = None
@@ -125,8 +133,13 @@ class RobotCellConfig:
             scale=dict(data.get("scale", {})),
             executor=dict(data.get("executor", {})),
             watchdog=dict(data.get("watchdog", {})),
+            turntable=_relative_files(p, data.get("turntable", {}), ("eds",)),
             **z,
         )
+        try:
+            config.turntable_config()
+        except CellError as exc:
+            raise CellError(f"{p}: {exc}") from None
         try:
             config.session_config()
         except SessionError as exc:
@@ -159,6 +172,15 @@ class RobotCellConfig:
         except TypeError as exc:
             raise CellError(f"[scale] section: {exc}") from exc
 
+    def turntable_config(self) -> TurntableConfig:
+        """The ``[turntable]`` section: the turntable node's device (``baxter-pour
+        turntable --config``, doctor) and what the cell calls stale (``max_age_s``,
+        ``wait_s``)."""
+        try:
+            return TurntableConfig.from_dict(self.turntable)
+        except TurntableConfigError as exc:
+            raise CellError(str(exc)) from None
+
     def watchdog_config(self) -> WatchdogConfig:
         """The in-process watchdog the controller puts in front of Baxter (no liveliness
         token in process)."""
@@ -171,6 +193,17 @@ class RobotCellConfig:
             raise CellError(f"[watchdog] section: {exc}") from exc
         except ValueError as exc:
             raise CellError(f"[watchdog] section: {exc}") from exc
+
+
+def _relative_files(p: Path, section: dict[str, Any], names: tuple[str, ...]
+                    ) -> dict[str, Any]:
+    """``section`` with each of its file ``names`` relative to the TOML ``p``'s folder."""
+    out = dict(section)
+    for name in names:
+        value = out.get(name)
+        if isinstance(value, str) and value and not Path(value).is_absolute():
+            out[name] = str(p.parent / value)
+    return out
 
 
 def _zenoh_section(p: Path, z: dict[str, Any]) -> dict[str, Any]:
@@ -260,6 +293,12 @@ class RobotCell(Cell):
     (:class:`~baxter_pour.cell.operator.OperatorDesk`: Enter on ``terminal``, or
     ``baxter-pour confirm`` over Zenoh). Before every trial the arm is enabled again
     (``enable`` re-sends Baxter's one-shot settings).
+
+    The turntable: the cell follows ``pour/<cell>/turntable/state``
+    (:class:`~drivers.turntable.follower.LinkTurntable`) and plans each pour with the
+    phase predicted from the latest state for the stream's start; a trial is refused
+    (failed, nothing moved, the reason naming the age of the last state) when that state
+    is missing or older than ``[turntable] max_age_s``.
     """
 
     simulated = False
@@ -275,6 +314,12 @@ class RobotCell(Cell):
         except TypeError as exc:
             raise CellError(f"[executor] section: {exc}") from exc
         self.watchdog = config.watchdog_config()
+        self.turntable_config = config.turntable_config()
+        self.turntable = LinkTurntable(session, self.name,
+                                       stale_after_s=self.turntable_config.max_age_s)
+        #: The executor's ``turntable_phase`` (None: the geometry's fixed phase, which
+        #: misses a turning cup: only a test sets it, to show that it does).
+        self.turntable_phase: TurntablePhase | None = self.turntable.phase_at
         self.reader = DriverScaleReader()
         self._stack: contextlib.ExitStack | None = None
         self._arm: GuardedArm | None = None
@@ -304,14 +349,16 @@ class RobotCell(Cell):
             node = ScaleNode(scfg, self.session, self.name, on_reading=self.reader.on_reading)
             stack.enter_context(node)
             stack.enter_context(self.operator)
+            stack.enter_context(self.turntable)
             self.reader.driver, self.reader.node = node.driver, node
             self._stack = stack
             self._clock = WallClock()
         except BaseException:
             stack.close()
             raise
-        log.info("robot cell %s started (Baxter via zenoh-bridge-ros1, scale on %s)",
-                 self.name, scfg.channel)
+        log.info("robot cell %s started (Baxter via zenoh-bridge-ros1, scale on %s, "
+                 "turntable from %s)", self.name, scfg.channel,
+                 keys.turntable_state(self.name))
         return self
 
     def close(self) -> None:
@@ -331,7 +378,7 @@ class RobotCell(Cell):
     def _executor(self) -> TrialExecutor:
         return TrialExecutor(self.arm, self.reader, self._clock, self.geometry,
                              config=self.executor_config, simulated=False,
-                             on_step=self.on_step)
+                             turntable_phase=self.turntable_phase, on_step=self.on_step)
 
     def run_trial(self, tilt: Tilt) -> TrialOutcome:
         if self._arm is None:
@@ -352,6 +399,10 @@ class RobotCell(Cell):
             if not self.reader.wait_for(lambda r: r.state != ScaleState.STALE, 1.0):
                 log.warning("robot cell %s: no current scale reading after 1 s; the "
                             "executor will refuse the trial if it stays stale", self.name)
+            refused = self._turntable_refusal()
+            if refused:
+                return log_outcome(self.name, TrialOutcome.failed(tilt, refused,
+                                                                  simulated=False))
             ex = self._executor()
             self.trials_run += 1
             # Only this trial's own tare reaches the scale while it runs.
@@ -363,6 +414,19 @@ class RobotCell(Cell):
                              + (f": {outcome.reason}" if outcome.reason else "") + ")")
             self.operator.set_state("preparing")
             return outcome
+
+    def _turntable_refusal(self) -> str:
+        """Why the trial cannot start for the turntable ("" = it can): no current state
+        within ``[turntable] wait_s`` (the executor checks again at the stream's start)."""
+        if self.turntable_phase is None:
+            return ""
+        tt = self.turntable
+        if tt.wait_fresh(self.turntable_config.wait_s):
+            return ""
+        reason = (f"turntable: {tt.stale_reason()} on {keys.turntable_state(self.name)}; "
+                  "is baxter-pour turntable running, its drive operational?")
+        log.warning("robot cell %s: trial refused: %s", self.name, reason)
+        return reason
 
     def after_trial(self) -> None:
         """The trial service sent the result: prepare the next pour now (home, then the

@@ -18,9 +18,12 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Self
+from typing import Any, Self
 
-from drivers.errors import TurntableConfigError, TurntableStale
+import can
+
+from drivers import resources
+from drivers.errors import TurntableConfigError, TurntableError, TurntableStale
 
 __all__ = ["IndexPulseSource", "TurntableReading", "TurntableSource", "wrap_rad"]
 
@@ -112,6 +115,7 @@ class IndexPulseSource(TurntableSource):
 
     def __init__(self, speed_rad_s: float, *, index_angle_rad: float = 0.0,
                  stale_revolutions: float = 1.5, index_can_id: int | None = None,
+                 can_kwargs: dict[str, Any] | None = None,
                  clock: Callable[[], float] = time.time) -> None:
         if not (math.isfinite(speed_rad_s) and speed_rad_s != 0.0):
             raise TurntableConfigError(
@@ -125,9 +129,34 @@ class IndexPulseSource(TurntableSource):
         self.speed_rad_s = speed_rad_s
         self.index_angle_rad = index_angle_rad
         self.index_can_id = index_can_id
+        self.can_kwargs = can_kwargs
+        self._bus: can.BusABC | None = None
+        self._notifier: can.Notifier | None = None
         self.pulses = 0
         self._t_index: float | None = None
         self._lock = threading.Lock()
+
+    def connect(self) -> None:
+        """With ``index_can_id`` and ``can_kwargs``: listen for the pulse frame on that
+        bus (python-can's notifier thread); else the owner calls :meth:`on_index`."""
+        if self._bus is not None or self.index_can_id is None or self.can_kwargs is None:
+            return
+        try:
+            self._bus = can.Bus(**self.can_kwargs, can_filters=[
+                {"can_id": self.index_can_id, "can_mask": 0x7FF}])
+        except (can.CanError, OSError, ValueError) as exc:
+            raise TurntableError(f"cannot open CAN bus {self.can_kwargs}: {exc}") from exc
+        resources.track(self, "turntable-index-bus", str(self.can_kwargs))
+        self._notifier = can.Notifier(
+            self._bus, [lambda msg: self.on_frame(msg.arbitration_id, bytes(msg.data))])
+
+    def close(self) -> None:
+        notifier, bus, self._notifier, self._bus = self._notifier, self._bus, None, None
+        if notifier is not None:
+            notifier.stop()
+        if bus is not None:
+            bus.shutdown()
+            resources.untrack(self)
 
     def on_index(self, t_s: float | None = None) -> None:
         """The index pulse: the table is at ``index_angle_rad`` at ``t_s`` (default now)."""
