@@ -82,7 +82,7 @@ class RobotCellConfig:
         period_s = 0.05                 # the transmitter's frame period (a PC6D: 20 Hz)
         [turntable]                     # any TurntableConfig field (drivers.turntable.node)
         node_id = 5                     # the drive (read by baxter-pour turntable, doctor)
-        max_age_s = 0.1                 # a pour is refused on an older turntable state
+        max_age_s = 0.25                # a pour is refused on an older turntable state
         [executor]                      # optional: any ExecutorConfig field
         tracking_error_max_rad = 0.15
         [watchdog]                      # optional: WatchdogConfig's max_step_rad, timeout_s

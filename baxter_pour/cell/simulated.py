@@ -59,6 +59,7 @@ from drivers.link.messages import JointState, TurntableState, encode
 from drivers.link.session import STATE_QOS, LinkSession
 from drivers.scale.driver import ScaleConfig, ScaleDriver
 from drivers.scale.node import ScaleNode
+from drivers.turntable.source import TurntableReading, TurntableSource, wrap_rad
 from trajectories.cell import CellGeometry
 
 if TYPE_CHECKING:  # sim (MuJoCo) is imported when the cell starts
@@ -100,6 +101,25 @@ class _SyncedSimClock:
         cell.arm.advance_to(t_s)
         cell.sync_scale()
         cell.publish_due_states()
+
+
+class _SimTable(TurntableSource):
+    """The sim's turntable behind the turntable sources' interface, on sim time: its
+    latest state is the sim's own at this instant (never stale while the cell runs)."""
+
+    def __init__(self, cell: SimCell) -> None:
+        super().__init__(stale_after_s=1.0, clock=lambda: cell.arm.sim_time_s())
+        self._cell = cell
+        self._seq = 0
+
+    def latest(self) -> TurntableReading | None:
+        cell = self._cell
+        if cell._arm is None:
+            return None
+        st = cell._arm.sim_state()
+        self._seq += 1
+        return TurntableReading(self._seq, st.t_s, wrap_rad(st.turntable_angle_rad),
+                                cell.geometry.turntable_speed_rad_s)
 
 
 class _TimeLine:
@@ -178,6 +198,8 @@ class SimCell(Cell):
         self._publishers: tuple[zenoh.Publisher, ...] = ()
         self.states_published = 0
         self._time = _TimeLine()
+        #: The table as a turntable source (on sim time).
+        self.table = _SimTable(self)
         #: Sim time of the next arm/turntable state, s (restarts with the sim's clock).
         self._next_state_s = 0.0
 
@@ -328,12 +350,13 @@ class SimCell(Cell):
         arm_pub, turntable_pub = self._publishers
         stamp = self._time.stamp_ns(t)
         state = self.arm.read_state()
+        table = self.table.latest()
+        assert table is not None  # the cell is started
         self.states_published += 1
         arm_pub.put(encode(msgspec.structs.replace(state, stamp_ns=stamp)))
         turntable_pub.put(encode(TurntableState(
-            seq=self.states_published, stamp_ns=stamp,
-            angle_rad=math.remainder(self.arm.sim_state().turntable_angle_rad, 2 * math.pi),
-            speed_rad_s=self.geometry.turntable_speed_rad_s)))
+            seq=self.states_published, stamp_ns=stamp, angle_rad=table.angle_rad,
+            speed_rad_s=table.speed_rad_s)))
 
     def _run_streams(self) -> None:
         """Between trials: the sim on in real time (publishing as it goes), its time line
@@ -430,13 +453,8 @@ class SimCell(Cell):
                         r.state if r is not None else "none")
 
     def executor(self) -> TrialExecutor:
-        def phase(t_s: float) -> float:
-            st = self.arm.sim_state()
-            return float(st.turntable_angle_rad
-                         + self.geometry.turntable_speed_rad_s * (t_s - st.t_s))
-
         return TrialExecutor(self.guarded, self.reader, self._clock, self.geometry,
-                             config=self.executor_config, turntable_phase=phase,
+                             config=self.executor_config, turntable_phase=self.table.phase_at,
                              simulated=True, on_step=self.on_step)
 
     def run_trial(self, tilt: Tilt) -> TrialOutcome:

@@ -108,8 +108,8 @@ class DriveSettings:
     zero_offset_rad: float = 0.0
     velocity_increments_per_unit: float = 1.0
     heartbeat_ms: int | None = None
-    stale_periods: float = 5.0
-    heartbeat_factor: float = 1.5
+    stale_periods: float = 10.0
+    heartbeat_factor: float = 3.0
     sdo_timeout_s: float = 0.5
     bus_kwargs: dict[str, Any] = field(default_factory=dict)
 
@@ -325,7 +325,8 @@ class Cia402Drive(TurntableSource):
                 self.boot_ups += 1
         if state == old:
             return
-        logger.warning("turntable drive %s: NMT %s -> %s", self.settings.where, old, state)
+        logger.log(logging.INFO if state == NmtState.OPERATIONAL else logging.WARNING,
+                   "turntable drive %s: NMT %s -> %s", self.settings.where, old, state)
         if state in (NmtState.BOOT_UP, NmtState.PRE_OPERATIONAL) and self._node is not None:
             # Rebooted or reset: started again; the readings resume by themselves.
             logger.warning("turntable drive %s: restarting it (NMT start)", self.settings.where)

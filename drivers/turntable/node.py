@@ -53,7 +53,7 @@ class TurntableConfig:
         speed_rad_s = 0.3          # source = "index": the table's speed
         index_can_id = 0x190       # source = "index": the index pulse's CAN frame
         publish_rate_hz = 50.0     # the node's state rate
-        max_age_s = 0.1            # the cell refuses a pour whose latest state is older
+        max_age_s = 0.25           # the cell refuses a pour whose latest state is older
         wait_s = 1.0               # at a trial's start the cell waits this long for one
     """
 
@@ -70,7 +70,7 @@ class TurntableConfig:
     index_angle_rad: float = 0.0
     index_can_id: int | None = None
     publish_rate_hz: float = 50.0
-    max_age_s: float = 0.1
+    max_age_s: float = 0.25
     wait_s: float = 1.0
 
     def __post_init__(self) -> None:
