@@ -8,6 +8,7 @@ from __future__ import annotations
 import json
 import re
 import threading
+import time
 import uuid
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -29,7 +30,8 @@ CELL = "lab1"
 NAMESPACE = "baxter"
 
 
-def _toml(tmp_path: Path, baxter_port: int, channel: str, baxter: str = "") -> Path:
+def _toml(tmp_path: Path, baxter_port: int, channel: str, baxter: str = "",
+          turntable: str = "") -> Path:
     path = tmp_path / "lab1.toml"
     path.write_text(f"""name = "{CELL}"
 [zenoh]
@@ -43,6 +45,7 @@ interface = "virtual"
 channel = "{channel}"
 node_id = 1
 period_s = 0.02
+{turntable}
 """)
     return path
 
@@ -60,26 +63,35 @@ def scale() -> Iterator[str]:
 
 @pytest.fixture
 def turntable() -> Iterator[Callable[..., None]]:
-    """Call with a port (and a speed, rad/s: default the geometry's) to publish
-    pour/lab1/turntable/state at 100 Hz into it."""
+    """Call with a port (and a speed, rad/s: default the geometry's; an age, s: how old
+    each state's stamp is when sent) to publish pour/lab1/turntable/state at 100 Hz into
+    it (``listen``: listening on the port instead, where no fake Baxter does)."""
     stop = threading.Event()
     threads: list[threading.Thread] = []
 
-    def start(port: int, speed: float = CellGeometry().turntable_speed_rad_s) -> None:
+    def start(port: int, speed: float = CellGeometry().turntable_speed_rad_s,
+              age_s: float = 0.0, listen: bool = False) -> None:
+        config = (SessionConfig(listen=(loopback_endpoint(port),)) if listen else
+                  SessionConfig(listen=(loopback_endpoint(free_port()),),
+                                connect=(loopback_endpoint(port),)))
+        ready = threading.Event()
+
         def run() -> None:
-            with LinkSession(SessionConfig(listen=(loopback_endpoint(free_port()),),
-                                           connect=(loopback_endpoint(port),)),
-                             cell=CELL, node="turntable") as s:
+            with LinkSession(config, cell=CELL, node="turntable") as s:
+                ready.set()
                 pub = s.publisher(keys.turntable_state(CELL))
                 k = 0
                 while not stop.wait(0.01):  # the publisher's own pace, not a sync
                     k += 1
-                    pub.put(encode(TurntableState(seq=k, stamp_ns=k, angle_rad=0.01 * k % 3.0,
-                                                  speed_rad_s=speed)))
+                    pub.put(encode(TurntableState(
+                        seq=k, stamp_ns=time.time_ns() - round(age_s * 1e9),
+                        angle_rad=0.01 * k % 3.0, speed_rad_s=speed)))
 
         t = threading.Thread(target=run, name="test-turntable")
         t.start()
         threads.append(t)
+        if listen:  # the doctor connects to it: listening before the doctor starts
+            assert ready.wait(10.0)
 
     yield start
     stop.set()
@@ -130,14 +142,16 @@ def test_a_healthy_robot_passes_every_check_and_the_tiny_move(
 
 
 def test_an_rsdk_1_1_robot_is_recognised_by_its_md5(
-        tmp_path: Path, scale: str, capsys: pytest.CaptureFixture[str]) -> None:
+        tmp_path: Path, scale: str, turntable: Callable[..., None],
+        capsys: pytest.CaptureFixture[str]) -> None:
     port = free_port()
     with FakeBaxter(port, namespace=NAMESPACE, rsdk="1.1", enabled=True):
+        turntable(port)
         code, out, rows = _doctor(_toml(tmp_path, port, scale), capsys=capsys)
     assert rows["rsdk"] == "pass", out
     assert "RSDK 1.0/1.1" in out
     assert rows["robot"] == "pass", out  # no `ready` in 1.1: enabled is enough
-    assert rows["turntable"] == "warn"  # no turntable node: open loop, not a failure
+    assert rows["turntable"] == "pass"  # (no turntable node: FAIL, see FAULTS)
     assert rows["move"] == "skip"
     assert code == ExitCode.OK, out
 
@@ -167,6 +181,9 @@ class Fault:
     bridge: bool = True
     scale: bool = True
     turntable_speed_rad_s: float | None = None
+    turntable: bool = True
+    turntable_age_s: float = 0.0
+    turntable_toml: str = ""
 
 
 FAULTS = {
@@ -194,6 +211,12 @@ FAULTS = {
     "no scale": Fault("scale", r"no weight frames", scale=False),
     "turntable speed": Fault("turntable", r"turning at 1\.000 rad/s, the geometry says",
                              turntable_speed_rad_s=1.0),
+    # The robot cell refuses every pour without a current turntable state.
+    "no turntable": Fault("turntable", r"the robot cell refuses every pour", turntable=False),
+    "stale turntable": Fault("turntable", r"s old on arrival", turntable_age_s=1.0),
+    "no drive": Fault("turntable", r"node 5: no SDO answer",
+                      turntable_toml='[turntable]\ninterface = "virtual"\n'
+                                     'channel = "no-drive-here"'),
 }
 
 
@@ -205,14 +228,16 @@ def test_each_fault_fails_its_one_check(fault: str, tmp_path: Path, scale: str,
     f = FAULTS[fault]
     port = free_port()
     channel = scale if f.scale else f"nothing-{uuid.uuid4().hex[:8]}"
-    toml = _toml(tmp_path, port, channel, f.baxter)
+    toml = _toml(tmp_path, port, channel, f.baxter, f.turntable_toml)
     if not f.bridge:
+        turntable(port, listen=True)
         code, out, rows = _doctor(toml, "--timeout", "1", capsys=capsys)
     else:
         with f.cls(port, **{"namespace": NAMESPACE, **f.options}) as fake:
             f.inject(fake)
-            if f.turntable_speed_rad_s is not None:
-                turntable(port, f.turntable_speed_rad_s)
+            if f.turntable:
+                turntable(port, f.turntable_speed_rad_s or CellGeometry().turntable_speed_rad_s,
+                          f.turntable_age_s)
             code, out, rows = _doctor(toml, capsys=capsys)
     failed = [name for name, status in rows.items() if status == "FAIL"]
     assert failed == [f.check], out
@@ -226,3 +251,27 @@ def test_a_missing_toml_is_a_usage_error(tmp_path: Path,
     code = main(["doctor", "--robot", str(tmp_path / "lab1.toml")])
     assert code == ExitCode.USAGE
     assert "lab1.toml" in capsys.readouterr().err
+
+
+def test_a_configured_drive_is_watched_and_reported(
+        tmp_path: Path, scale: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """A [turntable] drive (the emulated one) and its node: the check passes naming the
+    drive's NMT state and TPDO rate; the doctor only watches (no NMT start of its own)."""
+    from drivers.link.session import LinkSession as Session
+    from drivers.turntable.emulator import DriveModel, EmulatedDrive
+    from drivers.turntable.node import TurntableConfig, TurntableNode
+
+    port, channel = free_port(), f"doctor-drive-{uuid.uuid4().hex[:8]}"
+    toml = _toml(tmp_path, port, scale,
+                 turntable=f'[turntable]\ninterface = "virtual"\nchannel = "{channel}"')
+    with FakeBaxter(port, namespace=NAMESPACE, enabled=True), \
+            EmulatedDrive(DriveModel(channel=channel)), \
+            Session(SessionConfig(listen=(loopback_endpoint(free_port()),),
+                                  connect=(loopback_endpoint(port),)), cell=CELL,
+                    node="turntable") as s, \
+            TurntableNode(TurntableConfig(interface="virtual", channel=channel), s, CELL):
+        code, out, rows = _doctor(toml, capsys=capsys)
+    assert rows["turntable"] == "pass", out
+    assert re.search(r"^turntable\s+pass\s+.*drive operational, TPDO1 0x185 at \d+ Hz", out,
+                     flags=re.M), out
+    assert code == ExitCode.OK, out

@@ -18,8 +18,11 @@ on a failure the fix), printed as a table and written by ``--json FILE``:
   out by :data:`MOVE_RAD` and back through the cell's own watchdog and streaming loop,
   and the joint states follow;
 - ``scale``: the ``[scale]`` transmitter's readings, their state and rate;
-- ``turntable``: ``pour/<cell>/turntable/state``, fresh and turning at the geometry's
-  speed; none at all is a warning (the robot cell plans with the geometry's phase).
+- ``turntable``: with a ``[turntable]`` drive configured, the drive itself (found over
+  SDO, a CiA 402 device, its TPDO mapping, NMT state, frame rate; watched only: no NMT
+  start); then ``pour/<cell>/turntable/state``: present (the robot cell refuses every pour
+  without it), fresh (younger than ``[turntable] max_age_s``), at its rate and turning at
+  the geometry's speed.
 
 The robot's checks are skipped when the bridge is not seen (only ``bridge`` fails then).
 The doctor only reads, except for ``--move``; it never disables the robot.
@@ -485,22 +488,40 @@ class Doctor:
         from drivers.link.messages import TurntableState, decode
 
         geometry = self.rc.geometry
-        with self._gather(keys.turntable_state(self.rc.name)) as samples:
+        tcfg = self.rc.turntable_config()
+        drive: dict[str, Any] = {}
+        if tcfg.source == "cia402" and {"interface", "channel"} & set(self.rc.turntable):
+            drive = self._probe_drive(tcfg)
+            if not drive["ok"]:
+                self.add(Check("turntable", Status.FAIL, drive["reason"], drive["fix"],
+                               data={k: v for k, v in drive.items() if k not in ("ok", "fix")}))
+                return
+        key = keys.turntable_state(self.rc.name)
+        with self._gather(key) as samples:
             threading.Event().wait(self.args.window)
             got = list(samples.got)
+        fix_node = f"start `baxter-pour turntable --config {self.args.robot}` beside the cell"
         if not got:
-            self.add(Check("turntable", Status.WARN,
-                           f"no {keys.turntable_state(self.rc.name)}: the cell plans with the "
-                           f"geometry's phase {geometry.turntable_phase_rad:g} rad and speed "
-                           f"{geometry.turntable_speed_rad_s:g} rad/s",
-                           "start the cup at that phase at each pour's start"))
+            self.add(Check("turntable", Status.FAIL,
+                           f"no {key} in {self.args.window} s: the robot cell refuses every "
+                           "pour without a current turntable state", fix_node,
+                           data={"drive": drive.get("reason")}))
             return
         states = [decode(b, TurntableState) for _, b in got]
         rate = _rate_hz([t for t, _ in got])
         last = states[-1]
-        data = {"rate_hz": rate, "angle_rad": last.angle_rad, "speed_rad_s": last.speed_rad_s}
+        age_s = got[-1][0] / 1e9 - last.stamp_ns / 1e9
+        data = {"rate_hz": rate, "angle_rad": last.angle_rad, "speed_rad_s": last.speed_rad_s,
+                "age_s": age_s, "drive": drive.get("reason")}
         want = geometry.turntable_speed_rad_s
-        if rate < MIN_RATE_FRACTION * TURNTABLE_RATE_HZ:
+        if not -tcfg.max_age_s <= age_s <= tcfg.max_age_s:
+            self.add(Check("turntable", Status.FAIL, data=data,
+                           reason=f"the state was {age_s:.3f} s old on arrival (stamp vs this "
+                                  f"host; [turntable] max_age_s = {tcfg.max_age_s:g} s): the "
+                                  "cell would refuse every pour",
+                           fix="the clocks of the turntable node's host and this one (NTP), "
+                               "or the link's latency"))
+        elif rate < MIN_RATE_FRACTION * TURNTABLE_RATE_HZ:
             self.add(Check("turntable", Status.FAIL, data=data,
                            reason=f"turntable state at {rate:.1f} Hz (< "
                                   f"{MIN_RATE_FRACTION * TURNTABLE_RATE_HZ:g} Hz)",
@@ -513,7 +534,42 @@ class Doctor:
         else:
             self.add(Check("turntable", Status.PASS, data=data,
                            reason=f"{last.angle_rad:.3f} rad, {last.speed_rad_s:.3f} rad/s, "
-                                  f"{rate:.1f} Hz"))
+                                  f"{rate:.1f} Hz" + (f"; {drive['reason']}" if drive else "")))
+
+    def _probe_drive(self, tcfg: Any) -> dict[str, Any]:
+        """The ``[turntable]`` drive, watched for the window (no NMT start): found, its
+        NMT state and TPDO rate; ``ok`` False with the reason and the fix if not."""
+        from drivers.turntable.drive import Cia402Drive
+
+        settings = dataclasses.replace(tcfg.drive_settings(), send_nmt_start=False)
+        src = Cia402Drive(settings)
+        try:
+            with src:
+                frames0 = src.frames
+                threading.Event().wait(self.args.window)
+                frames, stale = src.frames - frames0, src.stale_reason()
+        except DriverError as exc:
+            return {"ok": False, "reason": str(exc), "bus": settings.where,
+                    "fix": "the drive's power, wiring, node id ([turntable] node_id) and EDS "
+                           f"([turntable] eds); candump can0 ({RUNBOOK}, the turntable)"}
+        assert src.layout is not None
+        rate = frames / self.args.window
+        nominal = 1000.0 / src.layout.event_timer_ms
+        found = {"bus": settings.where, "nmt": src.nmt_state, "tpdo_hz": rate,
+                 "tpdo_cob_id": src.layout.cob_id}
+        if src.nmt_state not in ("operational", "unknown") or stale:
+            return {"ok": False, **found,
+                    "reason": f"turntable drive {settings.where}: {stale or src.nmt_state}",
+                    "fix": "start `baxter-pour turntable` (it starts the drive) or clear the "
+                           "drive's fault"}
+        if rate < MIN_RATE_FRACTION * nominal:
+            return {"ok": False, **found,
+                    "reason": f"turntable drive: {rate:.1f} TPDOs/s (its event timer says "
+                              f"{nominal:g})",
+                    "fix": "the drive's TPDO1 event timer (0x1800 sub 5), the bus load"}
+        return {"ok": True, **found,
+                "reason": f"drive {src.nmt_state}, TPDO1 0x{src.layout.cob_id:03X} at "
+                          f"{rate:.0f} Hz"}
 
 
 # -- the command -------------------------------------------------------------------------

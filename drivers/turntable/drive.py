@@ -98,7 +98,9 @@ class DriveSettings:
     position is 0. ``velocity_increments_per_unit``: increments per second in one unit of
     0x606C (1: the drive reports increments/s). ``heartbeat_ms``: written to 0x1017 at
     connect (None: the device's own). Stale after ``stale_periods`` event-timer periods
-    without a TPDO, or ``heartbeat_factor`` producer periods without a heartbeat."""
+    without a TPDO, or ``heartbeat_factor`` producer periods without a heartbeat.
+    ``send_nmt_start``: start the drive at connect and after its boot-up (False: only
+    watch, as ``baxter-pour doctor`` does)."""
 
     interface: str | None = None
     channel: str | int | None = None
@@ -111,6 +113,7 @@ class DriveSettings:
     stale_periods: float = 10.0
     heartbeat_factor: float = 3.0
     sdo_timeout_s: float = 0.5
+    send_nmt_start: bool = True
     bus_kwargs: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -197,13 +200,15 @@ class Cia402Drive(TurntableSource):
             self._configure(node)
             assert self.layout is not None
             network.subscribe(self.layout.cob_id, self._on_tpdo)
-            node.nmt.send_command(0x01)  # NMT start (CiA 301): operational
+            if s.send_nmt_start:
+                node.nmt.send_command(0x01)  # NMT start (CiA 301): operational
         except BaseException:
             self.close()
             raise
         logger.info("turntable drive %s: %.0f increments/rev, TPDO 0x%03X every %d ms, "
-                    "heartbeat %d ms; NMT start sent", s.where, self.increments_per_rev,
-                    self.layout.cob_id, self.layout.event_timer_ms, self.heartbeat_ms)
+                    "heartbeat %d ms%s", s.where, self.increments_per_rev,
+                    self.layout.cob_id, self.layout.event_timer_ms, self.heartbeat_ms,
+                    "; NMT start sent" if s.send_nmt_start else "")
 
     def _read(self, node: canopen.RemoteNode, index: int, sub: int = 0) -> int:
         try:
@@ -327,7 +332,8 @@ class Cia402Drive(TurntableSource):
             return
         logger.log(logging.INFO if state == NmtState.OPERATIONAL else logging.WARNING,
                    "turntable drive %s: NMT %s -> %s", self.settings.where, old, state)
-        if state in (NmtState.BOOT_UP, NmtState.PRE_OPERATIONAL) and self._node is not None:
+        if (state in (NmtState.BOOT_UP, NmtState.PRE_OPERATIONAL) and self._node is not None
+                and self.settings.send_nmt_start):
             # Rebooted or reset: started again; the readings resume by themselves.
             logger.warning("turntable drive %s: restarting it (NMT start)", self.settings.where)
             self._node.nmt.send_command(0x01)
