@@ -247,6 +247,12 @@ RUNS: dict[str, Run] = {
         Run(("--connect", "{dead}", "--connect-timeout", "1", "--store", "{tmp}/lab-trial.db"),
             f"{_LAB}; its store in scratch, not the repo's out/", _NO_LAB1,
             ExitCode.UNREACHABLE, "lab"),
+    "baxter-pour turntable --interface virtual --emulate --cell sim1 --duration 5": Run(
+        ("--duration", "1", "--listen", "{free}"), f"{_SHORT}; {_OWN_PORT}",
+        r"turntable: publishing"),
+    "baxter-pour turntable --config lab1.toml": Run(
+        expect=r"lab1\.toml", exit_code=ExitCode.USAGE, kind="lab",
+        why=f"{_LAB}: the runbook's own TOML, written in the lab"),
     "baxter-pour scale --interface virtual --emulate 120 --cell sim1 --duration 5": Run(
         ("--duration", "1", "--listen", "{free}"), f"{_SHORT}; {_OWN_PORT}",
         r"scale: ok 1(19\.[5-9]|20\.[0-4])\d* g"),
