@@ -11,12 +11,12 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import pytest
 from test_robot_campaign import SHORT, ZenohOperator, robot_cell
+from test_turntable import wait_until
 
 from baxter_pour.trial import TrialStatus
 from trajectories.cell import CellGeometry
@@ -26,16 +26,6 @@ from trajectories.cell import CellGeometry
 PHASES_RAD = (-2.0, 0.4, 2.6)
 #: Commands within this much of a pour's largest tilt are its hold, rad.
 HOLD_TILT_BAND_RAD = 0.01
-
-
-def wait_until(pred: Callable[[], bool], timeout_s: float) -> bool:
-    """Wait for a condition another thread makes true (True), at most ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > deadline:
-            return False
-        threading.Event().wait(0.01)
-    return True
 
 
 class Recorder:

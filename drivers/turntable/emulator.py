@@ -42,6 +42,7 @@ from drivers.turntable.drive import (
     VELOCITY_ACTUAL,
     decode_int,
 )
+from drivers.worker import Worker
 
 __all__ = ["DriveModel", "EmulatedDrive"]
 
@@ -123,8 +124,8 @@ class EmulatedDrive:
         self.silent = False
         self.frames_sent = 0
         self._network: canopen.Network | None = None
-        self._thread: threading.Thread | None = None
-        self._stop = threading.Event()
+        self._worker = Worker(f"emulated-drive-{model.node_id}", self._run)
+        self._stop = self._worker.stop_event
         self._lock = threading.Lock()
         self._codec: struct.Struct | None = None
         self._mapped: tuple[int, ...] = ()
@@ -209,19 +210,13 @@ class EmulatedDrive:
         resources.track(self, "emulated-turntable-drive", f"{m.interface}:{m.channel}")
         network.connect()  # the SDO server and NMT slave on canopen's notifier thread
         self._boot()
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name=f"emulated-drive-{m.node_id}",
-                                        daemon=True)
-        self._thread.start()
+        self._worker.start()
         logger.info("emulated turntable drive node %d on %s:%s (%.3f rad/s)", m.node_id,
                     m.interface, m.channel, self._speed)
         return self
 
     def close(self) -> None:
-        self._stop.set()
-        thread, self._thread = self._thread, None
-        if thread is not None:
-            thread.join(5.0)
+        self._worker.stop()
         network, self._network = self._network, None
         if network is not None:
             network.disconnect()

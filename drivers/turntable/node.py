@@ -14,7 +14,6 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -27,6 +26,7 @@ from drivers.link.messages import TurntableState, encode
 from drivers.link.session import STATE_QOS, LinkSession
 from drivers.turntable.drive import EMULATED_DRIVE_EDS, Cia402Drive, DriveSettings
 from drivers.turntable.source import IndexPulseSource, TurntableSource, wrap_rad
+from drivers.worker import Worker
 
 __all__ = ["SOURCES", "TurntableConfig", "TurntableNode"]
 
@@ -136,12 +136,11 @@ class TurntableNode:
         self.source = source if source is not None else config.make_source()
         self.published = 0
         self.stale_reason = "not started"
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._worker = Worker(f"turntable-node-{self.cell}", self._run)
         self._pub: Any = None
 
     def start(self) -> Self:
-        if self._thread is not None:
+        if self._worker.running:
             return self
         self._pub = self.session.publisher(keys.turntable_state(self.cell), STATE_QOS)
         try:
@@ -149,20 +148,14 @@ class TurntableNode:
         except BaseException:
             self.session.undeclare(self._pub)
             raise
-        self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name=f"turntable-node-{self.cell}",
-                                        daemon=True)
-        self._thread.start()
+        self._worker.start()
         logger.info("turntable node %s: publishing %s at %g Hz from %s", self.cell,
                     keys.turntable_state(self.cell), self.config.publish_rate_hz,
                     type(self.source).__name__)
         return self
 
     def close(self) -> None:
-        self._stop.set()
-        thread, self._thread = self._thread, None
-        if thread is not None:
-            thread.join(5.0)
+        self._worker.stop()
         self.source.close()
         pub, self._pub = self._pub, None
         if pub is not None and self.session.is_open:
@@ -202,7 +195,7 @@ class TurntableNode:
     def _run(self) -> None:
         period = 1.0 / self.config.publish_rate_hz
         next_t = time.monotonic()
-        while not self._stop.wait(max(0.0, next_t - time.monotonic())):
+        while not self._worker.stop_event.wait(max(0.0, next_t - time.monotonic())):
             try:
                 self.publish_once()
             except Exception as exc:  # the node goes on; say why this state was lost
