@@ -9,6 +9,7 @@ by the plan), within the opening's radius."""
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from typing import Any
@@ -19,6 +20,7 @@ from test_robot_campaign import SHORT, ZenohOperator, robot_cell
 from test_turntable import wait_until
 
 from baxter_pour.trial import TrialStatus
+from drivers.errors import TurntableStale
 from trajectories.cell import CellGeometry
 
 #: Table phases set on the drive just before each pour, rad (the stream starts a little
@@ -26,6 +28,21 @@ from trajectories.cell import CellGeometry
 PHASES_RAD = (-2.0, 0.4, 2.6)
 #: Commands within this much of a pour's largest tilt are its hold, rad.
 HOLD_TILT_BAND_RAD = 0.01
+
+
+def place(cell: Any, drive: Any, phase_rad: float) -> None:
+    """Put the table at ``phase_rad`` (a jump no real table makes) and wait until the
+    cell's turntable state shows it (the drive's frames → the node → the link)."""
+    drive.set_motion(phase_rad)
+
+    def seen() -> bool:
+        try:
+            cell_rad = cell.turntable.phase_at(time.monotonic())
+        except TurntableStale:
+            return False
+        return abs(math.remainder(cell_rad - drive.angle_rad(time.time()), 2 * math.pi)) < 0.01
+
+    assert wait_until(seen, 5.0)
 
 
 class Recorder:
@@ -79,7 +96,7 @@ def test_a_robot_pour_lands_in_the_cup_at_three_table_phases(tmp_path: Any) -> N
         rec = Recorder(world)
         at_hold: list[float] = []
         for phase in PHASES_RAD:
-            drive.set_motion(phase)
+            place(cell, drive, phase)
             start = rec.mark()
             outcome = cell.run_trial(SHORT)
             assert outcome.status is TrialStatus.OK, outcome.reason
@@ -93,7 +110,7 @@ def test_a_robot_pour_lands_in_the_cup_at_three_table_phases(tmp_path: Any) -> N
 
         # The same pour planned with the geometry's fixed phase misses the cup.
         cell.turntable_phase = None
-        drive.set_motion(PHASES_RAD[-1])
+        place(cell, drive, PHASES_RAD[-1])
         start = rec.mark()
         outcome = cell.run_trial(SHORT)
         miss = misses_m(world, rec.since(start))
