@@ -158,7 +158,8 @@ def lab(channel: str, baxter_port: int, geometry: CellGeometry | None = None, *,
                                  real_time=True)
     with contextlib.ExitStack() as stack:
         drive = (None if turntable_port is None else stack.enter_context(
-            turntable_node(channel, turntable_port, geometry, phase_rad=phase_rad)))
+            turntable_node(f"{channel}-turntable", turntable_port, geometry,
+                           phase_rad=phase_rad)))
         with PouringBaxter(baxter_port, home_rad=geometry.home_q_rad) as fake, device:
             world = PouringWorld(device, geometry)
             world.turntable = drive

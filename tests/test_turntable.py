@@ -16,7 +16,7 @@ import pytest
 
 from drivers.errors import TurntableConfigError, TurntableError, TurntableStale
 from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
-from drivers.turntable.drive import EMULATED_DRIVE_EDS, Cia402Drive, DriveSettings, NmtState
+from drivers.turntable.drive import EMULATED_DRIVE_EDS, Cia402Drive, DriveSettings
 from drivers.turntable.emulator import DriveModel, EmulatedDrive
 from drivers.turntable.follower import LinkTurntable
 from drivers.turntable.node import TurntableConfig, TurntableNode
@@ -71,7 +71,7 @@ def test_the_drive_source_reads_the_emulated_drive_angle_and_speed(
         assert wait_until(lambda: src.frames >= 3 and src.stale_reason() == "")
         r = src.latest()
         assert r is not None
-        assert src.nmt_state == NmtState.OPERATIONAL
+        assert wait_until(lambda: src.nmt_state == "operational")  # its next heartbeat
         assert math.remainder(r.angle_rad - drive.angle_rad(r.t_s), 2 * math.pi) == \
             pytest.approx(0.0, abs=ANGLE_TOL_RAD)
         assert r.speed_rad_s == pytest.approx(0.3, abs=1e-3)
@@ -92,7 +92,7 @@ def test_a_rebooted_drive_is_restarted_and_readings_resume(drive: EmulatedDrive,
         # Started again by the source (NMT start on its boot-up): operational, frames again.
         assert wait_until(lambda: drive.nmt_state == "OPERATIONAL")
         assert wait_until(lambda: src.frames > before + 3 and src.stale_reason() == "")
-        assert src.nmt_state == NmtState.OPERATIONAL
+        assert wait_until(lambda: src.nmt_state == "operational")  # its next heartbeat
 
 
 def test_a_silent_drive_is_stale_with_its_reason_then_current_again(

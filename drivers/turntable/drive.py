@@ -25,13 +25,12 @@ from __future__ import annotations
 
 import logging
 import math
-import struct
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any
 
 import can
 import canopen
@@ -39,21 +38,32 @@ from canopen.objectdictionary import ObjectDictionary
 from canopen.sdo.exceptions import SdoError
 
 from drivers import resources
-from drivers.errors import TurntableConfigError, TurntableError
+from drivers.cia301 import (
+    EMCY_BASE,
+    HEARTBEAT_BASE,
+    NMT_COB_ID,
+    Cia301Network,
+    NmtCommand,
+    NmtEvent,
+    NmtTracker,
+    PdoCodec,
+    decode_emcy,
+)
+from drivers.cia301.cob import HEARTBEAT_TIME_INDEX, TPDO_COMM_INDEX, TPDO_MAP_INDEX
+from drivers.cia301.nmt import nmt_state_name
+from drivers.errors import Cia301Error, TurntableConfigError, TurntableError
 from drivers.turntable.source import TurntableReading, TurntableSource, wrap_rad
 
-__all__ = ["EMULATED_DRIVE_EDS", "Cia402Drive", "DriveSettings", "NmtState", "decode_int"]
+__all__ = ["EMULATED_DRIVE_EDS", "Cia402Drive", "DriveSettings", "decode_int"]
 
 logger = logging.getLogger(__name__)
 
 #: The emulated drive's object dictionary (drivers/turntable/eds/).
 EMULATED_DRIVE_EDS = Path(__file__).resolve().parent / "eds" / "baxter-pour-turntable-drive.eds"
 
-# CiA 402 objects (p402.py's indices) and CiA 301 communication objects.
+# CiA 402 objects (the indices of canopen's profiles/p402.py) used here; CiA 301's
+# communication objects are drivers.cia301's.
 DEVICE_TYPE = 0x1000
-HEARTBEAT_PRODUCER = 0x1017
-TPDO1_COMM = 0x1800
-TPDO1_MAPPING = 0x1A00
 STATUSWORD = 0x6041
 MODES_DISPLAY = 0x6061
 POSITION_ACTUAL = 0x6064
@@ -62,32 +72,13 @@ ENCODER_RESOLUTION = 0x608F
 GEAR_RATIO = 0x6091
 #: 0x1000's low 16 bits: the device profile number.
 CIA402_PROFILE = 402
-#: CiA 301: COB-ID bases of EMCY, the TPDO1 default and NMT error control (heartbeat).
-EMCY_BASE, HEARTBEAT_BASE = 0x080, 0x700
 #: A COB-ID whose bit 31 is set is not valid (the PDO is off), CiA 301.
 COB_ID_INVALID = 1 << 31
-#: struct codes of the integer and float types a PDO may map (CiA 301 data types).
-_STRUCT_CODES = {canopen.objectdictionary.INTEGER8: "b", canopen.objectdictionary.UNSIGNED8: "B",
-                 canopen.objectdictionary.INTEGER16: "h",
-                 canopen.objectdictionary.UNSIGNED16: "H",
-                 canopen.objectdictionary.INTEGER32: "i",
-                 canopen.objectdictionary.UNSIGNED32: "I",
-                 canopen.objectdictionary.REAL32: "f"}
 #: Statusword bit 3: fault (CiA 402).
 SW_FAULT = 0x0008
-
-
-class NmtState:
-    """The drive's NMT states as the source reports them (CiA 301 heartbeat codes)."""
-
-    UNKNOWN = "unknown"
-    BOOT_UP = "boot-up"
-    PRE_OPERATIONAL = "pre-operational"
-    OPERATIONAL = "operational"
-    STOPPED = "stopped"
-
-    BY_CODE: ClassVar[dict[int, str]] = {0x00: BOOT_UP, 0x04: STOPPED, 0x05: OPERATIONAL,
-                                         0x7F: PRE_OPERATIONAL}
+#: What the source reports before the drive's first heartbeat (or with none configured).
+NMT_UNKNOWN = nmt_state_name(None)
+NMT_OPERATIONAL = "operational"
 
 
 @dataclass(frozen=True)
@@ -150,58 +141,73 @@ class TpdoLayout:
 
     cob_id: int
     event_timer_ms: int
-    codec: struct.Struct
+    codec: PdoCodec
     position_at: int
     velocity_at: int | None
 
 
 class Cia402Drive(TurntableSource):
     """The turntable on a CiA 402 drive (see the module doc); ``clock``: the readings'
-    time line (default the wall clock)."""
+    time line (default the wall clock). Its frames arrive on a
+    :class:`~drivers.cia301.network.Cia301Network` receive thread: TPDO1, heartbeat and
+    EMCY routed straight to their handlers, SDO answers to canopen."""
 
     def __init__(self, settings: DriveSettings, *, clock: Callable[[], float] = time.time
                  ) -> None:
         # The staleness bound is known once the event timer is read back.
         super().__init__(stale_after_s=1.0, clock=clock)
         self.settings = settings
-        self.nmt_state = NmtState.UNKNOWN
         self.increments_per_rev = 0.0
         self.layout: TpdoLayout | None = None
         self.heartbeat_ms = 0
         self.frames = 0
-        self.boot_ups = 0
-        self.emcy_code = 0
-        self._network: canopen.Network | None = None
+        self.emcy: str = ""
+        """The last EMCY fault not reset yet ("" = none)."""
+        self._nmt = NmtTracker(settings.node_id, now_s=clock,
+                               tolerance=settings.heartbeat_factor)
+        self._bus: can.BusABC | None = None
+        self._net: Cia301Network | None = None
         self._node: canopen.RemoteNode | None = None
         self._latest: TurntableReading | None = None
-        self._heartbeat_t: float | None = None
         self._prev: tuple[float, int] | None = None
         self._lock = threading.Lock()
 
+    @property
+    def nmt_state(self) -> str:
+        """The drive's NMT state from its heartbeats ("unknown" before the first)."""
+        with self._lock:
+            return nmt_state_name(self._nmt.state)
+
+    @property
+    def boot_ups(self) -> int:
+        """Boot-up frames seen since connect."""
+        with self._lock:
+            return self._nmt.boots
+
     # -- connect -------------------------------------------------------------------------
     def connect(self) -> None:
-        if self._network is not None:
+        if self._net is not None:
             return
         s = self.settings
         try:
-            bus = can.Bus(**s.can_kwargs())
+            self._bus = can.Bus(**s.can_kwargs())
         except (can.CanError, OSError, ValueError) as exc:
             raise TurntableError(f"cannot open CAN bus {s.where}: {exc}") from exc
-        network = canopen.Network(bus)
-        node = canopen.RemoteNode(s.node_id, str(s.eds))
-        node.sdo.RESPONSE_TIMEOUT = s.sdo_timeout_s
-        network.add_node(node)
-        self._network, self._node = network, node
+        self._net = net = Cia301Network(self._bus, name=f"turntable-drive-{s.node_id}")
         resources.track(self, "turntable-drive", s.where)
         try:
-            network.connect()  # canopen's Notifier thread on the given bus
-            node.nmt.add_heartbeat_callback(self._on_nmt)
-            network.subscribe(EMCY_BASE + s.node_id, self._on_emcy)
+            node = self._node = net.add_remote(s.node_id, str(s.eds))
+            node.sdo.RESPONSE_TIMEOUT = s.sdo_timeout_s
+            net.route(HEARTBEAT_BASE + s.node_id, self._on_heartbeat)
+            net.route(EMCY_BASE + s.node_id, self._on_emcy)
+            net.start_thread()
             self._configure(node)
             assert self.layout is not None
-            network.subscribe(self.layout.cob_id, self._on_tpdo)
+            net.route(self.layout.cob_id, self._on_tpdo)
+            with self._lock:
+                self._nmt.arm(self.heartbeat_ms / 1000.0)
             if s.send_nmt_start:
-                node.nmt.send_command(0x01)  # NMT start (CiA 301): operational
+                self._start_node()
         except BaseException:
             self.close()
             raise
@@ -209,6 +215,12 @@ class Cia402Drive(TurntableSource):
                     "heartbeat %d ms%s", s.where, self.increments_per_rev,
                     self.layout.cob_id, self.layout.event_timer_ms, self.heartbeat_ms,
                     "; NMT start sent" if s.send_nmt_start else "")
+
+    def _start_node(self) -> None:
+        """NMT start (CiA 301): the drive becomes operational and sends its TPDOs."""
+        net = self._net
+        if net is not None:
+            net.send(NMT_COB_ID, bytes([NmtCommand.START, self.settings.node_id]))
 
     def _read(self, node: canopen.RemoteNode, index: int, sub: int = 0) -> int:
         try:
@@ -230,11 +242,11 @@ class Cia402Drive(TurntableSource):
                                  f"is not a CiA 402 drive (profile {device_type & 0xFFFF})")
         if s.heartbeat_ms is not None:
             try:
-                node.sdo.download(HEARTBEAT_PRODUCER, 0, s.heartbeat_ms.to_bytes(2, "little"))
+                node.sdo.download(HEARTBEAT_TIME_INDEX, 0, s.heartbeat_ms.to_bytes(2, "little"))
             except SdoError as exc:
                 raise TurntableError(f"turntable drive {s.where}: writing heartbeat "
                                      f"{s.heartbeat_ms} ms (0x1017) failed: {exc}") from exc
-        self.heartbeat_ms = self._read(node, HEARTBEAT_PRODUCER)
+        self.heartbeat_ms = self._read(node, HEARTBEAT_TIME_INDEX)
         if s.heartbeat_ms is not None and self.heartbeat_ms != s.heartbeat_ms:
             raise TurntableError(f"turntable drive {s.where}: heartbeat reads back "
                                  f"{self.heartbeat_ms} ms, {s.heartbeat_ms} ms written")
@@ -259,53 +271,48 @@ class Cia402Drive(TurntableSource):
 
     def _read_layout(self, node: canopen.RemoteNode) -> TpdoLayout:
         s = self.settings
-        cob = self._read(node, TPDO1_COMM, 1)
+        cob = self._read(node, TPDO_COMM_INDEX, 1)
         if cob & COB_ID_INVALID:
             raise TurntableError(f"turntable drive {s.where}: TPDO1 is off (COB-ID "
                                  f"0x{cob:08X} has bit 31 set)")
-        timer_ms = self._read(node, TPDO1_COMM, 5)
+        timer_ms = self._read(node, TPDO_COMM_INDEX, 5)
         if timer_ms <= 0:
             raise TurntableError(f"turntable drive {s.where}: TPDO1 event timer {timer_ms} ms: "
                                  "the source needs a periodic TPDO (0x1800 sub 5 > 0)")
-        count = self._read(node, TPDO1_MAPPING, 0)
-        fmt, pos_at, vel_at = "<", None, None
-        for k in range(1, count + 1):
-            entry = self._read(node, TPDO1_MAPPING, k)
-            index, sub, bits = entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
-            obj = node.object_dictionary.get_variable(index, sub)
-            code = (_STRUCT_CODES.get(obj.data_type) if obj is not None
-                    and obj.data_type is not None else None)
-            if obj is None or code is None or struct.calcsize("<" + code) * 8 != bits:
-                raise TurntableError(f"turntable drive {s.where}: TPDO1 maps 0x{index:04X}:"
-                                     f"{sub} ({bits} bits), not a number of its EDS")
-            if index == POSITION_ACTUAL:
-                pos_at = k - 1
-            elif index == VELOCITY_ACTUAL:
-                vel_at = k - 1
-            fmt += code
+        count = self._read(node, TPDO_MAP_INDEX, 0)
+        values = [self._read(node, TPDO_MAP_INDEX, k) for k in range(1, count + 1)]
+        try:
+            codec = PdoCodec.from_mapping(node.object_dictionary, values)
+        except Cia301Error as exc:
+            raise TurntableError(f"turntable drive {s.where}: TPDO1 mapping: {exc}") from exc
+        pos_at = codec.position(POSITION_ACTUAL)
         if pos_at is None:
             raise TurntableError(f"turntable drive {s.where}: TPDO1 does not map the position "
-                                 "actual value (0x6064)")
-        return TpdoLayout(cob & 0x7FF, timer_ms, struct.Struct(fmt), pos_at, vel_at)
+                                 f"actual value (0x6064): {codec!r}")
+        return TpdoLayout(cob & 0x7FF, timer_ms, codec, pos_at,
+                          codec.position(VELOCITY_ACTUAL))
 
     def close(self) -> None:
-        network, self._network = self._network, None
-        if network is not None:
+        net, bus, self._net, self._bus = self._net, self._bus, None, None
+        if net is not None:
+            net.close()
+        if bus is not None:
             try:
-                network.disconnect()
+                bus.shutdown()
             except (can.CanError, OSError) as exc:
                 logger.warning("turntable drive %s: closing the bus: %s", self.settings.where,
                                exc)
             resources.untrack(self)
 
-    # -- frames (canopen's notifier thread) ----------------------------------------------
-    def _on_tpdo(self, _can_id: int, data: bytearray, _timestamp: float) -> None:
+    # -- frames (the network's receive thread) -------------------------------------------
+    def _on_tpdo(self, msg: can.Message) -> None:
         layout = self.layout
+        data = msg.data
         if layout is None or len(data) != layout.codec.size:
             logger.warning("turntable drive %s: TPDO of %d bytes, the mapping has %d",
                            self.settings.where, len(data), layout.codec.size if layout else 0)
             return
-        values = layout.codec.unpack(data)
+        values = layout.codec.decode(data)
         t = self.clock()
         counts = int(values[layout.position_at])
         per_rev = self.increments_per_rev
@@ -321,32 +328,38 @@ class Cia402Drive(TurntableSource):
             self.frames += 1
             self._latest = TurntableReading(self.frames, t, wrap_rad(angle), speed)
 
-    def _on_nmt(self, code: int) -> None:
-        state = NmtState.BY_CODE.get(code, f"0x{code:02X}")
-        with self._lock:
-            self._heartbeat_t = self.clock()
-            old, self.nmt_state = self.nmt_state, state
-            if code == 0x00:
-                self.boot_ups += 1
-        if state == old:
+    def _on_heartbeat(self, msg: can.Message) -> None:
+        try:
+            with self._lock:
+                old = nmt_state_name(self._nmt.state)
+                event = self._nmt.on_frame(msg.data)
+                state = nmt_state_name(self._nmt.state)
+        except Cia301Error as exc:
+            logger.warning("turntable drive %s: %s", self.settings.where, exc)
             return
-        logger.log(logging.INFO if state == NmtState.OPERATIONAL else logging.WARNING,
-                   "turntable drive %s: NMT %s -> %s", self.settings.where, old, state)
-        if (state in (NmtState.BOOT_UP, NmtState.PRE_OPERATIONAL) and self._node is not None
-                and self.settings.send_nmt_start):
+        if event is None:
+            return
+        logger.log(logging.INFO if state == NMT_OPERATIONAL else logging.WARNING,
+                   "turntable drive %s: NMT %s -> %s (%s)", self.settings.where, old, state,
+                   event.value)
+        if self.settings.send_nmt_start and (event is NmtEvent.BOOT_UP
+                                             or state != NMT_OPERATIONAL):
             # Rebooted or reset: started again; the readings resume by themselves.
             logger.warning("turntable drive %s: restarting it (NMT start)", self.settings.where)
-            self._node.nmt.send_command(0x01)
+            self._start_node()
 
-    def _on_emcy(self, _can_id: int, data: bytearray, _timestamp: float) -> None:
-        code = int.from_bytes(bytes(data[:2]), "little") if len(data) >= 2 else -1
+    def _on_emcy(self, msg: can.Message) -> None:
+        try:
+            fault = decode_emcy(msg.data, self.clock())
+        except Cia301Error as exc:
+            logger.warning("turntable drive %s: %s", self.settings.where, exc)
+            return
         with self._lock:
-            self.emcy_code = code
-        if code == 0:
+            self.emcy = "" if fault.is_reset else str(fault)
+        if fault.is_reset:
             logger.warning("turntable drive %s: EMCY error reset", self.settings.where)
         else:
-            logger.error("turntable drive %s: EMCY 0x%04X (error register 0x%02X)",
-                         self.settings.where, code, data[2] if len(data) > 2 else 0)
+            logger.error("turntable drive %s: %s", self.settings.where, fault)
 
     # -- the source ----------------------------------------------------------------------
     def latest(self) -> TurntableReading | None:
@@ -355,16 +368,16 @@ class Cia402Drive(TurntableSource):
 
     def stale_reason(self) -> str:
         with self._lock:
-            state, hb_t, emcy = self.nmt_state, self._heartbeat_t, self.emcy_code
+            lost = self._nmt.check() is not None or self._nmt.lost
+            state, emcy = nmt_state_name(self._nmt.state), self.emcy
+            silent_s, timeout_s = self._nmt.silent_s, self._nmt.timeout_s
         if emcy:
-            return f"drive fault: EMCY 0x{emcy:04X} not reset"
-        if state not in (NmtState.OPERATIONAL, NmtState.UNKNOWN):
+            return f"drive fault: {emcy} not reset"
+        if lost:
+            return (f"drive heartbeat lost (none for {silent_s:.3f} s > {timeout_s:g} s, "
+                    f"producer time {self.heartbeat_ms} ms)")
+        if state not in (NMT_OPERATIONAL, NMT_UNKNOWN):
             return f"drive {state} (not operational)"
-        if self.heartbeat_ms > 0:
-            limit = self.settings.heartbeat_factor * self.heartbeat_ms / 1000.0
-            if hb_t is None or self.clock() - hb_t > limit:
-                return (f"drive heartbeat lost (none for > {limit:g} s, producer time "
-                        f"{self.heartbeat_ms} ms)")
         return super().stale_reason()
 
 

@@ -29,16 +29,16 @@ from canopen.nmt import NMT_STATES, NmtSlave
 from canopen.sdo.exceptions import SdoError
 
 from drivers import resources
-from drivers.errors import TurntableConfigError
+from drivers.cia301 import EMCY_BASE, HEARTBEAT_BASE, Cia301Network, NmtCommand, NmtState, PdoCodec
+from drivers.cia301.cob import HEARTBEAT_TIME_INDEX, TPDO_COMM_INDEX, TPDO_MAP_INDEX
+from drivers.cia301.emcy import encode_emcy
+from drivers.errors import Cia301Error, TurntableConfigError
 from drivers.turntable.drive import (
-    _STRUCT_CODES,
     EMULATED_DRIVE_EDS,
     ENCODER_RESOLUTION,
     GEAR_RATIO,
     POSITION_ACTUAL,
     STATUSWORD,
-    TPDO1_COMM,
-    TPDO1_MAPPING,
     VELOCITY_ACTUAL,
     decode_int,
 )
@@ -48,14 +48,9 @@ __all__ = ["DriveModel", "EmulatedDrive"]
 
 logger = logging.getLogger(__name__)
 
-#: CiA 301 NMT commands the emulator gives itself: reset (boot-up), enter pre-operational.
-_NMT_RESET, _NMT_PRE_OPERATIONAL = 0x81, 0x80
-#: NMT state code "operational" (CiA 301).
-_OPERATIONAL = 5
 #: Statusword "operation enabled" (CiA 402: 0x0027).
 _OPERATION_ENABLED = 0x0027
-#: CiA 301: the heartbeat producer time object, and the heartbeat's COB-ID base.
-_HEARTBEAT_PRODUCER, _HEARTBEAT_BASE = 0x1017, 0x700
+#: canopen's NMT state names → the state byte of the heartbeat (CiA 301).
 _STATE_CODES = {name: code for code, name in NMT_STATES.items()}
 
 
@@ -123,11 +118,12 @@ class EmulatedDrive:
         self._speed = model.speed_rad_s
         self.silent = False
         self.frames_sent = 0
-        self._network: canopen.Network | None = None
+        self._bus: can.BusABC | None = None
+        self._network: Cia301Network | None = None
         self._worker = Worker(f"emulated-drive-{model.node_id}", self._run)
         self._stop = self._worker.stop_event
         self._lock = threading.Lock()
-        self._codec: struct.Struct | None = None
+        self._codec: PdoCodec | None = None
         self._mapped: tuple[int, ...] = ()
         self._cob_id = 0
         self._period_s = 0.0
@@ -173,7 +169,7 @@ class EmulatedDrive:
         return self._value(index)
 
     def _on_write(self, index: int, subindex: int, od: Any, data: bytes, **_kw: Any) -> None:
-        if index in (TPDO1_COMM, TPDO1_MAPPING):
+        if index in (TPDO_COMM_INDEX, TPDO_MAP_INDEX):
             # The new value is stored after the callbacks: compile on the next tick.
             with self._lock:
                 self._codec = None
@@ -184,31 +180,25 @@ class EmulatedDrive:
                           self.node.get_data(index, sub))
 
     def _compile(self) -> None:
-        node = self.node
-        count = self.read(TPDO1_MAPPING, 0)
-        fmt, mapped = "<", []
-        for k in range(1, count + 1):
-            entry = self.read(TPDO1_MAPPING, k)
-            obj = node.object_dictionary.get_variable(entry >> 16, (entry >> 8) & 0xFF)
-            if obj is None or obj.data_type is None or obj.data_type not in _STRUCT_CODES:
-                raise TurntableConfigError(f"emulated drive: TPDO1 maps 0x{entry:08X}, not a "
-                                           "number of its EDS")
-            fmt += _STRUCT_CODES[obj.data_type]
-            mapped.append(entry >> 16)
-        self._codec, self._mapped = struct.Struct(fmt), tuple(mapped)
-        self._cob_id = self.read(TPDO1_COMM, 1) & 0x7FF
-        self._period_s = self.read(TPDO1_COMM, 5) / 1000.0
+        """TPDO1 as its dictionary says now: the codec (compiled once per mapping), COB-ID
+        and event timer."""
+        count = self.read(TPDO_MAP_INDEX, 0)
+        codec = PdoCodec.from_mapping(self.node.object_dictionary, [
+            self.read(TPDO_MAP_INDEX, k) for k in range(1, count + 1)])
+        self._codec, self._mapped = codec, tuple(e.index for e in codec.entries)
+        self._cob_id = self.read(TPDO_COMM_INDEX, 1) & 0x7FF
+        self._period_s = self.read(TPDO_COMM_INDEX, 5) / 1000.0
 
     # -- the bus -------------------------------------------------------------------------
     def start(self) -> Self:
         if self._network is not None:
             return self
         m = self.model
-        bus = can.Bus(interface=m.interface, channel=m.channel)
-        self._network = network = canopen.Network(bus)
-        network.add_node(self.node)
+        self._bus = bus = can.Bus(interface=m.interface, channel=m.channel)
+        self._network = network = Cia301Network(bus, name=f"emulated-drive-{m.node_id}")
+        network.network.add_node(self.node)  # our LocalNode (its own NMT slave)
         resources.track(self, "emulated-turntable-drive", f"{m.interface}:{m.channel}")
-        network.connect()  # the SDO server and NMT slave on canopen's notifier thread
+        network.start_thread()  # the SDO server and NMT slave on its receive thread
         self._boot()
         self._worker.start()
         logger.info("emulated turntable drive node %d on %s:%s (%.3f rad/s)", m.node_id,
@@ -217,9 +207,11 @@ class EmulatedDrive:
 
     def close(self) -> None:
         self._worker.stop()
-        network, self._network = self._network, None
+        network, bus, self._network, self._bus = self._network, self._bus, None, None
         if network is not None:
-            network.disconnect()
+            network.close()
+        if bus is not None:
+            bus.shutdown()
             resources.untrack(self)
 
     def __enter__(self) -> Self:
@@ -230,8 +222,8 @@ class EmulatedDrive:
 
     def _boot(self) -> None:
         """Power-up or reset: the boot-up frame, then pre-operational (heartbeat on)."""
-        self.node.nmt.send_command(_NMT_RESET)
-        self.node.nmt.send_command(_NMT_PRE_OPERATIONAL)
+        self.node.nmt.send_command(NmtCommand.RESET_NODE)
+        self.node.nmt.send_command(NmtCommand.PRE_OPERATIONAL)
 
     def reboot(self) -> None:
         """A power cycle: boot-up frame, pre-operational until the master starts it."""
@@ -247,7 +239,9 @@ class EmulatedDrive:
 
     def send_emcy(self, code: int, register: int = 0x01) -> None:
         """An EMCY frame (``code`` 0 = error reset)."""
-        self.node.emcy.send(code, register)
+        network = self._network
+        if network is not None:
+            network.send(EMCY_BASE + self.model.node_id, encode_emcy(code, register))
 
     @property
     def nmt_state(self) -> str:
@@ -271,18 +265,18 @@ class EmulatedDrive:
                     continue
                 if now >= next_tpdo:
                     next_tpdo = max(next_tpdo + period, now)
-                    if not self.silent and state == _OPERATIONAL:
-                        network.send_message(self._cob_id, codec.pack(
+                    if not self.silent and state == NmtState.OPERATIONAL:
+                        network.send(self._cob_id, codec.encode(
                             *[self._value(i) or 0 for i in mapped]))
                         self.frames_sent += 1
-                hb_s = self.read(_HEARTBEAT_PRODUCER) / 1000.0
+                hb_s = self.read(HEARTBEAT_TIME_INDEX) / 1000.0
                 if hb_s > 0 and now >= next_hb:
                     next_hb = max(next_hb + hb_s, now)
                     if not self.silent:
-                        network.send_message(_HEARTBEAT_BASE + node_id, bytes([state]))
+                        network.send(HEARTBEAT_BASE + node_id, bytes([state]))
                 elif hb_s <= 0:
                     next_hb = now + 0.1
-            except (can.CanError, SdoError, struct.error, TurntableConfigError) as exc:
+            except (can.CanError, SdoError, struct.error, Cia301Error) as exc:
                 logger.error("emulated turntable drive node %d: %s", node_id, exc)
                 self._stop.wait(0.1)
                 continue
