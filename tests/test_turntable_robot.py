@@ -128,3 +128,22 @@ def test_a_robot_pour_lands_in_the_cup_at_three_table_phases(tmp_path: Any) -> N
         assert "turntable" in outcome.reason
         assert " s old (> stale_after_s" in outcome.reason, outcome.reason
         assert rec.since(homed) == []
+
+
+def test_a_state_gone_stale_by_the_streams_start_refuses_the_pour() -> None:
+    """The executor asks for the phase at the stream's start: a turntable source with no
+    current state there fails the trial before the first sample, naming the age."""
+    from baxter_pour.cell.simulated import SimCell
+
+    def stale(_t_s: float) -> float:
+        raise TurntableStale("the latest turntable state is 0.400 s old (> stale_after_s = "
+                             "0.25 s)", 0.4)
+
+    with SimCell("turntable-stale") as cell:
+        ex = cell.executor()
+        ex.turntable_phase = stale
+        out = ex.run(SHORT)
+    assert out.status is TrialStatus.FAILED
+    assert out.reason.startswith("refused at the stream's start: the latest turntable state "
+                                 "is 0.400 s old"), out.reason
+    assert out.samples_streamed == 0
