@@ -1,11 +1,10 @@
 """The scale driver on canopen against a bare CANopen transmitter serving the EDS.
 
-Issue 14's "what it must show" for the scale: a real-layout TPDO with no counter reads ok;
-a REAL32 mapping reads the right grams; a reboot mid-session → readings resume with a
-state change and no measurement lost or invented; the dropped second tare is refused.
-Each runs against :class:`scale_device.BareTransmitter` (canopen's local node serving
-the emulated transmitter's EDS, frames sent when the test says), polled on an injected
-clock unless the behaviour is the receive thread's.
+Configuration and read-back, NMT, heartbeat, EMCY, the optional frame counter and the
+tare, each against :class:`scale_device.BareTransmitter` (canopen's local node serving the
+emulated transmitter's EDS, frames sent when the test says), polled on an injected clock
+unless the behaviour is the receive thread's. Issue 14's "what it must show" against this
+node and the emulator: test_scale_contract.py.
 """
 
 from __future__ import annotations
@@ -14,6 +13,7 @@ import itertools
 import logging
 import struct
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -22,7 +22,7 @@ from scale_device import BareTransmitter
 from drivers.errors import ScaleConfigError, TareRefused
 from drivers.link.messages import ScaleState, WeightReading
 from drivers.scale.driver import ScaleConfig, ScaleDriver
-from drivers.scale.eds import PC6D_EDS
+from drivers.scale.eds import PC6D_EDS, TRANSMITTER_EDS
 from drivers.scale.profile import ScaleCommand
 
 _channels = itertools.count()
@@ -92,33 +92,8 @@ def polled(dev: BareTransmitter, channel: str, clock: Clock) -> Iterator[Polled]
     p.close()
 
 
-# -- what it must show ----------------------------------------------------------------
-def test_a_real_layout_tpdo_without_a_counter_reads_ok(polled: Polled) -> None:
-    """The PC6D's TPDO1 (weight, status, source, zero byte): every frame ok, none a gap."""
-    readings = [polled.frame(123.45) for _ in range(5)]
-    assert [r.state for r in readings] == [ScaleState.OK] * 5
-    assert [r.grams for r in readings] == [pytest.approx(123.45)] * 5
-    assert {r.source_seq for r in readings} == {-1}  # no counter on the device
-    assert polled.driver.layout is not None
-    assert polled.driver.layout.counter_pos == -1
-
-
-def test_a_real32_mapping_reads_the_right_grams(dev: BareTransmitter, channel: str,
-                                                clock: Clock) -> None:
-    p = Polled(dev, channel, clock, weight="real32")
-    try:
-        # the driver mapped 0x6403 (REAL32 grams) into TPDO1 and read it back
-        assert dev.node.sdo[0x1A00][1].raw == 0x64030020
-        r = p.frame(123.25)
-        assert r.state == ScaleState.OK
-        assert r.grams == 123.25
-        assert p.frame(-0.5).grams == -0.5
-        assert struct.unpack_from("<f", dev.send_weight())[0] == -0.5  # really a float
-    finally:
-        p.close()
-
-
-def test_a_reboot_mid_session_resumes_with_a_state_change_and_nothing_lost_or_invented(
+# -- the receive thread (the robot cell's mode) -------------------------------------
+def test_a_reboot_under_the_receive_thread_resumes_with_nothing_lost_or_invented(
         dev: BareTransmitter, channel: str) -> None:
     got: list[WeightReading] = []
     driver = ScaleDriver(ScaleConfig(interface="virtual", channel=channel, period_s=1.0,
@@ -155,27 +130,6 @@ def test_a_reboot_mid_session_resumes_with_a_state_change_and_nothing_lost_or_in
     assert not reboot.usable
     assert reboot.tare_seq == tare_seq + 1  # the tare is lost: a new tare identity
     assert driver.boots == 1
-
-
-def test_the_dropped_second_tare_is_refused(polled: Polled) -> None:
-    """Tare at 200 g, load 300 g, the transmitter drops the second tare: refused, not
-    "confirmed" by the tare bit still set from the first (net 100 g)."""
-    dev, driver = polled.dev, polled.driver
-    polled.frame(200.0)
-    first = _tare(polled)
-    assert first.grams == 0.0
-    assert first.tared
-    polled.frame(300.0)
-    dev.drop_commands = True
-    pending = driver.begin_tare()
-    for _ in range(10):
-        reading = polled.frame()
-        assert pending.confirmation() is None
-    assert reading.tared  # the first tare's bit, still set
-    assert reading.grams == pytest.approx(100.0)
-    with pytest.raises(TareRefused, match=r"not confirmed.*no new tare acknowledge"):
-        raise pending.timed_out(1.0)
-    assert dev.commands == [ScaleCommand.SET_TARE] * 2
 
 
 def test_the_dropped_second_tare_is_refused_by_tare_too(dev: BareTransmitter,
@@ -390,3 +344,90 @@ def test_an_acknowledged_tare_whose_net_is_not_zero_is_not_confirmed(
         polled.frame()
         assert pending.confirmation() is None
     assert polled.readings[-1].grams == pytest.approx(30.0)
+
+
+def test_a_tare_is_confirmed_by_a_reading_after_its_acknowledge_never_before(
+        polled: Polled) -> None:
+    """A second tare at the same load: the frame the device sent before it carried out
+    the command already reads net 0 with the tare bit set (the first tare's). Taking it,
+    with the acknowledge that follows it, as the confirmation would give the trial the
+    old tare identity, and its next reading the new one ("re-tared during the trial")."""
+    dev, driver = polled.dev, polled.driver
+    polled.frame(212.0)
+    _tare(polled)
+    pending = driver.begin_tare()
+    dev.send_weight()  # the frame before the command: net 0, tared (the first tare)
+    dev.serve()  # the command carried out: its acknowledge follows that frame
+    assert driver.poll() == 1
+    assert polled.readings[-1].grams == 0.0
+    assert polled.readings[-1].tared
+    assert pending.confirmation() is None
+    reading = polled.frame()
+    assert pending.confirmation() == reading
+    assert reading.tare_seq == driver.tare_seq == 2
+
+
+def _eds_without_tare_acknowledge(tmp_path: Path) -> Path:
+    """The transmitter's EDS without TPDO3 (0x1802/0x1A02) and without the SDO tare."""
+    text = TRANSMITTER_EDS.read_text()
+    kept, skip = [], False
+    for line in text.splitlines():
+        if line.startswith("["):
+            skip = line.startswith(("[1802", "[1A02", "[2111"))
+        if not skip and line.strip() not in ("5=0x1802", "7=0x1A02", "9=0x2111"):
+            kept.append(line)
+    path = tmp_path / "no-ack.eds"
+    path.write_text("\n".join(kept).replace("SupportedObjects=9\n1=0x1017",
+                                            "SupportedObjects=6\n1=0x1017") + "\n")
+    return path
+
+
+def test_without_a_tare_acknowledge_a_second_tare_clears_first_then_sees_the_bit_set(
+        channel: str, clock: Clock, tmp_path: Path) -> None:
+    eds = _eds_without_tare_acknowledge(tmp_path)
+    with BareTransmitter(channel, eds=eds) as dev:
+        p = Polled(dev, channel, clock, eds=eds)
+        try:
+            assert p.driver.layout is not None
+            assert p.driver.layout.tare is None
+            assert not p.driver.layout.sdo_tare
+            p.frame(200.0)
+            assert _tare(p).grams == 0.0  # untared before: the bit goes on
+            p.frame(300.0)
+            assert _tare(p).grams == 0.0
+            assert dev.commands == [ScaleCommand.SET_TARE, ScaleCommand.CLEAR_TARE,
+                                    ScaleCommand.SET_TARE]
+            dev.drop_commands = True  # now the clear is lost: never confirmed
+            p.frame(350.0)
+            pending = p.driver.begin_tare()
+            for _ in range(5):
+                p.frame()
+                assert pending.confirmation() is None
+            assert p.readings[-1].tared
+        finally:
+            p.close()
+
+
+def test_a_polled_driver_whose_owner_serves_the_device_reconfigures_within_the_poll(
+        dev: BareTransmitter, channel: str, clock: Clock) -> None:
+    """The simulated cell's way: ``serve_device`` (the transmitter's background service)
+    around the SDO exchanges; a boot-up is answered inside the poll that saw it, so no
+    time passes on the owner's clock and the next frame is a measurement again."""
+    got: list[WeightReading] = []
+    driver = ScaleDriver(ScaleConfig(interface="virtual", channel=channel, period_s=PERIOD,
+                                     weight="real32"), on_reading=got.append,
+                         receive_thread=False, stamp_ns=clock, serve_device=dev.background)
+    with driver:
+        dev.serve()
+        dev.load_g = 5.5
+        dev.send_weight()
+        driver.poll()
+        dev.boot()
+        driver.poll()  # boot-up: configured (REAL32 again) and started, in this poll
+        assert got[-1].state == ScaleState.NOT_OPERATIONAL
+        assert dev.node.sdo[0x1A00][1].raw == 0x64030020
+        dev.serve()
+        assert dev.nmt_state == "OPERATIONAL"
+        dev.send_weight()
+        driver.poll()
+    assert [(r.state, r.grams) for r in got if r.usable] == [("ok", 5.5), ("ok", 5.5)]

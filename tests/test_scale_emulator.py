@@ -489,11 +489,14 @@ def test_the_driver_config_is_derived_from_the_transmitter(channel: str) -> None
     assert (drv.interface, drv.channel, drv.profile.node_id, drv.period_s,
             drv.stale_periods) == ("virtual", channel, 9, 0.04, 5)
     got: list[WeightReading] = []
-    with EmulatedTransmitter(cfg) as tx, \
-            ScaleDriver(drv, on_reading=got.append, receive_thread=False) as driver:
-        tx.add_sample(3.0)
-        tx.tick(0.0)  # serves the driver's NMT start, then sends
-        assert driver.poll() == 1
+    driver = ScaleDriver(drv, on_reading=got.append, receive_thread=False)
+    with EmulatedTransmitter(cfg) as tx:
+        with tx.background_service():  # the driver's SDO configuration blocks
+            driver.connect()
+        with driver:
+            tx.add_sample(3.0)
+            tx.tick(0.0)  # serves the driver's NMT start, then sends
+            assert driver.poll() == 1
     assert got[0].grams == pytest.approx(3.0)
     with pytest.raises(ScaleConfigError, match="interface=None"):
         TransmitterConfig(interface=None).driver_config()

@@ -130,10 +130,10 @@ class RobotCellConfig:
             name=keys.validate_name(str(data["name"]), "cell"),
             geometry=geometry,
             baxter=dict(data.get("baxter", {})),
-            scale=dict(data.get("scale", {})),
+            scale=_eds_section(p, data.get("scale", {}), "scale"),
             executor=dict(data.get("executor", {})),
             watchdog=dict(data.get("watchdog", {})),
-            turntable=_relative_files(p, data.get("turntable", {}), ("eds",)),
+            turntable=_eds_section(p, data.get("turntable", {}), "turntable"),
             **z,
         )
         try:
@@ -162,14 +162,17 @@ class RobotCellConfig:
                              access_control=self.access_control)
 
     def scale_config(self) -> ScaleConfig:
-        """The ``[scale]`` section: any ScaleConfig field, plus the profile's node_id."""
+        """The ``[scale]`` section: any ScaleConfig field (``eds`` relative to the TOML),
+        plus the profile's node_id."""
         from drivers.scale.profile import ScaleProfile
 
         s = dict(self.scale)
-        profile = ScaleProfile(node_id=int(s.pop("node_id", 1)))
         try:
+            profile = ScaleProfile(node_id=s.pop("node_id", 1))
             return ScaleConfig(profile=profile, **s)
         except TypeError as exc:
+            raise CellError(f"[scale] section: {exc}") from exc
+        except (ValueError, DriverError) as exc:  # ScaleConfigError, FrameError: named
             raise CellError(f"[scale] section: {exc}") from exc
 
     def turntable_config(self) -> TurntableConfig:
@@ -195,15 +198,19 @@ class RobotCellConfig:
             raise CellError(f"[watchdog] section: {exc}") from exc
 
 
-def _relative_files(p: Path, section: dict[str, Any], names: tuple[str, ...]
-                    ) -> dict[str, Any]:
-    """``section`` with each of its file ``names`` relative to the TOML ``p``'s folder."""
-    out = dict(section)
-    for name in names:
-        value = out.get(name)
-        if isinstance(value, str) and value and not Path(value).is_absolute():
-            out[name] = str(p.parent / value)
-    return out
+def _eds_section(p: Path, section: dict[str, Any], table: str) -> dict[str, Any]:
+    """The ``[table]`` (``scale``, ``turntable``) with its ``eds`` file relative to the
+    TOML ``p`` (the cell's files live beside it), checked to exist."""
+    section = dict(section)
+    if "eds" in section:
+        value = section["eds"]
+        if not isinstance(value, str) or not value:
+            raise CellError(f"{p}: [{table}] eds must be a file name, got {value!r}")
+        f = Path(value) if Path(value).is_absolute() else p.parent / value
+        if not f.is_file():
+            raise CellError(f"{p}: [{table}] eds = {value!r}: no such file {f}")
+        section["eds"] = f
+    return section
 
 
 def _zenoh_section(p: Path, z: dict[str, Any]) -> dict[str, Any]:

@@ -45,11 +45,13 @@ at its own tare knows whether a reading is still net of that tare.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, Self
@@ -86,6 +88,7 @@ from drivers.errors import (
 from drivers.link.messages import ScaleState, WeightReading
 from drivers.scale.eds import TRANSMITTER_EDS
 from drivers.scale.profile import DEFAULT_PROFILE, ScaleCommand, ScaleProfile, WeightFrame
+from drivers.worker import Worker
 
 __all__ = ["PendingCommand", "ScaleConfig", "ScaleDriver", "ScaleLayout", "reading_state"]
 
@@ -252,32 +255,44 @@ class PendingCommand:
         self._has_ack = driver._layout is not None and driver._layout.tare is not None
         self.refusal: TareRefused | None = None
         """Set when the device refused the command (an SDO abort)."""
+        self.clearing = False
+        """A tare on a device without a tare acknowledge while a tare is active: the
+        driver clears it first, and sends the tare once a fresh reading is untared (the
+        tare bit off, then on)."""
 
-    def _acknowledged(self, wanted_tare: bool | None) -> bool:
-        """A new tare acknowledge with the wanted tare state (None: any) where the device
-        has one, else (tare) the tare bit cleared and set again after the command."""
+    def _acknowledged(self, reading: WeightReading, wanted_tare: bool | None) -> bool:
+        """A new tare acknowledge with the wanted tare state (None: any), received before
+        ``reading`` (so that the reading carries its tare identity), where the device has
+        one; else (tare) the tare bit cleared and set again after the command."""
         d = self._driver
         if self._has_ack:
             ack = d._last_ack
-            return d._acks > self._acks_before and ack is not None and (
-                wanted_tare is None or ack == wanted_tare)
+            return (d._acks > self._acks_before and reading.seq > d._ack_reading_seq
+                    and ack is not None and (wanted_tare is None or ack == wanted_tare))
         if self.command == ScaleCommand.SET_TARE:
-            return d._untared_seq > self._seq_before
+            # the bit was off at the command (or since), and is on in this fresh reading
+            return d._untared_seq >= self._seq_before
         return True
 
     def confirms(self, reading: WeightReading) -> bool:
         """``reading`` confirms the command (fresh, and as the module doc says)."""
         if self.refusal is not None or reading.seq <= self._seq_before:
             return False
+        if self.clearing:
+            if reading.usable and not reading.tared:  # off: now the tare itself
+                self.clearing = False
+                self._seq_before = reading.seq
+                self._driver._send_command(ScaleCommand.SET_TARE, self)
+            return False
         band = self._driver.config.zero_band_g
         if self.command == ScaleCommand.CLEAR_TARE:
-            return reading.usable and not reading.tared and self._acknowledged(False)
+            return reading.usable and not reading.tared and self._acknowledged(reading, False)
         if reading.state != ScaleState.OK or abs(reading.grams) > band:
             return False
         if self.command == ScaleCommand.SET_TARE:
-            return reading.tared and self._acknowledged(True)
+            return reading.tared and self._acknowledged(reading, True)
         frame = self._driver._latest_frame  # SET_ZERO: the at-zero bit of this frame
-        return frame is not None and frame.at_zero and self._acknowledged(None)
+        return frame is not None and frame.at_zero and self._acknowledged(reading, None)
 
     def confirmation(self) -> WeightReading | None:
         """The latest reading if it confirms the command (logged once), else None; raises
@@ -327,6 +342,13 @@ class ScaleDriver:
 
     ``stamp_ns()``: each reading's stamp, ns since the epoch (default the wall clock; a
     simulated cell stamps on its own time line); heartbeat loss is judged on it too.
+
+    ``serve_device()``: for a polled driver whose owner also runs the device (a simulated
+    cell): a context manager in which the device serves its frames by itself (the
+    emulated transmitter's ``background_service``). The driver enters it around its
+    blocking SDO exchanges — at connect, and when the device booted: it is configured
+    again within that poll, taking no time on the owner's clock. Without it, a polled
+    driver configures a booted device from a helper thread while the owner keeps polling.
     """
 
     def __init__(
@@ -337,8 +359,10 @@ class ScaleDriver:
         *,
         receive_thread: bool = True,
         stamp_ns: Callable[[], int] = time.time_ns,
+        serve_device: Callable[[], AbstractContextManager[object]] | None = None,
     ) -> None:
         self.config = config
+        self._serve_device = serve_device
         self.receive_thread = receive_thread
         self._stamp_ns = stamp_ns
         self.on_reading = on_reading
@@ -347,9 +371,11 @@ class ScaleDriver:
         self._net: Cia301Network | None = None
         self._node: canopen.RemoteNode | None = None
         self._od: ObjectDictionary | None = None
-        self._thread: threading.Thread | None = None
-        self._helper: threading.Thread | None = None
-        self._stop = threading.Event()
+        node = config.profile.node_id
+        self._rx = Worker(f"scale-driver-{node}", self._run)
+        self._helper = Worker(f"scale-configure-{node}", self._reconfigure)
+        self._configuring = threading.Event()
+        self._closing = threading.Event()
         self._cond = threading.Condition()
         self._latest: WeightReading | None = None
         self._latest_frame: WeightFrame | None = None
@@ -362,6 +388,7 @@ class ScaleDriver:
         self._last_tare_src: int | None = None
         self._acks = 0
         self._last_ack: bool | None = None  # tare active per the last acknowledge
+        self._ack_reading_seq = 0  # the reading seq when the last acknowledge came
         self._fault: EmcyFault | None = None
         self._sdo_pending: PendingCommand | None = None
         self._nmt = NmtTracker(config.profile.node_id, now_s=self._now_s)
@@ -401,16 +428,14 @@ class ScaleDriver:
         net.route(cob_id(EMCY_BASE, node_id), self._on_emcy)
         net.route(cob_id(SDO_TX_BASE, node_id), self._on_sdo_answer)
         self._last_frame_t = self._last_stale_t = time.monotonic()
-        self._stop.clear()
+        self._closing.clear()
         resources.track(self, "scale-driver", f"node {node_id}")
         try:
             if self.receive_thread:
-                self._thread = threading.Thread(target=self._run, name="scale-driver",
-                                                daemon=True)
-                self._thread.start()
+                self._rx.start()
                 self._set_layout(self._configure())
             else:
-                with net.background():
+                with self._serving():
                     self._set_layout(self._configure())
                 self._polling = True
             if cfg.send_nmt_start:
@@ -421,6 +446,17 @@ class ScaleDriver:
         self._nmt.arm(cfg.heartbeat_ms / 1000)
         return self
 
+    @contextlib.contextmanager
+    def _serving(self) -> Iterator[None]:
+        """Polled: around a blocking SDO exchange, this driver's receive thread and (the
+        owner's ``serve_device``) the device's."""
+        assert self._net is not None
+        with contextlib.ExitStack() as stack:
+            if self._serve_device is not None:
+                stack.enter_context(self._serve_device())
+            stack.enter_context(self._net.background())
+            yield
+
     def _load_od(self) -> ObjectDictionary:
         eds = self.config.eds
         try:
@@ -430,12 +466,9 @@ class ScaleDriver:
 
     def close(self) -> None:
         self._polling = False
-        self._stop.set()
-        for name in ("_thread", "_helper"):
-            thread = getattr(self, name)
-            if thread is not None and thread is not threading.current_thread():
-                thread.join(timeout=5.0)
-            setattr(self, name, None)
+        self._closing.set()
+        self._rx.stop()
+        self._helper.stop()
         if self._net is not None:
             self._net.close()
             self._net = None
@@ -480,8 +513,7 @@ class ScaleDriver:
             raise ScaleConfigError(f"reading {what} 0x{index:04X}sub{sub}: the device "
                                    f"aborted: {exc}") from exc
         except SdoError as exc:
-            raise ScaleError(f"reading {what} 0x{index:04X}sub{sub} from scale node "
-                             f"{self.config.profile.node_id}: {exc}") from exc
+            raise self._no_answer(f"reading {what} 0x{index:04X}sub{sub}", exc) from exc
 
     def _write(self, index: int, sub: int, value: int, what: str) -> None:
         assert self._node is not None
@@ -498,8 +530,12 @@ class ScaleDriver:
             raise ScaleConfigError(f"writing {what} 0x{index:04X}sub{sub} = {value:#x}: the "
                                    f"device refused: {exc}") from exc
         except SdoError as exc:
-            raise ScaleError(f"writing {what} 0x{index:04X}sub{sub} to scale node "
-                             f"{self.config.profile.node_id}: {exc}") from exc
+            raise self._no_answer(f"writing {what} 0x{index:04X}sub{sub}", exc) from exc
+
+    def _no_answer(self, what: str, exc: SdoError) -> ScaleError:
+        return ScaleError(
+            f"scale node {self.config.profile.node_id} did not answer SDO ({what}: {exc}): "
+            "not on the bus, another node id or bitrate, or not powered")
 
     def _wanted_mapping(self) -> list[int]:
         cfg, o = self.config, self.config.profile.objects
@@ -733,12 +769,13 @@ class ScaleDriver:
         assert self._net is not None
         bus, net = self._bus, self._net
         stale_after = cfg.period_s * cfg.stale_periods
-        while not self._stop.is_set():
+        stop = self._rx.stop_event
+        while not stop.is_set():
             try:
                 msg = bus.recv(timeout=cfg.period_s)
             except can.CanError as exc:
                 self._emit(self._last_grams(), ScaleState.BUS_ERROR, None, f"CanError: {exc}")
-                self._stop.wait(cfg.period_s)
+                stop.wait(cfg.period_s)
                 continue
             now = time.monotonic()
             if msg is not None and msg.arbitration_id == self._weight_id:
@@ -893,29 +930,37 @@ class ScaleDriver:
                         self.config.profile.node_id)
             self._send_nmt_logged(NmtCommand.START)
             return
-        if self._helper is not None and self._helper.is_alive():
+        if self._configuring.is_set():
             logger.warning("scale node %d booted again while being configured",
                            self.config.profile.node_id)
             return
         self._weight_id = -1  # its frames wait for the verified layout
-        self._helper = threading.Thread(target=self._reconfigure, name="scale-configure",
-                                        daemon=True)
+        self._configuring.set()
+        if not self.receive_thread and self._serve_device is not None:
+            # The owner serves its device on demand: configure now, in the poll, taking no
+            # time on the owner's clock (a simulated cell stays deterministic).
+            with self._serving():
+                self._reconfigure()
+            return
+        self._helper.stop()  # (the last one's thread, finished: joined)
         self._helper.start()
 
     def _reconfigure(self) -> None:
         node = self.config.profile.node_id
         try:
             self._set_layout(self._configure())
-            if not self._stop.is_set():
+            if not self._closing.is_set():
                 self._send_nmt(NmtCommand.START)
                 logger.info("scale node %d booted: configured and NMT start sent again", node)
         except ScaleError as exc:
-            if self._stop.is_set():
+            if self._closing.is_set():
                 return
             logger.error("scale node %d: configuring it after its boot-up failed: %s", node,
                          exc)
             self._emit(self._last_grams(), ScaleState.NOT_OPERATIONAL, None,
                        f"configuring the transmitter after its boot-up failed: {exc}")
+        finally:
+            self._configuring.clear()
 
     def _on_emcy(self, msg: can.Message) -> None:
         """An EMCY: a typed fault until the device's error-reset EMCY."""
@@ -952,19 +997,23 @@ class ScaleDriver:
             counter = values[layout.tare_counter_pos]
             last, self._last_tare_src = self._last_tare_src, counter
             changes = 1 if last is None else (counter - last) % 256 or 1
-        with self._cond:
-            self._acks += 1
-            self._last_ack = tare_active
         tare_g = values[layout.tare_value_pos] / (
             1.0 if layout.tare.entries[layout.tare_value_pos].is_float else layout.divisor)
         self._tare_changed(changes, f"tare {tare_g:.2f} g, "
                                     f"tare {'active' if tare_active else 'clear'}, "
-                                    f"device counter {counter}")
+                                    f"device counter {counter}", ack=tare_active)
 
-    def _tare_changed(self, changes: int, why: str) -> None:
+    def _tare_changed(self, changes: int, why: str, ack: bool | None = None) -> None:
+        """The tare identity moves on by ``changes``; ``ack``: this is the device's
+        acknowledge, saying the tare is active (True) or not (False). One lock: a waiter
+        never sees the acknowledge without the identity it brings."""
         with self._cond:
             self._tare_seq += changes
             seq = self._tare_seq
+            if ack is not None:
+                self._acks += 1
+                self._last_ack = ack
+                self._ack_reading_seq = self._seq
         logger.info("scale node %d: tare changed (%s): tare identity now %d",
                     self.config.profile.node_id, why, seq)
 
@@ -1040,8 +1089,23 @@ class ScaleDriver:
         if layout is None:
             raise NotConnected("ScaleDriver: call connect() first")
         pending = PendingCommand(self, command)
+        if command == ScaleCommand.SET_TARE and layout.tare is None and last is not None \
+                and last.tared:
+            pending.clearing = True
+            logger.info("scale node %d: no tare acknowledge on this device: clearing the "
+                        "active tare first, so that the tare bit goes off, then on",
+                        self.config.profile.node_id)
+            self._send_command(ScaleCommand.CLEAR_TARE, pending)
+        else:
+            self._send_command(command, pending)
+        return pending
+
+    def _send_command(self, command: ScaleCommand, pending: PendingCommand) -> None:
+        """The SDO tare command where the EDS has one (answered in the receive path: no
+        blocking, a polled owner keeps ticking), else the RPDO command frame."""
+        layout = self._layout
+        assert layout is not None
         if layout.sdo_tare and self.config.sdo_tare:
-            # Answered in the receive path (no blocking: a polled owner keeps ticking).
             self._sdo_pending = pending
             self._send(cob_id(SDO_RX_BASE, self.config.profile.node_id),
                        expedited_download(self.config.profile.objects.tare_command, 0,
@@ -1050,7 +1114,6 @@ class ScaleDriver:
             frame = self._latest_frame
             channel = frame.channel if frame is not None else 0
             self._send(layout.command_cob_id, bytes([channel & 0xFF, int(command)]))
-        return pending
 
     def _refused(self, message: str) -> TareRefused:
         logger.warning("scale node %d: %s", self.config.profile.node_id, message)

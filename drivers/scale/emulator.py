@@ -115,6 +115,7 @@ __all__ = [
     "ScaleReading",
     "Status",
     "TransmitterConfig",
+    "driver_scale_config",
 ]
 
 logger = logging.getLogger(__name__)
@@ -228,6 +229,14 @@ _SLOTS = {(OD_NET_COUNTS, 0): 0, (OD_STATUS, 0): 1, (OD_CHANNEL, 0): 2,
 _COUNTING_DRIVER = "frame_counter" not in {f.name for f in dataclasses.fields(ScaleConfig)}
 
 
+def driver_scale_config(**settings: Any) -> ScaleConfig:
+    """The driver's ScaleConfig of those ``settings`` it has. TRANSITIONAL (issue 14): the
+    driver before it has no ``eds`` or ``frame_counter``; the EDS-reading one takes them
+    (then this is ``ScaleConfig(**settings)``)."""
+    names = {f.name for f in dataclasses.fields(ScaleConfig)}
+    return ScaleConfig(**{k: v for k, v in settings.items() if k in names})
+
+
 def _check(name: str, value: float, *, positive: bool) -> None:
     if (not isinstance(value, int | float) or not math.isfinite(value)
             or value < 0 or (positive and value == 0)):
@@ -337,8 +346,9 @@ class TransmitterConfig:
         frame period, derived here so that neither side states them twice."""
         if self.interface is None:
             raise ScaleConfigError("interface=None: this transmitter sends on no bus")
-        derived = ScaleConfig(interface=self.interface, channel=self.can_channel,
-                              profile=self.profile, period_s=self.period_s)
+        derived = driver_scale_config(interface=self.interface, channel=self.can_channel,
+                                      profile=self.profile, period_s=self.period_s,
+                                      eds=self.eds, frame_counter=self.frame_counter)
         return dataclasses.replace(derived, **overrides)
 
     @property
@@ -412,6 +422,7 @@ class EmulatedTransmitter:
         self._rng = rng if rng is not None else np.random.default_rng(0)
         self._bus: can.BusABC | None = None
         self._lock = threading.RLock()
+        self._operational = threading.Event()
         self._worker = Worker(f"emulated-scale-{config.can_channel}", self._run)
         self._service = Worker(f"emulated-scale-sdo-{config.can_channel}", self._serve_loop)
         self.node = canopen.LocalNode(config.node_id, str(config.eds))
@@ -585,6 +596,9 @@ class EmulatedTransmitter:
             """True: send no frames at all (the driver must report STALE)."""
             self.skip_next = 0
             """Skip this many frame-counter values (seen only when 0x2106 is mapped)."""
+            self.node_guarding = True
+            """False: node-guarding requests go unanswered (no error control at all while
+            the heartbeat is off)."""
             self.drop_commands: int | bool = 0
             """Command frames to receive and not obey (True: all of them)."""
             self.commands: list[Command] = []
@@ -617,7 +631,8 @@ class EmulatedTransmitter:
         self._pending_apply = None
         self._sync_count = 0
         self._guard_toggle = 0
-        self._nmt = NmtState.OPERATIONAL if self.config.autostart else NmtState.PRE_OPERATIONAL
+        self._set_nmt(NmtState.OPERATIONAL if self.config.autostart
+                      else NmtState.PRE_OPERATIONAL)
         self.boots = getattr(self, "boots", -1) + 1
         """Boots since construction (power-ups and NMT resets)."""
         if self._bus is not None:
@@ -683,7 +698,7 @@ class EmulatedTransmitter:
         """The device drops to pre-operational on its own: no PDOs until a new NMT start."""
         with self._lock:
             logger.info("emulated scale node %d: pre-operational on its own", self.node_id)
-            self._nmt = NmtState.PRE_OPERATIONAL
+            self._set_nmt(NmtState.PRE_OPERATIONAL)
 
     @contextlib.contextmanager
     def background_service(self) -> Iterator[None]:
@@ -712,6 +727,18 @@ class EmulatedTransmitter:
                     self._handle(msg)
 
     # -- NMT state -------------------------------------------------------------------------
+    def _set_nmt(self, state: NmtState) -> None:
+        self._nmt = state
+        if state == NmtState.OPERATIONAL:
+            self._operational.set()
+        else:
+            self._operational.clear()
+
+    def wait_operational(self, timeout_s: float) -> bool:
+        """Block until the node is NMT operational (True) or ``timeout_s`` passes: for an
+        owner whose driver restarts the node from another thread."""
+        return self._operational.wait(timeout_s)
+
     @property
     def profile(self) -> ScaleProfile:
         """The reader's profile at power-on (:attr:`TransmitterConfig.profile`)."""
@@ -728,7 +755,7 @@ class EmulatedTransmitter:
 
     @streaming.setter
     def streaming(self, on: bool) -> None:
-        self._nmt = NmtState.OPERATIONAL if on else NmtState.PRE_OPERATIONAL
+        self._set_nmt(NmtState.OPERATIONAL if on else NmtState.PRE_OPERATIONAL)
 
     # -- inputs --------------------------------------------------------------------------
     def add_sample(self, grams: float) -> None:
@@ -865,11 +892,11 @@ class EmulatedTransmitter:
             return
         cmd = data[0]
         if cmd == _NMT_START:
-            self._nmt = NmtState.OPERATIONAL
+            self._set_nmt(NmtState.OPERATIONAL)
         elif cmd == _NMT_STOP:
-            self._nmt = NmtState.STOPPED
+            self._set_nmt(NmtState.STOPPED)
         elif cmd == _NMT_PRE_OP:
-            self._nmt = NmtState.PRE_OPERATIONAL
+            self._set_nmt(NmtState.PRE_OPERATIONAL)
         elif cmd == _NMT_RESET_NODE:
             logger.info("emulated scale node %d: NMT reset node", self.node_id)
             self._boot(full=True)
@@ -926,7 +953,8 @@ class EmulatedTransmitter:
     def _handle(self, msg: can.Message) -> None:
         """One received frame: to canopen's dispatch (our subscriptions above)."""
         if msg.is_remote_frame:
-            if msg.arbitration_id == self.heartbeat_cob_id and self._bus is not None:
+            if (msg.arbitration_id == self.heartbeat_cob_id and self._bus is not None
+                    and self.node_guarding):
                 self._send_raw(self.heartbeat_cob_id,
                                bytes([self._guard_toggle | self._nmt]))
                 self._guard_toggle ^= GUARD_TOGGLE

@@ -62,7 +62,7 @@ class TurntableConfig:
     channel: str | int | None = None
     bitrate: int | None = None
     node_id: int = 5
-    eds: str | None = None
+    eds: str | Path | None = None
     zero_offset_rad: float = 0.0
     velocity_increments_per_unit: float = 1.0
     heartbeat_ms: int | None = None
