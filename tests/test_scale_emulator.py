@@ -71,7 +71,7 @@ def _tx(channel: str, **overrides: Any) -> EmulatedTransmitter:
     """A transmitter ticked by hand (``with`` opens and closes it), with the contract's
     default mapping (the PC6D's zero byte, no frame counter) unless told otherwise."""
     return EmulatedTransmitter(TransmitterConfig.exact(
-        can_channel=channel, **{"frame_counter": False, **overrides}))
+        can_channel=channel, **overrides))
 
 
 def _drain(bus: can.BusABC) -> list[can.Message]:

@@ -545,12 +545,9 @@ class Doctor:
         """The transmitter: found over SDO, its NMT state, its frames (through the
         driver), its mapping read back, and with ``--tare`` a tare round trip. Without
         the device the rest is skipped; each other check fails alone."""
-        from drivers.scale.eds import TRANSMITTER_EDS
-
         cfg = self.rc.scale_config()
         where = f"{cfg.interface or 'python-can default'}:{cfg.channel or ''}"
-        # The driver before issue 14 has no eds setting: the emulated transmitter's then.
-        eds = Path(getattr(cfg, "eds", TRANSMITTER_EDS))
+        eds = Path(cfg.eds)
         try:
             probe = _ScaleProbe(cfg.can_kwargs(), cfg.profile.node_id, eds,
                                 min(self.args.timeout, SCALE_SDO_TIMEOUT_S))
@@ -685,9 +682,8 @@ class Doctor:
                            fix="the transmitter's SDO server (scale check)"))
             return
         objects = [entry >> 16 for entry in mapping]
-        weight_obj = 0x6403 if getattr(cfg, "weight", "counts") == "real32" else 0x2100
-        # The driver before issue 14 has no frame_counter setting: it reads one always.
-        counter = bool(getattr(cfg, "frame_counter", True))
+        weight_obj = 0x6403 if cfg.weight == "real32" else 0x2100
+        counter = cfg.frame_counter
         period_ms = round(cfg.period_s * 1000.0)
         data = {"mapping": [f"0x{e:08X}" for e in mapping], "cob_id": f"0x{cob:08X}",
                 "transmission_type": transmission, "event_timer_ms": timer_ms}

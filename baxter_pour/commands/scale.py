@@ -21,11 +21,7 @@ from drivers.link.messages import ScaleState, WeightReading
 from drivers.link.session import LinkSession
 from drivers.scale.driver import ScaleConfig
 from drivers.scale.eds import PC6D_EDS, TRANSMITTER_EDS, check_eds
-from drivers.scale.emulator import (
-    EmulatedTransmitter,
-    TransmitterConfig,
-    driver_scale_config,
-)
+from drivers.scale.emulator import EmulatedTransmitter, TransmitterConfig
 from drivers.scale.node import ScaleNode
 from drivers.scale.profile import ScaleProfile
 
@@ -71,7 +67,7 @@ def scale_config(args: argparse.Namespace) -> tuple[ScaleConfig, TransmitterConf
             check_eds(eds)
         except ScaleConfigError as exc:
             raise CommandError(f"--eds {eds}: {exc}") from exc
-        return driver_scale_config(
+        return ScaleConfig(
             interface=args.interface, channel=args.channel, bitrate=args.bitrate,
             profile=ScaleProfile(node_id=args.node_id), period_s=args.period, eds=eds), None
     if args.interface != "virtual":

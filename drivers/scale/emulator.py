@@ -115,7 +115,6 @@ __all__ = [
     "ScaleReading",
     "Status",
     "TransmitterConfig",
-    "driver_scale_config",
 ]
 
 logger = logging.getLogger(__name__)
@@ -222,21 +221,6 @@ _SLOTS = {(OD_NET_COUNTS, 0): 0, (OD_STATUS, 0): 1, (OD_CHANNEL, 0): 2,
           (OD_FRAME_COUNTER, 0): 6, (OD_NET_REAL32, 0): 7}
 
 
-#: TRANSITIONAL (issue 14, remove when the EDS-reading driver lands): the driver before it
-#: reads TPDO1's last byte as a frame counter and has no ``frame_counter`` setting; with it
-#: the emulator maps its optional frame counter by default so that driver reads it. With
-#: the new driver this is False: the contract's default mapping has the PC6D's zero byte.
-_COUNTING_DRIVER = "frame_counter" not in {f.name for f in dataclasses.fields(ScaleConfig)}
-
-
-def driver_scale_config(**settings: Any) -> ScaleConfig:
-    """The driver's ScaleConfig of those ``settings`` it has. TRANSITIONAL (issue 14): the
-    driver before it has no ``eds`` or ``frame_counter``; the EDS-reading one takes them
-    (then this is ``ScaleConfig(**settings)``)."""
-    names = {f.name for f in dataclasses.fields(ScaleConfig)}
-    return ScaleConfig(**{k: v for k, v in settings.items() if k in names})
-
-
 def _check(name: str, value: float, *, positive: bool) -> None:
     if (not isinstance(value, int | float) or not math.isfinite(value)
             or value < 0 or (positive and value == 0)):
@@ -281,7 +265,7 @@ class TransmitterConfig:
     node_id: int = 1
     eds: Path = TRANSMITTER_EDS
     decimals: int = 2
-    frame_counter: bool = _COUNTING_DRIVER
+    frame_counter: bool = False
     heartbeat_ms: int = 0
     channel_number: int = 0
     interface: Literal["virtual", "socketcan"] | None = "virtual"
@@ -346,9 +330,9 @@ class TransmitterConfig:
         frame period, derived here so that neither side states them twice."""
         if self.interface is None:
             raise ScaleConfigError("interface=None: this transmitter sends on no bus")
-        derived = driver_scale_config(interface=self.interface, channel=self.can_channel,
-                                      profile=self.profile, period_s=self.period_s,
-                                      eds=self.eds, frame_counter=self.frame_counter)
+        derived = ScaleConfig(interface=self.interface, channel=self.can_channel,
+                              profile=self.profile, period_s=self.period_s,
+                              eds=self.eds, frame_counter=self.frame_counter)
         return dataclasses.replace(derived, **overrides)
 
     @property
