@@ -14,8 +14,10 @@ import uuid
 import can
 import numpy as np
 import pytest
+from scale_frames import command_frame, nmt_frame
 
-from drivers.scale.profile import NmtCommand, ScaleCommand, encode_command, encode_nmt
+from drivers.cia301 import NmtCommand
+from drivers.scale.profile import ScaleCommand
 from sim.config import NoiseConfig, ScaleConfig, SimConfig
 from sim.outcome import PourOutcome
 from sim.pour import PourSim
@@ -47,7 +49,7 @@ def _assert_same_pour(got: PourOutcome, want: PourOutcome) -> None:
 
 def _start_streaming(bus: can.BusABC, sim: PourSim) -> None:
     """The driver's part: an NMT start, so that weight frames go out on the bus."""
-    bus.send(encode_nmt(NmtCommand.START, profile=sim.scale.profile))
+    bus.send(nmt_frame(NmtCommand.START, sim.scale.node_id))
 
 
 @pytest.mark.parametrize("k", range(len(_TILTS)))
@@ -90,7 +92,7 @@ def test_a_reset_in_the_middle_of_a_pour_leaves_nothing_of_it_behind() -> None:
             sim.step(0.01)
             k += 1
         assert not sim.state().holding
-        bus.send(encode_command(ScaleCommand.CLEAR_TARE, profile=sim.scale.profile))
+        bus.send(command_frame(ScaleCommand.CLEAR_TARE, sim.scale.node_id))
         sim.scale.stable = False
         sim.scale.silent = True
         sim.scale.skip_next = 2

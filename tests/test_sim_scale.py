@@ -1,4 +1,4 @@
-"""The emulated scale: real CAN frames that the profile's decoder reads unchanged."""
+"""The emulated scale: real CAN frames, read with the layout the transmitter's EDS maps."""
 
 from __future__ import annotations
 
@@ -7,20 +7,19 @@ from collections.abc import Iterator
 
 import can
 import pytest
+from scale_frames import (
+    command_frame,
+    decode_tpdo1,
+    heartbeat_state,
+    nmt_frame,
+    tpdo1_codec,
+)
 
+from drivers.cia301 import NmtCommand, NmtState
 from drivers.link.messages import ScaleState, WeightReading
 from drivers.resources import track, untrack
 from drivers.scale.driver import ScaleDriver
-from drivers.scale.profile import (
-    NmtCommand,
-    NmtState,
-    ScaleCommand,
-    ScaleProfile,
-    decode_heartbeat,
-    decode_weight,
-    encode_command,
-    encode_nmt,
-)
+from drivers.scale.profile import ScaleCommand
 from sim.config import ScaleConfig, SimConfig
 from sim.pour import PourSim
 from sim.synthetic import synthetic_pour_plan
@@ -51,15 +50,16 @@ def test_frames_decode_to_the_simulated_weight_within_noise(listener: can.BusABC
     cfg = SimConfig(scale=ScaleConfig(can_channel=_CHANNEL, rate_hz=50.0, noise_std_g=0.2,
                                       frame_counter=True))  # to count lost frames
     plan = synthetic_pour_plan(cfg, TiltParams(1.8, 1.0, 1.0, 2.0, 1.0))
-    profile = ScaleProfile(node_id=cfg.scale.node_id)
+    node = cfg.scale.node_id
+    counting = tpdo1_codec(frame_counter=True)
     with PourSim(cfg, seed=1) as sim:
         _drain(listener)
-        listener.send(encode_nmt(NmtCommand.START, profile=profile))
+        listener.send(nmt_frame(NmtCommand.START, node))
         outcome = sim.run(plan)
-        frames = [decode_weight(m, profile) for m in _drain(listener)]
+        frames = [decode_tpdo1(m, node, codec=counting) for m in _drain(listener)]
         state = sim.state()
     assert len(frames) == pytest.approx(outcome.duration_s * 50.0, abs=3)
-    seqs = [f.seq for f in frames]
+    seqs = [f.last for f in frames]
     assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(seqs))
     last = frames[-1]
     assert last.tare_active
@@ -72,21 +72,21 @@ def test_frames_decode_to_the_simulated_weight_within_noise(listener: can.BusABC
 
 def test_tare_and_zero_commands_over_can(listener: can.BusABC) -> None:
     cfg = SimConfig(scale=ScaleConfig(can_channel=_CHANNEL, tare_on_open=False))
-    profile = ScaleProfile(node_id=cfg.scale.node_id)
+    node = cfg.scale.node_id
     with PourSim(cfg) as sim:
-        listener.send(encode_nmt(NmtCommand.START, profile=profile))
+        listener.send(nmt_frame(NmtCommand.START, node))
         sim.step(0.5)
-        gross = decode_weight(_drain(listener)[-1], profile)
+        gross = decode_tpdo1(_drain(listener)[-1], node)
         assert not gross.tare_active
         assert gross.grams == pytest.approx(cfg.cell.cup_mass_kg * 1000.0, abs=0.5)
-        listener.send(encode_command(ScaleCommand.SET_TARE, profile=profile))
+        listener.send(command_frame(ScaleCommand.SET_TARE, node))
         sim.step(0.1)
-        net = decode_weight(_drain(listener)[-1], profile)
+        net = decode_tpdo1(_drain(listener)[-1], node)
         assert net.tare_active
         assert net.grams == pytest.approx(0.0, abs=0.3)
-        listener.send(encode_command(ScaleCommand.CLEAR_TARE, profile=profile))
+        listener.send(command_frame(ScaleCommand.CLEAR_TARE, node))
         sim.step(0.1)
-        back = decode_weight(_drain(listener)[-1], profile)
+        back = decode_tpdo1(_drain(listener)[-1], node)
         assert not back.tare_active
         assert back.grams == pytest.approx(gross.grams, abs=0.5)
 
@@ -95,19 +95,19 @@ def test_the_scale_boots_pre_operational_until_started(listener: can.BusABC) -> 
     """CiA 301: a boot-up frame, then no weight frames until an NMT start; a reset of the
     sim reboots the transmitter (boot-up again, pre-operational again)."""
     cfg = SimConfig(scale=ScaleConfig(can_channel=_CHANNEL, frame_counter=False))
-    profile = cfg.scale.profile
+    node = cfg.scale.node_id
     with PourSim(cfg) as sim:
         sim.step(0.2)
         boot = _drain(listener)
-        assert [decode_heartbeat(m, profile) for m in boot] == [NmtState.BOOT_UP]
-        listener.send(encode_nmt(NmtCommand.START, profile=profile))
+        assert [heartbeat_state(m, node) for m in boot] == [NmtState.BOOT_UP]
+        listener.send(nmt_frame(NmtCommand.START, node))
         sim.step(0.2)
-        frames = [decode_weight(m, profile) for m in _drain(listener)]
+        frames = [decode_tpdo1(m, node) for m in _drain(listener)]
         assert len(frames) == pytest.approx(0.2 * cfg.scale.rate_hz, abs=1)
-        assert {f.seq for f in frames} == {0}  # the PC6D's zero byte: no frame counter
+        assert {f.last for f in frames} == {0}  # the PC6D's zero byte: no frame counter
         sim.reset()
         sim.step(0.2)
-        assert [decode_heartbeat(m, profile) for m in _drain(listener)] == [NmtState.BOOT_UP]
+        assert [heartbeat_state(m, node) for m in _drain(listener)] == [NmtState.BOOT_UP]
 
 
 def test_a_bus_that_cannot_open_is_a_clear_sim_error() -> None:

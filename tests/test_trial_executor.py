@@ -10,14 +10,15 @@ from collections.abc import Sequence
 
 import can
 import pytest
+from scale_frames import nmt_frame
 
 from baxter_pour.cell import SimCell
 from baxter_pour.trial import RETARED, ExecutorConfig, TrialExecutor, TrialStatus
 from drivers.arm.kinematic import KinematicArm
 from drivers.arm.watchdog import WatchdogConfig
+from drivers.cia301 import NmtCommand
 from drivers.errors import ArmError, JumpTooLarge, LimitViolation, TareRefused
 from drivers.link.messages import ArmStatus, JointState, ScaleState, WeightReading
-from drivers.scale.profile import NmtCommand, ScaleProfile, encode_nmt
 from trajectories.cell import CellGeometry
 from trajectories.plan import plan_pour
 from trajectories.tilt import TiltParams
@@ -263,7 +264,7 @@ def test_sim_scale_stopped_over_can_mid_pour_aborts_as_stale() -> None:
         try:
             def stop_scale(k: int, _st: JointState) -> None:
                 if k == 120:  # the standard NMT stop: the transmitter goes silent
-                    bus.send(encode_nmt(NmtCommand.STOP, profile=ScaleProfile(node_id=1)))
+                    bus.send(nmt_frame(NmtCommand.STOP, 1))
 
             cell.on_step = stop_scale
             out = cell.run_trial(SHORT)
