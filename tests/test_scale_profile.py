@@ -1,162 +1,80 @@
-"""The CAN scale frame profile: golden frames, round trips, and a decoder that never crashes."""
+"""The CAN scale profile (what the EDS cannot say) and the PC6D's frames: golden TPDO1
+frames decoded with the layout the EDS maps (cia301's PdoCodec), the status bits, the
+profile's validation, and frames that deep-copy exactly over the virtual bus."""
 
 from __future__ import annotations
 
-import contextlib
 import copy
 
 import can
 import pytest
-from hypothesis import given
-from hypothesis import strategies as st
+from scale_frames import command_frame, decode_tpdo1, nmt_frame, tpdo1_codec
 
-from drivers.scale.profile import (
-    DEFAULT_PROFILE,
-    FrameError,
-    NmtCommand,
-    ScaleCommand,
-    ScaleProfile,
-    StatusBits,
-    decode_command,
-    decode_nmt,
-    decode_weight,
-    encode_command,
-    encode_nmt,
-    encode_weight,
-)
+from drivers.cia301 import CanFrame, NmtCommand
+from drivers.errors import FrameError
+from drivers.scale.eds import PC6D_EDS
+from drivers.scale.profile import ScaleCommand, ScaleObjects, ScaleProfile, StatusBits
+
+_BITS = StatusBits()
 
 
-def test_golden_weight_frame_default_profile() -> None:
-    # 123.45 g = 12345 counts = 0x00003039, status stable|tare = 0x0030, channel 0, seq 7.
-    msg = encode_weight(123.45, status=0x0030, seq=7)
-    assert msg.arbitration_id == 0x181
-    assert not msg.is_extended_id
-    assert bytes(msg.data) == bytes.fromhex("39300000" "3000" "00" "07")
-    frame = decode_weight(msg)
-    assert frame.counts == 12345
+def test_golden_weight_frame_default_mapping() -> None:
+    # 123.45 g = 12345 counts = 0x00003039, status stable|tare = 0x0030, channel 0, the
+    # PC6D's zero byte: the EDS's default TPDO1 mapping is its 8 bytes.
+    codec = tpdo1_codec()
+    data = codec.encode(12345, 0x0030, 0, 0)
+    assert data == bytes.fromhex("39300000" "3000" "00" "00")
+    assert tpdo1_codec(PC6D_EDS).encode(12345, 0x0030, 0, 0) == data
+    frame = decode_tpdo1(can.Message(arbitration_id=0x181, is_extended_id=False, data=data), 1)
     assert frame.grams == pytest.approx(123.45)
     assert frame.stable
     assert frame.tare_active
-    assert not (frame.overload)
-    assert not (frame.underload)
-    assert not (frame.invalid)
-    assert not (frame.at_zero)
-    assert frame.seq == 7
+    assert not frame.status & (_BITS.overload | _BITS.underload | _BITS.invalid | _BITS.at_zero)
+    assert frame.last == 0
 
 
 def test_golden_negative_weight_and_fault_bits() -> None:
-    # -1.00 g = -100 counts; underload | invalid | cold start.
+    # -1.00 g = -100 counts; underload | invalid | cold start; channel 2; the optional
+    # frame counter mapped in the last byte.
     data = bytes.fromhex("9cffffff" "8180" "02" "ff")
-    frame = decode_weight(can.Message(arbitration_id=0x181, is_extended_id=False, data=data))
-    assert frame.counts == -100
+    frame = decode_tpdo1(can.Message(arbitration_id=0x181, is_extended_id=False, data=data), 1,
+                         codec=tpdo1_codec(frame_counter=True))
     assert frame.grams == pytest.approx(-1.0)
-    assert frame.underload
-    assert frame.invalid
-    assert frame.cold_start
+    assert frame.status & _BITS.underload
+    assert frame.status & _BITS.invalid
+    assert frame.status & _BITS.cold_start
     assert not frame.stable
     assert frame.channel == 2
-    assert frame.seq == 255
+    assert frame.last == 255
 
 
-def test_golden_command_and_nmt_frames() -> None:
-    tare = encode_command(ScaleCommand.SET_TARE)
-    assert (tare.arbitration_id, bytes(tare.data)) == (0x201, b"\x00\x08")
-    assert decode_command(tare).command is ScaleCommand.SET_TARE
-    zero = encode_command(ScaleCommand.SET_ZERO, profile=ScaleProfile(node_id=5))
-    assert (zero.arbitration_id, bytes(zero.data)) == (0x205, b"\x00\x02")
-    clear = encode_command(ScaleCommand.CLEAR_TARE, channel=1)
-    assert bytes(clear.data) == b"\x01\x04"
-    start = encode_nmt(NmtCommand.START)
-    assert (start.arbitration_id, bytes(start.data)) == (0x000, b"\x01\x01")
-    assert decode_nmt(start).addresses(1)
-    assert decode_nmt(encode_nmt(NmtCommand.STOP, node_id=0)).addresses(42)
-
-
-def test_every_parameter_is_configurable() -> None:
+def test_every_status_bit_is_configurable() -> None:
     bits = StatusBits(stable=0x0100, overload=0x0004)
-    profile = ScaleProfile(
-        node_id=9, counts_per_gram=10.0, byteorder="big", weight_base=0x280, status_bits=bits
-    )
-    msg = encode_weight(12.3, status=bits.word(stable=True), seq=1, profile=profile)
-    assert msg.arbitration_id == 0x289
-    assert bytes(msg.data) == bytes.fromhex("0000007b" "0100" "00" "01")
-    frame = decode_weight(msg, profile)
-    assert frame.stable
-    assert not frame.overload
-    assert frame.grams == pytest.approx(12.3)
-    with pytest.raises(FrameError, match="0x289"):
-        decode_weight(msg)  # default profile expects 0x181
+    assert bits.word(stable=True) == 0x0100
+    assert bits.word(overload=True, tare_active=True) == 0x0004 | 0x0020
+    assert ScaleProfile(node_id=9, status_bits=bits).status_bits.stable == 0x0100
+    with pytest.raises(FrameError, match="stable=65536"):
+        StatusBits(stable=0x10000)
 
 
-@pytest.mark.parametrize(
-    ("msg", "match"),
-    [
-        (can.Message(arbitration_id=0x181, is_extended_id=False, data=b"\x00" * 7), "7 data bytes"),
-        (can.Message(arbitration_id=0x182, is_extended_id=False, data=b"\x00" * 8), "0x182"),
-        (can.Message(arbitration_id=0x181, is_extended_id=True, data=b"\x00" * 8), "extended"),
-        (can.Message(arbitration_id=0x181, is_extended_id=False, is_remote_frame=True), "remote"),
-    ],
-)
-def test_malformed_weight_frames_are_typed_errors(msg: can.Message, match: str) -> None:
-    with pytest.raises(FrameError, match=match):
-        decode_weight(msg)
-
-
-def test_encoder_rejects_unrepresentable_values() -> None:
-    with pytest.raises(FrameError, match="int32"):
-        encode_weight(3e7, status=0, seq=0)
-    with pytest.raises(FrameError, match="finite"):
-        encode_weight(float("nan"), status=0, seq=0)
-    with pytest.raises(FrameError, match="seq=256"):
-        encode_weight(1.0, status=0, seq=256)
+def test_the_profile_rejects_what_is_not_a_node_or_an_object() -> None:
     with pytest.raises(FrameError, match="node_id"):
         ScaleProfile(node_id=0)
-    with pytest.raises(FrameError, match="unknown command byte 0x09"):
-        decode_command(can.Message(arbitration_id=0x201, is_extended_id=False, data=b"\x00\x09"))
-
-
-@given(
-    grams=st.floats(-20_000_000, 20_000_000, allow_nan=False),
-    status=st.integers(0, 0xFFFF),
-    seq=st.integers(0, 255),
-    channel=st.integers(0, 255),
-    big=st.booleans(),
-)
-def test_weight_round_trip(grams: float, status: int, seq: int, channel: int, big: bool) -> None:
-    profile = ScaleProfile(byteorder="big") if big else DEFAULT_PROFILE
-    frame = decode_weight(
-        encode_weight(grams, status=status, seq=seq, channel=channel, profile=profile), profile
-    )
-    assert abs(frame.grams - grams) <= 0.5 / profile.counts_per_gram + 1e-9
-    assert (frame.status, frame.seq, frame.channel) == (status, seq, channel)
-
-
-@given(
-    arbitration_id=st.integers(0, 0x7FF),
-    data=st.binary(max_size=8),
-    extended=st.booleans(),
-    remote=st.booleans(),
-)
-def test_no_byte_sequence_crashes_the_decoders(
-    arbitration_id: int, data: bytes, extended: bool, remote: bool
-) -> None:
-    msg = can.Message(
-        arbitration_id=arbitration_id,
-        is_extended_id=extended,
-        is_remote_frame=remote,
-        data=b"" if remote else data,
-    )
-    for decode in (decode_weight, decode_command, decode_nmt):
-        with contextlib.suppress(FrameError):
-            decode(msg)
+    with pytest.raises(FrameError, match="node_id"):
+        ScaleProfile(node_id=128)
+    with pytest.raises(FrameError, match=r"net_counts=0x10 "):
+        ScaleObjects(net_counts=0x10)
 
 
 def test_frames_deep_copy_exactly_and_independently_over_the_virtual_bus() -> None:
     """python-can's virtual bus delivers a deep copy per receiver: every field survives,
     the copy owns its bytes, and a receiver decodes what was sent."""
-    for msg in (encode_weight(-12.34, status=0x0031, seq=7, channel=1),
-                encode_command(ScaleCommand.SET_TARE, channel=2),
-                encode_nmt(NmtCommand.START)):
+    weight = tpdo1_codec().encode(-1234, 0x0031, 1, 0)
+    for base in (can.Message(arbitration_id=0x181, is_extended_id=False, data=weight),
+                 command_frame(ScaleCommand.SET_TARE, 1, channel=2),
+                 nmt_frame(NmtCommand.START, 1)):
+        msg = CanFrame(arbitration_id=base.arbitration_id, is_extended_id=False,
+                       data=base.data)
         msg.channel = "vcan0"
         dup = copy.deepcopy(msg)
         assert type(dup) is type(msg)
@@ -166,9 +84,10 @@ def test_frames_deep_copy_exactly_and_independently_over_the_virtual_bus() -> No
         assert dup.data[0] != msg.data[0]
     with can.Bus(interface="virtual", channel="profile-copy") as tx, \
             can.Bus(interface="virtual", channel="profile-copy") as rx:
-        sent = encode_weight(250.5, status=0x0010, seq=200)
+        sent = CanFrame(arbitration_id=0x181, is_extended_id=False,
+                        data=tpdo1_codec().encode(25050, 0x0010, 0, 0))
         tx.send(sent)
         got = rx.recv(timeout=1.0)
         assert got is not None
         assert got.equals(sent, timestamp_delta=None, check_channel=False)
-        assert decode_weight(got).grams == pytest.approx(250.5)
+        assert decode_tpdo1(got, 1).grams == pytest.approx(250.5)

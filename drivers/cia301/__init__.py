@@ -10,6 +10,8 @@ A foundation package below the devices: it may import ``canopen``, ``can``,
 - :mod:`.nmt`: the node's NMT state from its boot-up and heartbeat frames, and heartbeat
   loss judged on an injected clock (a simulated cell's time line, or the wall clock).
 - :mod:`.emcy`: EMCY frames decoded to a typed :class:`~.emcy.EmcyFault`.
+- :mod:`.frame`: :class:`~.frame.CanFrame`, a ``can.Message`` that deep-copies cheaply
+  (python-can's virtual bus copies every frame per receiver).
 - :mod:`.network`: a ``canopen.Network`` on a given python-can bus, fed either by the
   owner (polled, e.g. on a simulated clock) or by a receive thread (also only for a while:
   around a blocking SDO exchange in a polled owner).
@@ -33,6 +35,7 @@ from drivers.cia301.cob import (
 )
 from drivers.cia301.codec import PdoCodec, PdoEntry
 from drivers.cia301.emcy import EmcyFault, decode_emcy, encode_emcy
+from drivers.cia301.frame import CanFrame
 from drivers.cia301.network import Cia301Network
 from drivers.cia301.nmt import NmtEvent, NmtTracker
 
@@ -44,6 +47,7 @@ __all__ = [
     "SDO_RX_BASE",
     "SDO_TX_BASE",
     "TPDO_BASES",
+    "CanFrame",
     "Cia301Network",
     "EmcyFault",
     "NmtCommand",

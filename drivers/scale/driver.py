@@ -87,7 +87,7 @@ from drivers.errors import (
 )
 from drivers.link.messages import ScaleState, WeightReading
 from drivers.scale.eds import TRANSMITTER_EDS
-from drivers.scale.profile import DEFAULT_PROFILE, ScaleCommand, ScaleProfile, WeightFrame
+from drivers.scale.profile import DEFAULT_PROFILE, ScaleCommand, ScaleProfile
 from drivers.worker import Worker
 
 __all__ = ["PendingCommand", "ScaleConfig", "ScaleDriver", "ScaleLayout", "reading_state"]
@@ -191,6 +191,29 @@ class ScaleConfig:
                                 ("bitrate", self.bitrate)) if v is not None}
         kw.update(self.bus_kwargs)
         return kw
+
+
+@dataclass(frozen=True)
+class WeightFrame:
+    """One decoded TPDO1 frame. ``raw``: the mapped weight value (counts, or REAL32
+    grams); ``grams`` = raw / the layout's divisor (net when ``tare_active``); ``seq``: the
+    frame counter where it is mapped, else -1; the flags are the status word's bits
+    (:class:`~drivers.scale.profile.StatusBits`)."""
+
+    raw: float
+    grams: float
+    status: int
+    channel: int
+    seq: int
+    underload: bool
+    overload: bool
+    at_zero: bool
+    stable: bool
+    tare_active: bool
+    invalid: bool
+    cold_start: bool
+    timestamp: float = 0.0
+    """python-can's receive timestamp, seconds (``can.Message.timestamp``)."""
 
 
 def reading_state(frame: WeightFrame, gap: int) -> tuple[ScaleState, str]:

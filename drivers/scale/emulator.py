@@ -98,10 +98,11 @@ from canopen.objectdictionary import ODVariable
 from canopen.sdo import SdoAbortedError
 
 from drivers import resources
+from drivers.cia301.frame import CanFrame
 from drivers.errors import ScaleConfigError, ScaleError
 from drivers.scale.driver import ScaleConfig
 from drivers.scale.eds import SCALE_OBJECTS, TRANSMITTER_EDS, check_eds
-from drivers.scale.profile import CanFrame, ScaleProfile
+from drivers.scale.profile import ScaleProfile
 from drivers.worker import Worker
 
 __all__ = [
