@@ -43,7 +43,8 @@ CANopen manual), "CiA 301" the CANopen application layer (v4.2):
   driver may remap it over SDO (CiA 301 §7.5.2.36: COB-ID invalid, sub0 = 0, entries,
   sub0 = n), e.g. to the REAL32 grams of 0x6403, or to the frame counter 0x2106 (an
   optional feature, ``frame_counter=True`` at power-on) instead of the zero byte. The layout
-  is compiled into one :class:`struct.Struct` when the mapping changes, never per frame.
+  is compiled into one :class:`struct.Struct` (cia301's ``PdoCodec``) when the mapping
+  changes, never per frame.
   Transmission type 0xFE/0xFF: every event timer period (0x1800 sub5, ms; range
   :data:`PERIOD_RANGE_MS`); 1..240: on every n-th SYNC (``0x080``), the latest reading.
 - status bits (PC6D): 0x0001 underload, 0x0002 overload, 0x0008 at zero, 0x0010 stable,
@@ -98,8 +99,9 @@ from canopen.objectdictionary import ODVariable
 from canopen.sdo import SdoAbortedError
 
 from drivers import resources
+from drivers.cia301.codec import MAX_PDO_BITS, PdoCodec
 from drivers.cia301.frame import CanFrame
-from drivers.errors import ScaleConfigError, ScaleError
+from drivers.errors import Cia301Error, ScaleConfigError, ScaleError
 from drivers.scale.driver import ScaleConfig
 from drivers.scale.eds import SCALE_OBJECTS, TRANSMITTER_EDS, check_eds
 from drivers.scale.profile import ScaleProfile
@@ -147,8 +149,6 @@ ABORT_DEVICE_STATE = 0x08000022
 EMULATED_OBJECTS = (*SCALE_OBJECTS, *((i, 0) for i in (
     0x1001, 0x1017, 0x2100, 0x2101, 0x2102, 0x2103, 0x2104, 0x2105, 0x2106, 0x2107, 0x2111,
     0x6403)), (0x1400, 1), (0x1800, 5), (0x1802, 1), (0x1A02, 0))
-#: The 64 bits a CAN PDO carries (CiA 301 §7.2.2).
-_PDO_MAX_BITS = 64
 
 # The transmitter's objects (drivers/scale/eds/baxter-pour-transmitter.eds).
 OD_HEARTBEAT = 0x1017
@@ -216,7 +216,7 @@ _NMT_START, _NMT_STOP, _NMT_PRE_OP, _NMT_RESET_NODE, _NMT_RESET_COMM = (
     0x01, 0x02, 0x80, 0x81, 0x82)
 
 #: Where each mappable object's current value sits in the emulator's value table: a
-#: TPDO's layout becomes ``operator.itemgetter`` of these slots plus one ``Struct``.
+#: TPDO's layout becomes ``operator.itemgetter`` of these slots plus one ``PdoCodec``.
 _SLOTS = {(OD_NET_COUNTS, 0): 0, (OD_STATUS, 0): 1, (OD_CHANNEL, 0): 2,
           (OD_ZERO_BYTE, 0): 3, (OD_TARE_COUNTS, 0): 4, (OD_TARE_COUNTER, 0): 5,
           (OD_FRAME_COUNTER, 0): 6, (OD_NET_REAL32, 0): 7}
@@ -363,27 +363,32 @@ class ScaleReading:
 
 
 class _Layout:
-    """A TPDO's mapping compiled once: ``pack(*get(values))`` is the frame's data."""
+    """A TPDO's mapping compiled once (by cia301's :class:`~drivers.cia301.PdoCodec`,
+    shared infrastructure, not the driver's code): ``pack(*get(values))`` is the frame's
+    data. A mapping this device cannot send is an SDO abort (CiA 301 §7.2.4.3.17)."""
 
     __slots__ = ("entries", "get", "pack")
 
     def __init__(self, od: canopen.ObjectDictionary, entries: list[int]) -> None:
-        fmt, slots, bits = "<", [], 0
+        slots, bits = [], 0
         for entry in entries:
             index, sub, length = entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
             var = od.get_variable(index, sub)
             if (var is None or not var.pdo_mappable or (index, sub) not in _SLOTS
-                    or var.data_type not in ODVariable.STRUCT_TYPES):
-                raise SdoAbortedError(ABORT_NOT_MAPPABLE)
-            if length != len(var):
+                    or length != len(var)):
                 raise SdoAbortedError(ABORT_NOT_MAPPABLE)
             bits += length
-            fmt += ODVariable.STRUCT_TYPES[var.data_type].format.lstrip("<>=!@")
             slots.append(_SLOTS[(index, sub)])
-        if bits > _PDO_MAX_BITS:
+        if bits > MAX_PDO_BITS:
             raise SdoAbortedError(ABORT_PDO_TOO_LONG)
+        try:
+            codec = PdoCodec.from_mapping(od, entries)
+        except Cia301Error as exc:  # a type the codec cannot lay out
+            raise SdoAbortedError(ABORT_NOT_MAPPABLE) from exc
         self.entries = tuple(entries)
-        self.pack = struct.Struct(fmt).pack
+        # Bound ``Struct.pack`` itself for the byte-wide types this device maps: the same
+        # per-tick cost as a Struct of its own.
+        self.pack = codec.encode
         self.get: Callable[[list[Any]], tuple[Any, ...]]
         if len(slots) == 1:
             slot = slots[0]
