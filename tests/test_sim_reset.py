@@ -100,3 +100,24 @@ def test_a_reset_in_the_middle_of_a_pour_leaves_nothing_of_it_behind() -> None:
         assert sim.scale.commands == []
         got = sim.run(plan)
     _assert_same_pour(got, want)
+
+
+def test_a_reset_sim_cell_restarts_its_rebooted_scale_within_the_poll() -> None:
+    """A cell reset reboots the emulated transmitter: the driver's poll that sees the
+    boot-up configures and starts it again (no wall-clock wait, no sim time), so the
+    warm-up reads it OK and the reset cell stands at the sim time a fresh one does."""
+    from baxter_pour.cell import SimCell
+    from drivers.cia301 import NmtState
+    from drivers.link.messages import ScaleState
+
+    with SimCell("reset-scale-fresh") as fresh:
+        t_fresh_s = fresh.arm.sim_time_s()
+    with SimCell("reset-scale") as cell:
+        booted = cell.sim.scale.boots
+        cell.reset()
+        assert cell.sim.scale.boots == booted + 1
+        assert cell.sim.scale.nmt_state == NmtState.OPERATIONAL
+        latest = cell.reader.latest()
+        assert latest is not None
+        assert latest.state == ScaleState.OK.value
+        assert cell.arm.sim_time_s() == pytest.approx(t_fresh_s)

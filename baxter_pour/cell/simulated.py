@@ -79,10 +79,6 @@ SIM_STREAM_RATE_HZ = 50.0
 _IDLE_MAX_STEP_S = 0.1
 #: A reset sim runs at most this many scale frame periods for a usable reading.
 _WARM_UP_MAX_FRAMES = 5
-#: After a reset, the longest wait for the driver to restart the rebooted transmitter, s,
-#: and the driver's receive interval meanwhile, s.
-_RESTART_TIMEOUT_S = 5.0
-_RESTART_POLL_S = 0.002
 #: Highest ``stream_rate_hz`` accepted, Hz.
 _STREAM_RATE_MAX_HZ = 1000.0
 
@@ -435,7 +431,10 @@ class SimCell(Cell):
             self._next_state_s = t
         log.debug("sim cell %s reset (seed %d); arm holding at home", self.name,
                   self.seed + self.trials_run)
-        self._restart_scale()
+        # The reset rebooted the transmitter: the poll that sees its boot-up has the
+        # driver configure it again (SDO inside the transmitter's background service,
+        # the driver's serve_device) and start it; no sim time passes. Then as at open.
+        self.sync_scale(force=True)
         self._warm_up_scale()
         self._dirty = False
 
@@ -450,26 +449,6 @@ class SimCell(Cell):
         with self._lock:
             self.prepare_next("home requested")
         return f"sim cell {self.name} reset: arm at home"
-
-    def _restart_scale(self) -> None:
-        """The reset rebooted the transmitter: the driver sees its boot-up and configures
-        (SDO, blocking, from its own thread) and starts it again. Meanwhile the
-        transmitter serves its frames from a thread and this one keeps the driver
-        receiving, until the node is operational (no ticks: sim time stands still)."""
-        scale, driver = self.sim.scale, self.reader.driver
-        if driver is None:
-            raise CellError(f"sim cell {self.name!r} is not started")
-        deadline = time.monotonic() + _RESTART_TIMEOUT_S
-        with scale.background_service():
-            self.sync_scale(force=True)
-            while not scale.wait_operational(_RESTART_POLL_S):
-                driver.poll()
-                if time.monotonic() > deadline:
-                    log.warning("sim cell %s: the scale is not operational %g s after the "
-                                "reset (NMT %s)", self.name, _RESTART_TIMEOUT_S,
-                                scale.nmt_state.name)
-                    break
-            driver.poll()
 
     def _warm_up_scale(self) -> None:
         """A newly opened or reset sim's first frames went out before the driver read them:
