@@ -22,6 +22,7 @@ __all__ = [
     "RPDO_MAP_INDEX",
     "SDO_RX_BASE",
     "SDO_TX_BASE",
+    "SYNC_COB_ID",
     "TPDO_BASES",
     "TPDO_COMM_INDEX",
     "TPDO_MAP_INDEX",
@@ -33,6 +34,8 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 NMT_COB_ID = 0x000
+#: SYNC (§7.2.5) shares 0x080 with the EMCY base: SYNC is 0x080 itself, EMCY 0x080 + node.
+SYNC_COB_ID = 0x080
 EMCY_BASE = 0x080
 #: TPDO1..4 (device → master) and RPDO1..4 (master → device) COB-ID bases.
 TPDO_BASES = (0x180, 0x280, 0x380, 0x480)

@@ -82,7 +82,6 @@ import dataclasses
 import logging
 import math
 import operator
-import struct
 import threading
 import time
 from collections import deque
@@ -99,7 +98,9 @@ from canopen.objectdictionary import ODVariable
 from canopen.sdo import SdoAbortedError
 
 from drivers import resources
+from drivers.cia301.cob import HEARTBEAT_BASE, NMT_COB_ID, SYNC_COB_ID
 from drivers.cia301.codec import MAX_PDO_BITS, PdoCodec
+from drivers.cia301.emcy import encode_emcy
 from drivers.cia301.frame import CanFrame
 from drivers.errors import Cia301Error, ScaleConfigError, ScaleError
 from drivers.scale.driver import ScaleConfig
@@ -134,11 +135,9 @@ DECIMALS_RANGE = (0, 6)
 _UNDERLOAD_FRACTION = 0.02
 _INT32_MIN, _INT32_MAX = -(2**31), 2**31 - 1
 
-# CiA 301 numbers this device uses (§7.3.5 pre-defined connection set, §7.2.8.3.2 error
-# control, §7.2.4.3.17 SDO abort codes). The PDO COB-IDs come from the EDS.
-NMT_COB_ID = 0x000
-SYNC_COB_ID = 0x080
-HEARTBEAT_BASE = 0x700
+# CiA 301 numbers this device uses (§7.2.8.3.2 error control, §7.2.4.3.17 SDO abort
+# codes; the pre-defined connection set's COB-IDs are drivers.cia301.cob's). The PDO
+# COB-IDs come from the EDS.
 GUARD_TOGGLE = 0x80
 _SDO_INITIATE_DOWNLOAD = 0x20  # the client command specifier 1, in bits 5..7
 ABORT_VALUE_RANGE = 0x06090030
@@ -1021,8 +1020,7 @@ class EmulatedTransmitter:
 
     def _send_emcy(self, code: int, register: int, data: bytes) -> None:
         if self._bus is not None and self._nmt != NmtState.STOPPED:
-            self._send_raw(self.emcy_cob_id,
-                           struct.pack("<HB5s", code, register, data[:5]))
+            self._send_raw(self.emcy_cob_id, encode_emcy(code, register, data[:5]))
 
     def _heartbeat(self, t_s: float) -> None:
         ms = self._heartbeat_ms
