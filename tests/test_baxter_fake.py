@@ -107,7 +107,10 @@ def test_estop_release_and_reset_as_the_sdk_describes(fake: FakeBaxter) -> None:
         op.put(ros1.BOOL, "robot/set_super_enable", data=True)  # refused while stopped
         op.put(ros1.EMPTY, "robot/set_super_reset")  # refused while the button is pressed
         with op.cond:
-            op.cond.wait_for(lambda: fake.enable_requests >= 2, 5.0)
+            # Both refused requests were handled before the release (two topics: no order).
+            op.cond.wait_for(lambda: fake.enable_requests >= 2 and fake.reset_requests >= 1,
+                             5.0)
+        assert fake.reset_requests == 1
         assert fake.stopped
         assert not fake.enabled
         assert fake.resets == 0

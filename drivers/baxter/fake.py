@@ -166,6 +166,8 @@ class FakeBaxter:
         self.estop_button = ESTOP_BUTTON_UNPRESSED
         self.estop_source = ESTOP_SOURCE_NONE
         self.enable_requests = self.resets = 0
+        self.reset_requests = 0
+        """Reset requests received, refused ones included (``resets`` counts the obeyed)."""
         self.command_timeout_s = DEFAULT_COMMAND_TIMEOUT_S
         self.speed_ratio = DEFAULT_SPEED_RATIO
         self.commands: list[Any] = []
@@ -364,6 +366,7 @@ class FakeBaxter:
 
     def _on_reset(self, msg: Any) -> None:
         with self._lock:
+            self.reset_requests += 1
             if self.stopped and self.estop_button == ESTOP_BUTTON_PRESSED:
                 logger.info("fake baxter: reset refused: e-stop button pressed")
             else:
