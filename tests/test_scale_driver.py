@@ -7,6 +7,7 @@ import itertools
 import logging
 import queue
 import threading
+import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -222,10 +223,16 @@ def test_bus_error_is_a_state(channel: str) -> None:
         bus.shutdown()
 
 
-def test_malformed_frame_on_the_weight_id_is_invalid(channel: str, scale: ScaleDriver) -> None:
+def test_malformed_frame_on_the_weight_id_is_invalid(
+        channel: str, scale: ScaleDriver, readings: queue.Queue[WeightReading]) -> None:
     with can.Bus(interface="virtual", channel=channel) as bus:
         bus.send(can.Message(arbitration_id=0x181, is_extended_id=False, data=b"\x01\x02"))
-        r = _wait_state(scale, ScaleState.INVALID)
+        # Every reading, not the first after a wait: the frame may be handled before it.
+        deadline = time.monotonic() + 2.0
+        r = readings.get(timeout=2.0)
+        while r.state != ScaleState.INVALID and time.monotonic() < deadline:
+            r = readings.get(timeout=2.0)
+    assert r.state == ScaleState.INVALID
     assert "of 2 bytes 0102, the mapping has 8" in r.detail
 
 
