@@ -140,19 +140,23 @@ class PourSim:
             raise
         track(self, "simulator", f"PourSim(seed={self.seed})")
 
-    def reset(self, seed: int | None = None) -> None:
+    def reset(self, seed: int | None = None, *, reboot_scale: bool = True) -> None:
         """A fresh pour on the open sim, without rebuilding the model: the state a new
         ``PourSim(config, seed)`` has after :meth:`open` (bottle refilled, cup empty and
         tared, arm at its initial pose, sim time from 0). The scale's bus stays open;
         frames that reached it before the reset are dropped, as a newly opened bus never
-        sees them. ``seed``: the new seed (default: keep :attr:`seed`)."""
+        sees them. ``seed``: the new seed (default: keep :attr:`seed`).
+        ``reboot_scale``: the transmitter is power-cycled as a newly opened sim's is
+        (boot-up, pre-operational until started); False: it stays powered and configured
+        and only its weighing starts over (a cell between pours, whose driver stays
+        connected: :class:`~baxter_pour.cell.simulated.SimCell`)."""
         p = self._need()
         if seed is not None:
             self.seed = _checked_seed(seed)
         for name, values in self._model0.items():
             getattr(p.cm.model, name)[:] = values
         self._seed_streams()
-        p.scale.restart(self._rng_scale)
+        p.scale.restart(self._rng_scale, reboot=reboot_scale)
         self._reset()
 
     def _seed_streams(self) -> None:

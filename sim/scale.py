@@ -37,11 +37,18 @@ class EmulatedScale(EmulatedTransmitter):
         except ScaleError as exc:
             raise SimError(str(exc)) from exc
 
-    def restart(self, rng: np.random.Generator | None = None) -> None:
-        """A new cell's scale (:meth:`PourSim.reset`): rebooted with noise stream ``rng``,
-        and no input or fault injected before the reset survives it."""
+    def restart(self, rng: np.random.Generator | None = None, *, reboot: bool = True) -> None:
+        """A new cell's scale (:meth:`PourSim.reset`) with noise stream ``rng``, and no
+        input or fault injected before the reset survives it. ``reboot``: power-cycled,
+        as a newly opened sim's (boot-up, pre-operational, SDO settings lost); False: the
+        transmitter stays powered and only its weighing starts over
+        (:meth:`~drivers.scale.emulator.EmulatedTransmitter.restart_signal`), as in a lab
+        cell between pours."""
         with self._lock:
-            super().restart(rng)
+            if reboot:
+                super().restart(rng)
+            else:
+                self.restart_signal(rng)
             self.reset_inputs()
 
     def tick(self, t_s: float) -> ScaleReading:

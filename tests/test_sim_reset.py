@@ -102,10 +102,35 @@ def test_a_reset_in_the_middle_of_a_pour_leaves_nothing_of_it_behind() -> None:
     _assert_same_pour(got, want)
 
 
-def test_a_reset_sim_cell_restarts_its_rebooted_scale_within_the_poll() -> None:
-    """A cell reset reboots the emulated transmitter: the driver's poll that sees the
-    boot-up configures and starts it again (no wall-clock wait, no sim time), so the
-    warm-up reads it OK and the reset cell stands at the sim time a fresh one does."""
+def test_a_reset_sim_cell_keeps_its_scale_powered() -> None:
+    """Between pours a cell's transmitter stays powered and configured, as a lab's does:
+    the reset starts its weighing over (tare cleared and acknowledged: a new tare
+    identity), without a boot-up for the driver to handle."""
+    from baxter_pour.cell import SimCell
+    from drivers.cia301 import NmtState
+    from drivers.link.messages import ScaleState
+
+    with SimCell("reset-powered") as cell:
+        booted, driver_boots = cell.sim.scale.boots, cell.reader.driver.boots
+        before = cell.reader.latest()
+        assert before is not None
+        assert before.tared
+        cell.reset()
+        assert cell.sim.scale.boots == booted
+        assert cell.reader.driver.boots == driver_boots
+        assert cell.sim.scale.nmt_state == NmtState.OPERATIONAL
+        latest = cell.reader.latest()
+        assert latest is not None
+        assert latest.state == ScaleState.OK.value
+        assert latest.tare_seq > before.tare_seq
+        assert latest.grams == pytest.approx(0.0, abs=0.5)
+
+
+def test_a_sim_cell_restarts_a_rebooted_scale_within_the_poll() -> None:
+    """A transmitter power-cycled between pours (the fault injected): the driver's poll
+    that sees the boot-up configures and starts it again (no wall-clock wait, no sim
+    time), so the warm-up reads it OK and the reset cell stands at the sim time a fresh
+    one does."""
     from baxter_pour.cell import SimCell
     from drivers.cia301 import NmtState
     from drivers.link.messages import ScaleState
@@ -114,6 +139,7 @@ def test_a_reset_sim_cell_restarts_its_rebooted_scale_within_the_poll() -> None:
         t_fresh_s = fresh.arm.sim_time_s()
     with SimCell("reset-scale") as cell:
         booted = cell.sim.scale.boots
+        cell.sim.scale.reboot()
         cell.reset()
         assert cell.sim.scale.boots == booted + 1
         assert cell.sim.scale.nmt_state == NmtState.OPERATIONAL

@@ -419,10 +419,13 @@ class SimCell(Cell):
     def reset(self) -> None:
         """A fresh pour: bottle refilled, cup emptied and tared, arm at home (the sim is
         reset in place with the next seed: what a newly opened sim of that seed does,
-        without rebuilding the model)."""
+        without rebuilding the model). The transmitter stays powered and configured, as
+        a lab cell's between pours: only its weighing starts over (a reboot is a fault
+        injected on purpose, :meth:`~drivers.scale.emulator.EmulatedTransmitter.reboot`,
+        which the driver's next poll handles)."""
         sim = self.sim
         with self._lock, self.arm.locked():
-            sim.reset(seed=self.seed + self.trials_run)
+            sim.reset(seed=self.seed + self.trials_run, reboot_scale=False)
             # A new sim restarts its clock: the watchdog's last command is from the old
             # time line. Hold (reference = the measured pose) until the next stream.
             self.guarded.hold()
@@ -431,9 +434,11 @@ class SimCell(Cell):
             self._next_state_s = t
         log.debug("sim cell %s reset (seed %d); arm holding at home", self.name,
                   self.seed + self.trials_run)
-        # The reset rebooted the transmitter: the poll that sees its boot-up has the
-        # driver configure it again (SDO inside the transmitter's background service,
-        # the driver's serve_device) and start it; no sim time passes. Then as at open.
+        # The frames of the old pour are gone with the reset (the tare's clearing is
+        # acknowledged on the bus); had the transmitter rebooted meanwhile, the poll that
+        # sees its boot-up has the driver configure it again (SDO inside the
+        # transmitter's background service, the driver's serve_device) and start it; no
+        # sim time passes. Then as at open.
         self.sync_scale(force=True)
         self._warm_up_scale()
         self._dirty = False

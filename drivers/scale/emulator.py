@@ -680,6 +680,26 @@ class EmulatedTransmitter:
                         self.node_id)
             self._boot(full=True)
 
+    def restart_signal(self, rng: np.random.Generator | None = None) -> None:
+        """A new weighing on a device that stays powered (a lab cell between pours: the
+        cup emptied, the platform weighed afresh), with noise stream ``rng``: frames
+        waiting on the bus are dropped unserved (as :meth:`restart` does), the signal
+        chain starts over (pending samples, filter, motion window) and the tare is
+        cleared, acknowledged as a clear-tare command is; the NMT state, every SDO
+        setting, the zero and the counters stay. What a reboot adds to this is the
+        driver's to handle (:meth:`restart`)."""
+        with self._lock:
+            while self._bus is not None and self._bus.recv(timeout=0.0) is not None:
+                pass
+            if rng is not None:
+                self._rng = rng
+            self._sample_sum = 0.0
+            self._sample_n = 0
+            self._filtered = None
+            self._history.clear()
+            if self._tare_active:
+                self.clear_tare()
+
     def reboot(self) -> None:
         """A power cycle: boot-up frame, pre-operational, zero, tare and every SDO setting
         lost; the load and the injected faults stay (they are the world's)."""
