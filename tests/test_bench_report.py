@@ -9,12 +9,13 @@ from pathlib import Path
 
 import pytest
 
-from baxter_pour.bench import record, report
+from baxter_pour.bench import BENCH_MODULES, record, report
 from baxter_pour.cli import build_parser, main
 
 ROOT = record.REPO_ROOT
 DOC = ROOT / report.BENCHMARKS_MD
-BENCHES = ("plan", "sim", "link", "trial", "learner")
+#: Every registered benchmark but the report itself: each must have a record and a table.
+BENCHES = tuple(m.rsplit(".", 1)[1] for m in BENCH_MODULES if not m.endswith(".report"))
 
 
 def _records() -> dict[str, dict]:
