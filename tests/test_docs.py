@@ -216,6 +216,8 @@ RUNS: dict[str, Run] = {
         ("--repeats", "1", "--out", "{tmp}/bench"), _SHORT, r"wrote .*sim.json"),
     "baxter-pour bench trial --repeats 21 --out docs/benchmarks": Run(
         ("--repeats", "1", "--out", "{tmp}/bench"), _SHORT, r"wrote .*trial.json"),
+    "baxter-pour bench scale --out docs/benchmarks": Run(
+        ("--quick", "--out", "{tmp}/bench"), _SHORT, r"wrote .*scale.json"),
     "baxter-pour bench learner --sizes 25,50,100 --seeds 1 --targets 51 --methods local,gpr "
     "--speed-sizes 100,1000 --speed-targets 4 --jobs 1 --out docs/benchmarks": Run(
         ("--sizes", "25", "--targets", "3", "--methods", "local", "--no-speed",
