@@ -33,8 +33,11 @@ SESSION_COMMANDS = ("cell", "scale", "status", "trial", "learn", "campaign", "do
 
 
 #: A Zenoh config that turns multicast scouting on: written to a file only to be refused;
-#: no session is ever opened with it (each test using it checks the open audit).
-MULTICAST_ON = "{ scouting: { multicast: { enabled: true } } }"
+#: no session is ever opened with it (each test using it checks the open audit). Should a
+#: regression let one open all the same, its scouting stays on the loopback interface
+#: (zenoh's ``scouting/multicast/interface``, default "auto": any interface), never on
+#: the machine's network.
+MULTICAST_ON = '{ scouting: { multicast: { enabled: true, interface: "lo" } } }'
 
 
 def _sessions_opened() -> int:
