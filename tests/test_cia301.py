@@ -236,3 +236,17 @@ def test_network_background_serves_a_blocking_sdo_exchange_between_polled_ends(
     finally:
         master.close()
         device.close()
+
+
+def test_decode_int_types_an_uploaded_value_by_the_dictionary() -> None:
+    """An SDO value decodes as its object is typed (INTEGER32 signed, little-endian); an
+    object the dictionary lacks, or one that is not an integer, is a Cia301Error naming it."""
+    from drivers.cia301.sdo import decode_int
+    from drivers.scale.eds import TRANSMITTER_EDS
+
+    od = canopen.import_od(str(TRANSMITTER_EDS), 1)
+    assert decode_int(od, 0x2100, 0, struct.pack("<i", -1234)) == -1234
+    with pytest.raises(Cia301Error, match=r"0x6403:0 is not an integer object"):
+        decode_int(od, 0x6403, 0, struct.pack("<f", 1.5))  # REAL32
+    with pytest.raises(Cia301Error, match=r"0x5FFF:0"):
+        decode_int(od, 0x5FFF, 0, b"\x00")

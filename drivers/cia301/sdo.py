@@ -7,6 +7,9 @@ frame (:func:`expedited_download`) and recognises the answer among its received 
 (:func:`download_answer`). Frame layout (CiA 301 §7.2.4.3.3/§7.2.4.3.17), with
 ``canopen``'s own constants (``canopen.sdo.constants``): byte 0 the command specifier, 1-2
 the index (little-endian), 3 the sub-index, 4-7 the data (or the abort code).
+
+:func:`decode_int`: an uploaded (or locally stored) value of an integer object, decoded as
+the object dictionary types it.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ import logging
 import struct
 from dataclasses import dataclass
 
+from canopen.objectdictionary import ObjectDictionary
 from canopen.sdo.constants import (
     EXPEDITED,
     REQUEST_DOWNLOAD,
@@ -27,7 +31,13 @@ from canopen.sdo.exceptions import SdoAbortedError
 
 from drivers.errors import Cia301Error
 
-__all__ = ["SDO_ABORT_DEVICE_STATE", "SdoAnswer", "download_answer", "expedited_download"]
+__all__ = [
+    "SDO_ABORT_DEVICE_STATE",
+    "SdoAnswer",
+    "decode_int",
+    "download_answer",
+    "expedited_download",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -71,3 +81,14 @@ def download_answer(data: bytes | bytearray) -> SdoAnswer | None:
     if kind == RESPONSE_ABORTED:
         return SdoAnswer(index, subindex, _ABORT.unpack_from(data, 4)[0])
     return None
+
+
+def decode_int(od: ObjectDictionary, index: int, sub: int, data: bytes) -> int:
+    """The value ``data`` of integer object ``index``:``sub`` of ``od``, decoded as ``od``
+    types it (Cia301Error if ``od`` has no such object or it is not an integer)."""
+    var = od.get_variable(index, sub)
+    value = var.decode_raw(data) if var is not None else None
+    if not isinstance(value, int):
+        raise Cia301Error(f"0x{index:04X}:{sub} is not an integer object of the EDS "
+                          f"(got {value!r})")
+    return value

@@ -34,7 +34,6 @@ from typing import Any
 
 import can
 import canopen
-from canopen.objectdictionary import ObjectDictionary
 from canopen.sdo.exceptions import SdoError
 
 from drivers import resources
@@ -51,10 +50,11 @@ from drivers.cia301 import (
 )
 from drivers.cia301.cob import HEARTBEAT_TIME_INDEX, TPDO_COMM_INDEX, TPDO_MAP_INDEX
 from drivers.cia301.nmt import nmt_state_name
+from drivers.cia301.sdo import decode_int
 from drivers.errors import Cia301Error, TurntableConfigError, TurntableError
 from drivers.turntable.source import TurntableReading, TurntableSource, wrap_rad
 
-__all__ = ["EMULATED_DRIVE_EDS", "Cia402Drive", "DriveSettings", "decode_int"]
+__all__ = ["EMULATED_DRIVE_EDS", "Cia402Drive", "DriveSettings"]
 
 logger = logging.getLogger(__name__)
 
@@ -225,6 +225,8 @@ class Cia402Drive(TurntableSource):
     def _read(self, node: canopen.RemoteNode, index: int, sub: int = 0) -> int:
         try:
             return decode_int(node.object_dictionary, index, sub, node.sdo.upload(index, sub))
+        except Cia301Error as exc:
+            raise TurntableError(f"turntable drive {self.settings.where}: {exc}") from exc
         except canopen.SdoCommunicationError as exc:
             raise TurntableError(
                 f"turntable drive {self.settings.where}: no SDO answer reading "
@@ -379,13 +381,3 @@ class Cia402Drive(TurntableSource):
         if state not in (NMT_OPERATIONAL, NMT_UNKNOWN):
             return f"drive {state} (not operational)"
         return super().stale_reason()
-
-
-def decode_int(od: ObjectDictionary, index: int, sub: int, data: bytes) -> int:
-    """An SDO value of an integer object of ``od`` (TurntableError if it is not one)."""
-    var = od.get_variable(index, sub)
-    value = var.decode_raw(data) if var is not None else None
-    if not isinstance(value, int):
-        raise TurntableError(f"0x{index:04X}:{sub} is not an integer object of the EDS "
-                             f"(got {value!r})")
-    return value

@@ -32,6 +32,7 @@ from drivers import resources
 from drivers.cia301 import EMCY_BASE, HEARTBEAT_BASE, Cia301Network, NmtCommand, NmtState, PdoCodec
 from drivers.cia301.cob import HEARTBEAT_TIME_INDEX, TPDO_COMM_INDEX, TPDO_MAP_INDEX
 from drivers.cia301.emcy import encode_emcy
+from drivers.cia301.sdo import decode_int
 from drivers.errors import Cia301Error, TurntableConfigError
 from drivers.turntable.drive import (
     EMULATED_DRIVE_EDS,
@@ -40,7 +41,6 @@ from drivers.turntable.drive import (
     POSITION_ACTUAL,
     STATUSWORD,
     VELOCITY_ACTUAL,
-    decode_int,
 )
 from drivers.worker import Worker
 
