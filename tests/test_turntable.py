@@ -16,7 +16,8 @@ import pytest
 
 from drivers.errors import TurntableConfigError, TurntableError, TurntableStale
 from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
-from drivers.turntable.drive import EMULATED_DRIVE_EDS, Cia402Drive, DriveSettings
+from drivers.turntable.cia402 import EMULATED_DRIVE_EDS
+from drivers.turntable.drive import Cia402Drive, DriveSettings
 from drivers.turntable.emulator import DriveModel, EmulatedDrive
 from drivers.turntable.follower import LinkTurntable
 from drivers.turntable.node import TurntableConfig, TurntableNode

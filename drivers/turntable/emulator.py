@@ -1,6 +1,6 @@
 """The emulated turntable drive: one model (used by the tests and ``baxter-pour turntable
 --emulate``), a CiA 402 drive on ``canopen``'s :class:`~canopen.LocalNode` serving the
-drive's EDS (:data:`~drivers.turntable.drive.EMULATED_DRIVE_EDS`) on a python-can bus.
+drive's EDS (:data:`~drivers.turntable.cia402.EMULATED_DRIVE_EDS`) on a python-can bus.
 
 It turns at ``speed_rad_s`` (the table's angle at any instant: :meth:`EmulatedDrive.
 angle_rad`); while operational it sends TPDO1 (the mapping in its object dictionary,
@@ -34,7 +34,7 @@ from drivers.cia301.cob import HEARTBEAT_TIME_INDEX, TPDO_COMM_INDEX, TPDO_MAP_I
 from drivers.cia301.emcy import encode_emcy
 from drivers.cia301.sdo import decode_int
 from drivers.errors import Cia301Error, TurntableConfigError
-from drivers.turntable.drive import (
+from drivers.turntable.cia402 import (
     EMULATED_DRIVE_EDS,
     ENCODER_RESOLUTION,
     GEAR_RATIO,

@@ -24,7 +24,8 @@ from drivers.errors import TurntableConfigError, TurntableError
 from drivers.link import keys
 from drivers.link.messages import TurntableState, encode
 from drivers.link.session import STATE_QOS, LinkSession
-from drivers.turntable.drive import EMULATED_DRIVE_EDS, Cia402Drive, DriveSettings
+from drivers.turntable.cia402 import EMULATED_DRIVE_EDS
+from drivers.turntable.drive import Cia402Drive, DriveSettings
 from drivers.turntable.source import IndexPulseSource, TurntableSource, wrap_rad
 from drivers.worker import Worker
 
