@@ -271,16 +271,11 @@ class SimCell(Cell):
                                period_s=period)
             self._time.anchor(arm.sim_time_s())
             self._next_state_s = arm.sim_time_s()
-            # The driver configures the transmitter over SDO as it connects, blocking for
-            # each answer: the transmitter (ticked by this thread) serves its frames from
-            # a thread for the while; ticks serve them again after it.
-            service = contextlib.ExitStack()
-            stack.callback(service.close)
-            service.enter_context(sim.scale.background_service())
-
             def serve() -> contextlib.AbstractContextManager[None]:
-                # A reset boots the transmitter: the driver configures it again inside
-                # this, within the poll that saw the boot-up (no sim time passes).
+                # The driver configures the transmitter over SDO, blocking for each
+                # answer, inside this: as it connects, and within the poll that sees a
+                # boot-up (no sim time passes). The transmitter (ticked by this thread)
+                # serves its frames from a thread for the while; ticks serve them after.
                 return sim.scale.background_service()
 
             if self.session is not None:
@@ -297,7 +292,6 @@ class SimCell(Cell):
                                      serve_device=serve)
                 stack.enter_context(driver)
                 self.reader.driver = driver
-            service.close()
             self._stack = stack
             resources.track(self, "sim-cell", self.name)
             self._clock = _SyncedSimClock(self)
