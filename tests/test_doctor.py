@@ -349,8 +349,10 @@ def test_the_mapping_check_reads_tpdo1_back(asked: dict[str, Any], reason: str |
     from types import SimpleNamespace
 
     from baxter_pour.commands.doctor import Doctor, Status, _ScaleProbe
+    from drivers.scale.profile import ScaleProfile
 
     cfg = SimpleNamespace(**{"weight": "counts", "frame_counter": False, "period_s": 0.02,
+                             "profile": ScaleProfile(),
                              **asked})
     args = SimpleNamespace(window=0.5, timeout=2.0, tare=False, yes=False)
     doctor = Doctor(args, None, SimpleNamespace(name=CELL), None,  # type: ignore[arg-type]

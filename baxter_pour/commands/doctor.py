@@ -212,8 +212,10 @@ class _ScaleProbe:
                              ) from exc
 
     def tpdo1_mapping(self) -> list[int]:
-        n = self.read(0x1A00, 0)
-        return [self.read(0x1A00, sub) for sub in range(1, n + 1)]
+        from drivers.cia301.cob import TPDO_MAP_INDEX
+
+        n = self.read(TPDO_MAP_INDEX, 0)
+        return [self.read(TPDO_MAP_INDEX, sub) for sub in range(1, n + 1)]
 
     def describe(self, entry: int) -> str:
         index, sub = entry >> 16, (entry >> 8) & 0xFF
@@ -672,30 +674,34 @@ class Doctor:
         """``scale_mapping``: TPDO1 read back over SDO (after the driver configured it):
         valid, the weight object and the status mapped, the frame counter only if asked,
         the event timer the configured period."""
+        from drivers.cia301.cob import COB_ID_INVALID, TPDO_COMM_INDEX
+
         try:
             mapping = probe.tpdo1_mapping()
-            cob = probe.read(0x1800, 1)
-            transmission = probe.read(0x1800, 2)
-            timer_ms = probe.read(0x1800, 5, default=None)
+            cob = probe.read(TPDO_COMM_INDEX, 1)
+            transmission = probe.read(TPDO_COMM_INDEX, 2)
+            timer_ms = probe.read(TPDO_COMM_INDEX, 5, default=None)
         except DriverError as exc:
             self.add(Check("scale_mapping", Status.FAIL, f"reading TPDO1 back: {exc}",
                            fix="the transmitter's SDO server (scale check)"))
             return
         objects = [entry >> 16 for entry in mapping]
-        weight_obj = 0x6403 if cfg.weight == "real32" else 0x2100
+        obj = cfg.profile.objects  # what the transmitter's objects mean (one place)
+        weight_obj = obj.net_real32 if cfg.weight == "real32" else obj.net_counts
         counter = cfg.frame_counter
         period_ms = round(cfg.period_s * 1000.0)
         data = {"mapping": [f"0x{e:08X}" for e in mapping], "cob_id": f"0x{cob:08X}",
                 "transmission_type": transmission, "event_timer_ms": timer_ms}
         problems = []
-        if cob & 0x80000000:
+        if cob & COB_ID_INVALID:
             problems.append(f"TPDO1 is disabled (COB-ID 0x{cob:08X})")
         if weight_obj not in objects:
             problems.append(f"the weight 0x{weight_obj:04X} is not mapped")
-        if 0x2101 not in objects:
-            problems.append("the status 0x2101 is not mapped")
-        if (0x2106 in objects) != counter:
-            problems.append("the frame counter 0x2106 is " + ("not mapped" if counter else
+        if obj.status not in objects:
+            problems.append(f"the status 0x{obj.status:04X} is not mapped")
+        if (obj.frame_counter in objects) != counter:
+            problems.append(f"the frame counter 0x{obj.frame_counter:04X} is "
+                            + ("not mapped" if counter else
                             "mapped, [scale] does not ask for it"))
         if transmission >= 0xFE and timer_ms is not None and timer_ms != period_ms:
             problems.append(f"event timer {timer_ms} ms, [scale] period_s says {period_ms} ms")

@@ -13,6 +13,7 @@ import logging
 from enum import IntEnum
 
 __all__ = [
+    "COB_ID_INVALID",
     "EMCY_BASE",
     "HEARTBEAT_BASE",
     "HEARTBEAT_TIME_INDEX",
@@ -50,6 +51,9 @@ TPDO_COMM_INDEX = 0x1800
 TPDO_MAP_INDEX = 0x1A00
 RPDO_COMM_INDEX = 0x1400
 RPDO_MAP_INDEX = 0x1600
+#: A PDO's COB-ID entry (sub 1 of its communication parameter) with bit 31 set: the PDO
+#: is not valid (off), CiA 301 §7.5.2.35.
+COB_ID_INVALID = 1 << 31
 #: Producer heartbeat time, ms (0 = off).
 HEARTBEAT_TIME_INDEX = 0x1017
 

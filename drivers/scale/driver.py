@@ -64,6 +64,7 @@ from canopen.sdo.exceptions import SdoAbortedError, SdoError
 from drivers import resources
 from drivers.cia301 import Cia301Network, EmcyFault, NmtEvent, NmtTracker, PdoCodec, decode_emcy
 from drivers.cia301.cob import (
+    COB_ID_INVALID,
     EMCY_BASE,
     HEARTBEAT_BASE,
     HEARTBEAT_TIME_INDEX,
@@ -105,8 +106,8 @@ EVENT_DRIVEN = 0xFF
 SYNC_MAX = 240
 #: Sub-indices of a PDO communication record (CiA 301 §7.5.2.35).
 _COB_SUB, _TRANS_SUB, _EVENT_SUB = 1, 2, 5
-#: Bit 31 of a PDO COB-ID entry: the PDO is not valid (off while its mapping changes).
-_PDO_INVALID = 0x80000000
+#: The 11-bit CAN id in a PDO COB-ID entry (bit 31, COB_ID_INVALID, turns the PDO off
+#: while its mapping changes).
 _COB_MASK = 0x7FF
 WEIGHT_KINDS = ("counts", "real32")
 MAX_DECIMALS = 9
@@ -628,12 +629,12 @@ class ScaleDriver:
     def _write_mapping(self, comm: int, mapping: int, values: Sequence[int]) -> None:
         """CiA 301 §7.5.2.36's sequence: PDO invalid, count 0, entries, count, valid."""
         cob = self._read(comm, _COB_SUB, "TPDO1 COB-ID")
-        self._write(comm, _COB_SUB, cob | _PDO_INVALID, "TPDO1 COB-ID (invalid)")
+        self._write(comm, _COB_SUB, cob | COB_ID_INVALID, "TPDO1 COB-ID (invalid)")
         self._write(mapping, 0, 0, "number of mapped objects")
         for sub, value in enumerate(values, 1):
             self._write(mapping, sub, value, f"mapped object {sub}")
         self._write(mapping, 0, len(values), "number of mapped objects")
-        self._write(comm, _COB_SUB, cob & ~_PDO_INVALID, "TPDO1 COB-ID (valid)")
+        self._write(comm, _COB_SUB, cob & ~COB_ID_INVALID, "TPDO1 COB-ID (valid)")
 
     def _read_decimals(self) -> int:
         index = self.config.profile.objects.decimals

@@ -98,7 +98,7 @@ from canopen.objectdictionary import ODVariable
 from canopen.sdo import SdoAbortedError
 
 from drivers import resources
-from drivers.cia301.cob import HEARTBEAT_BASE, NMT_COB_ID, SYNC_COB_ID
+from drivers.cia301.cob import COB_ID_INVALID, HEARTBEAT_BASE, NMT_COB_ID, SYNC_COB_ID
 from drivers.cia301.codec import MAX_PDO_BITS, PdoCodec
 from drivers.cia301.emcy import encode_emcy
 from drivers.cia301.frame import CanFrame
@@ -472,7 +472,7 @@ class EmulatedTransmitter:
         """The cached copies of the communication objects (read on the per-frame path)."""
         tpdo1 = self.value(OD_TPDO1_COMM, 1)
         self._tpdo1_cob_id = tpdo1 & 0x7FF
-        self._tpdo1_valid = not tpdo1 & 0x80000000
+        self._tpdo1_valid = not tpdo1 & COB_ID_INVALID
         self._tpdo3_cob_id = self.value(OD_TPDO3_COMM, 1) & 0x7FF
         self._command_cob_id = self.value(OD_RPDO1_COMM, 1) & 0x7FF
         self._transmission = self.value(OD_TPDO1_COMM, 2)

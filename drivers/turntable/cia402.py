@@ -9,7 +9,6 @@ from pathlib import Path
 
 __all__ = [
     "CIA402_PROFILE",
-    "COB_ID_INVALID",
     "DEVICE_TYPE",
     "EMULATED_DRIVE_EDS",
     "ENCODER_RESOLUTION",
@@ -37,7 +36,5 @@ ENCODER_RESOLUTION = 0x608F
 GEAR_RATIO = 0x6091
 #: 0x1000's low 16 bits: the device profile number.
 CIA402_PROFILE = 402
-#: A COB-ID whose bit 31 is set is not valid (the PDO is off), CiA 301.
-COB_ID_INVALID = 1 << 31
 #: Statusword bit 3: fault (CiA 402).
 SW_FAULT = 0x0008

@@ -48,13 +48,17 @@ from drivers.cia301 import (
     PdoCodec,
     decode_emcy,
 )
-from drivers.cia301.cob import HEARTBEAT_TIME_INDEX, TPDO_COMM_INDEX, TPDO_MAP_INDEX
+from drivers.cia301.cob import (
+    COB_ID_INVALID,
+    HEARTBEAT_TIME_INDEX,
+    TPDO_COMM_INDEX,
+    TPDO_MAP_INDEX,
+)
 from drivers.cia301.nmt import nmt_state_name
 from drivers.cia301.sdo import decode_int
 from drivers.errors import Cia301Error, TurntableConfigError, TurntableError
 from drivers.turntable.cia402 import (
     CIA402_PROFILE,
-    COB_ID_INVALID,
     DEVICE_TYPE,
     EMULATED_DRIVE_EDS,
     ENCODER_RESOLUTION,
