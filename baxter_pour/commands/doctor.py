@@ -575,9 +575,11 @@ class Doctor:
     def check_scale_device(self, probe: _ScaleProbe, where: str) -> bool:
         """``scale``: the node answers SDO reads of its device type and identity, and the
         device type is the EDS's."""
+        from drivers.cia301.cob import DEVICE_TYPE_INDEX, IDENTITY_INDEX
+
         node = probe.node_id
         try:
-            device_type = probe.read(0x1000)
+            device_type = probe.read(DEVICE_TYPE_INDEX)
         except DriverError as exc:
             state = probe.guard()
             why = (f"; it answers node guarding as {state.lower()}"
@@ -589,13 +591,13 @@ class Doctor:
                                "ip link set can0 up type can bitrate 250000) and node id "
                                f"([scale] node_id; candump can0); {RUNBOOK} section 4"))
             return False
-        ident = {name: probe.read(0x1018, sub, default=None)
+        ident = {name: probe.read(IDENTITY_INDEX, sub, default=None)
                  for sub, name in enumerate(("vendor_id", "product_code", "revision",
                                              "serial"), start=1)}
         data = {"bus": where, "node_id": node, "device_type": f"0x{device_type:08X}",
                 "eds": str(probe.eds), **{k: None if v is None else f"0x{v:08X}"
                                           for k, v in ident.items()}}
-        want = probe.od_default(0x1000)
+        want = probe.od_default(DEVICE_TYPE_INDEX)
         shown = ", ".join(f"{k} {v}" for k, v in data.items()
                           if k in ident and v is not None)
         self.verdict("scale", device_type == want, data,

@@ -14,9 +14,11 @@ from enum import IntEnum
 
 __all__ = [
     "COB_ID_INVALID",
+    "DEVICE_TYPE_INDEX",
     "EMCY_BASE",
     "HEARTBEAT_BASE",
     "HEARTBEAT_TIME_INDEX",
+    "IDENTITY_INDEX",
     "NMT_COB_ID",
     "RPDO_BASES",
     "RPDO_COMM_INDEX",
@@ -44,6 +46,11 @@ RPDO_BASES = (0x200, 0x300, 0x400, 0x500)
 SDO_TX_BASE = 0x580
 SDO_RX_BASE = 0x600
 HEARTBEAT_BASE = 0x700
+
+#: Device type (U32: profile number in the low 16 bits) and identity (sub1 vendor id, sub2
+#: product code, sub3 revision, sub4 serial), CiA 301 §7.5.2.1/§7.5.2.30.
+DEVICE_TYPE_INDEX = 0x1000
+IDENTITY_INDEX = 0x1018
 
 #: TPDOn communication parameter = TPDO_COMM_INDEX + n - 1 (sub1 COB-ID, sub2
 #: transmission type, sub3 inhibit time, sub5 event timer); mapping = TPDO_MAP_INDEX + n - 1.

@@ -9,7 +9,6 @@ from pathlib import Path
 
 __all__ = [
     "CIA402_PROFILE",
-    "DEVICE_TYPE",
     "EMULATED_DRIVE_EDS",
     "ENCODER_RESOLUTION",
     "GEAR_RATIO",
@@ -27,7 +26,6 @@ EMULATED_DRIVE_EDS = Path(__file__).resolve().parent / "eds" / "baxter-pour-turn
 
 # CiA 402 objects (the indices of canopen's profiles/p402.py) used here; CiA 301's
 # communication objects are drivers.cia301's.
-DEVICE_TYPE = 0x1000
 STATUSWORD = 0x6041
 MODES_DISPLAY = 0x6061
 POSITION_ACTUAL = 0x6064

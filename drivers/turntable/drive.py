@@ -50,6 +50,7 @@ from drivers.cia301 import (
 )
 from drivers.cia301.cob import (
     COB_ID_INVALID,
+    DEVICE_TYPE_INDEX,
     HEARTBEAT_TIME_INDEX,
     TPDO_COMM_INDEX,
     TPDO_MAP_INDEX,
@@ -59,7 +60,6 @@ from drivers.cia301.sdo import decode_int
 from drivers.errors import Cia301Error, TurntableConfigError, TurntableError
 from drivers.turntable.cia402 import (
     CIA402_PROFILE,
-    DEVICE_TYPE,
     EMULATED_DRIVE_EDS,
     ENCODER_RESOLUTION,
     GEAR_RATIO,
@@ -237,7 +237,7 @@ class Cia402Drive(TurntableSource):
 
     def _configure(self, node: canopen.RemoteNode) -> None:
         s = self.settings
-        device_type = self._read(node, DEVICE_TYPE)
+        device_type = self._read(node, DEVICE_TYPE_INDEX)
         if device_type & 0xFFFF != CIA402_PROFILE:
             raise TurntableError(f"turntable drive {s.where}: device type 0x{device_type:08X} "
                                  f"is not a CiA 402 drive (profile {device_type & 0xFFFF})")

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import canopen
 
+from drivers.cia301.cob import DEVICE_TYPE_INDEX, TPDO_COMM_INDEX, TPDO_MAP_INDEX
 from drivers.errors import ScaleConfigError
 
 __all__ = ["EDS_DIR", "PC6D_EDS", "SCALE_OBJECTS", "TRANSMITTER_EDS", "check_eds"]
@@ -28,7 +29,8 @@ EDS_DIR = Path(__file__).resolve().parent
 TRANSMITTER_EDS = EDS_DIR / "baxter-pour-transmitter.eds"
 PC6D_EDS = EDS_DIR / "flintec-pc6d.eds"
 #: What every scale's EDS must have (CiA 301): device type, TPDO1 communication and mapping.
-SCALE_OBJECTS = ((0x1000, 0), (0x1800, 1), (0x1800, 2), (0x1A00, 0))
+SCALE_OBJECTS = ((DEVICE_TYPE_INDEX, 0), (TPDO_COMM_INDEX, 1), (TPDO_COMM_INDEX, 2),
+                 (TPDO_MAP_INDEX, 0))
 
 
 @functools.lru_cache(maxsize=16)
