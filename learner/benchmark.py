@@ -18,6 +18,7 @@ paper's rule are the noise-free benchmark, drawn and run exactly as before.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -103,6 +104,9 @@ class Cell:
     dim: int = 5
     noise_std: float = 0.0
     rule: Rule = "paper"
+    #: The local learners' slope estimator (:attr:`~learner.local_models.ModelOptions.slope`)
+    #: instead of their own; None keeps theirs. ``local-paper`` always keeps the paper's.
+    slope: str | None = None
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.noise_std) and self.noise_std >= 0):
@@ -152,11 +156,36 @@ def targets_for(y0: FloatArray, n_targets: int, function: str | None = None) -> 
     return np.linspace(lo, hi, n_targets)
 
 
+def make_learner(cell: Cell) -> Learner:
+    """The cell's learner, with the cell's slope estimator for the local learners (not
+    ``local-paper``, whose behaviour is the paper's)."""
+    bounds = np.tile([-1.0, 1.0], (cell.dim, 1))
+    learner = METHODS[cell.method](bounds, cell.tol, cell.seed)
+    if (cell.slope is not None and isinstance(learner, LocalModelLearner)
+            and cell.method != "local-paper"):
+        learner.options = dataclasses.replace(learner.options, slope=cell.slope)
+    return learner
+
+
+def diagnose_cell(cell: Cell) -> dict[str, object]:
+    """The slope diagnosis (:func:`learner.diagnostics.diagnose_first_moves`) of the first
+    moves of a local learner's cell: its figures and the cell's keys (noise-free only)."""
+    from learner.diagnostics import diagnose_first_moves
+
+    X0, y0 = initial_set(cell.size, cell.seed, cell.dim, cell.function)
+    learner = make_learner(cell)
+    if not isinstance(learner, LocalModelLearner):
+        raise TypeError(f"the slope diagnosis needs a local-model learner, not {cell.method!r}")
+    summary, _ = diagnose_first_moves(learner, FUNCTIONS[cell.function], X0, y0,
+                                      targets_for(y0, cell.n_targets, cell.function), cell.tol)
+    return {"method": cell.method, "size": cell.size, "seed": cell.seed,
+            "slope": learner.options.slope, **summary.as_dict()}
+
+
 def run_cell(cell: Cell, targets: slice | list[int] | None = None) -> CellResult:
     """Run every target of one cell (or the ``targets`` indices or slice of them)."""
     X0, y0 = initial_set(cell.size, cell.seed, cell.dim, cell.function, cell.noise_std)
-    bounds = np.tile([-1.0, 1.0], (cell.dim, 1))
-    learner = METHODS[cell.method](bounds, cell.tol, cell.seed)
+    learner = make_learner(cell)
     if isinstance(learner, LocalModelLearner) and learner.noise_std is None:
         learner.noise_std = cell.noise_std  # the known noise, not an estimate (0: none)
     fn = FUNCTIONS[cell.function]
@@ -185,12 +214,13 @@ def run_cell(cell: Cell, targets: slice | list[int] | None = None) -> CellResult
 def cells(
     methods: list[str], sizes: list[int], seeds: int, n_targets: int, tol: float, max_iter: int,
     function: str = "schwefel", dim: int = 5, noise_std: float = 0.0, rule: Rule = "paper",
+    slope: str | None = None,
 ) -> Iterator[Cell]:
     for method in methods:
         for size in sizes:
             for seed in range(seeds):
                 yield Cell(method, size, seed, n_targets, tol, max_iter, function, dim,
-                           noise_std, rule)
+                           noise_std, rule, slope)
 
 
 def summarise(results: list[CellResult]) -> dict[str, object]:

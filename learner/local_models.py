@@ -31,6 +31,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from learner import slopes
 from learner.errors import DegenerateSamplesError
 
 FloatArray = NDArray[np.float64]
@@ -40,6 +41,9 @@ LooFitness = Literal["mean", "sum"]
 EmptyAnnulus = Literal["expand", "loo", "zero"]
 Divergence = Literal["quadratic", "affine"]
 BoundData = Literal["annulus", "annulus+loo"]
+SlopeEstimator = Literal["plane", "kernel", "quadratic", "pooled", "additive"]
+#: The estimators computed from every model at once (a new sample may change any slope).
+_GLOBAL_SLOPES = ("pooled", "additive")
 
 #: A leave-one-out fit is undefined when a point's leverage reaches 1 (removing it leaves
 #: the plane under-determined); leverages within this margin of 1 count as 1.
@@ -93,6 +97,26 @@ class ModelOptions:
             in score units: the bound covers ``max(e - noise_allowance, 0)``, the model's
             divergence beyond the noise, so noisy neighbours do not shorten every move to
             nothing (issue 15). Default 0: the noise-free model, the paper's.
+        slope: the slope of each model's linear predictor ``y_i + Δu · a`` (issue 16; the
+            estimators are in :mod:`learner.slopes`). ``"plane"`` is eq. (3), the plane
+            through the base fitted on ``N(i)``; ``"kernel"`` a Gaussian-weighted linear
+            fit over the samples within ``kernel_support`` radii (bandwidth
+            ``kernel_bandwidth`` radii); ``"quadratic"`` the gradient at the base of a
+            diagonal second-order fit over the nearest ``max(k*, quadratic_factor·(2n+1)+1)``
+            samples; ``"pooled"`` the plane slopes of the neighbourhood's members pooled by
+            inverse variance and distance (``pool_bandwidth`` radii); ``"additive"`` the
+            gradient of a global additive B-spline model where its leave-one-out error
+            beats the planes' (else the planes). The neighbourhood (Algorithm 2) is the
+            plane's whatever the slope; the divergence bound is fitted to the annulus
+            errors of the linear predictor with the chosen slope, so the bound is the
+            chosen predictor's. ``slope_se`` is the estimator's (kernel, quadratic) or the
+            plane's (pooled, additive). Default ``"plane"`` (measured: docs/learner.md,
+            "Slopes (issue 16)").
+        kernel_bandwidth, kernel_support: the kernel's Gaussian bandwidth and its L∞
+            cut-off, in multiples of the neighbourhood radius (> 0; support ≥ 1).
+        quadratic_factor: the quadratic fit's sample count as a multiple of its 2n + 1
+            coefficients (≥ 1).
+        pool_bandwidth: the pooled slope's Gaussian bandwidth, in neighbourhood radii.
 
     These defaults are the learner's (:class:`~learner.local.LocalModelLearner` takes a
     ``ModelOptions``), measured with ``baxter-pour bench learner``: the one place they
@@ -106,8 +130,26 @@ class ModelOptions:
     divergence: Divergence = "affine"
     bound_data: BoundData = "annulus"
     noise_allowance: float = 0.0
+    slope: SlopeEstimator = "plane"
+    kernel_bandwidth: float = 1.0
+    kernel_support: float = 2.0
+    quadratic_factor: float = 1.0
+    pool_bandwidth: float = 1.0
 
     def __post_init__(self) -> None:
+        if self.slope not in ("plane", "kernel", "quadratic", "pooled", "additive"):
+            raise ValueError(
+                "slope must be 'plane', 'kernel', 'quadratic', 'pooled' or 'additive', "
+                f"got {self.slope!r}"
+            )
+        for name, low in (("kernel_bandwidth", 0.0), ("pool_bandwidth", 0.0)):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > low):
+                raise ValueError(f"{name} must be a finite number > {low:g}, got {v!r}")
+        for name in ("kernel_support", "quadratic_factor"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 1.0):
+                raise ValueError(f"{name} must be a finite number >= 1, got {v!r}")
         if not (np.isfinite(self.noise_allowance) and self.noise_allowance >= 0):
             raise ValueError(
                 f"noise_allowance must be a finite number >= 0, got {self.noise_allowance!r}"
@@ -458,6 +500,9 @@ class _Geometry:
     annulus_radius: FloatArray
     fallback: NDArray[np.bool_]
     problems: list[tuple[FloatArray, FloatArray]]
+    plane_slope: FloatArray  # (B, n): eq. (3)'s, whatever the estimator
+    plane_slope_se: FloatArray
+    slope_radius: FloatArray  # (B,): L∞ reach of the samples the slope used
 
 
 def _select_neighbourhoods(
@@ -585,21 +630,56 @@ def _bound_problem(
 
 
 def _geometries(U: FloatArray, y: FloatArray, idx: IntArray, options: ModelOptions) -> _Geometry:
-    """Neighbourhood, plane and annulus of every base in ``idx``; weights still to solve."""
-    U.shape[1]
+    """Neighbourhood, plane and annulus of every base in ``idx``; weights still to solve.
+
+    With a local slope estimator (kernel, quadratic) the slope is the estimator's; with a
+    global one (pooled, additive) it is the plane's and no bound problems are set up (the
+    caller computes the slopes of every model, then the problems)."""
     dist = np.max(np.abs(U[None, :, :] - U[idx][:, None, :]), axis=2)
     k_star, radius, ex_r, ex_all, order = _select_neighbourhoods(
         U, y, idx, dist, options.loo_fitness
     )
-    slope, se = _planes(U, y, idx, order, k_star)
+    plane, plane_se = _planes(U, y, idx, order, k_star)
+    slope, se, slope_r = plane, plane_se, radius
+    if options.slope == "kernel":
+        slope, se, slope_r = slopes.kernel_slopes(
+            U, y, idx, dist, radius, options.kernel_bandwidth, options.kernel_support)
+    elif options.slope == "quadratic":
+        slope, se, slope_r = slopes.quadratic_slopes(
+            U, y, idx, order, dist, k_star, options.quadratic_factor, plane, plane_se)
     neighbours = [order[b, : k_star[b]].astype(np.intp) for b in range(idx.size)]
     ann_r = np.empty(idx.size)
     fallback = np.zeros(idx.size, dtype=bool)
     problems: list[tuple[FloatArray, FloatArray]] = []
     for b, i in enumerate(idx.tolist()):
         M, ann_r[b], fallback[b] = _annulus_of(dist[b], neighbours[b], float(radius[b]), options)
-        problems.append(_bound_problem(U, y, i, M, neighbours[b], slope[b], options))
-    return _Geometry(idx, neighbours, radius, ex_r, ex_all, slope, se, ann_r, fallback, problems)
+        if options.slope not in _GLOBAL_SLOPES:
+            problems.append(_bound_problem(U, y, i, M, neighbours[b], slope[b], options))
+    return _Geometry(idx, neighbours, radius, ex_r, ex_all, slope, se, ann_r, fallback, problems,
+                     plane, plane_se, np.asarray(slope_r, dtype=float))
+
+
+def _global_slopes(U: FloatArray, y: FloatArray, plane: FloatArray, plane_se: FloatArray,
+                   neighbours: list[IntArray], radius: FloatArray,
+                   options: ModelOptions) -> FloatArray:
+    """Every model's slope under a global estimator (pooled, additive), (m, n)."""
+    if options.slope == "pooled":
+        return slopes.pooled_slopes(U, plane, plane_se, neighbours, radius,
+                                    options.pool_bandwidth)
+    additive, _ = slopes.additive_slopes(U, y, neighbours)
+    return plane if additive is None else additive
+
+
+def _problem_of(U: FloatArray, y: FloatArray, i: int, neighbours: IntArray,
+                annulus_radius: float, slope: FloatArray,
+                options: ModelOptions) -> tuple[FloatArray, FloatArray]:
+    """The bound problem of model ``i`` from its stored neighbourhood and annulus radius
+    (the annulus as :meth:`ModelSet.annulus` defines it) with the slope ``slope``."""
+    dist_i = np.max(np.abs(U - U[i]), axis=1)
+    outside = np.ones(y.size, dtype=bool)
+    outside[neighbours] = False
+    M = np.flatnonzero(outside & (dist_i <= annulus_radius))
+    return _bound_problem(U, y, i, M, neighbours, slope, options)
 
 
 def _line_members(X: FloatArray, p: FloatArray) -> tuple[IntArray, IntArray]:
@@ -635,6 +715,9 @@ class ModelSet:
         radius, examined_radius, annulus_radius: per sample L∞ radii (m,).
         examined_all, fallback: per sample flags (m,).
         lines: ``(i, j) -> indices`` of the line-set ``L_j^(i)`` of eq. (10).
+        plane_slope, plane_slope_se: eq. (3)'s planes (m, n), whatever ``options.slope``
+            is (``slope`` is the chosen estimator's).
+        slope_radius: per sample, the L∞ reach of the samples its slope used (m,).
     """
 
     X: FloatArray
@@ -653,6 +736,9 @@ class ModelSet:
     fallback: NDArray[np.bool_]
     lines: dict[tuple[int, int], tuple[int, ...]]
     stats: BuildStats = field(default_factory=BuildStats)
+    plane_slope: FloatArray | None = None
+    plane_slope_se: FloatArray | None = None
+    slope_radius: FloatArray | None = None
 
     @property
     def m(self) -> int:
@@ -703,7 +789,13 @@ class ModelSet:
         """Build every local model from scratch."""
         m, n = U.shape
         g = _geometries(U, y, np.arange(m, dtype=np.intp), options)
-        nu, omega = _solve(g.problems, n)
+        problems = g.problems
+        if options.slope in _GLOBAL_SLOPES:
+            g.slope = _global_slopes(U, y, g.plane_slope, g.plane_slope_se, g.neighbours,
+                                     g.radius, options)
+            problems = [_problem_of(U, y, i, g.neighbours[i], float(g.annulus_radius[i]),
+                                    g.slope[i], options) for i in range(m)]
+        nu, omega = _solve(problems, n)
         lines: dict[tuple[int, int], tuple[int, ...]] = {}
         for i in range(m):
             ks, js = _line_members(X, X[i])
@@ -713,6 +805,8 @@ class ModelSet:
             X, U, y, options, g.slope, g.slope_se, omega, nu, g.neighbours, g.radius,
             g.examined_radius, g.annulus_radius, g.examined_all, g.fallback, lines,
             BuildStats(models_rebuilt=m, weights_resolved=m),
+            plane_slope=g.plane_slope, plane_slope_se=g.plane_slope_se,
+            slope_radius=g.slope_radius,
         )
 
     def extended(self, X_new: FloatArray, U_new: FloatArray, y_new: FloatArray) -> ModelSet:
@@ -725,6 +819,8 @@ class ModelSet:
         leaves the optimum unchanged). Everything else is kept as it is.
         """
         opts = self.options
+        if opts.slope in _GLOBAL_SLOPES:
+            return self._extended_global(X_new, U_new, y_new)
         X, U, y = self.X, self.U, self.y
         n = U.shape[1]
         arrs: dict[str, NDArray[Any]] = {
@@ -732,6 +828,8 @@ class ModelSet:
             "linear_weights": self.linear_weights, "radius": self.radius,
             "examined_radius": self.examined_radius, "annulus_radius": self.annulus_radius,
             "examined_all": self.examined_all, "fallback": self.fallback,
+            "plane_slope": self._plane_slope, "plane_slope_se": self._plane_slope_se,
+            "slope_radius": self._slope_radius,
         }
         neighbours = list(self.neighbours)
         lines = dict(self.lines)
@@ -747,6 +845,8 @@ class ModelSet:
                 | (dist_p < arrs["examined_radius"][:p])
                 | (arrs["fallback"][:p] & (dist_p <= arrs["annulus_radius"][:p]))
             )
+            if opts.slope != "plane":  # the estimator reaches beyond the neighbourhood
+                rebuild |= dist_p <= arrs["slope_radius"][:p]
             touched = ~rebuild & (dist_p <= arrs["annulus_radius"][:p])
             t_idx = np.flatnonzero(touched)
             du = up - U[t_idx]
@@ -773,6 +873,8 @@ class ModelSet:
                 ("slope", g.slope), ("slope_se", g.slope_se), ("radius", g.radius),
                 ("examined_radius", g.examined_radius), ("annulus_radius", g.annulus_radius),
                 ("examined_all", g.examined_all), ("fallback", g.fallback),
+                ("plane_slope", g.plane_slope), ("plane_slope_se", g.plane_slope_se),
+                ("slope_radius", g.slope_radius),
             ):
                 arrs[key][r_idx] = val
             both = np.concatenate([r_idx, resolve]).astype(np.intp)
@@ -790,6 +892,97 @@ class ModelSet:
             X, U, y, opts, arrs["slope"], arrs["slope_se"], arrs["weights"],
             arrs["linear_weights"], neighbours, arrs["radius"], arrs["examined_radius"],
             arrs["annulus_radius"], arrs["examined_all"], arrs["fallback"], lines, stats,
+            plane_slope=arrs["plane_slope"], plane_slope_se=arrs["plane_slope_se"],
+            slope_radius=arrs["slope_radius"],
+        )
+
+    @property
+    def _plane_slope(self) -> FloatArray:
+        return self.slope if self.plane_slope is None else self.plane_slope
+
+    @property
+    def _plane_slope_se(self) -> FloatArray:
+        return self.slope_se if self.plane_slope_se is None else self.plane_slope_se
+
+    @property
+    def _slope_radius(self) -> FloatArray:
+        return self.radius if self.slope_radius is None else self.slope_radius
+
+    def _extended_global(self, X_new: FloatArray, U_new: FloatArray,
+                         y_new: FloatArray) -> ModelSet:
+        """:meth:`extended` for a global slope estimator (pooled, additive): the
+        neighbourhoods and planes are updated incrementally as for the plane, then every
+        model's slope is recomputed and the bound re-solved where the slope changed, the
+        model was rebuilt, or the new sample joins its annulus beyond the old bound."""
+        opts = self.options
+        X, U, y = self.X, self.U, self.y
+        n = U.shape[1]
+        arrs: dict[str, NDArray[Any]] = {
+            "slope": self.slope, "slope_se": self.slope_se, "weights": self.weights,
+            "linear_weights": self.linear_weights, "radius": self.radius,
+            "examined_radius": self.examined_radius, "annulus_radius": self.annulus_radius,
+            "examined_all": self.examined_all, "fallback": self.fallback,
+            "plane_slope": self._plane_slope, "plane_slope_se": self._plane_slope_se,
+            "slope_radius": self._slope_radius,
+        }
+        neighbours = list(self.neighbours)
+        lines = dict(self.lines)
+        stats = BuildStats()
+        for xp, up, yp in zip(X_new, U_new, y_new, strict=True):
+            p = y.size
+            X, U, y = np.vstack([X, xp]), np.vstack([U, up]), np.append(y, yp)
+            arrs = {k: np.concatenate([v, v[:1]]) for k, v in arrs.items()}
+            neighbours.append(neighbours[0])
+            dist_p = np.max(np.abs(U[:p] - up), axis=1)
+            rebuild = (
+                arrs["examined_all"][:p]
+                | (dist_p < arrs["examined_radius"][:p])
+                | (arrs["fallback"][:p] & (dist_p <= arrs["annulus_radius"][:p]))
+            )
+            r_idx = np.append(np.flatnonzero(rebuild), p).astype(np.intp)
+            g = _geometries(U, y, r_idx, opts)
+            for key, val in (
+                ("plane_slope", g.plane_slope), ("plane_slope_se", g.plane_slope_se),
+                ("slope_se", g.slope_se), ("radius", g.radius),
+                ("examined_radius", g.examined_radius), ("annulus_radius", g.annulus_radius),
+                ("examined_all", g.examined_all), ("fallback", g.fallback),
+                ("slope_radius", g.slope_radius),
+            ):
+                arrs[key][r_idx] = val
+            for b, i in enumerate(r_idx.tolist()):
+                neighbours[i] = g.neighbours[b]
+            old = arrs["slope"]
+            new = _global_slopes(U, y, arrs["plane_slope"], arrs["plane_slope_se"],
+                                 neighbours, arrs["radius"], opts)
+            redo = np.zeros(p + 1, dtype=bool)
+            redo[r_idx] = True
+            redo[:p] |= np.any(new[:p] != old[:p], axis=1)
+            t_idx = np.flatnonzero(~redo[:p] & (dist_p <= arrs["annulus_radius"][:p]))
+            du = up - U[t_idx]
+            e_p = np.abs(yp - (y[t_idx] + np.einsum("ij,ij->i", du, new[t_idx])))
+            bound = np.einsum("ij,ij->i", np.abs(du), arrs["linear_weights"][t_idx])
+            bound += np.einsum("ij,ij->i", du**2, arrs["weights"][t_idx])
+            redo[t_idx[bound < _plane_errors(e_p, y, opts.noise_allowance)]] = True
+            stats.annulus_checks += int(t_idx.size)
+            rows = np.flatnonzero(redo)
+            problems = [_problem_of(U, y, i, neighbours[i], float(arrs["annulus_radius"][i]),
+                                    new[i], opts) for i in rows.tolist()]
+            nu, omega = _solve(problems, n)
+            arrs["slope"] = new
+            arrs["weights"][rows] = omega
+            arrs["linear_weights"][rows] = nu
+            stats.models_rebuilt += int(r_idx.size)
+            stats.weights_resolved += int(rows.size)
+            ks, js = _line_members(X[:p], xp)
+            for k, j in zip(ks.tolist(), js.tolist(), strict=True):
+                lines[(k, j)] = (*lines.get((k, j), ()), p)
+                lines[(p, j)] = (*lines.get((p, j), ()), k)
+        return ModelSet(
+            X, U, y, opts, arrs["slope"], arrs["slope_se"], arrs["weights"],
+            arrs["linear_weights"], neighbours, arrs["radius"], arrs["examined_radius"],
+            arrs["annulus_radius"], arrs["examined_all"], arrs["fallback"], lines, stats,
+            plane_slope=arrs["plane_slope"], plane_slope_se=arrs["plane_slope_se"],
+            slope_radius=arrs["slope_radius"],
         )
 
 

@@ -86,6 +86,17 @@ def register(subparsers: Any) -> None:
     p.add_argument("--speed-targets", type=int, default=10,
                    help="targets per size in the proposal-cost comparison (default 10)")
     p.add_argument("--no-speed", action="store_true", help="skip the proposal-cost comparison")
+    p.add_argument("--slope", default=None,
+                   choices=["plane", "kernel", "quadratic", "pooled", "additive"],
+                   help="slope estimator of the local learners (ModelOptions.slope; "
+                        "local-paper keeps the paper's plane; default: each method's own)")
+    p.add_argument("--diagnose", action="store_true",
+                   help="also diagnose the first move of every target the initial set "
+                        "misses, per local method, size and seed: the median relative slope "
+                        "error against the true derivative, the sign agreement, the "
+                        "saturated and first-hit rates and the oracle hit rates (the same "
+                        "base and axis with the true slope; any base and axis); written to "
+                        "the record as slope_diagnosis (noise-free)")
     p.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
                    help="worker processes (default: up to 2)")
     record.add_out_argument(p, "learner")
@@ -135,6 +146,24 @@ def _speed(args: argparse.Namespace) -> list[dict[str, Any]]:
             ps = np.asarray(res.proposal_s)
             row[method] = float(np.median(ps) * 1e3) if ps.size else float("nan")
         rows.append(row)
+    return rows
+
+
+def _diagnose(todo: list[Any]) -> list[dict[str, Any]]:
+    """The slope diagnosis of every local cell (one row per method, size and seed), and a
+    table of it on stdout."""
+    from learner.benchmark import diagnose_cell, make_learner
+    from learner.local import LocalModelLearner
+
+    rows = [diagnose_cell(c) for c in todo if isinstance(make_learner(c), LocalModelLearner)]
+    print("first moves (slope diagnosis; rel err: median |c_est - c_true| / |c_true|):")
+    print(f"  {'method':<12} {'slope':<9} {'size':>5} {'seed':>4} {'moves':>5} {'rel err':>7} "
+          f"{'sign':>5} {'sat':>5} {'hit':>5} {'oracle':>6} {'best':>5}")
+    for r in rows:
+        print(f"  {r['method']:<12} {r['slope']:<9} {r['size']:>5} {r['seed']:>4} "
+              f"{r['moves']:>5} {r['median_rel_error']:>7.3f} {r['sign_agreement']:>5.2f} "
+              f"{r['saturated_rate']:>5.2f} {r['first_hit_rate']:>5.2f} "
+              f"{r['oracle_hit_rate']:>6.2f} {r['best_oracle_hit_rate']:>5.2f}")
     return rows
 
 
@@ -198,13 +227,17 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(f"--noise-std must be a finite number >= 0, got {args.noise_std}")
     t0 = time.perf_counter()
     todo = list(cells(args.methods, args.sizes, args.seeds, args.targets, args.tol,
-                      args.max_iter, args.function, args.dim, args.noise_std, args.rule))
+                      args.max_iter, args.function, args.dim, args.noise_std, args.rule,
+                      args.slope))
     results = _run_cells(todo, args.jobs, "bench learner")
     summary: dict[str, Any] = summarise(results)
     summary.update(tol=args.tol, targets=args.targets, seeds=args.seeds, dim=args.dim,
                    function=args.function, max_iter=args.max_iter,
                    noise_std=args.noise_std, rule=args.rule)
+    summary["slope"] = args.slope
     _table(summary, print)
+    if args.diagnose:
+        summary["slope_diagnosis"] = _diagnose(todo)
     if not args.no_speed:
         speed = _speed(args)
         summary["proposal_cost_ms_median"] = speed
