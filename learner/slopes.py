@@ -18,8 +18,8 @@ the divergence bound is fitted to), and its standard errors.
 * :func:`additive_slopes` — a global additive model ``Σ_j g_j(u_j)`` (cubic B-splines per
   axis, ridge least squares; knots and ridge chosen by leave-one-out PRESS), whose
   gradient replaces every plane's slope only if its leave-one-out error is below the local
-  planes' (held-out prediction of each base from its neighbourhood without it); otherwise
-  it switches itself off (``None``). Schwefel is separable, so an additive model is exact
+  planes' (held-out prediction of each base from its neighbourhood without it) and its
+  leave-one-out R² is at least 0.3; otherwise it switches itself off (``None``). Schwefel is separable, so an additive model is exact
   there in the limit: it is a strong prior for that benchmark, not for the pour in general.
 """
 
@@ -190,6 +190,14 @@ _INTERVALS = (2, 3, 4, 6, 8, 12, 16, 24, 32, 48)
 _RIDGES = (1e-8, 1e-6, 1e-4, 1e-2, 1e-1, 1.0)
 
 
+#: The additive model's least leave-one-out R² to be used: beating the planes is not enough
+#: where the planes are useless too (sum_of_sines at 200 samples: planes 2.53, additive
+#: 1.61 RMS, R² ≈ 0: a smooth additive fit there predicts the mean, not the slopes).
+#: Measured R² (seed 0, sizes 50-1000): sum_of_sines -0.17..0.14, Schwefel 0.37 at 50 and
+#: >= 0.91 from 100, Rastrigin >= 0.96; 0.3 separates them (the pour's planes beat it).
+_MIN_R2 = 0.3
+
+
 def _knots(intervals: int, degree: int = 3) -> FloatArray:
     inner = np.linspace(0.0, 1.0, intervals + 1)
     return np.concatenate([np.zeros(degree), inner, np.ones(degree)])
@@ -229,7 +237,8 @@ def additive_slopes(
     if best is None:
         return None, AdditiveFit(0, 0.0, np.inf, plane_rms, False)
     press, K, lam_rel, coef = best
-    used = press < plane_rms
+    r2 = 1.0 - press**2 / max(float(np.var(y)), 1e-300)
+    used = press < plane_rms and r2 >= _MIN_R2
     fit = AdditiveFit(K, lam_rel, press, plane_rms, used)
     logger.debug("additive slope model: %s", fit)
     if not used:

@@ -149,6 +149,12 @@ def test_bound_features_shapes() -> None:
         ModelOptions(empty_annulus="loo", annulus_factor=1.1),
         ModelOptions(empty_annulus="zero", annulus_factor=1.05),
         ModelOptions(bound_data="annulus+loo"),
+        ModelOptions(slope="kernel"),
+        ModelOptions(slope="kernel", kernel_bandwidth=0.5, kernel_support=3.0),
+        ModelOptions(slope="quadratic"),
+        ModelOptions(slope="quadratic", quadratic_factor=2.0, bound_data="annulus+loo"),
+        ModelOptions(slope="pooled"),
+        ModelOptions(slope="additive"),
     ],
 )
 def test_incremental_equals_full_rebuild(options: ModelOptions) -> None:
@@ -165,6 +171,8 @@ def test_incremental_equals_full_rebuild(options: ModelOptions) -> None:
         np.testing.assert_allclose(ms.annulus_radius, full.annulus_radius)
         np.testing.assert_allclose(ms.weights, full.weights, rtol=1e-5, atol=1e-8)
         np.testing.assert_allclose(ms.linear_weights, full.linear_weights, rtol=1e-5, atol=1e-8)
+        np.testing.assert_allclose(ms.slope_se, full.slope_se, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(ms._plane_slope, full._plane_slope, rtol=1e-10, atol=1e-12)
         assert ms.lines == full.lines
         if step == 1 and options == ModelOptions():
             assert ms.stats.models_rebuilt < full.m / 2  # it did not rebuild everything

@@ -1,0 +1,116 @@
+"""Slope estimators (issue 16) and the first-move slope diagnosis."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from learner import LocalModelLearner
+from learner.benchmark import initial_set
+from learner.diagnostics import diagnose_first_moves, true_slopes
+from learner.functions import schwefel, sum_of_sines
+from learner.local_models import ModelOptions, ModelSet
+from learner.slopes import additive_slopes
+
+BOUNDS5 = np.tile([-1.0, 1.0], (5, 1))
+ESTIMATORS = ["plane", "kernel", "quadratic", "pooled", "additive"]
+
+
+def _affine(a: np.ndarray, c: float):
+    def f(X: np.ndarray) -> np.ndarray:
+        return np.atleast_2d(X) @ a + c
+    return f
+
+
+def test_true_slopes_are_per_normalised_unit() -> None:
+    f = _affine(np.array([1.0, -2.0, 0.5]), 0.3)
+    bounds = np.array([[0.0, 2.0], [-1.0, 1.0], [10.0, 14.0]])
+    X = np.array([[1.0, 0.0, 12.0], [0.5, 0.2, 11.0]])
+    np.testing.assert_allclose(true_slopes(f, X, bounds), [[2.0, -4.0, 2.0]] * 2, rtol=1e-6)
+
+
+@pytest.mark.parametrize("slope", ESTIMATORS)
+def test_diagnosis_on_an_affine_function_is_perfect(slope: str) -> None:
+    # An exactly linear map: every estimator recovers the slope, no bound saturates,
+    # every first move hits, and so does the oracle.
+    rng = np.random.default_rng(4)
+    a = rng.normal(size=5)
+    f = _affine(a, 0.1)
+    X = rng.uniform(-1, 1, (40, 5))
+    y = f(X)
+    targets = np.linspace(y.min(), y.max(), 15)
+    lm = LocalModelLearner(BOUNDS5, e_max=1e-3, options=ModelOptions(slope=slope))  # type: ignore[arg-type]
+    summary, rows = diagnose_first_moves(lm, f, X, y, targets, tol=1e-3)
+    assert summary.moves == len(rows) > 5
+    assert summary.median_rel_error < 1e-6
+    assert summary.sign_agreement == 1.0
+    assert summary.first_hit_rate == 1.0
+    assert summary.oracle_hit_rate == 1.0
+    assert summary.best_oracle_hit_rate == 1.0
+    assert summary.saturated_rate == 0.0
+
+
+def test_diagnosis_counts_misses_on_schwefel() -> None:
+    X, y = initial_set(50, 0, 5, "schwefel")
+    lm = LocalModelLearner(BOUNDS5, e_max=0.005)
+    summary, rows = diagnose_first_moves(lm, schwefel, X, y, np.linspace(y.min(), y.max(), 21),
+                                         tol=0.005)
+    # Each row agrees with the function itself.
+    for r in rows:
+        assert r.need == pytest.approx(r.target - y[r.base])
+        assert r.slope_true == pytest.approx(true_slopes(schwefel, X[[r.base]], BOUNDS5)[0, r.axis])
+    assert summary.first_hit_rate == pytest.approx(np.mean([r.hit for r in rows]))
+    assert summary.best_oracle_hit_rate >= summary.oracle_hit_rate
+
+
+@pytest.mark.parametrize("slope", ESTIMATORS)
+def test_every_estimator_is_exact_on_a_linear_function(slope: str) -> None:
+    rng = np.random.default_rng(2)
+    X = rng.uniform(-1, 1, (60, 5))
+    a = rng.normal(size=5)
+    y = X @ a + 0.2
+    ms = ModelSet.build(X, (X + 1) / 2, y, ModelOptions(slope=slope))  # type: ignore[arg-type]
+    np.testing.assert_allclose(ms.slope, np.tile(2 * a, (60, 1)), rtol=1e-7, atol=1e-8)
+
+
+@pytest.mark.parametrize("slope", ESTIMATORS)
+def test_the_bound_covers_the_chosen_predictors_annulus_errors(slope: str) -> None:
+    X, y = initial_set(80, 3, 5, "schwefel")
+    ms = ModelSet.build(X, (X + 1) / 2, y, ModelOptions(slope=slope))  # type: ignore[arg-type]
+    for i in (0, 11, 79):
+        mdl = ms.model(i)
+        du = ms.U[mdl.annulus] - ms.U[i]
+        want = np.abs(ms.y[mdl.annulus] - (ms.y[i] + du @ ms.slope[i]))
+        np.testing.assert_allclose(mdl.annulus_errors, want, rtol=1e-12, atol=1e-12)
+        assert np.all(mdl.error_bound(du) >= mdl.annulus_errors * (1 - 1e-9))
+
+
+def test_the_additive_model_switches_itself_on_and_off() -> None:
+    # Schwefel is separable: an additive model predicts it far better than local planes.
+    X, y = initial_set(200, 0, 5, "schwefel")
+    U = (X + 1) / 2
+    ms = ModelSet.build(X, U, y, ModelOptions())
+    slope, fit = additive_slopes(U, y, ms.neighbours)
+    assert fit.used and slope is not None
+    assert fit.loo_rms < fit.plane_loo_rms
+    err = np.abs(slope - true_slopes(schwefel, X, BOUNDS5))
+    assert np.median(err / np.abs(true_slopes(schwefel, X, BOUNDS5))) < 0.5
+    # sum_of_sines couples neighbouring axes: no additive model predicts it.
+    X, y = initial_set(200, 0, 5, "sum_of_sines")
+    U = (X + 1) / 2
+    ms = ModelSet.build(X, U, y, ModelOptions())
+    slope, fit = additive_slopes(U, y, ms.neighbours)
+    assert not fit.used and slope is None
+    full = ModelSet.build(X, U, y, ModelOptions(slope="additive"))
+    np.testing.assert_array_equal(full.slope, ms.slope)
+    assert sum_of_sines(X[:1]).shape == (1,)
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("slope", "spline"), ("kernel_bandwidth", 0.0), ("kernel_support", 0.5),
+     ("quadratic_factor", 0.9), ("pool_bandwidth", float("nan"))],
+)
+def test_slope_options_are_validated(field: str, value: object) -> None:
+    with pytest.raises(ValueError, match=field):
+        ModelOptions(**{field: value})  # type: ignore[arg-type]
