@@ -390,6 +390,55 @@ def _polish(D: FloatArray, e: FloatArray, w: FloatArray) -> FloatArray:
     return w
 
 
+def _kkt_from(D: FloatArray, e: FloatArray, w0: FloatArray) -> FloatArray | None:
+    """The optimum of ``min ||w||² s.t. D w >= e, w >= 0`` (``e > 0``) by active-set steps
+    from a nearby solution ``w0`` (the problem's before a small change of ``e``), or None
+    when they do not verify the KKT conditions (then solve it from scratch)."""
+    ratio0 = (D @ w0) / e
+    active = set(np.flatnonzero(ratio0 <= 1.0 + 1e-3).tolist())
+    for _ in range(4 * D.shape[1] + 4):
+        if not active:
+            return None
+        idx = np.fromiter(sorted(active), dtype=np.intp)
+        DA = D[idx]
+        try:
+            lam = np.linalg.solve(DA @ DA.T, e[idx])
+        except np.linalg.LinAlgError:
+            return None
+        if np.any(lam < 0.0):
+            active.discard(int(idx[np.argmin(lam)]))
+            continue
+        w = DA.T @ lam
+        ratio = (D @ w) / e
+        if np.all(ratio >= 1.0 - 1e-10):
+            return np.asarray(w * max(1.0, float(np.max(1.0 / ratio))))
+        active.add(int(np.argmin(ratio)))
+    return None
+
+
+def divergence_weights_warm(
+    problems: list[tuple[FloatArray, FloatArray]], warm: list[FloatArray]
+) -> list[FloatArray]:
+    """:func:`divergence_weights_batch` where each problem's solution before a small change
+    (``warm``) is known: active-set steps from it where they verify the optimum (exact, the
+    same optimum), one batched solve for the rest."""
+    out: list[FloatArray | None] = []
+    cold: list[int] = []
+    for k, ((D, e), w0) in enumerate(zip(problems, warm, strict=True)):
+        keep = e > 0.0
+        w = None
+        if not np.any(keep):
+            w = np.zeros(D.shape[1])
+        elif np.any(w0 > 0) and np.all(D[keep].max(axis=1) > 0.0):
+            w = _kkt_from(D[keep], e[keep], w0)
+        out.append(w)
+        if w is None:
+            cold.append(k)
+    for k, w in zip(cold, divergence_weights_batch([problems[k] for k in cold]), strict=True):
+        out[k] = w
+    return [w for w in out if w is not None]
+
+
 def divergence_weights_batch(problems: list[tuple[FloatArray, FloatArray]]) -> list[FloatArray]:
     """:func:`divergence_weights` for many independent problems, solved together.
 
@@ -967,7 +1016,16 @@ class ModelSet:
             rows = np.flatnonzero(redo)
             problems = [_problem_of(U, y, i, neighbours[i], float(arrs["annulus_radius"][i]),
                                     new[i], opts) for i in rows.tolist()]
-            nu, omega = _solve(problems, n)
+            # A model whose neighbourhood is the same starts from its old bound.
+            warm = [np.zeros(D.shape[1]) if redo_geom else
+                    np.concatenate([arrs["linear_weights"][i], arrs["weights"][i]])[-D.shape[1]:]
+                    for (D, _), i, redo_geom in zip(problems, rows.tolist(),
+                                                    np.isin(rows, r_idx).tolist(), strict=True)]
+            ws = divergence_weights_warm(problems, warm)
+            nu = np.zeros((len(ws), n))
+            omega = np.zeros((len(ws), n))
+            for b, w in enumerate(ws):
+                nu[b], omega[b] = _split(w, n)
             arrs["slope"] = new
             arrs["weights"][rows] = omega
             arrs["linear_weights"][rows] = nu
