@@ -163,7 +163,7 @@ def make_learner(cell: Cell) -> Learner:
     learner = METHODS[cell.method](bounds, cell.tol, cell.seed)
     if (cell.slope is not None and isinstance(learner, LocalModelLearner)
             and cell.method != "local-paper"):
-        learner.options = dataclasses.replace(learner.options, slope=cell.slope)
+        learner.options = dataclasses.replace(learner.options, slope=cell.slope)  # type: ignore[arg-type]
     return learner
 
 

@@ -19,8 +19,9 @@ the divergence bound is fitted to), and its standard errors.
   axis, ridge least squares; knots and ridge chosen by leave-one-out PRESS), whose
   gradient replaces every plane's slope only if its leave-one-out error is below the local
   planes' (held-out prediction of each base from its neighbourhood without it) and its
-  leave-one-out R² is at least 0.3; otherwise it switches itself off (``None``). Schwefel is separable, so an additive model is exact
-  there in the limit: it is a strong prior for that benchmark, not for the pour in general.
+  leave-one-out R² is at least 0.3; otherwise it switches itself off (``None``).
+  Schwefel is separable, so an additive model is exact there in the limit: it is a strong
+  prior for that benchmark, not for the pour in general.
 """
 
 from __future__ import annotations
@@ -155,7 +156,7 @@ def plane_loo_at_base(U: FloatArray, y: FloatArray, neighbours: list[IntArray]) 
     """Per model, the held-out error at its base: ``y_i`` minus the affine fit of its
     neighbourhood without the base, evaluated at the base (NaN where that fit is not
     unique)."""
-    m, n = U.shape
+    m, _n = U.shape
     ks = np.array([nb.size - 1 for nb in neighbours])
     K = int(ks.max())
     P = np.zeros((m, K), dtype=np.intp)

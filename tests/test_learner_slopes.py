@@ -91,7 +91,8 @@ def test_the_additive_model_switches_itself_on_and_off() -> None:
     U = (X + 1) / 2
     ms = ModelSet.build(X, U, y, ModelOptions())
     slope, fit = additive_slopes(U, y, ms.neighbours)
-    assert fit.used and slope is not None
+    assert fit.used
+    assert slope is not None
     assert fit.loo_rms < fit.plane_loo_rms
     err = np.abs(slope - true_slopes(schwefel, X, BOUNDS5))
     assert np.median(err / np.abs(true_slopes(schwefel, X, BOUNDS5))) < 0.5
@@ -100,7 +101,8 @@ def test_the_additive_model_switches_itself_on_and_off() -> None:
     U = (X + 1) / 2
     ms = ModelSet.build(X, U, y, ModelOptions())
     slope, fit = additive_slopes(U, y, ms.neighbours)
-    assert not fit.used and slope is None
+    assert not fit.used
+    assert slope is None
     full = ModelSet.build(X, U, y, ModelOptions(slope="additive"))
     np.testing.assert_array_equal(full.slope, ms.slope)
     assert sum_of_sines(X[:1]).shape == (1,)
