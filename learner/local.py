@@ -162,6 +162,16 @@ class LocalModelLearner:
             move's score gains ``step_error · |F(x) − y_base|``, so a short move from a
             sample near the target beats a long one whose bound (fitted to noisy
             neighbours) claims the same accuracy. 0 (the default): the paper's rule.
+        curve_moves: with ``slope="additive"`` (where the additive model switched itself
+            on), a single-parameter move goes to where the additive model's curve along
+            the axis meets the target (the root nearest the base), with the model's
+            leave-one-out RMS error as its error bound, instead of along the tangent with
+            the annulus bound (which on Schwefel saturates 59-92 % of first moves even with
+            a slope within 7 % of the truth). False: the tangent moves of eq. (9), the
+            default: measured far worse (seed 0, 51 targets: 16.96 / 12.41 / 3.14 mean
+            iterations at 50 / 100 / 200 with 12 / 7 / 1 failures, against 2.00 / 0.94 /
+            0.96 for the additive slopes' tangent moves): the model's held-out error is an
+            average, and a confident curve move that misses sends the search astray.
         max_repeats: how often a sample may be measured again (σ > 0 only): when the
             sample nearest the target lies within ``e_max + 2σ`` of it and a new
             measurement there is likelier to land within ``e_max`` than the best move (the
@@ -206,11 +216,13 @@ class LocalModelLearner:
         noise_allowance: float = _NOISE_ALLOWANCE,
         max_repeats: int = 2,
         step_error: float = 0.0,
+        curve_moves: bool = False,
     ) -> None:
         self.bounds = check_bounds(bounds)
         if not (np.isfinite(step_error) and step_error >= 0):
             raise LearnerError(f"step_error must be a finite number >= 0, got {step_error!r}")
         self.step_error = float(step_error)
+        self.curve_moves = bool(curve_moves)
         if noise_std is not None and not (np.isfinite(noise_std) and noise_std >= 0):
             raise LearnerError(f"noise_std must be a finite number >= 0 or None, got {noise_std!r}")
         if not (np.isfinite(noise_allowance) and noise_allowance >= 0):
@@ -522,6 +534,20 @@ class LocalModelLearner:
         delta = np.where(ok, delta, 0.0)
         predicted = y[:, None] + C * delta
         bound = V * np.abs(delta) + W * delta**2
+        if self.curve_moves and ms.additive is not None:
+            # Along the additive model's curve to the target, not its tangent: the move's
+            # slope is the curve's secant, its error bound the model's held-out error.
+            curve = ms.additive.moves_to(U, need[:, 0])
+            curve = np.clip(U + curve, 0.0, 1.0) - U
+            on = np.isfinite(curve) & (curve != 0.0)
+            delta = np.where(on, curve, delta)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                C = np.where(on, need / np.where(on, curve, 1.0), C)
+            full = np.where(on, curve, full)
+            limit = np.where(on, np.inf, limit)
+            predicted = np.where(on, y[:, None] + C * delta, predicted)
+            bound = np.where(on, ms.additive.loo_rms, bound)
+            ok = ok | on
         return Candidates(
             delta_u=delta,
             full_u=np.where(np.isfinite(full), full, np.inf),

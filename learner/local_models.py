@@ -710,13 +710,14 @@ def _geometries(U: FloatArray, y: FloatArray, idx: IntArray, options: ModelOptio
 
 def _global_slopes(U: FloatArray, y: FloatArray, plane: FloatArray, plane_se: FloatArray,
                    neighbours: list[IntArray], radius: FloatArray,
-                   options: ModelOptions) -> FloatArray:
-    """Every model's slope under a global estimator (pooled, additive), (m, n)."""
+                   options: ModelOptions) -> tuple[FloatArray, slopes.AdditiveFit | None]:
+    """Every model's slope under a global estimator (pooled, additive), (m, n), and the
+    additive model when it is used."""
     if options.slope == "pooled":
         return slopes.pooled_slopes(U, plane, plane_se, neighbours, radius,
-                                    options.pool_bandwidth)
-    additive, _ = slopes.additive_slopes(U, y, neighbours)
-    return plane if additive is None else additive
+                                    options.pool_bandwidth), None
+    additive, fit = slopes.additive_slopes(U, y, neighbours)
+    return (plane, None) if additive is None else (additive, fit)
 
 
 def _problem_of(U: FloatArray, y: FloatArray, i: int, neighbours: IntArray,
@@ -767,6 +768,8 @@ class ModelSet:
         plane_slope, plane_slope_se: eq. (3)'s planes (m, n), whatever ``options.slope``
             is (``slope`` is the chosen estimator's).
         slope_radius: per sample, the L∞ reach of the samples its slope used (m,).
+        additive: the additive model whose gradient the slopes are (``slope="additive"``
+            where it switched itself on), else None.
     """
 
     X: FloatArray
@@ -788,6 +791,7 @@ class ModelSet:
     plane_slope: FloatArray | None = None
     plane_slope_se: FloatArray | None = None
     slope_radius: FloatArray | None = None
+    additive: slopes.AdditiveFit | None = None
 
     @property
     def m(self) -> int:
@@ -839,9 +843,10 @@ class ModelSet:
         m, n = U.shape
         g = _geometries(U, y, np.arange(m, dtype=np.intp), options)
         problems = g.problems
+        additive = None
         if options.slope in _GLOBAL_SLOPES:
-            g.slope = _global_slopes(U, y, g.plane_slope, g.plane_slope_se, g.neighbours,
-                                     g.radius, options)
+            g.slope, additive = _global_slopes(U, y, g.plane_slope, g.plane_slope_se,
+                                               g.neighbours, g.radius, options)
             problems = [_problem_of(U, y, i, g.neighbours[i], float(g.annulus_radius[i]),
                                     g.slope[i], options) for i in range(m)]
         nu, omega = _solve(problems, n)
@@ -855,7 +860,7 @@ class ModelSet:
             g.examined_radius, g.annulus_radius, g.examined_all, g.fallback, lines,
             BuildStats(models_rebuilt=m, weights_resolved=m),
             plane_slope=g.plane_slope, plane_slope_se=g.plane_slope_se,
-            slope_radius=g.slope_radius,
+            slope_radius=g.slope_radius, additive=additive,
         )
 
     def extended(self, X_new: FloatArray, U_new: FloatArray, y_new: FloatArray) -> ModelSet:
@@ -977,6 +982,7 @@ class ModelSet:
         neighbours = list(self.neighbours)
         lines = dict(self.lines)
         stats = BuildStats()
+        additive = self.additive
         for xp, up, yp in zip(X_new, U_new, y_new, strict=True):
             p = y.size
             X, U, y = np.vstack([X, xp]), np.vstack([U, up]), np.append(y, yp)
@@ -1001,8 +1007,8 @@ class ModelSet:
             for b, i in enumerate(r_idx.tolist()):
                 neighbours[i] = g.neighbours[b]
             old = arrs["slope"]
-            new = _global_slopes(U, y, arrs["plane_slope"], arrs["plane_slope_se"],
-                                 neighbours, arrs["radius"], opts)
+            new, additive = _global_slopes(U, y, arrs["plane_slope"], arrs["plane_slope_se"],
+                                           neighbours, arrs["radius"], opts)
             redo = np.zeros(p + 1, dtype=bool)
             redo[r_idx] = True
             redo[:p] |= np.any(new[:p] != old[:p], axis=1)
@@ -1040,7 +1046,7 @@ class ModelSet:
             arrs["linear_weights"], neighbours, arrs["radius"], arrs["examined_radius"],
             arrs["annulus_radius"], arrs["examined_all"], arrs["fallback"], lines, stats,
             plane_slope=arrs["plane_slope"], plane_slope_se=arrs["plane_slope_se"],
-            slope_radius=arrs["slope_radius"],
+            slope_radius=arrs["slope_radius"], additive=additive,
         )
 
 

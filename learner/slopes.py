@@ -184,6 +184,37 @@ class AdditiveFit:
     loo_rms: float
     plane_loo_rms: float
     used: bool
+    coef: FloatArray | None = None  # (n * (intervals + 3),): per axis, its B-spline's
+
+    def curves(self, u: FloatArray) -> FloatArray:
+        """``g_j(u_j)`` of each axis at the rows of ``u`` (k, n) (the mean left out)."""
+        assert self.coef is not None
+        t = _knots(self.intervals)
+        nb = self.intervals + 3
+        return np.column_stack([BSpline(t, self.coef[j * nb : (j + 1) * nb], 3)(u[:, j])
+                                for j in range(u.shape[1])])
+
+    def moves_to(self, U: FloatArray, need: FloatArray, grid: int = 2001) -> FloatArray:
+        """Per base and axis, the single-parameter change ``Δu`` (m, n) after which the
+        additive model predicts the base's score plus ``need`` (m,): the root of
+        ``g_j(u_ij + Δ) - g_j(u_ij) = need_i`` nearest the base in [0, 1] (linear
+        interpolation on a grid of ``grid`` points per axis); NaN where there is none."""
+        m, n = U.shape
+        ug = np.linspace(0.0, 1.0, grid)
+        G = self.curves(np.repeat(ug[:, None], n, axis=1))  # (grid, n)
+        g0 = self.curves(U)  # (m, n)
+        out = np.full((m, n), np.nan)
+        for j in range(n):
+            h = G[None, :, j] - (g0[:, j] + need)[:, None]  # (m, grid)
+            cross = np.signbit(h[:, :-1]) != np.signbit(h[:, 1:])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                frac = h[:, :-1] / (h[:, :-1] - h[:, 1:])
+            roots = np.where(cross, ug[:-1] + frac * (ug[1] - ug[0]), np.nan)
+            dist = np.abs(roots - U[:, j : j + 1])
+            k = np.argmin(np.where(np.isfinite(dist), dist, np.inf), axis=1)
+            r = roots[np.arange(m), k]
+            out[:, j] = r - U[:, j]
+        return out
 
 
 #: Knot intervals per axis and relative ridges tried by the additive model's PRESS search.
@@ -240,7 +271,7 @@ def additive_slopes(
     press, K, lam_rel, coef = best
     r2 = 1.0 - press**2 / max(float(np.var(y)), 1e-300)
     used = press < plane_rms and r2 >= _MIN_R2
-    fit = AdditiveFit(K, lam_rel, press, plane_rms, used)
+    fit = AdditiveFit(K, lam_rel, press, plane_rms, used, coef if used else None)
     logger.debug("additive slope model: %s", fit)
     if not used:
         return None, fit
