@@ -5,11 +5,13 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy import special
 
 from learner._validate import check_bounds, check_samples, check_target
 from learner.errors import LearnerError
@@ -27,7 +29,12 @@ log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 
-Selection = Literal["bound", "bound_plus_miss"]
+Selection = Literal["bound", "bound_plus_miss", "probability"]
+Moves = Literal["single", "gradient-when-saturated"]
+
+#: The fractions of the full (unsaturated) move ``(y_d − y_i)/c`` that
+#: ``selection="probability"`` weighs against eq. (9)'s saturated move, per base and axis.
+_PROBABILITY_FRACTIONS = (0.25, 0.5, 0.75, 1.0)
 LineSlope = Literal["lstsq", "nearest", "bracket", "quadratic"]
 
 #: A candidate within this distance (normalised units) of an evaluated point is that point,
@@ -64,6 +71,8 @@ class Candidates:
         valid: a real move (finite, non-zero, non-zero slope).
         e_max: the threshold used.
         slope_sd: the slope's standard deviation under noise (None noise-free).
+        linear_weight, weight: the bound's ν and ω used per move (a line-set's ν is 0, its
+            ω the larger of the plane's and the line's curvature).
     """
 
     delta_u: FloatArray
@@ -76,6 +85,8 @@ class Candidates:
     valid: NDArray[np.bool_]
     e_max: float
     slope_sd: FloatArray | None = None
+    linear_weight: FloatArray | None = None
+    weight: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -134,7 +145,22 @@ class LocalModelLearner:
             ``"bound"`` is the paper's literal rule: the smallest error bound ``E(Δx)``.
             ``"bound_plus_miss"`` minimises ``E(Δx) + |y_d - F(x)|``, the bound plus the
             miss the model still predicts after saturation: a pessimistic estimate of the
-            distance to the target.
+            distance to the target. ``"probability"`` takes the prediction's error as
+            Gaussian, with standard deviation ``E(Δx) / sigma_factor`` (and, under noise,
+            the anchor's and the slope's over the move), and chooses the (base, axis, length)
+            with the highest chance of landing within ``tol``; the length is eq. (9)'s
+            saturated move or 1/4, 1/2, 3/4 or all of the full move, so a move may go past
+            the saturation when the bound says the gain is worth the risk.
+        sigma_factor: with ``"probability"``, how many standard deviations the bound
+            ``E`` is taken to be.
+        tol: the success tolerance ``"probability"`` aims for (score units); None: ``e_max``
+            (the benchmark and the campaigns pass e_max = tol).
+        moves: ``"single"``, the paper's single-parameter moves, or
+            ``"gradient-when-saturated"``: when every single-parameter move is saturated,
+            also the multi-parameter move of least affine bound that reaches the target
+            (Δ_j ∝ max(0, λ|a_j| − ν_j)/ω_j along the plane's slopes, shortened to
+            ``E = e_max``), taken when the selection rule scores it better
+            (:attr:`Move.axis` -2; such a point has no line-set with its base).
         line_slope: how a line-set's slope ``b`` is fitted: ``"lstsq"`` (the paper's best-fit
             line through the base and its line-set), ``"nearest"`` (the secant through the
             base and the nearest line-set point), ``"bracket"`` (the secant to the nearest
@@ -206,6 +232,9 @@ class LocalModelLearner:
         noise_allowance: float = _NOISE_ALLOWANCE,
         max_repeats: int = 2,
         step_error: float = 0.0,
+        moves: Moves = "single",
+        sigma_factor: float = 2.0,
+        tol: float | None = None,
     ) -> None:
         self.bounds = check_bounds(bounds)
         if not (np.isfinite(step_error) and step_error >= 0):
@@ -224,10 +253,22 @@ class LocalModelLearner:
             raise LearnerError(f"e_max must be a finite positive number, got {e_max!r}")
         if not (np.isfinite(e_max_fraction) and e_max_fraction > 0):
             raise LearnerError(f"e_max_fraction must be positive, got {e_max_fraction!r}")
-        if selection not in ("bound", "bound_plus_miss"):
+        if selection not in ("bound", "bound_plus_miss", "probability"):
             raise LearnerError(
-                f"selection must be 'bound' or 'bound_plus_miss', got {selection!r}"
+                "selection must be 'bound', 'bound_plus_miss' or 'probability', "
+                f"got {selection!r}"
             )
+        if moves not in ("single", "gradient-when-saturated"):
+            raise LearnerError(
+                f"moves must be 'single' or 'gradient-when-saturated', got {moves!r}"
+            )
+        if not (np.isfinite(sigma_factor) and sigma_factor > 0):
+            raise LearnerError(f"sigma_factor must be a finite number > 0, got {sigma_factor!r}")
+        if tol is not None and not (np.isfinite(tol) and tol > 0):
+            raise LearnerError(f"tol must be a finite positive number or None, got {tol!r}")
+        self.moves: Moves = moves
+        self.sigma_factor = float(sigma_factor)
+        self.tol = None if tol is None else float(tol)
         if line_slope not in ("lstsq", "nearest", "bracket", "quadratic"):
             raise LearnerError(
                 "line_slope must be 'lstsq', 'nearest', 'bracket' or 'quadratic', "
@@ -533,6 +574,8 @@ class LocalModelLearner:
             valid=ok,
             e_max=float(e_max),
             slope_sd=slope_sd,
+            linear_weight=V,
+            weight=W,
         )
 
     @staticmethod
@@ -561,26 +604,64 @@ class LocalModelLearner:
     def best_move(self, ms: ModelSet, target: float, *, anchor_y: FloatArray | None = None,
                   anchor_sd: FloatArray | None = None,
                   sample_sd: FloatArray | None = None) -> Move:
-        """The candidate move chosen by the selection rule that is not yet evaluated.
+        """The candidate move chosen by the selection rule that is not yet evaluated: the
+        first of :meth:`ranked_moves` (see there for the arguments).
+
+        Raises:
+            NoMoveError: no move is left (every one has zero slope, sits at a bound or was
+                evaluated)."""
+        for move in self.ranked_moves(ms, target, anchor_y=anchor_y, anchor_sd=anchor_sd,
+                                      sample_sd=sample_sd):
+            return move
+        logger.debug("no move left towards target %r from %d samples", target, ms.m)
+        raise NoMoveError(
+            f"no single-parameter move from any of the {ms.m} samples towards target "
+            f"{target!r}: every move has zero slope, sits at a bound or was evaluated"
+        )
+
+    def ranked_moves(self, ms: ModelSet, target: float, *,
+                     anchor_y: FloatArray | None = None,
+                     anchor_sd: FloatArray | None = None,
+                     sample_sd: FloatArray | None = None) -> Iterator[Move]:
+        """Every move not yet evaluated, best first by the selection rule.
 
         ``anchor_y`` (m,): the score each move starts from, ``sample_sd`` (m,) the noise
         of the samples' scores (see :meth:`candidates`); ``anchor_sd`` (m,): the anchor's
         uncertainty, which with the slope's over the move's length is added to every
-        move's estimated error (:attr:`Move.noise_sd`; None: noise-free)."""
+        move's estimated error (:attr:`Move.noise_sd`; None: noise-free). With
+        ``moves="gradient-when-saturated"`` a multi-parameter move (:attr:`Move.axis` -2)
+        comes first when every single-parameter move is saturated and it scores better."""
         c = self.candidates(ms, target, anchor_y=anchor_y, sample_sd=sample_sd)
-        miss = np.abs(target - c.predicted)
-        score = c.error_bound if self.selection == "bound" else c.error_bound + miss
-        if self.step_error:
-            base_y = ms.y if anchor_y is None else anchor_y
-            score = score + self.step_error * np.abs(c.predicted - base_y[:, None])
+        base_y = ms.y if anchor_y is None else anchor_y
+        delta = c.delta_u
+        anchor_var = None if anchor_sd is None else anchor_sd[:, None] ** 2
+        slope_sd = 0.0 if c.slope_sd is None else c.slope_sd
+        if self.selection == "probability":
+            delta, score = self._probability_moves(ms, c, base_y, target, anchor_var)
+            predicted = base_y[:, None] + c.slope * delta
+            bound = self._bound(ms, c, delta)
+        else:
+            predicted, bound = c.predicted, c.error_bound
+            miss = np.abs(target - predicted)
+            score = bound if self.selection == "bound" else bound + miss
+            if self.step_error:
+                score = score + self.step_error * np.abs(predicted - base_y[:, None])
         noise_sd = None
-        if anchor_sd is not None:
-            spread = np.abs(c.delta_u) * (0.0 if c.slope_sd is None else c.slope_sd)
-            noise_sd = np.sqrt(anchor_sd[:, None] ** 2 + spread**2)
-            score = score + noise_sd
-        score = np.where(c.valid, score, np.inf)
+        if anchor_var is not None:
+            noise_sd = np.sqrt(anchor_var + (np.abs(delta) * slope_sd) ** 2)
+            if self.selection != "probability":
+                score = score + noise_sd
+        score = np.where(c.valid & (delta != 0.0), score, np.inf)
+        saturated = np.abs(delta) < np.abs(c.full_u) * (1 - 1e-9)
+        miss = np.abs(target - predicted)
+        if self.moves == "gradient-when-saturated":
+            unsat = np.isfinite(score) & ~saturated
+            if not np.any(unsat):
+                grad = self._gradient_move(ms, c, base_y, target, float(np.min(score)))
+                if grad is not None:
+                    yield grad
         # Tie-break by the predicted miss, then by the smaller move.
-        order = np.lexsort((np.abs(c.delta_u).ravel(), miss.ravel(), score.ravel()))
+        order = np.lexsort((np.abs(delta).ravel(), miss.ravel(), score.ravel()))
         lo, hi = self.bounds[:, 0], self.bounds[:, 1]
         n = self.n
         for flat in order:
@@ -588,30 +669,130 @@ class LocalModelLearner:
                 break
             i, j = divmod(int(flat), n)
             x = ms.X[i].copy()
-            uj = ms.U[i, j] + c.delta_u[i, j]
+            uj = ms.U[i, j] + delta[i, j]
             x[j] = float(np.clip(lo[j] + uj * (hi[j] - lo[j]), lo[j], hi[j]))
             # A point this close to an evaluated one would tell nothing new: count it as
             # evaluated (a fraction of the move itself, and at least rounding).
-            tol_u = max(_SAME_POINT_U, _SAME_POINT_FRACTION * abs(float(c.delta_u[i, j])))
+            tol_u = max(_SAME_POINT_U, _SAME_POINT_FRACTION * abs(float(delta[i, j])))
             tol_x = tol_u * (hi[j] - lo[j])
             if abs(x[j] - ms.X[i, j]) <= tol_x or self._evaluated(ms, i, j, x[j], tol_x):
                 continue
-            return Move(
+            yield Move(
                 x=x,
                 base=i,
                 axis=j,
-                delta_u=float(c.delta_u[i, j]),
-                predicted=float(c.predicted[i, j]),
-                error_bound=float(c.error_bound[i, j]),
-                saturated=bool(abs(c.delta_u[i, j]) < abs(c.full_u[i, j]) * (1 - 1e-9)),
+                delta_u=float(delta[i, j]),
+                predicted=float(predicted[i, j]),
+                error_bound=float(bound[i, j]),
+                saturated=bool(saturated[i, j]),
                 line_set=bool(c.line_set[i, j]),
                 noise_sd=0.0 if noise_sd is None else float(noise_sd[i, j]),
             )
-        logger.debug("no move left towards target %r from %d samples", target, ms.m)
-        raise NoMoveError(
-            f"no single-parameter move from any of the {ms.m} samples towards target "
-            f"{target!r}: every move has zero slope, sits at a bound or was evaluated"
-        )
+
+    @staticmethod
+    def _bound(ms: ModelSet, c: Candidates, delta: FloatArray) -> FloatArray:
+        """``E(Δ)`` of every candidate at the moves ``delta`` (m, n): ν|Δ| + ωΔ² with
+        :meth:`candidates`' weights (a line-set's ν is 0, its ω the larger of the plane's
+        and the line's curvature)."""
+        V = np.where(c.line_set, 0.0, ms.linear_weights) if c.linear_weight is None \
+            else c.linear_weight
+        W = ms.weights if c.weight is None else c.weight
+        return V * np.abs(delta) + W * delta**2
+
+    def _probability_moves(self, ms: ModelSet, c: Candidates, base_y: FloatArray,
+                           target: float, anchor_var: FloatArray | None
+                           ) -> tuple[FloatArray, FloatArray]:
+        """Per (base, axis), the move of :data:`_PROBABILITY_FRACTIONS` of the full move
+        (and eq. 9's saturated one) with the highest chance of landing within ``tol`` of
+        the target, and ``-log`` of that chance (the score to minimise), (m, n) each.
+
+        The prediction's error is taken as Gaussian with standard deviation
+        ``sqrt((E(Δ)/sigma_factor)² + (slope_sd·|Δ|)² + anchor_sd²)``."""
+        tol = self._tol(c)
+        U = ms.U
+        full = np.where(np.isfinite(c.full_u), c.full_u, 0.0)
+        options = [c.delta_u] + [f * full for f in _PROBABILITY_FRACTIONS]
+        best_d = c.delta_u
+        best_s = np.full(c.delta_u.shape, np.inf)
+        slope_sd = 0.0 if c.slope_sd is None else c.slope_sd
+        for d in options:
+            d = np.clip(U + d, 0.0, 1.0) - U
+            pred = base_y[:, None] + c.slope * d
+            var = (self._bound(ms, c, d) / self.sigma_factor) ** 2 + (slope_sd * d) ** 2
+            if anchor_var is not None:
+                var = var + anchor_var
+            s = -_log_hit_chance(np.abs(pred - target), np.sqrt(var), tol)
+            better = (s < best_s) & (d != 0.0)
+            best_d = np.where(better, d, best_d)
+            best_s = np.where(better, s, best_s)
+        return best_d, best_s
+
+    def _tol(self, c: Candidates) -> float:
+        return float(self.tol) if self.tol is not None else c.e_max
+
+    def _gradient_move(self, ms: ModelSet, c: Candidates, base_y: FloatArray,
+                       target: float, single_best: float) -> Move | None:
+        """The best multi-parameter move over the bases, or None when the best single move
+        scores better (``single_best``, the best single move's score).
+
+        From each base, the move reaching the target with the least affine bound
+        ``Σ ν_j|Δ_j| + ω_j Δ_j²`` subject to ``a·Δ = y_d − y_i`` (KKT:
+        ``Δ_j = sign(a_j) max(0, λ|a_j| − ν_j) / (2 ω_j)``), shortened along the same
+        path (smaller λ) until its bound is ``e_max``; clipped to the bounds. It is scored
+        by the selection rule like a single move."""
+        A = ms.slope
+        V, W = ms.linear_weights, np.maximum(ms.weights, 1e-300)
+        need = target - base_y
+        absA = np.abs(A)
+        e_max = c.e_max
+        tol = self._tol(c)
+
+        def path(lam: FloatArray) -> FloatArray:
+            mag = np.maximum(0.0, lam[:, None] * absA - V) / (2.0 * W)
+            return np.sign(A) * np.sign(need)[:, None] * mag
+
+        # Bisection in λ (vectorised over bases) for a·Δ = |need| and for E(Δ) = e_max.
+        lo_l = np.zeros(ms.m)
+        hi_l = np.ones(ms.m)
+        for _ in range(200):
+            d = path(hi_l)
+            reach = np.abs(np.sum(A * d, axis=1)) >= np.abs(need)
+            over = np.sum(V * np.abs(d) + W * d**2, axis=1) >= e_max
+            if np.all(reach | over):
+                break
+            hi_l = np.where(reach | over, hi_l, hi_l * 2.0)
+        for _ in range(60):
+            mid = 0.5 * (lo_l + hi_l)
+            d = path(mid)
+            reach = np.abs(np.sum(A * d, axis=1)) >= np.abs(need)
+            over = np.sum(V * np.abs(d) + W * d**2, axis=1) >= e_max
+            stop = reach | over
+            hi_l = np.where(stop, mid, hi_l)
+            lo_l = np.where(stop, lo_l, mid)
+        D = path(lo_l)
+        D = np.clip(ms.U + D, 0.0, 1.0) - ms.U
+        pred = base_y + np.sum(A * D, axis=1)
+        bound = np.sum(V * np.abs(D) + W * D**2, axis=1)
+        miss = np.abs(target - pred)
+        if self.selection == "probability":
+            score = -_log_hit_chance(miss, bound / self.sigma_factor, tol)
+        elif self.selection == "bound":
+            score = bound
+        else:
+            score = bound + miss
+        multi = np.count_nonzero(D, axis=1) >= 2
+        score = np.where(multi & np.isfinite(score), score, np.inf)
+        i = int(np.argmin(score))
+        if not score[i] < single_best:
+            return None
+        lo, hi = self.bounds[:, 0], self.bounds[:, 1]
+        x = np.clip(lo + (ms.U[i] + D[i]) * (hi - lo), lo, hi)
+        du = float(np.linalg.norm(D[i]))
+        logger.debug("gradient move from sample %d: |Δu| %g, bound %g, predicted %g", i, du,
+                     bound[i], pred[i])
+        return Move(x=x, base=i, axis=-2, delta_u=du, predicted=float(pred[i]),
+                    error_bound=float(bound[i]), saturated=bool(miss[i] > 0.0),
+                    line_set=False)
 
     @staticmethod
     def _evaluated(ms: ModelSet, i: int, j: int, xj: float, tol_x: float) -> bool:
@@ -649,6 +830,23 @@ def merge_repeats(
     counts = np.bincount(inverse, minlength=first.size).astype(np.intp)
     means = np.bincount(inverse, weights=y, minlength=first.size) / counts
     return X[first], means, counts
+
+
+def _log_hit_chance(miss: FloatArray, sd: FloatArray, tol: float) -> FloatArray:
+    """``log P(|N(miss, sd²)| <= tol)``, elementwise, stable far in the tails (``miss``
+    >= 0; ``sd`` 0 gives 0 inside the tolerance and -inf outside)."""
+    miss = np.abs(np.asarray(miss, dtype=float))
+    sd = np.asarray(sd, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = (tol - miss) / sd
+        b = (-tol - miss) / sd
+        # Far in the tail (a < 0): log Φ(a) + log(1 − Φ(b)/Φ(a)), from log Φ directly.
+        la, lb = special.log_ndtr(a), special.log_ndtr(b)
+        out = la + np.log1p(-np.exp(np.minimum(lb - la, 0.0)))
+        out = np.where(a >= 0, np.log(np.maximum(special.ndtr(a) - special.ndtr(b), 1e-300)),
+                       out)
+    exact = np.where(miss <= tol, 0.0, -np.inf)
+    return np.where(sd > 0, out, exact)
 
 
 def _hit_chance(miss: float, sd: float, tol: float) -> float:
