@@ -31,6 +31,7 @@ FloatArray = NDArray[np.float64]
 
 Selection = Literal["bound", "bound_plus_miss", "probability"]
 Moves = Literal["single", "gradient-when-saturated"]
+LineExtremum = Literal["secant", "vertex"]
 
 #: The fractions of the full (unsaturated) move ``(y_d − y_i)/c`` that
 #: ``selection="probability"`` weighs against eq. (9)'s saturated move, per base and axis.
@@ -168,6 +169,11 @@ class LocalModelLearner:
             nearest: regula falsi along the line) or ``"quadratic"`` (the slope from the
             base to where the parabola through the base and its two nearest line points
             meets the target; with one line point, ``"bracket"``).
+        line_extremum: where the parabola through a base and its two nearest line points
+            turns before meeting the target, ``"secant"`` moves by :attr:`line_slope`'s
+            fallback secant (nearly flat there, so a long move past the turn) and
+            ``"vertex"`` moves to the parabola's vertex, the line's best point, or not at
+            all along that line when the vertex lies away from the target.
         target_margin: targets beyond the seen scores' range by more than this many spans
             are rejected as implausible.
         incremental: reuse models across calls whose data extend earlier data, rebuilding
@@ -235,6 +241,7 @@ class LocalModelLearner:
         moves: Moves = "single",
         sigma_factor: float = 2.0,
         tol: float | None = None,
+        line_extremum: LineExtremum = "secant",
     ) -> None:
         self.bounds = check_bounds(bounds)
         if not (np.isfinite(step_error) and step_error >= 0):
@@ -262,6 +269,11 @@ class LocalModelLearner:
             raise LearnerError(
                 f"moves must be 'single' or 'gradient-when-saturated', got {moves!r}"
             )
+        if line_extremum not in ("secant", "vertex"):
+            raise LearnerError(
+                f"line_extremum must be 'secant' or 'vertex', got {line_extremum!r}"
+            )
+        self.line_extremum: LineExtremum = line_extremum
         if not (np.isfinite(sigma_factor) and sigma_factor > 0):
             raise LearnerError(f"sigma_factor must be a finite number > 0, got {sigma_factor!r}")
         if tol is not None and not (np.isfinite(tol) and tol > 0):
@@ -543,6 +555,10 @@ class LocalModelLearner:
         slope_sd = None
         if sample_sd is not None:
             C, slope_sd = self._noisy_slopes(ms, B, sample_sd)
+        cap = None
+        if self.line_extremum == "vertex" and ms.lines:
+            vertex_slope, cap = self._line_vertices(ms, target)
+            C = np.where(np.isfinite(vertex_slope), vertex_slope, C)
         W = np.maximum(ms.weights, W_line)
         V = np.where(use_line, 0.0, ms.linear_weights)
         e_max = self.e_max
@@ -557,6 +573,8 @@ class LocalModelLearner:
                 (np.sqrt(V**2 + 4.0 * W * e_max) - V) / (2.0 * W),
                 np.where(V > 0, e_max / V, np.inf),
             )
+        if cap is not None:
+            limit = np.minimum(limit, cap)
         delta = np.sign(full) * np.minimum(np.abs(full), limit)
         delta = np.clip(U + delta, 0.0, 1.0) - U
         ok = np.isfinite(delta) & (delta != 0.0) & (C != 0.0)
@@ -577,6 +595,51 @@ class LocalModelLearner:
             linear_weight=V,
             weight=W,
         )
+
+    @staticmethod
+    def _line_vertices(ms: ModelSet, target: float) -> tuple[FloatArray, FloatArray]:
+        """Where a line-set says the target is out of reach along its line, the move to
+        the line's best point instead: per (base, axis), the slope to the vertex of the
+        parabola through the base and its two nearest line points and the distance to it
+        (normalised units), when that parabola turns before it meets the target (no root
+        inside [0, 1]) and its vertex lies toward the target; distance 0 (no move) when
+        the vertex lies away from it. NaN slope and inf distance elsewhere.
+
+        Without this, :meth:`line_slopes` falls back on a secant, nearly flat near the
+        turn, whose move ``need / b`` runs far past the turn: at 1000 Schwefel samples
+        (seed 1) a target 0.07 above its nearest sample took 50 such moves, each landing
+        0.1-0.5 below where it started."""
+        slope = np.full(ms.U.shape, np.nan)
+        cap = np.full(ms.U.shape, np.inf)
+        for (i, j), members in ms.lines.items():
+            if len(members) < 2:
+                continue
+            idx = np.asarray(members, dtype=np.intp)
+            u0, y0 = ms.U[i, j], ms.y[i]
+            order = np.argsort(np.abs(ms.U[idx, j] - u0), kind="stable")[:2]
+            pu = np.append(ms.U[idx[order], j], u0) - u0
+            py = np.append(ms.y[idx[order]], y0) - y0
+            c2, c1, _ = np.polyfit(pu, py, 2)
+            need = target - y0
+            if c2 == 0.0:
+                continue
+            disc = c1 * c1 + 4.0 * c2 * need
+            if disc >= 0.0:
+                roots = ((-c1 + np.sqrt(disc)) / (2 * c2), (-c1 - np.sqrt(disc)) / (2 * c2))
+                if any(r != 0.0 and 0.0 <= u0 + r <= 1.0 for r in roots):
+                    continue  # the parabola meets the target inside the box
+            r_v = -c1 / (2.0 * c2)
+            r_v = float(np.clip(u0 + r_v, 0.0, 1.0) - u0)
+            gain = c2 * r_v * r_v + c1 * r_v  # y at the (clipped) vertex minus y0
+            # A vertex at the base (within the same-point fraction of the line's spacing)
+            # is the base itself: the line is exhausted.
+            near = _SAME_POINT_FRACTION * float(np.min(np.abs(pu[:2])))
+            if abs(r_v) <= near or gain * need <= 0.0:
+                cap[i, j] = 0.0  # nothing along this line brings the score closer
+                continue
+            slope[i, j] = gain / r_v
+            cap[i, j] = abs(r_v)
+        return slope, cap
 
     @staticmethod
     def _noisy_slopes(ms: ModelSet, B: FloatArray,
