@@ -854,7 +854,8 @@ class LocalModelLearner:
         logger.debug("gradient move from sample %d: |Δu| %g, bound %g, predicted %g", i, du,
                      bound[i], pred[i])
         return Move(x=x, base=i, axis=-2, delta_u=du, predicted=float(pred[i]),
-                    error_bound=float(bound[i]), saturated=bool(miss[i] > 0.0),
+                    error_bound=float(bound[i]),
+                    saturated=bool(miss[i] > 1e-9 * abs(float(need[i]))),
                     line_set=False)
 
     @staticmethod
