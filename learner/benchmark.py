@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 
 from learner.functions import pour_like, rastrigin, schwefel, sum_of_sines
 from learner.local import LocalModelLearner
+from learner.local_models import ModelOptions
 from learner.search import Learner, search
 
 logger = logging.getLogger(__name__)
@@ -76,6 +77,7 @@ METHODS: dict[str, Callable[[FloatArray, float, int], Learner]] = {
         selection="bound",
         line_slope="lstsq",
         annulus_factor=2.0,
+        options=ModelOptions(slope="plane"),  # eq. (3): the paper's plane
     ),
     "local-full": lambda bounds, tol, seed: LocalModelLearner(bounds, e_max=tol, incremental=False),
     # Noise-aware (issue 15): told the benchmark's noise when it has one (run_cell), as a

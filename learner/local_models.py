@@ -110,8 +110,15 @@ class ModelOptions:
             plane's whatever the slope; the divergence bound is fitted to the annulus
             errors of the linear predictor with the chosen slope, so the bound is the
             chosen predictor's. ``slope_se`` is the estimator's (kernel, quadratic) or the
-            plane's (pooled, additive). Default ``"plane"`` (measured: docs/learner.md,
-            "Slopes (issue 16)").
+            plane's (pooled, additive). Default ``"additive"``: on 5-D Schwefel (51
+            targets × 3 seeds, tol 0.005) 1.86 / 1.21 / 1.01 / 0.71 / 0.61 mean iterations
+            at 50 / 100 / 200 / 400 / 1000 against the plane's 1.86 / 1.71 / 1.34 / 1.37 /
+            1.50, first-move slope errors 0.45 / 0.20 / 0.07 / 0.01 / 0.01 against
+            0.92 / 0.98 / 1.46 / 1.65 / 2.21 (median relative); kernel, quadratic and pooled
+            did not beat the plane (docs/learner.md, "Slopes (issue 16)"). Schwefel is
+            separable, which an additive model exploits; on sum_of_sines and the pour
+            surrogate it switches itself off (the plane's slopes, at the cost of its fit).
+            The paper's is ``"plane"``.
         kernel_bandwidth, kernel_support: the kernel's Gaussian bandwidth and its L∞
             cut-off, in multiples of the neighbourhood radius (> 0; support ≥ 1).
         quadratic_factor: the quadratic fit's sample count as a multiple of its 2n + 1
@@ -130,7 +137,7 @@ class ModelOptions:
     divergence: Divergence = "affine"
     bound_data: BoundData = "annulus"
     noise_allowance: float = 0.0
-    slope: SlopeEstimator = "plane"
+    slope: SlopeEstimator = "additive"
     kernel_bandwidth: float = 1.0
     kernel_support: float = 2.0
     quadratic_factor: float = 1.0
