@@ -593,7 +593,7 @@ class LocalModelLearner:
         delta = np.where(ok, delta, 0.0)
         predicted = y[:, None] + C * delta
         bound = V * np.abs(delta) + W * delta**2
-        if self.curve_moves and ms.additive is not None:
+        if self.curve_moves and ms.additive is not None and ms.additive.used:
             # Along the additive model's curve to the target, not its tangent: the move's
             # slope is the curve's secant, its error bound the model's held-out error.
             curve = ms.additive.moves_to(U, need[:, 0])

@@ -124,6 +124,11 @@ class ModelOptions:
         quadratic_factor: the quadratic fit's sample count as a multiple of its 2n + 1
             coefficients (≥ 1).
         pool_bandwidth: the pooled slope's Gaussian bandwidth, in neighbourhood radii.
+        additive_refit: with ``slope="additive"``, :meth:`ModelSet.extended` keeps the
+            additive model of the set it extends (its knots, ridge, coefficients and
+            on/off decision) until the samples grow by this fraction of the count it was
+            fitted to, evaluating only new and rebuilt models' slopes from it; 0 refits at
+            every extension (equal to a full rebuild). Default 0.
 
     These defaults are the learner's (:class:`~learner.local.LocalModelLearner` takes a
     ``ModelOptions``), measured with ``baxter-pour bench learner``: the one place they
@@ -142,6 +147,7 @@ class ModelOptions:
     kernel_support: float = 2.0
     quadratic_factor: float = 1.0
     pool_bandwidth: float = 1.0
+    additive_refit: float = 0.0
 
     def __post_init__(self) -> None:
         if self.slope not in ("plane", "kernel", "quadratic", "pooled", "additive"):
@@ -153,6 +159,9 @@ class ModelOptions:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > low):
                 raise ValueError(f"{name} must be a finite number > {low:g}, got {v!r}")
+        if not (np.isfinite(self.additive_refit) and self.additive_refit >= 0):
+            raise ValueError(
+                f"additive_refit must be a finite number >= 0, got {self.additive_refit!r}")
         for name in ("kernel_support", "quadratic_factor"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 1.0):
@@ -724,7 +733,7 @@ def _global_slopes(U: FloatArray, y: FloatArray, plane: FloatArray, plane_se: Fl
         return slopes.pooled_slopes(U, plane, plane_se, neighbours, radius,
                                     options.pool_bandwidth), None
     additive, fit = slopes.additive_slopes(U, y, neighbours)
-    return (plane, None) if additive is None else (additive, fit)
+    return (plane if additive is None else additive), fit
 
 
 def _problem_of(U: FloatArray, y: FloatArray, i: int, neighbours: IntArray,
@@ -775,8 +784,8 @@ class ModelSet:
         plane_slope, plane_slope_se: eq. (3)'s planes (m, n), whatever ``options.slope``
             is (``slope`` is the chosen estimator's).
         slope_radius: per sample, the L∞ reach of the samples its slope used (m,).
-        additive: the additive model whose gradient the slopes are (``slope="additive"``
-            where it switched itself on), else None.
+        additive: with ``slope="additive"``, the additive model fitted (its ``used``
+            says whether the slopes are its gradient or the planes'), else None.
     """
 
     X: FloatArray
@@ -1014,8 +1023,17 @@ class ModelSet:
             for b, i in enumerate(r_idx.tolist()):
                 neighbours[i] = g.neighbours[b]
             old = arrs["slope"]
-            new, additive = _global_slopes(U, y, arrs["plane_slope"], arrs["plane_slope_se"],
-                                           neighbours, arrs["radius"], opts)
+            if (opts.slope == "additive" and additive is not None
+                    and p + 1 < additive.m * (1.0 + opts.additive_refit)):
+                # The library's additive model, kept until the data grow by additive_refit:
+                # only the rebuilt models' slopes are evaluated afresh (from the same model).
+                new = old.copy()
+                new[r_idx] = (additive.gradient(U[r_idx]) if additive.used
+                              else arrs["plane_slope"][r_idx])
+            else:
+                new, additive = _global_slopes(U, y, arrs["plane_slope"],
+                                               arrs["plane_slope_se"], neighbours,
+                                               arrs["radius"], opts)
             redo = np.zeros(p + 1, dtype=bool)
             redo[r_idx] = True
             redo[:p] |= np.any(new[:p] != old[:p], axis=1)

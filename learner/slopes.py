@@ -185,6 +185,16 @@ class AdditiveFit:
     plane_loo_rms: float
     used: bool
     coef: FloatArray | None = None  # (n * (intervals + 3),): per axis, its B-spline's
+    m: int = 0  # the number of samples it was fitted to
+
+    def gradient(self, u: FloatArray) -> FloatArray:
+        """``∂g_j/∂u_j`` at the rows of ``u`` (k, n): the additive slopes there."""
+        assert self.coef is not None
+        t = _knots(self.intervals)
+        nb = self.intervals + 3
+        return np.column_stack([
+            BSpline(t, self.coef[j * nb : (j + 1) * nb], 3).derivative()(u[:, j])
+            for j in range(u.shape[1])])
 
     def curves(self, u: FloatArray) -> FloatArray:
         """``g_j(u_j)`` of each axis at the rows of ``u`` (k, n) (the mean left out)."""
@@ -267,18 +277,12 @@ def additive_slopes(
     plane = plane_loo_at_base(U, y, neighbours)
     plane_rms = float(np.sqrt(np.nanmean(plane**2))) if np.any(np.isfinite(plane)) else np.inf
     if best is None:
-        return None, AdditiveFit(0, 0.0, np.inf, plane_rms, False)
+        return None, AdditiveFit(0, 0.0, np.inf, plane_rms, False, None, m)
     press, K, lam_rel, coef = best
     r2 = 1.0 - press**2 / max(float(np.var(y)), 1e-300)
     used = press < plane_rms and r2 >= _MIN_R2
-    fit = AdditiveFit(K, lam_rel, press, plane_rms, used, coef if used else None)
+    fit = AdditiveFit(K, lam_rel, press, plane_rms, used, coef if used else None, m)
     logger.debug("additive slope model: %s", fit)
     if not used:
         return None, fit
-    t = _knots(K)
-    slope = np.empty((m, n))
-    nb = K + 3
-    for j in range(n):
-        spl = BSpline(t, coef[j * nb : (j + 1) * nb], 3)
-        slope[:, j] = spl.derivative()(U[:, j])
-    return slope, fit
+    return fit.gradient(U), fit

@@ -155,6 +155,7 @@ def test_bound_features_shapes() -> None:
         ModelOptions(slope="quadratic", quadratic_factor=2.0, bound_data="annulus+loo"),
         ModelOptions(slope="pooled"),
         ModelOptions(slope="additive"),
+        ModelOptions(slope="additive", additive_refit=0.0),
     ],
 )
 def test_incremental_equals_full_rebuild(options: ModelOptions) -> None:

@@ -111,8 +111,32 @@ def test_the_additive_model_switches_itself_on_and_off() -> None:
 @pytest.mark.parametrize(
     ("field", "value"),
     [("slope", "spline"), ("kernel_bandwidth", 0.0), ("kernel_support", 0.5),
-     ("quadratic_factor", 0.9), ("pool_bandwidth", float("nan"))],
+     ("quadratic_factor", 0.9), ("pool_bandwidth", float("nan")), ("additive_refit", -0.1)],
 )
 def test_slope_options_are_validated(field: str, value: object) -> None:
     with pytest.raises(ValueError, match=field):
         ModelOptions(**{field: value})  # type: ignore[arg-type]
+
+
+def test_additive_refit_keeps_the_librarys_model_until_the_data_grow() -> None:
+    X, y = initial_set(120, 1, 5, "schwefel")
+    U = (X + 1) / 2
+    opts = ModelOptions(slope="additive", additive_refit=0.1)
+    lib = ModelSet.build(X[:100], U[:100], y[:100], opts)
+    assert lib.additive is not None and lib.additive.used and lib.additive.m == 100
+    ms = lib.extended(X[100:105], U[100:105], y[100:105])
+    # The same model: every slope is its gradient, old and new samples alike...
+    assert ms.additive is lib.additive
+    np.testing.assert_allclose(ms.slope, lib.additive.gradient(ms.U), rtol=1e-12, atol=1e-12)
+    # ... and every bound covers its own predictor's annulus errors.
+    for i in (0, 50, 104):
+        mdl = ms.model(i)
+        du = ms.U[mdl.annulus] - ms.U[i]
+        assert np.all(mdl.error_bound(du) >= mdl.annulus_errors * (1 - 1e-9))
+    # Past 10 % growth the model is refitted: the extension equals a full rebuild.
+    ms = ms.extended(X[105:111], U[105:111], y[105:111])
+    assert ms.additive is not lib.additive and ms.additive is not None
+    full = ModelSet.build(X[:111], U[:111], y[:111], opts)
+    np.testing.assert_allclose(ms.slope, full.slope, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(ms.weights, full.weights, rtol=1e-5, atol=1e-8)
+    np.testing.assert_allclose(ms.linear_weights, full.linear_weights, rtol=1e-5, atol=1e-8)
