@@ -17,7 +17,9 @@ set with more samples, rebuilding only the models whose examined neighbourhood o
 the new samples fall into (the paper's proposed incremental scheme). The result equals a
 full rebuild: neighbourhoods and planes bit for bit, divergence weights to the solver's
 precision (a new annulus constraint that the old optimum already satisfies leaves the
-optimum unchanged, so no re-solve is needed).
+optimum unchanged, so no re-solve is needed). The one exception is the additive slope's
+``additive_refit`` (:class:`ModelOptions`): an extension keeps the additive model it
+started from until the data have grown by that fraction.
 """
 
 from __future__ import annotations
@@ -128,7 +130,11 @@ class ModelOptions:
             additive model of the set it extends (its knots, ridge, coefficients and
             on/off decision) until the samples grow by this fraction of the count it was
             fitted to, evaluating only new and rebuilt models' slopes from it; 0 refits at
-            every extension (equal to a full rebuild). Default 0.
+            every extension (equal to a full rebuild). Default 0.1: 5-D Schwefel, 3 seeds,
+            1.82 / 1.21 / 1.01 / 0.71 / 0.61 mean iterations at 50-1000 against 1.86 / 1.21
+            / 1.01 / 0.71 / 0.61 refitting every time, at about the plane's proposal cost
+            instead of 5-10 times it (the refit and every model's bound re-solved). With it
+            an extension differs from a full rebuild by the additive model's age only.
 
     These defaults are the learner's (:class:`~learner.local.LocalModelLearner` takes a
     ``ModelOptions``), measured with ``baxter-pour bench learner``: the one place they
@@ -147,7 +153,7 @@ class ModelOptions:
     kernel_support: float = 2.0
     quadratic_factor: float = 1.0
     pool_bandwidth: float = 1.0
-    additive_refit: float = 0.0
+    additive_refit: float = 0.1
 
     def __post_init__(self) -> None:
         if self.slope not in ("plane", "kernel", "quadratic", "pooled", "additive"):

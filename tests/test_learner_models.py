@@ -3,6 +3,8 @@ incremental updates."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import example, given, settings
@@ -144,6 +146,8 @@ def test_bound_features_shapes() -> None:
     "options",
     [
         ModelOptions(),
+        ModelOptions(slope="plane"),
+        ModelOptions(slope="plane", bound_data="annulus+loo"),
         ModelOptions(divergence="quadratic", annulus_factor=2.0),
         ModelOptions(loo_fitness="sum", divergence="quadratic", annulus_factor=1.5),
         ModelOptions(empty_annulus="loo", annulus_factor=1.1),
@@ -159,6 +163,9 @@ def test_bound_features_shapes() -> None:
     ],
 )
 def test_incremental_equals_full_rebuild(options: ModelOptions) -> None:
+    # The additive model is refitted at every extension here (additive_refit=0), so that
+    # an extension equals a full rebuild (tests/test_learner_slopes.py checks the refit).
+    options = dataclasses.replace(options, additive_refit=0.0)
     X, y = _samples(7, 60)
     U = (X + 1) / 2
     ms = ModelSet.build(X[:40], U[:40], y[:40], options)
@@ -175,7 +182,7 @@ def test_incremental_equals_full_rebuild(options: ModelOptions) -> None:
         np.testing.assert_allclose(ms.slope_se, full.slope_se, rtol=1e-10, atol=1e-12)
         np.testing.assert_allclose(ms._plane_slope, full._plane_slope, rtol=1e-10, atol=1e-12)
         assert ms.lines == full.lines
-        if step == 1 and options == ModelOptions():
+        if step == 1 and options.slope == "plane" and options.bound_data == "annulus":
             assert ms.stats.models_rebuilt < full.m / 2  # it did not rebuild everything
 
 
@@ -190,8 +197,10 @@ def test_the_learner_and_model_options_share_one_set_of_defaults() -> None:
 
 def test_incremental_learner_proposes_what_a_full_rebuild_proposes() -> None:
     X, y = _samples(11, 50)
-    inc = LocalModelLearner(BOUNDS5, e_max=0.005)
-    full = LocalModelLearner(BOUNDS5, e_max=0.005, incremental=False)
+    # additive_refit=0: the additive model refitted at every extension, as a rebuild does.
+    opts = ModelOptions(additive_refit=0.0)
+    inc = LocalModelLearner(BOUNDS5, e_max=0.005, options=opts)
+    full = LocalModelLearner(BOUNDS5, e_max=0.005, incremental=False, options=opts)
     target = float(np.median(y)) + 0.0123
     for _ in range(8):
         a = inc.propose(X, y, target)

@@ -123,7 +123,9 @@ def test_additive_refit_keeps_the_librarys_model_until_the_data_grow() -> None:
     U = (X + 1) / 2
     opts = ModelOptions(slope="additive", additive_refit=0.1)
     lib = ModelSet.build(X[:100], U[:100], y[:100], opts)
-    assert lib.additive is not None and lib.additive.used and lib.additive.m == 100
+    assert lib.additive is not None
+    assert lib.additive.used
+    assert lib.additive.m == 100
     ms = lib.extended(X[100:105], U[100:105], y[100:105])
     # The same model: every slope is its gradient, old and new samples alike...
     assert ms.additive is lib.additive
@@ -135,7 +137,8 @@ def test_additive_refit_keeps_the_librarys_model_until_the_data_grow() -> None:
         assert np.all(mdl.error_bound(du) >= mdl.annulus_errors * (1 - 1e-9))
     # Past 10 % growth the model is refitted: the extension equals a full rebuild.
     ms = ms.extended(X[105:111], U[105:111], y[105:111])
-    assert ms.additive is not lib.additive and ms.additive is not None
+    assert ms.additive is not lib.additive
+    assert ms.additive is not None
     full = ModelSet.build(X[:111], U[:111], y[:111], opts)
     np.testing.assert_allclose(ms.slope, full.slope, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(ms.weights, full.weights, rtol=1e-5, atol=1e-8)
