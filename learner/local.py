@@ -154,6 +154,10 @@ class LocalModelLearner:
             the saturation when the bound says the gain is worth the risk.
         sigma_factor: with ``"probability"``, how many standard deviations the bound
             ``E`` is taken to be.
+        plane_error: with ``"probability"``, the relative standard deviation of a plane
+            move's predicted change (not a line-set's): on 5-D Schwefel at 50-1000 samples
+            the planes' slopes err by about their own size (median |a − ∂f| ≈ median
+            |∂f|, sign wrong in half), which the bound does not rank (Spearman ≈ 0).
         tol: the success tolerance ``"probability"`` aims for (score units); None: ``e_max``
             (the benchmark and the campaigns pass e_max = tol).
         moves: ``"single"``, the paper's single-parameter moves, or
@@ -174,6 +178,14 @@ class LocalModelLearner:
             fallback secant (nearly flat there, so a long move past the turn) and
             ``"vertex"`` moves to the parabola's vertex, the line's best point, or not at
             all along that line when the vertex lies away from the target.
+        line_trust: a line-set move goes at most this many times the distance from its
+            base to the nearest line point (its secant's baseline): a secant through a
+            short probe is the derivative at the base, not the slope far along the line
+            (None: no limit, the paper's).
+        family_penalty: a move's score gains this many ``e_max`` (with ``"probability"``:
+            this much ``-log`` chance) per other point of its base's family, the samples
+            joined to it by line-sets (each earlier move's point and its base), so that a
+            search that keeps missing around one sample tries another (0: the paper's).
         target_margin: targets beyond the seen scores' range by more than this many spans
             are rejected as implausible.
         incremental: reuse models across calls whose data extend earlier data, rebuilding
@@ -242,6 +254,9 @@ class LocalModelLearner:
         sigma_factor: float = 2.0,
         tol: float | None = None,
         line_extremum: LineExtremum = "secant",
+        line_trust: float | None = None,
+        plane_error: float = 0.0,
+        family_penalty: float = 0.0,
     ) -> None:
         self.bounds = check_bounds(bounds)
         if not (np.isfinite(step_error) and step_error >= 0):
@@ -274,6 +289,17 @@ class LocalModelLearner:
                 f"line_extremum must be 'secant' or 'vertex', got {line_extremum!r}"
             )
         self.line_extremum: LineExtremum = line_extremum
+        if not (np.isfinite(family_penalty) and family_penalty >= 0):
+            raise LearnerError(
+                f"family_penalty must be a finite number >= 0, got {family_penalty!r}")
+        self.family_penalty = float(family_penalty)
+        if not (np.isfinite(plane_error) and plane_error >= 0):
+            raise LearnerError(f"plane_error must be a finite number >= 0, got {plane_error!r}")
+        self.plane_error = float(plane_error)
+        if line_trust is not None and not (np.isfinite(line_trust) and line_trust > 0):
+            raise LearnerError(f"line_trust must be a finite number > 0 or None, "
+                               f"got {line_trust!r}")
+        self.line_trust = None if line_trust is None else float(line_trust)
         if not (np.isfinite(sigma_factor) and sigma_factor > 0):
             raise LearnerError(f"sigma_factor must be a finite number > 0, got {sigma_factor!r}")
         if tol is not None and not (np.isfinite(tol) and tol > 0):
@@ -575,6 +601,8 @@ class LocalModelLearner:
             )
         if cap is not None:
             limit = np.minimum(limit, cap)
+        if self.line_trust is not None and ms.lines:
+            limit = np.minimum(limit, self._line_reach(ms, self.line_trust))
         delta = np.sign(full) * np.minimum(np.abs(full), limit)
         delta = np.clip(U + delta, 0.0, 1.0) - U
         ok = np.isfinite(delta) & (delta != 0.0) & (C != 0.0)
@@ -595,6 +623,17 @@ class LocalModelLearner:
             linear_weight=V,
             weight=W,
         )
+
+    @staticmethod
+    def _line_reach(ms: ModelSet, factor: float) -> FloatArray:
+        """Per (base, axis), ``factor`` times the distance from the base to its nearest
+        line-set point (normalised units; inf without a line-set): how far a line's
+        secant is trusted to extrapolate (see ``line_trust``)."""
+        reach = np.full(ms.U.shape, np.inf)
+        for (i, j), members in ms.lines.items():
+            idx = np.asarray(members, dtype=np.intp)
+            reach[i, j] = factor * float(np.min(np.abs(ms.U[idx, j] - ms.U[i, j])))
+        return reach
 
     @staticmethod
     def _line_vertices(ms: ModelSet, target: float) -> tuple[FloatArray, FloatArray]:
@@ -709,6 +748,13 @@ class LocalModelLearner:
             score = bound if self.selection == "bound" else bound + miss
             if self.step_error:
                 score = score + self.step_error * np.abs(predicted - base_y[:, None])
+        if self.family_penalty and ms.lines:
+            family = _family_sizes(ms)
+            if self.selection == "probability":
+                # The same penalty as a factor of chance: e^-penalty per point.
+                score = score + self.family_penalty * (family - 1)[:, None]
+            else:
+                score = score + self.family_penalty * c.e_max * (family - 1)[:, None]
         noise_sd = None
         if anchor_var is not None:
             noise_sd = np.sqrt(anchor_var + (np.abs(delta) * slope_sd) ** 2)
@@ -782,6 +828,8 @@ class LocalModelLearner:
             d = np.clip(U + d, 0.0, 1.0) - U
             pred = base_y[:, None] + c.slope * d
             var = (self._bound(ms, c, d) / self.sigma_factor) ** 2 + (slope_sd * d) ** 2
+            if self.plane_error:
+                var = var + np.where(c.line_set, 0.0, self.plane_error * c.slope * d) ** 2
             if anchor_var is not None:
                 var = var + anchor_var
             s = -_log_hit_chance(np.abs(pred - target), np.sqrt(var), tol)
@@ -881,6 +929,27 @@ def _groups(X: FloatArray) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     rank = np.empty_like(order)
     rank[order] = np.arange(order.size)
     return first[order].astype(np.intp), rank[inverse.ravel()].astype(np.intp)
+
+
+def _family_sizes(ms: ModelSet) -> NDArray[np.intp]:
+    """Per sample, the size of its family: the connected component of the graph whose
+    edges join each sample to its line-set members (1 for a sample on no line)."""
+    parent = np.arange(ms.m)
+
+    def root(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = int(parent[a])
+        return a
+
+    for (i, _), members in ms.lines.items():
+        ri = root(i)
+        for k in members:
+            rk = root(int(k))
+            if rk != ri:
+                parent[rk] = ri
+    roots = np.fromiter((root(a) for a in range(ms.m)), dtype=np.intp, count=ms.m)
+    return np.bincount(roots, minlength=ms.m)[roots].astype(np.intp)
 
 
 def merge_repeats(

@@ -11,7 +11,8 @@ from scipy import stats
 
 from learner import LearnerError, LocalModelLearner
 from learner.benchmark import initial_set
-from learner.local import _PROBABILITY_FRACTIONS, _log_hit_chance
+from learner.functions import schwefel
+from learner.local import _PROBABILITY_FRACTIONS, _family_sizes, _log_hit_chance
 
 BOUNDS5 = np.tile([-1.0, 1.0], (5, 1))
 
@@ -173,8 +174,37 @@ def test_line_vertex_caps_a_move_at_the_lines_turn() -> None:
         ({"sigma_factor": float("nan")}, "sigma_factor"),
         ({"tol": -0.1}, "tol.*-0.1"),
         ({"line_extremum": "peak"}, "peak"),
+        ({"line_trust": 0.0}, "line_trust.*0.0"),
+        ({"plane_error": -1.0}, "plane_error.*-1.0"),
+        ({"family_penalty": float("inf")}, "family_penalty.*inf"),
     ],
 )
 def test_move_options_are_validated(kwargs: dict[str, object], match: str) -> None:
     with pytest.raises(LearnerError, match=match):
         LocalModelLearner(BOUNDS5, **kwargs)  # type: ignore[arg-type]
+
+
+def test_families_join_samples_through_line_sets_and_penalise_their_moves() -> None:
+    X, y = initial_set(30, 4, 5, "schwefel")
+    # Two moves from sample 3 (axes 0 and 2) and one from the first move's point (axis 1):
+    # one family of four; every other sample alone.
+    a = X[3].copy()
+    a[0] += 0.01
+    b = X[3].copy()
+    b[2] -= 0.02
+    c = a.copy()
+    c[1] += 0.03
+    Xa = np.vstack([X, a, b, c])
+    ya = np.concatenate([y, schwefel(np.vstack([a, b, c]))])
+    lm = LocalModelLearner(BOUNDS5, e_max=0.005, family_penalty=1.0)
+    ms = lm.models(Xa, ya)
+    fam = _family_sizes(ms)
+    assert fam[[3, 30, 31, 32]].tolist() == [4, 4, 4, 4]
+    assert np.all(np.delete(fam, [3, 30, 31, 32]) == 1)
+    # A family's moves are ranked after every outsider's once the penalty outweighs the
+    # scores (here the family's best move is a line-set move of near-zero bound).
+    plain = LocalModelLearner(BOUNDS5, e_max=0.005)
+    target = float(ya[32]) + 0.004
+    assert plain.best_move(ms, target).base in (3, 30, 31, 32)
+    heavy = LocalModelLearner(BOUNDS5, e_max=0.005, family_penalty=1e6)
+    assert heavy.best_move(ms, target).base not in (3, 30, 31, 32)
