@@ -4,6 +4,7 @@ line-vertex moves, the ranked generator and their options."""
 from __future__ import annotations
 
 import dataclasses
+import itertools
 
 import numpy as np
 import pytest
@@ -13,6 +14,7 @@ from learner import LearnerError, LocalModelLearner
 from learner.benchmark import initial_set
 from learner.functions import schwefel
 from learner.local import _PROBABILITY_FRACTIONS, _family_sizes, _log_hit_chance
+from learner.local_models import ModelSet
 
 BOUNDS5 = np.tile([-1.0, 1.0], (5, 1))
 
@@ -26,7 +28,8 @@ def test_log_hit_chance_is_the_normal_probability_far_into_the_tails() -> None:
     finite = exact > 1e-300
     assert np.allclose(np.exp(got[finite]), exact[finite], rtol=1e-6, atol=0)
     # Where the probability underflows, the log still ranks: farther is less likely.
-    assert got[-1] < got[-2] < 0 and np.isfinite(got[-1])
+    assert got[-1] < got[-2] < 0
+    assert np.isfinite(got[-1])
     # No spread: certain inside the tolerance, impossible outside.
     assert _log_hit_chance(np.array([0.004, 0.006]), np.zeros(2), tol).tolist() == [0.0, -np.inf]
 
@@ -42,7 +45,8 @@ def test_probability_rule_picks_the_move_with_the_highest_chance(sigma_factor: f
     ms = lm.models(X, y)
     target = float(np.quantile(y, 0.4)) + 0.003
     c = lm.candidates(ms, target)
-    assert c.linear_weight is not None and c.weight is not None
+    assert c.linear_weight is not None
+    assert c.weight is not None
     full = np.where(np.isfinite(c.full_u), c.full_u, 0.0)
     best = -1.0
     for d in [c.delta_u] + [f * full for f in _PROBABILITY_FRACTIONS]:
@@ -76,7 +80,7 @@ def test_probability_rule_goes_past_saturation_when_the_chance_is_higher() -> No
     assert float(np.asarray(mv.x) @ a) == pytest.approx(target, abs=1e-9)
 
 
-def _all_saturated_case() -> tuple[LocalModelLearner, object, float]:
+def _all_saturated_case() -> tuple[LocalModelLearner, ModelSet, float]:
     # The paper's quadratic bound (ν = 0): spreading the change over axes lowers the
     # bound (with the affine bound ν dominates small moves and the least-bound move uses
     # one axis only).
@@ -93,7 +97,7 @@ def test_gradient_move_keeps_its_bound_within_e_max_and_stays_in_bounds() -> Non
     c = lm.candidates(ms, target)
     saturated = c.valid & (np.abs(c.delta_u) < np.abs(c.full_u) * (1 - 1e-9))
     assert np.all(saturated[c.valid])  # the case is what the option is for
-    mv = next(iter(lm.ranked_moves(ms, target)))  # type: ignore[arg-type]
+    mv = next(iter(lm.ranked_moves(ms, target)))
     assert mv.axis == -2  # a multi-parameter move scored best here
     i = mv.base
     u = lm.to_unit(mv.x[None])[0]
@@ -114,9 +118,10 @@ def test_gradient_move_reaching_the_target_has_the_least_bound() -> None:
     """With a generous e_max the move reaches the target (by the plane), and no move along
     one axis from the same base reaches it with a smaller bound."""
     lm, ms, target = _all_saturated_case()
-    c = lm.candidates(ms, target)  # type: ignore[arg-type]
+    c = lm.candidates(ms, target)
     big = lm._gradient_move(ms, dataclasses.replace(c, e_max=10.0), ms.y, target, np.inf)
-    assert big is not None and not big.saturated
+    assert big is not None
+    assert not big.saturated
     assert big.predicted == pytest.approx(target, abs=1e-9)
     i = big.base
     need = target - ms.y[i]
@@ -128,12 +133,12 @@ def test_gradient_move_reaching_the_target_has_the_least_bound() -> None:
 
 
 def test_single_moves_never_yield_a_gradient_move() -> None:
-    lm, ms, target = _all_saturated_case()
+    _lm, ms, target = _all_saturated_case()
     single = LocalModelLearner(BOUNDS5, e_max=0.005)
-    assert all(mv.axis >= 0 for _, mv in zip(range(20), single.ranked_moves(ms, target)))  # type: ignore[arg-type]
+    assert all(mv.axis >= 0 for mv in itertools.islice(single.ranked_moves(ms, target), 20))
     # ranked_moves is best_move's order: its first move is best_move's.
-    first = next(iter(single.ranked_moves(ms, target)))  # type: ignore[arg-type]
-    best = single.best_move(ms, target)  # type: ignore[arg-type]
+    first = next(iter(single.ranked_moves(ms, target)))
+    best = single.best_move(ms, target)
     assert (first.base, first.axis, first.delta_u) == (best.base, best.axis, best.delta_u)
     assert np.array_equal(first.x, best.x)
 
