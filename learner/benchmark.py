@@ -77,10 +77,15 @@ METHODS: dict[str, Callable[[FloatArray, float, int], Learner]] = {
         line_slope="lstsq",
         annulus_factor=2.0,
     ),
+    # The issue-15 learner (selection "bound_plus_miss"), the baseline of issue 16's moves.
+    "local-bpm": lambda bounds, tol, seed: LocalModelLearner(
+        bounds, e_max=tol, selection="bound_plus_miss"),
     "local-full": lambda bounds, tol, seed: LocalModelLearner(bounds, e_max=tol, incremental=False),
     # Noise-aware (issue 15): told the benchmark's noise when it has one (run_cell), as a
     # campaign is told its cell's calibrated spread; noise-free it is the plain learner.
-    "local-noise": lambda bounds, tol, seed: LocalModelLearner(bounds, e_max=tol, noise_std=None),
+    # Issue 15's noise rules were measured with selection "bound_plus_miss": pinned.
+    "local-noise": lambda bounds, tol, seed: LocalModelLearner(
+        bounds, e_max=tol, noise_std=None, selection="bound_plus_miss"),
     "gpr": _gp("GreedyGPRLearner"),
     "gpr-line": _gp("SingleParameterGPRLearner"),
     "gpr-mean": _gp("MeanToTargetGPRLearner"),

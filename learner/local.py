@@ -151,13 +151,20 @@ class LocalModelLearner:
             the anchor's and the slope's over the move), and chooses the (base, axis, length)
             with the highest chance of landing within ``tol``; the length is eq. (9)'s
             saturated move or 1/4, 1/2, 3/4 or all of the full move, so a move may go past
-            the saturation when the bound says the gain is worth the risk.
+            the saturation when the bound says the gain is worth the risk. Default
+            ``"probability"`` (measured: see ``plane_error``).
         sigma_factor: with ``"probability"``, how many standard deviations the bound
             ``E`` is taken to be.
         plane_error: with ``"probability"``, the relative standard deviation of a plane
             move's predicted change (not a line-set's): on 5-D Schwefel at 50-1000 samples
             the planes' slopes err by about their own size (median |a − ∂f| ≈ median
             |∂f|, sign wrong in half), which the bound does not rank (Spearman ≈ 0).
+            Default 1.0 with ``sigma_factor`` 2, measured (seeds 0-5, 51 targets, sizes
+            50 / 100 / 200 / 400 / 1000): 2.28 / 1.82 / 1.22 / 1.13 / 1.10 mean iterations
+            against 2.19 / 2.31 / 1.28 / 1.11 / 1.37 for ``"bound_plus_miss"`` (1 target
+            unhit in 50 evaluations against 3); ``plane_error`` 0 (the bound alone) was worse
+            than ``"bound_plus_miss"`` at 50-100 (2.17-2.20 against 1.86 at 50, seeds 0-2).
+            The pour campaigns keep ``"bound_plus_miss"`` (not measured on the pour).
         tol: the success tolerance ``"probability"`` aims for (score units); None: ``e_max``
             (the benchmark and the campaigns pass e_max = tol).
         moves: ``"single"``, the paper's single-parameter moves, or
@@ -242,7 +249,7 @@ class LocalModelLearner:
         empty_annulus: EmptyAnnulus | None = None,
         divergence: Divergence | None = None,
         bound_data: BoundData | None = None,
-        selection: Selection = "bound_plus_miss",
+        selection: Selection = "probability",
         line_slope: LineSlope = "quadratic",
         target_margin: float = 1.0,
         incremental: bool = True,

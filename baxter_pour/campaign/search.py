@@ -73,10 +73,14 @@ def make_learner(method: str, tol_g: float) -> Learner:
         # cell's 37-pour library (12 targets, tol 10/20/30 g) that took 0.42/0.33/0.08
         # pours per target against 0.67/0.58/0.17 for the annulus alone (which suits the
         # synthetic Schwefel benchmark better; see LocalModelLearner).
-        return LocalModelLearner(TILT_PARAM_BOUNDS, e_max=tol_g, bound_data="annulus+loo")
+        # The issue-15 selection rule, pinned: issue 16's "probability" default was measured
+        # on Schwefel only, and step_error (local-noise) belongs to this rule.
+        return LocalModelLearner(TILT_PARAM_BOUNDS, e_max=tol_g, bound_data="annulus+loo",
+                                 selection="bound_plus_miss")
     if method == "local-noise":
         return LocalModelLearner(TILT_PARAM_BOUNDS, e_max=tol_g, bound_data="annulus+loo",
-                                 noise_std=ASSUMED_SPREAD_G, step_error=STEP_ERROR)
+                                 noise_std=ASSUMED_SPREAD_G, step_error=STEP_ERROR,
+                                 selection="bound_plus_miss")
     if method in GPR_METHODS:
         return LEARNER_METHODS[method](TILT_PARAM_BOUNDS, tol_g, 0)
     raise CampaignError(f"unknown method {method!r}: use one of {', '.join(METHODS)}")
