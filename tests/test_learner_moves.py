@@ -34,14 +34,15 @@ def test_log_hit_chance_is_the_normal_probability_far_into_the_tails() -> None:
     assert _log_hit_chance(np.array([0.004, 0.006]), np.zeros(2), tol).tolist() == [0.0, -np.inf]
 
 
-@pytest.mark.parametrize("sigma_factor", [1.0, 3.0])
-def test_probability_rule_picks_the_move_with_the_highest_chance(sigma_factor: float) -> None:
+@pytest.mark.parametrize(("sigma_factor", "plane_error"), [(1.0, 0.0), (3.0, 0.0), (2.0, 1.0)])
+def test_probability_rule_picks_the_move_with_the_highest_chance(sigma_factor: float,
+                                                                 plane_error: float) -> None:
     """The chosen move's chance, recomputed here with scipy's normal CDF from the
     candidates' slopes and weights, is the best over every base, axis and length tried."""
     X, y = initial_set(40, 3, 5, "schwefel")
     tol = 0.005
     lm = LocalModelLearner(BOUNDS5, e_max=tol, selection="probability",
-                           sigma_factor=sigma_factor)
+                           sigma_factor=sigma_factor, plane_error=plane_error)
     ms = lm.models(X, y)
     target = float(np.quantile(y, 0.4)) + 0.003
     c = lm.candidates(ms, target)
@@ -52,14 +53,17 @@ def test_probability_rule_picks_the_move_with_the_highest_chance(sigma_factor: f
     for d in [c.delta_u] + [f * full for f in _PROBABILITY_FRACTIONS]:
         d = np.clip(ms.U + d, 0.0, 1.0) - ms.U
         pred = ms.y[:, None] + c.slope * d
-        sd = (c.linear_weight * np.abs(d) + c.weight * d**2) / sigma_factor
+        sd = np.hypot((c.linear_weight * np.abs(d) + c.weight * d**2) / sigma_factor,
+                      np.where(c.line_set, 0.0, plane_error * c.slope * d))
         p = (stats.norm.cdf((target + tol - pred) / sd)
              - stats.norm.cdf((target - tol - pred) / sd))
         p = np.where(c.valid & (d != 0), p, -1.0)
         best = max(best, float(np.max(p)))
     mv = lm.best_move(ms, target)
     i, j = mv.base, mv.axis
-    sd = (c.linear_weight[i, j] * abs(mv.delta_u) + c.weight[i, j] * mv.delta_u**2) / sigma_factor
+    sd = np.hypot(
+        (c.linear_weight[i, j] * abs(mv.delta_u) + c.weight[i, j] * mv.delta_u**2) / sigma_factor,
+        plane_error * c.slope[i, j] * mv.delta_u)
     p = stats.norm.cdf((target + tol - mv.predicted) / sd) - stats.norm.cdf(
         (target - tol - mv.predicted) / sd)
     assert p == pytest.approx(best, rel=1e-6)
@@ -73,7 +77,9 @@ def test_probability_rule_goes_past_saturation_when_the_chance_is_higher() -> No
     X = rng.uniform(-1, 1, (30, 5))
     a = np.array([0.3, -0.2, 0.1, 0.05, 0.4])
     y = X @ a
-    lm = LocalModelLearner(BOUNDS5, e_max=0.005, selection="probability")
+    # plane_error 0: the bound alone is the error model (the default's relative error
+    # would doubt even an exact plane).
+    lm = LocalModelLearner(BOUNDS5, e_max=0.005, selection="probability", plane_error=0.0)
     target = float(np.median(y)) + 0.037
     mv = lm.best_move(lm.models(X, y), target)
     assert not mv.saturated
@@ -86,7 +92,7 @@ def _all_saturated_case() -> tuple[LocalModelLearner, ModelSet, float]:
     # one axis only).
     X, y = initial_set(60, 2, 5, "schwefel")
     lm = LocalModelLearner(BOUNDS5, e_max=0.005, moves="gradient-when-saturated",
-                           divergence="quadratic")
+                           divergence="quadratic", selection="bound_plus_miss")
     ms = lm.models(X, y)
     target = float(np.max(y)) + 0.3 * float(np.ptp(y))  # far: every single move saturates
     return lm, ms, target
