@@ -6,6 +6,7 @@ import dataclasses
 import logging
 import math
 from dataclasses import dataclass
+from collections.abc import Iterator
 from typing import Any, Literal
 
 import numpy as np
@@ -561,13 +562,28 @@ class LocalModelLearner:
     def best_move(self, ms: ModelSet, target: float, *, anchor_y: FloatArray | None = None,
                   anchor_sd: FloatArray | None = None,
                   sample_sd: FloatArray | None = None) -> Move:
-        """The candidate move chosen by the selection rule that is not yet evaluated.
+        """The candidate move chosen by the selection rule that is not yet evaluated: the
+        first of :meth:`ranked_moves` (same arguments).
 
         ``anchor_y`` (m,): the score each move starts from, ``sample_sd`` (m,) the noise
         of the samples' scores (see :meth:`candidates`); ``anchor_sd`` (m,): the anchor's
         uncertainty, which with the slope's over the move's length is added to every
         move's estimated error (:attr:`Move.noise_sd`; None: noise-free)."""
-        c = self.candidates(ms, target, anchor_y=anchor_y, sample_sd=sample_sd)
+        for move in self.ranked_moves(ms, target, anchor_y=anchor_y, anchor_sd=anchor_sd,
+                                      sample_sd=sample_sd):
+            return move
+        logger.debug("no move left towards target %r from %d samples", target, ms.m)
+        raise NoMoveError(
+            f"no single-parameter move from any of the {ms.m} samples towards target "
+            f"{target!r}: every move has zero slope, sits at a bound or was evaluated"
+        )
+
+    def move_scores(self, ms: ModelSet, target: float, c: Candidates, *,
+                    anchor_y: FloatArray | None = None,
+                    anchor_sd: FloatArray | None = None) -> tuple[FloatArray, FloatArray | None]:
+        """The selection rule: each candidate's score, lower is better ((m, n), inf where
+        the candidate is not valid), and its noise standard deviation ((m, n) or None
+        noise-free; :attr:`Move.noise_sd`). See ``selection`` and ``step_error``."""
         miss = np.abs(target - c.predicted)
         score = c.error_bound if self.selection == "bound" else c.error_bound + miss
         if self.step_error:
@@ -578,14 +594,25 @@ class LocalModelLearner:
             spread = np.abs(c.delta_u) * (0.0 if c.slope_sd is None else c.slope_sd)
             noise_sd = np.sqrt(anchor_sd[:, None] ** 2 + spread**2)
             score = score + noise_sd
-        score = np.where(c.valid, score, np.inf)
-        # Tie-break by the predicted miss, then by the smaller move.
+        return np.where(c.valid, score, np.inf), noise_sd
+
+    def ranked_moves(self, ms: ModelSet, target: float, *,
+                     anchor_y: FloatArray | None = None,
+                     anchor_sd: FloatArray | None = None,
+                     sample_sd: FloatArray | None = None) -> Iterator[Move]:
+        """Every valid move not yet evaluated, best first by :meth:`move_scores` (ties
+        broken by the predicted miss, then by the smaller move); arguments as
+        :meth:`best_move`. Lazy: the first move costs what :meth:`best_move` costs."""
+        c = self.candidates(ms, target, anchor_y=anchor_y, sample_sd=sample_sd)
+        score, noise_sd = self.move_scores(ms, target, c, anchor_y=anchor_y,
+                                           anchor_sd=anchor_sd)
+        miss = np.abs(target - c.predicted)
         order = np.lexsort((np.abs(c.delta_u).ravel(), miss.ravel(), score.ravel()))
         lo, hi = self.bounds[:, 0], self.bounds[:, 1]
         n = self.n
         for flat in order:
             if not np.isfinite(score.flat[flat]):
-                break
+                return
             i, j = divmod(int(flat), n)
             x = ms.X[i].copy()
             uj = ms.U[i, j] + c.delta_u[i, j]
@@ -596,7 +623,7 @@ class LocalModelLearner:
             tol_x = tol_u * (hi[j] - lo[j])
             if abs(x[j] - ms.X[i, j]) <= tol_x or self._evaluated(ms, i, j, x[j], tol_x):
                 continue
-            return Move(
+            yield Move(
                 x=x,
                 base=i,
                 axis=j,
@@ -607,11 +634,6 @@ class LocalModelLearner:
                 line_set=bool(c.line_set[i, j]),
                 noise_sd=0.0 if noise_sd is None else float(noise_sd[i, j]),
             )
-        logger.debug("no move left towards target %r from %d samples", target, ms.m)
-        raise NoMoveError(
-            f"no single-parameter move from any of the {ms.m} samples towards target "
-            f"{target!r}: every move has zero slope, sits at a bound or was evaluated"
-        )
 
     @staticmethod
     def _evaluated(ms: ModelSet, i: int, j: int, xj: float, tol_x: float) -> bool:
