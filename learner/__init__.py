@@ -20,7 +20,14 @@ from learner.errors import (
     TargetOutOfRangeError,
 )
 from learner.local import LocalModelLearner, Move, NoMoveError
-from learner.search import Learner, SearchResult, search
+from learner.search import (
+    BatchLearner,
+    BatchSearchResult,
+    Learner,
+    SearchResult,
+    search,
+    search_batch,
+)
 
 TYPE_CHECKING = False
 if TYPE_CHECKING:
@@ -37,6 +44,8 @@ def __getattr__(name: str) -> object:
 
 
 __all__ = [
+    "BatchLearner",
+    "BatchSearchResult",
     "BoundsError",
     "DegenerateSamplesError",
     "GreedyGPRLearner",
@@ -53,6 +62,7 @@ __all__ = [
     "TargetOutOfRangeError",
     "min_samples",
     "search",
+    "search_batch",
 ]
 
 logger = logging.getLogger(__name__)

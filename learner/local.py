@@ -5,8 +5,8 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-from dataclasses import dataclass
 from collections.abc import Iterator
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
@@ -259,6 +259,8 @@ class LocalModelLearner:
         self.incremental = incremental
         self._cache: list[ModelSet] = []
         self.last_move: Move | None = None
+        #: The moves of the last :meth:`propose` (one) or :meth:`propose_batch` call.
+        self.last_moves: list[Move] = []
 
     @property
     def n(self) -> int:
@@ -419,21 +421,91 @@ class LocalModelLearner:
         """The next point to evaluate for ``target``: shape (n,), inside the bounds, never
         one of ``X`` unless it re-measures a near-miss (σ > 0; :attr:`Move.repeat`). The
         chosen move is kept in :attr:`last_move`."""
+        ms, yd, counts, sigma, anchors = self._setup(X, y, target)
+        move = self.best_move(ms, yd, **anchors)
+        if sigma > 0 and self.max_repeats > 0:
+            move = self._maybe_repeat(ms, yd, move, counts, sigma, anchors["anchor_y"])
+        self.last_move = move
+        self.last_moves = [move]
+        return move.x
+
+    def propose_batch(self, X: ArrayLike, y: ArrayLike, target: float, k: int) -> FloatArray:
+        """``k`` points to evaluate at once for ``target`` (k cells pouring together), as a
+        (k', n) array, k' <= k, best first; the moves are kept in :attr:`last_moves`.
+
+        The first row is :meth:`propose`'s point. The others follow the selection rule's
+        order (:meth:`ranked_moves`), each the best move of a base sample (a local model)
+        not yet used in the batch: k distinct points from k distinct models, none
+        evaluated, all inside the bounds. When fewer than k bases have a valid move, the
+        batch is filled with the next-ranked moves of the bases already used (along their
+        other axes: there is one candidate per base and axis), so the k cells still pour;
+        when even those run out the batch is shorter than ``k`` (k' < k, logged), and
+        with no move at all :class:`NoMoveError`.
+
+        ``k`` must be an integer from 1 to the number of distinct samples (one model
+        each); ``k = 1`` is :meth:`propose`.
+        """
+        Xa, ya = check_samples(X, y, self.bounds)
+        m = merge_repeats(Xa, ya)[1].size
+        if isinstance(k, bool) or not isinstance(k, int | np.integer) or not 1 <= k <= m:
+            raise LearnerError(
+                f"k must be an integer from 1 to the {m} distinct samples (one model each), "
+                f"got {k!r}"
+            )
+        ms, yd, counts, sigma, anchors = self._setup(Xa, ya, target)
+        ranked = self.ranked_moves(ms, yd, **anchors)
+        first = next(ranked, None)
+        if first is None:
+            raise NoMoveError(
+                f"no single-parameter move from any of the {ms.m} samples towards target "
+                f"{target!r}: every move has zero slope, sits at a bound or was evaluated"
+            )
+        if sigma > 0 and self.max_repeats > 0:
+            first = self._maybe_repeat(ms, yd, first, counts, sigma, anchors["anchor_y"])
+        chosen, spare = [first], list[Move]()
+        used = {first.base}
+        scale = self.bounds[:, 1] - self.bounds[:, 0]
+
+        def new_point(move: Move) -> bool:
+            return all(float(np.max(np.abs(move.x - c.x) / scale)) > _SAME_POINT_U
+                       for c in chosen)
+
+        for move in ranked:
+            if len(chosen) == k:
+                break
+            if move.base in used:
+                if len(spare) < k:
+                    spare.append(move)
+            elif new_point(move):
+                chosen.append(move)
+                used.add(move.base)
+        for move in spare:
+            if len(chosen) == k:
+                break
+            if new_point(move):
+                chosen.append(move)
+        if len(chosen) < k:
+            logger.info("batch of %d for target %g: only %d valid move(s) from %d samples",
+                        k, float(yd), len(chosen), ms.m)
+        self.last_move = chosen[0]
+        self.last_moves = chosen
+        return np.vstack([c.x for c in chosen])
+
+    def _setup(self, X: ArrayLike, y: ArrayLike, target: float
+               ) -> tuple[ModelSet, float, NDArray[np.intp], float, dict[str, Any]]:
+        """The checked target, the models, the repeat counts, σ, and the anchors'
+        keywords of :meth:`ranked_moves` (empty noise-free) for a proposal."""
         Xa, ya = check_samples(X, y, self.bounds)
         yd = check_target(target, ya, margin=self.target_margin)
         Xu, yu, counts = merge_repeats(Xa, ya)
         sigma = self._sigma(Xa, ya, Xu, yu, counts)
         ms = self._models(Xu, yu, sigma)
+        anchors: dict[str, Any] = {}
         if sigma > 0:
             anchor_y, anchor_sd = self.denoised(ms, counts, sigma)
-            move = self.best_move(ms, yd, anchor_y=anchor_y, anchor_sd=anchor_sd,
-                                  sample_sd=sigma / np.sqrt(counts))
-            if self.max_repeats > 0:
-                move = self._maybe_repeat(ms, yd, move, counts, sigma, anchor_y)
-        else:
-            move = self.best_move(ms, yd)
-        self.last_move = move
-        return move.x
+            anchors = {"anchor_y": anchor_y, "anchor_sd": anchor_sd,
+                       "sample_sd": sigma / np.sqrt(counts)}
+        return ms, yd, counts, sigma, anchors
 
     def denoised(self, ms: ModelSet, counts: NDArray[np.intp],
                  sigma: float) -> tuple[FloatArray, FloatArray]:

@@ -18,6 +18,7 @@ log = logging.getLogger(__name__)
 
 BENCH_MODULES: tuple[str, ...] = (
     "baxter_pour.bench.learner",
+    "baxter_pour.bench.batch",
     "baxter_pour.bench.plan",
     "baxter_pour.bench.sim",
     "baxter_pour.bench.link",

@@ -185,6 +185,24 @@ def _learner(f: dict[str, Any]) -> list[str]:
     return blocks
 
 
+def _batch(f: dict[str, Any]) -> list[str]:
+    rows = [[r["method"] + (" (liar)" if r["liar"] else ""), str(r["size"]), str(r["k"]),
+             f"{f['one_shot_limit'][str(r['size'])]:.2f}", f"{r['mean_rounds']:.2f}",
+             _f(r["mean_rounds_vs_k1"]), f"{r['mean_evaluations']:.2f}",
+             _f(r["mean_evaluations_vs_k1"]), str(r["failures"]),
+             f"{r['first_round_hit_rate']:.2f}", f"{r['mean_wall_s'] * 1e3:.0f}",
+             _f(r["mean_wall_s_vs_k1"]), f"{r['proposal_ms_median']:.1f}"]
+            for r in f["results"]]
+    return [_table(["method", "size", "k", "one-shot limit", "mean rounds", "vs k = 1",
+                    "mean evaluations", "vs k = 1", "failures", "first-round hit rate",
+                    "wall ms per target", "vs k = 1", "ms per round's proposal (median)"],
+                   rows),
+            f"{f['function']} {f['dim']}-D, {f['targets']} targets × {f['seeds']} seed(s), "
+            f"tolerance {f['tol']:g}, at most {f['max_rounds']} rounds per target; k worker "
+            f"threads stand in for the cells, each pour taking {f['pour_s']:g} s of wall "
+            "time, the proposals included in the wall time."]
+
+
 def _campaign(f: dict[str, Any]) -> list[str]:
     rows = []
     for r in f["summary"]:
@@ -211,7 +229,7 @@ def _campaign(f: dict[str, Any]) -> list[str]:
 #: One renderer per bench: the figures → Markdown blocks (tables, notes), in order.
 RENDERERS: dict[str, Callable[[dict[str, Any]], list[str]]] = {
     "plan": _plan, "sim": _sim, "link": _link, "trial": _trial, "learner": _learner,
-    "scale": _scale, "campaign": _campaign,
+    "batch": _batch, "scale": _scale, "campaign": _campaign,
 }
 
 
