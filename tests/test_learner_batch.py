@@ -133,7 +133,8 @@ def test_search_batch_stops_at_the_first_round_with_a_hit_and_counts_right() -> 
                                k, max_rounds=30, evaluate=evaluate)
             hits = [bool(np.any(np.abs(evaluate_y(b) - t) <= 1e-3)) for b in batches]
             assert res.success
-            assert hits[-1] and not any(hits[:-1])
+            assert hits[-1]
+            assert not any(hits[:-1])
             assert res.rounds == len(batches) == len(res.batch_sizes) == len(res.proposal_s)
             assert res.iterations == sum(len(b) for b in batches) == sum(res.batch_sizes)
             assert all(len(b) <= k for b in batches)
@@ -176,14 +177,18 @@ def test_learners_without_propose_batch_get_constant_liar_batches() -> None:
     Y = np.array([0.1, 0.4, 0.9])
     learner = _OneAtATime()
     P = constant_liar_batch(learner, X, Y, target=0.5, k=3)
-    assert P.shape == (3, 2) and len({tuple(p) for p in P}) == 3
+    assert P.shape == (3, 2)
+    assert len({tuple(p) for p in P}) == 3
     # Each later proposal saw the earlier ones with the lie: the score nearest the target.
     assert [s.size for s in learner.seen] == [3, 4, 5]
     np.testing.assert_array_equal(learner.seen[-1][3:], [0.4, 0.4])
     # A learner that repeats itself gives a shorter batch.
     assert constant_liar_batch(_OneAtATime(same=True), X, Y, 0.5, 3).shape == (1, 2)
     res = search_batch(lambda x: 0.0, X, Y, 0.5, 0.01, _OneAtATime(), 2, max_rounds=3)
-    assert res.liar and res.rounds == 3 and res.iterations == 6 and not res.success
+    assert res.liar
+    assert res.rounds == 3
+    assert res.iterations == 6
+    assert not res.success
     with pytest.raises(LearnerError, match="no propose_batch"):
         search_batch(lambda x: 0.0, X, Y, 0.5, 0.01, _OneAtATime(), 2, liar=False)
 
@@ -239,7 +244,8 @@ def test_bench_batch_writes_its_record(tmp_path: Path, capsys: pytest.CaptureFix
                "--pour-s", "0", "--max-rounds", "10", "--out", str(tmp_path)])
     assert rc == 0
     envelope = json.loads((tmp_path / "batch.json").read_text())
-    assert envelope["bench"] == "batch" and "--batch 1,2" in envelope["command"]
+    assert envelope["bench"] == "batch"
+    assert "--batch 1,2" in envelope["command"]
     doc = envelope["figures"]
     assert doc["pour_s"] == 0.0
     rows = {r["k"]: r for r in doc["results"]}
