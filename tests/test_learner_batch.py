@@ -46,7 +46,8 @@ def test_propose_batch_gives_k_new_points_from_k_distinct_models(library) -> Non
             assert not any(np.any(np.all(X0 == p, axis=1)) for p in P)
             for p, move in zip(P, learner.last_moves, strict=True):
                 changed = np.flatnonzero(p != X0[move.base])
-                assert changed.tolist() == [move.axis]
+                if move.axis >= 0:  # a single-parameter move (-2: a multi-parameter one)
+                    assert changed.tolist() == [move.axis]
 
 
 def test_propose_batch_of_one_is_propose(library) -> None:
