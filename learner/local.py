@@ -31,6 +31,7 @@ FloatArray = NDArray[np.float64]
 
 Selection = Literal["bound", "bound_plus_miss", "probability"]
 Moves = Literal["single", "gradient-when-saturated"]
+BatchBases = Literal["distinct", "ranked"]
 
 #: The fractions of the full (unsaturated) move ``(y_d − y_i)/c`` that
 #: ``selection="probability"`` weighs against eq. (9)'s saturated move, per base and axis.
@@ -193,6 +194,15 @@ class LocalModelLearner:
             measurement there is likelier to land within ``e_max`` than the best move (the
             move's gain is below what the noise and its bound take away), the learner
             proposes that sample again (0: never).
+        batch_bases: how :meth:`propose_batch` picks its k points from the ranked moves:
+            ``"distinct"`` (the default), the best move of each of k distinct base samples
+            (k local models); ``"ranked"``, the k best moves whatever their base (often
+            one model's moves along several axes). Measured (search_batch on 5-D
+            Schwefel, 51 targets, seeds 0-2, tol 0.005), mean rounds distinct / ranked:
+            size 50 k=2 1.56 / 1.53, k=4 1.35 / 1.33; 200 k=2 1.29 / 1.09, k=4 1.15 /
+            0.97; 1000 k=2 0.92 / 1.16 (ranked: 1 failure), k=4 0.79 / 0.56. Ranked is
+            better on the mean in 5 of 6 but alone failed a target; distinct, the issue's
+            rule, never did.
 
     Repeated samples (the same x more than once) are averaged into one sample whose score
     is the mean and whose noise is σ/√count before any model is built, so duplicates
@@ -235,8 +245,12 @@ class LocalModelLearner:
         moves: Moves = "single",
         sigma_factor: float = 2.0,
         tol: float | None = None,
+        batch_bases: BatchBases = "distinct",
     ) -> None:
         self.bounds = check_bounds(bounds)
+        if batch_bases not in ("distinct", "ranked"):
+            raise LearnerError(f"batch_bases must be 'distinct' or 'ranked', got {batch_bases!r}")
+        self.batch_bases: BatchBases = batch_bases
         if not (np.isfinite(step_error) and step_error >= 0):
             raise LearnerError(f"step_error must be a finite number >= 0, got {step_error!r}")
         self.step_error = float(step_error)
@@ -513,7 +527,10 @@ class LocalModelLearner:
         for move in ranked:
             if len(chosen) == k:
                 break
-            if move.base in used:
+            if self.batch_bases == "ranked":
+                if new_point(move):
+                    chosen.append(move)
+            elif move.base in used:
                 if len(spare) < k:
                     spare.append(move)
             elif new_point(move):

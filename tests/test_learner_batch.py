@@ -74,6 +74,17 @@ def test_propose_batch_starts_with_the_best_move_and_keeps_the_rule_order(librar
     np.testing.assert_array_equal(P, np.vstack([m.x for m in firsts[:3]]))
 
 
+def test_ranked_batches_take_the_k_best_moves_whatever_their_base(library) -> None:
+    X0, y0, targets = library
+    learner = LocalModelLearner(BOUNDS5, e_max=0.005, batch_bases="ranked")
+    t = float(targets[4])
+    ranked = list(learner.ranked_moves(learner.models(X0, y0), t))
+    P = learner.propose_batch(X0, y0, t, 4)
+    np.testing.assert_array_equal(P, np.vstack([m.x for m in ranked[:4]]))
+    with pytest.raises(LearnerError, match="'nope'"):
+        LocalModelLearner(BOUNDS5, batch_bases="nope")  # type: ignore[arg-type]
+
+
 @pytest.mark.parametrize("k", [0, -2, 2.5, True, "3", 61])
 def test_propose_batch_rejects_a_bad_k(library, k) -> None:
     X0, y0, targets = library
