@@ -154,7 +154,7 @@ def run_batch_cell(method: str, size: int, seed: int, k: int, *, n_targets: int 
 
 def summarise_batch(results: list[BatchCellResult]) -> dict[str, object]:
     """Rows per (method, size, k): mean rounds, evaluations and wall seconds per target,
-    failures, the share of searches that needed a round and hit in the first, the median
+    failures, the share of searches that needed a round and hit in the first, the mean
     milliseconds per round's proposal, and each mean over the same method and size's
     k = 1 (sequential proposals) mean, when k = 1 was run; the one-shot limits by size."""
     rows: list[dict[str, Any]] = []
@@ -176,7 +176,9 @@ def summarise_batch(results: list[BatchCellResult]) -> dict[str, object]:
             "max_rounds": int(rounds.max()) if rounds.size else 0,
             "first_round_hit_rate": float(np.mean(ok[needed] & (rounds[needed] == 1)))
             if needed.any() else 0.0,
-            "proposal_ms_median": float(np.median(ps) * 1e3) if ps.size else 0.0,
+            # The mean, not the median: a round's proposal costs about 1 ms from the
+            # cached initial models, tens of ms once the round's pours must be added.
+            "proposal_ms_mean": float(np.mean(ps) * 1e3) if ps.size else 0.0,
             "targets": int(rounds.size),
         })
     base = {(r["method"], r["size"]): r for r in rows if r["k"] == 1}

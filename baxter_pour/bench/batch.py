@@ -75,7 +75,7 @@ def _table(summary: dict[str, Any], echo: Callable[[str], None]) -> None:
         echo(f"{r['method']:<12} {r['size']:>5} {r['k']:>3} {r['mean_rounds']:>7.3f}"
              f" {r['mean_evaluations']:>7.3f} {r['failures']:>5} {r['mean_wall_s'] * 1e3:>8.1f}"
              f" {ratio(r['mean_rounds_vs_k1']):>9} {ratio(r['mean_evaluations_vs_k1']):>8}"
-             f" {ratio(r['mean_wall_s_vs_k1']):>8} {r['proposal_ms_median']:>8.2f}"
+             f" {ratio(r['mean_wall_s_vs_k1']):>8} {r['proposal_ms_mean']:>8.2f}"
              f" {summary['one_shot_limit'][str(r['size'])]:>9.3f}")
 
 

@@ -191,11 +191,11 @@ def _batch(f: dict[str, Any]) -> list[str]:
              _f(r["mean_rounds_vs_k1"]), f"{r['mean_evaluations']:.2f}",
              _f(r["mean_evaluations_vs_k1"]), str(r["failures"]),
              f"{r['first_round_hit_rate']:.2f}", f"{r['mean_wall_s'] * 1e3:.0f}",
-             _f(r["mean_wall_s_vs_k1"]), f"{r['proposal_ms_median']:.1f}"]
+             _f(r["mean_wall_s_vs_k1"]), f"{r['proposal_ms_mean']:.1f}"]
             for r in f["results"]]
     return [_table(["method", "size", "k", "one-shot limit", "mean rounds", "vs k = 1",
                     "mean evaluations", "vs k = 1", "failures", "first-round hit rate",
-                    "wall ms per target", "vs k = 1", "ms per round's proposal (median)"],
+                    "wall ms per target", "vs k = 1", "ms per round's proposal (mean)"],
                    rows),
             f"{f['function']} {f['dim']}-D, {f['targets']} targets × {f['seeds']} seed(s), "
             f"tolerance {f['tol']:g}, at most {f['max_rounds']} rounds per target; k worker "
