@@ -222,6 +222,9 @@ RUNS: dict[str, Run] = {
     "--speed-sizes 100,1000 --speed-targets 4 --jobs 1 --out docs/benchmarks": Run(
         ("--sizes", "25", "--targets", "3", "--methods", "local", "--no-speed",
          "--out", "{tmp}/bench"), _SHORT, r"wrote .*learner.json"),
+    "baxter-pour bench batch --seeds 3 --out docs/benchmarks": Run(
+        ("--sizes", "20", "--targets", "3", "--batch", "1,2", "--seeds", "1",
+         "--out", "{tmp}/bench"), _SHORT, r"wrote .*batch.json"),
     "baxter-pour bench campaign --out docs/benchmarks": Run(
         ("--quick", "--methods", "local", "--jobs", "1", "--out", "{tmp}/bench"),
         f"{_SHORT}: the local learner only, in this process", r"wrote .*campaign.json"),
