@@ -223,7 +223,8 @@ class LocalModelLearner:
             ``"distinct"`` (the default), the best move of each of k distinct base samples
             (k local models); ``"ranked"``, the k best moves whatever their base (often
             one model's moves along several axes). Measured (search_batch on 5-D
-            Schwefel, 51 targets, seeds 0-2, tol 0.005), mean rounds distinct / ranked:
+            Schwefel, 51 targets, seeds 0-2, tol 0.005, selection 'bound_plus_miss'),
+            mean rounds distinct / ranked:
             size 50 k=2 1.56 / 1.53, k=4 1.35 / 1.33; 200 k=2 1.29 / 1.09, k=4 1.15 /
             0.97; 1000 k=2 0.92 / 1.16 (ranked: 1 failure), k=4 0.79 / 0.56. Ranked is
             better on the mean in 5 of 6 but alone failed a target; distinct, the issue's
