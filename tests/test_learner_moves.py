@@ -14,7 +14,7 @@ from learner import LearnerError, LocalModelLearner
 from learner.benchmark import initial_set
 from learner.functions import schwefel
 from learner.local import _PROBABILITY_FRACTIONS, _family_sizes, _log_hit_chance
-from learner.local_models import ModelSet
+from learner.local_models import ModelOptions, ModelSet
 
 BOUNDS5 = np.tile([-1.0, 1.0], (5, 1))
 
@@ -91,8 +91,10 @@ def _all_saturated_case() -> tuple[LocalModelLearner, ModelSet, float]:
     # bound (with the affine bound ν dominates small moves and the least-bound move uses
     # one axis only).
     X, y = initial_set(60, 2, 5, "schwefel")
+    # The plane's slopes (the case was built with them; issue 16 made "additive" the default).
     lm = LocalModelLearner(BOUNDS5, e_max=0.005, moves="gradient-when-saturated",
-                           divergence="quadratic", selection="bound_plus_miss")
+                           divergence="quadratic", selection="bound_plus_miss",
+                           options=ModelOptions(slope="plane"))
     ms = lm.models(X, y)
     target = float(np.max(y)) + 0.3 * float(np.ptp(y))  # far: every single move saturates
     return lm, ms, target

@@ -39,7 +39,10 @@ def test_diagnosis_on_an_affine_function_is_perfect(slope: str) -> None:
     X = rng.uniform(-1, 1, (40, 5))
     y = f(X)
     targets = np.linspace(y.min(), y.max(), 15)
-    lm = LocalModelLearner(BOUNDS5, e_max=1e-3, options=ModelOptions(slope=slope))  # type: ignore[arg-type]
+    # bound_plus_miss: the full move when the bound is 0 (the probability rule with
+    # plane_error > 0 shortens plane moves on purpose; the slope is what is tested here).
+    lm = LocalModelLearner(BOUNDS5, e_max=1e-3, selection="bound_plus_miss",
+                           options=ModelOptions(slope=slope))  # type: ignore[arg-type]
     summary, rows = diagnose_first_moves(lm, f, X, y, targets, tol=1e-3)
     assert summary.moves == len(rows) > 5
     assert summary.median_rel_error < 1e-6
