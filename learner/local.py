@@ -274,7 +274,7 @@ class LocalModelLearner:
         batch_bases: BatchBases = "distinct",
         line_extremum: LineExtremum = "secant",
         line_trust: float | None = None,
-        plane_error: float = 0.0,
+        plane_error: float = 1.0,
         family_penalty: float = 0.0,
     ) -> None:
         self.bounds = check_bounds(bounds)
