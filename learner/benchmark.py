@@ -21,7 +21,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -83,6 +83,7 @@ METHODS: dict[str, Callable[[FloatArray, float, int], Learner]] = {
     "gpr": _gp("GreedyGPRLearner"),
     "gpr-line": _gp("SingleParameterGPRLearner"),
     "gpr-mean": _gp("MeanToTargetGPRLearner"),
+    "gpr-trust": _gp("TrustRegionGPRLearner"),
 }
 
 #: The GP baselines among :data:`METHODS` (the pour campaigns compare against the best).
@@ -194,8 +195,13 @@ def cells(
 
 
 def summarise(results: list[CellResult]) -> dict[str, object]:
-    """The ``learner.json`` document: one row per (method, size), one-shot limits."""
-    rows = []
+    """The ``learner.json`` document: one row per (method, size), the one-shot limits, and
+    per size the best GP baseline run (``best_gpr``: the :data:`GPR_METHODS` row of fewest
+    mean iterations, ties to the first in :data:`METHODS` order). Every other method's row
+    gains ``vs_best_gpr`` (its mean iterations over that best GP's) and
+    ``vs_one_shot_limit`` (over the size's one-shot limit), None where the divisor is 0
+    or no GP ran."""
+    rows: list[dict[str, Any]] = []
     keys = sorted({(r.cell.method, r.cell.size) for r in results}, key=lambda k: (k[0], k[1]))
     for method, size in keys:
         rs = [r for r in results if (r.cell.method, r.cell.size) == (method, size)]
@@ -225,4 +231,18 @@ def summarise(results: list[CellResult]) -> dict[str, object]:
         rs = [r for r in rs if r.cell.method == first]  # same sets whatever the method
         total = sum(len(r.iterations) for r in rs)
         limits[str(size)] = sum(r.one_shot_misses for r in rs) / total if total else 0.0
-    return {"results": rows, "one_shot_limit": limits}
+    order = {m: k for k, m in enumerate(METHODS)}
+    best: dict[str, dict[str, Any]] = {}
+    for size in sorted({r["size"] for r in rows}):
+        gprs = [r for r in rows if r["size"] == size and r["method"] in GPR_METHODS]
+        if gprs:
+            b = min(gprs, key=lambda r: (r["mean_iterations"], order[r["method"]]))
+            best[str(size)] = {"method": b["method"], "mean_iterations": b["mean_iterations"]}
+    for r in rows:
+        if r["method"] in GPR_METHODS:
+            continue
+        bm = float(best[str(r["size"])]["mean_iterations"]) if str(r["size"]) in best else 0.0
+        lim = limits[str(r["size"])]
+        r["vs_best_gpr"] = float(r["mean_iterations"]) / bm if bm > 0 else None
+        r["vs_one_shot_limit"] = float(r["mean_iterations"]) / lim if lim > 0 else None
+    return {"results": rows, "one_shot_limit": limits, "best_gpr": best}

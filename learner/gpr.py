@@ -1,9 +1,12 @@
-"""Greedy Gaussian-process baselines (paper section IV-A, and the first author's GP.jl).
+"""Gaussian-process baselines (paper section IV-A, the first author's GP.jl, issue 16).
 
-Both fit scikit-learn's :class:`~sklearn.gaussian_process.GaussianProcessRegressor` to
-all samples at every proposal (an anisotropic RBF kernel with a constant amplitude and a
-white-noise term, hyperparameters by maximum marginal likelihood, warm-started from the
-previous fit), in normalised coordinates ``u ∈ [0, 1]^n``.
+All fit scikit-learn's :class:`~sklearn.gaussian_process.GaussianProcessRegressor` (an
+anisotropic RBF kernel with a constant amplitude and a white-noise term, hyperparameters
+by maximum marginal likelihood, warm-started from the previous fit) in normalised
+coordinates ``u ∈ [0, 1]^n``. When the hyperparameters are refit is ``refit``
+(:class:`_GPRBase`): at every proposal (``"always"``, the paper's reading) or only when the
+data grew by ``refit_growth`` since the fit whose samples they extend (``"growth"``),
+otherwise the GP is conditioned on every sample with the kernel fixed.
 
 * :class:`GreedyGPRLearner` — the paper's baseline: a standard optimiser (L-BFGS-B from
   the best of a batch of random and sampled candidates) finds the point most likely to hit
@@ -12,14 +15,20 @@ previous fit), in normalised coordinates ``u ∈ [0, 1]^n``.
   samples, choosing the move whose predicted mean hits the target with the least
   predictive variance.
 * :class:`MeanToTargetGPRLearner` — the plain step: minimise ``|μ(x) − target|`` by
-  L-BFGS-B started from the samples scoring nearest the target (no variance term).
+  L-BFGS-B started from the five samples scoring nearest the target and five random
+  points (no variance term).
+* :class:`TrustRegionGPRLearner` — TuRBO-style (Eriksson et al. 2019): a GP fitted only to
+  the samples in a box around the sample scoring nearest the target, the box grown on
+  success and shrunk on failure, the mean-to-target step inside it.
 """
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import warnings
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
@@ -35,13 +44,61 @@ from learner.errors import LearnerError
 
 FloatArray = NDArray[np.float64]
 Objective = Literal["gpjl", "probability"]
+Refit = Literal["always", "growth"]
+REFITS: tuple[Refit, ...] = ("always", "growth")
 
-__all__ = ["GreedyGPRLearner", "MeanToTargetGPRLearner", "SingleParameterGPRLearner"]
+__all__ = ["REFITS", "GreedyGPRLearner", "MeanToTargetGPRLearner", "SingleParameterGPRLearner",
+           "TrustRegionGPRLearner"]
 
 logger = logging.getLogger(__name__)
 
 
+def _digest(U: FloatArray, y: FloatArray) -> bytes:
+    """A fingerprint of samples (their coordinates and scores, in order)."""
+    h = hashlib.blake2b(digest_size=16)
+    h.update(np.ascontiguousarray(U).tobytes())
+    h.update(np.ascontiguousarray(y).tobytes())
+    return h.digest()
+
+
+@dataclass(frozen=True)
+class _HyperFit:
+    """Hyperparameters fitted by maximum likelihood on the first ``n`` samples of a set."""
+
+    n: int
+    digest: bytes
+    kernel: Kernel
+
+
 class _GPRBase:
+    """The GP fit shared by the baselines.
+
+    Args:
+        bounds: (n, 2) array of [low, high].
+        tol: the success tolerance (score units).
+        seed: for the random points the subclasses draw.
+        warm_start: a hyperparameter fit starts from the last fit's kernel (else from the
+            default: amplitude 1, length scales 0.3 in normalised units, white noise 1e-5).
+        target_margin: how many spans of the scores a target may lie outside them.
+        refit: ``"always"`` fits the hyperparameters at every proposal (the paper's "refit
+            after each sample"); ``"growth"`` fits them once on a set (cached: every
+            target of a benchmark cell starts from the same initial set) and again only
+            when the samples passed are that set extended by more than ``refit_growth``
+            of its size; in between the GP is conditioned on every sample with the kernel
+            fixed (scikit-learn's ``optimizer=None``: one Cholesky, no likelihood search).
+            Measured (5-D Schwefel, seed 0, 51 targets, see docs/learner.md): the mean
+            iterations of ``gpr`` and ``gpr-mean`` at sizes 50-200 move by no more than
+            the seed-to-seed spread, while a fit at 1000 samples costs 10-30 s, so
+            ``"growth"`` is the default.
+        refit_growth: the fraction of growth that triggers a new hyperparameter fit
+            (0.25: at size 50 after 13 new samples; at size 1000 never within a
+            50-evaluation search).
+        hyper_max_samples: the hyperparameters are fitted on at most this many samples
+            (a seeded random subset, the same for the same set) and the GP conditioned on
+            all; ``None``: on all. Cuts a fit at 1000 samples from tens of seconds to
+            about one; 0 or less is refused.
+    """
+
     def __init__(
         self,
         bounds: ArrayLike,
@@ -50,19 +107,46 @@ class _GPRBase:
         seed: int = 0,
         warm_start: bool = True,
         target_margin: float = 1.0,
+        refit: Refit = "growth",
+        refit_growth: float = 0.25,
+        hyper_max_samples: int | None = None,
     ) -> None:
         self.bounds = check_bounds(bounds)
         if not (np.isfinite(tol) and tol > 0):
             raise LearnerError(f"tol must be a positive finite number, got {tol!r}")
+        if refit not in REFITS:
+            raise LearnerError(f"refit must be one of {', '.join(REFITS)}, got {refit!r}")
+        if not (np.isfinite(refit_growth) and refit_growth >= 0):
+            raise LearnerError(f"refit_growth must be a finite number >= 0, got {refit_growth!r}")
+        if hyper_max_samples is not None and int(hyper_max_samples) < 1:
+            raise LearnerError(f"hyper_max_samples must be at least 1 or None, got "
+                               f"{hyper_max_samples!r}")
         self.tol = float(tol)
         self.warm_start = warm_start
         self.target_margin = target_margin
+        self.refit: Refit = refit
+        self.refit_growth = float(refit_growth)
+        self.hyper_max_samples = None if hyper_max_samples is None else int(hyper_max_samples)
+        self.seed = int(seed)
         self._rng = np.random.default_rng(seed)
         self._kernel: Kernel | None = None
+        self._hyper: list[_HyperFit] = []
+        #: Hyperparameter fits (likelihood optimised) and fixed-kernel fits made so far.
+        self.hyper_fits = 0
+        self.fixed_fits = 0
+
+    #: Cached hyperparameter fits kept (the first, normally the initial set's, always).
+    MAX_CACHED = 8
 
     @property
     def n(self) -> int:
         return int(self.bounds.shape[0])
+
+    def _fit_kwargs(self) -> dict[str, Any]:
+        """The GP options, for a learner that makes another (a fallback step)."""
+        return {"warm_start": self.warm_start, "target_margin": self.target_margin,
+                "refit": self.refit, "refit_growth": self.refit_growth,
+                "hyper_max_samples": self.hyper_max_samples}
 
     def _initial_kernel(self) -> Kernel:
         if self.warm_start and self._kernel is not None:
@@ -71,16 +155,49 @@ class _GPRBase:
             length_scale=np.full(self.n, 0.3), length_scale_bounds=(1e-2, 1e2)
         ) + WhiteKernel(1e-5, (1e-10, 1e-1))
 
-    def fit(self, U: FloatArray, y: FloatArray) -> GaussianProcessRegressor:
-        """A GP fitted to all samples (normalised coordinates), refit from scratch."""
+    def _gp(self, kernel: Kernel, U: FloatArray, y: FloatArray,
+            optimise: bool) -> GaussianProcessRegressor:
         gp = GaussianProcessRegressor(
-            kernel=self._initial_kernel(), normalize_y=True, n_restarts_optimizer=0
+            kernel=kernel, normalize_y=True, n_restarts_optimizer=0,
+            optimizer="fmin_l_bfgs_b" if optimise else None,
         )
         with warnings.catch_warnings():
             # A hyperparameter at its bound is an answer here, not a failure.
             warnings.simplefilter("ignore", ConvergenceWarning)
             gp.fit(U, y)
+        return gp
+
+    def fit_hyper(self, U: FloatArray, y: FloatArray) -> GaussianProcessRegressor:
+        """A GP with its hyperparameters fitted now (on at most ``hyper_max_samples`` of
+        the samples), conditioned on all of them."""
+        self.hyper_fits += 1
+        if self.hyper_max_samples is not None and len(U) > self.hyper_max_samples:
+            rng = np.random.default_rng([self.seed, len(U)])
+            sub = np.sort(rng.choice(len(U), self.hyper_max_samples, replace=False))
+            kernel = self._gp(self._initial_kernel(), U[sub], y[sub], True).kernel_
+            gp = self._gp(kernel, U, y, False)
+        else:
+            gp = self._gp(self._initial_kernel(), U, y, True)
         self._kernel = gp.kernel_
+        return gp
+
+    def fit(self, U: FloatArray, y: FloatArray) -> GaussianProcessRegressor:
+        """A GP on all samples (normalised coordinates), its hyperparameters fitted now or
+        taken from a cached fit as ``refit`` says."""
+        U = np.asarray(U, dtype=float)
+        y = np.asarray(y, dtype=float)
+        if self.refit == "growth":
+            base = max((h for h in self._hyper
+                        if h.n <= len(U) and _digest(U[: h.n], y[: h.n]) == h.digest),
+                       key=lambda h: h.n, default=None)
+            if base is not None and len(U) <= base.n * (1.0 + self.refit_growth):
+                self.fixed_fits += 1
+                return self._gp(base.kernel, U, y, False)
+        gp = self.fit_hyper(U, y)
+        if self.refit == "growth":
+            self._hyper.append(_HyperFit(len(U), _digest(U, y), gp.kernel_))
+            if len(self._hyper) > self.MAX_CACHED:
+                del self._hyper[1]
         return gp
 
     def _prepare(
@@ -100,15 +217,18 @@ class _GPRBase:
         return not bool(np.any(np.all(x == X, axis=1)))
 
     def _minimise(
-        self, score: Callable[[FloatArray], FloatArray], starts: FloatArray
+        self, score: Callable[[FloatArray], FloatArray], starts: FloatArray,
+        box: tuple[FloatArray, FloatArray] | None = None,
     ) -> list[tuple[float, FloatArray]]:
         """L-BFGS-B on ``score`` (a batched function of points in ``[0, 1]^n``) from each
-        of ``starts``: the optima, best first. The gradient is a forward difference from
-        one batched call (steps taken inwards at the upper bound)."""
+        of ``starts``, within ``box`` (low, high corners; default the unit cube): the
+        optima, best first. The gradient is a forward difference from one batched call
+        (steps taken inwards at the upper bound)."""
         h = 1e-6
+        lo, hi = (np.zeros(self.n), np.ones(self.n)) if box is None else box
 
         def fun_and_grad(u: FloatArray) -> tuple[float, FloatArray]:
-            step = np.where(u + h <= 1.0, h, -h)
+            step = np.where(u + h <= hi, h, -h)
             v = score(np.vstack([u, u + np.diag(step)]))
             return float(v[0]), (v[1:] - v[0]) / step
 
@@ -116,10 +236,10 @@ class _GPRBase:
         for u0 in starts:
             res = minimize(
                 fun_and_grad,
-                u0,
+                np.clip(u0, lo, hi),
                 jac=True,
                 method="L-BFGS-B",
-                bounds=[(0.0, 1.0)] * self.n,
+                bounds=list(zip(lo.tolist(), hi.tolist(), strict=True)),
                 options={"maxiter": 50},
             )
             results.append((float(res.fun), np.asarray(res.x, dtype=float)))
@@ -139,6 +259,8 @@ class GreedyGPRLearner(_GPRBase):
         n_candidates: random points scored in one batch to seed the optimiser.
         n_starts: L-BFGS-B runs from the best candidates (and samples).
         seed: for the candidate points.
+        fit: the GP fit's options (:class:`_GPRBase`: ``warm_start``, ``target_margin``,
+            ``refit``, ``refit_growth``, ``hyper_max_samples``).
     """
 
     def __init__(
@@ -150,12 +272,9 @@ class GreedyGPRLearner(_GPRBase):
         n_candidates: int = 2000,
         n_starts: int = 4,
         seed: int = 0,
-        warm_start: bool = True,
-        target_margin: float = 1.0,
+        **fit: Any,
     ) -> None:
-        super().__init__(
-            bounds, tol, seed=seed, warm_start=warm_start, target_margin=target_margin
-        )
+        super().__init__(bounds, tol, seed=seed, **fit)
         if objective not in ("gpjl", "probability"):
             raise LearnerError(f"objective must be 'gpjl' or 'probability', got {objective!r}")
         self.objective: Objective = objective
@@ -173,7 +292,11 @@ class GreedyGPRLearner(_GPRBase):
     def propose(self, X: ArrayLike, y: ArrayLike, target: float) -> FloatArray:
         """The next point: shape (n,), inside the bounds, never one of ``X``."""
         Xa, U, ya, t = self._prepare(X, y, target)
-        gp = self.fit(U, ya)
+        return self.step(self.fit(U, ya), Xa, U, t)
+
+    def step(self, gp: GaussianProcessRegressor, Xa: FloatArray, U: FloatArray,
+             t: float) -> FloatArray:
+        """The greedy step on a fitted ``gp`` (``U``: the samples ``Xa`` normalised)."""
         cand = np.vstack([self._rng.uniform(size=(self.n_candidates, self.n)), U])
         scores = self._score(gp, cand, t)
         starts = cand[np.argsort(scores, kind="stable")[: self.n_starts]]
@@ -208,15 +331,13 @@ class SingleParameterGPRLearner(_GPRBase):
         n_bases: int = 20,
         n_grid: int = 41,
         seed: int = 0,
-        warm_start: bool = True,
-        target_margin: float = 1.0,
+        **fit: Any,
     ) -> None:
-        super().__init__(
-            bounds, tol, seed=seed, warm_start=warm_start, target_margin=target_margin
-        )
+        """``fit``: the GP fit's options (:class:`_GPRBase`)."""
+        super().__init__(bounds, tol, seed=seed, **fit)
         self.n_bases = int(n_bases)
         self.n_grid = int(n_grid)
-        self._greedy = GreedyGPRLearner(bounds, tol, seed=seed, warm_start=warm_start)
+        self._greedy = GreedyGPRLearner(bounds, tol, seed=seed, **self._fit_kwargs())
 
     def propose(self, X: ArrayLike, y: ArrayLike, target: float) -> FloatArray:
         Xa, U, ya, t = self._prepare(X, y, target)
@@ -249,42 +370,234 @@ class SingleParameterGPRLearner(_GPRBase):
                 x = self._to_x(C[k])
                 if self._is_new(x, Xa):
                     return x
-        return self._greedy.propose(Xa, ya, t)
+        return self._greedy.step(gp, Xa, U, t)
 
 
 class MeanToTargetGPRLearner(_GPRBase):
     """The plain GP step: the point whose predicted mean is the target.
 
     ``|μ(x) − target|`` (as its square, smooth at the target) minimised by L-BFGS-B from
-    each of the ``n_starts`` samples scoring nearest the target; the optimum of least
-    ``|μ − target|`` that is not a sample wins. No variance term: the step trusts the mean
-    wherever it is, the baseline a learner that models its own error must beat. If every
-    optimum is a sample (the mean already hits there), the greedy step of
-    :class:`GreedyGPRLearner` is taken.
+    each of the ``n_starts`` samples scoring nearest the target and ``n_random`` uniform
+    random points (seeded); the optimum of least ``|μ − target|`` that is not a sample
+    wins. No variance term: the step trusts the mean wherever it is, the baseline a learner
+    that models its own error must beat. If every optimum is a sample (the mean already
+    hits there), the greedy step of :class:`GreedyGPRLearner` on the same GP is taken.
+
+    The defaults, five nearest and five random, are issue 16's description of the plain
+    step (it measured 4.82 mean iterations against the greedy GP's 8.47 at size 50, 17
+    targets); ``n_random=0, n_starts=4`` is this class's first version.
     """
 
-    def __init__(self, bounds: ArrayLike, tol: float, *, n_starts: int = 4,
-                 seed: int = 0, **fit: Any) -> None:
-        """``fit``: the GP fit's ``warm_start`` and ``target_margin`` (as the others')."""
+    def __init__(self, bounds: ArrayLike, tol: float, *, n_starts: int = 5,
+                 n_random: int = 5, select: Literal["miss", "sd"] = "miss", seed: int = 0,
+                 **fit: Any) -> None:
+        """``select``: ``"miss"`` takes the optimum of least ``|μ − target|`` (the plain
+        step); ``"sd"`` the one of least predictive standard deviation among those within
+        ``tol / 2`` of the target (falling back to ``"miss"``): a random start far from
+        the data reaches the prior mean, which is a mid-range target, with no support.
+        ``fit``: the GP fit's options (:class:`_GPRBase`)."""
         super().__init__(bounds, tol, seed=seed, **fit)
+        if select not in ("miss", "sd"):
+            raise LearnerError(f"select must be 'miss' or 'sd', got {select!r}")
+        self.select = select
         if int(n_starts) < 1:
             raise LearnerError(f"n_starts must be at least 1, got {n_starts!r}")
+        if int(n_random) < 0:
+            raise LearnerError(f"n_random must be at least 0, got {n_random!r}")
         self.n_starts = int(n_starts)
-        self._greedy = GreedyGPRLearner(bounds, tol, seed=seed, warm_start=self.warm_start)
+        self.n_random = int(n_random)
+        self._greedy = GreedyGPRLearner(bounds, tol, seed=seed, **self._fit_kwargs())
 
     def propose(self, X: ArrayLike, y: ArrayLike, target: float) -> FloatArray:
         """The next point: shape (n,), inside the bounds, never one of ``X``."""
         Xa, U, ya, t = self._prepare(X, y, target)
         gp = self.fit(U, ya)
-        starts = U[np.argsort(np.abs(ya - t), kind="stable")[: self.n_starts]]
+        starts = np.vstack([U[np.argsort(np.abs(ya - t), kind="stable")[: self.n_starts]],
+                            self._rng.uniform(size=(self.n_random, self.n))])
 
         def miss2(P: FloatArray) -> FloatArray:
             return np.asarray((gp.predict(np.atleast_2d(P)) - t) ** 2)
 
-        for _, u in self._minimise(miss2, starts):
+        optima = self._minimise(miss2, starts)
+        if self.select == "sd":
+            close = [u for v, u in optima if v <= (self.tol / 2) ** 2]
+            if close:
+                _, sd = gp.predict(np.array(close), return_std=True)
+                rest = [u for v, u in optima if v > (self.tol / 2) ** 2]
+                optima = [(0.0, close[k]) for k in np.argsort(sd, kind="stable")]
+                optima += [(1.0, u) for u in rest]
+        for _, u in optima:
             x = self._to_x(u)
             if self._is_new(x, Xa):
                 return x
         logger.info("gpr-mean: every optimum of |mu - %.6g| is a sample; the greedy step "
                     "instead", t)
-        return self._greedy.propose(Xa, ya, t)
+        return self._greedy.step(gp, Xa, U, t)
+
+
+@dataclass
+class _TrustRegion:
+    """One search's trust region: its target, the samples it last saw, its side length
+    (normalised units, before the length-scale weights) and its success/failure runs."""
+
+    target: float
+    X: FloatArray
+    best_miss: float
+    length: float
+    successes: int = 0
+    failures: int = 0
+
+
+class TrustRegionGPRLearner(_GPRBase):
+    """A trust-region GP step, TuRBO-style (Eriksson et al., NeurIPS 2019, TuRBO-1).
+
+    Taken from TuRBO: a hyper-rectangle around the centre whose sides are
+    ``length · λ_i / (∏ λ_j)^(1/n)`` (``λ``: the local GP's length scales, so the box is
+    long where the function varies slowly, its volume that of a cube of side
+    ``length``), clipped to the unit cube; a GP fitted only to the samples inside it, its
+    hyperparameters refit at every proposal; ``length`` starting at ``length_init`` 0.8,
+    doubled (at most ``length_max`` 1.6) after ``success_tolerance`` 3 successes in a row
+    and halved after ``failure_tolerance`` (default ``max(4, n)``) failures in a row, and
+    reset to ``length_init`` when it falls below ``length_min`` 0.5⁷ (TuRBO restarts
+    there); a success is an improvement of the best value by more than 1e-3 of it.
+
+    Changed for target hitting (TuRBO minimises ``f``): the objective is the miss
+    ``|f − target|``, so the centre is the sample scoring nearest the target and a
+    success a new sample nearer the target than every earlier one (by more than 1e-3 of
+    the best miss); the step is the mean-to-target step of :class:`MeanToTargetGPRLearner`
+    restricted to the box (L-BFGS-B on ``(μ − target)²`` from the ``n_starts`` in-box
+    samples scoring nearest and ``n_random`` random points of the box) instead of
+    Thompson sampling, which targets a minimum, not a level; the region lives for one
+    search (a new target, or samples that do not extend the last call's, start a new
+    one at ``length_init``), as the benchmark's learner serves every target of a cell;
+    the local GP's samples are at least ``min_samples`` (default ``2n + 2``: the nearest
+    to the centre in the box's weighted L∞ distance when the box holds fewer) and at most
+    ``max_samples`` 200 (the nearest), which bounds a proposal's cost at any library size.
+    ``λ`` are those of the previous local fit (isotropic 1 at the first proposal).
+    """
+
+    def __init__(
+        self,
+        bounds: ArrayLike,
+        tol: float,
+        *,
+        length_init: float = 0.8,
+        length_min: float = 0.5**7,
+        length_max: float = 1.6,
+        success_tolerance: int = 3,
+        failure_tolerance: int | None = None,
+        min_samples: int | None = None,
+        max_samples: int = 200,
+        n_starts: int = 5,
+        n_random: int = 5,
+        seed: int = 0,
+        **fit: Any,
+    ) -> None:
+        """``fit``: the GP fit's options (:class:`_GPRBase`; ``refit`` does not apply, the
+        local sets change at every proposal)."""
+        super().__init__(bounds, tol, seed=seed, **fit)
+        if not (0 < length_min <= length_init <= length_max):
+            raise LearnerError(f"need 0 < length_min <= length_init <= length_max, got "
+                               f"{length_min!r}, {length_init!r}, {length_max!r}")
+        self.length_init = float(length_init)
+        self.length_min = float(length_min)
+        self.length_max = float(length_max)
+        self.success_tolerance = int(success_tolerance)
+        self.failure_tolerance = (max(4, self.n) if failure_tolerance is None
+                                  else int(failure_tolerance))
+        if self.success_tolerance < 1 or self.failure_tolerance < 1:
+            raise LearnerError(f"success_tolerance and failure_tolerance must be >= 1, got "
+                               f"{success_tolerance!r}, {failure_tolerance!r}")
+        self.min_samples = 2 * self.n + 2 if min_samples is None else int(min_samples)
+        self.max_samples = int(max_samples)
+        if not (1 <= self.min_samples <= self.max_samples):
+            raise LearnerError(f"need 1 <= min_samples <= max_samples, got "
+                               f"{self.min_samples!r}, {self.max_samples!r}")
+        if int(n_starts) < 1 or int(n_random) < 0:
+            raise LearnerError(f"n_starts must be >= 1 and n_random >= 0, got "
+                               f"{n_starts!r}, {n_random!r}")
+        self.n_starts = int(n_starts)
+        self.n_random = int(n_random)
+        self._lengths = np.ones(self.n)
+        self._region: _TrustRegion | None = None
+        #: The box of the last proposal (low, high corners in normalised units).
+        self.last_box: tuple[FloatArray, FloatArray] | None = None
+
+    @property
+    def length(self) -> float | None:
+        """The current region's side length (normalised units), None before a search."""
+        return None if self._region is None else self._region.length
+
+    def _update_region(self, Xa: FloatArray, ya: FloatArray, t: float) -> _TrustRegion:
+        """Continue the last search's region (counting the sample it added) or start one."""
+        r = self._region
+        cont = (r is not None and r.target == t and len(Xa) == len(r.X) + 1
+                and np.array_equal(Xa[:-1], r.X))
+        if r is None or not cont:
+            r = _TrustRegion(t, Xa, float(np.min(np.abs(ya - t))), self.length_init)
+            self._region = r
+            return r
+        miss = abs(float(ya[-1]) - t)
+        if miss < r.best_miss - 1e-3 * r.best_miss:
+            r.successes, r.failures = r.successes + 1, 0
+        else:
+            r.successes, r.failures = 0, r.failures + 1
+        r.best_miss = min(r.best_miss, miss)
+        if r.successes >= self.success_tolerance:
+            r.length, r.successes = min(2.0 * r.length, self.length_max), 0
+        elif r.failures >= self.failure_tolerance:
+            r.length, r.failures = r.length / 2.0, 0
+            if r.length < self.length_min:
+                logger.info("gpr-trust: region below %.3g, restarted at %.3g",
+                            self.length_min, self.length_init)
+                r.length = self.length_init
+        r.X = Xa
+        return r
+
+    def box(self, centre: FloatArray, length: float) -> tuple[FloatArray, FloatArray]:
+        """The region's low and high corners (normalised units) around ``centre``."""
+        w = self._lengths / np.exp(np.mean(np.log(self._lengths)))
+        half = w * length / 2.0
+        return np.clip(centre - half, 0.0, 1.0), np.clip(centre + half, 0.0, 1.0)
+
+    def propose(self, X: ArrayLike, y: ArrayLike, target: float) -> FloatArray:
+        """The next point: shape (n,), inside the bounds, never one of ``X``."""
+        Xa, U, ya, t = self._prepare(X, y, target)
+        region = self._update_region(Xa, ya, t)
+        miss = np.abs(ya - t)
+        centre = U[int(np.argmin(miss))]
+        lo, hi = self.last_box = self.box(centre, region.length)
+        half = np.maximum((hi - lo) / 2.0, 1e-12)
+        mid = (lo + hi) / 2.0
+        dist = np.max(np.abs(U - mid) / half, axis=1)  # <= 1: inside the box
+        order = np.argsort(dist, kind="stable")
+        k = int(np.clip(np.count_nonzero(dist <= 1.0), self.min_samples, self.max_samples))
+        local = np.sort(order[:k])
+        gp = self.fit_hyper(U[local], ya[local])
+        self._lengths = _length_scales(gp.kernel_, self.n)
+        inside = local[dist[local] <= 1.0]
+        near = inside[np.argsort(miss[inside], kind="stable")[: self.n_starts]]
+        starts = np.vstack([U[near], lo + (hi - lo) * self._rng.uniform(
+            size=(self.n_random, self.n))])
+
+        def miss2(P: FloatArray) -> FloatArray:
+            return np.asarray((gp.predict(np.atleast_2d(P)) - t) ** 2)
+
+        for _, u in self._minimise(miss2, starts, (lo, hi)):
+            x = self._to_x(u)
+            if self._is_new(x, Xa):
+                return x
+        # Every optimum is a sample: the fresh random point of the box nearest in mean.
+        cand = lo + (hi - lo) * self._rng.uniform(size=(256, self.n))
+        for j in np.argsort(miss2(cand), kind="stable"):
+            x = self._to_x(cand[j])
+            if self._is_new(x, Xa):
+                return x
+        raise LearnerError("every candidate point has already been evaluated")  # pragma: no cover
+
+
+def _length_scales(kernel: Kernel, n: int) -> FloatArray:
+    """The RBF length scales of a fitted ``Constant * RBF + White`` kernel, shape (n,)."""
+    params = kernel.get_params()
+    ls = np.broadcast_to(np.asarray(params["k1__k2__length_scale"], dtype=float), (n,))
+    return np.maximum(ls.copy(), 1e-6)

@@ -68,7 +68,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--seeds", type=int, default=3, help="initial sets per size (default 3)")
     p.add_argument("--methods", type=_methods, default=["local", "gpr"],
                    help="comma-separated: local, local-paper, local-full, local-noise, gpr, "
-                        "gpr-line, gpr-mean (default local,gpr)")
+                        "gpr-line, gpr-mean, gpr-trust (default local,gpr)")
     p.add_argument("--max-iter", type=int, default=50, help="evaluations per target (default 50)")
     p.add_argument("--function", default="schwefel",
                    choices=["schwefel", "rastrigin", "sum_of_sines", "pour"],
@@ -149,8 +149,8 @@ def _plot(summary: dict[str, Any], path: Path) -> None:
     for method in methods:
         rows = sorted((r for r in summary["results"] if r["method"] == method),
                       key=lambda r: r["size"])
-        ax.plot([r["size"] for r in rows], [r["mean_iterations"] for r in rows], "o-",
-                label=method)
+        ax.plot([r["size"] for r in rows], [r["mean_iterations"] for r in rows],
+                "s:" if method.startswith("gpr") else "o-", label=method)
     sizes = sorted(int(s) for s in summary["one_shot_limit"])
     ax.plot(sizes, [summary["one_shot_limit"][str(s)] for s in sizes], "k--",
             label="one-shot limit")
@@ -177,12 +177,17 @@ def _table(summary: dict[str, Any], echo: Callable[[str], None]) -> None:
         echo(f"{r['method']:<12} {r['size']:>5} {r['mean_iterations']:>8.3f} {r['failures']:>5}"
              f" {r['proposal_ms_median']:>8.2f} {r['proposal_ms_p95']:>8.2f}"
              f" {summary['one_shot_limit'][str(r['size'])]:>9.3f}")
-    by = {(r["method"], r["size"]): r for r in summary["results"]}
+    best = summary.get("best_gpr", {})
     for size in sorted({r["size"] for r in summary["results"]}):
-        loc, gpr = by.get(("local", size)), by.get(("gpr", size))
-        if loc and gpr and gpr["mean_iterations"] > 0:
-            echo(f"size {size}: local / gpr mean iterations = "
-                 f"{loc['mean_iterations'] / gpr['mean_iterations']:.2f}")
+        b = best.get(str(size))
+        ratios = [f"{r['method']} / best GP {r['vs_best_gpr']:.2f}"
+                  + ("" if r.get("vs_one_shot_limit") is None
+                     else f", / one-shot {r['vs_one_shot_limit']:.2f}")
+                  for r in sorted(summary["results"], key=lambda r: r["method"])
+                  if r["size"] == size and r.get("vs_best_gpr") is not None]
+        if b:
+            echo(f"size {size}: best GP {b['method']} ({b['mean_iterations']:.3f})"
+                 + ("; " + "; ".join(ratios) if ratios else ""))
 
 
 def run(args: argparse.Namespace) -> int:

@@ -162,18 +162,43 @@ def _scale(f: dict[str, Any]) -> list[str]:
         f"{_f(f['reading_latency_us_p99'], '.0f')} µs).")]
 
 
+def _learner_best_gpr(f: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Per size, the best GP baseline of a ``bench learner`` record: its ``best_gpr``
+    (written since issue 16), or for an older record the ``gpr*`` row of fewest mean
+    iterations."""
+    if "best_gpr" in f:
+        return dict(f["best_gpr"])
+    best: dict[str, dict[str, Any]] = {}
+    for r in f["results"]:
+        b = best.get(str(r["size"]))
+        if r["method"].startswith("gpr") and (b is None
+                                              or r["mean_iterations"] < b["mean_iterations"]):
+            best[str(r["size"])] = {"method": r["method"],
+                                    "mean_iterations": r["mean_iterations"]}
+    return best
+
+
 def _learner(f: dict[str, Any]) -> list[str]:
-    by = {(r["method"], r["size"]): r for r in f["results"]}
+    best = _learner_best_gpr(f)
     rows = []
     for r in sorted(f["results"], key=lambda r: (r["method"], r["size"])):
-        gpr = by.get(("gpr", r["size"]))
-        vs = (f"{r['mean_iterations'] / gpr['mean_iterations']:.2f}"
-              if gpr and r["method"] != "gpr" and gpr["mean_iterations"] > 0 else "–")
-        rows.append([r["method"], str(r["size"]), f"{f['one_shot_limit'][str(r['size'])]:.2f}",
-                     f"{r['mean_iterations']:.2f}", str(r["failures"]), vs,
+        size, limit = str(r["size"]), f["one_shot_limit"][str(r["size"])]
+        b = best.get(size)
+        gp = r["method"].startswith("gpr")
+        if "vs_best_gpr" in r or gp:
+            vs, vs_limit = r.get("vs_best_gpr"), r.get("vs_one_shot_limit")
+        else:  # an older record: the same ratios from its rows
+            vs = (r["mean_iterations"] / b["mean_iterations"]
+                  if b and b["mean_iterations"] > 0 else None)
+            vs_limit = r["mean_iterations"] / limit if limit > 0 else None
+        rows.append([r["method"], size, f"{limit:.2f}", f"{r['mean_iterations']:.2f}",
+                     str(r["failures"]),
+                     f"{b['method']} {b['mean_iterations']:.2f}" if b else "–",
+                     _f(vs), _f(vs_limit),
                      f"{r['proposal_ms_median']:.1f} / {r['proposal_ms_p95']:.1f}"])
     blocks = [_table(["method", "size", "one-shot limit", "mean iterations", "failures",
-                      "vs gpr", "ms per proposal (median / p95)"], rows),
+                      "best GP (mean iterations)", "vs best GP", "vs one-shot limit",
+                      "ms per proposal (median / p95)"], rows),
               f"{f['function']} {f['dim']}-D, {f['targets']} targets × {f['seeds']} seed(s), "
               f"tolerance {f['tol']:g}, at most {f['max_iter']} evaluations per target."]
     speed = f.get("proposal_cost_ms_median")
