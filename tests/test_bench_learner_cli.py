@@ -36,6 +36,39 @@ def test_bench_learner_writes_json_and_plot(
     assert "full rebuild" in out
 
 
+def test_bench_learner_compares_with_the_best_gp_per_size(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rc = main(["bench", "learner", "--sizes", "15", "--targets", "4", "--seeds", "1",
+               "--methods", "local,gpr-mean,gpr-trust", "--no-speed", "--jobs", "1",
+               "--max-iter", "6", "--out", str(tmp_path)])
+    assert rc == 0
+    doc = json.loads((tmp_path / "learner.json").read_text())["figures"]
+    rows = {r["method"]: r for r in doc["results"]}
+    best = doc["best_gpr"]["15"]
+    gps = [rows["gpr-mean"], rows["gpr-trust"]]
+    assert best["mean_iterations"] == min(r["mean_iterations"] for r in gps)
+    assert best["method"] in ("gpr-mean", "gpr-trust")
+    loc = rows["local"]
+    if best["mean_iterations"] > 0:
+        assert loc["vs_best_gpr"] == pytest.approx(loc["mean_iterations"]
+                                                   / best["mean_iterations"])
+    assert loc["vs_one_shot_limit"] == pytest.approx(loc["mean_iterations"]
+                                                     / doc["one_shot_limit"]["15"])
+    assert "vs_best_gpr" not in rows["gpr-trust"]
+    assert f"best GP {best['method']}" in capsys.readouterr().out
+
+
+def test_bench_learner_help_names_every_method(capsys: pytest.CaptureFixture[str]) -> None:
+    from learner.benchmark import METHODS
+
+    with pytest.raises(SystemExit):
+        main(["bench", "learner", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for name in METHODS:
+        assert name in text
+
+
 def test_bench_learner_rejects_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit):
         main(["bench", "learner", "--sizes", "0,10"])

@@ -92,3 +92,28 @@ def test_report_check_fails_on_a_stale_table(tmp_path: Path,
     assert "out of date" in capsys.readouterr().err
     assert main(["bench", "report", "--root", str(tmp_path)]) == 0
     assert doc.read_text() == DOC.read_text()
+
+
+def _learner_figures() -> dict:
+    row = {"failures": 0, "proposal_ms_median": 1.0, "proposal_ms_p95": 2.0}
+    return {"function": "schwefel", "dim": 5, "targets": 4, "seeds": 1, "tol": 0.005,
+            "max_iter": 50, "one_shot_limit": {"50": 0.5},
+            "results": [row | {"method": "gpr", "size": 50, "mean_iterations": 4.0},
+                        row | {"method": "gpr-line", "size": 50, "mean_iterations": 3.0},
+                        row | {"method": "local", "size": 50, "mean_iterations": 1.0}]}
+
+
+def test_learner_table_compares_with_the_records_best_gp() -> None:
+    f = _learner_figures()
+    f["best_gpr"] = {"50": {"method": "gpr-line", "mean_iterations": 3.0}}
+    f["results"][2] |= {"vs_best_gpr": 0.123, "vs_one_shot_limit": 4.56}  # as recorded
+    table = report.RENDERERS["learner"](f)[0]
+    local = next(line for line in table.splitlines() if line.startswith("| local "))
+    assert "| gpr-line 3.00 | 0.12 | 4.56 |" in local
+    assert "vs best GP" in table and "vs gpr" not in table
+
+
+def test_learner_table_of_an_older_record_finds_the_best_gp_in_its_rows() -> None:
+    table = report.RENDERERS["learner"](_learner_figures())[0]
+    local = next(line for line in table.splitlines() if line.startswith("| local "))
+    assert "| gpr-line 3.00 | 0.33 | 2.00 |" in local

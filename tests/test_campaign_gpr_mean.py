@@ -46,6 +46,6 @@ def test_gpr_mean_reaches_an_easy_target() -> None:
 def test_gpr_mean_is_a_benchmark_method_and_checks_its_starts() -> None:
     assert "gpr-mean" in METHODS
     assert "gpr-mean" in GPR_METHODS
-    assert set(GPR_METHODS) == {"gpr", "gpr-line", "gpr-mean"}
+    assert set(GPR_METHODS) == {"gpr", "gpr-line", "gpr-mean", "gpr-trust"}
     with pytest.raises(LearnerError, match="n_starts must be at least 1, got 0"):
         MeanToTargetGPRLearner(BOUNDS, 0.01, n_starts=0)

@@ -165,6 +165,7 @@ def test_every_method_has_its_learner() -> None:
         GreedyGPRLearner,
         MeanToTargetGPRLearner,
         SingleParameterGPRLearner,
+        TrustRegionGPRLearner,
     )
 
     assert isinstance(make_learner("gpr", 10.0), GreedyGPRLearner)
@@ -177,7 +178,9 @@ def test_every_method_has_its_learner() -> None:
     assert local.step_error == 0.0
     assert noisy.noise_std == ASSUMED_SPREAD_G > 0  # told the cell's spread
     assert noisy.step_error == STEP_ERROR > 0
-    assert set(METHODS) == set(DEFAULT_METHODS) >= {"local", "local-noise"}
+    assert isinstance(make_learner("gpr-trust", 10.0), TrustRegionGPRLearner)
+    assert set(METHODS) == set(DEFAULT_METHODS) | {"gpr-trust"}
+    assert set(DEFAULT_METHODS) >= {"local", "local-noise"}
     with pytest.raises(CampaignError, match="unknown method 'nope'"):
         make_learner("nope", 10.0)
 

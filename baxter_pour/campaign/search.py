@@ -30,12 +30,15 @@ __all__ = ["ASSUMED_SPREAD_G", "DEFAULT_METHODS", "METHODS", "RULES", "STEP_ERRO
 
 FloatArray = NDArray[np.float64]
 
-#: The methods the campaigns run by default: the local learner and every GP baseline of
-#: ``bench learner`` (:data:`learner.benchmark.GPR_METHODS`).
-DEFAULT_METHODS: tuple[str, ...] = ("local", "local-noise", *GPR_METHODS)
+#: The methods the campaigns run by default: the local learner and the GP baselines of
+#: ``bench learner`` (:data:`learner.benchmark.GPR_METHODS`) but ``gpr-trust`` (issue 16),
+#: which a campaign runs when named in ``--methods`` (the committed campaign record, made
+#: with the defaults, predates it).
+DEFAULT_METHODS: tuple[str, ...] = ("local", "local-noise",
+                                    *(m for m in GPR_METHODS if m != "gpr-trust"))
 #: The methods a search can use (``local-noise``: the local learner with its noise options
 #: on, see :func:`make_learner`).
-METHODS: tuple[str, ...] = DEFAULT_METHODS
+METHODS: tuple[str, ...] = ("local", "local-noise", *GPR_METHODS)
 #: The pour-to-pour spread ``local-noise`` assumes (standard deviation, g): the simulated
 #: cell's calibrated spread (about 5 g measured, ``sim.config.CELL_SPREAD_G`` 6 g the
 #: target; a lab measures its own with repeats). Given, not estimated: estimated from 37
