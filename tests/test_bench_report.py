@@ -110,7 +110,8 @@ def test_learner_table_compares_with_the_records_best_gp() -> None:
     table = report.RENDERERS["learner"](f)[0]
     local = next(line for line in table.splitlines() if line.startswith("| local "))
     assert "| gpr-line 3.00 | 0.12 | 4.56 |" in local
-    assert "vs best GP" in table and "vs gpr" not in table
+    assert "vs best GP" in table
+    assert "vs gpr" not in table
 
 
 def test_learner_table_of_an_older_record_finds_the_best_gp_in_its_rows() -> None:

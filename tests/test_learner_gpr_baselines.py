@@ -32,16 +32,19 @@ def test_gpr_trust_proposes_new_points_inside_the_bounds_and_its_box() -> None:
     learner = TrustRegionGPRLearner(BOUNDS, 0.01, seed=2)
     for target in (-0.4, 0.3, 0.9):
         x = learner.propose(X, y, target)
-        assert np.all(x >= BOUNDS[:, 0]) and np.all(x <= BOUNDS[:, 1])
+        assert np.all(x >= BOUNDS[:, 0])
+        assert np.all(x <= BOUNDS[:, 1])
         assert not np.any(np.all(x == X, axis=1))
         # Inside the region, which holds the sample scoring nearest the target.
         lo, hi = BOUNDS[:, 0], BOUNDS[:, 1]
         centre = (X[np.argmin(np.abs(y - target))] - lo) / (hi - lo)
         assert learner.last_box is not None
         blo, bhi = learner.last_box
-        assert np.all(centre >= blo) and np.all(centre <= bhi)
+        assert np.all(centre >= blo)
+        assert np.all(centre <= bhi)
         u = (x - lo) / (hi - lo)
-        assert np.all(u >= blo - 1e-9) and np.all(u <= bhi + 1e-9)
+        assert np.all(u >= blo - 1e-9)
+        assert np.all(u <= bhi + 1e-9)
         assert np.all(bhi - blo < 1.0)  # a region, not the whole cube
 
 
@@ -137,9 +140,9 @@ def test_hyper_subset_and_bad_schedule_options() -> None:
     assert gp.X_train_.shape[0] == 40  # hyperparameters from 15, conditioned on all 40
     with pytest.raises(LearnerError, match="refit must be one of always, growth, got 'x'"):
         MeanToTargetGPRLearner(BOUNDS, 0.01, refit="x")
-    with pytest.raises(LearnerError, match="refit_growth must be .* got -1"):
+    with pytest.raises(LearnerError, match=r"refit_growth must be .* got -1"):
         GreedyGPRLearner(BOUNDS, 0.01, refit_growth=-1)
-    with pytest.raises(LearnerError, match="hyper_max_samples .* got 0"):
+    with pytest.raises(LearnerError, match=r"hyper_max_samples .* got 0"):
         GreedyGPRLearner(BOUNDS, 0.01, hyper_max_samples=0)
     with pytest.raises(LearnerError, match="n_random must be at least 0, got -1"):
         MeanToTargetGPRLearner(BOUNDS, 0.01, n_random=-1)
