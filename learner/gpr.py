@@ -86,17 +86,21 @@ class _GPRBase:
             when the samples passed are that set extended by more than ``refit_growth``
             of its size; in between the GP is conditioned on every sample with the kernel
             fixed (scikit-learn's ``optimizer=None``: one Cholesky, no likelihood search).
-            Measured (5-D Schwefel, seed 0, 51 targets, see docs/learner.md): the mean
-            iterations of ``gpr`` and ``gpr-mean`` at sizes 50-200 move by no more than
-            the seed-to-seed spread, while a fit at 1000 samples costs 10-30 s, so
-            ``"growth"`` is the default.
-        refit_growth: the fraction of growth that triggers a new hyperparameter fit
-            (0.25: at size 50 after 13 new samples; at size 1000 never within a
-            50-evaluation search).
+        refit_growth: the fraction of growth that triggers a new hyperparameter fit.
+            The default 0.01 refits at every proposal at size 50 but a target's first
+            (which takes the initial set's cached fit), every other one at 100, every
+            tenth at 1000. Measured (5-D Schwefel, seed 0, 17 targets, mean iterations
+            at sizes 50 / 100): ``gpr-mean`` with ``select="miss"`` 8.00 / 1.29 with
+            ``"always"``, 6.77 / 2.47 with 0.01, 9.24 / 3.18 with 0.05, 9.71 / 3.18 with
+            0.25; ``gpr`` 8.47 / 2.24 always, 15.0 (2 failures) / 2.41 with 0.25. The
+            counts swing by ±25 % with the hyperparameter optimum's starting point alone,
+            but 0.25 is clearly worse at 50, so the default keeps refitting where it is
+            affordable and skips it where one fit costs seconds.
         hyper_max_samples: the hyperparameters are fitted on at most this many samples
-            (a seeded random subset, the same for the same set) and the GP conditioned on
-            all; ``None``: on all. Cuts a fit at 1000 samples from tens of seconds to
-            about one; 0 or less is refused.
+            (a seeded random subset) and the GP conditioned on all; ``None``: on all.
+            The default 300 changes nothing up to size 300 and cuts a fit at 1000
+            samples (5-D) from 10-30 s to about a second; at 400 and 1000 it was not
+            compared with full fits (too slow to measure here).
     """
 
     def __init__(
@@ -108,8 +112,8 @@ class _GPRBase:
         warm_start: bool = True,
         target_margin: float = 1.0,
         refit: Refit = "growth",
-        refit_growth: float = 0.25,
-        hyper_max_samples: int | None = None,
+        refit_growth: float = 0.01,
+        hyper_max_samples: int | None = 300,
     ) -> None:
         self.bounds = check_bounds(bounds)
         if not (np.isfinite(tol) and tol > 0):
@@ -389,12 +393,16 @@ class MeanToTargetGPRLearner(_GPRBase):
     """
 
     def __init__(self, bounds: ArrayLike, tol: float, *, n_starts: int = 5,
-                 n_random: int = 5, select: Literal["miss", "sd"] = "miss", seed: int = 0,
+                 n_random: int = 5, select: Literal["miss", "sd"] = "sd", seed: int = 0,
                  **fit: Any) -> None:
         """``select``: ``"miss"`` takes the optimum of least ``|μ − target|`` (the plain
-        step); ``"sd"`` the one of least predictive standard deviation among those within
-        ``tol / 2`` of the target (falling back to ``"miss"``): a random start far from
-        the data reaches the prior mean, which is a mid-range target, with no support.
+        step as issue 16 describes it); ``"sd"`` the one of least predictive standard
+        deviation among those within ``tol / 2`` of the target (falling back to
+        ``"miss"``): a random start far from the data reaches the prior mean, which is a
+        mid-range target, with no support. Measured (5-D Schwefel, seed 0, 17 targets,
+        ``refit_growth`` 0.25): 2.41 / 0.76 mean iterations at sizes 50 / 100 with
+        ``"sd"`` against 9.71 / 3.18 with ``"miss"`` (8.00 / 1.29 refit always), so
+        ``"sd"`` is the default.
         ``fit``: the GP fit's options (:class:`_GPRBase`)."""
         super().__init__(bounds, tol, seed=seed, **fit)
         if select not in ("miss", "sd"):
@@ -418,15 +426,7 @@ class MeanToTargetGPRLearner(_GPRBase):
         def miss2(P: FloatArray) -> FloatArray:
             return np.asarray((gp.predict(np.atleast_2d(P)) - t) ** 2)
 
-        optima = self._minimise(miss2, starts)
-        if self.select == "sd":
-            close = [u for v, u in optima if v <= (self.tol / 2) ** 2]
-            if close:
-                _, sd = gp.predict(np.array(close), return_std=True)
-                rest = [u for v, u in optima if v > (self.tol / 2) ** 2]
-                optima = [(0.0, close[k]) for k in np.argsort(sd, kind="stable")]
-                optima += [(1.0, u) for u in rest]
-        for _, u in optima:
+        for u in _ranked(gp, self._minimise(miss2, starts), self.select, self.tol):
             x = self._to_x(u)
             if self._is_new(x, Xa):
                 return x
@@ -490,10 +490,12 @@ class TrustRegionGPRLearner(_GPRBase):
         max_samples: int = 200,
         n_starts: int = 5,
         n_random: int = 5,
+        select: Literal["miss", "sd"] = "miss",
         seed: int = 0,
         **fit: Any,
     ) -> None:
-        """``fit``: the GP fit's options (:class:`_GPRBase`; ``refit`` does not apply, the
+        """``select``: which in-box optimum, as :class:`MeanToTargetGPRLearner`'s.
+        ``fit``: the GP fit's options (:class:`_GPRBase`; ``refit`` does not apply, the
         local sets change at every proposal)."""
         super().__init__(bounds, tol, seed=seed, **fit)
         if not (0 < length_min <= length_init <= length_max):
@@ -516,8 +518,11 @@ class TrustRegionGPRLearner(_GPRBase):
         if int(n_starts) < 1 or int(n_random) < 0:
             raise LearnerError(f"n_starts must be >= 1 and n_random >= 0, got "
                                f"{n_starts!r}, {n_random!r}")
+        if select not in ("miss", "sd"):
+            raise LearnerError(f"select must be 'miss' or 'sd', got {select!r}")
         self.n_starts = int(n_starts)
         self.n_random = int(n_random)
+        self.select = select
         self._lengths = np.ones(self.n)
         self._region: _TrustRegion | None = None
         #: The box of the last proposal (low, high corners in normalised units).
@@ -583,7 +588,7 @@ class TrustRegionGPRLearner(_GPRBase):
         def miss2(P: FloatArray) -> FloatArray:
             return np.asarray((gp.predict(np.atleast_2d(P)) - t) ** 2)
 
-        for _, u in self._minimise(miss2, starts, (lo, hi)):
+        for u in _ranked(gp, self._minimise(miss2, starts, (lo, hi)), self.select, self.tol):
             x = self._to_x(u)
             if self._is_new(x, Xa):
                 return x
@@ -594,6 +599,21 @@ class TrustRegionGPRLearner(_GPRBase):
             if self._is_new(x, Xa):
                 return x
         raise LearnerError("every candidate point has already been evaluated")  # pragma: no cover
+
+
+def _ranked(gp: GaussianProcessRegressor, optima: list[tuple[float, FloatArray]],
+            select: str, tol: float) -> list[FloatArray]:
+    """The optima of ``(μ − target)²`` (best first) in the order a step tries them:
+    ``"miss"`` as they are; ``"sd"`` those within ``tol / 2`` of the target by least
+    predictive standard deviation first, then the rest."""
+    if select == "miss":
+        return [u for _, u in optima]
+    close = [u for v, u in optima if v <= (tol / 2) ** 2]
+    rest = [u for v, u in optima if v > (tol / 2) ** 2]
+    if not close:
+        return rest
+    _, sd = gp.predict(np.array(close), return_std=True)
+    return [close[k] for k in np.argsort(sd, kind="stable")] + rest
 
 
 def _length_scales(kernel: Kernel, n: int) -> FloatArray:

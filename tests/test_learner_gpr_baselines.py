@@ -183,3 +183,21 @@ def test_summary_compares_every_other_method_with_the_best_gp_per_size() -> None
     assert rows[("local", 100)]["vs_best_gpr"] == pytest.approx(1.0)
     assert rows[("local", 100)]["vs_one_shot_limit"] == pytest.approx(0.5 / 0.5)
     assert "vs_best_gpr" not in rows[("gpr-mean", 50)]
+
+
+def test_sd_selection_prefers_the_supported_optimum() -> None:
+    from learner.gpr import _ranked
+
+    X, y = _samples(30)
+    lo, hi = BOUNDS[:, 0], BOUNDS[:, 1]
+    U = (X - lo) / (hi - lo)
+    gp = GreedyGPRLearner(BOUNDS, 0.01).fit(U, y)
+    near, far, off = U[3] + 1e-3, np.array([0.999, 0.001, 0.999]), U[4]
+    optima = [(0.0, far), (1e-6, near), (1.0, off)]  # as _minimise returns them, best first
+    _, sd = gp.predict(np.array([near, far]), return_std=True)
+    assert sd[0] < sd[1]  # the premise: a point by a sample is better supported
+    ranked = _ranked(gp, optima, "sd", 0.01)
+    np.testing.assert_array_equal(ranked[0], near)
+    np.testing.assert_array_equal(ranked[1], far)
+    np.testing.assert_array_equal(ranked[2], off)  # beyond tol / 2: last
+    np.testing.assert_array_equal(_ranked(gp, optima, "miss", 0.01)[0], far)
