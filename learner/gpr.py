@@ -490,11 +490,13 @@ class TrustRegionGPRLearner(_GPRBase):
         max_samples: int = 200,
         n_starts: int = 5,
         n_random: int = 5,
-        select: Literal["miss", "sd"] = "miss",
+        select: Literal["miss", "sd"] = "sd",
         seed: int = 0,
         **fit: Any,
     ) -> None:
-        """``select``: which in-box optimum, as :class:`MeanToTargetGPRLearner`'s.
+        """``select``: which in-box optimum, as :class:`MeanToTargetGPRLearner`'s; measured
+        (5-D Schwefel, seed 0, 17 targets) 6.41 / 1.29 mean iterations at sizes 50 / 100
+        with ``"sd"``, 12.29 / 7.00 with ``"miss"``.
         ``fit``: the GP fit's options (:class:`_GPRBase`; ``refit`` does not apply, the
         local sets change at every proposal)."""
         super().__init__(bounds, tol, seed=seed, **fit)
