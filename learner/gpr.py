@@ -16,7 +16,8 @@ otherwise the GP is conditioned on every sample with the kernel fixed.
   predictive variance.
 * :class:`MeanToTargetGPRLearner` — the plain step: minimise ``|μ(x) − target|`` by
   L-BFGS-B started from the five samples scoring nearest the target and five random
-  points (no variance term).
+  points (no variance term in the objective; by default the optimum of least predictive
+  variance among those that hit is taken, ``select="miss"`` is the literal plain step).
 * :class:`TrustRegionGPRLearner` — TuRBO-style (Eriksson et al. 2019): a GP fitted only to
   the samples in a box around the sample scoring nearest the target, the box grown on
   success and shrunk on failure, the mean-to-target step inside it.
@@ -466,7 +467,8 @@ class TrustRegionGPRLearner(_GPRBase):
     success a new sample nearer the target than every earlier one (by more than 1e-3 of
     the best miss); the step is the mean-to-target step of :class:`MeanToTargetGPRLearner`
     restricted to the box (L-BFGS-B on ``(μ − target)²`` from the ``n_starts`` in-box
-    samples scoring nearest and ``n_random`` random points of the box) instead of
+    samples scoring nearest and ``n_random`` random points of the box, the optimum chosen
+    as its ``select`` says) instead of
     Thompson sampling, which targets a minimum, not a level; the region lives for one
     search (a new target, or samples that do not extend the last call's, start a new
     one at ``length_init``), as the benchmark's learner serves every target of a cell;
