@@ -87,16 +87,19 @@ class _GPRBase:
             when the samples passed are that set extended by more than ``refit_growth``
             of its size; in between the GP is conditioned on every sample with the kernel
             fixed (scikit-learn's ``optimizer=None``: one Cholesky, no likelihood search).
-        refit_growth: the fraction of growth that triggers a new hyperparameter fit.
-            The default 0.01 refits at every proposal at size 50 but a target's first
-            (which takes the initial set's cached fit), every other one at 100, every
-            tenth at 1000. Measured (5-D Schwefel, seed 0, 17 targets, mean iterations
-            at sizes 50 / 100): ``gpr-mean`` with ``select="miss"`` 8.00 / 1.29 with
-            ``"always"``, 6.77 / 2.47 with 0.01, 9.24 / 3.18 with 0.05, 9.71 / 3.18 with
-            0.25; ``gpr`` 8.47 / 2.24 always, 15.0 (2 failures) / 2.41 with 0.25. The
-            counts swing by ±25 % with the hyperparameter optimum's starting point alone,
-            but 0.25 is clearly worse at 50, so the default keeps refitting where it is
-            affordable and skips it where one fit costs seconds.
+        refit_growth: the fraction of growth that triggers a new hyperparameter fit
+            under ``"growth"``: 0.01 refits every tenth proposal at 1000 samples.
+        refit_min_samples: under ``"growth"``, sets of fewer samples are refit at every
+            proposal as with ``"always"`` (there a fit costs well under a second), so
+            the default 300 leaves sizes 50-200 exactly the paper's baseline and
+            applies the schedule at 400 and 1000 only. Measured (5-D Schwefel, seed 0, 17
+            targets, mean iterations at sizes 50 / 100), the schedule at small sizes
+            changed the counts more than a little: ``gpr`` 8.47 / 2.24 always, 15.8 (2
+            failures) / 3.94 with ``refit_growth`` 0.01, 15.0 (2 failures) / 2.41 with
+            0.25; ``gpr-mean`` (``select="miss"``) 8.00 / 1.29 always, 6.77 / 2.47 with
+            0.01, 9.24 / 3.18 with 0.05, 9.71 / 3.18 with 0.25. A target's first proposal
+            then takes the initial set's cached fit instead of a refit warm-started from
+            the last target's kernel, and the likelihood's optimum depends on its start.
         hyper_max_samples: the hyperparameters are fitted on at most this many samples
             (a seeded random subset) and the GP conditioned on all; ``None``: on all.
             The default 300 changes nothing up to size 300 and cuts a fit at 1000
@@ -114,6 +117,7 @@ class _GPRBase:
         target_margin: float = 1.0,
         refit: Refit = "growth",
         refit_growth: float = 0.01,
+        refit_min_samples: int = 300,
         hyper_max_samples: int | None = 300,
     ) -> None:
         self.bounds = check_bounds(bounds)
@@ -131,6 +135,7 @@ class _GPRBase:
         self.target_margin = target_margin
         self.refit: Refit = refit
         self.refit_growth = float(refit_growth)
+        self.refit_min_samples = int(refit_min_samples)
         self.hyper_max_samples = None if hyper_max_samples is None else int(hyper_max_samples)
         self.seed = int(seed)
         self._rng = np.random.default_rng(seed)
@@ -151,6 +156,7 @@ class _GPRBase:
         """The GP options, for a learner that makes another (a fallback step)."""
         return {"warm_start": self.warm_start, "target_margin": self.target_margin,
                 "refit": self.refit, "refit_growth": self.refit_growth,
+                "refit_min_samples": self.refit_min_samples,
                 "hyper_max_samples": self.hyper_max_samples}
 
     def _initial_kernel(self) -> Kernel:
@@ -191,7 +197,8 @@ class _GPRBase:
         taken from a cached fit as ``refit`` says."""
         U = np.asarray(U, dtype=float)
         y = np.asarray(y, dtype=float)
-        if self.refit == "growth":
+        growth = self.refit == "growth" and len(U) >= self.refit_min_samples
+        if growth:
             base = max((h for h in self._hyper
                         if h.n <= len(U) and _digest(U[: h.n], y[: h.n]) == h.digest),
                        key=lambda h: h.n, default=None)
@@ -199,7 +206,7 @@ class _GPRBase:
                 self.fixed_fits += 1
                 return self._gp(base.kernel, U, y, False)
         gp = self.fit_hyper(U, y)
-        if self.refit == "growth":
+        if growth:
             self._hyper.append(_HyperFit(len(U), _digest(U, y), gp.kernel_))
             if len(self._hyper) > self.MAX_CACHED:
                 del self._hyper[1]

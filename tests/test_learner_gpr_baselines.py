@@ -101,7 +101,8 @@ def test_growth_schedule_conditions_on_new_samples_without_refitting() -> None:
     X, y = _samples(40)
     lo, hi = BOUNDS[:, 0], BOUNDS[:, 1]
     U = (X - lo) / (hi - lo)
-    learner = MeanToTargetGPRLearner(BOUNDS, 0.01, refit="growth", refit_growth=0.25)
+    learner = MeanToTargetGPRLearner(BOUNDS, 0.01, refit="growth", refit_growth=0.25,
+                                     refit_min_samples=0)
     first = learner.fit(U[:20], y[:20])
     assert (learner.hyper_fits, learner.fixed_fits) == (1, 0)
     for n in (21, 23, 25):  # the same set extended by at most 25 %: the kernel is kept
@@ -117,6 +118,11 @@ def test_growth_schedule_conditions_on_new_samples_without_refitting() -> None:
     assert (learner.hyper_fits, learner.fixed_fits) == (2, 5)
     learner.fit(U[20:40], y[20:40])  # another set: fitted afresh
     assert learner.hyper_fits == 3
+    small = MeanToTargetGPRLearner(BOUNDS, 0.01, refit="growth", refit_growth=0.25,
+                                   refit_min_samples=22)
+    for n in (20, 21, 22, 23):  # refit below 22 samples, the schedule from there
+        small.fit(U[:n], y[:n])
+    assert (small.hyper_fits, small.fixed_fits) == (3, 1)
     always = MeanToTargetGPRLearner(BOUNDS, 0.01, refit="always")
     for n in (20, 21, 22):
         always.fit(U[:n], y[:n])
@@ -125,7 +131,8 @@ def test_growth_schedule_conditions_on_new_samples_without_refitting() -> None:
 
 def test_growth_schedule_counts_fits_over_a_search() -> None:
     X, y = _samples(30, seed=5)
-    learner = GreedyGPRLearner(BOUNDS, 0.002, refit="growth", refit_growth=0.1, seed=0)
+    learner = GreedyGPRLearner(BOUNDS, 0.002, refit="growth", refit_growth=0.1, seed=0,
+                               refit_min_samples=0)
     res = search(_f, X, y, 0.31, 0.002, learner, max_iter=8)
     # One fit on the 30 samples, then one more each time the data grew past 10 %.
     assert learner.hyper_fits + learner.fixed_fits == res.iterations
