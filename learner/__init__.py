@@ -24,12 +24,18 @@ from learner.search import Learner, SearchResult, search
 
 TYPE_CHECKING = False
 if TYPE_CHECKING:
-    from learner.gpr import GreedyGPRLearner, SingleParameterGPRLearner
+    from learner.gpr import (
+        GreedyGPRLearner,
+        MeanToTargetGPRLearner,
+        SingleParameterGPRLearner,
+        TrustRegionGPRLearner,
+    )
 
 
 def __getattr__(name: str) -> object:
     # The GP baselines pull in scikit-learn (about a second to import): load on first use.
-    if name in ("GreedyGPRLearner", "SingleParameterGPRLearner"):
+    if name in ("GreedyGPRLearner", "MeanToTargetGPRLearner", "SingleParameterGPRLearner",
+                "TrustRegionGPRLearner"):
         from learner import gpr
 
         return getattr(gpr, name)
@@ -44,6 +50,7 @@ __all__ = [
     "Learner",
     "LearnerError",
     "LocalModelLearner",
+    "MeanToTargetGPRLearner",
     "Move",
     "NoMoveError",
     "NonFiniteInputError",
@@ -51,6 +58,7 @@ __all__ = [
     "ShapeMismatchError",
     "SingleParameterGPRLearner",
     "TargetOutOfRangeError",
+    "TrustRegionGPRLearner",
     "min_samples",
     "search",
 ]
