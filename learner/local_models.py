@@ -253,25 +253,128 @@ def _batch_qp(
     fallback, not the default. The constraint matrix is assembled directly in CSC order
     (per column: the block's constraint rows, then the row of ``v_j >= 0``).
     """
-    m_k = np.array([D.shape[0] for D, _ in blocks], dtype=np.intp)
-    p_k = np.array([D.shape[1] for D, _ in blocks], dtype=np.intp)
-    R = np.vstack([D / e[:, None] for D, e in blocks])  # (Σm, p) if all p agree
-    scales: list[FloatArray] = []
-    for (D, _e), lo in zip(blocks, np.concatenate([[0], np.cumsum(m_k)[:-1]]), strict=True):
-        Rk = R[lo : lo + D.shape[0]]
-        if scale_variables:
-            with np.errstate(divide="ignore"):
-                sc = 1.0 / Rk.max(axis=0)
-            sc = np.where(np.isfinite(sc), sc, 1.0)  # unused column: any scale
-            Rk *= sc
-        else:
-            sc = np.ones(D.shape[1])
-        scales.append(sc)
+    if scale_variables:
+        return _batch_qp_scaled(blocks)
+    # The unscaled path (every solve but the rare fallback): see _assemble.
+    R, m_k, p_k = _stacked_rows(blocks)
+    P, A, b, n_var, n_con = _assemble(R, m_k, p_k)
+    sol = _clarabel_solve(P, n_var, A, b, n_con, robust=False)
+    return _split_solution(sol, blocks, [np.ones(q) for q in p_k.tolist()],
+                           lambda: _batch_qp_scaled(blocks))
+
+
+def _stacked_rows(
+    blocks: list[tuple[FloatArray, FloatArray]],
+) -> tuple[FloatArray, IntArray, IntArray]:
+    """Every block's constraints divided by their errors, stacked; rows and columns per
+    block."""
+    nb = len(blocks)
+    m_k = np.fromiter((D.shape[0] for D, _ in blocks), dtype=np.intp, count=nb)
+    p_k = np.fromiter((D.shape[1] for D, _ in blocks), dtype=np.intp, count=nb)
+    return np.vstack([D / e[:, None] for D, e in blocks]), m_k, p_k
+
+
+def _assemble(
+    R: FloatArray, m_k: IntArray, p_k: IntArray
+) -> tuple[_Csc, _Csc, FloatArray, int, int]:
+    """``P``, ``A``, ``b`` of the unscaled block QP, built with a few array operations
+    (no per-block loop, no COO conversion): the same matrices to the bit as
+    :func:`_assemble_coo` with unit scales (tested), so clarabel returns the same
+    solution. Issue 16: scipy's assembly cost more than the solve itself at 1000 samples.
+    """
+    nb = m_k.size
+    n_var = int(p_k.sum())
+    n_con = n_var + int(m_k.sum())
+    con_off = np.cumsum(m_k + p_k) - (m_k + p_k)
+    var_off = np.cumsum(p_k) - p_k
+    blk = np.repeat(np.arange(nb), m_k)
+    row_of = np.repeat(con_off - (np.cumsum(m_k) - m_k), m_k) + np.arange(R.shape[0])
+    rr, cc = np.nonzero(R)
+    rows = np.concatenate([row_of[rr], np.repeat(con_off + m_k, p_k) + _ranges(p_k)])
+    cols = np.concatenate([var_off[blk[rr]] + cc, np.arange(n_var)])
+    vals = np.concatenate([-R[rr, cc], np.full(n_var, -1.0)])
+    # CSC order: by column, and within a column in the order above (ascending rows: the
+    # block's constraint rows, row-major from nonzero, then its row of v_j >= 0).
+    perm = np.argsort(cols, kind="stable")
+    indptr = np.zeros(n_var + 1, dtype=np.intp)
+    np.cumsum(np.bincount(cols, minlength=n_var), out=indptr[1:])
+    A = _Csc(vals[perm], rows[perm], indptr, (n_con, n_var))
+    P = _Csc(np.ones(n_var), np.arange(n_var), np.arange(n_var + 1), (n_var, n_var))
+    b = np.zeros(n_con)
+    b[row_of] = -1.0
+    return P, A, b, n_var, n_con
+
+
+class _Csc:
+    """A CSC matrix as clarabel's Python binding reads one (``data``, ``indices``,
+    ``indptr``, ``nnz``, ``shape``, ``has_canonical_format``), holding Python lists: the
+    binding converts each element of a sequence, and from lists that is about half the
+    set-up time of numpy arrays (measured 0.38 against 0.81 ms on a 240 x 80 extension
+    QP). Sorted indices, no duplicates. :meth:`scipy` is the same matrix for a binding
+    that insists on scipy's type."""
+
+    __slots__ = ("_arrays", "data", "has_canonical_format", "indices", "indptr", "nnz", "shape")
+
+    def __init__(self, data: FloatArray, indices: IntArray, indptr: IntArray,
+                 shape: tuple[int, int]) -> None:
+        self._arrays = (data, indices, indptr)
+        self.data = data.tolist()
+        self.indices = indices.tolist()
+        self.indptr = indptr.tolist()
+        self.nnz = len(self.data)
+        self.shape = shape
+        self.has_canonical_format = True
+
+    def scipy(self) -> sp.csc_matrix:
+        return sp.csc_matrix(self._arrays, shape=self.shape)
+
+
+def _clarabel_solve(P: Any, n_var: int, A: Any, b: FloatArray, n_con: int, *,
+                    robust: bool) -> Any:
+    """clarabel's solution of ``min ½ wᵀPw s.t. b - A w ∈ R₊``; ``P``, ``A`` scipy CSC
+    matrices or :class:`_Csc` (retried as scipy's if the binding refuses it)."""
+    cones = [clarabel.NonnegativeConeT(n_con)]
+    settings = _qp_settings(robust=robust)
+    if isinstance(A, _Csc):
+        try:
+            solver = clarabel.DefaultSolver(P, [0.0] * n_var, A, b.tolist(), cones, settings)
+        except (AttributeError, TypeError) as exc:  # a binding that wants scipy's type
+            logger.debug("clarabel refused list-backed matrices (%s): using scipy's", exc)
+            solver = clarabel.DefaultSolver(P.scipy(), np.zeros(n_var), A.scipy(), b, cones,
+                                            settings)
+    else:
+        solver = clarabel.DefaultSolver(P, np.zeros(n_var), A, b, cones, settings)
+    return solver.solve()
+
+
+def _split_solution(sol: Any, blocks: list[tuple[FloatArray, FloatArray]],
+                    scales: list[FloatArray], fallback: Any) -> list[FloatArray]:
+    """Each block's ``w`` from the stacked solution (``fallback()`` if not solved)."""
+    if sol.status not in _SOLVED:
+        if fallback is not None:
+            # Rare stalls when the optimum spans many orders of magnitude (a sample almost
+            # on top of its base with a real error): solve again scaled, safeguards on.
+            return list(fallback())
+        n_con = sum(D.shape[0] + D.shape[1] for D, _ in blocks)
+        raise DegenerateSamplesError(
+            f"divergence QP ({len(blocks)} blocks, {n_con} constraints) not solved: {sol.status}"
+        )
+    v = np.maximum(np.asarray(sol.x), 0.0)
+    out, o = [], 0
+    for sc in scales:
+        out.append(v[o : o + sc.size] * sc)
+        o += sc.size
+    return out
+
+
+def _assemble_coo(
+    R: FloatArray, m_k: IntArray, p_k: IntArray, s_all: FloatArray
+) -> tuple[sp.csc_matrix, sp.csc_matrix, FloatArray, int, int]:
+    """``P``, ``A``, ``b`` of the block QP with variable scales ``s_all``, by scipy."""
     # Block b: constraint rows at con_off[b] .. + m_b, then its p_b rows of v >= 0.
     con_off = np.concatenate([[0], np.cumsum(m_k + p_k)[:-1]])
     var_off = np.concatenate([[0], np.cumsum(p_k)[:-1]])
-    offsets = var_off.tolist()
-    blk = np.repeat(np.arange(len(blocks)), m_k)
+    blk = np.repeat(np.arange(m_k.size), m_k)
     r_loc = np.arange(R.shape[0]) - np.repeat(np.cumsum(m_k) - m_k, m_k)
     rr, cc = np.nonzero(R)
     rows = np.concatenate([con_off[blk[rr]] + r_loc[rr],
@@ -282,26 +385,24 @@ def _batch_qp(
     n_con = int((m_k + p_k).sum())
     A = sp.csc_matrix((vals, (rows, cols)), shape=(n_con, n_var))
     b_parts = [np.concatenate([-np.ones(m), np.zeros(q)]) for m, q in zip(m_k, p_k, strict=True)]
-    s_all = np.concatenate(scales)
     P = sp.diags(s_all**2 / np.max(s_all) ** 2, format="csc")
-    b = np.concatenate(b_parts)
-    cones = [clarabel.NonnegativeConeT(n_con)]
-    sol = clarabel.DefaultSolver(
-        P, np.zeros(n_var), A, b, cones, _qp_settings(robust=scale_variables)
-    ).solve()
-    if sol.status not in _SOLVED and not scale_variables:
-        # Rare stalls when the optimum spans many orders of magnitude (a sample almost on
-        # top of its base with a real error): solve again scaled, with safeguards on.
-        return _batch_qp(blocks, scale_variables=True)
-    if sol.status not in _SOLVED:
-        raise DegenerateSamplesError(
-            f"divergence QP ({len(blocks)} blocks, {n_con} constraints) not solved: {sol.status}"
-        )
-    v = np.maximum(np.asarray(sol.x), 0.0)
-    return [
-        v[o : o + Dk.shape[1]] * sc
-        for o, sc, (Dk, _) in zip(offsets, scales, blocks, strict=True)
-    ]
+    return P, A, np.concatenate(b_parts), n_var, n_con
+
+
+def _batch_qp_scaled(blocks: list[tuple[FloatArray, FloatArray]]) -> list[FloatArray]:
+    """:func:`_batch_qp` with ``scale_variables``: the fallback, assembled by scipy."""
+    R, m_k, p_k = _stacked_rows(blocks)
+    scales: list[FloatArray] = []
+    for (D, _e), lo in zip(blocks, np.concatenate([[0], np.cumsum(m_k)[:-1]]), strict=True):
+        Rk = R[lo : lo + D.shape[0]]
+        with np.errstate(divide="ignore"):
+            sc = 1.0 / Rk.max(axis=0)
+        sc = np.where(np.isfinite(sc), sc, 1.0)  # unused column: any scale
+        Rk *= sc
+        scales.append(sc)
+    P, A, b, n_var, n_con = _assemble_coo(R, m_k, p_k, np.concatenate(scales))
+    sol = _clarabel_solve(P, n_var, A, b, n_con, robust=True)
+    return _split_solution(sol, blocks, scales, None)
 
 
 #: Constraints per variable in a problem's first round of constraint generation.
