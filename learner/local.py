@@ -638,11 +638,35 @@ def _groups(X: FloatArray) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     return first[order].astype(np.intp), rank[inverse.ravel()].astype(np.intp)
 
 
+#: Odd multipliers of :func:`_may_repeat`'s row hash (any odd 64-bit constants will do).
+_ROW_HASH = np.array([0x9E3779B97F4A7C15, 0xC2B2AE3D27D4EB4F, 0x165667B19E3779F9,
+                      0xD6E8FEB86659FD93, 0xFF51AFD7ED558CCD, 0xC4CEB9FE1A85EC53],
+                     dtype=np.uint64)
+
+
+def _may_repeat(X: FloatArray) -> bool:
+    """False when no two rows of ``X`` are equal; True when some may be.
+
+    Equal rows (compared as numbers: -0.0 equals 0.0, as in :func:`numpy.unique`) have
+    equal hashes, so distinct hashes prove distinct rows; a shared hash (a repeat, or
+    rarely a collision) sends :func:`merge_repeats` to its exact path. An O(m log m) sort
+    of m integers instead of ``np.unique`` on rows, which cost 1.1 ms of a 1000-sample
+    proposal (issue 16)."""
+    if X.shape[0] < 2:
+        return False
+    bits = np.ascontiguousarray(X + 0.0).view(np.uint64)  # + 0.0: -0.0 becomes 0.0
+    mult = np.resize(_ROW_HASH, X.shape[1])
+    h = np.sort((bits * mult).sum(axis=1, dtype=np.uint64))
+    return bool(np.any(h[1:] == h[:-1]))
+
+
 def merge_repeats(
     X: FloatArray, y: FloatArray
 ) -> tuple[FloatArray, FloatArray, NDArray[np.intp]]:
     """Repeated samples merged: the distinct rows of ``X`` in order of first appearance,
     the mean score of each and its count. Without repeats, ``X`` and ``y`` themselves."""
+    if not _may_repeat(X):
+        return X, y, np.ones(X.shape[0], dtype=np.intp)
     first, inverse = _groups(X)
     if first.size == X.shape[0]:
         return X, y, np.ones(X.shape[0], dtype=np.intp)

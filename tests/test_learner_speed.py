@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import learner.local_models as lm
+from learner.local import _groups, _may_repeat, merge_repeats
 
 
 def _blocks(seed: int, p: int, sizes: tuple[int, ...]) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -63,3 +64,33 @@ def test_list_backed_matrices_solve_as_scipys_and_fall_back_when_refused(
     assert refused
     for a, c in zip(fast, slow, strict=True):
         assert np.array_equal(_bits(a), _bits(c))
+
+
+def _merge_by_unique(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, ...]:
+    """merge_repeats' exact path, always taken (np.unique on rows)."""
+    first, inverse = _groups(X)
+    if first.size == X.shape[0]:
+        return X, y, np.ones(X.shape[0], dtype=np.intp)
+    counts = np.bincount(inverse, minlength=first.size)
+    return X[first], np.bincount(inverse, weights=y, minlength=first.size) / counts, counts
+
+
+@pytest.mark.parametrize("case", ["distinct", "repeats", "signed_zero", "shared_coords"])
+def test_merge_repeats_fast_path_equals_np_unique(case: str) -> None:
+    rng = np.random.default_rng(7)
+    X = rng.uniform(-1.0, 1.0, size=(300, 5))
+    if case == "repeats":
+        X = np.vstack([X, X[[3, 3, 17]]])
+    elif case == "signed_zero":  # equal as numbers, different as bits
+        X[[10, 11]] = X[12]
+        X[10, 2], X[11, 2] = -0.0, 0.0
+    elif case == "shared_coords":  # line-sets: rows equal but for one coordinate
+        X = np.repeat(X[:50], 4, axis=0)
+        X[:, 1] += np.tile(np.arange(4) * 1e-3, 50)
+    y = rng.uniform(size=X.shape[0])
+    want = _merge_by_unique(X, y)
+    got = merge_repeats(X, y)
+    assert _may_repeat(X) == (case in ("repeats", "signed_zero"))
+    for a, b in zip(got, want, strict=True):
+        assert a.shape == b.shape
+        assert np.array_equal(a, b)
