@@ -423,11 +423,11 @@ def _polish(D: FloatArray, e: FloatArray, w: FloatArray) -> FloatArray:
     not settle, the (feasible) approximate solution is returned as it is.
     """
     Dw = D @ w
-    active = set(np.flatnonzero(Dw <= e * (1.0 + 1e-4)).tolist())
+    active = Dw <= e * (1.0 + 1e-4)  # a mask: its indices are the active set, in order
     for _ in range(4 * D.shape[1] + 4):
-        if not active:
+        idx = np.flatnonzero(active)
+        if not idx.size:
             return w
-        idx = np.fromiter(sorted(active), dtype=np.intp)
         DA = D[idx]
         G = DA @ DA.T
         try:
@@ -436,16 +436,16 @@ def _polish(D: FloatArray, e: FloatArray, w: FloatArray) -> FloatArray:
             logger.debug("annulus QP: degenerate active set of %d, retried by least squares",
                          idx.size)
             lam = np.linalg.lstsq(G, e[idx], rcond=None)[0]
-        if np.any(lam < 0.0):
-            active.discard(int(idx[np.argmin(lam)]))  # not truly active: drop it
+        if (lam < 0.0).any():
+            active[idx[np.argmin(lam)]] = False  # not truly active: drop it
             continue
         exact = DA.T @ lam
         ratio = (D @ exact) / e
-        if np.all(ratio >= 1.0 - 1e-10):
+        if (ratio >= 1.0 - 1e-10).all():
             if exact @ exact <= w @ w * (1.0 + 1e-7):
                 return np.asarray(exact * max(1.0, float(np.max(1.0 / ratio))))
             return w
-        active.add(int(np.argmin(ratio)))  # a constraint the guess missed: take it in
+        active[np.argmin(ratio)] = True  # a constraint the guess missed: take it in
     return w
 
 
@@ -465,15 +465,17 @@ def divergence_weights_batch(problems: list[tuple[FloatArray, FloatArray]]) -> l
     pending: dict[int, tuple[FloatArray, FloatArray, NDArray[np.bool_]]] = {}
     for idx, (D, e) in enumerate(problems):
         keep = e > 0.0
-        if not np.any(keep):
+        if not keep.any():
             continue
         Dk, ek = D[keep], e[keep]
-        if np.any(Dk.max(axis=1) <= 0.0):
-            bad = int(np.flatnonzero(Dk.max(axis=1) <= 0.0)[0])
+        flat = Dk.max(axis=1) <= 0.0
+        if flat.any():
+            bad = int(np.flatnonzero(flat)[0])
             raise DegenerateSamplesError(
                 f"an annulus point coincides with its base sample but has error {ek[bad]!r}"
             )
-        demand = ek / np.linalg.norm(Dk, axis=1)
+        # ||D_j||: np.linalg.norm(Dk, axis=1)'s own arithmetic, without its dispatch.
+        demand = ek / np.sqrt(np.add.reduce(Dk * Dk, axis=1))
         active = np.zeros(ek.size, dtype=bool)
         active[np.argsort(-demand, kind="stable")[: _INITIAL_ACTIVE * Dk.shape[1]]] = True
         pending[idx] = (Dk, ek, active)
@@ -483,11 +485,12 @@ def divergence_weights_batch(problems: list[tuple[FloatArray, FloatArray]]) -> l
         for k, w in zip(keys, sols, strict=True):
             Dk, ek, active = pending[k]
             short = ek / np.maximum(Dk @ w, 1e-300)
-            violated = ~active & (short > 1.0 + _FEAS_RTOL)
-            if np.any(violated):
-                # Add the worst violations (up to p at a time) and solve again.
-                worst = np.argsort(-np.where(violated, short, 0.0), kind="stable")
-                active[worst[: max(1, min(int(violated.sum()), Dk.shape[1]))]] = True
+            violated = np.flatnonzero(~active & (short > 1.0 + _FEAS_RTOL))
+            if violated.size:
+                # Add the worst violations (up to p at a time) and solve again; ties in
+                # index order (a stable sort of the violated ones only).
+                worst = violated[np.argsort(-short[violated], kind="stable")]
+                active[worst[: min(violated.size, Dk.shape[1])]] = True
                 continue
             out[k] = _polish(Dk, ek, w * max(1.0, float(short.max())))
             del pending[k]
@@ -658,30 +661,35 @@ def error_floor(y: FloatArray) -> float:
     return 1e-10 * max(float(np.max(np.abs(y))), float(np.ptp(y)), 1e-300)
 
 
-def _plane_errors(e: FloatArray, y: FloatArray, allowance: float = 0.0) -> FloatArray:
-    """The errors a bound must cover: beyond the noise ``allowance``, above rounding."""
+def _plane_errors(e: FloatArray, y: FloatArray, allowance: float = 0.0, *,
+                  floor: float | None = None) -> FloatArray:
+    """The errors a bound must cover: beyond the noise ``allowance``, above rounding.
+    ``floor``: ``error_floor(y)`` when the caller has it (it is O(m) per call)."""
     e = e - allowance if allowance > 0 else e
-    return np.where(e > error_floor(y), e, 0.0)
+    return np.where(e > (error_floor(y) if floor is None else floor), e, 0.0)
 
 
 def _bound_problem(
     U: FloatArray, y: FloatArray, i: int, M: IntArray, neighbours: IntArray,
-    slope: FloatArray, options: ModelOptions,
+    slope: FloatArray, options: ModelOptions, *, floor: float | None = None,
 ) -> tuple[FloatArray, FloatArray]:
-    """The QP data of eq. 8 for base ``i``: bound features and the errors to cover."""
+    """The QP data of eq. 8 for base ``i``: bound features and the errors to cover
+    (``floor``: ``error_floor(y)``, computed here when not given)."""
+    if floor is None:
+        floor = error_floor(y)
     p = U.shape[1] if options.divergence == "quadratic" else 2 * U.shape[1]
     feats, errs = [np.zeros((0, p))], [np.zeros(0)]
     if M.size:
         dUm = U[M] - U[i]
         feats.append(bound_features(dUm, options.divergence))
         errs.append(_plane_errors(np.abs(y[M] - (y[i] + dUm @ slope)), y,
-                                  options.noise_allowance))
+                                  options.noise_allowance, floor=floor))
     if options.bound_data == "annulus+loo" or (not M.size and options.empty_annulus == "loo"):
         Z = np.hstack([np.ones((neighbours.size, 1)), U[neighbours] - U[i]])
         loo = loo_errors(Z, y[neighbours])
         assert loo is not None  # Algorithm 2 accepted this neighbourhood
         feats.append(bound_features(U[neighbours[1:]] - U[i], options.divergence))
-        errs.append(_plane_errors(np.abs(loo[1:]), y, options.noise_allowance))
+        errs.append(_plane_errors(np.abs(loo[1:]), y, options.noise_allowance, floor=floor))
     return np.vstack(feats), np.concatenate(errs)
 
 
@@ -697,9 +705,11 @@ def _geometries(U: FloatArray, y: FloatArray, idx: IntArray, options: ModelOptio
     ann_r = np.empty(idx.size)
     fallback = np.zeros(idx.size, dtype=bool)
     problems: list[tuple[FloatArray, FloatArray]] = []
+    floor = error_floor(y)
     for b, i in enumerate(idx.tolist()):
         M, ann_r[b], fallback[b] = _annulus_of(dist[b], neighbours[b], float(radius[b]), options)
-        problems.append(_bound_problem(U, y, i, M, neighbours[b], slope[b], options))
+        problems.append(_bound_problem(U, y, i, M, neighbours[b], slope[b], options,
+                                       floor=floor))
     return _Geometry(idx, neighbours, radius, ex_r, ex_all, slope, se, ann_r, fallback, problems)
 
 
@@ -854,7 +864,8 @@ class ModelSet:
             e_p = np.abs(yp - (y[t_idx] + np.einsum("ij,ij->i", du, arrs["slope"][t_idx])))
             bound = np.einsum("ij,ij->i", np.abs(du), arrs["linear_weights"][t_idx])
             bound += np.einsum("ij,ij->i", du**2, arrs["weights"][t_idx])
-            e_p = _plane_errors(e_p, y, opts.noise_allowance)
+            floor = error_floor(y)
+            e_p = _plane_errors(e_p, y, opts.noise_allowance, floor=floor)
             resolve = t_idx[bound < e_p]
             stats.annulus_checks += int(t_idx.size)
             r_idx = np.append(np.flatnonzero(rebuild), p).astype(np.intp)
@@ -866,7 +877,8 @@ class ModelSet:
                 outside[neighbours[i]] = False
                 M = np.flatnonzero(outside & (dist_i <= arrs["annulus_radius"][i]))
                 problems.append(
-                    _bound_problem(U, y, i, M, neighbours[i], arrs["slope"][i], opts)
+                    _bound_problem(U, y, i, M, neighbours[i], arrs["slope"][i], opts,
+                                   floor=floor)
                 )
             nu, omega = _solve(problems, n)
             nr = r_idx.size
