@@ -693,10 +693,25 @@ def _bound_problem(
     return np.vstack(feats), np.concatenate(errs)
 
 
+def linf_distances(U: FloatArray, P: FloatArray) -> FloatArray:
+    """L∞ distances (normalised units) from each row of ``P`` (B, n) to each row of ``U``
+    (m, n), as (B, m): ``max_j |U[k, j] - P[b, j]|``, the same values to the bit as
+    ``np.max(np.abs(U[None] - P[:, None]), axis=2)`` (the same subtractions; ``abs`` and
+    ``max`` are exact) without its (B, m, n) temporaries and its reduction over n = 5
+    (issue 16: 3.7 of 12 ms of an extension's geometry at 1000 samples, loaded)."""
+    P = np.atleast_2d(P)
+    out = np.abs(U[:, 0][None, :] - P[:, 0][:, None])
+    tmp = np.empty_like(out)
+    for j in range(1, U.shape[1]):
+        np.subtract(U[:, j][None, :], P[:, j][:, None], out=tmp)
+        np.maximum(out, np.abs(tmp, out=tmp), out=out)
+    return out
+
+
 def _geometries(U: FloatArray, y: FloatArray, idx: IntArray, options: ModelOptions) -> _Geometry:
     """Neighbourhood, plane and annulus of every base in ``idx``; weights still to solve."""
     U.shape[1]
-    dist = np.max(np.abs(U[None, :, :] - U[idx][:, None, :]), axis=2)
+    dist = linf_distances(U, U[idx])
     k_star, radius, ex_r, ex_all, order = _select_neighbourhoods(
         U, y, idx, dist, options.loo_fitness
     )
@@ -776,7 +791,7 @@ class ModelSet:
 
     def annulus(self, i: int) -> tuple[IntArray, FloatArray]:
         """The annulus ``M(i)`` of eq. (4) and the plane's errors ``e`` there (eq. 5)."""
-        dist = np.max(np.abs(self.U - self.U[i]), axis=1)
+        dist = linf_distances(self.U, self.U[i])[0]
         outside = np.ones(self.m, dtype=bool)
         outside[self.neighbours[i]] = False
         M = np.flatnonzero(outside & (dist <= self.annulus_radius[i])).astype(np.intp)
@@ -852,7 +867,7 @@ class ModelSet:
             X, U, y = np.vstack([X, xp]), np.vstack([U, up]), np.append(y, yp)
             arrs = {k: np.concatenate([v, v[:1]]) for k, v in arrs.items()}  # room for p
             neighbours.append(neighbours[0])
-            dist_p = np.max(np.abs(U[:p] - up), axis=1)
+            dist_p = linf_distances(U[:p], up)[0]
             rebuild = (
                 arrs["examined_all"][:p]
                 | (dist_p < arrs["examined_radius"][:p])
@@ -872,7 +887,7 @@ class ModelSet:
             g = _geometries(U, y, r_idx, opts)
             problems = list(g.problems)
             for i in resolve.tolist():
-                dist_i = np.max(np.abs(U - U[i]), axis=1)
+                dist_i = linf_distances(U, U[i])[0]
                 outside = np.ones(p + 1, dtype=bool)
                 outside[neighbours[i]] = False
                 M = np.flatnonzero(outside & (dist_i <= arrs["annulus_radius"][i]))

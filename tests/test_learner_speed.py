@@ -94,3 +94,14 @@ def test_merge_repeats_fast_path_equals_np_unique(case: str) -> None:
     for a, b in zip(got, want, strict=True):
         assert a.shape == b.shape
         assert np.array_equal(a, b)
+
+
+def test_linf_distances_equal_the_broadcast_reduction_bit_for_bit() -> None:
+    rng = np.random.default_rng(11)
+    U = rng.uniform(size=(200, 5))
+    U[3, 2], U[4] = -0.0, U[5]  # a signed zero, a repeated row
+    for P in (U[[0, 3, 4, 199]], U[7], U):
+        want = np.max(np.abs(U[None, :, :] - np.atleast_2d(P)[:, None, :]), axis=2)
+        got = lm.linf_distances(U, P)
+        assert got.shape == want.shape
+        assert np.array_equal(_bits(got), _bits(want))
