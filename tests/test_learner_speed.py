@@ -87,7 +87,7 @@ def test_merge_repeats_fast_path_equals_np_unique(case: str) -> None:
     elif case == "shared_coords":  # line-sets: rows equal but for one coordinate
         X = np.repeat(X[:50], 4, axis=0)
         X[:, 1] += np.tile(np.arange(4) * 1e-3, 50)
-    y = rng.uniform(size=X.shape[0])
+    y = np.asarray(rng.uniform(size=X.shape[0]), dtype=float)
     want = _merge_by_unique(X, y)
     got = merge_repeats(X, y)
     assert _may_repeat(X) == (case in ("repeats", "signed_zero"))
@@ -105,3 +105,48 @@ def test_linf_distances_equal_the_broadcast_reduction_bit_for_bit() -> None:
         got = lm.linf_distances(U, P)
         assert got.shape == want.shape
         assert np.array_equal(_bits(got), _bits(want))
+
+
+def test_the_speed_shape_builds_the_initial_models_once_then_extends_by_one_sample(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """What ``bench learner``'s proposal cost claims to time: one learner serving several
+    targets from the same initial set builds that set's models once (the first proposal),
+    reuses them at each search's first proposal, and extends by exactly the one appended
+    sample at every later proposal."""
+    from learner.benchmark import Cell, run_cell
+
+    builds: list[int] = []
+    extensions: list[tuple[int, int]] = []
+    build, extended = lm.ModelSet.build.__func__, lm.ModelSet.extended  # type: ignore[attr-defined]
+
+    def counting_build(cls: Any, X: Any, U: Any, y: Any, options: Any) -> Any:
+        builds.append(len(y))
+        return build(cls, X, U, y, options)
+
+    def counting_extended(self: Any, X_new: Any, U_new: Any, y_new: Any) -> Any:
+        extensions.append((self.m, len(y_new)))
+        return extended(self, X_new, U_new, y_new)
+
+    monkeypatch.setattr(lm.ModelSet, "build", classmethod(counting_build))
+    monkeypatch.setattr(lm.ModelSet, "extended", counting_extended)
+    res = run_cell(Cell("local", 60, 0, 51, 0.005, 20), targets=[1, 2, 5, 9, 17])
+    assert builds == [60]
+    later = sum(max(it - 1, 0) for it in res.iterations)
+    assert later >= 2  # some search took several proposals: extensions were timed
+    # Every later proposal extends by its one new sample, or reuses a cached set of the
+    # same samples (two targets whose first moves coincide: a saturated move does not
+    # depend on the target); never a rebuild.
+    assert 1 <= len(extensions) <= later
+    assert all(added == 1 and m >= 60 for m, added in extensions)
+
+
+def test_speed_split_separates_cold_first_and_extended_proposals() -> None:
+    from baxter_pour.bench.learner import _incremental_split
+
+    ps = np.array([0.5, 0.001, 0.002, 0.003, 0.010, 0.020])  # seconds
+    split = _incremental_split(ps, [2, 1, 3, 0])
+    assert split["local_cold"] == pytest.approx(500.0)
+    assert split["local_first"] == pytest.approx(np.median([2.0, 3.0]))
+    assert split["local_extend"] == pytest.approx(np.median([1.0, 10.0, 20.0]))
+    assert split["local_proposals"] == 5

@@ -114,7 +114,16 @@ def _run_cells(cells: list[Any], jobs: int, desc: str) -> list[Any]:
 
 
 def _speed(args: argparse.Namespace) -> list[dict[str, Any]]:
-    """Proposal cost of incremental local vs full rebuild vs GPR, one process, same data."""
+    """Proposal cost of incremental local vs full rebuild vs GPR, one process, same data.
+
+    Each method's learner serves ``--speed-targets`` targets (those no initial sample hits,
+    evenly spread) from the size's seed-0 initial set, as in the benchmark. For the
+    incremental learner the first proposal of the first search builds the initial set's
+    models from scratch (``local_cold``, reported apart and left out of ``local``); every
+    later search's first proposal reuses them as they are (``local_first``) and every later
+    proposal extends the previous one's models by the one sample the search appended
+    (``local_extend``); ``local`` is the median over both, the cost a campaign pays per
+    proposal once its library's models exist. ``local-full`` rebuilds at every proposal."""
     from learner.benchmark import Cell, initial_set, run_cell, targets_for
 
     rows = []
@@ -133,9 +142,30 @@ def _speed(args: argparse.Namespace) -> list[dict[str, Any]]:
             picked = misses[:: max(1, len(misses) // n_t)][:n_t]
             res = run_cell(cell, targets=picked)
             ps = np.asarray(res.proposal_s)
+            if method == "local" and ps.size:
+                row.update(_incremental_split(ps, res.iterations))
+                ps = ps[1:]
             row[method] = float(np.median(ps) * 1e3) if ps.size else float("nan")
         rows.append(row)
     return rows
+
+
+def _incremental_split(ps: np.ndarray, iterations: list[int]) -> dict[str, float]:
+    """The incremental learner's proposal times (s) split by what each call did, in ms: the
+    cold build (the very first call), the searches' first calls after it (the initial
+    set's models reused) and their later calls (extended by one sample); medians."""
+    first, later = [], []
+    start = 0
+    for it in iterations:  # a search makes one proposal per evaluation
+        first.extend(ps[start : start + min(it, 1)].tolist())
+        later.extend(ps[start + 1 : start + it].tolist())
+        start += it
+
+    def med(v: list[float]) -> float:
+        return float(np.median(v) * 1e3) if v else float("nan")
+
+    return {"local_cold": float(ps[0] * 1e3), "local_first": med(first[1:]),
+            "local_extend": med(later), "local_proposals": int(ps.size - 1)}
 
 
 def _plot(summary: dict[str, Any], path: Path) -> None:
@@ -210,7 +240,9 @@ def run(args: argparse.Namespace) -> int:
         summary["proposal_cost_ms_median"] = speed
         print("proposal cost, median ms (same process, seed 0):")
         for row in speed:
-            line = f"  size {row['size']:>5}: local {row['local']:.2f}, full rebuild " \
+            line = f"  size {row['size']:>5}: local {row['local']:.2f} (first of a search " \
+                   f"{row['local_first']:.2f}, extended {row['local_extend']:.2f}; cold " \
+                   f"build {row['local_cold']:.0f}), full rebuild " \
                    f"{row['local-full']:.2f} ({row['local-full'] / row['local']:.1f}x)"
             if "gpr" in row:
                 line += f", gpr {row['gpr']:.0f} ({row['gpr'] / row['local']:.0f}x)"
