@@ -540,6 +540,20 @@ def divergence_weights_warm(
     return [w for w in out if w is not None]
 
 
+def _most_demanding(demand: FloatArray, k: int) -> NDArray[np.bool_]:
+    """A mask of the ``k`` largest ``demand`` entries, ties to the lower index: the first
+    ``k`` of ``np.argsort(-demand, kind="stable")``, by a partition instead of a sort of
+    the whole annulus (hundreds of constraints per problem at 1000 samples)."""
+    if demand.size <= k:
+        return np.ones(demand.size, dtype=bool)
+    neg = -demand
+    t = np.partition(neg, k - 1)[k - 1]  # the k-th smallest of -demand
+    active = neg < t
+    ties = np.flatnonzero(neg == t)
+    active[ties[: k - int(active.sum())]] = True
+    return active
+
+
 def divergence_weights_batch(problems: list[tuple[FloatArray, FloatArray]]) -> list[FloatArray]:
     """:func:`divergence_weights` for many independent problems, solved together.
 
@@ -558,7 +572,7 @@ def divergence_weights_batch(problems: list[tuple[FloatArray, FloatArray]]) -> l
         keep = e > 0.0
         if not keep.any():
             continue
-        Dk, ek = D[keep], e[keep]
+        Dk, ek = (D, e) if keep.all() else (D[keep], e[keep])
         flat = Dk.max(axis=1) <= 0.0
         if flat.any():
             bad = int(np.flatnonzero(flat)[0])
@@ -567,9 +581,7 @@ def divergence_weights_batch(problems: list[tuple[FloatArray, FloatArray]]) -> l
             )
         # ||D_j||: np.linalg.norm(Dk, axis=1)'s own arithmetic, without its dispatch.
         demand = ek / np.sqrt(np.add.reduce(Dk * Dk, axis=1))
-        active = np.zeros(ek.size, dtype=bool)
-        active[np.argsort(-demand, kind="stable")[: _INITIAL_ACTIVE * Dk.shape[1]]] = True
-        pending[idx] = (Dk, ek, active)
+        pending[idx] = (Dk, ek, _most_demanding(demand, _INITIAL_ACTIVE * Dk.shape[1]))
     while pending:
         keys = list(pending)
         sols = _batch_qp([(D[act], e[act]) for D, e, act in (pending[k] for k in keys)])

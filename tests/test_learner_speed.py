@@ -150,3 +150,16 @@ def test_speed_split_separates_cold_first_and_extended_proposals() -> None:
     assert split["local_first"] == pytest.approx(np.median([2.0, 3.0]))
     assert split["local_extend"] == pytest.approx(np.median([1.0, 10.0, 20.0]))
     assert split["local_proposals"] == 5
+
+
+@pytest.mark.parametrize("ties", [False, True])
+def test_most_demanding_equals_the_stable_sorts_first_k(ties: bool) -> None:
+    rng = np.random.default_rng(5)
+    for size in (3, 20, 21, 400):
+        demand = rng.uniform(size=size)
+        if ties:
+            demand = np.round(demand * 4) / 4  # many equal demands across the cut
+        for k in (1, 10, 20):
+            want = np.zeros(size, dtype=bool)
+            want[np.argsort(-demand, kind="stable")[:k]] = True
+            assert np.array_equal(lm._most_demanding(demand, k), want)
