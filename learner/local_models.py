@@ -17,7 +17,9 @@ set with more samples, rebuilding only the models whose examined neighbourhood o
 the new samples fall into (the paper's proposed incremental scheme). The result equals a
 full rebuild: neighbourhoods and planes bit for bit, divergence weights to the solver's
 precision (a new annulus constraint that the old optimum already satisfies leaves the
-optimum unchanged, so no re-solve is needed).
+optimum unchanged, so no re-solve is needed). The one exception is the additive slope's
+``additive_refit`` (:class:`ModelOptions`): an extension keeps the additive model it
+started from until the data have grown by that fraction.
 """
 
 from __future__ import annotations
@@ -110,13 +112,29 @@ class ModelOptions:
             plane's whatever the slope; the divergence bound is fitted to the annulus
             errors of the linear predictor with the chosen slope, so the bound is the
             chosen predictor's. ``slope_se`` is the estimator's (kernel, quadratic) or the
-            plane's (pooled, additive). Default ``"plane"`` (measured: docs/learner.md,
-            "Slopes (issue 16)").
+            plane's (pooled, additive). Default ``"additive"``: on 5-D Schwefel (51
+            targets × 3 seeds, tol 0.005) 1.86 / 1.21 / 1.01 / 0.71 / 0.61 mean iterations
+            at 50 / 100 / 200 / 400 / 1000 against the plane's 1.86 / 1.71 / 1.34 / 1.37 /
+            1.50, first-move slope errors 0.45 / 0.20 / 0.07 / 0.01 / 0.01 against
+            0.92 / 0.98 / 1.46 / 1.65 / 2.21 (median relative); kernel, quadratic and pooled
+            did not beat the plane (docs/learner.md, "Slopes (issue 16)"). Schwefel is
+            separable, which an additive model exploits; on sum_of_sines and the pour
+            surrogate it switches itself off (the plane's slopes, at the cost of its fit).
+            The paper's is ``"plane"``.
         kernel_bandwidth, kernel_support: the kernel's Gaussian bandwidth and its L∞
             cut-off, in multiples of the neighbourhood radius (> 0; support ≥ 1).
         quadratic_factor: the quadratic fit's sample count as a multiple of its 2n + 1
             coefficients (≥ 1).
         pool_bandwidth: the pooled slope's Gaussian bandwidth, in neighbourhood radii.
+        additive_refit: with ``slope="additive"``, :meth:`ModelSet.extended` keeps the
+            additive model of the set it extends (its knots, ridge, coefficients and
+            on/off decision) until the samples grow by this fraction of the count it was
+            fitted to, evaluating only new and rebuilt models' slopes from it; 0 refits at
+            every extension (equal to a full rebuild). Default 0.1: 5-D Schwefel, 3 seeds,
+            1.82 / 1.21 / 1.01 / 0.71 / 0.61 mean iterations at 50-1000 against 1.86 / 1.21
+            / 1.01 / 0.71 / 0.61 refitting every time, at about the plane's proposal cost
+            instead of 5-10 times it (the refit and every model's bound re-solved). With it
+            an extension differs from a full rebuild by the additive model's age only.
 
     These defaults are the learner's (:class:`~learner.local.LocalModelLearner` takes a
     ``ModelOptions``), measured with ``baxter-pour bench learner``: the one place they
@@ -130,11 +148,12 @@ class ModelOptions:
     divergence: Divergence = "affine"
     bound_data: BoundData = "annulus"
     noise_allowance: float = 0.0
-    slope: SlopeEstimator = "plane"
+    slope: SlopeEstimator = "additive"
     kernel_bandwidth: float = 1.0
     kernel_support: float = 2.0
     quadratic_factor: float = 1.0
     pool_bandwidth: float = 1.0
+    additive_refit: float = 0.1
 
     def __post_init__(self) -> None:
         if self.slope not in ("plane", "kernel", "quadratic", "pooled", "additive"):
@@ -146,6 +165,9 @@ class ModelOptions:
             v = getattr(self, name)
             if not (np.isfinite(v) and v > low):
                 raise ValueError(f"{name} must be a finite number > {low:g}, got {v!r}")
+        if not (np.isfinite(self.additive_refit) and self.additive_refit >= 0):
+            raise ValueError(
+                f"additive_refit must be a finite number >= 0, got {self.additive_refit!r}")
         for name in ("kernel_support", "quadratic_factor"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 1.0):
@@ -848,13 +870,14 @@ def _geometries(U: FloatArray, y: FloatArray, idx: IntArray, options: ModelOptio
 
 def _global_slopes(U: FloatArray, y: FloatArray, plane: FloatArray, plane_se: FloatArray,
                    neighbours: list[IntArray], radius: FloatArray,
-                   options: ModelOptions) -> FloatArray:
-    """Every model's slope under a global estimator (pooled, additive), (m, n)."""
+                   options: ModelOptions) -> tuple[FloatArray, slopes.AdditiveFit | None]:
+    """Every model's slope under a global estimator (pooled, additive), (m, n), and the
+    additive model when it is used."""
     if options.slope == "pooled":
         return slopes.pooled_slopes(U, plane, plane_se, neighbours, radius,
-                                    options.pool_bandwidth)
-    additive, _ = slopes.additive_slopes(U, y, neighbours)
-    return plane if additive is None else additive
+                                    options.pool_bandwidth), None
+    additive, fit = slopes.additive_slopes(U, y, neighbours)
+    return (plane if additive is None else additive), fit
 
 
 def _problem_of(U: FloatArray, y: FloatArray, i: int, neighbours: IntArray,
@@ -905,6 +928,8 @@ class ModelSet:
         plane_slope, plane_slope_se: eq. (3)'s planes (m, n), whatever ``options.slope``
             is (``slope`` is the chosen estimator's).
         slope_radius: per sample, the L∞ reach of the samples its slope used (m,).
+        additive: with ``slope="additive"``, the additive model fitted (its ``used``
+            says whether the slopes are its gradient or the planes'), else None.
     """
 
     X: FloatArray
@@ -926,6 +951,7 @@ class ModelSet:
     plane_slope: FloatArray | None = None
     plane_slope_se: FloatArray | None = None
     slope_radius: FloatArray | None = None
+    additive: slopes.AdditiveFit | None = None
 
     @property
     def m(self) -> int:
@@ -977,9 +1003,10 @@ class ModelSet:
         m, n = U.shape
         g = _geometries(U, y, np.arange(m, dtype=np.intp), options)
         problems = g.problems
+        additive = None
         if options.slope in _GLOBAL_SLOPES:
-            g.slope = _global_slopes(U, y, g.plane_slope, g.plane_slope_se, g.neighbours,
-                                     g.radius, options)
+            g.slope, additive = _global_slopes(U, y, g.plane_slope, g.plane_slope_se,
+                                               g.neighbours, g.radius, options)
             problems = [_problem_of(U, y, i, g.neighbours[i], float(g.annulus_radius[i]),
                                     g.slope[i], options) for i in range(m)]
         nu, omega = _solve(problems, n)
@@ -993,7 +1020,7 @@ class ModelSet:
             g.examined_radius, g.annulus_radius, g.examined_all, g.fallback, lines,
             BuildStats(models_rebuilt=m, weights_resolved=m),
             plane_slope=g.plane_slope, plane_slope_se=g.plane_slope_se,
-            slope_radius=g.slope_radius,
+            slope_radius=g.slope_radius, additive=additive,
         )
 
     def extended(self, X_new: FloatArray, U_new: FloatArray, y_new: FloatArray) -> ModelSet:
@@ -1117,6 +1144,7 @@ class ModelSet:
         neighbours = list(self.neighbours)
         lines = dict(self.lines)
         stats = BuildStats()
+        additive = self.additive
         for xp, up, yp in zip(X_new, U_new, y_new, strict=True):
             p = y.size
             X, U, y = np.vstack([X, xp]), np.vstack([U, up]), np.append(y, yp)
@@ -1141,8 +1169,17 @@ class ModelSet:
             for b, i in enumerate(r_idx.tolist()):
                 neighbours[i] = g.neighbours[b]
             old = arrs["slope"]
-            new = _global_slopes(U, y, arrs["plane_slope"], arrs["plane_slope_se"],
-                                 neighbours, arrs["radius"], opts)
+            if (opts.slope == "additive" and additive is not None
+                    and p + 1 < additive.m * (1.0 + opts.additive_refit)):
+                # The library's additive model, kept until the data grow by additive_refit:
+                # only the rebuilt models' slopes are evaluated afresh (from the same model).
+                new = old.copy()
+                new[r_idx] = (additive.gradient(U[r_idx]) if additive.used
+                              else arrs["plane_slope"][r_idx])
+            else:
+                new, additive = _global_slopes(U, y, arrs["plane_slope"],
+                                               arrs["plane_slope_se"], neighbours,
+                                               arrs["radius"], opts)
             redo = np.zeros(p + 1, dtype=bool)
             redo[r_idx] = True
             redo[:p] |= np.any(new[:p] != old[:p], axis=1)
@@ -1180,7 +1217,7 @@ class ModelSet:
             arrs["linear_weights"], neighbours, arrs["radius"], arrs["examined_radius"],
             arrs["annulus_radius"], arrs["examined_all"], arrs["fallback"], lines, stats,
             plane_slope=arrs["plane_slope"], plane_slope_se=arrs["plane_slope_se"],
-            slope_radius=arrs["slope_radius"],
+            slope_radius=arrs["slope_radius"], additive=additive,
         )
 
 
