@@ -6,8 +6,8 @@ searches — the benchmark's shape, one learner serving a sequence of targets fr
 same initial set, each search appending its samples one at a time — must propose exactly
 the points main's code proposed when the reference was stored.
 
-The reference ``tests/data/learner_proposals.npz`` was written from main (commit 1617a5d)
-by running this module as a script::
+The reference ``tests/data/learner_proposals.npz`` was written from main (commit 1617a5d;
+the learners below are pinned to its defaults since) by running this module as a script::
 
     PYTHONPATH=$PWD .venv/bin/python tests/test_learner_proposals_fixed.py --write
 
@@ -23,8 +23,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from learner.benchmark import FUNCTIONS, METHODS, Cell, _noise_stream, initial_set, targets_for
+from learner.benchmark import FUNCTIONS, Cell, _noise_stream, initial_set, targets_for
 from learner.local import LocalModelLearner
+from learner.local_models import ModelOptions
 from learner.search import search
 
 DATA = Path(__file__).parent / "data" / "learner_proposals.npz"
@@ -44,6 +45,20 @@ CASES: list[tuple[str, str, int, float, list[int]]] = [
 TOL = 0.005
 MAX_ITER = 30
 
+#: The learners of main's (1617a5d) benchmark methods, pinned to main's defaults (issue 16
+#: changed the default slope and selection), so the reference stays the check of a speed
+#: change on the configuration it was recorded with.
+_PLANE = ModelOptions(slope="plane")
+LEARNERS = {
+    "local": lambda b: LocalModelLearner(b, e_max=TOL, selection="bound_plus_miss",
+                                         options=_PLANE),
+    "local-paper": lambda b: LocalModelLearner(
+        b, e_max=TOL, loo_fitness="sum", divergence="quadratic", selection="bound",
+        line_slope="lstsq", annulus_factor=2.0, options=_PLANE),
+    "local-noise": lambda b: LocalModelLearner(b, e_max=TOL, noise_std=None,
+                                               selection="bound_plus_miss", options=_PLANE),
+}
+
 
 def proposals(method: str, size: int, noise_std: float,
               picked: list[int]) -> dict[int, np.ndarray]:
@@ -52,8 +67,7 @@ def proposals(method: str, size: int, noise_std: float,
     cell = Cell(method, size, 0, 51, TOL, MAX_ITER, "schwefel", 5, noise_std)
     X0, y0 = initial_set(size, 0, 5, "schwefel", noise_std)
     bounds = np.tile([-1.0, 1.0], (5, 1))
-    learner = METHODS[method](bounds, TOL, 0)
-    assert isinstance(learner, LocalModelLearner)
+    learner = LEARNERS[method](bounds)
     if learner.noise_std is None:
         learner.noise_std = noise_std
     fn = FUNCTIONS["schwefel"]
