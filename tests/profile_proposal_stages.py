@@ -5,7 +5,10 @@ the seed-0 initial set's models first, then runs the ten evenly spread targets n
 sample hits (as ``bench learner --speed-targets 10`` picks them) with one learner, and
 prints each wrapped stage's ``time.process_time`` per proposal, averaged over the calls::
 
-    PYTHONPATH=$PWD .venv/bin/python tests/profile_proposal_stages.py 1000 [out.json]
+    PYTHONPATH=$PWD .venv/bin/python tests/profile_proposal_stages.py 1000 [out.json] [METHOD]
+
+``METHOD``: a ``learner.benchmark.METHODS`` name (default ``local``) or ``main-defaults``
+(plane slopes, ``bound_plus_miss``: the learner's defaults before issue 16).
 """
 
 from __future__ import annotations
@@ -62,7 +65,17 @@ class _Solver:
 _real = LM.clarabel
 
 
-def main(size: int, out: str | None) -> None:
+def _learner(method: str) -> Any:
+    bounds = np.tile([-1.0, 1.0], (5, 1))
+    if method == "main-defaults":
+        from learner.local_models import ModelOptions
+
+        return L.LocalModelLearner(bounds, e_max=0.005, selection="bound_plus_miss",
+                                   options=ModelOptions(slope="plane"))
+    return METHODS[method](bounds, 0.005, 0)
+
+
+def main(size: int, out: str | None, method: str = "local") -> None:
     shim = types.SimpleNamespace(**{k: getattr(_real, k) for k in dir(_real)
                                     if not k.startswith("__")})
     shim.DefaultSolver = _Solver
@@ -78,7 +91,7 @@ def main(size: int, out: str | None) -> None:
     t = targets_for(y0, 51, "schwefel")
     misses = [k for k, tk in enumerate(t) if np.min(np.abs(y0 - tk)) > 0.005]
     picked = misses[:: max(1, len(misses) // 10)][:10]
-    lr = METHODS["local"](np.tile([-1.0, 1.0], (5, 1)), 0.005, 0)
+    lr = _learner(method)
     lr.models(X0, y0)  # type: ignore[attr-defined]
     acc.clear()
     ps: list[float] = []
@@ -100,4 +113,5 @@ def main(size: int, out: str | None) -> None:
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]), sys.argv[2] if len(sys.argv) > 2 else None)
+    main(int(sys.argv[1]), sys.argv[2] if len(sys.argv) > 2 and sys.argv[2] != "-" else None,
+         sys.argv[3] if len(sys.argv) > 3 else "local")
