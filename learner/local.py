@@ -283,10 +283,10 @@ class LocalModelLearner:
         tol: float | None = None,
         batch_bases: BatchBases = "distinct",
         line_extremum: LineExtremum = "secant",
-        curve_moves: bool = False,
         line_trust: float | None = None,
         plane_error: float = 1.0,
         family_penalty: float = 0.0,
+        curve_moves: bool = False,
     ) -> None:
         self.bounds = check_bounds(bounds)
         if batch_bases not in ("distinct", "ranked"):
