@@ -317,25 +317,128 @@ def _batch_qp(
     fallback, not the default. The constraint matrix is assembled directly in CSC order
     (per column: the block's constraint rows, then the row of ``v_j >= 0``).
     """
-    m_k = np.array([D.shape[0] for D, _ in blocks], dtype=np.intp)
-    p_k = np.array([D.shape[1] for D, _ in blocks], dtype=np.intp)
-    R = np.vstack([D / e[:, None] for D, e in blocks])  # (Σm, p) if all p agree
-    scales: list[FloatArray] = []
-    for (D, _e), lo in zip(blocks, np.concatenate([[0], np.cumsum(m_k)[:-1]]), strict=True):
-        Rk = R[lo : lo + D.shape[0]]
-        if scale_variables:
-            with np.errstate(divide="ignore"):
-                sc = 1.0 / Rk.max(axis=0)
-            sc = np.where(np.isfinite(sc), sc, 1.0)  # unused column: any scale
-            Rk *= sc
-        else:
-            sc = np.ones(D.shape[1])
-        scales.append(sc)
+    if scale_variables:
+        return _batch_qp_scaled(blocks)
+    # The unscaled path (every solve but the rare fallback): see _assemble.
+    R, m_k, p_k = _stacked_rows(blocks)
+    P, A, b, n_var, n_con = _assemble(R, m_k, p_k)
+    sol = _clarabel_solve(P, n_var, A, b, n_con, robust=False)
+    return _split_solution(sol, blocks, [np.ones(q) for q in p_k.tolist()],
+                           lambda: _batch_qp_scaled(blocks))
+
+
+def _stacked_rows(
+    blocks: list[tuple[FloatArray, FloatArray]],
+) -> tuple[FloatArray, IntArray, IntArray]:
+    """Every block's constraints divided by their errors, stacked; rows and columns per
+    block."""
+    nb = len(blocks)
+    m_k = np.fromiter((D.shape[0] for D, _ in blocks), dtype=np.intp, count=nb)
+    p_k = np.fromiter((D.shape[1] for D, _ in blocks), dtype=np.intp, count=nb)
+    return np.vstack([D / e[:, None] for D, e in blocks]), m_k, p_k
+
+
+def _assemble(
+    R: FloatArray, m_k: IntArray, p_k: IntArray
+) -> tuple[_Csc, _Csc, FloatArray, int, int]:
+    """``P``, ``A``, ``b`` of the unscaled block QP, built with a few array operations
+    (no per-block loop, no COO conversion): the same matrices to the bit as
+    :func:`_assemble_coo` with unit scales (tested), so clarabel returns the same
+    solution. Issue 16: scipy's assembly cost more than the solve itself at 1000 samples.
+    """
+    nb = m_k.size
+    n_var = int(p_k.sum())
+    n_con = n_var + int(m_k.sum())
+    con_off = np.cumsum(m_k + p_k) - (m_k + p_k)
+    var_off = np.cumsum(p_k) - p_k
+    blk = np.repeat(np.arange(nb), m_k)
+    row_of = np.repeat(con_off - (np.cumsum(m_k) - m_k), m_k) + np.arange(R.shape[0])
+    rr, cc = np.nonzero(R)
+    rows = np.concatenate([row_of[rr], np.repeat(con_off + m_k, p_k) + _ranges(p_k)])
+    cols = np.concatenate([var_off[blk[rr]] + cc, np.arange(n_var)])
+    vals = np.concatenate([-R[rr, cc], np.full(n_var, -1.0)])
+    # CSC order: by column, and within a column in the order above (ascending rows: the
+    # block's constraint rows, row-major from nonzero, then its row of v_j >= 0).
+    perm = np.argsort(cols, kind="stable")
+    indptr = np.zeros(n_var + 1, dtype=np.intp)
+    np.cumsum(np.bincount(cols, minlength=n_var), out=indptr[1:])
+    A = _Csc(vals[perm], rows[perm], indptr, (n_con, n_var))
+    P = _Csc(np.ones(n_var), np.arange(n_var), np.arange(n_var + 1), (n_var, n_var))
+    b = np.zeros(n_con)
+    b[row_of] = -1.0
+    return P, A, b, n_var, n_con
+
+
+class _Csc:
+    """A CSC matrix as clarabel's Python binding reads one (``data``, ``indices``,
+    ``indptr``, ``nnz``, ``shape``, ``has_canonical_format``), holding Python lists: the
+    binding converts each element of a sequence, and from lists that is about half the
+    set-up time of numpy arrays (measured 0.38 against 0.81 ms on a 240 x 80 extension
+    QP). Sorted indices, no duplicates. :meth:`scipy` is the same matrix for a binding
+    that insists on scipy's type."""
+
+    __slots__ = ("_arrays", "data", "has_canonical_format", "indices", "indptr", "nnz", "shape")
+
+    def __init__(self, data: FloatArray, indices: IntArray, indptr: IntArray,
+                 shape: tuple[int, int]) -> None:
+        self._arrays = (data, indices, indptr)
+        self.data = data.tolist()
+        self.indices = indices.tolist()
+        self.indptr = indptr.tolist()
+        self.nnz = len(self.data)
+        self.shape = shape
+        self.has_canonical_format = True
+
+    def scipy(self) -> sp.csc_matrix:
+        return sp.csc_matrix(self._arrays, shape=self.shape)
+
+
+def _clarabel_solve(P: Any, n_var: int, A: Any, b: FloatArray, n_con: int, *,
+                    robust: bool) -> Any:
+    """clarabel's solution of ``min ½ wᵀPw s.t. b - A w ∈ R₊``; ``P``, ``A`` scipy CSC
+    matrices or :class:`_Csc` (retried as scipy's if the binding refuses it)."""
+    cones = [clarabel.NonnegativeConeT(n_con)]
+    settings = _qp_settings(robust=robust)
+    if isinstance(A, _Csc):
+        try:
+            solver = clarabel.DefaultSolver(P, [0.0] * n_var, A, b.tolist(), cones, settings)
+        except (AttributeError, TypeError) as exc:  # a binding that wants scipy's type
+            logger.debug("clarabel refused list-backed matrices (%s): using scipy's", exc)
+            solver = clarabel.DefaultSolver(P.scipy(), np.zeros(n_var), A.scipy(), b, cones,
+                                            settings)
+    else:
+        solver = clarabel.DefaultSolver(P, np.zeros(n_var), A, b, cones, settings)
+    return solver.solve()
+
+
+def _split_solution(sol: Any, blocks: list[tuple[FloatArray, FloatArray]],
+                    scales: list[FloatArray], fallback: Any) -> list[FloatArray]:
+    """Each block's ``w`` from the stacked solution (``fallback()`` if not solved)."""
+    if sol.status not in _SOLVED:
+        if fallback is not None:
+            # Rare stalls when the optimum spans many orders of magnitude (a sample almost
+            # on top of its base with a real error): solve again scaled, safeguards on.
+            return list(fallback())
+        n_con = sum(D.shape[0] + D.shape[1] for D, _ in blocks)
+        raise DegenerateSamplesError(
+            f"divergence QP ({len(blocks)} blocks, {n_con} constraints) not solved: {sol.status}"
+        )
+    v = np.maximum(np.asarray(sol.x), 0.0)
+    out, o = [], 0
+    for sc in scales:
+        out.append(v[o : o + sc.size] * sc)
+        o += sc.size
+    return out
+
+
+def _assemble_coo(
+    R: FloatArray, m_k: IntArray, p_k: IntArray, s_all: FloatArray
+) -> tuple[sp.csc_matrix, sp.csc_matrix, FloatArray, int, int]:
+    """``P``, ``A``, ``b`` of the block QP with variable scales ``s_all``, by scipy."""
     # Block b: constraint rows at con_off[b] .. + m_b, then its p_b rows of v >= 0.
     con_off = np.concatenate([[0], np.cumsum(m_k + p_k)[:-1]])
     var_off = np.concatenate([[0], np.cumsum(p_k)[:-1]])
-    offsets = var_off.tolist()
-    blk = np.repeat(np.arange(len(blocks)), m_k)
+    blk = np.repeat(np.arange(m_k.size), m_k)
     r_loc = np.arange(R.shape[0]) - np.repeat(np.cumsum(m_k) - m_k, m_k)
     rr, cc = np.nonzero(R)
     rows = np.concatenate([con_off[blk[rr]] + r_loc[rr],
@@ -346,26 +449,24 @@ def _batch_qp(
     n_con = int((m_k + p_k).sum())
     A = sp.csc_matrix((vals, (rows, cols)), shape=(n_con, n_var))
     b_parts = [np.concatenate([-np.ones(m), np.zeros(q)]) for m, q in zip(m_k, p_k, strict=True)]
-    s_all = np.concatenate(scales)
     P = sp.diags(s_all**2 / np.max(s_all) ** 2, format="csc")
-    b = np.concatenate(b_parts)
-    cones = [clarabel.NonnegativeConeT(n_con)]
-    sol = clarabel.DefaultSolver(
-        P, np.zeros(n_var), A, b, cones, _qp_settings(robust=scale_variables)
-    ).solve()
-    if sol.status not in _SOLVED and not scale_variables:
-        # Rare stalls when the optimum spans many orders of magnitude (a sample almost on
-        # top of its base with a real error): solve again scaled, with safeguards on.
-        return _batch_qp(blocks, scale_variables=True)
-    if sol.status not in _SOLVED:
-        raise DegenerateSamplesError(
-            f"divergence QP ({len(blocks)} blocks, {n_con} constraints) not solved: {sol.status}"
-        )
-    v = np.maximum(np.asarray(sol.x), 0.0)
-    return [
-        v[o : o + Dk.shape[1]] * sc
-        for o, sc, (Dk, _) in zip(offsets, scales, blocks, strict=True)
-    ]
+    return P, A, np.concatenate(b_parts), n_var, n_con
+
+
+def _batch_qp_scaled(blocks: list[tuple[FloatArray, FloatArray]]) -> list[FloatArray]:
+    """:func:`_batch_qp` with ``scale_variables``: the fallback, assembled by scipy."""
+    R, m_k, p_k = _stacked_rows(blocks)
+    scales: list[FloatArray] = []
+    for (D, _e), lo in zip(blocks, np.concatenate([[0], np.cumsum(m_k)[:-1]]), strict=True):
+        Rk = R[lo : lo + D.shape[0]]
+        with np.errstate(divide="ignore"):
+            sc = 1.0 / Rk.max(axis=0)
+        sc = np.where(np.isfinite(sc), sc, 1.0)  # unused column: any scale
+        Rk *= sc
+        scales.append(sc)
+    P, A, b, n_var, n_con = _assemble_coo(R, m_k, p_k, np.concatenate(scales))
+    sol = _clarabel_solve(P, n_var, A, b, n_con, robust=True)
+    return _split_solution(sol, blocks, scales, None)
 
 
 #: Constraints per variable in a problem's first round of constraint generation.
@@ -386,11 +487,11 @@ def _polish(D: FloatArray, e: FloatArray, w: FloatArray) -> FloatArray:
     not settle, the (feasible) approximate solution is returned as it is.
     """
     Dw = D @ w
-    active = set(np.flatnonzero(Dw <= e * (1.0 + 1e-4)).tolist())
+    active = Dw <= e * (1.0 + 1e-4)  # a mask: its indices are the active set, in order
     for _ in range(4 * D.shape[1] + 4):
-        if not active:
+        idx = np.flatnonzero(active)
+        if not idx.size:
             return w
-        idx = np.fromiter(sorted(active), dtype=np.intp)
         DA = D[idx]
         G = DA @ DA.T
         try:
@@ -399,16 +500,16 @@ def _polish(D: FloatArray, e: FloatArray, w: FloatArray) -> FloatArray:
             logger.debug("annulus QP: degenerate active set of %d, retried by least squares",
                          idx.size)
             lam = np.linalg.lstsq(G, e[idx], rcond=None)[0]
-        if np.any(lam < 0.0):
-            active.discard(int(idx[np.argmin(lam)]))  # not truly active: drop it
+        if (lam < 0.0).any():
+            active[idx[np.argmin(lam)]] = False  # not truly active: drop it
             continue
         exact = DA.T @ lam
         ratio = (D @ exact) / e
-        if np.all(ratio >= 1.0 - 1e-10):
+        if (ratio >= 1.0 - 1e-10).all():
             if exact @ exact <= w @ w * (1.0 + 1e-7):
                 return np.asarray(exact * max(1.0, float(np.max(1.0 / ratio))))
             return w
-        active.add(int(np.argmin(ratio)))  # a constraint the guess missed: take it in
+        active[np.argmin(ratio)] = True  # a constraint the guess missed: take it in
     return w
 
 
@@ -461,6 +562,20 @@ def divergence_weights_warm(
     return [w for w in out if w is not None]
 
 
+def _most_demanding(demand: FloatArray, k: int) -> NDArray[np.bool_]:
+    """A mask of the ``k`` largest ``demand`` entries, ties to the lower index: the first
+    ``k`` of ``np.argsort(-demand, kind="stable")``, by a partition instead of a sort of
+    the whole annulus (hundreds of constraints per problem at 1000 samples)."""
+    if demand.size <= k:
+        return np.ones(demand.size, dtype=bool)
+    neg = -demand
+    t = np.partition(neg, k - 1)[k - 1]  # the k-th smallest of -demand
+    active = neg < t
+    ties = np.flatnonzero(neg == t)
+    active[ties[: k - int(active.sum())]] = True
+    return active
+
+
 def divergence_weights_batch(problems: list[tuple[FloatArray, FloatArray]]) -> list[FloatArray]:
     """:func:`divergence_weights` for many independent problems, solved together.
 
@@ -477,29 +592,30 @@ def divergence_weights_batch(problems: list[tuple[FloatArray, FloatArray]]) -> l
     pending: dict[int, tuple[FloatArray, FloatArray, NDArray[np.bool_]]] = {}
     for idx, (D, e) in enumerate(problems):
         keep = e > 0.0
-        if not np.any(keep):
+        if not keep.any():
             continue
-        Dk, ek = D[keep], e[keep]
-        if np.any(Dk.max(axis=1) <= 0.0):
-            bad = int(np.flatnonzero(Dk.max(axis=1) <= 0.0)[0])
+        Dk, ek = (D, e) if keep.all() else (D[keep], e[keep])
+        flat = Dk.max(axis=1) <= 0.0
+        if flat.any():
+            bad = int(np.flatnonzero(flat)[0])
             raise DegenerateSamplesError(
                 f"an annulus point coincides with its base sample but has error {ek[bad]!r}"
             )
-        demand = ek / np.linalg.norm(Dk, axis=1)
-        active = np.zeros(ek.size, dtype=bool)
-        active[np.argsort(-demand, kind="stable")[: _INITIAL_ACTIVE * Dk.shape[1]]] = True
-        pending[idx] = (Dk, ek, active)
+        # ||D_j||: np.linalg.norm(Dk, axis=1)'s own arithmetic, without its dispatch.
+        demand = ek / np.sqrt(np.add.reduce(Dk * Dk, axis=1))
+        pending[idx] = (Dk, ek, _most_demanding(demand, _INITIAL_ACTIVE * Dk.shape[1]))
     while pending:
         keys = list(pending)
         sols = _batch_qp([(D[act], e[act]) for D, e, act in (pending[k] for k in keys)])
         for k, w in zip(keys, sols, strict=True):
             Dk, ek, active = pending[k]
             short = ek / np.maximum(Dk @ w, 1e-300)
-            violated = ~active & (short > 1.0 + _FEAS_RTOL)
-            if np.any(violated):
-                # Add the worst violations (up to p at a time) and solve again.
-                worst = np.argsort(-np.where(violated, short, 0.0), kind="stable")
-                active[worst[: max(1, min(int(violated.sum()), Dk.shape[1]))]] = True
+            violated = np.flatnonzero(~active & (short > 1.0 + _FEAS_RTOL))
+            if violated.size:
+                # Add the worst violations (up to p at a time) and solve again; ties in
+                # index order (a stable sort of the violated ones only).
+                worst = violated[np.argsort(-short[violated], kind="stable")]
+                active[worst[: min(violated.size, Dk.shape[1])]] = True
                 continue
             out[k] = _polish(Dk, ek, w * max(1.0, float(short.max())))
             del pending[k]
@@ -673,31 +789,51 @@ def error_floor(y: FloatArray) -> float:
     return 1e-10 * max(float(np.max(np.abs(y))), float(np.ptp(y)), 1e-300)
 
 
-def _plane_errors(e: FloatArray, y: FloatArray, allowance: float = 0.0) -> FloatArray:
-    """The errors a bound must cover: beyond the noise ``allowance``, above rounding."""
+def _plane_errors(e: FloatArray, y: FloatArray, allowance: float = 0.0, *,
+                  floor: float | None = None) -> FloatArray:
+    """The errors a bound must cover: beyond the noise ``allowance``, above rounding.
+    ``floor``: ``error_floor(y)`` when the caller has it (it is O(m) per call)."""
     e = e - allowance if allowance > 0 else e
-    return np.where(e > error_floor(y), e, 0.0)
+    return np.where(e > (error_floor(y) if floor is None else floor), e, 0.0)
 
 
 def _bound_problem(
     U: FloatArray, y: FloatArray, i: int, M: IntArray, neighbours: IntArray,
-    slope: FloatArray, options: ModelOptions,
+    slope: FloatArray, options: ModelOptions, *, floor: float | None = None,
 ) -> tuple[FloatArray, FloatArray]:
-    """The QP data of eq. 8 for base ``i``: bound features and the errors to cover."""
+    """The QP data of eq. 8 for base ``i``: bound features and the errors to cover
+    (``floor``: ``error_floor(y)``, computed here when not given)."""
+    if floor is None:
+        floor = error_floor(y)
     p = U.shape[1] if options.divergence == "quadratic" else 2 * U.shape[1]
     feats, errs = [np.zeros((0, p))], [np.zeros(0)]
     if M.size:
         dUm = U[M] - U[i]
         feats.append(bound_features(dUm, options.divergence))
         errs.append(_plane_errors(np.abs(y[M] - (y[i] + dUm @ slope)), y,
-                                  options.noise_allowance))
+                                  options.noise_allowance, floor=floor))
     if options.bound_data == "annulus+loo" or (not M.size and options.empty_annulus == "loo"):
         Z = np.hstack([np.ones((neighbours.size, 1)), U[neighbours] - U[i]])
         loo = loo_errors(Z, y[neighbours])
         assert loo is not None  # Algorithm 2 accepted this neighbourhood
         feats.append(bound_features(U[neighbours[1:]] - U[i], options.divergence))
-        errs.append(_plane_errors(np.abs(loo[1:]), y, options.noise_allowance))
+        errs.append(_plane_errors(np.abs(loo[1:]), y, options.noise_allowance, floor=floor))
     return np.vstack(feats), np.concatenate(errs)
+
+
+def linf_distances(U: FloatArray, P: FloatArray) -> FloatArray:
+    """L∞ distances (normalised units) from each row of ``P`` (B, n) to each row of ``U``
+    (m, n), as (B, m): ``max_j |U[k, j] - P[b, j]|``, the same values to the bit as
+    ``np.max(np.abs(U[None] - P[:, None]), axis=2)`` (the same subtractions; ``abs`` and
+    ``max`` are exact) without its (B, m, n) temporaries and its reduction over n = 5
+    (issue 16: 3.7 of 12 ms of an extension's geometry at 1000 samples, loaded)."""
+    P = np.atleast_2d(P)
+    out = np.abs(U[:, 0][None, :] - P[:, 0][:, None])
+    tmp = np.empty_like(out)
+    for j in range(1, U.shape[1]):
+        np.subtract(U[:, j][None, :], P[:, j][:, None], out=tmp)
+        np.maximum(out, np.abs(tmp, out=tmp), out=out)
+    return out
 
 
 def _geometries(U: FloatArray, y: FloatArray, idx: IntArray, options: ModelOptions) -> _Geometry:
@@ -706,7 +842,7 @@ def _geometries(U: FloatArray, y: FloatArray, idx: IntArray, options: ModelOptio
     With a local slope estimator (kernel, quadratic) the slope is the estimator's; with a
     global one (pooled, additive) it is the plane's and no bound problems are set up (the
     caller computes the slopes of every model, then the problems)."""
-    dist = np.max(np.abs(U[None, :, :] - U[idx][:, None, :]), axis=2)
+    dist = linf_distances(U, U[idx])
     k_star, radius, ex_r, ex_all, order = _select_neighbourhoods(
         U, y, idx, dist, options.loo_fitness
     )
@@ -722,10 +858,12 @@ def _geometries(U: FloatArray, y: FloatArray, idx: IntArray, options: ModelOptio
     ann_r = np.empty(idx.size)
     fallback = np.zeros(idx.size, dtype=bool)
     problems: list[tuple[FloatArray, FloatArray]] = []
+    floor = error_floor(y)
     for b, i in enumerate(idx.tolist()):
         M, ann_r[b], fallback[b] = _annulus_of(dist[b], neighbours[b], float(radius[b]), options)
         if options.slope not in _GLOBAL_SLOPES:
-            problems.append(_bound_problem(U, y, i, M, neighbours[b], slope[b], options))
+            problems.append(_bound_problem(U, y, i, M, neighbours[b], slope[b], options,
+                                           floor=floor))
     return _Geometry(idx, neighbours, radius, ex_r, ex_all, slope, se, ann_r, fallback, problems,
                      plane, plane_se, np.asarray(slope_r, dtype=float))
 
@@ -747,7 +885,7 @@ def _problem_of(U: FloatArray, y: FloatArray, i: int, neighbours: IntArray,
                 options: ModelOptions) -> tuple[FloatArray, FloatArray]:
     """The bound problem of model ``i`` from its stored neighbourhood and annulus radius
     (the annulus as :meth:`ModelSet.annulus` defines it) with the slope ``slope``."""
-    dist_i = np.max(np.abs(U - U[i]), axis=1)
+    dist_i = linf_distances(U, U[i])[0]
     outside = np.ones(y.size, dtype=bool)
     outside[neighbours] = False
     M = np.flatnonzero(outside & (dist_i <= annulus_radius))
@@ -826,7 +964,7 @@ class ModelSet:
 
     def annulus(self, i: int) -> tuple[IntArray, FloatArray]:
         """The annulus ``M(i)`` of eq. (4) and the plane's errors ``e`` there (eq. 5)."""
-        dist = np.max(np.abs(self.U - self.U[i]), axis=1)
+        dist = linf_distances(self.U, self.U[i])[0]
         outside = np.ones(self.m, dtype=bool)
         outside[self.neighbours[i]] = False
         M = np.flatnonzero(outside & (dist <= self.annulus_radius[i])).astype(np.intp)
@@ -915,7 +1053,7 @@ class ModelSet:
             X, U, y = np.vstack([X, xp]), np.vstack([U, up]), np.append(y, yp)
             arrs = {k: np.concatenate([v, v[:1]]) for k, v in arrs.items()}  # room for p
             neighbours.append(neighbours[0])
-            dist_p = np.max(np.abs(U[:p] - up), axis=1)
+            dist_p = linf_distances(U[:p], up)[0]
             rebuild = (
                 arrs["examined_all"][:p]
                 | (dist_p < arrs["examined_radius"][:p])
@@ -929,19 +1067,21 @@ class ModelSet:
             e_p = np.abs(yp - (y[t_idx] + np.einsum("ij,ij->i", du, arrs["slope"][t_idx])))
             bound = np.einsum("ij,ij->i", np.abs(du), arrs["linear_weights"][t_idx])
             bound += np.einsum("ij,ij->i", du**2, arrs["weights"][t_idx])
-            e_p = _plane_errors(e_p, y, opts.noise_allowance)
+            floor = error_floor(y)
+            e_p = _plane_errors(e_p, y, opts.noise_allowance, floor=floor)
             resolve = t_idx[bound < e_p]
             stats.annulus_checks += int(t_idx.size)
             r_idx = np.append(np.flatnonzero(rebuild), p).astype(np.intp)
             g = _geometries(U, y, r_idx, opts)
             problems = list(g.problems)
             for i in resolve.tolist():
-                dist_i = np.max(np.abs(U - U[i]), axis=1)
+                dist_i = linf_distances(U, U[i])[0]
                 outside = np.ones(p + 1, dtype=bool)
                 outside[neighbours[i]] = False
                 M = np.flatnonzero(outside & (dist_i <= arrs["annulus_radius"][i]))
                 problems.append(
-                    _bound_problem(U, y, i, M, neighbours[i], arrs["slope"][i], opts)
+                    _bound_problem(U, y, i, M, neighbours[i], arrs["slope"][i], opts,
+                                   floor=floor)
                 )
             nu, omega = _solve(problems, n)
             nr = r_idx.size
@@ -1010,7 +1150,7 @@ class ModelSet:
             X, U, y = np.vstack([X, xp]), np.vstack([U, up]), np.append(y, yp)
             arrs = {k: np.concatenate([v, v[:1]]) for k, v in arrs.items()}
             neighbours.append(neighbours[0])
-            dist_p = np.max(np.abs(U[:p] - up), axis=1)
+            dist_p = linf_distances(U[:p], up)[0]
             rebuild = (
                 arrs["examined_all"][:p]
                 | (dist_p < arrs["examined_radius"][:p])
