@@ -32,6 +32,11 @@ Writes the record (--out: a .json file, or DIR/learner.json) and the plot beside
 (learner.png)."""
 
 
+#: Issue 16's sizes and methods: the curve from 50 to 1000 samples, against the best GP.
+DEFAULT_SIZES = (50, 100, 200, 400, 1000)
+DEFAULT_METHODS = ("local", "local-paper", "gpr", "gpr-line", "gpr-mean", "gpr-trust")
+
+
 def _int_list(text: str) -> list[int]:
     try:
         values = [int(v) for v in text.split(",") if v.strip()]
@@ -61,14 +66,17 @@ def register(subparsers: Any) -> None:
         help="paper Fig. 1(b): iterations to reach targets on 5-D Schwefel",
         description=DESCRIPTION,
     )
-    p.add_argument("--sizes", type=_int_list, default=[25, 50, 100, 200, 400],
-                   help="initial-set sizes (default 25,50,100,200,400)")
+    p.add_argument("--sizes", type=_int_list, default=list(DEFAULT_SIZES),
+                   help="initial-set sizes (default %s)" % ",".join(map(str, DEFAULT_SIZES)))
     p.add_argument("--targets", type=int, default=51, help="targets per initial set (default 51)")
     p.add_argument("--tol", type=float, default=0.005, help="success tolerance (default 0.005)")
     p.add_argument("--seeds", type=int, default=3, help="initial sets per size (default 3)")
-    p.add_argument("--methods", type=_methods, default=["local", "gpr"],
-                   help="comma-separated: local, local-paper, local-full, local-noise, gpr, "
-                        "gpr-line, gpr-mean, gpr-trust (default local,gpr)")
+    from learner.benchmark import METHODS
+
+    p.add_argument("--methods", type=_methods, default=list(DEFAULT_METHODS),
+                   help=f"comma-separated: {', '.join(METHODS)} "
+                        f"(default {','.join(DEFAULT_METHODS)}: the local learner, the paper's "
+                        "literal method and every GP baseline, issue 16's comparison)")
     p.add_argument("--max-iter", type=int, default=50, help="evaluations per target (default 50)")
     p.add_argument("--function", default="schwefel",
                    choices=["schwefel", "rastrigin", "sum_of_sines", "pour"],
