@@ -32,8 +32,15 @@ FloatArray = NDArray[np.float64]
 Selection = Literal["bound", "bound_plus_miss", "probability"]
 Moves = Literal["single", "gradient-when-saturated"]
 BatchBases = Literal["distinct", "ranked"]
+CurveMoves = Literal["never", "auto", "always"]
 LineExtremum = Literal["secant", "vertex"]
 
+#: ``curve_moves="auto"``: the least held-out R² of the additive model for moves along its
+#: curve (measured on 5-D Schwefel, seed 0: R² 0.37 at 50 samples, where curve moves took
+#: 3.35 mean iterations against 1.96 for tangent moves, and >= 0.91 from 100, where they
+#: took 0.92 / 0.65 / 0.41 / 0.41 at 100 / 200 / 400 / 1000 against 1.03 / 0.80 / 0.60 /
+#: 0.50).
+_CURVE_MIN_R2 = 0.9
 #: The fractions of the full (unsaturated) move ``(y_d − y_i)/c`` that
 #: ``selection="probability"`` weighs against eq. (9)'s saturated move, per base and axis.
 _PROBABILITY_FRACTIONS = (0.25, 0.5, 0.75, 1.0)
@@ -75,6 +82,8 @@ class Candidates:
         slope_sd: the slope's standard deviation under noise (None noise-free).
         linear_weight, weight: the bound's ν and ω used per move (a line-set's ν is 0, its
             ω the larger of the plane's and the line's curvature).
+        curve: the move follows the additive model's curve (``curve_moves``), its error
+            bound the model's held-out RMS error (None: no curve moves).
     """
 
     delta_u: FloatArray
@@ -89,6 +98,7 @@ class Candidates:
     slope_sd: FloatArray | None = None
     linear_weight: FloatArray | None = None
     weight: FloatArray | None = None
+    curve: NDArray[np.bool_] | None = None
 
 
 @dataclass(frozen=True)
@@ -219,11 +229,16 @@ class LocalModelLearner:
             the axis meets the target (the root nearest the base), with the model's
             leave-one-out RMS error as its error bound, instead of along the tangent with
             the annulus bound (which on Schwefel saturates 59-92 % of first moves even with
-            a slope within 7 % of the truth). False: the tangent moves of eq. (9), the
-            default: measured far worse (seed 0, 51 targets: 16.96 / 12.41 / 3.14 mean
-            iterations at 50 / 100 / 200 with 12 / 7 / 1 failures, against 2.00 / 0.94 /
-            0.96 for the additive slopes' tangent moves): the model's held-out error is an
-            average, and a confident curve move that misses sends the search astray.
+            a slope within 7 % of the truth). ``"auto"`` (the default) does so only when
+            the model's held-out R² is at least ``curve_min_r2``; ``"always"`` whenever
+            it is on; ``"never"``: the tangent moves of eq. (9). Measured on 5-D Schwefel
+            (51 targets x 3 seeds, mean iterations at 50 / 100 / 200 / 400 / 1000):
+            ``"never"`` 1.96 / 1.03 / 0.80 / 0.60 / 0.50 (with ``plane_error`` 0; 1.57 /
+            1.16 / 0.95 / 0.63 / 0.56 with 1), ``"always"`` 3.35 / 0.92 / 0.65 / 0.41 /
+            0.41 (``plane_error`` 0: at 50 samples, R² 0.37, a confident curve move that
+            misses sends the search astray), ``"auto"`` 1.57 / 0.88 / 0.60 / 0.35 / 0.32
+            (``plane_error`` 1, which then charges tangent moves only).
+        curve_min_r2: see ``curve_moves``.
         max_repeats: how often a sample may be measured again (σ > 0 only): when the
             sample nearest the target lies within ``e_max + 2σ`` of it and a new
             measurement there is likelier to land within ``e_max`` than the best move (the
@@ -286,7 +301,8 @@ class LocalModelLearner:
         line_trust: float | None = None,
         plane_error: float = 1.0,
         family_penalty: float = 0.0,
-        curve_moves: bool = False,
+        curve_moves: CurveMoves = "auto",
+        curve_min_r2: float = _CURVE_MIN_R2,
     ) -> None:
         self.bounds = check_bounds(bounds)
         if batch_bases not in ("distinct", "ranked"):
@@ -295,7 +311,13 @@ class LocalModelLearner:
         if not (np.isfinite(step_error) and step_error >= 0):
             raise LearnerError(f"step_error must be a finite number >= 0, got {step_error!r}")
         self.step_error = float(step_error)
-        self.curve_moves = bool(curve_moves)
+        if curve_moves not in ("never", "auto", "always"):
+            raise LearnerError(
+                f"curve_moves must be 'never', 'auto' or 'always', got {curve_moves!r}")
+        if not (np.isfinite(curve_min_r2) and curve_min_r2 <= 1.0):
+            raise LearnerError(f"curve_min_r2 must be a finite number <= 1, got {curve_min_r2!r}")
+        self.curve_moves: CurveMoves = curve_moves
+        self.curve_min_r2 = float(curve_min_r2)
         if noise_std is not None and not (np.isfinite(noise_std) and noise_std >= 0):
             raise LearnerError(f"noise_std must be a finite number >= 0 or None, got {noise_std!r}")
         if not (np.isfinite(noise_allowance) and noise_allowance >= 0):
@@ -718,7 +740,9 @@ class LocalModelLearner:
         delta = np.where(ok, delta, 0.0)
         predicted = y[:, None] + C * delta
         bound = V * np.abs(delta) + W * delta**2
-        if self.curve_moves and ms.additive is not None and ms.additive.used:
+        curve_on = None
+        if self._use_curves(ms):
+            assert ms.additive is not None
             # Along the additive model's curve to the target, not its tangent: the move's
             # slope is the curve's secant, its error bound the model's held-out error.
             curve = ms.additive.moves_to(U, need[:, 0])
@@ -732,6 +756,7 @@ class LocalModelLearner:
             predicted = np.where(on, y[:, None] + C * delta, predicted)
             bound = np.where(on, ms.additive.loo_rms, bound)
             ok = ok | on
+            curve_on = on
         return Candidates(
             delta_u=delta,
             full_u=np.where(np.isfinite(full), full, np.inf),
@@ -745,6 +770,7 @@ class LocalModelLearner:
             slope_sd=slope_sd,
             linear_weight=V,
             weight=W,
+            curve=curve_on,
         )
 
     @staticmethod
@@ -921,6 +947,14 @@ class LocalModelLearner:
                 noise_sd=0.0 if noise_sd is None else float(noise_sd[i, j]),
             )
 
+    def _use_curves(self, ms: ModelSet) -> bool:
+        """Whether this proposal's moves follow the additive model's curve (see
+        ``curve_moves``)."""
+        add = ms.additive
+        if self.curve_moves == "never" or add is None or not add.used:
+            return False
+        return self.curve_moves == "always" or add.loo_r2 >= self.curve_min_r2
+
     @staticmethod
     def _bound(ms: ModelSet, c: Candidates, delta: FloatArray) -> FloatArray:
         """``E(Δ)`` of every candidate at the moves ``delta`` (m, n): ν|Δ| + ωΔ² with
@@ -952,7 +986,10 @@ class LocalModelLearner:
             pred = base_y[:, None] + c.slope * d
             var = (self._bound(ms, c, d) / self.sigma_factor) ** 2 + (slope_sd * d) ** 2
             if self.plane_error:
-                var = var + np.where(c.line_set, 0.0, self.plane_error * c.slope * d) ** 2
+                # A plane's relative error; a line's secant and the additive curve carry
+                # their own error in the bound.
+                plane = ~c.line_set if c.curve is None else ~c.line_set & ~c.curve
+                var = var + np.where(plane, self.plane_error * c.slope * d, 0.0) ** 2
             if anchor_var is not None:
                 var = var + anchor_var
             s = -_log_hit_chance(np.abs(pred - target), np.sqrt(var), tol)

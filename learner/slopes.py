@@ -186,6 +186,9 @@ class AdditiveFit:
     used: bool
     coef: FloatArray | None = None  # (n * (intervals + 3),): per axis, its B-spline's
     m: int = 0  # the number of samples it was fitted to
+    #: 1 - (leave-one-out RMS)² / var(y): the share of the scores' variance it predicts
+    #: held out (NaN when no model was fitted).
+    loo_r2: float = float("nan")
 
     def gradient(self, u: FloatArray) -> FloatArray:
         """``∂g_j/∂u_j`` at the rows of ``u`` (k, n): the additive slopes there."""
@@ -281,7 +284,7 @@ def additive_slopes(
     press, K, lam_rel, coef = best
     r2 = 1.0 - press**2 / max(float(np.var(y)), 1e-300)
     used = press < plane_rms and r2 >= _MIN_R2
-    fit = AdditiveFit(K, lam_rel, press, plane_rms, used, coef if used else None, m)
+    fit = AdditiveFit(K, lam_rel, press, plane_rms, used, coef if used else None, m, r2)
     logger.debug("additive slope model: %s", fit)
     if not used:
         return None, fit

@@ -64,7 +64,8 @@ def test_bench_learner_help_names_every_method(capsys: pytest.CaptureFixture[str
 
     with pytest.raises(SystemExit):
         main(["bench", "learner", "--help"])
-    text = " ".join(capsys.readouterr().out.split())
+    # argparse wraps the help at hyphens ("local-" / "full"): joined back here.
+    text = " ".join(capsys.readouterr().out.split()).replace("- ", "-")
     for name in METHODS:
         assert name in text
 

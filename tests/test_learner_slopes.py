@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from learner import LocalModelLearner
+from learner import LearnerError, LocalModelLearner
 from learner.benchmark import initial_set
 from learner.diagnostics import diagnose_first_moves, true_slopes
 from learner.functions import schwefel, sum_of_sines
@@ -146,3 +146,41 @@ def test_additive_refit_keeps_the_librarys_model_until_the_data_grow() -> None:
     np.testing.assert_allclose(ms.slope, full.slope, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(ms.weights, full.weights, rtol=1e-5, atol=1e-8)
     np.testing.assert_allclose(ms.linear_weights, full.linear_weights, rtol=1e-5, atol=1e-8)
+
+
+def test_curve_moves_follow_the_additive_curve_only_where_it_predicts_well() -> None:
+    # At 200 Schwefel samples the additive model predicts held out with R² >= 0.9: the
+    # "auto" learner's moves go to where its curve meets the target, so an unsaturated
+    # move's predicted score is the target and the model's own prediction there agrees.
+    X, y = initial_set(200, 0, 5, "schwefel")
+    target = float(np.sort(y)[100] + 0.02)
+    auto = LocalModelLearner(BOUNDS5, e_max=0.005)
+    ms = auto.models(X, y)
+    assert ms.additive is not None
+    assert ms.additive.used
+    assert ms.additive.loo_r2 >= auto.curve_min_r2
+    c = auto.candidates(ms, target)
+    assert c.curve is not None
+    assert c.curve.any()
+    i, j = map(int, np.argwhere(c.curve & c.valid)[0])
+    u = ms.U[i].copy()
+    u[j] += c.full_u[i, j]
+    curve = ms.additive.curves(u[None])[0] - ms.additive.curves(ms.U[i][None])[0]
+    assert float(curve.sum()) == pytest.approx(target - y[i], abs=1e-3)
+    # Demanding more held-out R² than the model has switches curve moves off (tangents,
+    # as "never"), and "always" does not ask.
+    strict = LocalModelLearner(BOUNDS5, e_max=0.005, curve_min_r2=ms.additive.loo_r2 + 1e-6)
+    never = LocalModelLearner(BOUNDS5, e_max=0.005, curve_moves="never")
+    assert strict.candidates(strict.models(X, y), target).curve is None
+    np.testing.assert_array_equal(strict.propose(X, y, target), never.propose(X, y, target))
+    always = LocalModelLearner(BOUNDS5, e_max=0.005, curve_moves="always",
+                               curve_min_r2=ms.additive.loo_r2 + 1e-6)
+    assert always.candidates(always.models(X, y), target).curve is not None
+
+
+@pytest.mark.parametrize(("kwargs", "match"), [
+    ({"curve_moves": True}, "curve_moves"), ({"curve_min_r2": float("nan")}, "curve_min_r2"),
+    ({"curve_min_r2": 1.5}, "curve_min_r2")])
+def test_curve_move_options_are_validated(kwargs: dict[str, object], match: str) -> None:
+    with pytest.raises(LearnerError, match=match):
+        LocalModelLearner(BOUNDS5, **kwargs)  # type: ignore[arg-type]

@@ -67,7 +67,7 @@ def register(subparsers: Any) -> None:
         description=DESCRIPTION,
     )
     p.add_argument("--sizes", type=_int_list, default=list(DEFAULT_SIZES),
-                   help="initial-set sizes (default %s)" % ",".join(map(str, DEFAULT_SIZES)))
+                   help=f"initial-set sizes (default {','.join(map(str, DEFAULT_SIZES))})")
     p.add_argument("--targets", type=int, default=51, help="targets per initial set (default 51)")
     p.add_argument("--tol", type=float, default=0.005, help="success tolerance (default 0.005)")
     p.add_argument("--seeds", type=int, default=3, help="initial sets per size (default 3)")
