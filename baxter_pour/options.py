@@ -329,6 +329,14 @@ class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
             return text
         return f"{text} (default: {format_default(default)})".lstrip()
 
+    def _split_lines(self, text: str, width: int) -> list[str]:
+        # Never at a hyphen: method names (``gpr-mean``) and flags stay whole, so a
+        # default or a name can be searched for in the help as it is typed.
+        import textwrap
+
+        return textwrap.wrap(self._whitespace_matcher.sub(" ", text).strip(), width,
+                             break_on_hyphens=False)
+
     def _fill_text(self, text: str, width: int, indent: str) -> str:
         out = []
         for para in text.strip("\n").split("\n\n"):

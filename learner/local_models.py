@@ -419,10 +419,13 @@ def _split_solution(sol: Any, blocks: list[tuple[FloatArray, FloatArray]],
             # Rare stalls when the optimum spans many orders of magnitude (a sample almost
             # on top of its base with a real error): solve again scaled, safeguards on.
             return list(fallback())
+        # Both solves failed (a constraint needing w ~ 1e13 beside ordinary ones, found by
+        # the property test): active-set steps from a feasible point, exact where KKT holds.
         n_con = sum(D.shape[0] + D.shape[1] for D, _ in blocks)
-        raise DegenerateSamplesError(
-            f"divergence QP ({len(blocks)} blocks, {n_con} constraints) not solved: {sol.status}"
-        )
+        logger.warning("divergence QP (%d blocks, %d constraints) not solved (%s): "
+                       "active-set steps from a feasible point instead", len(blocks), n_con,
+                       sol.status)
+        return [_feasible_polish(D, e, n_con, sol.status) for D, e in blocks]
     v = np.maximum(np.asarray(sol.x), 0.0)
     out, o = [], 0
     for sc in scales:
@@ -473,6 +476,21 @@ def _batch_qp_scaled(blocks: list[tuple[FloatArray, FloatArray]]) -> list[FloatA
 _INITIAL_ACTIVE = 2
 #: Feasibility slack accepted from the interior-point solver before rescaling.
 _FEAS_RTOL = 1e-6
+
+
+def _feasible_polish(D: FloatArray, e: FloatArray, n_con: int, status: object) -> FloatArray:
+    """``min ||w||² s.t. D w >= e, w >= 0`` without the solver: from the feasible point
+    ``w_j = max_k e_k / D_kj`` (each variable alone meets every constraint it enters), the
+    active-set steps of :func:`_polish` (exact where they verify KKT, else that feasible
+    point). Raises when a constraint with a positive error has no positive feature."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratios = np.where(D > 0, e[:, None] / D, 0.0)
+    w0 = ratios.max(axis=0, initial=0.0)
+    if not np.all(D @ w0 >= e * (1.0 - 1e-12)):
+        raise DegenerateSamplesError(
+            f"divergence QP ({n_con} constraints) not solved ({status}) and infeasible: "
+            "a plane error with no offset to bound it")
+    return _polish(D, e, w0)
 
 
 def _polish(D: FloatArray, e: FloatArray, w: FloatArray) -> FloatArray:

@@ -105,6 +105,9 @@ def _feasible_perturbations(D: np.ndarray, e: np.ndarray, w: np.ndarray, rng: np
 
 @settings(max_examples=30, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), M=st.integers(1, 40), p=st.integers(1, 10))
+# Found by this test: a constraint needing w ~ 2e13 beside an ordinary one; both clarabel
+# solves fail (PrimalInfeasible), the active-set fallback is exact.
+@example(seed=704664, M=10, p=1)
 def test_divergence_qp_is_feasible_and_optimal(seed: int, M: int, p: int) -> None:
     rng = np.random.default_rng(seed)
     D = rng.uniform(0, 1, (M, p)) ** 2
