@@ -218,10 +218,9 @@ RUNS: dict[str, Run] = {
         ("--repeats", "1", "--out", "{tmp}/bench"), _SHORT, r"wrote .*trial.json"),
     "baxter-pour bench scale --out docs/benchmarks": Run(
         ("--quick", "--out", "{tmp}/bench"), _SHORT, r"wrote .*scale.json"),
-    "baxter-pour bench learner --sizes 25,50,100 --seeds 1 --targets 51 --methods local,gpr "
-    "--speed-sizes 100,1000 --speed-targets 4 --jobs 1 --out docs/benchmarks": Run(
-        ("--sizes", "25", "--targets", "3", "--methods", "local", "--no-speed",
-         "--out", "{tmp}/bench"), _SHORT, r"wrote .*learner.json"),
+    "baxter-pour bench learner --diagnose --jobs 2 --out docs/benchmarks": Run(
+        ("--sizes", "25", "--targets", "3", "--seeds", "1", "--methods", "local", "--no-speed",
+         "--diagnose", "--jobs", "1", "--out", "{tmp}/bench"), _SHORT, r"wrote .*learner.json"),
     "baxter-pour bench batch --seeds 3 --out docs/benchmarks": Run(
         ("--sizes", "20", "--targets", "3", "--batch", "1,2", "--seeds", "1",
          "--out", "{tmp}/bench"), _SHORT, r"wrote .*batch.json"),
