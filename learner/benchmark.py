@@ -79,9 +79,11 @@ METHODS: dict[str, Callable[[FloatArray, float, int], Learner]] = {
         annulus_factor=2.0,
         options=ModelOptions(slope="plane"),  # eq. (3): the paper's plane
     ),
-    # The issue-15 learner (selection "bound_plus_miss"), the baseline of issue 16's moves.
+    # The issue-15 learner (plane slopes, selection "bound_plus_miss", tangent moves), the
+    # baseline of issue 16's moves.
     "local-bpm": lambda bounds, tol, seed: LocalModelLearner(
-        bounds, e_max=tol, selection="bound_plus_miss"),
+        bounds, e_max=tol, selection="bound_plus_miss", curve_moves="never",
+        options=ModelOptions(slope="plane")),
     "local-full": lambda bounds, tol, seed: LocalModelLearner(bounds, e_max=tol, incremental=False),
     # Noise-aware (issue 15): told the benchmark's noise when it has one (run_cell), as a
     # campaign is told its cell's calibrated spread; noise-free it is the plain learner.
