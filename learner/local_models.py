@@ -1055,14 +1055,7 @@ class ModelSet:
             return self._extended_global(X_new, U_new, y_new)
         X, U, y = self.X, self.U, self.y
         n = U.shape[1]
-        arrs: dict[str, NDArray[Any]] = {
-            "slope": self.slope, "slope_se": self.slope_se, "weights": self.weights,
-            "linear_weights": self.linear_weights, "radius": self.radius,
-            "examined_radius": self.examined_radius, "annulus_radius": self.annulus_radius,
-            "examined_all": self.examined_all, "fallback": self.fallback,
-            "plane_slope": self._plane_slope, "plane_slope_se": self._plane_slope_se,
-            "slope_radius": self._slope_radius,
-        }
+        arrs = self._per_model_arrays()
         neighbours = list(self.neighbours)
         lines = dict(self.lines)
         stats = BuildStats()
@@ -1138,6 +1131,17 @@ class ModelSet:
     def _plane_slope_se(self) -> FloatArray:
         return self.slope_se if self.plane_slope_se is None else self.plane_slope_se
 
+    def _per_model_arrays(self) -> dict[str, NDArray[Any]]:
+        """The per-model arrays an extension grows and rewrites, by field name."""
+        return {
+            "slope": self.slope, "slope_se": self.slope_se, "weights": self.weights,
+            "linear_weights": self.linear_weights, "radius": self.radius,
+            "examined_radius": self.examined_radius, "annulus_radius": self.annulus_radius,
+            "examined_all": self.examined_all, "fallback": self.fallback,
+            "plane_slope": self._plane_slope, "plane_slope_se": self._plane_slope_se,
+            "slope_radius": self._slope_radius,
+        }
+
     @property
     def _slope_radius(self) -> FloatArray:
         return self.radius if self.slope_radius is None else self.slope_radius
@@ -1151,14 +1155,7 @@ class ModelSet:
         opts = self.options
         X, U, y = self.X, self.U, self.y
         n = U.shape[1]
-        arrs: dict[str, NDArray[Any]] = {
-            "slope": self.slope, "slope_se": self.slope_se, "weights": self.weights,
-            "linear_weights": self.linear_weights, "radius": self.radius,
-            "examined_radius": self.examined_radius, "annulus_radius": self.annulus_radius,
-            "examined_all": self.examined_all, "fallback": self.fallback,
-            "plane_slope": self._plane_slope, "plane_slope_se": self._plane_slope_se,
-            "slope_radius": self._slope_radius,
-        }
+        arrs = self._per_model_arrays()
         neighbours = list(self.neighbours)
         lines = dict(self.lines)
         stats = BuildStats()
