@@ -314,7 +314,11 @@ class _Env:
         """Start the cell and return its output up to its serving line."""
         expect = re.compile(RUNS[command].expect)
         log = (self.tmp / "cell.stderr").open("w")
-        self.cell = self.popen(command, self.tmp, stdout=subprocess.PIPE, stderr=log)
+        # Ctrl-C must reach it: a runner started as a background job (``cmd &`` in a
+        # script) ignores SIGINT, and a child inherits that (Python then installs no
+        # KeyboardInterrupt handler), so the cell's own default is restored.
+        self.cell = self.popen(command, self.tmp, stdout=subprocess.PIPE, stderr=log,
+                               preexec_fn=_default_sigint)
         log.close()
         assert self.cell.stdout is not None
         fd, seen = self.cell.stdout.fileno(), ""
@@ -342,6 +346,10 @@ class _Env:
                 self.cell.kill()
                 out, _ = self.cell.communicate()
             self.cell_out.append(out)
+
+
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 @pytest.fixture(scope="module")
