@@ -6,7 +6,7 @@ import logging
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Protocol, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -61,6 +61,17 @@ class SearchResult:
     error: str | None = None
 
 
+_R = TypeVar("_R", bound="SearchResult")
+
+
+def _finish(result: _R, success: bool, hit: int | None) -> _R:
+    """``result`` closed: its hit (or, without one, the sample nearest the target)."""
+    k = int(np.argmin(np.abs(result.Y - result.target))) if hit is None else hit
+    result.success = success
+    result.x, result.y = result.X[k].copy(), float(result.Y[k])
+    return result
+
+
 def search(
     f: Callable[[FloatArray], float],
     X0: ArrayLike,
@@ -93,10 +104,7 @@ def search(
     result = SearchResult(0, False, X[0] if len(X) else np.zeros(0), np.nan, X, Y, target, tol)
 
     def finish(success: bool, hit: int | None = None) -> SearchResult:
-        k = int(np.argmin(np.abs(result.Y - target))) if hit is None else hit
-        result.success = success
-        result.x, result.y = result.X[k].copy(), float(result.Y[k])
-        return result
+        return _finish(result, success, hit)
 
     if not new_only and Y.size and np.min(np.abs(Y - target)) <= tol:
         logger.info("search: a sample already lies within %g of target %g", tol, target)
@@ -231,10 +239,7 @@ def search_batch(
                                target, tol, k=int(k), liar=use_liar)
 
     def finish(success: bool, hit: int | None = None) -> BatchSearchResult:
-        i = int(np.argmin(np.abs(result.Y - target))) if hit is None else hit
-        result.success = success
-        result.x, result.y = result.X[i].copy(), float(result.Y[i])
-        return result
+        return _finish(result, success, hit)
 
     if not new_only and Y.size and np.min(np.abs(Y - target)) <= tol:
         logger.info("search_batch: a sample already lies within %g of target %g", tol, target)
