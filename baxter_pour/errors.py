@@ -21,6 +21,7 @@ __all__ = [
     "CellUnreachable",
     "CommandError",
     "ExitCode",
+    "RecordingError",
     "StoreError",
     "TrialError",
 ]
@@ -57,6 +58,10 @@ class CellError(TrialError):
 
 class StoreError(BaxterPourError):
     """The trial store cannot be opened or written (path, schema, a row's state)."""
+
+
+class RecordingError(BaxterPourError):
+    """A trial recording that cannot be configured, written or read (path, size, format)."""
 
 
 class CampaignError(BaxterPourError):

@@ -36,6 +36,13 @@ The executor talks to an :class:`~drivers.arm.interface.ArmInterface`, a
 with the simulated cell's clock (:mod:`baxter_pour.cell`) each ``sleep_until`` steps the
 physics, so a simulated trial runs as fast as the simulation. All times below are on the
 clock's time line (s) unless named ``_ns`` (wall-clock ``time.time_ns()``).
+
+Observed (``run(params, observer=...)``, a :class:`~baxter_pour.recording.observer.
+TrialObserver`, e.g. a recorder): the plan, every streamed set point and the arm state read
+with it (the pour's and a retreat's), and the trial's events (start, tare, stream start and
+end, abort or failure with the reason, retreat, settled, weighed, result), stamped on the
+cell's time line (``clock.stamp_ns``), then the outcome. An observer that raises is logged
+and dropped (:class:`~baxter_pour.recording.observer.Observers`): never a trial's failure.
 """
 
 from __future__ import annotations
@@ -49,9 +56,11 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any, Protocol
 
+import msgspec
 import numpy as np
 
 from baxter_pour.errors import TrialError
+from baxter_pour.recording.observer import Observers, TrialObserver
 from drivers.arm.interface import ArmInterface
 from drivers.arm.stream import StreamAborted, StreamProgress, stream_joint_trajectory
 from drivers.clock import Clock, WallClock
@@ -71,7 +80,7 @@ from trajectories.cell import CellGeometry
 from trajectories.errors import PlanningError
 from trajectories.plan import PourPlan, plan_pour
 from trajectories.robot import ArmModel, load_arm
-from trajectories.tilt import TiltParams
+from trajectories.tilt import TILT_PARAM_NAMES, TiltParams
 from trajectories.weigh import payload_change
 
 __all__ = [
@@ -300,6 +309,8 @@ class TrialExecutor:
         self._arm_model: ArmModel | None = None
         self._tare_seq = -1
         """The tare identity of this trial's own tare (-1: not tared yet)."""
+        self._obs: Observers | None = None
+        """The running trial's observers (None: not observed)."""
 
     # ------------------------------------------------------------------ checks
     def _scale_reading(self, last_seq: int, last_new_t: float, status: TrialStatus,
@@ -368,8 +379,50 @@ class TrialExecutor:
                 math.remainder(self.turntable_phase(t_start_s), 2 * math.pi)))
         return plan_pour(params, cell, rate_hz=self.config.rate_hz)
 
-    def run(self, tilt: Any) -> TrialOutcome:
-        """Execute one pour of ``tilt`` (TiltParams or 5 numbers in the learner's order)."""
+    def _event(self, name: str, message: str, level: str = "info",
+               t_s: float | None = None) -> None:
+        """An event to the observers (if any), at clock time ``t_s`` (default: now)."""
+        obs = self._obs
+        if obs is not None:
+            clock = self.clock
+            obs.event(clock.stamp_ns(clock.now_s() if t_s is None else t_s), name, message,
+                      level)
+
+    def _after_send(self, names: tuple[str, ...] | list[str], q: list[list[float]],
+                    qd: list[list[float]], on_step: Callable[[int, JointState], None] | None
+                    ) -> Callable[[int, JointState], None] | None:
+        """The stream loop's ``after_send``: ``on_step``, and with observers the set point
+        and the state read with it (stamped on the cell's time line: a simulated arm's own
+        stamps are sim time from the sim's start)."""
+        obs = self._obs
+        if obs is None:
+            return on_step
+        clock = self.clock
+        now_s, stamp = clock.now_s, clock.stamp_ns
+        restamp = bool(getattr(clock, "simulated", False))
+        replace = msgspec.structs.replace
+        command, joint_state = obs.command, obs.joint_state
+
+        def after_send(k: int, st: JointState) -> None:
+            t_ns = stamp(now_s())
+            command(t_ns, names, q[k], qd[k])
+            joint_state(replace(st, stamp_ns=t_ns) if restamp else st)
+            if on_step is not None:
+                on_step(k, st)
+
+        return after_send
+
+    def run(self, tilt: Any, observer: TrialObserver | None = None) -> TrialOutcome:
+        """Execute one pour of ``tilt`` (TiltParams or 5 numbers in the learner's order),
+        told to ``observer`` as it goes (see the module doc)."""
+        self._obs = (None if observer is None else observer
+                     if isinstance(observer, Observers) else Observers(observer))
+        try:
+            return self._run(tilt)
+        finally:
+            self._obs = None
+
+    def _run(self, tilt: Any) -> TrialOutcome:
         cfg = self.config
         started_ns = time.time_ns()
         w0 = time.perf_counter()
@@ -384,7 +437,7 @@ class TrialExecutor:
             timings["total"] = time.perf_counter() - w0
             if status is not TrialStatus.OK:
                 logger.warning("trial %s: %s", status.value, reason)
-            return TrialOutcome(
+            out = TrialOutcome(
                 status=status, reason=reason, params=raw, measured_g=grams,
                 scale_state=state["scale_state"], tracking_error_rad=state["err"],
                 plan_digest=state["digest"], plan_duration_s=state["duration"],
@@ -393,7 +446,16 @@ class TrialExecutor:
                 deviations=state["deviations"], bottle_left_g=state["bottle"][0],
                 bottle_left_se_g=state["bottle"][1],
             )
+            if self._obs is not None:
+                self._event("result", f"{status.value}: " + (
+                    f"measured {grams:.1f} g" if grams is not None else reason),
+                    "info" if status is TrialStatus.OK else "warning")
+                self._obs.finish(out)
+            return out
 
+        self._event("trial_start", "trial of tilt ("
+                    + ", ".join(f"{n} = {v:g}" for n, v in zip(TILT_PARAM_NAMES, raw,
+                                                                 strict=False)) + ")")
         try:
             try:
                 params = tilt if isinstance(tilt, TiltParams) else TiltParams.from_array(raw)
@@ -411,6 +473,8 @@ class TrialExecutor:
             self._tare_seq = reading.tare_seq
             state["scale_state"] = reading.state
             timings["tare"] = time.perf_counter() - t
+            self._event("tare", f"tared: {reading.grams:.2f} g ({reading.state}), tare "
+                        f"identity {reading.tare_seq}")
             at_rest_before = self.rest_state("before") if self.weigh_bottle else None
             t = time.perf_counter()
             lead = 0.0 if self.simulated else cfg.start_lead_s
@@ -431,8 +495,14 @@ class TrialExecutor:
             if not self.simulated and self.clock.now_s() > t_start:
                 t_start = self.clock.now_s() + lead  # planning overran: start late, say so
             t = time.perf_counter()
+            if self._obs is not None:
+                self._obs.plan(plan, self.clock.stamp_ns(t_start))
+                self._event("stream_start", f"streaming {plan.t.shape[0]} samples of "
+                            f"{plan.duration_s:.2f} s at {cfg.rate_hz:g} Hz (plan "
+                            f"{state['digest'][:12]})", t_s=t_start)
             state["moving"] = True
             self._stream(plan, t_start, state)
+            self._event("stream_end", f"streamed {state['k']} samples")
             # The plan ended at home at rest: hold there on purpose (the scale settles and
             # the arm weighs the bottle with no command coming; the watchdog's 0.2 s
             # silence would hold it too, but as a fault).
@@ -442,17 +512,25 @@ class TrialExecutor:
             grams, st = self._settle()
             state["scale_state"] = st
             timings["settle"] = time.perf_counter() - t
+            self._event("settled", f"settled: {grams:.2f} g ({st})")
             if self.weigh_bottle:
                 t = time.perf_counter()
                 state["bottle"] = self.weigh(at_rest_before, grams)
                 timings["weigh"] = time.perf_counter() - t
+                left, se = state["bottle"]
+                self._event("weighed", "bottle not weighed" if left is None else
+                            f"bottle weighed: {left:.1f} ± {se:.1f} g left")
             return outcome(TrialStatus.OK, "", grams)
         except _Abort as abort:
             reason = abort.reason
+            self._event("abort" if abort.status is TrialStatus.ABORTED else "failed",
+                        reason, "warning")
             if state["moving"]:
                 t = time.perf_counter()
-                reason += self.retreat()
+                done = self.retreat()
+                reason += done
                 timings["retreat"] = time.perf_counter() - t
+                self._event("retreat", done.removeprefix("; "), "warning")
             return outcome(abort.status, reason, None)
         except BaseException:
             if state["moving"]:
@@ -624,7 +702,9 @@ class TrialExecutor:
             self.arm, self.clock, move.t_s, move.q_rad, move.qd_rad_s,
             t_start_s=self.clock.now_s(), period_s=1.0 / cfg.rate_hz,
             tracking_error_max_rad=cfg.tracking_error_max_rad,
-            arm_state_timeout_s=cfg.arm_state_timeout_s)
+            arm_state_timeout_s=cfg.arm_state_timeout_s,
+            after_send=self._after_send(list(self.arm.joint_names), move.q_rad,
+                                        move.qd_rad_s, None))
         return f"{what} to home (bottle upright) in {move.duration_s:.2f} s"
 
     def _stream(self, plan: PourPlan, t_start: float, state: dict[str, Any]) -> None:
@@ -648,12 +728,13 @@ class TrialExecutor:
         try:
             # Plain lists: the per-sample work is a handful of scalar checks, cheaper on
             # Python floats than on numpy rows.
+            q, qd = plan.q.tolist(), plan.qd.tolist()
             stream_joint_trajectory(
-                self.arm, self.clock, (plan.t - plan.t[0]).tolist(), plan.q.tolist(),
-                plan.qd.tolist(), t_start_s=t_start, period_s=1.0 / cfg.rate_hz,
+                self.arm, self.clock, (plan.t - plan.t[0]).tolist(), q, qd,
+                t_start_s=t_start, period_s=1.0 / cfg.rate_hz,
                 tracking_error_max_rad=cfg.tracking_error_max_rad,
                 arm_state_timeout_s=cfg.arm_state_timeout_s, before_send=watch_scale,
-                after_send=self.on_step, progress=progress)
+                after_send=self._after_send(names, q, qd, self.on_step), progress=progress)
         except StreamAborted as exc:
             raise _Abort(TrialStatus.ABORTED, str(exc)) from exc
         finally:

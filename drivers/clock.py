@@ -27,14 +27,25 @@ class Clock(Protocol):
         """Return once :meth:`now_s` has reached ``t_s`` (at once if it has)."""
         ...
 
+    def stamp_ns(self, t_s: float) -> int:
+        """Clock time ``t_s`` as a stamp on the cell's time line: ns since the Unix epoch
+        (what the cell's messages carry in ``stamp_ns`` and recordings log)."""
+        ...
+
 
 class WallClock:
-    """``time.monotonic()``; :meth:`sleep_until` waits (interruptible by :meth:`cancel`)."""
+    """``time.monotonic()``; :meth:`sleep_until` waits (interruptible by :meth:`cancel`);
+    :meth:`stamp_ns` places a monotonic time on the wall clock (``time.time_ns()``, the
+    offset between the two taken once, at construction)."""
 
     simulated = False
 
     def __init__(self) -> None:
         self._cancel = threading.Event()
+        self._epoch_offset_ns = time.time_ns() - time.monotonic_ns()
+
+    def stamp_ns(self, t_s: float) -> int:
+        return self._epoch_offset_ns + round(t_s * 1e9)
 
     def now_s(self) -> float:
         return time.monotonic()

@@ -92,6 +92,10 @@ class SimClock:
     def sleep_until(self, t_s: float) -> None:
         self._arm.advance_to(t_s)
 
+    def stamp_ns(self, t_s: float) -> int:
+        """Sim time as ns (the arm's own ``stamp_ns`` in SIM_TIME: ns of sim time)."""
+        return round(t_s * 1e9)
+
 
 class SimArm(ArmInterface):
     """Baxter's left arm in the MuJoCo cell. Positions in rad, velocities in rad/s.

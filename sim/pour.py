@@ -396,6 +396,11 @@ class PourSim:
             scale=p.scale.reading,
         )
 
+    def turntable_angle_rad(self) -> float:
+        """The turntable's angle now (rad, unwrapped), cheaply (no snapshot of the cell)."""
+        p = self._need()
+        return float(p.data.qpos[p.cm.turntable_qpos])
+
     def arm_state(self) -> tuple[float, list[float], list[float], list[float], bool]:
         """The arm's part of :meth:`state` only, cheaply (no liquid bookkeeping): sim time
         (s), joint positions (rad), velocities (rad/s), actuator efforts (N·m), holding."""

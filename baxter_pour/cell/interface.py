@@ -8,6 +8,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any, Self
 
 from baxter_pour.errors import CellError
+from baxter_pour.recording.observer import TrialObserver
 from baxter_pour.trial import TrialOutcome
 from trajectories.cell import CellGeometry
 from trajectories.tilt import TiltParams
@@ -60,10 +61,14 @@ class Cell(abc.ABC):
     def close(self) -> None: ...
 
     @abc.abstractmethod
-    def run_trial(self, tilt: Tilt, *, seed: int | None = None) -> TrialOutcome:
+    def run_trial(self, tilt: Tilt, *, seed: int | None = None,
+                  observer: TrialObserver | None = None) -> TrialOutcome:
         """Pour ``tilt``. ``seed``: the seed of a simulated cell's random draws for this
         trial (noise streams shared between pours); a real cell has none and ignores it
-        (saying so in its log)."""
+        (saying so in its log). ``observer``: told the trial as it runs (the executor's
+        plan, set points, arm states and events, :meth:`baxter_pour.trial.TrialExecutor.
+        run`; the cell's scale readings and turntable states during the trial), e.g. a
+        :class:`~baxter_pour.recording.writer.TrialRecorder`."""
 
     def after_trial(self) -> None:
         """Called by the controller after a result was sent (e.g. reset a simulated cell)."""

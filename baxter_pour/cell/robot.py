@@ -18,6 +18,7 @@ from baxter_pour.cell.interface import Cell, Tilt, log_outcome
 from baxter_pour.cell.operator import OperatorDesk
 from baxter_pour.cell.scale_reader import DriverScaleReader
 from baxter_pour.errors import CellError, TrialError
+from baxter_pour.recording.observer import Observers, TrialObserver
 from baxter_pour.trial import ExecutorConfig, TrialExecutor, TrialOutcome, TurntablePhase
 from drivers.arm.guarded import IN_PROCESS_WATCHDOG, GuardedArm
 from drivers.arm.watchdog import WatchdogConfig
@@ -389,9 +390,13 @@ class RobotCell(Cell):
                              turntable_phase=self.turntable_phase, on_step=self.on_step,
                              weigh_bottle=True)  # Baxter's efforts carry the payload
 
-    def run_trial(self, tilt: Tilt, *, seed: int | None = None) -> TrialOutcome:
+    def run_trial(self, tilt: Tilt, *, seed: int | None = None,
+                  observer: TrialObserver | None = None) -> TrialOutcome:
         """One pour on the robot. ``seed`` (a simulated cell's noise seed) means nothing
-        to a real cell: ignored, said once in the log."""
+        to a real cell: ignored, said once in the log. ``observer``: told the trial
+        (:meth:`Cell.run_trial`): the executor's calls, and every scale reading and
+        turntable state the cell receives while the executor runs (on their receiving
+        threads)."""
         if seed is not None and not self._seed_ignored:
             self._seed_ignored = True
             log.info("robot cell %s: ignoring the trial's noise seed %r (a real cell's "
@@ -421,8 +426,17 @@ class RobotCell(Cell):
             ex = self._executor()
             self.trials_run += 1
             # Only this trial's own tare reaches the scale while it runs.
+            obs = None if observer is None else (
+                observer if isinstance(observer, Observers) else Observers(observer))
             with self.reader.trial_running(f"a trial of robot cell {self.name}"):
-                outcome = log_outcome(self.name, ex.run(tilt))
+                if obs is not None:
+                    self.reader.observer = obs
+                    self.turntable.on_state = obs.turntable
+                try:
+                    outcome = log_outcome(self.name, ex.run(tilt, observer=obs))
+                finally:
+                    self.reader.observer = None
+                    self.turntable.on_state = None
             # Whatever happened, the next pour starts from home with a full bottle and an
             # empty cup; until then the cell is busy preparing it.
             self._pending = (f"after trial {self.trials_run} ({outcome.status.value}"

@@ -8,6 +8,7 @@ import threading
 from collections.abc import Callable
 from contextlib import AbstractContextManager
 
+from baxter_pour.recording.observer import TrialObserver
 from drivers.clock import Clock, WallClock
 from drivers.errors import ScaleError
 from drivers.link.messages import WeightReading
@@ -23,13 +24,16 @@ class DriverScaleReader:
     """The latest reading of a :class:`ScaleDriver` (fed by the driver's receive thread
     through :meth:`on_reading`) and a tare that lets a simulated clock run while the driver
     waits for the transmitter's confirmation. ``node``: the driver's
-    :class:`~drivers.scale.node.ScaleNode` when the scale is served on the link."""
+    :class:`~drivers.scale.node.ScaleNode` when the scale is served on the link.
+    ``observer``: while a trial runs, its observer, told every reading (on the thread
+    that delivers it)."""
 
     def __init__(self) -> None:
         self._cond = threading.Condition()
         self._latest: WeightReading | None = None
         self.driver: ScaleDriver | None = None
         self.node: ScaleNode | None = None
+        self.observer: TrialObserver | None = None
 
     def trial_running(self, what: str) -> AbstractContextManager[None]:
         """Around a trial: the link's tare requests are refused while it runs (only the
@@ -41,6 +45,9 @@ class DriverScaleReader:
         with self._cond:
             self._latest = reading
             self._cond.notify_all()
+        obs = self.observer
+        if obs is not None:
+            obs.scale(reading)
 
     def latest(self) -> WeightReading | None:
         with self._cond:

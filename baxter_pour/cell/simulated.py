@@ -51,6 +51,7 @@ import zenoh
 from baxter_pour.cell.interface import Cell, Tilt, check_seed, log_outcome
 from baxter_pour.cell.scale_reader import DriverScaleReader
 from baxter_pour.errors import CellError
+from baxter_pour.recording.observer import Observers, TrialObserver
 from baxter_pour.trial import ExecutorConfig, TrialExecutor, TrialOutcome
 from drivers import resources
 from drivers.arm.guarded import IN_PROCESS_WATCHDOG, GuardedArm
@@ -159,9 +160,26 @@ class _SyncedSimClock:
 
     def sleep_until(self, t_s: float) -> None:
         cell = self._cell
+        if cell._observer is not None:
+            # An observed trial: at most 1 / SIM_STREAM_RATE_HZ of sim time per step, so
+            # the observer gets the turntable at that rate and every scale reading stamped
+            # within a step of its frame, however long the executor sleeps (a settle poll,
+            # a weighing window). The physics takes the same steps either way (whole
+            # timesteps; the pauses only decide where the scale is polled).
+            step = 1.0 / SIM_STREAM_RATE_HZ
+            t = cell.arm.sim_time_s() + step
+            while t < t_s:
+                cell.arm.advance_to(t)
+                cell.sync_scale()
+                cell.publish_due_states()
+                t += step
         cell.arm.advance_to(t_s)
         cell.sync_scale()
         cell.publish_due_states()
+
+    def stamp_ns(self, t_s: float) -> int:
+        """Sim time ``t_s`` on the cell's time line (:class:`_TimeLine`)."""
+        return self._cell._time.stamp_ns(t_s)
 
 
 class _SimTable(TurntableSource):
@@ -269,6 +287,11 @@ class SimCell(Cell):
         self.table = _SimTable(self)
         #: Sim time of the next arm/turntable state, s (restarts with the sim's clock).
         self._next_state_s = 0.0
+        #: The running trial's observers (None between trials) and the sim time of the
+        #: next turntable state they are told, s.
+        self._observer: Observers | None = None
+        self._next_observed_s = 0.0
+        self._observed_seq = 0
 
     @property
     def arm(self) -> SimArm:
@@ -426,7 +449,19 @@ class SimCell(Cell):
     def publish_due_states(self) -> None:
         """The arm's and turntable's states, if ``1 / stream_rate_hz`` of sim time passed
         since the last ones (called by the clock after every step: between trials and
-        during them)."""
+        during them); during an observed trial, the turntable's state to its observer
+        every ``1 / SIM_STREAM_RATE_HZ`` of sim time (with or without a session)."""
+        obs = self._observer
+        if obs is not None:
+            t = self.arm.sim_time_s()
+            if t >= self._next_observed_s:
+                self._next_observed_s = max(self._next_observed_s + 1.0 / SIM_STREAM_RATE_HZ,
+                                            t)
+                self._observed_seq += 1
+                obs.turntable(TurntableState(
+                    seq=self._observed_seq, stamp_ns=self._time.stamp_ns(t),
+                    angle_rad=wrap_rad(self.sim.turntable_angle_rad()),
+                    speed_rad_s=self.geometry.turntable_speed_rad_s))
         if not self._publishers or self.stream_rate_hz is None:
             return
         t = self.arm.sim_time_s()
@@ -557,14 +592,18 @@ class SimCell(Cell):
                              # liquid (sim.config.ArmConfig): the efforts carry the rest.
                              weigh_bottle=True)
 
-    def run_trial(self, tilt: Tilt, *, seed: int | None = None) -> TrialOutcome:
+    def run_trial(self, tilt: Tilt, *, seed: int | None = None,
+                  observer: TrialObserver | None = None) -> TrialOutcome:
         """One pour; a cell that has poured before is reset first (as a technician
         refills the bottle and empties the cup before the next pour), so that between
         trials the sim shows how the last one ended. ``seed``: the seed of this trial's
         random draws (fill, grasp, cup, phase, discharge, jet, scale noise; a non-negative
         int), so that two pours of the same seed meet the same noise; None: the next seed
         (:attr:`next_seed`). While it runs, the link's tare requests are refused
-        (:meth:`~drivers.scale.node.ScaleNode.trial_running`)."""
+        (:meth:`~drivers.scale.node.ScaleNode.trial_running`). ``observer``: told the
+        trial (:meth:`Cell.run_trial`), from the trial's start (after the reset) to its
+        outcome: the executor's calls, every scale reading, and the turntable's state every
+        ``1 / SIM_STREAM_RATE_HZ`` of sim time."""
         if seed is not None:
             check_seed(seed)
         with self._lock, self.reader.trial_running(
@@ -582,4 +621,13 @@ class SimCell(Cell):
             self.trials_run += 1
             self.last_seed = used
             self._dirty = True
-            return log_outcome(self.name, self.executor().run(tilt))
+            obs = None if observer is None else (
+                observer if isinstance(observer, Observers) else Observers(observer))
+            if obs is None:
+                return log_outcome(self.name, self.executor().run(tilt))
+            self._next_observed_s = self.arm.sim_time_s()
+            self.reader.observer = self._observer = obs
+            try:
+                return log_outcome(self.name, self.executor().run(tilt, observer=obs))
+            finally:
+                self.reader.observer = self._observer = None

@@ -27,7 +27,8 @@ class LinkTurntable(TurntableSource):
     (the publisher's wall clock, ns) is placed on ``clock`` (default ``time.monotonic``)
     with the offset between the two clocks at receipt. Stale when older than
     ``stale_after_s`` (a turntable node publishes only states it can vouch for, so a stale
-    or lost device shows here as an ageing state)."""
+    or lost device shows here as an ageing state). ``on_state``: if set, called with every
+    accepted state (on the subscriber's thread; must not block), e.g. a trial's observer."""
 
     def __init__(self, session: LinkSession, cell: str, *, stale_after_s: float,
                  clock: Callable[[], float] = time.monotonic,
@@ -41,6 +42,7 @@ class LinkTurntable(TurntableSource):
         self._latest: TurntableReading | None = None
         self._sub: zenoh.Subscriber | None = None
         self._new = threading.Condition()
+        self.on_state: Callable[[TurntableState], None] | None = None
 
     def connect(self) -> None:
         if self._sub is None:
@@ -63,6 +65,9 @@ class LinkTurntable(TurntableSource):
             self.received += 1
             self._latest = TurntableReading(st.seq, t_s, st.angle_rad, st.speed_rad_s)
             self._new.notify_all()
+        on_state = self.on_state
+        if on_state is not None:
+            on_state(st)
 
     def latest(self) -> TurntableReading | None:
         with self._new:
