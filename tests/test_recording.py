@@ -129,7 +129,7 @@ def test_every_channel_is_written_and_its_messages_fit_its_schema(tmp_path: Path
         for k, (_, msg) in enumerate(got.topic(topic)):
             _check(dict(c.schema), msg, f"{topic}[{k}]")
     assert got.count("/arm/left/command") == got.count("/arm/left/joint_states") == 100
-    assert got.count("/arm/left/status") == 100
+    assert got.count("/arm/left/status") == 1  # on change only: always tracking here
     assert got.count("/scale/weight") == got.count("/turntable/state") == 20
     (t_plan, plan), = got.topic("/plan")
     assert t_plan == _T0 + 1
@@ -283,7 +283,24 @@ def test_a_recording_of_a_sigkilled_writer_reads_what_was_flushed(tmp_path: Path
     with open(path, "rb") as f, pytest.raises((EndOfFile, struct.error)):  # noqa: PT012
         for r in StreamReader(f).records:
             n += isinstance(r, Message)
-    assert n == 2 * len(msgs)  # the joint states and the arm status of each
+    assert n == len(msgs) + 1  # the joint states and the first (only) arm status
+
+
+def test_the_fast_joint_states_json_is_the_message_dict() -> None:
+    import json
+
+    import numpy as np
+
+    from baxter_pour.recording.channels import joint_states_json, joint_states_message
+
+    q, qd, e = [0.1, -2.5e-7, 3.0], [1e20, 0.0, -0.25], [1.5, 2.0, -3.25]
+    names = ["a", 'b"quoted"', "c%d"]
+    for args in ((q, qd, None), (q, qd, e), (np.array(q), list(np.array(qd)), e)):
+        got = json.loads(joint_states_json(_T0 + 5, names, *args))
+        assert got == joint_states_message(_T0 + 5, names, [float(v) for v in args[0]],
+                                           [float(v) for v in args[1]], args[2])
+    nan = json.loads(joint_states_json(_T0, names, [math.nan, 0.0, 0.0], qd))
+    assert nan["joints"][0]["position"] is None  # as msgspec writes a NaN: null
 
 
 class _Broken:

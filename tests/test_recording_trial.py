@@ -59,7 +59,11 @@ def test_a_recorded_simulated_trial_has_every_channel_at_its_rate(
     n = out.samples_streamed
     assert n > 100
     assert len(msgs["/arm/left/command"]) == len(msgs["/arm/left/joint_states"]) == n
-    assert len(msgs["/arm/left/status"]) == n
+    statuses = msgs["/arm/left/status"]  # the first state's, then each change
+    assert statuses[0][0] == msgs["/arm/left/joint_states"][0][0]
+    pairs = [(m["status"], m["reason"]) for _, m in statuses]
+    assert all(a != b for a, b in itertools.pairwise(pairs))
+    assert pairs[-1][0] == "tracking"
     (_, plan), = msgs["/plan"]
     assert plan["digest"] == out.plan_digest
     assert len(plan["t_s"]) == n  # every sample of the plan streamed

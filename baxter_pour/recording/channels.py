@@ -15,7 +15,7 @@ topic                      schema                       what
                                                         start): digest, parameters, samples
 ``/arm/left/command``      ``foxglove.JointStates``     every streamed set point (rad, rad/s)
 ``/arm/left/joint_states`` ``foxglove.JointStates``     every arm state the stream loop read
-``/arm/left/status``       ``baxter_pour.ArmStatus``    the arm's status with each state
+``/arm/left/status``       ``baxter_pour.ArmStatus``    the arm's status: the first, then changes
 ``/scale/weight``          ``baxter_pour.WeightReading`` every scale reading (g, state flags)
 ``/turntable/state``       ``baxter_pour.TurntableState`` turntable angle (rad), speed (rad/s)
 ``/events``                ``foxglove.Log``             trial events (start, tare, abort, ...)
@@ -37,6 +37,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+import msgspec
+
 from drivers.link.messages import JointState, TurntableState, WeightReading
 from trajectories.tilt import TILT_PARAM_NAMES
 
@@ -45,6 +47,8 @@ if TYPE_CHECKING:
     from trajectories.plan import PourPlan
 
 log = logging.getLogger(__name__)
+
+_ENC = msgspec.json.Encoder()
 
 __all__ = [
     "ARM_STATUS",
@@ -60,6 +64,7 @@ __all__ = [
     "Channel",
     "arm_status_message",
     "event_message",
+    "joint_states_json",
     "joint_states_message",
     "plan_message",
     "timestamp",
@@ -196,6 +201,40 @@ def joint_states_message(t_ns: int, names: Sequence[str], q_rad: Sequence[float]
         joints = [{"name": n, "position": q, "velocity": qd}
                   for n, q, qd in zip(names, q_rad, qd_rad_s, strict=True)]
     return {"timestamp": timestamp(t_ns), "joints": joints}
+
+
+_JS_TEMPLATES: dict[tuple[tuple[str, ...], int], bytes] = {}
+
+
+def joint_states_json(t_ns: int, names: Sequence[str], q_rad: Sequence[float],
+                      qd_rad_s: Sequence[float],
+                      effort_nm: Sequence[float] | None = None) -> bytes:
+    """:func:`joint_states_message` as JSON bytes, fast (the writer's most frequent
+    message): msgspec encodes the numbers in one call (a NaN or an infinity as null, as
+    it does in the dict), spliced into a template per joint set (no dicts)."""
+    width = 3 if effort_nm else 2
+    key = (tuple(names), width)
+    template = _JS_TEMPLATES.get(key)
+    if template is None:
+        joint = ('{"name":%s,"position":%%b,"velocity":%%b,"effort":%%b}' if width == 3
+                 else '{"name":%s,"position":%%b,"velocity":%%b}')
+        template = ('{"timestamp":{"sec":%d,"nsec":%d},"joints":['
+                    + ",".join(joint % json.dumps(n).replace("%", "%%") for n in key[0])
+                    + "]}").encode()
+        _JS_TEMPLATES[key] = template
+    n = len(key[0])
+    flat: list[Any] = [None] * (width * n)
+    flat[0::width] = q_rad
+    flat[1::width] = qd_rad_s
+    if width == 3:
+        assert effort_nm is not None
+        flat[2::3] = effort_nm
+    try:
+        numbers = _ENC.encode(flat)
+    except TypeError:  # numpy scalars: as Python floats
+        numbers = _ENC.encode([float(v) for v in flat])
+    sec, nsec = divmod(int(t_ns), 1_000_000_000)
+    return template % (sec, nsec, *numbers[1:-1].split(b","))
 
 
 def arm_status_message(state: JointState, t_ns: int) -> dict[str, Any]:

@@ -61,6 +61,8 @@ _MIN_MAX_BYTES = 4096
 #: The mcap writer's chunk size, bytes (uncompressed): large, so that chunks close on the
 #: flush timer, not on size, except in a burst.
 _CHUNK_BYTES = 4 * 1024 * 1024
+#: Items the writer thread handles between two releases of the GIL.
+_SLICE = 32
 _COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                  "none": CompressionType.NONE}
 
@@ -128,6 +130,7 @@ class TrialRecorder:
         #: Messages written per topic (the writer thread's count).
         self.counts: dict[str, int] = {t: 0 for t in ch.CHANNELS}
         self._last_ns = 0
+        self._last_status: tuple[str, str] | None = None
         self._pending_bytes = 0
         self._flushed_bytes = 0
         self._stop = threading.Event()
@@ -135,6 +138,8 @@ class TrialRecorder:
         self._flushed = threading.Condition()
         self.flushes = 0
         """How many times the writer thread has flushed the file."""
+        self.cpu_s = 0.0
+        """The writer thread's CPU time so far, s (``time.thread_time``)."""
         self._requested = 0  # flush() requests made / served (under _flushed)
         self._served = 0
         self._thread: threading.Thread | None = None
@@ -196,8 +201,12 @@ class TrialRecorder:
         while not self._stop.is_set():
             self._wake.wait(flush_s)
             self._wake.clear()
+            c0 = time.thread_time()
             self._drain_and_flush()
+            self.cpu_s += time.thread_time() - c0
+        c0 = time.thread_time()
         self._drain_and_flush()
+        self.cpu_s += time.thread_time() - c0
         with self._flushed:
             self._served = self._requested
             self._flushed.notify_all()
@@ -230,8 +239,12 @@ class TrialRecorder:
         if self._writer is None or self.failed:
             return
         try:
-            if batch:
-                self._write_batch(batch)
+            # In slices, the GIL let go between them: a trial thread that wants it back
+            # (after a physics step, a CAN poll) waits for a slice, not a whole batch (a
+            # thread holding it gives it up only every sys.getswitchinterval(), 5 ms).
+            for i in range(0, len(batch), _SLICE):
+                self._write_batch(batch[i:i + _SLICE])
+                time.sleep(0)
             self._writer.flush()
             self._pending_bytes = 0
             assert self._file is not None
@@ -246,18 +259,22 @@ class TrialRecorder:
                 self._flushed.notify_all()
 
     def _write_batch(self, batch: list[tuple[Any, ...]]) -> None:
-        add = self._add
+        add, add_json, js_json = self._add, self._add_json, ch.joint_states_json
+        command, joint_states = ch.COMMAND.topic, ch.JOINT_STATES.topic
         for item in batch:
             kind = item[0]
             if kind == _CMD:
                 _, t_ns, names, q, qd = item
-                add(ch.COMMAND.topic, t_ns, ch.joint_states_message(t_ns, names, q, qd))
+                add_json(command, t_ns, js_json(t_ns, names, q, qd))
             elif kind == _STATE:
                 st: JointState = item[1]
                 t_ns = st.stamp_ns
-                add(ch.JOINT_STATES.topic, t_ns, ch.joint_states_message(
+                add_json(joint_states, t_ns, js_json(
                     t_ns, st.names, st.positions_rad, st.velocities_rad_s, st.efforts_nm))
-                add(ch.ARM_STATUS.topic, t_ns, ch.arm_status_message(st, t_ns))
+                status = (st.status, st.reason)
+                if status != self._last_status:  # on change (and the first)
+                    self._last_status = status
+                    add(ch.ARM_STATUS.topic, t_ns, ch.arm_status_message(st, t_ns))
             elif kind == _SCALE:
                 r: WeightReading = item[1]
                 add(ch.SCALE.topic, r.stamp_ns, ch.weight_message(r))
@@ -277,11 +294,13 @@ class TrialRecorder:
 
     def _add(self, topic: str, t_ns: int, msg: dict[str, Any], *, force: bool = False
              ) -> None:
+        self._add_json(topic, t_ns, self._enc.encode(msg), force=force)
+
+    def _add_json(self, topic: str, t_ns: int, data: bytes, *, force: bool = False) -> None:
         if self.capped and not force:
             return
         w = self._writer
         assert w is not None
-        data = self._enc.encode(msg)
         if not force and (self._flushed_bytes + self._pending_bytes + len(data)
                           > self.config.max_bytes):
             # The open chunk is counted uncompressed: write it out (compressed) to know
