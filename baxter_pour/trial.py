@@ -56,7 +56,6 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any, Protocol
 
-import msgspec
 import numpy as np
 
 from baxter_pour.errors import TrialError
@@ -392,21 +391,18 @@ class TrialExecutor:
                     qd: list[list[float]], on_step: Callable[[int, JointState], None] | None
                     ) -> Callable[[int, JointState], None] | None:
         """The stream loop's ``after_send``: ``on_step``, and with observers the set point
-        and the state read with it (stamped on the cell's time line: a simulated arm's own
-        stamps are sim time from the sim's start)."""
+        (stamped now on the cell's time line) and the state read with it (stamped by the
+        arm: a cell's arm stamps on the cell's time line)."""
         obs = self._obs
         if obs is None:
             return on_step
         clock = self.clock
         now_s, stamp = clock.now_s, clock.stamp_ns
-        restamp = bool(getattr(clock, "simulated", False))
-        replace = msgspec.structs.replace
         command, joint_state = obs.command, obs.joint_state
 
         def after_send(k: int, st: JointState) -> None:
-            t_ns = stamp(now_s())
-            command(t_ns, names, q[k], qd[k])
-            joint_state(replace(st, stamp_ns=t_ns) if restamp else st)
+            command(stamp(now_s()), names, q[k], qd[k])
+            joint_state(st)
             if on_step is not None:
                 on_step(k, st)
 

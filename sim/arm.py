@@ -51,7 +51,7 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 
 from drivers import resources
 from drivers.arm.interface import ArmInterface
@@ -102,9 +102,13 @@ class SimArm(ArmInterface):
 
     ``sim``: an open (by :meth:`connect` time) :class:`PourSim`, borrowed, not closed here.
     ``step_period_s``: in REAL_TIME, the wall-clock period at which the thread steps.
+    ``stamp_sim_ns``: in SIM_TIME, what turns sim time (s) into a state's ``stamp_ns``
+    (None: ns of sim time; the simulated cell gives its time line, sim time placed on the
+    wall clock).
     """
 
     joint_names = LEFT_ARM_JOINTS
+    stamp_sim_ns: Callable[[float], int] | None = None
 
     def __init__(self, sim: PourSim, mode: ClockMode = ClockMode.SIM_TIME, *,
                  step_period_s: float = 0.002) -> None:
@@ -204,7 +208,11 @@ class SimArm(ArmInterface):
             status = ArmStatus.HOLDING
         else:
             status = ArmStatus.TRACKING
-        stamp = time.time_ns() if self.mode is ClockMode.REAL_TIME else round(t_s * 1e9)
+        if self.mode is ClockMode.REAL_TIME:
+            stamp = time.time_ns()
+        else:
+            to_ns = self.stamp_sim_ns
+            stamp = round(t_s * 1e9) if to_ns is None else to_ns(t_s)
         return JointState(
             seq=seq, stamp_ns=stamp, names=list(self.joint_names),
             positions_rad=q, velocities_rad_s=qd, efforts_nm=tau, status=status.value,

@@ -122,3 +122,49 @@ def test_a_robot_cell_pours_against_a_fake_baxter_and_a_virtual_scale(tmp_path: 
     assert np.allclose(last, geometry.home_q_rad, atol=0.02)  # the return ends home
     assert list(commands[0].names) == [f"left_{j}" for j in
                                        ("s0", "s1", "e0", "e1", "w0", "w1", "w2")]
+
+
+@pytest.mark.slow
+def test_a_robot_cell_trial_is_recorded_with_its_scale_and_turntable(tmp_path: Path) -> None:
+    """Issue 17 on the robot cell: the observer gets the executor's calls and the cell's
+    own scale readings (50 Hz device) and turntable states (from the turntable node)."""
+    from baxter_pour.recording import TrialRecorder, read_recording
+    from drivers.turntable.node import TurntableConfig
+
+    geometry = CellGeometry()
+    baxter_port, cell_port, turntable_port = free_port(), free_port(), free_port()
+    channel = f"robot-rec-{uuid.uuid4().hex[:8]}"
+    rc = RobotCellConfig.from_toml(_config(tmp_path, baxter_port=baxter_port,
+                                           listen_port=cell_port, channel=channel,
+                                           turntable_port=turntable_port))
+    device = EmulatedTransmitter(TransmitterConfig.exact(can_channel=channel, rate_hz=50.0),
+                                 real_time=True)
+    device.set_load(CUP_G, stable=True)
+    path = tmp_path / "robot.mcap"
+    with turntable_node(channel, turntable_port, geometry), \
+            FakeBaxter(baxter_port, home_rad=geometry.home_q_rad), device:
+        session = LinkSession(rc.session_config(), cell=rc.name, node="controller")
+        with session, RobotCell(rc, session) as cell:
+            cell.on_step = lambda k, _st: device.set_load(CUP_G + POURED_G, stable=True) \
+                if k == RAMP_STEPS else None
+            with TrialRecorder(path, trial_id="robot-rec") as rec:
+                out = cell.run_trial(SHORT, observer=rec)
+            assert cell.reader.observer is None
+            assert cell.turntable.on_state is None
+    assert out.ok, out.reason
+    got = read_recording(path)
+    assert got.count("/arm/left/command") == got.count("/arm/left/joint_states") \
+        == out.samples_streamed
+    names = [e["name"] for e in got.events()]
+    assert names[:4] == ["trial_start", "tare", "stream_start", "stream_end"]
+    assert names[-1] == "result"
+    at = {e["name"]: t for t, e in got.topic("/events")}
+    span_s = (at["result"] - at["trial_start"]) / 1e9
+    # Wall-clock streams at the scale's frame period (the driver sets the transmitter's,
+    # [scale] period_s) and the turntable node's rate, loosely (a loaded machine delays
+    # frames; none may be missing for long).
+    assert got.count("/scale/weight") >= 0.5 * span_s / rc.scale_config().period_s
+    assert got.count("/turntable/state") >= 0.5 * span_s * TurntableConfig().publish_rate_hz
+    last = got.topic("/scale/weight")[-1][1]
+    assert last["tared"]
+    assert last["grams"] == pytest.approx(POURED_G, abs=0.02)

@@ -362,6 +362,8 @@ class SimCell(Cell):
         try:
             self._sim = sim = stack.enter_context(PourSim(cfg, seed=self.seed))
             self._arm = arm = SimArm(sim, ClockMode.SIM_TIME)
+            # The arm's states stamped on the cell's time line, as its other streams.
+            arm.stamp_sim_ns = self._time.stamp_ns
             stack.enter_context(arm)
             arm.enable()
             self._guarded = GuardedArm(arm, baxter_left_arm_limits(), self.watchdog,

@@ -5,17 +5,24 @@ only append a small tuple to a deque (atomic under the GIL, no lock, no JSON, no
 their thread); a writer thread owns the ``mcap`` :class:`~mcap.writer.Writer`, wakes every
 ``flush_s`` of wall time, drains the deque in one batch, builds the message dicts
 (:mod:`~baxter_pour.recording.channels`), encodes them (msgspec JSON) and writes them.
+It handles the batch 32 items at a time and lets go of the GIL between slices, so a trial
+thread that wants it back waits for a slice, not for a whole batch. Its cost is CPU all
+the same: replaying the 2 423 items of a recorded bench-trial pour into the writer took
+44 ms of writer CPU against 644-819 ms of the trial thread's own CPU for that pour (load 8
+on 2 cores): ~5-7 % of a simulated trial, which runs ~10x faster than real time; a real
+cell is paced by the wall clock and has that time to spare.
 
 Durability (mcap 1.6's writer, read in its source: ``Writer.flush()`` finalizes the open
 chunk — compresses it, writes it and its message indexes — and flushes the stream; the
 stream reader, at a cut, yields every record before the cut and raises ``EndOfFile``): the
 file is chunked, one zstd-compressed chunk per flush, and each flush reaches the OS, so a
 SIGKILL leaves every chunk flushed before it, i.e. all but at most the last ``flush_s`` of
-wall time. Chunked rather than unchunked records + flush: the same durability (both flush
-on the same timer) for less writer time and a smaller file, and the chunks carry message
-indexes, so a finished file is indexed for Foxglove and the seeking reader (measured on
-this machine, a 9 s simulated trial's ~4 000 messages: see docs/recordings.md / the
-issue-17 report; zstd chunks ~8x smaller than unchunked records).
+wall time. Chunked rather than unchunked records + flush, by measurement (one 8 s-plan
+SimCell pour, ~3 000 messages, 6 repeats each, the machine's load 6.7-8.2 on 2 cores):
+chunked zstd 516 kB and 38 ms of writer CPU per trial, unchunked 1 810 kB and 30 ms; the
+same durability (both flush on the same timer), the trial's wall time alike within the
+noise (x1.14 and x1.15 recorded/unrecorded there), and only chunks carry message indexes,
+so a finished file is indexed for Foxglove and the seeking reader.
 
 Cap: the data written (file size plus the open chunk's uncompressed bytes; near the cap
 the chunk is written out early to know its compressed size) stops at ``max_bytes``: past
