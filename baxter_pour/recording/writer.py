@@ -36,6 +36,7 @@ closes it. With ``RecordingConfig.enabled=False`` a recorder writes no file at a
 from __future__ import annotations
 
 import collections
+import contextlib
 import logging
 import os
 import threading
@@ -54,6 +55,7 @@ from drivers import resources
 from drivers.link.messages import JointState, TurntableState, WeightReading
 
 if TYPE_CHECKING:
+    from baxter_pour.recording.process import WriterProcess
     from baxter_pour.trial import TrialOutcome
     from trajectories.plan import PourPlan
 
@@ -113,58 +115,42 @@ class RecordingConfig:
 
 
 # What producers append: (kind, ...) tuples; kinds below.
-_PLAN, _CMD, _STATE, _SCALE, _TABLE, _EVENT, _FINISH = range(7)
+_PLAN, _CMD, _STATE, _SCALE, _TABLE, _EVENT, _FINISH, _PLAN_MSG, _TRIAL_MSG = range(9)
 
 
-class TrialRecorder:
-    """Records one trial into ``path`` (see the module doc); a :class:`~baxter_pour.
-    recording.observer.TrialObserver`. The file is created (parents too) and its header,
-    schemas and channels written at construction; :class:`RecordingError` naming the path
-    if it cannot be. ``trial_id`` goes into the ``/plan`` and ``/trial`` messages and the
-    file's metadata."""
 
-    def __init__(self, path: str | os.PathLike[str], config: RecordingConfig | None = None,
-                 *, trial_id: str = "", _chunked: bool = True) -> None:
-        self.config = config or RecordingConfig()
+class McapFile:
+    """One open recording file: the ``mcap`` :class:`~mcap.writer.Writer` and what is
+    written to it (counts per topic, the cap, an error that stopped it). Used by the
+    writer thread of a :class:`TrialRecorder` or by the writer process
+    (:mod:`~baxter_pour.recording.process`); never by a producer.
+
+    Items (:meth:`write`) are the recorder's tuples with the plan and the outcome already
+    turned into their message dicts (:func:`wire_item`), so the file needs neither
+    :class:`~trajectories.plan.PourPlan` nor :class:`~baxter_pour.trial.TrialOutcome`."""
+
+    def __init__(self, path: str | os.PathLike[str], config: RecordingConfig, trial_id: str,
+                 *, chunked: bool = True) -> None:
         self.path = Path(path)
+        self.config = config
         self.trial_id = trial_id
-        self._q: collections.deque[tuple[Any, ...]] = collections.deque()
-        self.enabled = self.config.enabled
-        self.capped = False
-        self.closed = False
-        self.failed: str = ""
-        """Why writing stopped on an error ("" while it writes)."""
-        #: Messages written per topic (the writer thread's count).
         self.counts: dict[str, int] = {t: 0 for t in ch.CHANNELS}
+        self.capped = False
+        self.failed = ""
+        self.flushes = 0
         self._last_ns = 0
         self._last_status: tuple[str, str] | None = None
         self._pending_bytes = 0
-        self._flushed_bytes = 0
-        self._stop = threading.Event()
-        self._wake = threading.Event()
-        self._flushed = threading.Condition()
-        self.flushes = 0
-        """How many times the writer thread has flushed the file."""
-        self.cpu_s = 0.0
-        """The writer thread's CPU time so far, s (``time.thread_time``)."""
-        self._requested = 0  # flush() requests made / served (under _flushed)
-        self._served = 0
-        self._thread: threading.Thread | None = None
-        self._file: IO[bytes] | None = None
-        self._writer: Writer | None = None
         self._ids: dict[str, int] = {}
         self._enc = msgspec.json.Encoder()
-        if not self.enabled:
-            return
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._file = open(self.path, "wb")  # noqa: SIM115 (closed by close())
+            self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (closed by close())
         except OSError as exc:
             raise RecordingError(f"{self.path}: cannot create the recording: "
                                  f"{exc.strerror}") from None
         w = Writer(self._file, chunk_size=_CHUNK_BYTES,
-                   compression=_COMPRESSIONS[self.config.compression],
-                   use_chunking=_chunked)
+                   compression=_COMPRESSIONS[config.compression], use_chunking=chunked)
         self._writer = w
         # The mcap spec's profile: "" (no ROS profile; JSON messages, jsonschema schemas).
         w.start(profile="", library="baxter-pour")
@@ -174,10 +160,206 @@ class TrialRecorder:
         w.add_metadata("baxter_pour.trial", {"trial_id": trial_id})
         self._file.flush()
         self._flushed_bytes = self._file.tell()
+
+    def write(self, batch: Sequence[tuple[Any, ...]], *, slice_items: int = 0) -> None:
+        """Write ``batch`` (wire items) and flush: one chunk, to the OS. ``slice_items``:
+        let go of the GIL after every so many items (a writer thread beside the trial's);
+        0: never (the writer process). An error stops the file (:attr:`failed`, logged)."""
+        if self.failed:
+            return
+        try:
+            if slice_items:
+                # A trial thread that wants the GIL back (after a physics step, a CAN
+                # poll) waits for a slice, not a whole batch (a thread holding it gives it
+                # up only every sys.getswitchinterval(), 5 ms).
+                for i in range(0, len(batch), slice_items):
+                    self._write_items(batch[i:i + slice_items])
+                    time.sleep(0)
+            else:
+                self._write_items(batch)
+            self._writer.flush()
+            self._pending_bytes = 0
+            self._flushed_bytes = self._file.tell()
+        except Exception as exc:  # a full disk, a closed file: log, stop writing
+            self.failed = f"{type(exc).__name__}: {exc}"
+            log.error("recording %s: writing stopped: %s", self.path, self.failed)
+        finally:
+            self.flushes += 1
+
+    def _write_items(self, batch: Sequence[tuple[Any, ...]]) -> None:
+        add, add_json, js_json = self._add, self._add_json, ch.joint_states_json
+        command, joint_states = ch.COMMAND.topic, ch.JOINT_STATES.topic
+        for item in batch:
+            kind = item[0]
+            if kind == _CMD:
+                _, t_ns, names, q, qd = item
+                add_json(command, t_ns, js_json(t_ns, names, q, qd))
+            elif kind == _STATE:
+                st: JointState = item[1]
+                t_ns = st.stamp_ns
+                add_json(joint_states, t_ns, js_json(
+                    t_ns, st.names, st.positions_rad, st.velocities_rad_s, st.efforts_nm))
+                status = (st.status, st.reason)
+                if status != self._last_status:  # on change (and the first)
+                    self._last_status = status
+                    add(ch.ARM_STATUS.topic, t_ns, ch.arm_status_message(st, t_ns))
+            elif kind == _SCALE:
+                r: WeightReading = item[1]
+                add(ch.SCALE.topic, r.stamp_ns, ch.weight_message(r))
+            elif kind == _TABLE:
+                s: TurntableState = item[1]
+                add(ch.TURNTABLE.topic, s.stamp_ns, ch.turntable_message(s))
+            elif kind == _EVENT:
+                _, t_ns, name, message, level = item
+                add(ch.EVENTS.topic, t_ns, ch.event_message(t_ns, name, message, level))
+            elif kind == _PLAN_MSG:
+                _, t_ns, msg = item
+                add(ch.PLAN.topic, t_ns, msg)
+            elif kind == _TRIAL_MSG:
+                # The summary comes last on the time line: after the last message.
+                msg = item[1]
+                t_ns = self._last_ns or time.time_ns()
+                msg["timestamp"] = ch.timestamp(t_ns)
+                add(ch.TRIAL.topic, t_ns, msg)
+
+    def _add(self, topic: str, t_ns: int, msg: dict[str, Any], *, force: bool = False
+             ) -> None:
+        self._add_json(topic, t_ns, self._enc.encode(msg), force=force)
+
+    def _add_json(self, topic: str, t_ns: int, data: bytes, *, force: bool = False) -> None:
+        if self.capped and not force:
+            return
+        w = self._writer
+        if not force and (self._flushed_bytes + self._pending_bytes + len(data)
+                          > self.config.max_bytes):
+            # The open chunk is counted uncompressed: write it out (compressed) to know
+            # the file's size, and cap only if that is still too much.
+            if self._pending_bytes:
+                w.flush()
+                self._flushed_bytes, self._pending_bytes = self._file.tell(), 0
+            if self._flushed_bytes + len(data) + 64 > self.config.max_bytes:
+                self._cap()
+                return
+        t_ns = int(t_ns)
+        if t_ns > self._last_ns:
+            self._last_ns = t_ns
+        n = self.counts[topic]
+        self.counts[topic] = n + 1
+        w.add_message(self._ids[topic], log_time=t_ns, data=data, publish_time=t_ns,
+                      sequence=n)
+        self._pending_bytes += len(data) + 31  # + the message record's header (mcap spec)
+
+    def _cap(self) -> None:
+        self.capped = True
+        msg = (f"recording capped at max_bytes = {self.config.max_bytes} bytes: no more "
+               "messages after this one")
+        log.warning("recording %s: %s", self.path, msg)
+        self._add(ch.EVENTS.topic, self._last_ns,
+                  ch.event_message(self._last_ns, "recording_capped", msg, "warning"),
+                  force=True)
+
+    def finish(self) -> None:
+        """Write the summary and footer and close the file (a finished recording)."""
+        try:
+            if not self.failed:
+                self._writer.finish()
+        except Exception as exc:
+            self.failed = f"{type(exc).__name__}: {exc}"
+            log.error("recording %s: cannot finish the file: %s", self.path, self.failed)
+        finally:
+            self._file.close()
+
+    def abandon(self) -> None:
+        """Close the file as it is, flushed chunks and no footer: the recording of a trial
+        whose process is gone reads as cut (``truncated``), as after a kill."""
+        with contextlib.suppress(Exception):
+            self._file.flush()
+        self._file.close()
+
+    def stats(self) -> dict[str, Any]:
+        """What was written (sent back by the writer process at a flush or close)."""
+        return {"counts": dict(self.counts), "capped": self.capped, "failed": self.failed,
+                "flushes": self.flushes}
+
+
+def wire_item(item: tuple[Any, ...], trial_id: str) -> tuple[Any, ...]:
+    """A producer's item as :class:`McapFile` takes it: the plan and the outcome as their
+    message dicts (built here, on the recorder's thread, never the producer's); the other
+    items unchanged."""
+    kind = item[0]
+    if kind == _PLAN:
+        _, plan, t_ns = item
+        return (_PLAN_MSG, t_ns, ch.plan_message(plan, t_ns, trial_id))
+    if kind == _FINISH:
+        return (_TRIAL_MSG, ch.trial_message(item[1], 0, trial_id))
+    return item
+
+
+class TrialRecorder:
+    """Records one trial into ``path`` (see the module doc); a :class:`~baxter_pour.
+    recording.observer.TrialObserver`. The file is created (parents too) and its header,
+    schemas and channels written at construction; :class:`RecordingError` naming the path
+    if it cannot be. ``trial_id`` goes into the ``/plan`` and ``/trial`` messages and the
+    file's metadata.
+
+    ``process``: a started :class:`~baxter_pour.recording.process.WriterProcess` that
+    encodes and writes the file (this process only hands it the items, in one pickled batch
+    per ``flush_s``); None: a writer thread in this process does."""
+
+    def __init__(self, path: str | os.PathLike[str], config: RecordingConfig | None = None,
+                 *, trial_id: str = "", process: WriterProcess | None = None,
+                 _chunked: bool = True) -> None:
+        self.config = config or RecordingConfig()
+        self.path = Path(path)
+        self.trial_id = trial_id
+        self._q: collections.deque[tuple[Any, ...]] = collections.deque()
+        self.enabled = self.config.enabled
+        self.closed = False
+        self._stats: dict[str, Any] = {"counts": {t: 0 for t in ch.CHANNELS},
+                                       "capped": False, "failed": "", "flushes": 0}
+        self._stop = threading.Event()
+        self._wake = threading.Event()
+        self._flushed = threading.Condition()
+        self.cpu_s = 0.0
+        """CPU time of the writing so far, s (``time.thread_time`` of the writer thread,
+        or of the writer process's work on this file)."""
+        self._requested = 0  # flush() requests made / served (under _flushed)
+        self._served = 0
+        self._thread: threading.Thread | None = None
+        self._file: McapFile | None = None
+        self._process = process
+        self._rid = -1
+        if not self.enabled:
+            return
+        if process is None:
+            self._file = McapFile(self.path, self.config, trial_id, chunked=_chunked)
+        else:
+            self._rid = process.open_file(self.path, self.config, trial_id)
         resources.track(self, "trial-recorder", str(self.path))
         self._thread = threading.Thread(target=self._run, name=f"recorder-{trial_id or 'trial'}",
                                         daemon=True)
         self._thread.start()
+
+    # -- what was written ------------------------------------------------------------------
+    @property
+    def counts(self) -> dict[str, int]:
+        """Messages written per topic."""
+        return self._file.counts if self._file is not None else self._stats["counts"]
+
+    @property
+    def capped(self) -> bool:
+        """The file reached ``max_bytes`` and stopped (see the module doc)."""
+        return self._file.capped if self._file is not None else bool(self._stats["capped"])
+
+    @property
+    def failed(self) -> str:
+        """Why writing stopped on an error ("" while it writes)."""
+        return self._file.failed if self._file is not None else str(self._stats["failed"])
+
+    @property
+    def flushes(self) -> int:
+        """How many times the file has been flushed."""
+        return self._file.flushes if self._file is not None else int(self._stats["flushes"])
 
     # -- TrialObserver: the producers' side (append only) ----------------------------------
     def plan(self, plan: PourPlan, t_ns: int) -> None:
@@ -208,19 +390,15 @@ class TrialRecorder:
         while not self._stop.is_set():
             self._wake.wait(flush_s)
             self._wake.clear()
-            c0 = time.thread_time()
             self._drain_and_flush()
-            self.cpu_s += time.thread_time() - c0
-        c0 = time.thread_time()
         self._drain_and_flush()
-        self.cpu_s += time.thread_time() - c0
         with self._flushed:
             self._served = self._requested
             self._flushed.notify_all()
 
     def flush(self, timeout_s: float = 10.0) -> bool:
-        """Have the writer thread write and flush what is queued now, and wait for it (at
-        most ``timeout_s`` wall seconds): True once flushed (at once when disabled or
+        """Have the writer write and flush what is queued now, and wait for it (at most
+        ``timeout_s`` wall seconds): True once flushed (at once when disabled or
         closed)."""
         if not self.enabled or self.closed or self._thread is None:
             return True
@@ -235,107 +413,30 @@ class TrialRecorder:
         # it: this pass writes them (a later request waits for the next pass).
         with self._flushed:
             requested = self._requested
+        c0 = time.thread_time()
         q = self._q
         batch: list[tuple[Any, ...]] = []
-        pop, append = q.popleft, batch.append
+        pop, append, trial_id = q.popleft, batch.append, self.trial_id
         try:
             while True:
-                append(pop())
+                item = pop()
+                append(item if item[0] not in (_PLAN, _FINISH) else wire_item(item, trial_id))
         except IndexError:
             pass
-        if self._writer is None or self.failed:
-            return
         try:
-            # In slices, the GIL let go between them: a trial thread that wants it back
-            # (after a physics step, a CAN poll) waits for a slice, not a whole batch (a
-            # thread holding it gives it up only every sys.getswitchinterval(), 5 ms).
-            for i in range(0, len(batch), _SLICE):
-                self._write_batch(batch[i:i + _SLICE])
-                time.sleep(0)
-            self._writer.flush()
-            self._pending_bytes = 0
-            assert self._file is not None
-            self._flushed_bytes = self._file.tell()
-        except Exception as exc:  # a full disk, a closed file: log, stop writing
-            self.failed = f"{type(exc).__name__}: {exc}"
-            log.error("recording %s: writing stopped: %s", self.path, self.failed)
+            if self._file is not None:
+                self._file.write(batch, slice_items=_SLICE)
+            elif self._process is not None and not self._stats["failed"]:
+                try:
+                    self._stats = self._process.write(self._rid, batch)
+                except RecordingError as exc:
+                    self._stats["failed"] = str(exc)
+                    log.error("recording %s: writing stopped: %s", self.path, exc)
         finally:
+            self.cpu_s += time.thread_time() - c0
             with self._flushed:
-                self.flushes += 1
                 self._served = requested
                 self._flushed.notify_all()
-
-    def _write_batch(self, batch: list[tuple[Any, ...]]) -> None:
-        add, add_json, js_json = self._add, self._add_json, ch.joint_states_json
-        command, joint_states = ch.COMMAND.topic, ch.JOINT_STATES.topic
-        for item in batch:
-            kind = item[0]
-            if kind == _CMD:
-                _, t_ns, names, q, qd = item
-                add_json(command, t_ns, js_json(t_ns, names, q, qd))
-            elif kind == _STATE:
-                st: JointState = item[1]
-                t_ns = st.stamp_ns
-                add_json(joint_states, t_ns, js_json(
-                    t_ns, st.names, st.positions_rad, st.velocities_rad_s, st.efforts_nm))
-                status = (st.status, st.reason)
-                if status != self._last_status:  # on change (and the first)
-                    self._last_status = status
-                    add(ch.ARM_STATUS.topic, t_ns, ch.arm_status_message(st, t_ns))
-            elif kind == _SCALE:
-                r: WeightReading = item[1]
-                add(ch.SCALE.topic, r.stamp_ns, ch.weight_message(r))
-            elif kind == _TABLE:
-                s: TurntableState = item[1]
-                add(ch.TURNTABLE.topic, s.stamp_ns, ch.turntable_message(s))
-            elif kind == _EVENT:
-                _, t_ns, name, message, level = item
-                add(ch.EVENTS.topic, t_ns, ch.event_message(t_ns, name, message, level))
-            elif kind == _PLAN:
-                _, plan, t_ns = item
-                add(ch.PLAN.topic, t_ns, ch.plan_message(plan, t_ns, self.trial_id))
-            elif kind == _FINISH:
-                outcome = item[1]
-                t_ns = self._last_ns or time.time_ns()
-                add(ch.TRIAL.topic, t_ns, ch.trial_message(outcome, t_ns, self.trial_id))
-
-    def _add(self, topic: str, t_ns: int, msg: dict[str, Any], *, force: bool = False
-             ) -> None:
-        self._add_json(topic, t_ns, self._enc.encode(msg), force=force)
-
-    def _add_json(self, topic: str, t_ns: int, data: bytes, *, force: bool = False) -> None:
-        if self.capped and not force:
-            return
-        w = self._writer
-        assert w is not None
-        if not force and (self._flushed_bytes + self._pending_bytes + len(data)
-                          > self.config.max_bytes):
-            # The open chunk is counted uncompressed: write it out (compressed) to know
-            # the file's size, and cap only if that is still too much.
-            if self._pending_bytes:
-                w.flush()
-                assert self._file is not None
-                self._flushed_bytes, self._pending_bytes = self._file.tell(), 0
-            if self._flushed_bytes + len(data) + 64 > self.config.max_bytes:
-                self._cap()
-                return
-        t_ns = int(t_ns)
-        if t_ns > self._last_ns:
-            self._last_ns = t_ns
-        n = self.counts[topic]
-        self.counts[topic] = n + 1
-        w.add_message(self._ids[topic], log_time=t_ns, data=data, publish_time=t_ns,
-                      sequence=n)
-        self._pending_bytes += len(data) + 31  # + the message record's header (mcap spec)
-
-    def _cap(self) -> None:
-        self.capped = True
-        msg = (f"recording capped at max_bytes = {self.config.max_bytes} bytes: no more "
-               "messages after this one")
-        log.warning("recording %s: %s", self.path, msg)
-        self._add(ch.EVENTS.topic, self._last_ns,
-                  ch.event_message(self._last_ns, "recording_capped", msg, "warning"),
-                  force=True)
 
     # -- life ----------------------------------------------------------------------------
     def close(self) -> None:
@@ -351,14 +452,16 @@ class TrialRecorder:
         if self._thread is not None:
             self._thread.join()
         try:
-            if self._writer is not None and not self.failed:
-                self._writer.finish()
-        except Exception as exc:
-            self.failed = f"{type(exc).__name__}: {exc}"
-            log.error("recording %s: cannot finish the file: %s", self.path, self.failed)
-        finally:
             if self._file is not None:
-                self._file.close()
+                self._file.finish()
+            elif self._process is not None:
+                try:
+                    self._stats = self._process.close_file(self._rid)
+                except RecordingError as exc:
+                    self._stats["failed"] = str(exc)
+                    log.error("recording %s: cannot finish the file: %s", self.path, exc)
+                self.cpu_s += float(self._stats.get("cpu_s", 0.0))
+        finally:
             resources.untrack(self)
         log.debug("recording %s closed: %s", self.path,
                   {t: n for t, n in self.counts.items() if n})
