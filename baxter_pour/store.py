@@ -45,6 +45,11 @@ store) or 1 (:class:`StoreWriteError`, ``FAILED``: a store locked past the busy 
 when opened or when a trial is to start, a result that could not be written nor journalled;
 a journalled result is no error, it is logged).
 
+Recordings: a row's ``recording`` is the path of its trial's MCAP recording on the cell's
+host (:mod:`baxter_pour.recording`): the expected path when it starts (so that an
+``interrupted`` row points to what the killed trial left), the path the cell's result gives
+when it completes (None: nothing was recorded).
+
 Export: :meth:`TrialStore.export_csv`, :meth:`TrialStore.export_json` (strict JSON,
 :mod:`baxter_pour.jsonio`).
 """
@@ -77,7 +82,8 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-__all__ = ["FAILURE_KINDS", "LIBRARY_INFO_KEYS", "REDONE_KINDS", "STATUSES", "TRIAL_COLUMNS",
+__all__ = ["FAILURE_KINDS", "LIBRARY_INFO_KEYS", "RECORDING_EXTRA", "REDONE_KINDS", "STATUSES",
+           "TRIAL_COLUMNS",
            "StoreError", "StoreWriteError", "TrialRow", "TrialStore", "cell_digests",
            "journal_path"]
 
@@ -96,6 +102,15 @@ class StoreWriteError(StoreError):
     (exit 1: the command ran and failed)."""
 
     exit_code = ExitCode.FAILED
+
+
+#: The key of a :class:`~baxter_pour.trial.TrialOutcome`'s ``extras`` that carries the
+#: path of its trial's recording (:meth:`TrialStore.complete` stores it).
+RECORDING_EXTRA = "recording"
+
+
+def _recording_value(value: Any) -> str | None:
+    return None if value is None else str(value)
 
 
 def journal_path(path: str | Path) -> Path:
@@ -142,7 +157,8 @@ CREATE TABLE IF NOT EXISTS trials (
     owner_boot_id TEXT,
     deviations TEXT,
     bottle_left_g REAL,
-    bottle_left_se_g REAL
+    bottle_left_se_g REAL,
+    recording TEXT
 );
 CREATE INDEX IF NOT EXISTS trials_campaign ON trials (campaign, role, search, status);
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -159,14 +175,16 @@ _ADDED_COLUMNS: tuple[tuple[str, str], ...] = (
     ("deviations", "TEXT"),
     ("bottle_left_g", "REAL"),
     ("bottle_left_se_g", "REAL"),
+    ("recording", "TEXT"),
 )
 _INDEX_LIBRARY = ("CREATE INDEX IF NOT EXISTS trials_library "
                   "ON trials (library_digest, role, search, status)")
 #: The schema version written to ``meta`` (1: the first; 2: the digests; 3: the
 #: ``expired`` status, ``failure_kind``, the owner's start time and boot id; 4: the plan's
 #: ``deviations`` (a JSON list of sentences, NULL when none) and the bottle's remaining
-#: liquid ``bottle_left_g`` ± ``bottle_left_se_g`` weighed by the arm).
-SCHEMA_VERSION = 4
+#: liquid ``bottle_left_g`` ± ``bottle_left_se_g`` weighed by the arm; 5: ``recording``,
+#: the path of the trial's MCAP recording on the cell's host).
+SCHEMA_VERSION = 5
 
 #: Entries of a cell's description, besides its geometry, that decide how a pour turns
 #: out: a library poured with other values of them is another cell's library.
@@ -179,7 +197,7 @@ TRIAL_COLUMNS: tuple[str, ...] = (
     "plan_duration_s", "timings_s", "owner_host", "owner_pid", "created_ns",
     "trial_started_ns", "trial_finished_ns", "completed_ns", "geometry_digest",
     "library_digest", "failure_kind", "owner_start_ticks", "owner_boot_id", "deviations",
-    "bottle_left_g", "bottle_left_se_g",
+    "bottle_left_g", "bottle_left_se_g", "recording",
 )
 
 
@@ -581,14 +599,17 @@ class TrialStore:
     def begin(self, *, trial_id: str, params: Sequence[float], cell: dict[str, Any],
               simulated: bool, role: str, campaign: str | None = None,
               search: str | None = None, target_g: float | None = None,
-              tol_g: float | None = None) -> str:
+              tol_g: float | None = None, recording: str | Path | None = None) -> str:
         """Insert a ``started`` row (committed before returning); its trial_id.
 
         ``target_g`` and ``tol_g``, when given, must be finite and > 0 (:class:`StoreError`
         naming the value otherwise), except that a ``target_g`` of exactly 0 is no target
         (the link's :class:`~drivers.link.messages.TrialRequest` has no null: a library
         pour's request says 0 g) and is recorded as NULL; the cell's digests are taken
-        from ``cell`` (see :func:`cell_digests`). A store that stays unwritable is a
+        from ``cell`` (see :func:`cell_digests`). ``recording``: where the cell is expected
+        to write the trial's MCAP recording (on the cell's host), recorded before anything
+        moves so that an ``interrupted`` row points to it; :meth:`complete` replaces it by
+        the path the result gives. A store that stays unwritable is a
         :class:`StoreWriteError`: nothing moves without its row."""
         p = [float(v) for v in params]
         if len(p) != len(PARAM_COLUMNS):
@@ -611,6 +632,7 @@ class TrialStore:
             "owner_start_ticks": me[1] if me else None, "owner_boot_id": _boot_id(),
             "created_ns": time.time_ns(), "geometry_digest": geometry_digest,
             "library_digest": library_digest,
+            "recording": None if recording is None else str(recording),
         }
         cols = ", ".join(values)
         marks = ", ".join("?" for _ in values)
@@ -635,7 +657,10 @@ class TrialStore:
 
     def complete(self, trial_id: str, outcome: TrialOutcome) -> None:
         """Record the :class:`~baxter_pour.trial.TrialOutcome` of a started trial (an
-        ``expired`` one as ``expired``, a failed one as ``pour_failed``)."""
+        ``expired`` one as ``expired``, a failed one as ``pour_failed``). An outcome whose
+        ``extras`` has :data:`RECORDING_EXTRA` (the result's ``recording``: a path, or None
+        when the cell recorded nothing) sets the ``recording`` column; without it the
+        column keeps what :meth:`begin` recorded."""
         measured = outcome.ok and outcome.measured_g is not None
         err = outcome.tracking_error_rad
         dur = outcome.plan_duration_s
@@ -659,6 +684,8 @@ class TrialStore:
             "bottle_left_se_g": outcome.bottle_left_se_g if measured else None,
             "trial_started_ns": outcome.started_ns or None,
             "trial_finished_ns": outcome.finished_ns or None,
+            **({"recording": _recording_value(outcome.extras[RECORDING_EXTRA])}
+               if RECORDING_EXTRA in outcome.extras else {}),
         })
 
     def fail(self, trial_id: str, reason: str, *, kind: str = "cell_lost") -> None:

@@ -130,17 +130,37 @@ def _link(f: dict[str, Any]) -> list[str]:
 
 def _trial(f: dict[str, Any]) -> list[str]:
     rows = []
-    for key, label, grams in (("direct", "`PourSim` directly (reset + plan + run)", "cup"),
-                              ("service", "trial through the Zenoh service", "measured")):
+    # A record from before issue 17 has no recording-off run (its service recorded nothing).
+    recorded = "service_norec_s" in f
+    paths = (("direct", "`PourSim` directly (reset + plan + run)", "cup"),
+             ("service", "trial through the Zenoh service, recording on (MCAP)"
+              if recorded else "trial through the Zenoh service", "measured"),
+             *((("service_norec", "trial through the Zenoh service, recording off",
+                 "measured"),) if recorded else ()))
+    for key, label, grams in paths:
         xs = f[f"{key}_s"]
         rows.append([label, f"{f[f'{key}_median_s'] * 1e3:.1f}", f"{min(xs) * 1e3:.1f}",
                      f"{max(xs) * 1e3:.1f}",
                      f"{grams} {statistics.median(f['grams'][key]):.1f} g"])
-    return [_table(["path", "median ms", "fastest ms", "slowest ms", "grams (median)"], rows), (
-        f"{f['repeats']} pairs of the pour {tuple(f['tilt'])}, alternating, after an uncounted "
-        f"warm-up pair. Service / direct: ratio of the medians **{f['ratio']:.3f}** "
-        f"(overhead {100 * (f['ratio'] - 1):+.1f} %), median of the per-pair ratios "
-        f"{f['paired_ratio']:.3f}, fastest / fastest {f['fastest_ratio']:.3f}.")]
+    table = _table(["path", "median ms", "fastest ms", "slowest ms", "grams (median)"], rows)
+    if not recorded:
+        return [table, (
+            f"{f['repeats']} pairs of the pour {tuple(f['tilt'])}, alternating, after an "
+            f"uncounted warm-up pair. Service / direct: ratio of the medians "
+            f"**{f['ratio']:.3f}** (overhead {100 * (f['ratio'] - 1):+.1f} %), median of the "
+            f"per-pair ratios {f['paired_ratio']:.3f}, fastest / fastest "
+            f"{f['fastest_ratio']:.3f}.")]
+    size = f.get("recording_bytes_median")
+    return [table, (
+        f"{f['repeats']} rounds of the pour {tuple(f['tilt'])} (direct, recording on, "
+        f"recording off), in a rotated order, after an uncounted warm-up round. Recording on "
+        f"/ direct: ratio of the medians **{f['ratio']:.3f}** (overhead "
+        f"{100 * (f['ratio'] - 1):+.1f} %), median of the per-round ratios "
+        f"{f['paired_ratio']:.3f}, fastest / fastest {f['fastest_ratio']:.3f}. Recording off "
+        f"/ direct: {f['norec_ratio']:.3f} (per round {f['norec_paired_ratio']:.3f}, fastest "
+        f"{f['norec_fastest_ratio']:.3f}). Recording on / off: **{f['on_off_ratio']:.3f}** "
+        f"(per round {f['on_off_paired_ratio']:.3f})"
+        + (f"; a trial's recording {size / 1e3:.0f} kB (median)." if size else "."))]
 
 
 def _scale(f: dict[str, Any]) -> list[str]:

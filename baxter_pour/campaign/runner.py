@@ -25,7 +25,10 @@ from baxter_pour.cell import (
     request_trial,
     wait_for_info,
 )
-from baxter_pour.errors import CampaignError, CellUnreachable
+from baxter_pour.cell.recordings import recording_path
+from baxter_pour.cell.service import RECORDINGS_DETAIL
+from baxter_pour.errors import CampaignError, CellError, CellUnreachable
+from baxter_pour.recording.writer import RecordingConfig
 from baxter_pour.store import TrialStore, cell_digests
 from baxter_pour.trial import ExecutorConfig, TrialOutcome
 from drivers.link.errors import LinkError, SessionError
@@ -47,6 +50,7 @@ __all__ = [
     "TrialRunner",
     "check_cell_matches_library",
     "embedded_sim_cell",
+    "expected_recording",
     "format_params",
     "recorded_trial",
     "wait_for_cell",
@@ -147,11 +151,15 @@ def check_cell_matches_library(info: CellInfo | Mapping[str, Any], store: TrialS
 @contextlib.contextmanager
 def embedded_sim_cell(name: str = "sim", *, seed: int = 0,
                       executor_config: ExecutorConfig | None = None,
-                      sim_config: SimConfig | None = None) -> Iterator[LinkRunner]:
+                      sim_config: SimConfig | None = None,
+                      recording: RecordingConfig | None = None) -> Iterator[LinkRunner]:
     """A simulated cell served in this process on a loopback Zenoh session, and a
     :class:`LinkRunner` whose own session reaches it through Zenoh (the embedded default
     of ``baxter-pour learn``). ``sim_config``: the cell's (None: the calibrated cell noise,
-    :class:`~baxter_pour.cell.simulated.SimCell`'s default)."""
+    :class:`~baxter_pour.cell.simulated.SimCell`'s default). ``recording``: the cell
+    records each trial into ``<recording.directory>/<trial_id>.mcap`` (``learn`` and
+    ``campaign`` record beside their store:
+    :func:`~baxter_pour.cell.recordings.recordings_beside`); None: nothing recorded."""
     port = free_port()
     server = LinkSession(SessionConfig(listen=(loopback_endpoint(port),)),
                          cell=name, node="controller")
@@ -160,7 +168,7 @@ def embedded_sim_cell(name: str = "sim", *, seed: int = 0,
                          cell=name, node="campaign")
     with server, SimCell(name, seed=seed, session=server, executor_config=executor_config,
                          sim_config=sim_config) as cell, \
-            CellController(cell, server), client:
+            CellController(cell, server, recording=recording), client:
         runner = LinkRunner(client, name)
         wait_for_cell(runner)
         yield runner
@@ -178,12 +186,17 @@ def recorded_trial(store: TrialStore, runner: TrialRunner, params: Sequence[floa
     A pour whose result never came back is recorded as lost (``failed`` with a
     ``failure_kind`` of ``cell_lost`` when the cell stopped answering, ``link_lost``
     otherwise: a resume redoes it), and the campaign stops: no reply from the cell is a
-    :class:`~baxter_pour.errors.CellUnreachable` (exit 3) naming the cell and the trial."""
+    :class:`~baxter_pour.errors.CellUnreachable` (exit 3) naming the cell and the trial.
+
+    The row's ``recording`` is the path the cell will record the trial into, when its
+    description advertises its recordings directory (:func:`expected_recording`), set
+    before the request goes out; the result's path replaces it when it comes back."""
     trial_id = uuid.uuid4().hex
     info = runner.describe()
     store.begin(trial_id=trial_id, params=params, cell=info,
                 simulated=bool(info.get("simulated", False)), role=role, campaign=campaign,
-                search=search, target_g=target_g, tol_g=tol_g)
+                search=search, target_g=target_g, tol_g=tol_g,
+                recording=expected_recording(info, trial_id))
     try:
         options: Options = {"campaign": campaign, "role": role}
         if noise_seed is not None:
@@ -211,6 +224,21 @@ def recorded_trial(store: TrialStore, runner: TrialRunner, params: Sequence[floa
         raise
     store.complete(trial_id, outcome)
     return outcome
+
+
+def expected_recording(info: Mapping[str, Any], trial_id: str) -> str | None:
+    """Where the cell of description ``info`` (its :class:`CellInfo` as JSON values)
+    records trial ``trial_id``, on its host: ``<details.recordings>/<trial_id>.mcap``;
+    None when it advertises no recordings directory (then only its result says)."""
+    details = info.get("details")
+    directory = details.get(RECORDINGS_DETAIL) if isinstance(details, Mapping) else None
+    if not isinstance(directory, str) or not directory:
+        return None
+    try:
+        return str(recording_path(directory, trial_id))
+    except CellError as exc:  # not a link trial id: the cell refuses it anyway
+        log.warning("trial %s: no expected recording path: %s", trial_id, exc)
+        return None
 
 
 def format_params(x: Sequence[float]) -> str:

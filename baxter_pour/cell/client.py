@@ -17,6 +17,7 @@ import msgspec
 from baxter_pour.cell.operator import confirm_command
 from baxter_pour.cell.service import CellPreparing
 from baxter_pour.errors import CellError, CellUnreachable, ExitCode
+from baxter_pour.store import RECORDING_EXTRA
 from baxter_pour.trial import TrialOutcome, TrialStatus
 from drivers.link import KeyNameError, MessageError, SessionError, keys
 from drivers.link.messages import (
@@ -217,7 +218,8 @@ def wait_for_info(session: LinkSession, cell: str, timeout_s: float, *,
 
 def outcome_from_result(result: TrialResult, params: Sequence[float]) -> TrialOutcome:
     """The executor's :class:`TrialOutcome` as seen through the link
-    (:class:`TrialExpired` for a trial the cell never started)."""
+    (:class:`TrialExpired` for a trial the cell never started); the result's
+    ``recording`` is in its ``extras`` as :data:`~baxter_pour.store.RECORDING_EXTRA`."""
     if result.status == "expired":
         raise TrialExpired(f"trial {result.trial_id} was not started: {result.detail}")
     return TrialOutcome(
@@ -233,4 +235,6 @@ def outcome_from_result(result: TrialResult, params: Sequence[float]) -> TrialOu
         timings_s=dict(result.timings_s), simulated=result.simulated,
         deviations=tuple(result.deviations), bottle_left_g=result.bottle_left_g,
         bottle_left_se_g=result.bottle_left_se_g,
+        # The cell's recording of it (None: none), for the store's row (TrialStore.complete).
+        extras={RECORDING_EXTRA: result.recording},
     )

@@ -16,6 +16,11 @@ from typing import Any, Self, TextIO
 
 from baxter_pour.cell.interface import Cell, Tilt, log_outcome
 from baxter_pour.cell.operator import OperatorDesk
+from baxter_pour.cell.recordings import (
+    RECORDING_SECTION,
+    RecordingSection,
+    parse_recording_section,
+)
 from baxter_pour.cell.scale_reader import DriverScaleReader
 from baxter_pour.errors import CellError, TrialError
 from baxter_pour.trial import ExecutorConfig, TrialExecutor, TrialOutcome, TurntablePhase
@@ -47,7 +52,7 @@ log = logging.getLogger(__name__)
 __all__ = ["RobotCell", "RobotCellConfig"]
 
 _ROBOT_SECTIONS = ("name", "geometry", "zenoh", "baxter", "scale", "turntable", "executor",
-                   "watchdog")
+                   "watchdog", RECORDING_SECTION)
 _ZENOH_KEYS = ("connect", "listen", "loopback_only", "config", "user", "password_file",
                "dictionary_file", "access_control")
 _ACL_KEYS = ("controller_users", "node_users", "operator_users", "bridge_ids")
@@ -87,6 +92,11 @@ class RobotCellConfig:
         tracking_error_max_rad = 0.15
         [watchdog]                      # optional: WatchdogConfig's max_step_rad, timeout_s
         max_step_rad = 0.05
+        [recording]                     # optional (baxter_pour.cell.recordings)
+        enabled = true                  # false: no MCAP recordings of the trials
+        max_mb = 500                    # a trial's file stops growing past this, MB
+        directory = "recordings"        # relative to this file (default: beside the
+                                        # cell's --store, else ./recordings)
     """
 
     name: str
@@ -103,6 +113,7 @@ class RobotCellConfig:
     credentials: Credentials | None = None
     dictionary_file: Path | None = None
     access_control: AccessControl | None = None
+    recording: RecordingSection = dataclasses.field(default_factory=RecordingSection)
 
     @classmethod
     def from_toml(cls, path: str | Path) -> RobotCellConfig:
@@ -134,6 +145,7 @@ class RobotCellConfig:
             executor=dict(data.get("executor", {})),
             watchdog=dict(data.get("watchdog", {})),
             turntable=_eds_section(p, data.get("turntable", {}), "turntable"),
+            recording=parse_recording_section(p, data.get(RECORDING_SECTION, {})),
             **z,
         )
         try:

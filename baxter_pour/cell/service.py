@@ -23,12 +23,22 @@ is never started (result status ``expired``): the deadline is also how a client 
 away is dropped. Every query is finalised (an explicit ``drop``) on every path, and errors
 are kept as short records (:class:`ServiceError`) in a ring of the newest
 :data:`ERROR_RING` — never the exception, its traceback or the payload.
+
+Recordings: with a ``recording`` config, each trial the cell runs is recorded into
+``<directory>/<trial_id>.mcap`` (:func:`~baxter_pour.cell.recordings.recording_path`) by a
+:class:`~baxter_pour.recording.writer.TrialRecorder` given to the cell as the trial's
+observer; the result's ``recording`` (and the cell's store row) is that path. The cell's
+info advertises the directory (``details["recordings"]``) so that a client can record the
+expected path before its request goes out. A recorder that cannot open (an unwritable
+directory, a full disk) never stops the pour: it is logged and the trial runs unrecorded
+(``recording`` None).
 """
 
 from __future__ import annotations
 
 import collections
 import contextlib
+import dataclasses
 import hashlib
 import json
 import logging
@@ -37,14 +47,18 @@ import socket
 import threading
 import time
 from dataclasses import dataclass
-from typing import Self
+from pathlib import Path
+from typing import Any, Self
 
+import msgspec
 import zenoh
 
 from baxter_pour import __version__
 from baxter_pour.cell.interface import Cell, noise_seed_option
+from baxter_pour.cell.recordings import recording_path
 from baxter_pour.errors import CellError
-from baxter_pour.store import TrialStore
+from baxter_pour.recording.writer import RecordingConfig, TrialRecorder
+from baxter_pour.store import RECORDING_EXTRA, TrialStore
 from baxter_pour.trial import TrialOutcome
 from drivers import resources
 from drivers.link import MessageError, keys
@@ -60,7 +74,8 @@ from drivers.link.session import LinkSession
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ERROR_RING", "MAX_REQUEST_BYTES", "MAX_WAITING", "SERVED_ROLE", "CellBusy",
+__all__ = ["ERROR_RING", "MAX_REQUEST_BYTES", "MAX_WAITING", "RECORDINGS_DETAIL",
+           "SERVED_ROLE", "CellBusy",
            "CellController", "CellPreparing", "RequestRefused", "ServiceError", "cell_info",
            "config_digest"]
 
@@ -74,6 +89,8 @@ ERROR_RING = 64
 ERROR_MESSAGE_MAX_CHARS = 200
 #: The role the cell's store records the trials it served under.
 SERVED_ROLE = "served"
+#: The key of a cell info's ``details`` naming its recordings directory (on its host).
+RECORDINGS_DETAIL = "recordings"
 
 
 class RequestRefused(CellError):
@@ -134,11 +151,15 @@ def config_digest(cell: Cell) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def cell_info(cell: Cell) -> CellInfo:
-    """The identity ``cell`` answers ``pour/<cell>/info`` with (served by this process)."""
+def cell_info(cell: Cell, recordings: str | os.PathLike[str] | None = None) -> CellInfo:
+    """The identity ``cell`` answers ``pour/<cell>/info`` with (served by this process);
+    ``recordings``: the directory its trials are recorded in (``details`` key
+    :data:`RECORDINGS_DETAIL`; None: not recorded)."""
     described = cell.describe()
     details = {k: v for k, v in described.items()
                if k not in ("name", "simulated", "geometry")}
+    if recordings is not None:
+        details[RECORDINGS_DETAIL] = os.fspath(recordings)
     return CellInfo(name=cell.name, simulated=bool(cell.simulated),
                     geometry_digest=cell.geometry.digest(), config_digest=config_digest(cell),
                     version=__version__, host=socket.gethostname(), pid=os.getpid(),
@@ -153,12 +174,15 @@ class CellController:
     order, on the controller's worker thread; at most ``max_waiting`` wait behind the
     running one; a request's payload may have at most ``max_request_bytes`` bytes.
     ``errors``: the newest :data:`ERROR_RING` :class:`ServiceError` records;
-    ``error_count``: every error since the start.
+    ``error_count``: every error since the start. ``recording``: record each trial into
+    ``<recording.directory>/<trial_id>.mcap`` (None, or not ``enabled``: no recordings;
+    the directory is made when the first trial starts).
     """
 
     def __init__(self, cell: Cell, session: LinkSession, store: TrialStore | None = None,
                  *, max_request_bytes: int = MAX_REQUEST_BYTES,
-                 max_waiting: int = MAX_WAITING) -> None:
+                 max_waiting: int = MAX_WAITING,
+                 recording: RecordingConfig | None = None) -> None:
         if max_request_bytes <= 0:
             raise CellError(f"max_request_bytes = {max_request_bytes!r} is not positive")
         if max_waiting < 0:
@@ -168,6 +192,10 @@ class CellController:
         self.store = store
         self.max_request_bytes = max_request_bytes
         self.max_waiting = max_waiting
+        if recording is not None and recording.enabled and recording.directory is None:
+            raise CellError("recording = RecordingConfig(directory=None): a cell records "
+                            "into a directory; give one, or pass recording=None")
+        self.recording = recording if recording is not None and recording.enabled else None
         self._cv = threading.Condition()
         self._waiting: collections.deque[_Job] = collections.deque()
         self._ids: set[str] = set()  # the trials waiting or running
@@ -200,7 +228,7 @@ class CellController:
 
     def _on_info(self, query: zenoh.Query) -> None:
         try:
-            payload = encode_json(cell_info(self.cell))
+            payload = encode_json(cell_info(self.cell, self.recordings_dir))
         except Exception as exc:  # the client reports it; the cell goes on serving
             self._refuse(query, exc, logging.ERROR, "cannot describe itself")
         else:
@@ -208,6 +236,13 @@ class CellController:
                 query.reply(query.key_expr, payload)
         finally:
             query.drop()
+
+    @property
+    def recordings_dir(self) -> Path | None:
+        """Where this controller records its trials (None: it does not)."""
+        if self.recording is None or self.recording.directory is None:
+            return None
+        return Path(self.recording.directory)
 
     def close(self) -> None:
         if self.session.is_open:
@@ -393,29 +428,71 @@ class CellController:
         is not a non-negative integer fails the trial, saying so, before anything moves."""
         store = self.store
         log.info("cell %s: trial %s requested", self.cell.name, req.trial_id)
+        directory = self.recordings_dir
+        path = None if directory is None else recording_path(directory, req.trial_id)
         if store is not None:
             store.begin(
                 trial_id=req.trial_id, params=req.tilt, target_g=req.target_g,
                 cell=self.cell.describe(), simulated=self.cell.simulated,
-                campaign=None, role=SERVED_ROLE,
+                campaign=None, role=SERVED_ROLE, recording=path,
             )
         try:
             seed = noise_seed_option(req.options)
         except CellError as exc:
             log.warning("cell %s: trial %s refused before it moved: %s", self.cell.name,
                         req.trial_id, exc)
-            outcome = TrialOutcome.failed(req.tilt, f"bad request option: {exc}",
-                                          simulated=bool(self.cell.simulated))
+            outcome = _with_recording(
+                TrialOutcome.failed(req.tilt, f"bad request option: {exc}",
+                                    simulated=bool(self.cell.simulated)), None)
             if store is not None:
                 store.complete(req.trial_id, outcome)
             return outcome.to_result(req.trial_id)
+        recorder = None if path is None else self._open_recorder(path, req.trial_id)
         try:
-            outcome = (self.cell.run_trial(req.tilt) if seed is None
-                       else self.cell.run_trial(req.tilt, seed=seed))
-        except BaseException as exc:
-            if store is not None:
-                store.fail(req.trial_id, f"cell error: {type(exc).__name__}: {exc}")
-            raise
+            try:
+                kwargs: dict[str, Any] = {}
+                if seed is not None:
+                    kwargs["seed"] = seed
+                if recorder is not None:
+                    kwargs["observer"] = recorder
+                outcome = self.cell.run_trial(req.tilt, **kwargs)
+            except BaseException as exc:
+                if store is not None:
+                    store.fail(req.trial_id, f"cell error: {type(exc).__name__}: {exc}")
+                raise
+            if recorder is not None:
+                recorder.finish(outcome)
+        finally:
+            if recorder is not None:
+                self._close_recorder(recorder, req.trial_id)
+        recorded = None if recorder is None else path
+        outcome = _with_recording(outcome, recorded)
         if store is not None:
             store.complete(req.trial_id, outcome)
-        return outcome.to_result(req.trial_id)
+        return msgspec.structs.replace(outcome.to_result(req.trial_id), recording=(
+            None if recorded is None else os.fspath(recorded)))
+
+    def _open_recorder(self, path: Path, trial_id: str) -> TrialRecorder | None:
+        """A recorder of trial ``trial_id`` into ``path``; None (logged) if it cannot
+        open: the pour goes on unrecorded."""
+        assert self.recording is not None
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            return TrialRecorder(path, self.recording, trial_id=trial_id)
+        except Exception as exc:  # a recording never stops a pour
+            self._record(exc, logging.WARNING,
+                         f"trial {trial_id}: not recorded, its recorder cannot open {path}")
+            return None
+
+    def _close_recorder(self, recorder: TrialRecorder, trial_id: str) -> None:
+        try:
+            recorder.close()
+        except Exception as exc:  # the trial's result stands; its file may be cut short
+            self._record(exc, logging.WARNING,
+                         f"trial {trial_id}: its recording did not close cleanly")
+
+
+def _with_recording(outcome: TrialOutcome, path: Path | None) -> TrialOutcome:
+    """``outcome`` with its recording's path in its ``extras`` (what the store records)."""
+    return dataclasses.replace(outcome, extras={
+        **outcome.extras, RECORDING_EXTRA: None if path is None else os.fspath(path)})

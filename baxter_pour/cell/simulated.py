@@ -49,6 +49,11 @@ import msgspec
 import zenoh
 
 from baxter_pour.cell.interface import Cell, Tilt, check_seed, log_outcome
+from baxter_pour.cell.recordings import (
+    RECORDING_SECTION,
+    RecordingSection,
+    parse_recording_section,
+)
 from baxter_pour.cell.scale_reader import DriverScaleReader
 from baxter_pour.errors import CellError
 from baxter_pour.trial import ExecutorConfig, TrialExecutor, TrialOutcome
@@ -72,7 +77,7 @@ if TYPE_CHECKING:  # sim (MuJoCo) is imported when the cell starts
 log = logging.getLogger(__name__)
 
 __all__ = ["NOISE_ENABLED_KEY", "SIM_CELL_SECTIONS", "SIM_STREAM_RATE_HZ", "SimCell",
-           "load_sim_config"]
+           "load_sim_config", "load_sim_recording"]
 
 #: ``baxter-pour cell --sim``'s rate of the arm and turntable states, Hz of sim time
 #: (the turntable's ≥ 50 Hz of the link's design; Baxter's SDK publishes at 100 Hz).
@@ -88,7 +93,7 @@ _STREAM_RATE_MAX_HZ = 1000.0
 
 #: The sections of a sim cell TOML (``--sim-config FILE``;
 #: baxter_pour/examples/sim-cell.toml is a commented sample).
-SIM_CELL_SECTIONS = ("noise",)
+SIM_CELL_SECTIONS = ("noise", RECORDING_SECTION)
 #: ``[noise] enabled = false``: every noise source off (exact repeats, for tests).
 NOISE_ENABLED_KEY = "enabled"
 
@@ -99,24 +104,16 @@ def load_sim_config(path: str | Path) -> SimConfig:
         [noise]                 # optional; unset keys keep sim.config.CELL_NOISE's values
         enabled = true          # false: no noise at all (then no other key)
         fill_std_g = 3.0        # any NoiseConfig field, in its unit
+        [recording]             # optional: see load_sim_recording
 
     :class:`~baxter_pour.errors.CellError` (exit 2) naming the file, the key and the value
     for anything else: an unknown section or key, a value that is not a number, a negative
-    one."""
+    one (the ``[recording]`` section's too)."""
     from sim.config import CELL_NOISE, NoiseConfig, SimConfig
     from sim.errors import SimConfigError
 
     p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text())
-    except OSError as exc:
-        raise CellError(f"{p}: cannot read the sim cell's config: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise CellError(f"{p}: not valid TOML: {exc}") from None
-    unknown = sorted(set(data) - set(SIM_CELL_SECTIONS))
-    if unknown:
-        raise CellError(f"{p}: unknown sections/keys {unknown}; known: "
-                        f"{list(SIM_CELL_SECTIONS)}")
+    data = _read_sim_toml(p)
     section = data.get("noise", {})
     if not isinstance(section, dict):
         raise CellError(f"{p}: noise = {section!r} must be a [noise] table")
@@ -142,6 +139,36 @@ def load_sim_config(path: str | Path) -> SimConfig:
     except SimConfigError as exc:
         raise CellError(f"{p}: [noise] {exc}") from None
     return SimConfig(noise=noise)
+
+
+def _read_sim_toml(p: Path) -> dict[str, Any]:
+    """A sim cell TOML's tables, its sections checked (the ``[recording]`` one parsed)."""
+    try:
+        data = tomllib.loads(p.read_text())
+    except OSError as exc:
+        raise CellError(f"{p}: cannot read the sim cell's config: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise CellError(f"{p}: not valid TOML: {exc}") from None
+    unknown = sorted(set(data) - set(SIM_CELL_SECTIONS))
+    if unknown:
+        raise CellError(f"{p}: unknown sections/keys {unknown}; known: "
+                        f"{list(SIM_CELL_SECTIONS)}")
+    parse_recording_section(p, data.get(RECORDING_SECTION, {}))
+    return data
+
+
+def load_sim_recording(path: str | Path) -> RecordingSection:
+    """The ``[recording]`` section of a sim cell TOML (defaults when it has none)::
+
+        [recording]
+        enabled = true          # false: record nothing
+        max_mb = 200            # a trial's file stops growing past this, MB
+        directory = "recs"      # relative to this file (default: see
+                                # baxter_pour.cell.recordings)
+
+    :class:`~baxter_pour.errors.CellError` naming the file, the key and the value."""
+    p = Path(path)
+    return parse_recording_section(p, _read_sim_toml(p).get(RECORDING_SECTION, {}))
 
 
 class _SyncedSimClock:

@@ -15,8 +15,14 @@ from pathlib import Path
 from typing import Any
 
 from baxter_pour import options
+from baxter_pour.cell.recordings import (
+    DEFAULT_DIRECTORY,
+    RecordingSection,
+    recording_config,
+    recordings_beside,
+)
 from baxter_pour.cell.service import MAX_REQUEST_BYTES, MAX_WAITING
-from baxter_pour.cell.simulated import SIM_STREAM_RATE_HZ
+from baxter_pour.cell.simulated import SIM_STREAM_RATE_HZ, load_sim_recording
 from baxter_pour.commands import common
 from baxter_pour.errors import CommandError, ExitCode
 from baxter_pour.store import TrialStore
@@ -73,6 +79,7 @@ def run_cell(args: argparse.Namespace) -> int:
         raise CommandError(f"--max-waiting {args.max_waiting}: must be at least 0")
     with contextlib.ExitStack() as stack:
         cell: Cell
+        section: RecordingSection | None
         if args.robot:
             if args.config is None:
                 raise CommandError("cell --robot needs --config FILE (the robot cell's TOML; "
@@ -83,6 +90,7 @@ def run_cell(args: argparse.Namespace) -> int:
                 raise CommandError(f"--sim-config {args.sim_config} is a simulated cell's: "
                                    "use it with --sim")
             rc = RobotCellConfig.from_toml(args.config)
+            section = rc.recording
             if args.cell is not None and args.cell != rc.name:
                 raise CommandError(f"--cell {args.cell!r} is not the name in {args.config} "
                                    f"({rc.name!r})")
@@ -100,6 +108,7 @@ def run_cell(args: argparse.Namespace) -> int:
                 raise CommandError("--config FILE is the robot cell's: use it with --robot")
             name = args.cell or common.DEFAULT_SIM_CELL
             sim_config = options.sim_config_from_args(args)  # checked before serving
+            section = load_sim_recording(args.sim_config) if args.sim_config else None
             session = stack.enter_context(_open_session(
                 options.server_session_config(args, options.DEFAULT_CELL_PORT), name))
             geometry = options.geometry_from_args(args) if args.geometry else None
@@ -108,12 +117,19 @@ def run_cell(args: argparse.Namespace) -> int:
                                                sim_config=sim_config,
                                                stream_rate_hz=args.stream_rate_hz))
         store = stack.enter_context(TrialStore(args.store)) if args.store else None
+        recording = None if args.no_record else recording_config(
+            section, default_directory=(recordings_beside(args.store) if args.store
+                                        else DEFAULT_DIRECTORY))
         controller = stack.enter_context(CellController(
             cell, session, store, max_request_bytes=args.max_request_bytes,
-            max_waiting=args.max_waiting))
+            max_waiting=args.max_waiting, recording=recording))
         kind = "simulated" if cell.simulated else "robot"
         print(f"cell {cell.name} ({kind}) serving pour/{cell.name}/trial on "
               f"{', '.join(session.config.listen)}", flush=True)
+        print(f"cell {cell.name}: " + (f"recording each trial into "
+                                       f"{controller.recordings_dir}/<trial_id>.mcap"
+                                       if controller.recordings_dir is not None
+                                       else "recording nothing"), flush=True)
         previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
         try:
             with contextlib.suppress(KeyboardInterrupt):
@@ -156,6 +172,10 @@ def register(subparsers: Any) -> None:
                         "of sim time, between trials and during them (default "
                         f"{SIM_STREAM_RATE_HZ:g})")
     p.add_argument("--store", default=None, help="record every served trial in this store")
+    p.add_argument("--no-record", action="store_true",
+                   help="record no MCAP files (default: each trial into <dir>/<trial_id>.mcap, "
+                        "<dir> being the config's [recording] directory, else "
+                        "<store>.recordings beside --store, else ./recordings)")
     p.add_argument("--max-request-bytes", type=int, default=MAX_REQUEST_BYTES, metavar="N",
                    help="refuse a trial request larger than this, bytes, before decoding it "
                         f"(default {MAX_REQUEST_BYTES})")

@@ -17,7 +17,10 @@ from baxter_pour.campaign import (
     embedded_sim_cell,
     wait_for_cell,
 )
+from baxter_pour.cell.recordings import recording_config, recordings_beside
+from baxter_pour.cell.simulated import load_sim_recording
 from baxter_pour.errors import CommandError, ExitCode
+from baxter_pour.recording.writer import RecordingConfig
 from drivers.link.messages import CellInfo
 from drivers.link.session import LinkSession
 
@@ -25,7 +28,8 @@ log = logging.getLogger(__name__)
 
 __all__ = ["DEFAULT_SIM_CELL", "DEFAULT_STORE", "EXIT_CODES", "add_library_args",
            "add_real_argument", "add_runner_args", "add_timeouts", "admit",
-           "client_session", "library_config", "link_runner", "runner"]
+           "client_session", "embedded_recording", "library_config", "link_runner",
+           "runner"]
 
 #: The exit codes of a command that pours, for its ``--help`` epilog.
 EXIT_CODES = (f"exit codes: {ExitCode.OK:d} ok, {ExitCode.FAILED:d} the pour or campaign "
@@ -77,9 +81,21 @@ def runner(args: argparse.Namespace, node: str) -> Iterator[LinkRunner]:
             yield runner
     else:
         sim_config = options.sim_config_from_args(args)
-        with embedded_sim_cell("sim", seed=args.seed, sim_config=sim_config) as runner:
+        with embedded_sim_cell("sim", seed=args.seed, sim_config=sim_config,
+                               recording=embedded_recording(args)) as runner:
             admit(runner.info, args)
             yield runner
+
+
+def embedded_recording(args: argparse.Namespace) -> RecordingConfig | None:
+    """How the embedded sim cell records its trials: beside the store
+    (``<store>.recordings/<trial_id>.mcap``) unless ``--no-record``, or the
+    ``--sim-config`` file's ``[recording]`` says otherwise (off, a size cap, a directory)."""
+    if getattr(args, "no_record", False):
+        return None
+    path = getattr(args, "sim_config", None)
+    section = load_sim_recording(path) if path is not None else None
+    return recording_config(section, default_directory=recordings_beside(args.store))
 
 
 def add_real_argument(p: argparse.ArgumentParser) -> None:
@@ -119,6 +135,10 @@ def add_runner_args(p: argparse.ArgumentParser) -> None:
                         "from it")
     p.add_argument("--campaign-name", default=None,
                    help="name of the campaign in the store (resume by reusing it)")
+    p.add_argument("--no-record", action="store_true",
+                   help="embedded sim cell: record no MCAP files (default: each trial into "
+                        "<store>.recordings/<trial_id>.mcap, its path in the trial's row; a "
+                        "--cell records where its own config says)")
 
 
 def add_library_args(p: argparse.ArgumentParser, *, pours: int, keep: int | None) -> None:

@@ -75,12 +75,15 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 MAJOR = 1
-MINOR = 5
+MINOR = 6
 """1.2: ``TrialRequest.deadline_ns``, the ``expired`` trial status,
 ``WeightReading.tare_seq``. 1.3: ``JointCommand.controller_id``. 1.4: the scale states
 ``not_operational`` and ``device_fault`` (CANopen NMT and EMCY). 1.5:
-``TrialResult.deviations``, ``bottle_left_g`` and ``bottle_left_se_g``."""
+``TrialResult.deviations``, ``bottle_left_g`` and ``bottle_left_se_g``. 1.6:
+``TrialResult.recording`` (the trial's MCAP file on the cell's host)."""
 
+#: Longest ``TrialResult.recording`` path, characters (Linux's PATH_MAX is 4096 bytes).
+RECORDING_PATH_MAX_CHARS = 4096
 #: Field limits of a :class:`TrialRequest` (the service's payload limit is the cell's).
 TRIAL_ID_MAX_CHARS = 64
 OPTIONS_MAX_KEYS = 16
@@ -408,7 +411,9 @@ class TrialResult(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     from the learner's parameters, at most :data:`DEVIATIONS_MAX` sentences of at most
     :data:`DEVIATION_MAX_CHARS` characters), ``bottle_left_g`` (the liquid left in the
     bottle after the pour, grams, weighed by the arm; None when the cell cannot weigh)
-    and its standard error ``bottle_left_se_g`` (g, >= 0)."""
+    and its standard error ``bottle_left_se_g`` (g, >= 0). Since 1.6: ``recording``, the
+    path of the trial's MCAP recording as the cell wrote it, on the cell's host (None: the
+    cell recorded nothing, e.g. recording off or its recorder could not open)."""
 
     KIND: ClassVar[str] = "trial_result"
     trial_id: str
@@ -426,6 +431,7 @@ class TrialResult(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     deviations: list[str] = []
     bottle_left_g: float | None = None
     bottle_left_se_g: float | None = None
+    recording: str | None = None
 
     def __post_init__(self) -> None:
         if self.status not in TRIAL_STATUSES:
@@ -443,6 +449,8 @@ class TrialResult(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
                                f"{DEVIATIONS_MAX}")
         for i, text in enumerate(self.deviations):
             _text(f"deviations[{i}]", text, DEVIATION_MAX_CHARS)
+        if self.recording is not None:
+            _text("recording", self.recording, RECORDING_PATH_MAX_CHARS)
 
 
 class CellInfo(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -451,7 +459,9 @@ class CellInfo(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     (:meth:`~trajectories.cell.CellGeometry.digest`), ``config_digest`` (sha256 of
     everything else that decides how it pours), the serving ``software`` and its
     ``version``, the ``host`` and ``pid`` of the process serving it; ``geometry``: the
-    cell geometry's fields, ``details``: cell-specific extras (e.g. a sim's seed)."""
+    cell geometry's fields, ``details``: cell-specific extras (e.g. a sim's seed; since
+    1.6 ``recordings``: the directory, on the cell's host, where it writes each trial's
+    MCAP recording as ``<trial_id>.mcap``, absent when it records nothing)."""
 
     KIND: ClassVar[str] = "cell_info"
     name: str
