@@ -498,7 +498,13 @@ def test_cell_command_passes_its_limits_to_the_controller(
     monkeypatch.setattr(cell_package, "CellController", fake_controller)
     assert main(["cell", "--sim", "--listen", loopback_endpoint(free_port()),
                  "--max-request-bytes", "1000", "--max-waiting", "3"]) == 2
+    recording = seen.pop("recording")
     assert seen == {"max_request_bytes": 1000, "max_waiting": 3}
+    # no --store, no config: ./recordings (issue 17); --no-record: none
+    assert Path(recording.directory) == Path("recordings")
+    assert main(["cell", "--sim", "--listen", loopback_endpoint(free_port()),
+                 "--no-record"]) == 2
+    assert seen["recording"] is None
 
 
 def test_an_expired_result_is_no_outcome() -> None:
