@@ -49,8 +49,9 @@ class ObservedCell(Cell):
 
     simulated = True
 
-    def __init__(self, name: str = "fake") -> None:
+    def __init__(self, name: str = "fake", *, finishes: bool = False) -> None:
         self.name = name
+        self.finishes = finishes  # closes the trial itself, as the executor does
         self.geometry = CellGeometry()
         self.observers: list[TrialObserver | None] = []
 
@@ -70,10 +71,13 @@ class ObservedCell(Cell):
                 observer.joint_state(JointState(seq=k, stamp_ns=now + k * 10_000_000,
                                                 names=_NAMES, positions_rad=[0.1 * k] * 7,
                                                 velocities_rad_s=[0.0] * 7))
-        return TrialOutcome(status=TrialStatus.OK, reason="", params=tuple(tilt),
-                            measured_g=123.0, scale_state="ok", tracking_error_rad=0.0,
-                            plan_digest="", plan_duration_s=1.0, started_ns=now,
-                            finished_ns=now + 50_000_000, timings_s={}, simulated=True)
+        out = TrialOutcome(status=TrialStatus.OK, reason="", params=tuple(tilt),
+                           measured_g=123.0, scale_state="ok", tracking_error_rad=0.0,
+                           plan_digest="", plan_duration_s=1.0, started_ns=now,
+                           finished_ns=now + 50_000_000, timings_s={}, simulated=True)
+        if observer is not None and self.finishes:
+            observer.finish(out)
+        return out
 
 
 def _controller(cell: Cell, store: TrialStore | None,
@@ -90,8 +94,9 @@ def _topics(path: Path) -> dict[str, int]:
     return counts
 
 
-def test_the_service_records_each_trial_and_says_where(tmp_path: Path) -> None:
-    cell = ObservedCell()
+@pytest.mark.parametrize("finishes", [False, True], ids=["cell-closes-not", "cell-closes"])
+def test_the_service_records_each_trial_and_says_where(tmp_path: Path, finishes: bool) -> None:
+    cell = ObservedCell(finishes=finishes)
     rec_dir = tmp_path / "recs"
     with TrialStore(tmp_path / "t.db") as store:
         ctl = _controller(cell, store, RecordingConfig(directory=rec_dir))
@@ -103,7 +108,7 @@ def test_the_service_records_each_trial_and_says_where(tmp_path: Path) -> None:
     assert cell.observers[0] is not None
     topics = _topics(path)  # a finished file: the indexed reader opens it
     assert topics.get("/arm/left/joint_states") == 5
-    assert topics.get("/trial") == 1  # the summary, from the outcome the service closed with
+    assert topics.get("/trial") == 1  # one summary, whoever closed the trial
     # the result survives the link (1.6's field) and reaches a client's outcome
     back = decode_json(encode_json(result), TrialResult)
     assert outcome_from_result(back, _TILT).extras[RECORDING_EXTRA] == str(path)
