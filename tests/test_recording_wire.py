@@ -16,7 +16,12 @@ import pytest
 from mcap.reader import make_reader
 
 from baxter_pour.bench.trial import DEFAULT_TILT
-from baxter_pour.campaign.runner import expected_recording
+from baxter_pour.campaign.runner import (
+    LinkRunner,
+    expected_recording,
+    recorded_trial,
+    wait_for_cell,
+)
 from baxter_pour.cell import CellController
 from baxter_pour.cell.client import outcome_from_result
 from baxter_pour.cell.interface import Cell, Tilt
@@ -32,10 +37,12 @@ from baxter_pour.cell.service import RECORDINGS_DETAIL, cell_info
 from baxter_pour.cell.simulated import load_sim_config, load_sim_recording
 from baxter_pour.errors import CellError
 from baxter_pour.recording.observer import TrialObserver
+from baxter_pour.recording.reader import read_recording
 from baxter_pour.recording.writer import RecordingConfig
 from baxter_pour.store import RECORDING_EXTRA, TRIAL_COLUMNS, TrialStore
 from baxter_pour.trial import TrialOutcome, TrialStatus
 from drivers.link.messages import JointState, TrialRequest, TrialResult, decode_json, encode_json
+from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 from trajectories.cell import CellGeometry
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -115,6 +122,34 @@ def test_the_service_records_each_trial_and_says_where(tmp_path: Path, finishes:
     # the cell's info advertises the directory
     assert cell_info(cell, ctl.recordings_dir).details[RECORDINGS_DETAIL] == str(rec_dir)
     assert RECORDINGS_DETAIL not in cell_info(cell).details
+
+
+def test_a_served_trial_is_recorded_and_its_file_finished_after_the_reply(
+        tmp_path: Path) -> None:
+    cell = ObservedCell("served")
+    rec_dir = tmp_path / "recs"
+    port = free_port()
+    server = LinkSession(SessionConfig(listen=(loopback_endpoint(port),)), cell=cell.name,
+                         node="controller")
+    client = LinkSession(SessionConfig(listen=(loopback_endpoint(free_port()),),
+                                       connect=(loopback_endpoint(port),)),
+                         cell=cell.name, node="test")
+    with server, cell, CellController(cell, server,
+                                      recording=RecordingConfig(directory=rec_dir)), client:
+        runner = LinkRunner(client, cell.name)
+        info = wait_for_cell(runner)
+        assert info.details[RECORDINGS_DETAIL] == str(rec_dir)
+        with TrialStore(tmp_path / "t.db") as store:
+            recorded_trial(store, runner, _TILT, role="x", campaign="c", search=None,
+                           target_g=None, tol_g=None)
+            (row,) = store.trials()
+    path = rec_dir / f"{row['trial_id']}.mcap"
+    assert row["recording"] == str(path)
+    # closed with the controller at the latest: a finished file
+    rec = read_recording(path)
+    assert not rec.truncated
+    assert rec.count("/arm/left/joint_states") == 5
+    assert rec.count("/trial") == 1
 
 
 def test_recording_off_records_nothing(tmp_path: Path) -> None:

@@ -198,6 +198,8 @@ class CellController:
                             "into a directory; give one, or pass recording=None")
         self.recording = recording if recording is not None and recording.enabled else None
         self._cv = threading.Condition()
+        #: Recorders of trials served (their reply not yet sent), closed after the reply.
+        self._unclosed: list[tuple[TrialRecorder, str]] = []
         self._waiting: collections.deque[_Job] = collections.deque()
         self._ids: set[str] = set()  # the trials waiting or running
         self._stopping = False
@@ -382,6 +384,8 @@ class CellController:
                 job.query.drop()
                 with self._cv:
                     self._ids.discard(job.id)
+                while self._unclosed:  # the recording is finished while the result travels
+                    self._close_recorder(*self._unclosed.pop())
             was_trial = job.request is not None
             del job
             if not was_trial:
@@ -402,7 +406,7 @@ class CellController:
             self._expire(query, req, now)
             return
         try:
-            result = self.execute(req)
+            result = self.execute(req, close_after_reply=True)
         except Exception as exc:  # reported to the client, recorded for the operator
             self._refuse(query, exc, logging.ERROR, f"trial {req.trial_id} failed")
             return
@@ -421,12 +425,16 @@ class CellController:
         with contextlib.suppress(zenoh.ZError):
             query.reply(query.key_expr, encode_json(reply))
 
-    def execute(self, req: TrialRequest) -> TrialResult:
+    def execute(self, req: TrialRequest, *, close_after_reply: bool = False) -> TrialResult:
         """Run one requested trial (recorded in the store when there is one, as what the
         cell ran: role :data:`SERVED_ROLE`, no campaign; the request's options are not
         recorded). The option :data:`~baxter_pour.cell.interface.NOISE_SEED_OPTION` is
         the trial's seed (:meth:`~baxter_pour.cell.interface.Cell.run_trial`); one that
-        is not a non-negative integer fails the trial, saying so, before anything moves."""
+        is not a non-negative integer fails the trial, saying so, before anything moves.
+
+        ``close_after_reply`` (the worker's): the trial's recording is finished (its last
+        messages, summary and footer written) after the reply went out, not before it
+        (a few ms less in the round trip); otherwise before this returns."""
         store = self.store
         log.info("cell %s: trial %s requested", self.cell.name, req.trial_id)
         directory = self.recordings_dir
@@ -466,8 +474,14 @@ class CellController:
                 # The executor closes a trial with its outcome; a cell that failed the
                 # trial before its executor ran did not: the summary comes from here.
                 watch.finish(outcome)
-        finally:
+        except BaseException:
             if recorder is not None:
+                self._close_recorder(recorder, req.trial_id)
+            raise
+        if recorder is not None:
+            if close_after_reply:
+                self._unclosed.append((recorder, req.trial_id))
+            else:
                 self._close_recorder(recorder, req.trial_id)
         recorded = None if recorder is None else path
         outcome = _with_recording(outcome, recorded)
