@@ -152,6 +152,14 @@ def test_a_served_trial_is_recorded_and_its_file_finished_after_the_reply(
     assert rec.count("/trial") == 1
 
 
+def test_a_recording_without_a_directory_goes_beside_the_store(tmp_path: Path) -> None:
+    with TrialStore(tmp_path / "t.db") as store:
+        ctl = _controller(ObservedCell(), store, RecordingConfig())
+        assert ctl.recordings_dir == tmp_path / "t.db.recordings"
+    assert _controller(ObservedCell(), None, RecordingConfig()).recordings_dir == Path(
+        "recordings")
+
+
 def test_recording_off_records_nothing(tmp_path: Path) -> None:
     cell = ObservedCell()
     with TrialStore(tmp_path / "t.db") as store:

@@ -55,7 +55,7 @@ import zenoh
 
 from baxter_pour import __version__
 from baxter_pour.cell.interface import Cell, noise_seed_option
-from baxter_pour.cell.recordings import recording_path
+from baxter_pour.cell.recordings import DEFAULT_DIRECTORY, recording_path, recordings_beside
 from baxter_pour.errors import CellError
 from baxter_pour.recording.observer import TrialObserver
 from baxter_pour.recording.writer import RecordingConfig, TrialRecorder
@@ -177,7 +177,8 @@ class CellController:
     ``errors``: the newest :data:`ERROR_RING` :class:`ServiceError` records;
     ``error_count``: every error since the start. ``recording``: record each trial into
     ``<recording.directory>/<trial_id>.mcap`` (None, or not ``enabled``: no recordings;
-    the directory is made when the first trial starts).
+    the directory is made when the first trial starts; a ``directory`` of None: beside
+    ``store``, ``<store>.recordings``, else ``./recordings``).
     """
 
     def __init__(self, cell: Cell, session: LinkSession, store: TrialStore | None = None,
@@ -194,8 +195,8 @@ class CellController:
         self.max_request_bytes = max_request_bytes
         self.max_waiting = max_waiting
         if recording is not None and recording.enabled and recording.directory is None:
-            raise CellError("recording = RecordingConfig(directory=None): a cell records "
-                            "into a directory; give one, or pass recording=None")
+            recording = dataclasses.replace(recording, directory=(
+                recordings_beside(store.path) if store is not None else DEFAULT_DIRECTORY))
         self.recording = recording if recording is not None and recording.enabled else None
         self._cv = threading.Condition()
         #: Recorders of trials served (their reply not yet sent), closed after the reply.
