@@ -157,7 +157,7 @@ def test_a_recording_without_a_directory_goes_beside_the_store(tmp_path: Path) -
         ctl = _controller(ObservedCell(), store, RecordingConfig())
         assert ctl.recordings_dir == tmp_path / "t.db.recordings"
     assert _controller(ObservedCell(), None, RecordingConfig()).recordings_dir == Path(
-        "recordings")
+        "recordings").absolute()
 
 
 def test_recording_off_records_nothing(tmp_path: Path) -> None:

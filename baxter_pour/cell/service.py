@@ -178,7 +178,7 @@ class CellController:
     ``error_count``: every error since the start. ``recording``: record each trial into
     ``<recording.directory>/<trial_id>.mcap`` (None, or not ``enabled``: no recordings;
     the directory is made when the first trial starts; a ``directory`` of None: beside
-    ``store``, ``<store>.recordings``, else ``./recordings``).
+    ``store``, ``<store>.recordings``, else ``./recordings``; made absolute).
     """
 
     def __init__(self, cell: Cell, session: LinkSession, store: TrialStore | None = None,
@@ -197,6 +197,11 @@ class CellController:
         if recording is not None and recording.enabled and recording.directory is None:
             recording = dataclasses.replace(recording, directory=(
                 recordings_beside(store.path) if store is not None else DEFAULT_DIRECTORY))
+        if recording is not None and recording.enabled:
+            # Absolute: the path in the results and the rows is the file's wherever they
+            # are read (a relative one would be relative to where this cell runs).
+            recording = dataclasses.replace(
+                recording, directory=Path(recording.directory or ".").absolute())
         self.recording = recording if recording is not None and recording.enabled else None
         self._cv = threading.Condition()
         #: Recorders of trials served (their reply not yet sent), closed after the reply.
