@@ -160,7 +160,12 @@ def _trial(f: dict[str, Any]) -> list[str]:
         f"/ direct: {f['norec_ratio']:.3f} (per round {f['norec_paired_ratio']:.3f}, fastest "
         f"{f['norec_fastest_ratio']:.3f}). Recording on / off: **{f['on_off_ratio']:.3f}** "
         f"(per round {f['on_off_paired_ratio']:.3f})"
-        + (f"; a trial's recording {size / 1e3:.0f} kB (median)." if size else "."))]
+        + (f"; a trial's recording {size / 1e3:.0f} kB (median)" if size else "")
+        + (f"; CPU of the process per pour (median, all threads): direct "
+           f"{f['direct_cpu_median_s'] * 1e3:.0f} ms, recording on "
+           f"{f['service_cpu_median_s'] * 1e3:.0f} ms, off "
+           f"{f['service_norec_cpu_median_s'] * 1e3:.0f} ms, on / off "
+           f"**{f['on_off_cpu_ratio']:.3f}**" if "on_off_cpu_ratio" in f else "") + ".")]
 
 
 def _scale(f: dict[str, Any]) -> list[str]:

@@ -21,7 +21,8 @@ after one warm-up round that is not counted, so that drift in the machine's spee
 alike. Reported: the medians and their ratios (service / direct, the figure judged; off /
 direct; on / off: what recording costs), the median of the per-round ratios, and the ratio
 of the fastest runs (the least disturbed by other load on a shared machine), and the
-recordings' sizes.
+recordings' sizes, and this process's CPU time per pour (all its threads: the recorder's
+writer thread included; other processes' load moves it least).
 """
 
 from __future__ import annotations
@@ -71,6 +72,7 @@ def measure(tilt: tuple[float, ...] = DEFAULT_TILT, repeats: int = 11) -> dict[s
     times: dict[str, list[float]] = {"direct": [], "service": [], "service_norec": []}
     grams: dict[str, list[float]] = {k: [] for k in times}
     recording_bytes: list[int] = []
+    cpu: dict[str, list[float]] = {k: [] for k in times}  # this process's CPU s, all threads
 
     with tempfile.TemporaryDirectory(prefix="bench-trial-") as tmp, \
             embedded_sim_cell("bench", recording=RecordingConfig(directory=Path(tmp))) \
@@ -115,7 +117,9 @@ def measure(tilt: tuple[float, ...] = DEFAULT_TILT, repeats: int = 11) -> dict[s
         with progress(total=repeats, desc="bench trial", unit="round", leave=False) as bar:
             for k in range(repeats):
                 for key in order[k % 3:] + order[:k % 3]:
+                    c0 = time.process_time()
                     dt, g = runs[key](k)
+                    cpu[key].append(time.process_time() - c0)
                     times[key].append(dt)
                     grams[key].append(g)
                 bar.update(1)
@@ -136,6 +140,9 @@ def measure(tilt: tuple[float, ...] = DEFAULT_TILT, repeats: int = 11) -> dict[s
             "on_off_ratio": med["service"] / med["service_norec"],
             "on_off_paired_ratio": paired("service", "service_norec"),
             "on_off_fastest_ratio": min(times["service"]) / min(times["service_norec"]),
+            **{f"{k}_cpu_median_s": statistics.median(v) for k, v in cpu.items()},
+            "on_off_cpu_ratio": (statistics.median(cpu["service"])
+                                 / statistics.median(cpu["service_norec"])),
             "recording_bytes_median": (statistics.median(recording_bytes)
                                        if recording_bytes else None),
             "grams": grams}
@@ -165,6 +172,11 @@ def run(args: argparse.Namespace) -> int:
           f"{r['norec_paired_ratio']:.3f}, on/off {r['on_off_paired_ratio']:.3f};  fastest / "
           f"fastest: on/direct {r['fastest_ratio']:.3f}, off/direct "
           f"{r['norec_fastest_ratio']:.3f}")
+    print(f"  CPU of this process per pour (all its threads; median): direct "
+          f"{r['direct_cpu_median_s'] * 1e3:.0f} ms, recording on "
+          f"{r['service_cpu_median_s'] * 1e3:.0f} ms, off "
+          f"{r['service_norec_cpu_median_s'] * 1e3:.0f} ms; on / off "
+          f"{r['on_off_cpu_ratio']:.3f} (what other load on the machine moves least)")
     if r["recording_bytes_median"] is not None:
         print(f"  a trial's recording: median {r['recording_bytes_median'] / 1e3:.0f} kB")
     print(f"wrote {record.write(args, r)}")
