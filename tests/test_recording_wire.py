@@ -323,3 +323,26 @@ def test_the_sim_and_robot_cell_configs_take_a_recording_section(tmp_path: Path)
                    .replace("max_mb = 500", "max_mb = -5"))
     with pytest.raises(CellError, match=r"robot.toml: \[recording\] max_mb = -5"):
         RobotCellConfig.from_toml(bad)
+
+
+def test_learn_and_campaign_record_beside_their_store_unless_told(tmp_path: Path) -> None:
+    import argparse
+
+    from baxter_pour.commands.common import embedded_recording
+
+    store = str(tmp_path / "out" / "trials.db")
+    on = embedded_recording(argparse.Namespace(store=store, no_record=False, sim_config=None))
+    assert on is not None
+    assert Path(on.directory or "") == Path(store + ".recordings")
+    assert embedded_recording(argparse.Namespace(store=store, no_record=True,
+                                                 sim_config=None)) is None
+    off = tmp_path / "sim.toml"
+    off.write_text("[recording]\nenabled = false\n")
+    assert embedded_recording(argparse.Namespace(store=store, no_record=False,
+                                                 sim_config=off)) is None
+    capped = tmp_path / "capped.toml"
+    capped.write_text("[recording]\nmax_mb = 1\n")
+    got = embedded_recording(argparse.Namespace(store=store, no_record=False,
+                                                sim_config=capped))
+    assert got is not None
+    assert got.max_bytes == 1_000_000
