@@ -205,6 +205,7 @@ def test_learn_against_a_robot_cell_process_completes_a_campaign(tmp_path: Path)
     proc = subprocess.Popen(
         [sys.executable, str(ROOT / "tests" / "robot_world.py"), str(config),
          str(baxter_port), str(turntable_port)], env=env, stdin=subprocess.DEVNULL,
+        cwd=tmp_path,  # the cell records into ./recordings (no --store): not the checkout
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True)
     try:
