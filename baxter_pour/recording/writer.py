@@ -5,17 +5,24 @@ only append a small tuple to a deque (atomic under the GIL, no lock, no JSON, no
 their thread); a writer thread owns the ``mcap`` :class:`~mcap.writer.Writer`, wakes every
 ``flush_s`` of wall time, drains the deque in one batch, builds the message dicts
 (:mod:`~baxter_pour.recording.channels`), encodes them (msgspec JSON) and writes them.
+It handles the batch 32 items at a time and lets go of the GIL between slices, so a trial
+thread that wants it back waits for a slice, not for a whole batch. Its cost is CPU all
+the same: replaying the 2 423 items of a recorded bench-trial pour into the writer took
+44 ms of writer CPU against 644-819 ms of the trial thread's own CPU for that pour (load 8
+on 2 cores): ~5-7 % of a simulated trial, which runs ~10x faster than real time; a real
+cell is paced by the wall clock and has that time to spare.
 
 Durability (mcap 1.6's writer, read in its source: ``Writer.flush()`` finalizes the open
 chunk — compresses it, writes it and its message indexes — and flushes the stream; the
 stream reader, at a cut, yields every record before the cut and raises ``EndOfFile``): the
 file is chunked, one zstd-compressed chunk per flush, and each flush reaches the OS, so a
 SIGKILL leaves every chunk flushed before it, i.e. all but at most the last ``flush_s`` of
-wall time. Chunked rather than unchunked records + flush: the same durability (both flush
-on the same timer) for less writer time and a smaller file, and the chunks carry message
-indexes, so a finished file is indexed for Foxglove and the seeking reader (measured on
-this machine, a 9 s simulated trial's ~4 000 messages: see docs/recordings.md / the
-issue-17 report; zstd chunks ~8x smaller than unchunked records).
+wall time. Chunked rather than unchunked records + flush, by measurement (one 8 s-plan
+SimCell pour, ~3 000 messages, 6 repeats each, the machine's load 6.7-8.2 on 2 cores):
+chunked zstd 516 kB and 38 ms of writer CPU per trial, unchunked 1 810 kB and 30 ms; the
+same durability (both flush on the same timer), the trial's wall time alike within the
+noise (x1.14 and x1.15 recorded/unrecorded there), and only chunks carry message indexes,
+so a finished file is indexed for Foxglove and the seeking reader.
 
 Cap: the data written (file size plus the open chunk's uncompressed bytes; near the cap
 the chunk is written out early to know its compressed size) stops at ``max_bytes``: past
@@ -61,6 +68,8 @@ _MIN_MAX_BYTES = 4096
 #: The mcap writer's chunk size, bytes (uncompressed): large, so that chunks close on the
 #: flush timer, not on size, except in a burst.
 _CHUNK_BYTES = 4 * 1024 * 1024
+#: Items the writer thread handles between two releases of the GIL.
+_SLICE = 32
 _COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                  "none": CompressionType.NONE}
 
@@ -128,6 +137,7 @@ class TrialRecorder:
         #: Messages written per topic (the writer thread's count).
         self.counts: dict[str, int] = {t: 0 for t in ch.CHANNELS}
         self._last_ns = 0
+        self._last_status: tuple[str, str] | None = None
         self._pending_bytes = 0
         self._flushed_bytes = 0
         self._stop = threading.Event()
@@ -135,6 +145,8 @@ class TrialRecorder:
         self._flushed = threading.Condition()
         self.flushes = 0
         """How many times the writer thread has flushed the file."""
+        self.cpu_s = 0.0
+        """The writer thread's CPU time so far, s (``time.thread_time``)."""
         self._requested = 0  # flush() requests made / served (under _flushed)
         self._served = 0
         self._thread: threading.Thread | None = None
@@ -196,8 +208,12 @@ class TrialRecorder:
         while not self._stop.is_set():
             self._wake.wait(flush_s)
             self._wake.clear()
+            c0 = time.thread_time()
             self._drain_and_flush()
+            self.cpu_s += time.thread_time() - c0
+        c0 = time.thread_time()
         self._drain_and_flush()
+        self.cpu_s += time.thread_time() - c0
         with self._flushed:
             self._served = self._requested
             self._flushed.notify_all()
@@ -230,8 +246,12 @@ class TrialRecorder:
         if self._writer is None or self.failed:
             return
         try:
-            if batch:
-                self._write_batch(batch)
+            # In slices, the GIL let go between them: a trial thread that wants it back
+            # (after a physics step, a CAN poll) waits for a slice, not a whole batch (a
+            # thread holding it gives it up only every sys.getswitchinterval(), 5 ms).
+            for i in range(0, len(batch), _SLICE):
+                self._write_batch(batch[i:i + _SLICE])
+                time.sleep(0)
             self._writer.flush()
             self._pending_bytes = 0
             assert self._file is not None
@@ -246,18 +266,22 @@ class TrialRecorder:
                 self._flushed.notify_all()
 
     def _write_batch(self, batch: list[tuple[Any, ...]]) -> None:
-        add = self._add
+        add, add_json, js_json = self._add, self._add_json, ch.joint_states_json
+        command, joint_states = ch.COMMAND.topic, ch.JOINT_STATES.topic
         for item in batch:
             kind = item[0]
             if kind == _CMD:
                 _, t_ns, names, q, qd = item
-                add(ch.COMMAND.topic, t_ns, ch.joint_states_message(t_ns, names, q, qd))
+                add_json(command, t_ns, js_json(t_ns, names, q, qd))
             elif kind == _STATE:
                 st: JointState = item[1]
                 t_ns = st.stamp_ns
-                add(ch.JOINT_STATES.topic, t_ns, ch.joint_states_message(
+                add_json(joint_states, t_ns, js_json(
                     t_ns, st.names, st.positions_rad, st.velocities_rad_s, st.efforts_nm))
-                add(ch.ARM_STATUS.topic, t_ns, ch.arm_status_message(st, t_ns))
+                status = (st.status, st.reason)
+                if status != self._last_status:  # on change (and the first)
+                    self._last_status = status
+                    add(ch.ARM_STATUS.topic, t_ns, ch.arm_status_message(st, t_ns))
             elif kind == _SCALE:
                 r: WeightReading = item[1]
                 add(ch.SCALE.topic, r.stamp_ns, ch.weight_message(r))
@@ -277,11 +301,13 @@ class TrialRecorder:
 
     def _add(self, topic: str, t_ns: int, msg: dict[str, Any], *, force: bool = False
              ) -> None:
+        self._add_json(topic, t_ns, self._enc.encode(msg), force=force)
+
+    def _add_json(self, topic: str, t_ns: int, data: bytes, *, force: bool = False) -> None:
         if self.capped and not force:
             return
         w = self._writer
         assert w is not None
-        data = self._enc.encode(msg)
         if not force and (self._flushed_bytes + self._pending_bytes + len(data)
                           > self.config.max_bytes):
             # The open chunk is counted uncompressed: write it out (compressed) to know
