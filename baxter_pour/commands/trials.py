@@ -146,9 +146,6 @@ def _geometry(row: TrialRow) -> Any:
 
 
 def run_show(store: TrialStore, args: argparse.Namespace) -> int:
-    from baxter_pour.recording.plot import plot_trial
-    from baxter_pour.recording.reader import read_recording
-
     if not args.id:
         raise CommandError("trials show needs a trial: its row id (trials list) or trial_id")
     row = find_row(store, args.id)
@@ -161,6 +158,9 @@ def run_show(store: TrialStore, args: argparse.Namespace) -> int:
     if not rec_path.is_file():
         print(f"trial {row['trial_id']}: its recording {rec_path} is missing: nothing to plot")
         return int(ExitCode.FAILED)
+    from baxter_pour.recording.plot import plot_trial
+    from baxter_pour.recording.reader import read_recording
+
     rec = read_recording(rec_path)
     out = Path(args.out) if args.out else rec_path.with_suffix(".png")
     series = plot_trial(rec, out, geometry=_geometry(row),

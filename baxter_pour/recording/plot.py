@@ -119,10 +119,10 @@ def _stamp_ns(msg: Mapping[str, Any], default: int) -> int:
 
 def _joint_table(msgs: Sequence[tuple[int, dict[str, Any]]], names: Sequence[str] | None
                  ) -> tuple[tuple[str, ...], FloatArray, FloatArray]:
-    """foxglove.JointStates messages as (names, stamps ns (N,), positions (N, J) rad), in
+    """foxglove.JointStates messages as (names, stamps ns (N,) int64, positions (N, J) rad), in
     ``names`` order (the first message's when None); messages lacking a joint are skipped."""
     if not msgs:
-        return tuple(names or ()), _empty(), _empty(len(names or ()))
+        return tuple(names or ()), np.zeros(0, dtype=np.int64), _empty(len(names or ()))
     order = tuple(names) if names else tuple(j["name"] for j in msgs[0][1].get("joints", ()))
     t, q = [], []
     for log_ns, m in msgs:
@@ -132,7 +132,7 @@ def _joint_table(msgs: Sequence[tuple[int, dict[str, Any]]], names: Sequence[str
             continue
         t.append(_stamp_ns(m, log_ns))
         q.append(row)
-    return order, np.asarray(t, dtype=np.float64), np.asarray(q, dtype=np.float64).reshape(
+    return order, np.asarray(t, dtype=np.int64), np.asarray(q, dtype=np.float64).reshape(
         -1, len(order))
 
 
@@ -188,13 +188,14 @@ def trial_series(rec: Any, geometry: CellGeometry | None = None) -> TrialSeries:
         t0_ns = int(min(firsts)) if firsts else 0
     s.t0_ns = t0_ns
 
-    def rel(t_ns: float | FloatArray) -> Any:
-        return (np.asarray(t_ns, dtype=np.float64) - t0_ns) * 1e-9
+    def rel(t_ns: Any) -> Any:
+        # In integers first: ns since the epoch do not fit a float64's 53 bits exactly.
+        return (np.asarray(t_ns, dtype=np.int64) - t0_ns).astype(np.float64) * 1e-9
 
     s.events = [(float(rel(t)), n, msg, lv) for t, n, msg, lv in raw_events]
 
     weights = _topic(rec, WEIGHT)
-    s.weight_t_s = rel(np.array([m[0] for m in weights], dtype=np.float64))
+    s.weight_t_s = rel(np.array([m[0] for m in weights], dtype=np.int64))
     s.weight_g = np.array([float(m[1].get("grams", math.nan)) for m in weights],
                           dtype=np.float64)
 
@@ -222,15 +223,15 @@ def trial_series(rec: Any, geometry: CellGeometry | None = None) -> TrialSeries:
         order = [jn.index(n) for n in arm.joint_names] if set(arm.joint_names) <= set(jn) \
             else list(range(7))
         R, p = arm.spout_fk_batch(jq[:, order])
-        s.measured_t_s = rel(jt)
+        s.measured_t_s = jt_s = rel(jt)
         s.measured_tilt_rad = _signed_tilt(R, geometry.pour_direction_in_world)
         table = _topic(rec, TURNTABLE)
         if table:
-            tt = np.array([m[0] for m in table], dtype=np.float64)
+            tt = rel(np.array([_stamp_ns(m, t) for t, m in table], dtype=np.int64))
             # The state's angle is wrapped to [-π, π]: unwrap before interpolating.
             ang = np.unwrap(np.array([float(m[1]["angle_rad"]) for m in table]))
-            cup = _cup_in_world(geometry, np.interp(jt, tt, ang))
-            inside = (jt >= tt[0]) & (jt <= tt[-1])
+            cup = _cup_in_world(geometry, np.interp(jt_s, tt, ang))
+            inside = (jt_s >= tt[0] - 1e-9) & (jt_s <= tt[-1] + 1e-9)
             dist = np.linalg.norm(p - cup, axis=1)
             dist[~inside] = np.nan  # no extrapolation past the table's own states
             s.measured_spout_cup_m = dist
@@ -240,10 +241,11 @@ def trial_series(rec: Any, geometry: CellGeometry | None = None) -> TrialSeries:
     # Tracking error: measured minus commanded at the measured stamps.
     _cn, ct, cq = _joint_table(_topic(rec, COMMAND), jn or names)
     if ct.size >= 2 and jt.size:
-        inside = (jt >= ct[0]) & (jt <= ct[-1])
-        at = jt[inside]
-        cmd = np.column_stack([np.interp(at, ct, cq[:, j]) for j in range(cq.shape[1])])
-        s.error_t_s = rel(at)
+        ct_s, jt_s = rel(ct), rel(jt)
+        inside = (jt_s >= ct_s[0] - 1e-9) & (jt_s <= ct_s[-1] + 1e-9)
+        at = jt_s[inside]
+        cmd = np.column_stack([np.interp(at, ct_s, cq[:, j]) for j in range(cq.shape[1])])
+        s.error_t_s = at
         s.tracking_error_rad = jq[inside] - cmd
     else:
         s.tracking_error_rad = _empty(len(jn))

@@ -1,0 +1,142 @@
+"""``trials show`` and ``trials export --mcap``: a trial's recording as series and a PNG
+(:mod:`baxter_pour.recording.plot`), the row printed, the recordings collected."""
+
+from __future__ import annotations
+
+import math
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from baxter_pour.cli import main
+from baxter_pour.recording.plot import trial_series
+from baxter_pour.store import TrialStore
+from trajectories.cell import CellGeometry
+from trajectories.plan import PourPlan, plan_pour
+from trajectories.tilt import TiltParams
+
+SHORT = (1.0, 0.5, 1.0, 1.0, 0.5)
+T0_NS = 1_700_000_000_000_000_000
+
+
+def _ts(t_ns: int) -> dict[str, int]:
+    return {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}
+
+
+def _joints(t_ns: int, names: tuple[str, ...], q: np.ndarray) -> dict[str, Any]:
+    return {"timestamp": _ts(t_ns),
+            "joints": [{"name": n, "position": float(v), "velocity": 0.0}
+                       for n, v in zip(names, q, strict=True)]}
+
+
+def _replayed(plan: PourPlan, cell: CellGeometry, offset_rad: np.ndarray
+              ) -> dict[str, list[tuple[int, dict[str, Any]]]]:
+    """A recording in the channels' layout of ``plan`` streamed exactly: commands are the
+    plan's samples, the measured joints the plan's plus ``offset_rad``, the turntable at the
+    plan's cup angle (wrapped, as the state is)."""
+    t_ns = [T0_NS + round(float(t) * 1e9) for t in plan.t - plan.t[0]]
+    ang = cell.cup_angle_rad(plan.t)
+    return {
+        "/plan": [(T0_NS, {
+            "timestamp": _ts(T0_NS), "trial_id": "synthetic", "joint_names":
+            list(plan.joint_names), "t_s": (plan.t - plan.t[0]).tolist(),
+            "tilt_rad": plan.tilt.tolist(), "spout_in_world": plan.spout_in_world.tolist(),
+            "cup_in_world": plan.cup_in_world.tolist(),
+            "phases_s": {k: list(v) for k, v in plan.phases_s.items()}})],
+        "/arm/left/command": [(t, _joints(t, plan.joint_names, q))
+                              for t, q in zip(t_ns, plan.q, strict=True)],
+        "/arm/left/joint_states": [(t, _joints(t, plan.joint_names, q + offset_rad))
+                                   for t, q in zip(t_ns, plan.q, strict=True)],
+        "/turntable/state": [(t, {"timestamp": _ts(t), "seq": i,
+                                  "angle_rad": math.remainder(float(a), 2 * math.pi),
+                                  "speed_rad_s": cell.turntable_speed_rad_s})
+                             for i, (t, a) in enumerate(zip(t_ns, ang, strict=True))],
+    }
+
+
+@pytest.fixture(scope="module")
+def planned() -> tuple[CellGeometry, PourPlan]:
+    cell = CellGeometry(turntable_phase_rad=2.5)  # the cup crosses ±π during the pour
+    return cell, plan_pour(TiltParams.from_array(SHORT), cell)
+
+
+def test_the_measured_tilt_and_distance_are_the_plans_for_the_planned_joints(
+        planned: tuple[CellGeometry, PourPlan]) -> None:
+    """FK of the measured joints and the cup from the turntable's (wrapped) angle give back
+    what the planner computed for the same joints: same frames, sign and geometry."""
+    cell, plan = planned
+    s = trial_series(_replayed(plan, cell, np.zeros(7)), cell)
+    assert s.measured_t_s.shape == plan.t.shape
+    np.testing.assert_allclose(s.measured_t_s, plan.t - plan.t[0], atol=1e-9)
+    np.testing.assert_allclose(s.measured_tilt_rad, plan.tilt, atol=1e-9)
+    planned_d = np.linalg.norm(plan.spout_in_world - plan.cup_in_world, axis=1)
+    np.testing.assert_allclose(s.measured_spout_cup_m, planned_d, atol=1e-9)
+    np.testing.assert_allclose(s.plan_spout_cup_m, planned_d)
+    assert float(np.max(np.abs(s.tracking_error_rad))) < 1e-12
+    assert s.phases_s == {k: tuple(v) for k, v in plan.phases_s.items()}
+    # While tracking, the spout rides its fixed offset above the cup (a few cm).
+    a, b = s.phases_s["steady"]
+    steady = (s.measured_t_s >= a) & (s.measured_t_s <= b)
+    offset = float(np.linalg.norm(cell.spout_offset_from_cup_in_world()))
+    np.testing.assert_allclose(s.measured_spout_cup_m[steady], offset, atol=2e-3)
+
+
+def test_the_tracking_error_is_measured_minus_commanded(
+        planned: tuple[CellGeometry, PourPlan]) -> None:
+    cell, plan = planned
+    offset = np.array([0.0, 0.02, 0.0, -0.01, 0.0, 0.0, 0.003])
+    s = trial_series(_replayed(plan, cell, offset), cell)
+    assert s.joint_names == plan.joint_names
+    np.testing.assert_allclose(s.tracking_error_rad, np.broadcast_to(
+        offset, s.tracking_error_rad.shape), atol=1e-12)
+    assert not np.allclose(s.measured_tilt_rad, plan.tilt, atol=1e-4)  # FK saw the offset
+
+
+def _outcome(status: Any, grams: float | None, reason: str = "") -> Any:
+    from baxter_pour.trial import TrialOutcome
+
+    return TrialOutcome(status=status, reason=reason, params=SHORT, measured_g=grams,
+                        scale_state="ok", tracking_error_rad=0.012, plan_digest="ab" * 32,
+                        plan_duration_s=8.4, started_ns=T0_NS, finished_ns=T0_NS + 10**10,
+                        timings_s={"plan": 0.3, "stream": 8.4}, simulated=True)
+
+
+def _store(path: Path, ids: tuple[str, ...]) -> Path:
+    from baxter_pour.trial import TrialStatus
+
+    with TrialStore(path) as store:
+        for i, tid in enumerate(ids):
+            store.begin(trial_id=tid, params=SHORT, cell={"name": "sim", "simulated": True},
+                        simulated=True, role="teleop", campaign="c1" if i % 2 else "c0")
+            store.complete(tid, _outcome(TrialStatus.OK, 100.0 + i))
+    return path
+
+
+def test_an_unknown_or_ambiguous_trial_is_a_clear_usage_error(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    db = _store(tmp_path / "t.db", ("abc-1", "abd-2"))
+    assert main(["trials", "show", "7", "--store", str(db)]) == 2
+    err = capsys.readouterr().err
+    assert "no trial '7'" in err
+    assert "row ids 1..2" in err
+    assert main(["trials", "show", "ab", "--store", str(db)]) == 2
+    assert "ambiguous" in capsys.readouterr().err
+    assert main(["trials", "show", "--store", str(db)]) == 2
+    assert "needs a trial" in capsys.readouterr().err
+
+
+def test_a_row_without_a_recording_is_printed_and_says_so(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    db = _store(tmp_path / "t.db", ("abc-1", "abd-2"))
+    for ident in ("2", "abd-2", "abd"):  # row id, trial_id, unique prefix
+        assert main(["trials", "show", ident, "--store", str(db)]) == 1
+        out = capsys.readouterr().out
+        for line in (r"trial_id +abd-2", r"measured +101\.0 g", r"param t_f_s +1\.0000",
+                     r"tracking error +0\.01200 rad", r"campaign +c1 / teleop",
+                     r"timings +plan 0\.300 s, stream 8\.400 s", r"recording +none"):
+            assert re.search(f"^{line}", out, flags=re.M), (line, out)
+        assert "abd-2 has no recording" in out
+    assert not list(tmp_path.glob("*.png"))
