@@ -300,6 +300,7 @@ def plot_series(s: TrialSeries, path: str | Path, *, title: str = "") -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     from matplotlib.patches import Patch
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
 
     fig = Figure(figsize=(11, 12), layout="constrained")
     FigureCanvasAgg(fig)
@@ -338,8 +339,10 @@ def plot_series(s: TrialSeries, path: str | Path, *, title: str = "") -> Path:
     if s.measured_t_s.size and np.isfinite(s.measured_spout_cup_m).any():
         ax_d.plot(s.measured_t_s, s.measured_spout_cup_m * 1e3, color="tab:green", lw=1.4,
                   label="measured (FK spout vs cup from the turntable angle)")
-    ax_d.set_ylabel("spout to cup (mm)")
+    ax_d.set_ylabel("spout to cup, log scale (mm)")
     ax_d.set_yscale("log")
+    ax_d.yaxis.set_major_formatter(ScalarFormatter())
+    ax_d.yaxis.set_minor_formatter(NullFormatter())
     ax_d.legend(loc="upper left", fontsize=8)
     # (c) tracking error
     if s.error_t_s.size:
