@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import itertools
+import json
 import math
 import re
 from pathlib import Path
@@ -140,3 +142,135 @@ def test_a_row_without_a_recording_is_printed_and_says_so(
             assert re.search(f"^{line}", out, flags=re.M), (line, out)
         assert "abd-2 has no recording" in out
     assert not list(tmp_path.glob("*.png"))
+
+
+# ----------------------------------------------------------- real recorded sim trials
+
+ABORT_AT = re.compile(r"tracking error [\d.]+ rad at t = ([\d.]+) s")
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A store with two simulated trials, each recorded where the embedded cell records
+    (``<store>.recordings/<trial_id>.mcap``): row 1 measured, row 2 aborted mid-pour (a
+    tracking-error limit the sim's arm cannot keep)."""
+    from baxter_pour.cell import SimCell
+    from baxter_pour.recording.writer import TrialRecorder
+    from baxter_pour.trial import ExecutorConfig
+
+    db = tmp_path_factory.mktemp("show") / "trials.db"
+    runs = (("pour-ok", None), ("pour-aborted", ExecutorConfig(tracking_error_max_rad=0.01)))
+    with TrialStore(db) as store:
+        for tid, config in runs:
+            with SimCell("show", executor_config=config) as cell:
+                store.begin(trial_id=tid, params=SHORT, cell=cell.describe(), simulated=True,
+                            role="teleop", campaign="c-" + tid)
+                path = db.with_name(db.name + ".recordings") / f"{tid}.mcap"
+                with TrialRecorder(path, trial_id=tid) as rec:
+                    outcome = cell.run_trial(SHORT, observer=rec)
+                store.complete(tid, outcome)
+    return db
+
+
+def _series(db: Path, trial_id: str) -> tuple[Any, Any]:
+    from baxter_pour.recording.reader import read_recording
+
+    with TrialStore(db, read_only=True) as store:
+        row = next(r for r in store.trials() if r["trial_id"] == trial_id)
+    rec = read_recording(db.with_name(db.name + ".recordings") / f"{trial_id}.mcap")
+    return row, trial_series(rec)
+
+
+def test_show_prints_the_row_and_writes_a_png_beside_the_recording(
+        recorded: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from PIL import Image
+
+    assert main(["trials", "show", "1", "--store", str(recorded)]) == 0
+    out = capsys.readouterr().out
+    png = recorded.with_name(recorded.name + ".recordings") / "pour-ok.png"
+    assert re.search(r"^status +measured$", out, flags=re.M), out
+    assert re.search(r"^recording +.*pour-ok\.mcap$", out, flags=re.M), out
+    assert re.search(r"^plan digest +[0-9a-f]{64}$", out, flags=re.M), out
+    assert f"wrote {png}" in out
+    with Image.open(png) as im:
+        assert im.format == "PNG"
+        assert im.size[0] > 600
+        assert im.size[1] > 600
+    other = recorded.parent / "elsewhere" / "x.png"
+    assert main(["trials", "show", "pour-ab", "--store", str(recorded), "--out",
+                 str(other)]) == 0
+    assert other.is_file()
+    assert "stopped at" in capsys.readouterr().out
+
+
+def test_the_series_of_a_measured_pour_end_at_its_measurement(recorded: Path) -> None:
+    row, s = _series(recorded, "pour-ok")
+    assert s.status == "ok"
+    assert not s.stopped
+    assert not s.truncated
+    assert row["measured_g"] > 20  # it poured
+    assert s.settle_g is not None
+    assert abs(s.settle_g - row["measured_g"]) < 3.0
+    assert abs(float(s.weight_g[-1]) - row["measured_g"]) < 3.0
+    assert s.settle_t_s is not None
+    assert s.settle_t_s > row["plan_duration_s"]  # settled after the motion
+    # Phases come from the plan: they tile it from 0 to its duration.
+    spans = sorted(s.phases_s.values())
+    assert spans[0][0] == 0.0
+    assert spans[-1][1] == pytest.approx(row["plan_duration_s"])
+    assert all(a[1] == pytest.approx(b[0]) for a, b in itertools.pairwise(spans))
+    assert set(s.phases_s) >= {"approach", "forward_tilt", "steady", "reverse_tilt", "return"}
+    # The measured tilt follows the planned one; the error is small but not zero (a
+    # servo lags its set points), and none of it is past the executor's limit.
+    assert s.measured_t_s.size > 0.9 * s.plan_t_s.size
+    planned = np.interp(s.measured_t_s, s.plan_t_s, s.plan_tilt_rad)
+    assert float(np.max(np.abs(s.measured_tilt_rad - planned))) < 0.1
+    err = np.abs(s.tracking_error_rad)
+    assert 0.0 < float(err.max()) <= row["tracking_error_rad"] + 1e-6
+    # While tracking the cup, the spout stays near its planned offset above the cup.
+    a, b = s.phases_s["steady"]
+    steady = (s.measured_t_s >= a) & (s.measured_t_s <= b)
+    assert steady.any()
+    assert float(np.nanmax(s.measured_spout_cup_m[steady])) < 0.06
+
+
+def test_an_aborted_pour_says_where_and_why_it_stopped(recorded: Path) -> None:
+    row, s = _series(recorded, "pour-aborted")
+    assert row["status"] == "failed"
+    assert s.status == "aborted"
+    assert s.stopped
+    assert "tracking error" in s.stop_reason
+    assert row["reason"].startswith(s.stop_reason.split(";")[0])
+    m = ABORT_AT.search(row["reason"])
+    assert m, row["reason"]
+    assert s.stopped_t_s == pytest.approx(float(m.group(1)), abs=0.05)
+    assert s.measured_g is None
+    assert s.settle_t_s is None
+
+
+def test_export_mcap_copies_the_listed_recordings_with_an_index(
+        recorded: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    before = recorded.read_bytes()
+    out = tmp_path / "all"
+    assert main(["trials", "export", "--mcap", str(out), "--store", str(recorded)]) == 0
+    assert "copied 2 recording(s) of 2 trial(s)" in capsys.readouterr().out
+    src = recorded.with_name(recorded.name + ".recordings")
+    for tid in ("pour-ok", "pour-aborted"):
+        assert (out / f"{tid}.mcap").read_bytes() == (src / f"{tid}.mcap").read_bytes()
+    index = json.loads((out / "index.json").read_text())
+    with TrialStore(recorded, read_only=True) as store:
+        rows = store.trials()
+    assert [(e["id"], e["trial_id"], e["status"], e["grams"], e["file"])
+            for e in index["trials"]] == [
+        (r["id"], r["trial_id"], r["status"], r["measured_g"], f"{r['trial_id']}.mcap")
+        for r in rows]
+    # Filters: only the failed row, only one campaign.
+    failed = tmp_path / "failed"
+    assert main(["trials", "export", "--mcap", str(failed), "--status", "failed",
+                 "--store", str(recorded)]) == 0
+    assert sorted(p.name for p in failed.iterdir()) == ["index.json", "pour-aborted.mcap"]
+    one = tmp_path / "one"
+    assert main(["trials", "export", "--mcap", str(one), "--campaign", "c-pour-ok",
+                 "--store", str(recorded)]) == 0
+    assert sorted(p.name for p in one.iterdir()) == ["index.json", "pour-ok.mcap"]
+    assert recorded.read_bytes() == before  # read-only on the store
