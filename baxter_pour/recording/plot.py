@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import logging
 import math
+import textwrap
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -293,6 +294,10 @@ _PHASE_COLOURS = {
 }
 
 
+#: The labelled ticks of the log-scale distance plot (mm).
+_DISTANCE_TICKS_MM = (10, 20, 30, 40, 50, 60, 80, 100, 150, 200, 300, 500, 1000)
+
+
 def plot_series(s: TrialSeries, path: str | Path, *, title: str = "") -> Path:
     """Write the figure of ``s`` to ``path`` (PNG): weight, tilt, spout-to-cup distance,
     tracking error per joint, the phases shaded on each, the settle point and (an aborted,
@@ -300,7 +305,7 @@ def plot_series(s: TrialSeries, path: str | Path, *, title: str = "") -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
     from matplotlib.patches import Patch
-    from matplotlib.ticker import NullFormatter, ScalarFormatter
+    from matplotlib.ticker import FixedLocator, NullFormatter, ScalarFormatter
 
     fig = Figure(figsize=(11, 12), layout="constrained")
     FigureCanvasAgg(fig)
@@ -341,6 +346,7 @@ def plot_series(s: TrialSeries, path: str | Path, *, title: str = "") -> Path:
                   label="measured (FK spout vs cup from the turntable angle)")
     ax_d.set_ylabel("spout to cup, log scale (mm)")
     ax_d.set_yscale("log")
+    ax_d.yaxis.set_major_locator(FixedLocator(_DISTANCE_TICKS_MM))
     ax_d.yaxis.set_major_formatter(ScalarFormatter())
     ax_d.yaxis.set_minor_formatter(NullFormatter())
     ax_d.legend(loc="upper left", fontsize=8)
@@ -352,15 +358,16 @@ def plot_series(s: TrialSeries, path: str | Path, *, title: str = "") -> Path:
     ax_e.set_ylabel("tracking error,\nmeasured − commanded (mrad)")
     ax_e.set_xlabel("time from the stream's start (s)")
     if s.stopped_t_s is not None:
-        ax_w.annotate(f"stopped: {_short(s.stop_reason, 90)}", xy=(s.stopped_t_s, 1.0),
-                      xycoords=("data", "axes fraction"), xytext=(-4, -14),
-                      textcoords="offset points", ha="right", color="red", fontsize=9)
+        ax_w.annotate("stopped", xy=(s.stopped_t_s, 0.5), xycoords=("data", "axes fraction"),
+                      xytext=(4, 0), textcoords="offset points", ha="left", color="red",
+                      fontsize=9, rotation=90, va="center")
     head = title or f"trial {s.trial_id or '?'}"
     verdict = (f"{s.measured_g:.1f} g" if s.measured_g is not None and s.status == "ok"
                else (s.status or ("cut by a kill" if s.truncated else "no result")))
     sub = f"{head}: {verdict}"
     if s.stopped_t_s is not None:
-        sub += f"\nstopped at {s.stopped_t_s:.2f} s: {_short(s.stop_reason, 120)}"
+        sub += "\n" + textwrap.fill(f"stopped at {s.stopped_t_s:.2f} s: "
+                                    f"{_short(s.stop_reason, 300)}", 110)
     fig.suptitle(sub, fontsize=11, color="red" if s.stopped_t_s is not None else "black")
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
