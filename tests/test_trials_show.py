@@ -7,6 +7,7 @@ import itertools
 import json
 import math
 import re
+import shutil
 from pathlib import Path
 from typing import Any
 
@@ -151,45 +152,50 @@ ABORT_AT = re.compile(r"tracking error [\d.]+ rad at t = ([\d.]+) s")
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A store with two simulated trials, each recorded where the embedded cell records
-    (``<store>.recordings/<trial_id>.mcap``): row 1 measured, row 2 aborted mid-pour (a
-    tracking-error limit the sim's arm cannot keep)."""
-    from baxter_pour.cell import SimCell
-    from baxter_pour.recording.writer import TrialRecorder
+    """A store with two trials of the embedded simulated cell (what ``learn`` runs), each
+    recorded where it records (``<store>.recordings/<trial_id>.mcap``, the row's
+    ``recording``): row 1 (campaign ``c-ok``) measured, row 2 (``c-aborted``) aborted
+    mid-pour by a tracking-error limit the sim's arm cannot keep."""
+    from baxter_pour.campaign.runner import embedded_sim_cell, recorded_trial
+    from baxter_pour.cell.recordings import recordings_beside
+    from baxter_pour.recording.writer import RecordingConfig
     from baxter_pour.trial import ExecutorConfig
 
     db = tmp_path_factory.mktemp("show") / "trials.db"
-    runs = (("pour-ok", None), ("pour-aborted", ExecutorConfig(tracking_error_max_rad=0.01)))
+    recording = RecordingConfig(directory=recordings_beside(db))
+    runs = (("c-ok", None), ("c-aborted", ExecutorConfig(tracking_error_max_rad=0.01)))
     with TrialStore(db) as store:
-        for tid, config in runs:
-            with SimCell("show", executor_config=config) as cell:
-                store.begin(trial_id=tid, params=SHORT, cell=cell.describe(), simulated=True,
-                            role="teleop", campaign="c-" + tid)
-                path = db.with_name(db.name + ".recordings") / f"{tid}.mcap"
-                with TrialRecorder(path, trial_id=tid) as rec:
-                    outcome = cell.run_trial(SHORT, observer=rec)
-                store.complete(tid, outcome)
+        for campaign, config in runs:
+            with embedded_sim_cell("show", executor_config=config,
+                                   recording=recording) as runner:
+                recorded_trial(store, runner, SHORT, role="teleop", campaign=campaign,
+                               search=None, target_g=None, tol_g=None)
     return db
 
 
-def _series(db: Path, trial_id: str) -> tuple[Any, Any]:
+def _row(db: Path, campaign: str) -> Any:
+    with TrialStore(db, read_only=True) as store:
+        (row,) = store.trials(campaign=campaign)
+    return row
+
+
+def _series(db: Path, campaign: str) -> tuple[Any, Any]:
     from baxter_pour.recording.reader import read_recording
 
-    with TrialStore(db, read_only=True) as store:
-        row = next(r for r in store.trials() if r["trial_id"] == trial_id)
-    rec = read_recording(db.with_name(db.name + ".recordings") / f"{trial_id}.mcap")
-    return row, trial_series(rec)
+    row = _row(db, campaign)
+    return row, trial_series(read_recording(row["recording"]))
 
 
 def test_show_prints_the_row_and_writes_a_png_beside_the_recording(
         recorded: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from PIL import Image
 
+    row = _row(recorded, "c-ok")
     assert main(["trials", "show", "1", "--store", str(recorded)]) == 0
     out = capsys.readouterr().out
-    png = recorded.with_name(recorded.name + ".recordings") / "pour-ok.png"
+    png = recorded.with_name(recorded.name + ".recordings") / f"{row['trial_id']}.png"
     assert re.search(r"^status +measured$", out, flags=re.M), out
-    assert re.search(r"^recording +.*pour-ok\.mcap$", out, flags=re.M), out
+    assert re.search(f"^recording +{re.escape(row['recording'])}$", out, flags=re.M), out
     assert re.search(r"^plan digest +[0-9a-f]{64}$", out, flags=re.M), out
     assert f"wrote {png}" in out
     with Image.open(png) as im:
@@ -197,14 +203,15 @@ def test_show_prints_the_row_and_writes_a_png_beside_the_recording(
         assert im.size[0] > 600
         assert im.size[1] > 600
     other = recorded.parent / "elsewhere" / "x.png"
-    assert main(["trials", "show", "pour-ab", "--store", str(recorded), "--out",
+    aborted = _row(recorded, "c-aborted")["trial_id"]
+    assert main(["trials", "show", aborted[:12], "--store", str(recorded), "--out",
                  str(other)]) == 0
     assert other.is_file()
     assert "stopped at" in capsys.readouterr().out
 
 
 def test_the_series_of_a_measured_pour_end_at_its_measurement(recorded: Path) -> None:
-    row, s = _series(recorded, "pour-ok")
+    row, s = _series(recorded, "c-ok")
     assert s.status == "ok"
     assert not s.stopped
     assert not s.truncated
@@ -235,7 +242,7 @@ def test_the_series_of_a_measured_pour_end_at_its_measurement(recorded: Path) ->
 
 
 def test_an_aborted_pour_says_where_and_why_it_stopped(recorded: Path) -> None:
-    row, s = _series(recorded, "pour-aborted")
+    row, s = _series(recorded, "c-aborted")
     assert row["status"] == "failed"
     assert s.status == "aborted"
     assert s.stopped
@@ -251,15 +258,15 @@ def test_an_aborted_pour_says_where_and_why_it_stopped(recorded: Path) -> None:
 def test_export_mcap_copies_the_listed_recordings_with_an_index(
         recorded: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     before = recorded.read_bytes()
+    with TrialStore(recorded, read_only=True) as store:
+        rows = store.trials()
     out = tmp_path / "all"
     assert main(["trials", "export", "--mcap", str(out), "--store", str(recorded)]) == 0
     assert "copied 2 recording(s) of 2 trial(s)" in capsys.readouterr().out
-    src = recorded.with_name(recorded.name + ".recordings")
-    for tid in ("pour-ok", "pour-aborted"):
-        assert (out / f"{tid}.mcap").read_bytes() == (src / f"{tid}.mcap").read_bytes()
+    for r in rows:
+        assert (out / f"{r['trial_id']}.mcap").read_bytes() == Path(
+            r["recording"]).read_bytes()
     index = json.loads((out / "index.json").read_text())
-    with TrialStore(recorded, read_only=True) as store:
-        rows = store.trials()
     assert [(e["id"], e["trial_id"], e["status"], e["grams"], e["file"])
             for e in index["trials"]] == [
         (r["id"], r["trial_id"], r["status"], r["measured_g"], f"{r['trial_id']}.mcap")
@@ -268,9 +275,78 @@ def test_export_mcap_copies_the_listed_recordings_with_an_index(
     failed = tmp_path / "failed"
     assert main(["trials", "export", "--mcap", str(failed), "--status", "failed",
                  "--store", str(recorded)]) == 0
-    assert sorted(p.name for p in failed.iterdir()) == ["index.json", "pour-aborted.mcap"]
+    assert sorted(p.name for p in failed.iterdir()) == [
+        f"{_row(recorded, 'c-aborted')['trial_id']}.mcap", "index.json"]
     one = tmp_path / "one"
-    assert main(["trials", "export", "--mcap", str(one), "--campaign", "c-pour-ok",
+    assert main(["trials", "export", "--mcap", str(one), "--campaign", "c-ok",
                  "--store", str(recorded)]) == 0
-    assert sorted(p.name for p in one.iterdir()) == ["index.json", "pour-ok.mcap"]
+    assert sorted(p.name for p in one.iterdir()) == [
+        f"{_row(recorded, 'c-ok')['trial_id']}.mcap", "index.json"]
     assert recorded.read_bytes() == before  # read-only on the store
+    capsys.readouterr()
+    # A row whose file is gone is reported and indexed as missing (a copy of the store).
+    moved = tmp_path / "moved"
+    shutil.copytree(recorded.parent, moved)
+    gone = Path(rows[0]["recording"])  # the copy's rows still point to the originals
+    saved = gone.read_bytes()
+    gone.unlink()
+    try:
+        assert main(["trials", "export", "--mcap", str(tmp_path / "m"), "--store",
+                     str(moved / recorded.name)]) == 0
+    finally:
+        gone.write_bytes(saved)
+    text = capsys.readouterr().out
+    assert f"missing recording of trial 1 ({rows[0]['trial_id']}): {gone}" in text
+    assert "copied 1 recording(s) of 2 trial(s)" in text
+    assert "1 missing" in text
+    entry = json.loads((tmp_path / "m" / "index.json").read_text())["trials"][0]
+    assert entry["file"] is None
+    assert entry["missing"] == f"{gone} not found"
+
+
+def _rechunk(src: Path, dst: Path, *, chunk_bytes: int) -> list[int]:
+    """Copy the MCAP file ``src`` to ``dst`` (same schemas, channels, messages) in chunks of
+    about ``chunk_bytes``; the chunks' start offsets."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    with src.open("rb") as fi, dst.open("wb") as fo:
+        w = Writer(fo, chunk_size=chunk_bytes)
+        w.start(profile="", library="test")
+        ids: dict[int, int] = {}
+        for schema, channel, m in make_reader(fi).iter_messages(log_time_order=False):
+            if channel.id not in ids:
+                assert schema is not None
+                sid = w.register_schema(schema.name, schema.encoding, schema.data)
+                ids[channel.id] = w.register_channel(channel.topic, channel.message_encoding,
+                                                     sid)
+            w.add_message(ids[channel.id], m.log_time, m.data, m.publish_time)
+        w.finish()
+    with dst.open("rb") as fi:
+        summary = make_reader(fi).get_summary()
+    assert summary is not None
+    return [c.chunk_start_offset for c in summary.chunk_indexes]
+
+
+def test_a_file_cut_by_a_kill_is_plotted_up_to_the_cut(recorded: Path, tmp_path: Path) -> None:
+    from baxter_pour.recording.plot import plot_series
+    from baxter_pour.recording.reader import read_recording
+
+    row, full = _series(recorded, "c-ok")
+    # The recording rewritten in small chunks (by size: the recorder's are by wall time),
+    # then cut in the middle of a chunk halfway through, as a SIGKILL mid-write leaves it.
+    whole = tmp_path / "small-chunks.mcap"
+    chunk_starts = _rechunk(Path(row["recording"]), whole, chunk_bytes=16_384)
+    assert len(chunk_starts) > 4
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(whole.read_bytes()[: chunk_starts[len(chunk_starts) // 2] + 100])
+    rec = read_recording(cut)
+    assert rec.truncated
+    s = trial_series(rec)
+    assert s.truncated
+    assert s.status == ""  # no summary: it was never written
+    assert s.stopped
+    assert "killed" in s.stop_reason
+    assert 0 < s.measured_t_s.size < full.measured_t_s.size
+    assert s.stopped_t_s == pytest.approx(max(s.measured_t_s[-1], s.weight_t_s[-1]))
+    assert plot_series(s, tmp_path / "cut.png").stat().st_size > 10_000
