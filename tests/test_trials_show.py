@@ -284,9 +284,13 @@ def test_export_mcap_copies_the_listed_recordings_with_an_index(
         f"{_row(recorded, 'c-ok')['trial_id']}.mcap", "index.json"]
     assert recorded.read_bytes() == before  # read-only on the store
     capsys.readouterr()
-    # A row whose file is gone is reported and indexed as missing (a copy of the store).
+    # A row whose file is gone is reported and indexed as missing (a copy of the store
+    # without its recordings directory).
     moved = tmp_path / "moved"
-    shutil.copytree(recorded.parent, moved)
+    moved.mkdir()
+    for f in recorded.parent.glob(recorded.name + "*"):
+        if f.is_file():
+            shutil.copy2(f, moved / f.name)
     gone = Path(rows[0]["recording"])  # the copy's rows still point to the originals
     saved = gone.read_bytes()
     gone.unlink()

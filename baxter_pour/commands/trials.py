@@ -63,16 +63,21 @@ def find_row(store: TrialStore, ident: str) -> TrialRow:
 
 
 def recording_path(row: TrialRow, store_path: Path) -> Path | None:
-    """Where ``row``'s recording is: its ``recording`` column (relative paths are taken
-    from the store's directory); for a row without that column (a store from before
-    recordings, or not filled), the embedded cell's default place, ``<store>.recordings/
-    <trial_id>.mcap``, if a file is there. None: the row has no recording."""
+    """Where ``row``'s recording is. Its ``recording`` column is the path the cell wrote
+    (on the cell's host; a relative one is relative to where the cell ran): that path if
+    the file is there, else relative to the store's directory, else the same name in the
+    recordings directory beside the store (``<store>.recordings/``: a store moved or copied
+    with its recordings), else the column's path as it is (missing). A row without the
+    column's value (a store from before recordings): the embedded cell's place,
+    ``<store>.recordings/<trial_id>.mcap``, if a file is there. None: no recording."""
+    beside = store_path.with_name(store_path.name + ".recordings")
     value = row.values.get("recording")
-    if value:
-        p = Path(str(value))
-        return p if p.is_absolute() else store_path.parent / p
-    beside = store_path.with_name(store_path.name + ".recordings") / f"{row['trial_id']}.mcap"
-    return beside if beside.is_file() else None
+    if not value:
+        guess = beside / f"{row['trial_id']}.mcap"
+        return guess if guess.is_file() else None
+    p = Path(str(value))
+    candidates = [p, *(() if p.is_absolute() else (store_path.parent / p,)), beside / p.name]
+    return next((c for c in candidates if c.is_file()), p)
 
 
 def _when(ns: Any) -> str:
