@@ -354,3 +354,29 @@ def test_a_file_cut_by_a_kill_is_plotted_up_to_the_cut(recorded: Path, tmp_path:
     assert 0 < s.measured_t_s.size < full.measured_t_s.size
     assert s.stopped_t_s == pytest.approx(max(s.measured_t_s[-1], s.weight_t_s[-1]))
     assert plot_series(s, tmp_path / "cut.png").stat().st_size > 10_000
+
+
+def test_a_rows_recording_is_found_where_the_cell_wrote_it_or_beside_the_store(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from baxter_pour.commands.trials import recording_path
+    from baxter_pour.store import TrialRow
+
+    store = tmp_path / "lab" / "trials.db"
+    row = TrialRow({"trial_id": "t1", "recording": "out/trials.db.recordings/t1.mcap"})
+    monkeypatch.chdir(tmp_path)
+    # Nowhere yet: the column's path as it is (reported missing).
+    assert recording_path(row, store) == Path("out/trials.db.recordings/t1.mcap")
+    beside = tmp_path / "lab" / "trials.db.recordings" / "t1.mcap"
+    beside.parent.mkdir(parents=True)
+    beside.write_bytes(b"x")
+    assert recording_path(row, store) == beside  # the store moved with its recordings
+    relative = tmp_path / "lab" / "out" / "trials.db.recordings" / "t1.mcap"
+    relative.parent.mkdir(parents=True)
+    relative.write_bytes(b"x")
+    assert recording_path(row, store) == relative  # relative to the store's directory
+    cwd = tmp_path / "out" / "trials.db.recordings" / "t1.mcap"
+    cwd.parent.mkdir(parents=True)
+    cwd.write_bytes(b"x")
+    assert recording_path(row, store) == Path("out/trials.db.recordings/t1.mcap")  # as written
+    assert recording_path(TrialRow({"trial_id": "t1", "recording": None}), store) == beside
+    assert recording_path(TrialRow({"trial_id": "t2", "recording": None}), store) is None
