@@ -380,3 +380,26 @@ def test_a_rows_recording_is_found_where_the_cell_wrote_it_or_beside_the_store(
     assert recording_path(row, store) == Path("out/trials.db.recordings/t1.mcap")  # as written
     assert recording_path(TrialRow({"trial_id": "t1", "recording": None}), store) == beside
     assert recording_path(TrialRow({"trial_id": "t2", "recording": None}), store) is None
+
+
+def test_a_capped_recording_is_plotted_up_to_its_cap(tmp_path: Path) -> None:
+    from baxter_pour.cell import SimCell
+    from baxter_pour.recording.plot import plot_series
+    from baxter_pour.recording.reader import read_recording
+    from baxter_pour.recording.writer import RecordingConfig, TrialRecorder
+
+    path = tmp_path / "capped.mcap"
+    with SimCell("capped") as cell, TrialRecorder(
+            # Uncompressed: the cap then falls at the same bytes however the chunks were
+            # flushed (a full one is ~2 MB, its plan ~0.4 MB).
+            path, RecordingConfig(max_bytes=1_000_000, compression="none"),
+            trial_id="capped") as rec:
+        outcome = cell.run_trial(SHORT, observer=rec)
+    assert outcome.ok, outcome.reason
+    s = trial_series(read_recording(path))
+    assert s.capped_t_s is not None
+    assert 0 < s.capped_t_s < outcome.plan_duration_s  # the cap came mid-pour
+    assert s.measured_t_s.size > 0
+    assert float(s.measured_t_s[-1]) <= s.capped_t_s + 1e-9  # nothing after the cap
+    assert not s.stopped  # the trial did not stop: its recording did
+    assert plot_series(s, tmp_path / "capped.png").stat().st_size > 10_000

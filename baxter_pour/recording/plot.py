@@ -52,6 +52,8 @@ WEIGHT, TURNTABLE, EVENTS, TRIAL = "/scale/weight", "/turntable/state", "/events
 #: The executor's event names (baxter_pour/recording/observer.py's module doc): the stream's
 #: start, the scale settled, an abort (``failed`` when nothing moved).
 STREAM_START, SETTLED, ABORT = ("stream_start",), ("settled",), ("abort", "failed")
+#: The recorder's event when a file reached its cap (baxter_pour/recording/writer.py).
+CAPPED = ("recording_capped",)
 
 
 def _empty(*shape: int) -> FloatArray:
@@ -87,6 +89,8 @@ class TrialSeries:
     stopped_t_s: float | None = None
     """Where an aborted or failed trial stopped (None: it did not, or the file says not)."""
     stop_reason: str = ""
+    capped_t_s: float | None = None
+    """Where the recording reached its size cap and stopped (None: it did not)."""
     truncated: bool = False
     """The file was cut (no footer: a killed process); the series end where it ends."""
     events: list[tuple[float, str, str, int]] = field(default_factory=list)
@@ -267,6 +271,8 @@ def trial_series(rec: Any, geometry: CellGeometry | None = None) -> TrialSeries:
         s.settle_g = float(s.weight_g[max(k, 0)])
     elif s.measured_g is not None and trials:
         s.settle_t_s, s.settle_g = float(rel(trials[-1][0])), s.measured_g
+    capped = _find_event(s.events, CAPPED)
+    s.capped_t_s = capped[0] if capped is not None else None
     abort = _find_event(s.events, ABORT)
     if abort is not None:
         s.stopped_t_s, s.stop_reason = abort[0], abort[2] or abort[1]
@@ -274,7 +280,8 @@ def trial_series(rec: Any, geometry: CellGeometry | None = None) -> TrialSeries:
         last = [t for t in (s.measured_t_s[-1:].tolist() + s.weight_t_s[-1:].tolist())]
         s.stopped_t_s = max(last) if last else 0.0
         s.stop_reason = s.reason or s.status
-    elif s.truncated or (not s.status and (s.weight_t_s.size or s.measured_t_s.size)):
+    elif s.truncated or (not s.status and s.capped_t_s is None
+                         and (s.weight_t_s.size or s.measured_t_s.size)):
         ends = s.measured_t_s[-1:].tolist() + s.weight_t_s[-1:].tolist()
         s.stopped_t_s = max(ends) if ends else 0.0
         s.stop_reason = "the recording ends here (cut: the process was killed)" \
@@ -317,6 +324,8 @@ def plot_series(s: TrialSeries, path: str | Path, *, title: str = "") -> Path:
         ax.grid(True, alpha=0.3)
         if s.stopped_t_s is not None:
             ax.axvline(s.stopped_t_s, color="red", lw=1.5, ls="--")
+        if s.capped_t_s is not None:
+            ax.axvline(s.capped_t_s, color="dimgrey", lw=1.2, ls=":")
     # (a) weight
     if s.weight_t_s.size:
         ax_w.plot(s.weight_t_s, s.weight_g, color="k", lw=1.2, label="scale reading")
@@ -368,6 +377,8 @@ def plot_series(s: TrialSeries, path: str | Path, *, title: str = "") -> Path:
     if s.stopped_t_s is not None:
         sub += "\n" + textwrap.fill(f"stopped at {s.stopped_t_s:.2f} s: "
                                     f"{_short(s.stop_reason, 300)}", 110)
+    if s.capped_t_s is not None:
+        sub += f"\nthe recording reached its size cap at {s.capped_t_s:.2f} s: nothing after"
     fig.suptitle(sub, fontsize=11, color="red" if s.stopped_t_s is not None else "black")
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
