@@ -55,7 +55,7 @@ import zenoh
 
 from baxter_pour import __version__
 from baxter_pour.cell.interface import Cell, noise_seed_option
-from baxter_pour.cell.recordings import recording_path
+from baxter_pour.cell.recordings import DEFAULT_DIRECTORY, recording_path, recordings_beside
 from baxter_pour.errors import CellError
 from baxter_pour.recording.observer import TrialObserver
 from baxter_pour.recording.writer import RecordingConfig, TrialRecorder
@@ -177,7 +177,8 @@ class CellController:
     ``errors``: the newest :data:`ERROR_RING` :class:`ServiceError` records;
     ``error_count``: every error since the start. ``recording``: record each trial into
     ``<recording.directory>/<trial_id>.mcap`` (None, or not ``enabled``: no recordings;
-    the directory is made when the first trial starts).
+    the directory is made when the first trial starts; a ``directory`` of None: beside
+    ``store``, ``<store>.recordings``, else ``./recordings``; made absolute).
     """
 
     def __init__(self, cell: Cell, session: LinkSession, store: TrialStore | None = None,
@@ -194,10 +195,17 @@ class CellController:
         self.max_request_bytes = max_request_bytes
         self.max_waiting = max_waiting
         if recording is not None and recording.enabled and recording.directory is None:
-            raise CellError("recording = RecordingConfig(directory=None): a cell records "
-                            "into a directory; give one, or pass recording=None")
+            recording = dataclasses.replace(recording, directory=(
+                recordings_beside(store.path) if store is not None else DEFAULT_DIRECTORY))
+        if recording is not None and recording.enabled:
+            # Absolute: the path in the results and the rows is the file's wherever they
+            # are read (a relative one would be relative to where this cell runs).
+            recording = dataclasses.replace(
+                recording, directory=Path(recording.directory or ".").absolute())
         self.recording = recording if recording is not None and recording.enabled else None
         self._cv = threading.Condition()
+        #: Recorders of trials served (their reply not yet sent), closed after the reply.
+        self._unclosed: list[tuple[TrialRecorder, str]] = []
         self._waiting: collections.deque[_Job] = collections.deque()
         self._ids: set[str] = set()  # the trials waiting or running
         self._stopping = False
@@ -382,6 +390,8 @@ class CellController:
                 job.query.drop()
                 with self._cv:
                     self._ids.discard(job.id)
+                while self._unclosed:  # the recording is finished while the result travels
+                    self._close_recorder(*self._unclosed.pop())
             was_trial = job.request is not None
             del job
             if not was_trial:
@@ -402,7 +412,7 @@ class CellController:
             self._expire(query, req, now)
             return
         try:
-            result = self.execute(req)
+            result = self.execute(req, close_after_reply=True)
         except Exception as exc:  # reported to the client, recorded for the operator
             self._refuse(query, exc, logging.ERROR, f"trial {req.trial_id} failed")
             return
@@ -421,12 +431,16 @@ class CellController:
         with contextlib.suppress(zenoh.ZError):
             query.reply(query.key_expr, encode_json(reply))
 
-    def execute(self, req: TrialRequest) -> TrialResult:
+    def execute(self, req: TrialRequest, *, close_after_reply: bool = False) -> TrialResult:
         """Run one requested trial (recorded in the store when there is one, as what the
         cell ran: role :data:`SERVED_ROLE`, no campaign; the request's options are not
         recorded). The option :data:`~baxter_pour.cell.interface.NOISE_SEED_OPTION` is
         the trial's seed (:meth:`~baxter_pour.cell.interface.Cell.run_trial`); one that
-        is not a non-negative integer fails the trial, saying so, before anything moves."""
+        is not a non-negative integer fails the trial, saying so, before anything moves.
+
+        ``close_after_reply`` (the worker's): the trial's recording is finished (its last
+        messages, summary and footer written) after the reply went out, not before it
+        (a few ms less in the round trip); otherwise before this returns."""
         store = self.store
         log.info("cell %s: trial %s requested", self.cell.name, req.trial_id)
         directory = self.recordings_dir
@@ -466,8 +480,14 @@ class CellController:
                 # The executor closes a trial with its outcome; a cell that failed the
                 # trial before its executor ran did not: the summary comes from here.
                 watch.finish(outcome)
-        finally:
+        except BaseException:
             if recorder is not None:
+                self._close_recorder(recorder, req.trial_id)
+            raise
+        if recorder is not None:
+            if close_after_reply:
+                self._unclosed.append((recorder, req.trial_id))
+            else:
                 self._close_recorder(recorder, req.trial_id)
         recorded = None if recorder is None else path
         outcome = _with_recording(outcome, recorded)
