@@ -189,6 +189,8 @@ RUNS: dict[str, Run] = {
         r"best parameters",
         exit_code=-1),
     "baxter-pour trials list": Run(expect=r"learn-local[\s\S]*\d+ trial\(s\)"),
+    "baxter-pour trials show 1": Run(
+        expect=r"status +measured[\s\S]*recording +\S+\.mcap[\s\S]*wrote \S+\.png"),
     "baxter-pour plan --t-f 1.0 --rate-f 0.8 --t-s 1.0 --t-r 1.0 --rate-r 0.8 --out out/plan":
         Run(expect=r"pour planned: [\d.]+ s"),
     "baxter-pour sim render --out out/render": Run(
