@@ -403,3 +403,25 @@ def test_a_capped_recording_is_plotted_up_to_its_cap(tmp_path: Path) -> None:
     assert float(s.measured_t_s[-1]) <= s.capped_t_s + 1e-9  # nothing after the cap
     assert not s.stopped  # the trial did not stop: its recording did
     assert plot_series(s, tmp_path / "capped.png").stat().st_size > 10_000
+
+
+def test_show_draws_what_a_killed_trial_left(
+        recorded: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A row the killed trial left (``started`` in a read-only open; ``interrupted`` once
+    the store is opened for writing) points to a cut file: shown, drawn up to the cut."""
+    row = _row(recorded, "c-ok")
+    whole = tmp_path / "small-chunks.mcap"
+    starts = _rechunk(Path(row["recording"]), whole, chunk_bytes=16_384)
+    cut = tmp_path / "killed.mcap"
+    cut.write_bytes(whole.read_bytes()[: starts[len(starts) // 2] + 100])
+    db = tmp_path / "killed.db"
+    with TrialStore(db) as store:
+        store.begin(trial_id="killed", params=SHORT, cell={"name": "sim"}, simulated=True,
+                    role="teleop", recording=cut)
+    assert main(["trials", "show", "killed", "--store", str(db)]) == 0
+    out = capsys.readouterr().out
+    assert re.search(r"^status +started$", out, flags=re.M), out
+    assert f"recording {cut} is cut" in out
+    assert "stopped at" in out
+    assert "the process was killed" in out
+    assert cut.with_suffix(".png").is_file()
