@@ -425,3 +425,23 @@ def test_show_draws_what_a_killed_trial_left(
     assert "stopped at" in out
     assert "the process was killed" in out
     assert cut.with_suffix(".png").is_file()
+
+
+def test_a_refused_trial_says_why_nothing_moved(tmp_path: Path) -> None:
+    from baxter_pour.cell import SimCell
+    from baxter_pour.recording.plot import plot_series
+    from baxter_pour.recording.reader import read_recording
+    from baxter_pour.recording.writer import TrialRecorder
+
+    path = tmp_path / "refused.mcap"
+    with SimCell("refused") as cell, TrialRecorder(path, trial_id="refused") as rec:
+        outcome = cell.run_trial((-1.0, 0.5, 1.0, 1.0, 0.5), observer=rec)
+    assert outcome.status.value == "failed"
+    s = trial_series(read_recording(path))
+    assert s.status == "failed"
+    assert s.stopped
+    assert s.stop_reason == outcome.reason
+    assert "invalid tilt parameters" in s.stop_reason
+    assert s.phases_s == {}  # never planned
+    assert s.measured_t_s.size == 0  # never streamed
+    assert plot_series(s, tmp_path / "refused.png").stat().st_size > 10_000

@@ -274,20 +274,16 @@ def trial_series(rec: Any, geometry: CellGeometry | None = None) -> TrialSeries:
     capped = _find_event(s.events, CAPPED)
     s.capped_t_s = capped[0] if capped is not None else None
     abort = _find_event(s.events, ABORT)
-    if abort is not None:
+    ends = s.measured_t_s[-1:].tolist() + s.weight_t_s[-1:].tolist()
+    if abort is not None:  # the executor's abort (or refusal) event: where, and why
         s.stopped_t_s, s.stop_reason = abort[0], abort[2] or abort[1]
-    elif s.status and s.status != "ok":
-        last = [t for t in (s.measured_t_s[-1:].tolist() + s.weight_t_s[-1:].tolist())]
-        s.stopped_t_s = max(last) if last else 0.0
+    elif s.status and s.status != "ok":  # a summary that says it failed, without the event
+        s.stopped_t_s = max(ends) if ends else 0.0
         s.stop_reason = s.reason or s.status
-    elif s.truncated or (not s.status and s.capped_t_s is None
-                         and (s.weight_t_s.size or s.measured_t_s.size)):
-        ends = s.measured_t_s[-1:].tolist() + s.weight_t_s[-1:].tolist()
+    elif s.truncated or (not s.status and s.capped_t_s is None and ends):
         s.stopped_t_s = max(ends) if ends else 0.0
         s.stop_reason = "the recording ends here (cut: the process was killed)" \
             if s.truncated else "the recording has no result"
-    if s.stop_reason == "" and s.status and s.status != "ok":
-        s.stop_reason = s.reason or s.status
     return s
 
 
@@ -346,7 +342,7 @@ def plot_series(s: TrialSeries, path: str | Path, *, title: str = "") -> Path:
         ax_tilt.plot(s.measured_t_s, s.measured_tilt_rad, color="tab:blue", lw=1.4,
                      label="measured (FK of the joint states)")
     ax_tilt.set_ylabel("bottle tilt (rad)")
-    ax_tilt.legend(loc="upper left", fontsize=8)
+    _legend(ax_tilt)
     if s.plan_t_s.size and s.plan_spout_cup_m.size == s.plan_t_s.size:
         ax_d.plot(s.plan_t_s, s.plan_spout_cup_m * 1e3, color="tab:green", lw=1.0, ls="--",
                   label="planned")
@@ -358,12 +354,12 @@ def plot_series(s: TrialSeries, path: str | Path, *, title: str = "") -> Path:
     ax_d.yaxis.set_major_locator(FixedLocator(_DISTANCE_TICKS_MM))
     ax_d.yaxis.set_major_formatter(ScalarFormatter())
     ax_d.yaxis.set_minor_formatter(NullFormatter())
-    ax_d.legend(loc="upper left", fontsize=8)
+    _legend(ax_d)
     # (c) tracking error
     if s.error_t_s.size:
         for j, name in enumerate(s.joint_names):
             ax_e.plot(s.error_t_s, s.tracking_error_rad[:, j] * 1e3, lw=1.0, label=name)
-        ax_e.legend(loc="upper left", fontsize=8, ncol=7)
+    _legend(ax_e, ncol=7)
     ax_e.set_ylabel("tracking error,\nmeasured − commanded (mrad)")
     ax_e.set_xlabel("time from the stream's start (s)")
     if s.stopped_t_s is not None:
@@ -384,6 +380,16 @@ def plot_series(s: TrialSeries, path: str | Path, *, title: str = "") -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=90)
     return out
+
+
+def _legend(ax: Any, ncol: int = 1) -> None:
+    """The axes' legend, or a note that it has nothing to show (a trial never planned or
+    never streamed, a file cut before it)."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="upper left", fontsize=8, ncol=ncol)
+    else:
+        ax.text(0.5, 0.5, "nothing recorded", transform=ax.transAxes, ha="center",
+                va="center", color="grey")
 
 
 def _short(text: str, n: int) -> str:
