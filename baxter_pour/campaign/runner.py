@@ -10,7 +10,7 @@ import contextlib
 import logging
 import uuid
 from collections import Counter
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import TYPE_CHECKING, Any, Protocol
 
 import msgspec
@@ -75,6 +75,9 @@ class LinkRunner:
         self.cell = cell
         self.timeout_s = timeout_s
         self._info: CellInfo | None = None
+        #: Told of every pour that came back (trial id, parameters, outcome), e.g. the
+        #: live view's library; an error in it is logged, never the pour's.
+        self.on_outcome: Callable[[str, Sequence[float], TrialOutcome], None] | None = None
 
     @property
     def info(self) -> CellInfo:
@@ -104,7 +107,13 @@ class LinkRunner:
         req = TrialRequest(trial_id=trial_id, tilt=[float(v) for v in params],
                            target_g=float(target_g), options=options)
         result = request_trial(self.session, self.cell, req, timeout_s=self.timeout_s)
-        return outcome_from_result(result, params)
+        outcome = outcome_from_result(result, params)
+        if self.on_outcome is not None:
+            try:
+                self.on_outcome(trial_id, params, outcome)
+            except Exception:
+                log.exception("cell %s: the pour's on_outcome hook failed", self.cell)
+        return outcome
 
 
 def wait_for_cell(runner: LinkRunner, timeout_s: float = 10.0) -> CellInfo:
@@ -147,11 +156,14 @@ def check_cell_matches_library(info: CellInfo | Mapping[str, Any], store: TrialS
 @contextlib.contextmanager
 def embedded_sim_cell(name: str = "sim", *, seed: int = 0,
                       executor_config: ExecutorConfig | None = None,
-                      sim_config: SimConfig | None = None) -> Iterator[LinkRunner]:
+                      sim_config: SimConfig | None = None,
+                      stream_rate_hz: float | None = None) -> Iterator[LinkRunner]:
     """A simulated cell served in this process on a loopback Zenoh session, and a
     :class:`LinkRunner` whose own session reaches it through Zenoh (the embedded default
     of ``baxter-pour learn``). ``sim_config``: the cell's (None: the calibrated cell noise,
-    :class:`~baxter_pour.cell.simulated.SimCell`'s default)."""
+    :class:`~baxter_pour.cell.simulated.SimCell`'s default). ``stream_rate_hz``: publish
+    the arm's and turntable's states as ``cell --sim`` does (for ``--view``; None: not
+    published, the sim idles between trials)."""
     port = free_port()
     server = LinkSession(SessionConfig(listen=(loopback_endpoint(port),)),
                          cell=name, node="controller")
@@ -159,7 +171,7 @@ def embedded_sim_cell(name: str = "sim", *, seed: int = 0,
                                        connect=(loopback_endpoint(port),)),
                          cell=name, node="campaign")
     with server, SimCell(name, seed=seed, session=server, executor_config=executor_config,
-                         sim_config=sim_config) as cell, \
+                         sim_config=sim_config, stream_rate_hz=stream_rate_hz) as cell, \
             CellController(cell, server), client:
         runner = LinkRunner(client, name)
         wait_for_cell(runner)

@@ -10,6 +10,8 @@ import logging
 import sys
 from collections.abc import Iterator
 
+import msgspec
+
 from baxter_pour import options
 from baxter_pour.campaign import (
     LibraryConfig,
@@ -18,6 +20,7 @@ from baxter_pour.campaign import (
     wait_for_cell,
 )
 from baxter_pour.errors import CommandError, ExitCode
+from baxter_pour.view import ViewConfig, add_view_argument, view_config_from_args
 from drivers.link.messages import CellInfo
 from drivers.link.session import LinkSession
 
@@ -25,7 +28,7 @@ log = logging.getLogger(__name__)
 
 __all__ = ["DEFAULT_SIM_CELL", "DEFAULT_STORE", "EXIT_CODES", "add_library_args",
            "add_real_argument", "add_runner_args", "add_timeouts", "admit",
-           "client_session", "library_config", "link_runner", "runner"]
+           "client_session", "library_config", "link_runner", "live_view", "runner"]
 
 #: The exit codes of a command that pours, for its ``--help`` epilog.
 EXIT_CODES = (f"exit codes: {ExitCode.OK:d} ok, {ExitCode.FAILED:d} the pour or campaign "
@@ -67,19 +70,49 @@ def link_runner(args: argparse.Namespace, cell: str, node: str) -> Iterator[Link
 @contextlib.contextmanager
 def runner(args: argparse.Namespace, node: str) -> Iterator[LinkRunner]:
     """The cell named by ``--cell`` over Zenoh, or an embedded simulated cell (configured
-    by ``--sim-config``, which a running cell refuses: it has its own)."""
+    by ``--sim-config``, which a running cell refuses: it has its own); with ``--view``,
+    its live view (:func:`live_view`) while the command runs."""
+    view = view_config_from_args(args)
     if args.cell:
         if getattr(args, "sim_config", None) is not None:
             raise CommandError(f"--sim-config {args.sim_config} configures the embedded "
                                f"sim cell; cell {args.cell} has its own (baxter-pour cell "
                                "--sim --sim-config FILE)")
-        with link_runner(args, args.cell, node) as runner:
+        with link_runner(args, args.cell, node) as runner, live_view(runner, view):
             yield runner
     else:
         sim_config = options.sim_config_from_args(args)
-        with embedded_sim_cell("sim", seed=args.seed, sim_config=sim_config) as runner:
+        # --view: the embedded cell publishes its arm's and turntable's states as a
+        # `cell --sim` does (without --view it publishes none: nothing changes).
+        rate = None
+        if view is not None:
+            from baxter_pour.cell.simulated import SIM_STREAM_RATE_HZ
+            rate = SIM_STREAM_RATE_HZ
+        with embedded_sim_cell("sim", seed=args.seed, sim_config=sim_config,
+                               stream_rate_hz=rate) as runner:
             admit(runner.info, args)
-            yield runner
+            with live_view(runner, view):
+                yield runner
+
+
+@contextlib.contextmanager
+def live_view(runner: LinkRunner, config: ViewConfig | None) -> Iterator[None]:
+    """The live view of the runner's cell (None: off, nothing imported or started), told
+    of every pour the runner completes (the learner's library); prints the URL."""
+    if config is None:
+        yield
+        return
+    from baxter_pour.view.live import LiveView, geometry_of  # imports foxglove
+
+    geometry = geometry_of(dict(msgspec.to_builtins(runner.info)))
+    with LiveView(runner.session, runner.cell, config, geometry=geometry) as view:
+        print(f"live view of cell {runner.cell}: {view.url} (Foxglove: Open connection → "
+              "Foxglove WebSocket)", flush=True)
+        runner.on_outcome = view.pour_done
+        try:
+            yield
+        finally:
+            runner.on_outcome = None
 
 
 def add_real_argument(p: argparse.ArgumentParser) -> None:
@@ -119,6 +152,7 @@ def add_runner_args(p: argparse.ArgumentParser) -> None:
                         "from it")
     p.add_argument("--campaign-name", default=None,
                    help="name of the campaign in the store (resume by reusing it)")
+    add_view_argument(p)
 
 
 def add_library_args(p: argparse.ArgumentParser, *, pours: int, keep: int | None) -> None:

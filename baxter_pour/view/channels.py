@@ -1,0 +1,75 @@
+"""The live view's channels: the recording's (one table,
+:mod:`baxter_pour.recording.channels`) and the view's own.
+
+Recorded and served alike (same topics, schemas and message dicts): the joint states,
+the arm's status, the scale's readings, the turntable's state. Served only (never
+recorded): ``/robot_description``, ``/library`` (JSON, here) and ``/tf``, ``/scene``
+(Foxglove's ``foxglove.FrameTransforms`` / ``foxglove.SceneUpdate`` through the SDK's typed
+channels, protobuf with the SDK's own schemas: nothing to define here).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+from baxter_pour.recording.channels import (
+    ARM_STATUS,
+    JOINT_STATES,
+    SCALE,
+    TURNTABLE,
+    Channel,
+    _obj,
+)
+from trajectories.tilt import TILT_PARAM_NAMES
+
+__all__ = [
+    "LIBRARY",
+    "ROBOT_DESCRIPTION",
+    "SCENE_TOPIC",
+    "TF_TOPIC",
+    "VIEW_CHANNELS",
+    "ViewChannels",
+]
+
+_STR = {"type": "string"}
+_NUM = {"type": "number"}
+_NUM_OR_NULL = {"type": ["number", "null"]}
+_TIME = _obj({"sec": {"type": "integer"}, "nsec": {"type": "integer"}}, title="time")
+
+#: The URDF, for Foxglove's URDF layer (source "Topic"): the layout of ROS's
+#: ``std_msgs/String`` (one ``data`` string), which that layer reads from a topic.
+ROBOT_DESCRIPTION = Channel("/robot_description", "baxter_pour.RobotDescription",
+                            _obj({"data": _STR}, title="baxter_pour.RobotDescription"))
+
+_POUR = _obj({"trial_id": _STR, "status": _STR, "measured_g": _NUM_OR_NULL,
+              "finished": _TIME, **{n: _NUM for n in TILT_PARAM_NAMES}},
+             title="baxter_pour.LibraryPour")
+#: The learner's library so far: every pour of this run (the five tilt parameters by name
+#: and the grams it poured) and the latest; sent after each pour and every few seconds.
+LIBRARY = Channel("/library", "baxter_pour.Library", _obj({
+    "timestamp": _TIME, "param_names": {"type": "array", "items": _STR},
+    "count": {"type": "integer"}, "pours": {"type": "array", "items": _POUR},
+    "latest": {"anyOf": [_POUR, {"type": "null"}]}}, title="baxter_pour.Library"))
+
+TF_TOPIC = "/tf"
+SCENE_TOPIC = "/scene"
+
+
+@dataclass(frozen=True)
+class ViewChannels:
+    """The JSON channels the view serves, by role."""
+
+    joint_states: Channel = JOINT_STATES
+    arm_status: Channel = ARM_STATUS
+    weight: Channel = SCALE
+    turntable: Channel = TURNTABLE
+    robot_description: Channel = ROBOT_DESCRIPTION
+    library: Channel = LIBRARY
+
+    def __iter__(self) -> Iterator[Channel]:
+        return iter((self.joint_states, self.arm_status, self.weight, self.turntable,
+                     self.robot_description, self.library))
+
+
+VIEW_CHANNELS = ViewChannels()
