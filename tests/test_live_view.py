@@ -33,12 +33,13 @@ from baxter_pour.cell.simulated import SIM_STREAM_RATE_HZ
 from baxter_pour.view import ViewConfig, view_address
 from baxter_pour.view.live import LiveView, geometry_of
 from trajectories.limits import LEFT_ARM_JOINTS
-from trajectories.tilt import TILT_PARAM_BOUNDS
+from trajectories.tilt import TILT_PARAM_BOUNDS, TILT_PARAM_NAMES
 
 ROOT = Path(__file__).resolve().parents[1]
 SUBPROTOCOLS = ["foxglove.sdk.v1", "foxglove.websocket.v1"]
 MESSAGE_DATA = 0x01
 DEADLINE_S = 180.0
+MESH_URI = "package://example-robot-data/robots/baxter_description/meshes/base/PEDESTAL.DAE"
 
 
 def _recv(ws: ClientConnection, deadline: float) -> str | bytes:
@@ -64,11 +65,11 @@ def _advertised(ws: ClientConnection, topics: set[str], deadline: float
     return info, channels
 
 
-def _frame(data: bytes) -> tuple[int, int, Any]:
-    """A message data frame: (subscription id, log time ns, decoded JSON payload)."""
+def _frame(data: bytes) -> tuple[int, int, bytes]:
+    """A message data frame: (subscription id, log time ns, payload)."""
     assert data[0] == MESSAGE_DATA, f"opcode {data[0]:#x}"
     sub_id, log_time_ns = struct.unpack_from("<IQ", data, 1)
-    return sub_id, log_time_ns, json.loads(data[13:])
+    return sub_id, log_time_ns, data[13:]
 
 
 def test_view_address_parses_host_and_port() -> None:
@@ -97,8 +98,9 @@ def test_a_websocket_client_sees_joint_states_and_weights_during_a_simulated_pou
         assert channels[joints_topic]["schemaName"] == "foxglove.JointStates"
         assert channels[joints_topic]["encoding"] == "json"
         ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-            {"id": 1, "channelId": channels[joints_topic]["id"]},
-            {"id": 2, "channelId": channels[weight_topic]["id"]}]}))
+            {"id": i, "channelId": channels[topic]["id"]}
+            for i, topic in enumerate((joints_topic, weight_topic, "/tf", "/library"), 1)]}))
+        runner.on_outcome = view.pour_done  # as `learn --view` has it (the library)
 
         outcome: list[Any] = []
         failure: list[BaseException] = []
@@ -111,21 +113,25 @@ def test_a_websocket_client_sees_joint_states_and_weights_during_a_simulated_pou
 
         joints: list[tuple[int, dict[str, Any]]] = []
         grams: list[float] = []
+        tf_frames = 0
+        library: list[dict[str, Any]] = []
         pourer = threading.Thread(target=pour, name="test-view-pour")
         pourer.start()
         try:
-            # until the pour came back, and a weight after it
-            while pourer.is_alive() or not grams or len(grams) < 2:
+            # until the pour came back and the library has it, with weights after it
+            while pourer.is_alive() or not library or library[-1]["count"] < 1:
                 msg = _recv(ws, deadline)
                 if not isinstance(msg, bytes):
                     continue
                 sub_id, log_time_ns, payload = _frame(msg)
                 if sub_id == 1:
-                    joints.append((log_time_ns, payload))
+                    joints.append((log_time_ns, json.loads(payload)))
                 elif sub_id == 2:
-                    grams.append(payload["grams"])
-                    if not pourer.is_alive() and grams[-1] > 0.5 * max(grams):
-                        break
+                    grams.append(json.loads(payload)["grams"])
+                elif sub_id == 3:  # protobuf (the SDK's typed channel): the link names
+                    tf_frames += b"left_gripper" in payload
+                elif sub_id == 4:
+                    library.append(json.loads(payload))
         finally:
             pourer.join(timeout=DEADLINE_S)
         assert not failure, failure
@@ -134,6 +140,20 @@ def test_a_websocket_client_sees_joint_states_and_weights_during_a_simulated_pou
         assert result.measured_g is not None
         assert result.measured_g > 10.0
 
+        # the URDF's meshes, through the asset handler (ws-protocol fetchAsset: binary
+        # reply opcode 0x04, u32 request id, u8 status 0 = success, ..., the bytes)
+        ws.send(json.dumps({"op": "fetchAsset", "requestId": 7, "uri": MESH_URI}))
+        while not isinstance(msg := _recv(ws, deadline), bytes) or msg[0] != 0x04:
+            pass
+        request_id, status = struct.unpack_from("<IB", msg, 1)
+        assert (request_id, status) == (7, 0)
+        assert len(msg) > 100_000  # the pedestal's DAE (MBs), not an error text
+
+    pour_row = library[-1]["pours"][-1]
+    assert pour_row["trial_id"] == "view-pour"
+    assert pour_row["measured_g"] == pytest.approx(result.measured_g)
+    assert [pour_row[n] for n in TILT_PARAM_NAMES] == pytest.approx(params)
+    assert tf_frames > 0
     assert len(joints) > 10
     for log_time_ns, js in joints:
         assert [j["name"] for j in js["joints"]] == list(LEFT_ARM_JOINTS)

@@ -20,6 +20,7 @@ from baxter_pour.cell.simulated import SIM_STREAM_RATE_HZ
 from baxter_pour.commands import common
 from baxter_pour.errors import CommandError, ExitCode
 from baxter_pour.store import TrialStore
+from baxter_pour.view import add_view_argument, view_config_from_args
 from drivers.link.session import LinkSession, SessionConfig
 
 log = logging.getLogger(__name__)
@@ -114,6 +115,14 @@ def run_cell(args: argparse.Namespace) -> int:
         kind = "simulated" if cell.simulated else "robot"
         print(f"cell {cell.name} ({kind}) serving pour/{cell.name}/trial on "
               f"{', '.join(session.config.listen)}", flush=True)
+        view_config = view_config_from_args(args)
+        if view_config is not None:  # only then is foxglove imported
+            from baxter_pour.view.live import LiveView
+
+            view = stack.enter_context(LiveView(session, cell.name, view_config,
+                                                geometry=cell.geometry))
+            print(f"live view of cell {cell.name}: {view.url} (Foxglove: Open connection "
+                  "→ Foxglove WebSocket)", flush=True)
         previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
         try:
             with contextlib.suppress(KeyboardInterrupt):
@@ -164,6 +173,7 @@ def register(subparsers: Any) -> None:
                         f"busy at once (default {MAX_WAITING})")
     p.add_argument("--duration", type=float, default=None,
                    help="seconds to serve (default: until Ctrl-C / SIGTERM)")
+    add_view_argument(p)
     options.add_session_arguments(
         p, listen_help=f"Zenoh listen endpoint (default tcp/127.0.0.1:"
                        f"{options.DEFAULT_CELL_PORT}; --robot: the config's)")
