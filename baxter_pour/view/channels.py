@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Any
 
 from baxter_pour.recording.channels import (
     ARM_STATUS,
@@ -19,7 +20,6 @@ from baxter_pour.recording.channels import (
     SCALE,
     TURNTABLE,
     Channel,
-    _obj,
 )
 from trajectories.tilt import TILT_PARAM_NAMES
 
@@ -32,25 +32,30 @@ __all__ = [
     "ViewChannels",
 ]
 
+def _obj(props: dict[str, Any], title: str) -> dict[str, Any]:
+    """A JSON Schema object with every property required (the recording's style)."""
+    return {"type": "object", "title": title, "properties": props, "required": list(props)}
+
+
 _STR = {"type": "string"}
 _NUM = {"type": "number"}
 _NUM_OR_NULL = {"type": ["number", "null"]}
-_TIME = _obj({"sec": {"type": "integer"}, "nsec": {"type": "integer"}}, title="time")
+_TIME = _obj({"sec": {"type": "integer"}, "nsec": {"type": "integer"}}, "time")
 
 #: The URDF, for Foxglove's URDF layer (source "Topic"): the layout of ROS's
 #: ``std_msgs/String`` (one ``data`` string), which that layer reads from a topic.
 ROBOT_DESCRIPTION = Channel("/robot_description", "baxter_pour.RobotDescription",
-                            _obj({"data": _STR}, title="baxter_pour.RobotDescription"))
+                            _obj({"data": _STR}, "baxter_pour.RobotDescription"))
 
 _POUR = _obj({"trial_id": _STR, "status": _STR, "measured_g": _NUM_OR_NULL,
               "finished": _TIME, **{n: _NUM for n in TILT_PARAM_NAMES}},
-             title="baxter_pour.LibraryPour")
+             "baxter_pour.LibraryPour")
 #: The learner's library so far: every pour of this run (the five tilt parameters by name
 #: and the grams it poured) and the latest; sent after each pour and every few seconds.
 LIBRARY = Channel("/library", "baxter_pour.Library", _obj({
     "timestamp": _TIME, "param_names": {"type": "array", "items": _STR},
     "count": {"type": "integer"}, "pours": {"type": "array", "items": _POUR},
-    "latest": {"anyOf": [_POUR, {"type": "null"}]}}, title="baxter_pour.Library"))
+    "latest": {"anyOf": [_POUR, {"type": "null"}]}}, "baxter_pour.Library"))
 
 TF_TOPIC = "/tf"
 SCENE_TOPIC = "/scene"
