@@ -35,15 +35,19 @@ class ViewConfig:
     """Where the live view listens and how often it redraws.
 
     ``host``/``port``: the WebSocket server's address (port 0: a free one, for tests).
-    ``scene_max_hz``: at most this many ``/tf`` and ``/scene`` updates per second of wall
-    time (forward kinematics of every link per update; a simulated trial's joint states
-    arrive several times faster than real time, and the view must not take the CPU from
-    the simulation). ``latched_period_s``: ``/robot_description`` and ``/library`` are
+    ``stream_max_hz``: how often the view takes the newest samples of the streams, per
+    second of wall time (the newest joint state and turntable state, the newest weight
+    readings; the others are dropped in Zenoh, never decoded: a simulated trial streams
+    several times faster than real time, a viewer needs no more than its display rate,
+    and the recordings keep every message). ``scene_max_hz``: at most this many ``/tf``
+    and ``/scene`` updates per second of wall time (forward kinematics of every link per
+    update, about 1 ms). ``latched_period_s``: ``/robot_description`` and ``/library`` are
     sent again this often, so that a client that connects later gets them."""
 
     host: str = DEFAULT_VIEW_HOST
     port: int = DEFAULT_VIEW_PORT
     name: str = "baxter-pour"
+    stream_max_hz: float = 60.0
     scene_max_hz: float = 30.0
     latched_period_s: float = 2.0
 
@@ -52,8 +56,9 @@ class ViewConfig:
 
         if not 0 <= self.port < 65536:
             raise CommandError(f"view port {self.port!r} is not 0-65535")
-        if not self.scene_max_hz > 0:
-            raise CommandError(f"view scene_max_hz {self.scene_max_hz!r} must be > 0")
+        for name in ("stream_max_hz", "scene_max_hz"):
+            if not getattr(self, name) > 0:
+                raise CommandError(f"view {name} {getattr(self, name)!r} must be > 0")
         if not self.latched_period_s > 0:
             raise CommandError(f"view latched_period_s {self.latched_period_s!r} must be > 0")
 

@@ -25,8 +25,11 @@ Served channels (see :data:`VIEW_CHANNELS` and docs/view.md):
 The server has its own :class:`foxglove.Context` (never the global one), so two views (or
 tests) share nothing. Zenoh callbacks only decode, convert and log to the SDK's channels
 (which queue per client and drop the oldest data message for a slow client: the SDK's
-``message_backlog_size``), so the view never blocks the cell; ``/tf`` and ``/scene`` are
-throttled to :attr:`ViewConfig.scene_max_hz` of wall time.
+``message_backlog_size``), so the view never blocks the cell. It shares the process (and
+the GIL) with an embedded simulated cell, whose trial streams run several times faster
+than real time: each stream is served at most :attr:`ViewConfig.stream_max_hz` a second of
+wall time (the rest dropped before decoding) and ``/tf`` and ``/scene`` at most
+:attr:`ViewConfig.scene_max_hz`.
 
 External facts: the schemas' names and field layouts are Foxglove's
 (https://docs.foxglove.dev/docs/visualization/message-schemas/); the wire protocol is
@@ -50,6 +53,7 @@ from typing import TYPE_CHECKING, Any, Self
 import foxglove
 import numpy as np
 import pinocchio as pin
+import zenoh
 from foxglove import channels as fc
 from foxglove import messages as fm
 
@@ -72,14 +76,16 @@ from trajectories.robot import load_arm
 from trajectories.tilt import TILT_PARAM_NAMES
 
 if TYPE_CHECKING:
-    import zenoh
-
     from baxter_pour.trial import TrialOutcome
     from drivers.link.session import LinkSession
 
 log = logging.getLogger(__name__)
 
 __all__ = ["LiveView", "geometry_of"]
+
+#: Weight readings kept between two polls of the view (the newest; a real scale's 100 Hz
+#: needs 2 per poll at 60 Hz, a fast simulated trial drops the rest).
+_WEIGHT_RING = 16
 
 
 def _ts(t_ns: int) -> fm.Timestamp:
@@ -122,7 +128,7 @@ class LiveView:
         self._json: dict[str, foxglove.Channel] = {}
         self._tf: Any = None
         self._scene: Any = None
-        self._subs: list[zenoh.Subscriber] = []
+        self._subs: dict[str, zenoh.Subscriber[Any]] = {}
         self._thread: threading.Thread | None = None
         self._last_scene = -math.inf
         self._table_angle_rad = float(self.geometry.turntable_phase_rad)
@@ -169,13 +175,21 @@ class LiveView:
             raise CommandError(f"--view {self.config.host}:{self.config.port}: cannot "
                                f"listen: {exc}") from None
         try:
-            self._subs = [
-                self.session.subscribe(keys.arm_state(self.cell, self.limb), self._on_arm),
-                self.session.subscribe(keys.scale_weight(self.cell), self._on_weight),
-                self.session.subscribe(keys.turntable_state(self.cell), self._on_table),
-            ]
+            # Ring channels (Zenoh keeps the newest samples, in Rust), drained by this
+            # view's thread: a Zenoh callback would take the GIL for every sample, and
+            # an embedded sim cell's trial streams thousands a second (with callbacks a
+            # pour took 2-3 times as long; tests/profile_live_view.py, docs/view.md).
+            raw = self.session.raw
+            self._subs = {
+                "joint_states": raw.declare_subscriber(
+                    keys.arm_state(self.cell, self.limb), zenoh.handlers.RingChannel(1)),
+                "weight": raw.declare_subscriber(
+                    keys.scale_weight(self.cell), zenoh.handlers.RingChannel(_WEIGHT_RING)),
+                "turntable": raw.declare_subscriber(
+                    keys.turntable_state(self.cell), zenoh.handlers.RingChannel(1)),
+            }
             self._stop.clear()
-            self._thread = threading.Thread(target=self._run_latched,
+            self._thread = threading.Thread(target=self._run,
                                             name=f"live-view-{self.cell}", daemon=True)
             self._thread.start()
         except BaseException:
@@ -189,10 +203,10 @@ class LiveView:
         thread, self._thread = self._thread, None
         if thread is not None:
             thread.join(timeout=5.0)
-        subs, self._subs = self._subs, []
+        subs, self._subs = self._subs, {}
         if self.session.is_open:
-            for sub in subs:
-                self.session.undeclare(sub)
+            for sub in subs.values():
+                sub.undeclare()
         server, self._server = self._server, None
         if server is not None:
             server.stop()
@@ -230,7 +244,7 @@ class LiveView:
                 "count": len(pours), "pours": pours,
                 "latest": pours[-1] if pours else None}
 
-    # -- sources (Zenoh threads: short, never blocking) --------------------------------
+    # -- sources (the view's thread) ---------------------------------------------------
     def _decoded(self, sample: zenoh.Sample, cls: type[Any]) -> Any:
         try:
             return decode(sample.payload.to_bytes(), cls)
@@ -356,24 +370,39 @@ class LiveView:
     def _send_library(self) -> None:
         self._log(VIEW_CHANNELS.library.topic, self.library(), time.time_ns())
 
-    def _run_latched(self) -> None:
-        """``/robot_description``, ``/library`` and the scene, again every
+    def _poll(self) -> None:
+        """The newest samples of each stream (every weight reading still in the ring)."""
+        handlers = (("joint_states", self._on_arm), ("weight", self._on_weight),
+                    ("turntable", self._on_table))
+        for stream, handle in handlers:
+            sub = self._subs.get(stream)
+            while sub is not None and (sample := sub.try_recv()) is not None:
+                handle(sample)
+
+    def _run(self) -> None:
+        """The view's thread: the streams every ``1 / stream_max_hz`` s, and
+        ``/robot_description``, ``/library`` and the scene again every
         ``latched_period_s`` (a client that connects later gets them too)."""
         assert self._kin is not None
         urdf = {"data": self._kin.urdf}
-        while True:
-            now = time.time_ns()
-            self._log(VIEW_CHANNELS.robot_description.topic, urdf, now)
-            self._send_library()
-            with self._lock:
-                if time.monotonic() - self._last_scene > self.config.latched_period_s:
-                    self._last_scene = time.monotonic()
-                    try:
-                        self._send_scene(now)
-                    except Exception as exc:
-                        log.warning("live view: no /scene: %s: %s", type(exc).__name__, exc)
-            if self._stop.wait(self.config.latched_period_s):
-                return
+        period = 1.0 / self.config.stream_max_hz
+        next_latched = time.monotonic()
+        while not self._stop.wait(period):
+            try:
+                self._poll()
+                if time.monotonic() >= next_latched:
+                    next_latched = time.monotonic() + self.config.latched_period_s
+                    now = time.time_ns()
+                    self._log(VIEW_CHANNELS.robot_description.topic, urdf, now)
+                    self._send_library()
+                    with self._lock:
+                        if time.monotonic() - self._last_scene > self.config.latched_period_s:
+                            self._last_scene = time.monotonic()
+                            self._send_scene(now)
+            except Exception as exc:  # the view goes on; a cell is never disturbed
+                self.errors += 1
+                if self.errors <= 3:
+                    log.warning("live view: %s: %s", type(exc).__name__, exc)
 
     # -- assets (the URDF's meshes) -----------------------------------------------------
     def _asset(self, uri: str) -> bytes | None:
