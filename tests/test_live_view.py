@@ -15,6 +15,7 @@ data" frames: opcode ``0x01``, u32 LE subscription id, u64 LE log time (ns), pay
 from __future__ import annotations
 
 import json
+import logging
 import socket
 import struct
 import subprocess
@@ -30,8 +31,10 @@ from websockets.sync.client import ClientConnection, connect
 
 from baxter_pour.campaign import embedded_sim_cell
 from baxter_pour.cell.simulated import SIM_STREAM_RATE_HZ
-from baxter_pour.view import ViewConfig, view_address
+from baxter_pour.errors import CommandError
+from baxter_pour.view import ViewConfig, view_address, view_config_from_args
 from baxter_pour.view.live import LiveView, geometry_of
+from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 from trajectories.limits import LEFT_ARM_JOINTS
 from trajectories.tilt import TILT_PARAM_BOUNDS, TILT_PARAM_NAMES
 
@@ -198,3 +201,30 @@ def test_without_view_nothing_listens_and_foxglove_is_not_imported(view: bool) -
     assert out.stdout.split()[-3:] == [str(view)] * 3, out.stdout
     if view:
         assert f"ws://127.0.0.1:{port}" in out.stdout
+
+
+def test_a_port_in_use_is_a_usage_error_naming_it() -> None:
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        # the server fails before the view subscribes: a session that never opens will do
+        session = LinkSession(SessionConfig(listen=(loopback_endpoint(free_port()),)),
+                              cell="sim", node="view-test")
+        view = LiveView(session, "sim", ViewConfig(port=port))
+        with pytest.raises(CommandError, match=f"--view 127.0.0.1:{port}: cannot listen"):
+            view.start()
+        view.close()
+
+
+def test_a_view_off_loopback_is_warned(caplog: pytest.LogCaptureFixture) -> None:
+    from baxter_pour.cli import build_parser
+
+    args = build_parser().parse_args(["learn", "--target", "100", "--view", "0.0.0.0:9000"])
+    with caplog.at_level(logging.WARNING, logger="baxter_pour.view"):
+        config = view_config_from_args(args)
+    assert config == ViewConfig(host="0.0.0.0", port=9000)
+    assert "not on loopback" in caplog.text
+    args = build_parser().parse_args(["learn", "--target", "100", "--view"])
+    assert view_config_from_args(args) == ViewConfig()
+    assert build_parser().parse_args(["learn", "--target", "100"]).view is None
