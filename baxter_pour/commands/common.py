@@ -20,6 +20,7 @@ from baxter_pour.campaign import (
     wait_for_cell,
 )
 from baxter_pour.errors import CommandError, ExitCode
+from baxter_pour.store import PARAM_COLUMNS, TrialStore
 from baxter_pour.view import ViewConfig, add_view_argument, view_config_from_args
 from drivers.link.messages import CellInfo
 from drivers.link.session import LinkSession
@@ -68,17 +69,19 @@ def link_runner(args: argparse.Namespace, cell: str, node: str) -> Iterator[Link
 
 
 @contextlib.contextmanager
-def runner(args: argparse.Namespace, node: str) -> Iterator[LinkRunner]:
+def runner(args: argparse.Namespace, node: str,
+           store: TrialStore | None = None) -> Iterator[LinkRunner]:
     """The cell named by ``--cell`` over Zenoh, or an embedded simulated cell (configured
     by ``--sim-config``, which a running cell refuses: it has its own); with ``--view``,
-    its live view (:func:`live_view`) while the command runs."""
+    its live view (:func:`live_view`; ``store``: its library pours are shown from the
+    start) while the command runs."""
     view = view_config_from_args(args)
     if args.cell:
         if getattr(args, "sim_config", None) is not None:
             raise CommandError(f"--sim-config {args.sim_config} configures the embedded "
                                f"sim cell; cell {args.cell} has its own (baxter-pour cell "
                                "--sim --sim-config FILE)")
-        with link_runner(args, args.cell, node) as runner, live_view(runner, view):
+        with link_runner(args, args.cell, node) as runner, live_view(runner, view, store):
             yield runner
     else:
         sim_config = options.sim_config_from_args(args)
@@ -91,14 +94,16 @@ def runner(args: argparse.Namespace, node: str) -> Iterator[LinkRunner]:
         with embedded_sim_cell("sim", seed=args.seed, sim_config=sim_config,
                                stream_rate_hz=rate) as runner:
             admit(runner.info, args)
-            with live_view(runner, view):
+            with live_view(runner, view, store):
                 yield runner
 
 
 @contextlib.contextmanager
-def live_view(runner: LinkRunner, config: ViewConfig | None) -> Iterator[None]:
+def live_view(runner: LinkRunner, config: ViewConfig | None,
+              store: TrialStore | None = None) -> Iterator[None]:
     """The live view of the runner's cell (None: off, nothing imported or started), told
-    of every pour the runner completes (the learner's library); prints the URL."""
+    of every pour the runner completes (the learner's library, from the measured library
+    pours of this cell in ``store``); prints the URL."""
     if config is None:
         yield
         return
@@ -106,6 +111,12 @@ def live_view(runner: LinkRunner, config: ViewConfig | None) -> Iterator[None]:
 
     geometry = geometry_of(dict(msgspec.to_builtins(runner.info)))
     with LiveView(runner.session, runner.cell, config, geometry=geometry) as view:
+        if store is not None:
+            for row in store.trials(role="library", status="measured"):
+                if row["cell"] == runner.cell:
+                    view.add_pour(row["trial_id"], [row[c] for c in PARAM_COLUMNS],
+                                  row["measured_g"], row["status"],
+                                  int(row["trial_finished_ns"] or 0))
         print(f"live view of cell {runner.cell}: {view.url} (Foxglove: Open connection → "
               "Foxglove WebSocket)", flush=True)
         runner.on_outcome = view.pour_done

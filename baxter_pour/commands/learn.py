@@ -52,7 +52,7 @@ def run_learn(args: argparse.Namespace) -> int:
     at_least("--max-pours", args.max_pours, 1)
     library = checked_library_config(args)
     campaign = args.campaign_name or f"learn-{args.method}"
-    with TrialStore(args.store) as store, common.runner(args, "learn") as runner:
+    with TrialStore(args.store) as store, common.runner(args, "learn", store) as runner:
         check_cell_matches_library(runner.info, store)
         if store.recovered:
             log.warning("store: %d interrupted trial(s) from a killed run marked "
@@ -96,7 +96,7 @@ def run_campaign(args: argparse.Namespace) -> int:
     seeds = parse_seeds(args.seeds, first=library.seed)
     campaign = args.campaign_name or f"{args.protocol}"
     out = Path(args.out)
-    with TrialStore(args.store) as store, common.runner(args, "campaign") as runner:
+    with TrialStore(args.store) as store, common.runner(args, "campaign", store) as runner:
         check_cell_matches_library(runner.info, store)
         if args.protocol == "fig2":
             report = run_fig2(store, runner, library, campaign=campaign,

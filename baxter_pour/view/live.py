@@ -227,14 +227,22 @@ class LiveView:
     # -- the learner's library --------------------------------------------------------
     def pour_done(self, trial_id: str, params: Sequence[float],
                   outcome: TrialOutcome) -> None:
-        """A pour of ``learn``/``campaign`` completed: add it to ``/library``."""
-        pour: dict[str, Any] = {"trial_id": trial_id, "status": str(outcome.status),
-                                "measured_g": outcome.measured_g,
-                                "finished": timestamp(int(outcome.finished_ns))}
+        """A pour of ``learn``/``campaign`` came back: add it to ``/library`` and send it."""
+        self.add_pour(trial_id, params, outcome.measured_g, str(outcome.status),
+                      int(outcome.finished_ns))
+        self._send_library()
+
+    def add_pour(self, trial_id: str, params: Sequence[float], measured_g: float | None,
+                 status: str, finished_ns: int) -> None:
+        """One pour of the library (grams; None: not measured); a trial id seen before
+        replaces its pour."""
+        pour: dict[str, Any] = {"trial_id": trial_id, "status": status,
+                                "measured_g": None if measured_g is None else float(measured_g),
+                                "finished": timestamp(max(0, int(finished_ns)))}
         pour.update({n: float(v) for n, v in zip(TILT_PARAM_NAMES, params, strict=True)})
         with self._lock:
+            self._pours = [p for p in self._pours if p["trial_id"] != trial_id]
             self._pours.append(pour)
-        self._send_library()
 
     def library(self) -> dict[str, Any]:
         """The ``/library`` message now."""
