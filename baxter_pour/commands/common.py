@@ -19,7 +19,10 @@ from baxter_pour.campaign import (
     embedded_sim_cell,
     wait_for_cell,
 )
+from baxter_pour.cell.recordings import recording_config, recordings_beside
+from baxter_pour.cell.simulated import load_sim_recording
 from baxter_pour.errors import CommandError, ExitCode
+from baxter_pour.recording.writer import RecordingConfig
 from baxter_pour.store import PARAM_COLUMNS, TrialStore
 from baxter_pour.view import ViewConfig, add_view_argument, view_config_from_args
 from drivers.link.messages import CellInfo
@@ -29,7 +32,8 @@ log = logging.getLogger(__name__)
 
 __all__ = ["DEFAULT_SIM_CELL", "DEFAULT_STORE", "EXIT_CODES", "add_library_args",
            "add_real_argument", "add_runner_args", "add_timeouts", "admit",
-           "client_session", "library_config", "link_runner", "live_view", "runner"]
+           "client_session", "embedded_recording", "library_config", "link_runner",
+           "live_view", "runner"]
 
 #: The exit codes of a command that pours, for its ``--help`` epilog.
 EXIT_CODES = (f"exit codes: {ExitCode.OK:d} ok, {ExitCode.FAILED:d} the pour or campaign "
@@ -92,6 +96,7 @@ def runner(args: argparse.Namespace, node: str,
             from baxter_pour.cell.simulated import SIM_STREAM_RATE_HZ
             rate = SIM_STREAM_RATE_HZ
         with embedded_sim_cell("sim", seed=args.seed, sim_config=sim_config,
+                               recording=embedded_recording(args),
                                stream_rate_hz=rate) as runner:
             admit(runner.info, args)
             with live_view(runner, view, store):
@@ -124,6 +129,17 @@ def live_view(runner: LinkRunner, config: ViewConfig | None,
             yield
         finally:
             runner.on_outcome = None
+
+
+def embedded_recording(args: argparse.Namespace) -> RecordingConfig | None:
+    """How the embedded sim cell records its trials: beside the store
+    (``<store>.recordings/<trial_id>.mcap``) unless ``--no-record``, or the
+    ``--sim-config`` file's ``[recording]`` says otherwise (off, a size cap, a directory)."""
+    if getattr(args, "no_record", False):
+        return None
+    path = getattr(args, "sim_config", None)
+    section = load_sim_recording(path) if path is not None else None
+    return recording_config(section, default_directory=recordings_beside(args.store))
 
 
 def add_real_argument(p: argparse.ArgumentParser) -> None:
@@ -163,6 +179,10 @@ def add_runner_args(p: argparse.ArgumentParser) -> None:
                         "from it")
     p.add_argument("--campaign-name", default=None,
                    help="name of the campaign in the store (resume by reusing it)")
+    p.add_argument("--no-record", action="store_true",
+                   help="embedded sim cell: record no MCAP files (default: each trial into "
+                        "<store>.recordings/<trial_id>.mcap, its path in the trial's row; a "
+                        "--cell records where its own config says)")
     add_view_argument(p)
 
 
