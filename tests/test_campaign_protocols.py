@@ -220,7 +220,7 @@ def test_the_campaign_command_runs_seeds_and_rules(tmp_path: Path,
     cell = FakeCell()
 
     @contextlib.contextmanager
-    def fake_runner(args: Any, node: str) -> Iterator[FakeCell]:
+    def fake_runner(args: Any, node: str, store: Any = None) -> Iterator[FakeCell]:
         yield cell
 
     monkeypatch.setattr("baxter_pour.commands.common.runner", fake_runner)
