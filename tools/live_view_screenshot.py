@@ -71,7 +71,8 @@ MAIN_JS = """(async () => {
     get: (k) => values.get(k), set: async (k, v) => { values.set(k, v); },
     addChangeListener: () => {}, removeChangeListener: () => {},
   };
-  const data = await (await fetch("layout.json")).json();
+  const src = new URLSearchParams(window.location.search).get("layout") ?? "layout.json";
+  const data = await (await fetch(src)).json();
   const now = new Date().toISOString();
   const layouts = new Map([["baxter-pour", {
     id: "baxter-pour", name: "baxter-pour", permission: "CREATOR_WRITE",
@@ -107,11 +108,12 @@ SHOOT_JS = """const { chromium } = require("playwright-core");
   page.on("pageerror", (e) => console.log("pageerror:", String(e).slice(0, 200)));
   await page.goto(url);
   await page.waitForTimeout(Number(waitMs) / 2);
-  // The 3D panel's one-time "Open settings" tooltip covers its corner: close it if shown.
-  const tip = page.locator("text=Open settings to configure").locator("xpath=..").locator("button");
-  if (await tip.count()) { await tip.first().click().catch(() => {}); }
+  // The 3D panel's one-time "Open settings" tooltip covers its corner: dismiss it (a DOM
+  // click: the popper is never "stable" for playwright's click while the 3D panel renders).
+  await page.evaluate(() => document.querySelector('button[aria-label="Dismiss"]')?.click());
   await page.waitForTimeout(Number(waitMs) / 2);
-  await page.screenshot({ path: out });
+  // Software GL (swiftshader) on a loaded machine can take long for one frame.
+  await page.screenshot({ path: out, timeout: 180000 });
   await browser.close();
 })().catch((e) => { console.error(e); process.exit(1); });
 """
@@ -169,7 +171,8 @@ def prepare(work: Path, port: int, args: argparse.Namespace) -> None:
 def layout(urdf: str, port: int, args: argparse.Namespace) -> dict[str, object]:
     """Studio 1.48 LayoutData: 3D (URDF layer, frame axes hidden) | Plot weight / Plot library."""
     links = [link.get("name") for link in ET.fromstring(urdf).iter("link")]
-    hidden = {f"frame:{name}": {"visible": False} for name in links}
+    # The view's /tf also names "world" (baxter_pour/view/kinematics.py WORLD_FRAME).
+    hidden = {f"frame:{name}": {"visible": False} for name in [*links, "world"]}
     three_d = {
         "followTf": "base",
         "scene": {"transforms": {"showLabel": False}},
@@ -185,21 +188,30 @@ def layout(urdf: str, port: int, args: argparse.Namespace) -> dict[str, object]:
                      "instanceId": "urdf", "layerId": "foxglove.Urdf",
                      "url": f"http://127.0.0.1:{port}/baxter.urdf", "order": 2},
         },
-        "cameraState": {"distance": 3.4, "perspective": True, "phi": 62, "thetaOffset": 35,
-                        "targetOffset": [0.55, 0.25, -0.1], "fovy": 45, "near": 0.01,
+        # From in front of Baxter (+x) and to its left: the left arm, bottle, cup, turntable.
+        "cameraState": {"distance": 3.2, "perspective": True, "phi": 62, "thetaOffset": -145,
+                        "targetOffset": [0.6, 0.3, -0.1], "fovy": 45, "near": 0.01,
                         "far": 100, "target": [0, 0, 0], "targetOrientation": [0, 0, 0, 1]},
     }
 
-    def plot(title: str, path: str, x_axis: str) -> dict[str, object]:
-        return {"title": title, "paths": [{"value": path, "enabled": True,
-                                           "timestampMethod": "receiveTime"}],
-                "showXAxisLabels": True, "showYAxisLabels": True, "showLegend": True,
-                "isSynced": False, "xAxisVal": x_axis}
+    def plot(title: str, path: str, x_axis: str, x_path: str = "") -> dict[str, object]:
+        config: dict[str, object] = {
+            "title": title, "paths": [{"value": path, "enabled": True,
+                                       "timestampMethod": "receiveTime"}],
+            "showXAxisLabels": True, "showYAxisLabels": True, "showLegend": True,
+            "isSynced": False, "xAxisVal": x_axis}
+        if x_axis == "timestamp":
+            config["followingViewWidth"] = args.window_s
+        if x_path:
+            config["xAxisPath"] = {"value": x_path, "enabled": True}
+        return config
 
+    library_title = f"/library: {args.library_path} against {args.library_x_path}"
     return {
         "configById": {"3D!robot": three_d,
                        "Plot!weight": plot("/scale/weight", args.weight_path, "timestamp"),
-                       "Plot!library": plot("/library", args.library_path, args.library_x)},
+                       "Plot!library": plot(library_title, args.library_path, args.library_x,
+                                            args.library_x_path)},
         "layout": {"direction": "row", "first": "3D!robot", "splitPercentage": 55,
                    "second": {"direction": "column", "first": "Plot!weight",
                               "second": "Plot!library", "splitPercentage": 50}},
@@ -223,9 +235,15 @@ def main() -> None:
                         help="seconds between opening the page and the screenshot")
     parser.add_argument("--size", default="1600x900", help="viewport WIDTHxHEIGHT in px")
     parser.add_argument("--weight-path", default="/scale/weight.grams")
-    parser.add_argument("--library-path", default="/library.grams")
-    parser.add_argument("--library-x", default="index",
-                        help="Plot x axis of the library: timestamp, index, custom")
+    parser.add_argument("--window-s", type=float, default=12.0,
+                        help="seconds of history the weight Plot shows")
+    parser.add_argument("--library-path", default="/library.pours[:].measured_g",
+                        help="Plot y of the library panel (a Foxglove message path)")
+    parser.add_argument("--library-x", default="currentCustom",
+                        help="Plot x axis mode of the library panel (Studio 1.48: timestamp, "
+                             "index, custom, currentCustom: the latest message's arrays)")
+    parser.add_argument("--library-x-path", default="/library.pours[:].t_f_s",
+                        help="x message path when --library-x is custom/currentCustom")
     args = parser.parse_args()
     prepare(args.work, args.port, args)
     handler = functools.partial(_Quiet, directory=str(args.work))
