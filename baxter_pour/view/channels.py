@@ -39,7 +39,6 @@ def _obj(props: dict[str, Any], title: str) -> dict[str, Any]:
 
 _STR = {"type": "string"}
 _NUM = {"type": "number"}
-_NUM_OR_NULL = {"type": ["number", "null"]}
 _TIME = _obj({"sec": {"type": "integer"}, "nsec": {"type": "integer"}}, "time")
 
 #: The URDF, for Foxglove's URDF layer (source "Topic"): the layout of ROS's
@@ -47,7 +46,11 @@ _TIME = _obj({"sec": {"type": "integer"}, "nsec": {"type": "integer"}}, "time")
 ROBOT_DESCRIPTION = Channel("/robot_description", "baxter_pour.RobotDescription",
                             _obj({"data": _STR}, "baxter_pour.RobotDescription"))
 
-_POUR = _obj({"trial_id": _STR, "status": _STR, "measured_g": _NUM_OR_NULL,
+# One JSON type per field, no anyOf: Foxglove Studio 1.48's JSON-Schema reader (the last
+# open-source Studio, and Lichtblick's code) rejects the whole channel otherwise ("Failed to
+# parse channel schema on /library: Unsupported type undefined for latest", seen in it).
+# measured_g is still null for a pour that measured nothing, latest null before the first.
+_POUR = _obj({"trial_id": _STR, "status": _STR, "measured_g": _NUM,
               "finished": _TIME, **{n: _NUM for n in TILT_PARAM_NAMES}},
              "baxter_pour.LibraryPour")
 #: The learner's library so far: every pour of this run (the five tilt parameters by name
@@ -55,7 +58,7 @@ _POUR = _obj({"trial_id": _STR, "status": _STR, "measured_g": _NUM_OR_NULL,
 LIBRARY = Channel("/library", "baxter_pour.Library", _obj({
     "timestamp": _TIME, "param_names": {"type": "array", "items": _STR},
     "count": {"type": "integer"}, "pours": {"type": "array", "items": _POUR},
-    "latest": {"anyOf": [_POUR, {"type": "null"}]}}, "baxter_pour.Library"))
+    "latest": _POUR}, "baxter_pour.Library"))
 
 TF_TOPIC = "/tf"
 SCENE_TOPIC = "/scene"
