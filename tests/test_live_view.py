@@ -116,6 +116,7 @@ def test_a_websocket_client_sees_joint_states_and_weights_during_a_simulated_pou
 
         joints: list[tuple[int, dict[str, Any]]] = []
         grams: list[float] = []
+        weights: list[dict[str, Any]] = []
         tf_frames = 0
         library: list[dict[str, Any]] = []
         pourer = threading.Thread(target=pour, name="test-view-pour")
@@ -130,7 +131,8 @@ def test_a_websocket_client_sees_joint_states_and_weights_during_a_simulated_pou
                 if sub_id == 1:
                     joints.append((log_time_ns, json.loads(payload)))
                 elif sub_id == 2:
-                    grams.append(json.loads(payload)["grams"])
+                    weights.append(json.loads(payload))
+                    grams.append(weights[-1]["grams"])
                 elif sub_id == 3:  # protobuf (the SDK's typed channel): the link names
                     tf_frames += b"left_gripper" in payload
                 elif sub_id == 4:
@@ -158,6 +160,11 @@ def test_a_websocket_client_sees_joint_states_and_weights_during_a_simulated_pou
     assert [pour_row[n] for n in TILT_PARAM_NAMES] == pytest.approx(params)
     assert tf_frames > 0
     assert len(joints) > 10
+    # every message is what its advertised schema says (what Foxglove reads them by)
+    for topic, messages in ((joints_topic, [js for _, js in joints]),
+                            (weight_topic, weights), ("/library", library)):
+        schema = json.loads(channels[topic]["schema"])
+        assert [bad for m in messages for bad in _conforms(m, schema)] == [], topic
     for log_time_ns, js in joints:
         assert [j["name"] for j in js["joints"]] == list(LEFT_ARM_JOINTS)
         assert all(np.isfinite(j["position"]) for j in js["joints"])
@@ -228,3 +235,44 @@ def test_a_view_off_loopback_is_warned(caplog: pytest.LogCaptureFixture) -> None
     args = build_parser().parse_args(["learn", "--target", "100", "--view"])
     assert view_config_from_args(args) == ViewConfig()
     assert build_parser().parse_args(["learn", "--target", "100"]).view is None
+
+
+_JSON_TYPES = {"object": dict, "array": list, "string": str, "boolean": bool,
+               "integer": int, "number": (int, float)}
+
+
+def _conforms(value: Any, schema: dict[str, Any], where: str = "$") -> list[str]:
+    """The places where ``value`` departs from ``schema`` (the JSON Schema subset the
+    view's channels use: type, properties, required, items)."""
+    kind = schema.get("type")
+    if kind is not None and (not isinstance(value, _JSON_TYPES[kind])
+                             or (kind in ("integer", "number") and isinstance(value, bool))):
+        return [f"{where}: {value!r} is not {kind}"]
+    bad = []
+    if kind == "object":
+        bad += [f"{where}.{k}: missing" for k in schema.get("required", []) if k not in value]
+        for k, sub in schema.get("properties", {}).items():
+            if k in value:
+                bad += _conforms(value[k], sub, f"{where}.{k}")
+    if kind == "array" and "items" in schema:
+        for i, item in enumerate(value):
+            bad += _conforms(item, schema["items"], f"{where}[{i}]")
+    return bad
+
+
+def test_the_library_message_conforms_to_its_schema() -> None:
+    from baxter_pour.view.channels import LIBRARY
+
+    session = LinkSession(SessionConfig(listen=(loopback_endpoint(free_port()),)),
+                          cell="sim", node="view-test")
+    view = LiveView(session, "sim")  # never started: the library is plain data
+    assert _conforms(view.library(), dict(LIBRARY.schema)) == []
+    view.add_pour("a", [1.0, 0.5, 1.0, 1.0, 0.5], 120.5, "ok", 1)
+    view.add_pour("b", [1.0, 0.5, 1.0, 1.0, 0.5], None, "aborted", 2)
+    view.add_pour("a", [1.1, 0.5, 1.0, 1.0, 0.5], 130.0, "ok", 3)  # replaces a
+    msg = view.library()
+    assert _conforms(msg, dict(LIBRARY.schema)) == []
+    assert [(p["trial_id"], p.get("measured_g")) for p in msg["pours"]] == [
+        ("b", None), ("a", 130.0)]
+    assert msg["latest"]["trial_id"] == "a"
+    assert _conforms({"count": 1.5}, dict(LIBRARY.schema))  # the checker can fail

@@ -32,9 +32,12 @@ __all__ = [
     "ViewChannels",
 ]
 
-def _obj(props: dict[str, Any], title: str) -> dict[str, Any]:
-    """A JSON Schema object with every property required (the recording's style)."""
-    return {"type": "object", "title": title, "properties": props, "required": list(props)}
+
+def _obj(props: dict[str, Any], title: str,
+         optional: tuple[str, ...] = ()) -> dict[str, Any]:
+    """A JSON Schema object with every property but ``optional`` required."""
+    return {"type": "object", "title": title, "properties": props,
+            "required": [k for k in props if k not in optional]}
 
 
 _STR = {"type": "string"}
@@ -49,16 +52,17 @@ ROBOT_DESCRIPTION = Channel("/robot_description", "baxter_pour.RobotDescription"
 # One JSON type per field, no anyOf: Foxglove Studio 1.48's JSON-Schema reader (the last
 # open-source Studio, and Lichtblick's code) rejects the whole channel otherwise ("Failed to
 # parse channel schema on /library: Unsupported type undefined for latest", seen in it).
-# measured_g is still null for a pour that measured nothing, latest null before the first.
+# So a value that may be missing is an optional field, left out when there is none:
+# measured_g of a pour that measured nothing, latest before the first pour.
 _POUR = _obj({"trial_id": _STR, "status": _STR, "measured_g": _NUM,
               "finished": _TIME, **{n: _NUM for n in TILT_PARAM_NAMES}},
-             "baxter_pour.LibraryPour")
+             "baxter_pour.LibraryPour", optional=("measured_g",))
 #: The learner's library so far: every pour of this run (the five tilt parameters by name
 #: and the grams it poured) and the latest; sent after each pour and every few seconds.
 LIBRARY = Channel("/library", "baxter_pour.Library", _obj({
     "timestamp": _TIME, "param_names": {"type": "array", "items": _STR},
     "count": {"type": "integer"}, "pours": {"type": "array", "items": _POUR},
-    "latest": _POUR}, "baxter_pour.Library"))
+    "latest": _POUR}, "baxter_pour.Library", optional=("latest",)))
 
 TF_TOPIC = "/tf"
 SCENE_TOPIC = "/scene"

@@ -237,8 +237,9 @@ class LiveView:
         """One pour of the library (grams; None: not measured); a trial id seen before
         replaces its pour."""
         pour: dict[str, Any] = {"trial_id": trial_id, "status": status,
-                                "measured_g": None if measured_g is None else float(measured_g),
                                 "finished": timestamp(max(0, int(finished_ns)))}
+        if measured_g is not None and math.isfinite(measured_g):
+            pour["measured_g"] = float(measured_g)  # optional: absent when not measured
         pour.update({n: float(v) for n, v in zip(TILT_PARAM_NAMES, params, strict=True)})
         with self._lock:
             self._pours = [p for p in self._pours if p["trial_id"] != trial_id]
@@ -248,9 +249,12 @@ class LiveView:
         """The ``/library`` message now."""
         with self._lock:
             pours = list(self._pours)
-        return {"timestamp": timestamp(time.time_ns()), "param_names": list(TILT_PARAM_NAMES),
-                "count": len(pours), "pours": pours,
-                "latest": pours[-1] if pours else None}
+        msg: dict[str, Any] = {"timestamp": timestamp(time.time_ns()),
+                               "param_names": list(TILT_PARAM_NAMES), "count": len(pours),
+                               "pours": pours}
+        if pours:
+            msg["latest"] = pours[-1]  # optional: absent before the first pour
+        return msg
 
     # -- sources (the view's thread) ---------------------------------------------------
     def _decoded(self, sample: zenoh.Sample, cls: type[Any]) -> Any:
