@@ -56,8 +56,9 @@ import zenoh
 from baxter_pour import __version__
 from baxter_pour.cell.interface import Cell, noise_seed_option
 from baxter_pour.cell.recordings import DEFAULT_DIRECTORY, recording_path, recordings_beside
-from baxter_pour.errors import CellError
+from baxter_pour.errors import CellError, RecordingError
 from baxter_pour.recording.observer import TrialObserver
+from baxter_pour.recording.process import WriterProcess
 from baxter_pour.recording.writer import RecordingConfig, TrialRecorder
 from baxter_pour.store import RECORDING_EXTRA, TrialStore
 from baxter_pour.trial import TrialOutcome
@@ -203,6 +204,9 @@ class CellController:
             recording = dataclasses.replace(
                 recording, directory=Path(recording.directory or ".").absolute())
         self.recording = recording if recording is not None and recording.enabled else None
+        #: The child process writing the recordings (``recording.writer`` "process"),
+        #: started with the controller.
+        self._writer: WriterProcess | None = None
         self._cv = threading.Condition()
         #: Recorders of trials served (their reply not yet sent), closed after the reply.
         self._unclosed: list[tuple[TrialRecorder, str]] = []
@@ -222,6 +226,11 @@ class CellController:
         if self._thread is not None:
             return self
         self._stopping = False
+        if self.recording is not None and self.recording.writer == "process":
+            try:
+                self._writer = WriterProcess().start()
+            except RecordingError as exc:  # a recording never stops a pour
+                self._record(exc, logging.WARNING, "recordings written by a thread instead")
         self._thread = threading.Thread(target=self._work, name=f"cell-{self.cell.name}",
                                         daemon=True)
         resources.track(self, "cell-controller", self.cell.name)
@@ -266,6 +275,9 @@ class CellController:
             self.cell.interrupt()  # a wait for the operator ends: the service closes
             self._thread.join(timeout=60.0)
             self._thread = None
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
         resources.untrack(self)
 
     def __enter__(self) -> Self:
@@ -502,7 +514,8 @@ class CellController:
         assert self.recording is not None
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            return TrialRecorder(path, self.recording, trial_id=trial_id)
+            return TrialRecorder(path, self.recording, trial_id=trial_id,
+                                 process=self._writer)
         except Exception as exc:  # a recording never stops a pour
             self._record(exc, logging.WARNING,
                          f"trial {trial_id}: not recorded, its recorder cannot open {path}")

@@ -76,6 +76,9 @@ _COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
                  "none": CompressionType.NONE}
 
 Compression = Literal["zstd", "lz4", "none"]
+#: Who writes a cell controller's recordings: a child process (:mod:`~baxter_pour.
+#: recording.process`) or a thread of the trial's own process.
+Writers = Literal["process", "thread"]
 
 
 @dataclass(frozen=True)
@@ -84,15 +87,22 @@ class RecordingConfig:
     the cap of one file (see the module doc). ``flush_s``: wall seconds between flushes
     (a kill loses at most about this much). ``compression``: of the chunks, "zstd", "lz4"
     or "none". ``directory``: where a cell controller writes ``<trial_id>.mcap`` (None:
-    the controller's default)."""
+    the controller's default). ``writer``: who encodes and writes a cell controller's
+    files: "process" (a :class:`~baxter_pour.recording.process.WriterProcess` the
+    controller starts with itself: the trial's process only pickles its batches) or
+    "thread" (a writer thread per recorder, in the trial's process)."""
 
     enabled: bool = True
     max_bytes: int = DEFAULT_MAX_BYTES
     flush_s: float = 0.25
     compression: Compression = "zstd"
     directory: str | os.PathLike[str] | None = None
+    writer: Writers = "process"
 
     def __post_init__(self) -> None:
+        if self.writer not in ("process", "thread"):
+            raise RecordingError(f"recording writer = {self.writer!r} must be 'process' or "
+                                 "'thread'")
         if not isinstance(self.enabled, bool):
             raise RecordingError(f"recording enabled = {self.enabled!r} must be true or false")
         if isinstance(self.max_bytes, bool) or not isinstance(self.max_bytes, int) \
