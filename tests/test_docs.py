@@ -151,7 +151,8 @@ class Run:
 
     ``extra`` placeholders: ``{cell}`` the endpoint of the test's own ``cell --sim``,
     ``{free}`` a fresh free loopback endpoint, ``{dead}`` one where nothing listens,
-    ``{tmp}`` the run's scratch directory. ``kind``: ``run`` (to completion, in the scratch
+    ``{tmp}`` the run's scratch directory, ``{view}`` a free loopback ``HOST:PORT`` for
+    ``--view``. ``kind``: ``run`` (to completion, in the scratch
     directory, so ``out/`` lands there), ``serve`` (until its ``serving`` line, stopped
     with Ctrl-C at the end), ``lab`` (needs the lab's hardware: run from the repository
     root against nothing and it must fail with the clear error ``expect`` says).
@@ -264,6 +265,14 @@ RUNS: dict[str, Run] = {
     "baxter-pour turntable --config lab1.toml": Run(
         expect=r"lab1\.toml", exit_code=ExitCode.USAGE, kind="lab",
         why=f"{_LAB}: the runbook's own TOML, written in the lab"),
+    "baxter-pour learn --target 150 --view": Run(
+        ("--view", "{view}", "--library-keep", "7", "--max-pours", "1"),
+        f"{_OWN_PORT}; {_SHORT}: a library of 7 kept pours, one learner pour",
+        r"live view of cell sim: ws://127\.0\.0\.1:\d+ [\s\S]*best parameters",
+        exit_code=-1),
+    "baxter-pour cell --sim --view 127.0.0.1:8766": Run(
+        ("--view", "{view}", "--listen", "{free}", "--duration", "1"),
+        f"{_SHORT}; {_OWN_PORT}", r"live view of cell sim: ws://127\.0\.0\.1:\d+"),
     "baxter-pour scale --interface virtual --emulate 120 --cell sim1 --duration 5": Run(
         ("--duration", "1", "--listen", "{free}"), f"{_SHORT}; {_OWN_PORT}",
         r"scale: ok 1(19\.[5-9]|20\.[0-4])\d* g"),
@@ -298,7 +307,8 @@ class _Env:
 
     def argv(self, command: str) -> list[str]:
         extra = [w.format(cell=self.cell_endpoint, dead=self.dead_endpoint, tmp=self.tmp,
-                          free=loopback_endpoint(free_port())) for w in RUNS[command].extra]
+                          free=loopback_endpoint(free_port()),
+                          view=f"127.0.0.1:{free_port()}") for w in RUNS[command].extra]
         return [sys.executable, "-m", "baxter_pour", *shlex.split(command)[1:], *extra]
 
     def popen(self, command: str, cwd: Path, **kw: Any) -> subprocess.Popen[str]:
