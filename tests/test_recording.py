@@ -24,6 +24,7 @@ from mcap.stream_reader import StreamReader
 from baxter_pour.errors import RecordingError
 from baxter_pour.recording import (
     CHANNELS,
+    Channel,
     Observers,
     RecordingConfig,
     TrialObserver,
@@ -148,7 +149,9 @@ def test_every_channel_is_written_and_its_messages_fit_its_schema(tmp_path: Path
     (_, trial), = got.topic("/trial")
     assert trial["status"] == "aborted"
     assert trial["plan_digest"] == digest
-    assert trial["tracking_error_rad"] is None  # NaN: null in JSON
+    assert "tracking_error_rad" not in trial  # NaN: unknown, left out
+    assert "measured_g" not in trial
+    assert trial["plan_duration_s"] == 8.0
     assert [e["name"] for e in got.events()] == ["trial_start", "abort"]
     assert got.events()[1]["level"] == 3  # foxglove.Log WARNING
     # mcap's own (seeking) reader: the summary counts every message.
@@ -341,3 +344,38 @@ def test_close_is_idempotent_and_leaves_no_thread(tmp_path: Path) -> None:
     assert not rec._thread.is_alive()
     shutil.copy(tmp_path / "c.mcap", tmp_path / "d.mcap")
     assert not read_recording(tmp_path / "d.mcap").truncated
+
+
+def _viewer_unsupported(schema: Any, where: str) -> list[str]:
+    """Where ``schema`` uses what Foxglove Studio 1.48's JSON Schema reader refuses (a
+    channel it cannot parse is dropped whole): a type list, ``anyOf``/``oneOf``, an array
+    whose items are arrays."""
+    bad: list[str] = []
+    if isinstance(schema, dict):
+        if isinstance(schema.get("type"), list):
+            bad.append(f"{where}: type list {schema['type']}")
+        bad += [f"{where}: {k}" for k in ("anyOf", "oneOf") if k in schema]
+        items = schema.get("items")
+        if isinstance(items, dict) and items.get("type") == "array":
+            bad.append(f"{where}: array of arrays")
+        for k, v in schema.get("properties", {}).items():
+            bad += _viewer_unsupported(v, f"{where}.{k}")
+        for k in ("items", "additionalProperties"):
+            if isinstance(schema.get(k), dict):
+                bad += _viewer_unsupported(schema[k], f"{where}[{k}]")
+    return bad
+
+
+def test_every_schema_is_one_a_foxglove_viewer_reads() -> None:
+    from baxter_pour.view import channels as view_channels
+
+    schemas = {c.topic: dict(c.schema) for c in CHANNELS.values()}
+    schemas.update({c.topic: dict(c.schema) for c in vars(view_channels).values()
+                    if isinstance(c, Channel) and c.topic not in schemas})
+    assert len(schemas) > len(CHANNELS)  # the view's own schemas are checked too
+    bad = [b for topic, s in schemas.items() for b in _viewer_unsupported(s, topic)]
+    assert not bad, bad
+    # The check itself catches each refused form.
+    assert len(_viewer_unsupported({"type": "object", "properties": {
+        "a": {"type": ["number", "null"]}, "b": {"type": "array", "items": {
+            "type": "array", "items": {"type": "number"}}}, "c": {"anyOf": []}}}, "x")) == 3

@@ -70,7 +70,7 @@ def test_a_recorded_simulated_trial_has_every_channel_at_its_rate(
     assert plan["duration_s"] == pytest.approx(out.plan_duration_s)
     # The commands are the plan's samples, in order, every 1 / rate_hz of the time line.
     cmds = msgs["/arm/left/command"]
-    assert [j["position"] for j in cmds[10][1]["joints"]] == pytest.approx(plan["q_rad"][10])
+    assert [j["position"] for j in cmds[10][1]["joints"]] == pytest.approx(plan["q_rad"][70:77])
     step_ns = [b[0] - a[0] for a, b in itertools.pairwise(cmds)]
     assert min(step_ns) > 0
     assert sum(step_ns) / len(step_ns) == pytest.approx(1e9 / plan["rate_hz"], rel=0.01)
@@ -144,5 +144,5 @@ def test_an_aborted_trial_records_the_abort_and_the_retreat_after_it(tmp_path: P
     assert [j["position"] for j in after[-1]["joints"]] == pytest.approx(home, abs=1e-6)
     (_, trial), = got.topic("/trial")
     assert trial["status"] == "aborted"
-    assert trial["measured_g"] is None
+    assert "measured_g" not in trial  # no measurement: left out
     assert trial["reason"] == out.reason

@@ -103,13 +103,16 @@ def _obj(props: dict[str, Any], required: Sequence[str] | None = None,
     return d
 
 
+# One type per field, no arrays of arrays, no anyOf: Foxglove Studio 1.48's JSON Schema
+# reader (the last open-source Foxglove; Lichtblick shares it) refuses a channel whose schema
+# has a type list ("Unsupported type") or an array item that is an array (seen when
+# i17-shot opened a recording in it). A value that may be unknown is an optional field,
+# left out when unknown; a matrix is a flat row-major array beside its row width.
 _NUM = {"type": "number"}
-_NUM_OR_NULL = {"type": ["number", "null"]}
 _INT = {"type": "integer"}
 _STR = {"type": "string"}
 _BOOL = {"type": "boolean"}
 _NUMS = {"type": "array", "items": _NUM}
-_NUMS2 = {"type": "array", "items": _NUMS}
 _STRS = {"type": "array", "items": _STR}
 
 #: Foxglove's ``Timestamp`` in its JSON schemas: ``{sec, nsec}`` since the epoch.
@@ -136,8 +139,8 @@ PLAN_SCHEMA = _obj({
     "timestamp": _TIMESTAMP, "trial_id": _STR, "digest": _STR,
     "params": _obj({n: _NUM for n in TILT_PARAM_NAMES}),
     "rate_hz": _NUM, "duration_s": _NUM, "joint_names": _STRS,
-    "t_s": _NUMS, "q_rad": _NUMS2, "qd_rad_s": _NUMS2, "tilt_rad": _NUMS,
-    "spout_in_world": _NUMS2, "cup_in_world": _NUMS2,
+    "t_s": _NUMS, "q_rad": _NUMS, "qd_rad_s": _NUMS, "tilt_rad": _NUMS,
+    "spout_in_world": _NUMS, "cup_in_world": _NUMS,
     "phases_s": {"type": "object", "additionalProperties": _NUMS},
     "deviations": _STRS, "geometry_digest": _STR,
 }, title="baxter_pour.PourPlan")
@@ -154,15 +157,20 @@ WEIGHT_SCHEMA = _obj({
 TURNTABLE_SCHEMA = _obj({"timestamp": _TIMESTAMP, "seq": _INT, "angle_rad": _NUM,
                          "speed_rad_s": _NUM}, title="baxter_pour.TurntableState")
 
-TRIAL_SCHEMA = _obj({
+#: ``/trial``'s fields that are left out when unknown (a failed trial's grams, ...).
+TRIAL_OPTIONAL = ("measured_g", "tracking_error_rad", "plan_duration_s", "bottle_left_g",
+                  "bottle_left_se_g")
+_TRIAL_PROPS = {
     "timestamp": _TIMESTAMP, "trial_id": _STR, "status": _STR, "reason": _STR,
-    "measured_g": _NUM_OR_NULL, "params": _NUMS, "scale_state": _STR,
-    "tracking_error_rad": _NUM_OR_NULL, "plan_digest": _STR,
-    "plan_duration_s": _NUM_OR_NULL, "samples_streamed": _INT, "started_ns": _INT,
+    "measured_g": _NUM, "params": _NUMS, "scale_state": _STR,
+    "tracking_error_rad": _NUM, "plan_digest": _STR,
+    "plan_duration_s": _NUM, "samples_streamed": _INT, "started_ns": _INT,
     "finished_ns": _INT, "timings_s": {"type": "object", "additionalProperties": _NUM},
-    "simulated": _BOOL, "deviations": _STRS, "bottle_left_g": _NUM_OR_NULL,
-    "bottle_left_se_g": _NUM_OR_NULL,
-}, title="baxter_pour.Trial")
+    "simulated": _BOOL, "deviations": _STRS, "bottle_left_g": _NUM,
+    "bottle_left_se_g": _NUM,
+}
+TRIAL_SCHEMA = _obj(_TRIAL_PROPS, required=[k for k in _TRIAL_PROPS if k not in TRIAL_OPTIONAL],
+                    title="baxter_pour.Trial")
 
 PLAN = Channel("/plan", "baxter_pour.PourPlan", PLAN_SCHEMA)
 COMMAND = Channel("/arm/left/command", "foxglove.JointStates", JOINT_STATES_SCHEMA)
@@ -263,24 +271,29 @@ def event_message(t_ns: int, name: str, message: str, level: str) -> dict[str, A
 
 def plan_message(plan: PourPlan, t_ns: int, trial_id: str) -> dict[str, Any]:
     """The plan as streamed from ``t_ns`` (its first sample's time on the cell's time
-    line); ``t_s`` is s from that start."""
+    line); ``t_s`` is s from that start. The (N, 7) and (N, 3) arrays are flat, row-major:
+    ``q_rad[7 * k + j]`` is joint ``joint_names[j]`` at ``t_s[k]``, ``spout_in_world[3 * k
+    + i]`` its coordinate i (x, y, z; m, world frame) (see the schema note above)."""
     t = plan.t - plan.t[0]
     return {
         "timestamp": timestamp(t_ns), "trial_id": trial_id, "digest": plan.digest(),
         "params": dict(zip(TILT_PARAM_NAMES, (float(v) for v in plan.params.to_array()),
                            strict=True)),
         "rate_hz": float(plan.rate_hz), "duration_s": plan.duration_s,
-        "joint_names": list(plan.joint_names), "t_s": t.tolist(), "q_rad": plan.q.tolist(),
-        "qd_rad_s": plan.qd.tolist(), "tilt_rad": plan.tilt.tolist(),
-        "spout_in_world": plan.spout_in_world.tolist(),
-        "cup_in_world": plan.cup_in_world.tolist(),
+        "joint_names": list(plan.joint_names), "t_s": t.tolist(),
+        "q_rad": plan.q.ravel().tolist(), "qd_rad_s": plan.qd.ravel().tolist(),
+        "tilt_rad": plan.tilt.tolist(),
+        "spout_in_world": plan.spout_in_world.ravel().tolist(),
+        "cup_in_world": plan.cup_in_world.ravel().tolist(),
         "phases_s": {k: [float(a), float(b)] for k, (a, b) in plan.phases_s.items()},
         "deviations": list(plan.deviations), "geometry_digest": plan.geometry_digest,
     }
 
 
 def trial_message(outcome: TrialOutcome, t_ns: int, trial_id: str) -> dict[str, Any]:
-    return {
+    """The trial's summary; the :data:`TRIAL_OPTIONAL` fields that are unknown (None, NaN)
+    are left out."""
+    msg = {
         "timestamp": timestamp(t_ns), "trial_id": trial_id, "status": outcome.status.value,
         "reason": outcome.reason, "measured_g": _num(outcome.measured_g),
         "params": list(outcome.params), "scale_state": outcome.scale_state,
@@ -293,3 +306,4 @@ def trial_message(outcome: TrialOutcome, t_ns: int, trial_id: str) -> dict[str, 
         "bottle_left_g": _num(outcome.bottle_left_g),
         "bottle_left_se_g": _num(outcome.bottle_left_se_g),
     }
+    return {k: v for k, v in msg.items() if v is not None or k not in TRIAL_OPTIONAL}
