@@ -12,12 +12,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
 from robot_world import turntable_node
 
 from baxter_pour.cell import CellController, RobotCell, RobotCellConfig, request_trial
+from baxter_pour.cell.robot import ARM_STATE_BURST, ARM_STATE_MAX_HZ, _RateLimit
 from drivers.baxter.fake import FakeBaxter
 from drivers.errors import JumpTooLarge
-from drivers.link.messages import ArmStatus, JointState, TrialRequest
+from drivers.limits import BAXTER_LEFT_JOINTS
+from drivers.link import keys
+from drivers.link.messages import ArmStatus, JointState, TrialRequest, decode
 from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 from drivers.scale.emulator import EmulatedTransmitter, TransmitterConfig
 from trajectories.cell import CellGeometry
@@ -168,3 +172,60 @@ def test_a_robot_cell_trial_is_recorded_with_its_scale_and_turntable(tmp_path: P
     last = got.topic("/scale/weight")[-1][1]
     assert last["tared"]
     assert last["grams"] == pytest.approx(POURED_G, abs=0.02)
+
+
+def test_a_robot_cell_publishes_its_left_arm_states_for_the_live_view(tmp_path: Path) -> None:
+    """The live view's (and ``status``'s) pour/<cell>/arm/left/state: every left-arm
+    JointState the fake robot publishes reaches a subscriber on loopback, with the 7 left
+    joints; nothing is left declared after close (the leak fixture)."""
+    geometry = CellGeometry()
+    baxter_port, cell_port, turntable_port = free_port(), free_port(), free_port()
+    channel = f"robot-view-{uuid.uuid4().hex[:8]}"
+    rc = RobotCellConfig.from_toml(_config(tmp_path, baxter_port=baxter_port,
+                                           listen_port=cell_port, channel=channel,
+                                           turntable_port=turntable_port))
+    device = EmulatedTransmitter(TransmitterConfig.exact(can_channel=channel, rate_hz=50.0),
+                                 real_time=True)
+    got: list[JointState] = []
+    cond = threading.Condition()
+
+    def on_state(sample: zenoh.Sample) -> None:
+        st = decode(sample.payload.to_bytes(), JointState)
+        with cond:
+            got.append(st)
+            cond.notify_all()
+
+    want = 20
+    with FakeBaxter(baxter_port, home_rad=geometry.home_q_rad), device:
+        session = LinkSession(rc.session_config(), cell=rc.name, node="controller")
+        viewer = LinkSession(SessionConfig(listen=(loopback_endpoint(free_port()),),
+                                           connect=(loopback_endpoint(cell_port),)),
+                             cell=rc.name, node="viewer")
+        with session, viewer:
+            viewer.subscribe(keys.arm_state(rc.name, "left"), on_state)
+            with RobotCell(rc, session) as cell:
+                with cond:
+                    assert cond.wait_for(lambda: len(got) >= want, timeout=20.0), \
+                        f"{len(got)} left-arm states in 20 s"
+                published = cell.arm_states_published
+            assert cell._arm_state_pub is None  # undeclared by close
+    assert published >= want
+    assert all(st.names == list(BAXTER_LEFT_JOINTS) for st in got)
+    assert all(len(st.positions_rad) == len(st.velocities_rad_s) == 7 for st in got)
+    assert np.allclose(got[-1].positions_rad, geometry.home_q_rad, atol=1e-6)
+    seqs = [st.seq for st in got]
+    assert seqs == sorted(seqs)
+
+
+def test_the_arm_states_rate_limit_passes_100_hz_and_thins_faster_robots() -> None:
+    """Baxter's ~100 Hz joint_states with jitter and bunching pass whole; a robot set to
+    1000 Hz is thinned to ARM_STATE_MAX_HZ (times injected: no clock)."""
+    rng = np.random.default_rng(17)
+    limit = _RateLimit(ARM_STATE_MAX_HZ, ARM_STATE_BURST)
+    t = 0.01 * np.arange(1000) + rng.uniform(-0.003, 0.003, 1000)  # Baxter's clock
+    t[1::50] = t[0::50] + 1e-4  # now and then two in one bunch
+    assert all(limit.allow(float(x)) for x in np.sort(t))
+    limit = _RateLimit(ARM_STATE_MAX_HZ, ARM_STATE_BURST)
+    passed = sum(limit.allow(k / 1000.0) for k in range(2000))  # 2 s at 1 kHz
+    assert passed <= ARM_STATE_MAX_HZ * 2.0 + ARM_STATE_BURST
+    assert passed >= ARM_STATE_MAX_HZ * 2.0 - 1

@@ -1,6 +1,8 @@
 """The robot cell: Baxter over zenoh-bridge-ros1, the CAN scale and the turntable's state
 (``pour/<cell>/turntable/state``, from ``baxter-pour turntable``), paced by the wall clock,
-configured by a TOML file (:class:`RobotCellConfig`)."""
+configured by a TOML file (:class:`RobotCellConfig`). It publishes its left arm's states
+on ``pour/<cell>/arm/left/state`` (for the live view and ``status``), as a simulated cell
+does."""
 
 from __future__ import annotations
 
@@ -8,11 +10,14 @@ import contextlib
 import dataclasses
 import logging
 import threading
+import time
 import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Self, TextIO
+
+import zenoh
 
 from baxter_pour.cell.interface import Cell, Tilt, log_outcome
 from baxter_pour.cell.operator import OperatorDesk
@@ -32,8 +37,9 @@ from drivers.errors import DriverError, TurntableConfigError
 from drivers.limits import baxter_left_arm_limits
 from drivers.link import keys
 from drivers.link.errors import SessionError
-from drivers.link.messages import HARDWARE_STATES, JointState, ScaleState
+from drivers.link.messages import HARDWARE_STATES, JointState, ScaleState, encode
 from drivers.link.session import (
+    STATE_QOS,
     AccessControl,
     Credentials,
     LinkSession,
@@ -57,6 +63,33 @@ _ROBOT_SECTIONS = ("name", "geometry", "zenoh", "baxter", "scale", "turntable", 
 _ZENOH_KEYS = ("connect", "listen", "loopback_only", "config", "user", "password_file",
                "dictionary_file", "access_control")
 _ACL_KEYS = ("controller_users", "node_users", "operator_users", "bridge_ids")
+
+ARM_STATE_MAX_HZ = 100.0
+"""The most left-arm states a second the robot cell publishes on ``pour/<cell>/arm/left/
+state``: Baxter's ``robot/joint_states`` rate by default (``[baxter] joint_state_rate_hz``,
+100 Hz; up to 1000 can be set), so a faster robot is thinned to it."""
+ARM_STATE_BURST = 3.0
+"""States the rate limit lets through back to back (a bridge delivers some in bunches):
+over any span of ``t`` s at most ``ARM_STATE_MAX_HZ * t + ARM_STATE_BURST``."""
+
+
+class _RateLimit:
+    """A token bucket: :meth:`allow` at most ``rate_hz`` a second on average, ``burst``
+    back to back; a stream at ``rate_hz`` with jitter passes whole."""
+
+    def __init__(self, rate_hz: float, burst: float) -> None:
+        self.rate_hz, self.burst = rate_hz, burst
+        self._tokens = burst
+        self._t: float | None = None
+
+    def allow(self, now_s: float) -> bool:
+        if self._t is not None:
+            self._tokens = min(self.burst, self._tokens + (now_s - self._t) * self.rate_hz)
+        self._t = now_s
+        if self._tokens < 1.0:
+            return False
+        self._tokens -= 1.0
+        return True
 
 
 @dataclass(frozen=True)
@@ -319,6 +352,11 @@ class RobotCell(Cell):
     phase predicted from the latest state for the stream's start; a trial is refused
     (failed, nothing moved, the reason naming the age of the last state) when that state
     is missing or older than ``[turntable] max_age_s``.
+
+    The left arm's states: every :class:`JointState` Baxter's driver receives is published
+    on ``pour/<cell>/arm/left/state`` (``STATE_QOS``, as a simulated cell's), from the Zenoh
+    thread that received it, at most :data:`ARM_STATE_MAX_HZ` a second; the publisher is
+    declared by :meth:`start` and undeclared by :meth:`close`.
     """
 
     simulated = False
@@ -350,6 +388,12 @@ class RobotCell(Cell):
         self._pending = ""
         """Why the next pour must be prepared first ("" = ready: nothing poured yet)."""
         self._lock = threading.RLock()
+        self._arm_state_lock = threading.Lock()
+        self._arm_state_pub: zenoh.Publisher | None = None
+        self._arm_state_limit = _RateLimit(ARM_STATE_MAX_HZ, ARM_STATE_BURST)
+        self.arm_states_published = 0
+        self.arm_states_dropped = 0
+        """Left-arm states not published: over :data:`ARM_STATE_MAX_HZ`."""
 
     def start(self) -> Self:
         if self._stack is not None:
@@ -364,6 +408,10 @@ class RobotCell(Cell):
                 raise CellError(f"[baxter] section: {exc}") from exc
             arm = BaxterArm(bcfg, self.session)
             stack.enter_context(arm)
+            self._arm_state_pub = self.session.publisher(keys.arm_state(self.name, bcfg.limb),
+                                                         STATE_QOS)
+            stack.callback(self._undeclare_arm_state)
+            arm.on_state = self._publish_arm_state
             arm.enable()
             self._arm = GuardedArm(arm, baxter_left_arm_limits(), self.watchdog)
             scfg = self.config.scale_config()
@@ -388,6 +436,27 @@ class RobotCell(Cell):
             stack.close()
         self._arm = None
         self.reader.driver = self.reader.node = None
+
+    def _publish_arm_state(self, state: JointState) -> None:
+        """BaxterArm's ``on_state`` (a Zenoh thread): the state on ``pour/<cell>/arm/left/
+        state``, unless the cell is closing or the robot sends faster than
+        :data:`ARM_STATE_MAX_HZ`."""
+        now = time.monotonic()
+        with self._arm_state_lock:
+            pub = self._arm_state_pub
+            if pub is None:
+                return
+            if not self._arm_state_limit.allow(now):
+                self.arm_states_dropped += 1
+                return
+            self.arm_states_published += 1
+            pub.put(encode(state))
+
+    def _undeclare_arm_state(self) -> None:
+        with self._arm_state_lock:  # a state being published finishes first
+            pub, self._arm_state_pub = self._arm_state_pub, None
+        if pub is not None and self.session.is_open:
+            self.session.undeclare(pub)
 
     @property
     def arm(self) -> GuardedArm:

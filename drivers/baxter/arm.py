@@ -43,7 +43,7 @@ import copy
 import logging
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -201,6 +201,10 @@ class BaxterArm(ArmInterface):
         self._hw_status: str | None = ArmStatus.DISABLED.value
         self._hw_reason = "no robot/state received yet"
         self._entities: list[object] = []
+        self.on_state: Callable[[JointState], None] | None = None
+        """Told every state of this arm as it arrives (each ``robot/joint_states`` with
+        this arm's joints, at Baxter's ``joint_state_rate_hz``), on the Zenoh thread that
+        received it: keep it short, never block or raise."""
 
     def connect(self) -> None:
         if self._connected:
@@ -330,10 +334,14 @@ class BaxterArm(ArmInterface):
         status, reason = self._hw_status, self._hw_reason
         with self._state_lock:
             self._state_seq += 1
-            self._state = JointState(self._state_seq, stamp_ns, list(self.joint_names), pos, vel,
-                                     pick(msg.effort), status or ArmStatus.IDLE.value, reason)
+            state = self._state = JointState(
+                self._state_seq, stamp_ns, list(self.joint_names), pos, vel, pick(msg.effort),
+                status or ArmStatus.IDLE.value, reason)
             self._state_t = time.monotonic()
             self._state_lock.notify_all()
+        on_state = self.on_state
+        if on_state is not None:
+            on_state(state)
 
     def _on_robot_state(self, sample: zenoh.Sample) -> None:
         msg = ros1.from_sample(self._type("robot/state", ros1.ASSEMBLY_STATE), sample)
