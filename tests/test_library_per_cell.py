@@ -14,7 +14,7 @@ import pytest
 
 from baxter_pour.campaign import LibraryConfig, ensure_library, run_search, warn_if_unreachable
 from baxter_pour.cli import main
-from baxter_pour.store import _SCHEMA, TrialStore, cell_digests
+from baxter_pour.store import _SCHEMA, SCHEMA_VERSION, TrialStore, cell_digests
 from baxter_pour.trial import TrialOutcome, TrialStatus
 from trajectories.cell import CellGeometry
 from trajectories.tilt import TILT_PARAM_BOUNDS
@@ -112,7 +112,7 @@ def test_a_store_from_before_the_digests_is_migrated_and_still_read(tmp_path: Pa
         assert row["library_digest"] is None
         assert store.library_digests() == {None: 1}
         assert store.geometry_digests() == {None: 1}
-        assert store.get_meta("schema_version") == 4
+        assert store.get_meta("schema_version") == SCHEMA_VERSION == 5
         assert "'expired'" in store.db.execute(
             "SELECT sql FROM sqlite_master WHERE name = 'trials'").fetchone()[0]
         said: list[str] = []
