@@ -26,7 +26,8 @@ directory outside the repo:
 
 Usage (a live view must be running, e.g. ``baxter-pour learn ... --view 8765``)::
 
-    python tools/live_view_screenshot.py --ws ws://127.0.0.1:8765 --out docs/images/live-view.png
+    python docs/tools/live_view_screenshot.py --ws ws://127.0.0.1:8765 \
+        --out docs/images/live-view.png
 """
 
 from __future__ import annotations
