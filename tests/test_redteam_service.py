@@ -247,10 +247,12 @@ def test_failed_20_mb_requests_are_answered_at_once_and_their_memory_released(
             assert err is not None, i
             assert ("not decoded" if limit_mb is None else "trial_id") in err, err[:400]
             assert len(err) < 400, err[:400]
-            # Refused undecoded: at once. Decoded (a limit raised to 64 MB): 20 MB of JSON
-            # take their time to decode, still never a wait behind anything.
-            bound_s = ANSWER_S if limit_mb is None else 1.0
-            assert elapsed < bound_s, f"request {i}: answered after {elapsed * 1e3:.0f} ms"
+            # Never a wait behind anything (a trial is seconds): refused undecoded ("not
+            # decoded" above) or decoded (a limit raised to 64 MB: 20 MB of JSON take their
+            # time). Not ANSWER_S: on this CI's 2 shared cores moving 20 MB over loopback
+            # alone took 43-321 ms on a slow day, on this code and on the code before
+            # issue 17 alike; a timed bound that tight measures the machine.
+            assert elapsed < 1.0, f"request {i}: answered after {elapsed * 1e3:.0f} ms"
         growth = _rss_bytes() - rss0
         assert growth < 20 * MB, f"RSS grew {growth / MB:.1f} MB over 8 failed requests"
         assert len(ctl.errors) == 1 + warm_up + 8  # serving()'s own warm-up query first
