@@ -57,7 +57,6 @@ from baxter_pour import __version__
 from baxter_pour.cell.interface import Cell, noise_seed_option
 from baxter_pour.cell.recordings import DEFAULT_DIRECTORY, recording_path, recordings_beside
 from baxter_pour.errors import CellError, RecordingError
-from baxter_pour.recording.observer import TrialObserver
 from baxter_pour.recording.process import WriterProcess
 from baxter_pour.recording.writer import RecordingConfig, TrialRecorder
 from baxter_pour.store import RECORDING_EXTRA, TrialStore
@@ -475,23 +474,22 @@ class CellController:
                 store.complete(req.trial_id, outcome)
             return outcome.to_result(req.trial_id)
         recorder = None if path is None else self._open_recorder(path, req.trial_id)
-        watch = None if recorder is None else _FinishOnce(recorder)
         try:
             try:
                 kwargs: dict[str, Any] = {}
                 if seed is not None:
                     kwargs["seed"] = seed
-                if watch is not None:
-                    kwargs["observer"] = watch
+                if recorder is not None:
+                    kwargs["observer"] = recorder
                 outcome = self.cell.run_trial(req.tilt, **kwargs)
             except BaseException as exc:
                 if store is not None:
                     store.fail(req.trial_id, f"cell error: {type(exc).__name__}: {exc}")
                 raise
-            if watch is not None and not watch.finished:
+            if recorder is not None and not recorder.finished:
                 # The executor closes a trial with its outcome; a cell that failed the
                 # trial before its executor ran did not: the summary comes from here.
-                watch.finish(outcome)
+                recorder.finish(outcome)
         except BaseException:
             if recorder is not None:
                 self._close_recorder(recorder, req.trial_id)
@@ -527,25 +525,6 @@ class CellController:
         except Exception as exc:  # the trial's result stands; its file may be cut short
             self._record(exc, logging.WARNING,
                          f"trial {trial_id}: its recording did not close cleanly")
-
-
-class _FinishOnce:
-    """``observer`` as it is, noting whether the trial was closed (``finish``): its other
-    methods are the observer's own bound methods (no call added on the control path)."""
-
-    def __init__(self, observer: TrialObserver) -> None:
-        self._observer = observer
-        self.finished = False
-        self.plan = observer.plan
-        self.command = observer.command
-        self.joint_state = observer.joint_state
-        self.scale = observer.scale
-        self.turntable = observer.turntable
-        self.event = observer.event
-
-    def finish(self, outcome: TrialOutcome) -> None:
-        self.finished = True
-        self._observer.finish(outcome)
 
 
 def _with_recording(outcome: TrialOutcome, path: Path | None) -> TrialOutcome:

@@ -325,6 +325,8 @@ class TrialRecorder:
         self._q: collections.deque[tuple[Any, ...]] = collections.deque()
         self.enabled = self.config.enabled
         self.closed = False
+        self.finished = False
+        """The trial's outcome was given (:meth:`finish`): its ``/trial`` summary is queued."""
         self._stats: dict[str, Any] = {"counts": {t: 0 for t in ch.CHANNELS},
                                        "capped": False, "failed": "", "flushes": 0}
         self._stop = threading.Event()
@@ -392,6 +394,7 @@ class TrialRecorder:
         self._q.append((_EVENT, t_ns, name, message, level))
 
     def finish(self, outcome: TrialOutcome) -> None:
+        self.finished = True
         self._q.append((_FINISH, outcome))
 
     # -- the writer thread -----------------------------------------------------------------
