@@ -8,9 +8,12 @@ and TPDO1's layout compiled (:class:`drivers.cia301.PdoCodec`) from the default 
 
 from __future__ import annotations
 
+import contextlib
 import functools
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import can
 import canopen
@@ -31,6 +34,24 @@ def _frame(cob_id: int, data: bytes) -> can.Message:
 def nmt_frame(command: NmtCommand, node_id: int) -> can.Message:
     """An NMT command for ``node_id`` (0: every node)."""
     return _frame(NMT_COB_ID, bytes([int(command), node_id]))
+
+
+@contextlib.contextmanager
+def scale_stopped_at_step(cell: Any, step: int) -> Iterator[None]:
+    """While open, ``cell`` (a :class:`~baxter_pour.cell.SimCell`) has its emulated
+    transmitter sent the standard NMT stop on its CAN bus at streamed sample ``step``: the
+    scale goes silent mid-pour (its ``on_step`` hook)."""
+    bus = can.Bus(interface="virtual", channel=cell.can_channel)
+
+    def stop_scale(k: int, _state: object) -> None:
+        if k == step:
+            bus.send(nmt_frame(NmtCommand.STOP, 1))
+
+    cell.on_step = stop_scale
+    try:
+        yield
+    finally:
+        bus.shutdown()
 
 
 def command_frame(command: ScaleCommand, node_id: int, channel: int = 0) -> can.Message:

@@ -10,17 +10,14 @@ from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-import can
 import pytest
 from mcap.reader import make_reader
-from scale_frames import nmt_frame
+from scale_frames import scale_stopped_at_step
 
 from baxter_pour.cell import SimCell
 from baxter_pour.cell.simulated import SIM_STREAM_RATE_HZ
 from baxter_pour.recording import CHANNELS, TrialRecorder, read_recording
 from baxter_pour.trial import TrialOutcome, TrialStatus
-from drivers.cia301 import NmtCommand
-from drivers.link.messages import JointState
 
 SHORT = (0.3, 0.5, 0.3, 0.3, 0.5)  # a short pour (about 5 s of plan)
 
@@ -110,18 +107,9 @@ def test_a_recorded_trial_pours_as_an_unrecorded_one(
 
 def test_an_aborted_trial_records_the_abort_and_the_retreat_after_it(tmp_path: Path) -> None:
     path = tmp_path / "aborted.mcap"
-    with SimCell("rec-stale") as cell:
-        bus = can.Bus(interface="virtual", channel=cell.can_channel)
-        try:
-            def stop_scale(k: int, _st: JointState) -> None:
-                if k == 120:  # the standard NMT stop: the transmitter goes silent
-                    bus.send(nmt_frame(NmtCommand.STOP, 1))
-
-            cell.on_step = stop_scale
-            with TrialRecorder(path, trial_id="t-abort") as rec:
-                out = cell.run_trial(SHORT, observer=rec)
-        finally:
-            bus.shutdown()
+    with SimCell("rec-stale") as cell, scale_stopped_at_step(cell, 120), \
+            TrialRecorder(path, trial_id="t-abort") as rec:
+        out = cell.run_trial(SHORT, observer=rec)
     assert out.status is TrialStatus.ABORTED
     assert "scale stale" in out.reason
     assert "retreat" in out.reason

@@ -8,15 +8,13 @@ import threading
 import uuid
 from collections.abc import Sequence
 
-import can
 import pytest
-from scale_frames import nmt_frame
+from scale_frames import scale_stopped_at_step
 
 from baxter_pour.cell import SimCell
 from baxter_pour.trial import RETARED, ExecutorConfig, TrialExecutor, TrialStatus
 from drivers.arm.kinematic import KinematicArm
 from drivers.arm.watchdog import WatchdogConfig
-from drivers.cia301 import NmtCommand
 from drivers.errors import ArmError, JumpTooLarge, LimitViolation, TareRefused
 from drivers.link.messages import ArmStatus, JointState, ScaleState, WeightReading
 from sim.config import ArmConfig, SimConfig
@@ -263,17 +261,8 @@ def test_sim_arm_killed_mid_trajectory_fails_cleanly_and_the_arm_holds() -> None
 
 
 def test_sim_scale_stopped_over_can_mid_pour_aborts_as_stale() -> None:
-    with SimCell("exec-stale") as cell:
-        bus = can.Bus(interface="virtual", channel=cell.can_channel)
-        try:
-            def stop_scale(k: int, _st: JointState) -> None:
-                if k == 120:  # the standard NMT stop: the transmitter goes silent
-                    bus.send(nmt_frame(NmtCommand.STOP, 1))
-
-            cell.on_step = stop_scale
-            out = cell.run_trial(SHORT)
-        finally:
-            bus.shutdown()
+    with SimCell("exec-stale") as cell, scale_stopped_at_step(cell, 120):
+        out = cell.run_trial(SHORT)
     assert out.status is TrialStatus.ABORTED
     assert "scale stale" in out.reason
     assert out.measured_g is None
