@@ -243,9 +243,21 @@ class CellController:
                  self.max_request_bytes, self.max_waiting)
         return self
 
+    @property
+    def state(self) -> str:
+        """What the cell is doing now (:data:`~drivers.link.messages.CELL_STATES`): its
+        info record says it, so that a dispatcher picks idle cells."""
+        with self._cv:
+            if self._stopping:
+                return "closing"
+            if self._ids:
+                return "busy"
+        return "preparing" if self.cell.busy() else "idle"
+
     def _on_info(self, query: zenoh.Query) -> None:
         try:
-            payload = encode_json(cell_info(self.cell, self.recordings_dir))
+            payload = encode_json(msgspec.structs.replace(
+                cell_info(self.cell, self.recordings_dir), state=self.state))
         except Exception as exc:  # the client reports it; the cell goes on serving
             self._refuse(query, exc, logging.ERROR, "cannot describe itself")
         else:
@@ -481,6 +493,7 @@ class CellController:
                     kwargs["seed"] = seed
                 if recorder is not None:
                     kwargs["observer"] = recorder
+                started_wall_ns = time.time_ns()
                 outcome = self.cell.run_trial(req.tilt, **kwargs)
             except BaseException as exc:
                 if store is not None:
@@ -504,7 +517,8 @@ class CellController:
         if store is not None:
             store.complete(req.trial_id, outcome)
         return msgspec.structs.replace(outcome.to_result(req.trial_id), recording=(
-            None if recorded is None else os.fspath(recorded)))
+            None if recorded is None else os.fspath(recorded)),
+            started_wall_ns=started_wall_ns)
 
     def _open_recorder(self, path: Path, trial_id: str) -> TrialRecorder | None:
         """A recorder of trial ``trial_id`` into ``path``; None (logged) if it cannot

@@ -39,6 +39,7 @@ import msgspec
 from drivers.link.errors import MessageError, VersionError
 
 __all__ = [
+    "CELL_STATES",
     "CONTROLLER_ID_MAX_CHARS",
     "DEVIATIONS_MAX",
     "DEVIATION_MAX_CHARS",
@@ -75,12 +76,15 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 MAJOR = 1
-MINOR = 6
+MINOR = 7
 """1.2: ``TrialRequest.deadline_ns``, the ``expired`` trial status,
 ``WeightReading.tare_seq``. 1.3: ``JointCommand.controller_id``. 1.4: the scale states
 ``not_operational`` and ``device_fault`` (CANopen NMT and EMCY). 1.5:
 ``TrialResult.deviations``, ``bottle_left_g`` and ``bottle_left_se_g``. 1.6:
-``TrialResult.recording`` (the trial's MCAP file on the cell's host)."""
+``TrialResult.recording`` (the trial's MCAP file on the cell's host). 1.7:
+``CellInfo.state`` (idle, busy, preparing, closing: what a dispatcher picks cells by) and
+``TrialResult.started_wall_ns`` (the cell's wall clock when the trial started: a
+dispatcher's request-to-start overhead)."""
 
 #: Longest ``TrialResult.recording`` path, characters (Linux's PATH_MAX is 4096 bytes).
 RECORDING_PATH_MAX_CHARS = 4096
@@ -98,6 +102,11 @@ DEVIATIONS_MAX = 16
 DEVIATION_MAX_CHARS = 500
 #: A :class:`TrialResult`'s status: ``expired`` = never started, its deadline had passed.
 TRIAL_STATUSES = ("ok", "failed", "aborted", "expired")
+#: What a cell is doing when it answers ``pour/<cell>/info`` (:attr:`CellInfo.state`):
+#: ``idle`` (a trial request starts at once), ``busy`` (a trial or a move home runs or
+#: waits), ``preparing`` (between pours: moving home, waiting for the operator),
+#: ``closing`` (shutting down: it takes no more trials).
+CELL_STATES = ("idle", "busy", "preparing", "closing")
 
 
 def _clip(text: str, limit: int = 40) -> str:
@@ -413,7 +422,9 @@ class TrialResult(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     bottle after the pour, grams, weighed by the arm; None when the cell cannot weigh)
     and its standard error ``bottle_left_se_g`` (g, >= 0). Since 1.6: ``recording``, the
     path of the trial's MCAP recording as the cell wrote it, on the cell's host (None: the
-    cell recorded nothing, e.g. recording off or its recorder could not open)."""
+    cell recorded nothing, e.g. recording off or its recorder could not open). Since 1.7:
+    ``started_wall_ns``, the cell's wall clock (``time.time_ns`` on its host) when the
+    trial started running (0: not started, or an older cell)."""
 
     KIND: ClassVar[str] = "trial_result"
     trial_id: str
@@ -432,6 +443,7 @@ class TrialResult(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     bottle_left_g: float | None = None
     bottle_left_se_g: float | None = None
     recording: str | None = None
+    started_wall_ns: int = 0
 
     def __post_init__(self) -> None:
         if self.status not in TRIAL_STATUSES:
@@ -461,7 +473,8 @@ class CellInfo(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     ``version``, the ``host`` and ``pid`` of the process serving it; ``geometry``: the
     cell geometry's fields, ``details``: cell-specific extras (e.g. a sim's seed; since
     1.6 ``recordings``: the directory, on the cell's host, where it writes each trial's
-    MCAP recording as ``<trial_id>.mcap``, absent when it records nothing)."""
+    MCAP recording as ``<trial_id>.mcap``, absent when it records nothing); since 1.7
+    ``state``: what it is doing now (:data:`CELL_STATES`)."""
 
     KIND: ClassVar[str] = "cell_info"
     name: str
@@ -474,12 +487,16 @@ class CellInfo(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     software: str = "baxter-pour"
     geometry: dict[str, Any] = {}
     details: dict[str, Any] = {}
+    state: str = "idle"
 
     def __post_init__(self) -> None:
         for field in ("name", "geometry_digest", "config_digest", "version", "host"):
             if not getattr(self, field):
                 raise MessageError(f"cell info: {field} is empty")
         _nonneg("pid", self.pid)
+        if self.state not in CELL_STATES:
+            raise MessageError(f"cell info: state {self.state!r} is not one of "
+                               f"{', '.join(CELL_STATES)}")
 
     def summary(self) -> str:
         """One line: who answered (``cell sim1: simulated, geometry 1a2b3c4d…, ...``)."""
