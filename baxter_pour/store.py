@@ -6,7 +6,8 @@ software version, real or simulated, the owning process) before the trial reques
 out; it is completed as ``measured`` (with the grams) or ``failed`` (with the reason)
 when the result comes back. A row left ``started`` by a process that no longer runs (a
 crash, ``kill -9``) is marked ``interrupted`` when the store is next opened: never a
-measurement, never counted as a pour of a search. Campaigns resume from the measured
+measurement, never counted as a pour of a search (and so is a row whose cell died or left
+mid-trial, :meth:`TrialStore.interrupt`). Campaigns resume from the measured
 rows (see :mod:`baxter_pour.campaign`), so nothing is lost and nothing counted twice.
 
 Every row also carries what the pour's outcome depends on, so that a library belongs to
@@ -50,6 +51,9 @@ host (:mod:`baxter_pour.recording`): the expected path when it starts (so that a
 ``interrupted`` row points to what the killed trial left), the path the cell's result gives
 when it completes (None: nothing was recorded).
 
+Threads: one store may be shared by several threads (a campaign pouring on several cells at
+once): every read and write of its one connection holds the store's lock.
+
 Export: :meth:`TrialStore.export_csv`, :meth:`TrialStore.export_json` (strict JSON,
 :mod:`baxter_pour.jsonio`).
 """
@@ -58,17 +62,19 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import functools
 import hashlib
 import json
 import logging
 import os
 import socket
 import sqlite3
+import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Self
+from typing import TYPE_CHECKING, Any, Self, TypeVar
 
 from baxter_pour import __version__, jsonio
 from baxter_pour.errors import ExitCode, StoreError
@@ -95,6 +101,21 @@ FAILURE_KINDS = ("pour_failed", "cell_lost", "link_lost")
 REDONE_KINDS = frozenset({"cell_lost", "link_lost"})
 #: The SQLite errors a write retries and then journals (locked, busy, full, I/O).
 _RETRIED = (sqlite3.OperationalError,)
+
+_F = TypeVar("_F", bound=Callable[..., Any])
+
+
+def _locked(method: _F) -> _F:
+    """Run a :class:`TrialStore` method holding the store's lock (an RLock: a locked
+    method calls others): its one connection, its transactions and its journalled results
+    are shared by every thread that uses the store (a campaign on several cells records
+    pours from several threads at once)."""
+    @functools.wraps(method)
+    def wrapper(self: TrialStore, *args: Any, **kwargs: Any) -> Any:
+        with self._lock:
+            return method(self, *args, **kwargs)
+
+    return wrapper  # type: ignore[return-value]
 
 
 class StoreWriteError(StoreError):
@@ -307,6 +328,7 @@ class TrialStore:
         self.write_attempts = max(1, int(write_attempts))
         self.backoff_s = backoff_s
         self._db: sqlite3.Connection | None = None
+        self._lock = threading.RLock()
         self._pending: dict[str, dict[str, Any]] = {}
         self.recovered: list[str] = []
         """trial_ids marked ``interrupted`` when this store was opened."""
@@ -314,6 +336,7 @@ class TrialStore:
         """trial_ids whose journalled results this store wrote into the database."""
 
     # -- lifecycle -------------------------------------------------------------------
+    @_locked
     def open(self) -> Self:
         if self._db is not None:
             return self
@@ -421,6 +444,7 @@ class TrialStore:
                    "ON CONFLICT(key) DO UPDATE SET value = excluded.value",
                    (json.dumps(SCHEMA_VERSION),))
 
+    @_locked
     def close(self) -> None:
         db, self._db = self._db, None
         if db is not None:
@@ -459,6 +483,7 @@ class TrialStore:
     def _tx(db: sqlite3.Connection) -> TrialStore._Tx:
         return TrialStore._Tx(db)
 
+    @_locked
     def _write(self, fn: Any, *args: Any) -> Any:
         """``fn(*args)`` (one transaction), retried on a locked, busy or full database
         with a doubling backoff; the last error if every attempt failed."""
@@ -477,6 +502,7 @@ class TrialStore:
                 pause *= 2
         raise AssertionError("unreachable")  # pragma: no cover
 
+    @_locked
     def _recover(self) -> None:
         """Mark ``started`` rows of processes that are gone as ``interrupted``."""
         host = socket.gethostname()
@@ -554,6 +580,7 @@ class TrialStore:
             finally:
                 os.close(dir_fd)
 
+    @_locked
     def _replay(self) -> None:
         """Write the journalled results into the database (one transaction; a row already
         completed is left as it is), then remove the journal."""
@@ -596,6 +623,7 @@ class TrialStore:
                  len(self.replayed), ", ".join(str(f) for f in files))
 
     # -- writes ----------------------------------------------------------------------
+    @_locked
     def begin(self, *, trial_id: str, params: Sequence[float], cell: dict[str, Any],
               simulated: bool, role: str, campaign: str | None = None,
               search: str | None = None, target_g: float | None = None,
@@ -704,6 +732,16 @@ class TrialStore:
         self._finish(trial_id, {"status": "expired", "result_status": "expired",
                                 "reason": reason})
 
+    @_locked
+    def interrupt(self, trial_id: str, reason: str) -> None:
+        """Record that a started trial will never give its result because the cell running
+        it is gone (it died or left mid-trial): ``interrupted`` with ``reason``, as the
+        store's recovery marks the rows of a process that ended. Never a measurement, never
+        a pour of a search or a library: the campaign pours it again (a new trial) on
+        another cell."""
+        log.warning("trial %s interrupted: %s", trial_id, reason)
+        self._finish(trial_id, {"status": "interrupted", "reason": reason})
+
     def _flush_journal(self) -> None:
         """Replay what this store journalled, if the database takes it now (it stays
         journalled otherwise)."""
@@ -714,6 +752,7 @@ class TrialStore:
                 log.warning("trial store %s: journal %s not replayed yet (%s)", self.path,
                             self.journal, exc)
 
+    @_locked
     def _finish(self, trial_id: str, values: dict[str, Any]) -> None:
         values = {**values, "completed_ns": time.time_ns()}
         sets = ", ".join(f"{k} = ?" for k in values)
@@ -750,6 +789,7 @@ class TrialStore:
                         "refused it after %d attempts: %s); the next open writes it",
                         self.path, trial_id, self.journal, self.write_attempts, exc)
 
+    @_locked
     def set_meta(self, key: str, value: Any) -> None:
         def put() -> None:
             with self._tx(self.db) as db:
@@ -767,6 +807,7 @@ class TrialStore:
         rows = self._query("SELECT value FROM meta WHERE key = ?", (key,))
         return default if not rows else json.loads(rows[0]["value"])
 
+    @_locked
     def _query(self, sql: str, args: Sequence[Any] = ()) -> list[sqlite3.Row]:
         """The rows of a read; a database error is a :class:`StoreError` naming the file."""
         try:
@@ -780,6 +821,7 @@ class TrialStore:
         return {**d, **self._pending[d["trial_id"]]} if d["trial_id"] in self._pending else d
 
     # -- reads -----------------------------------------------------------------------
+    @_locked
     def trials(self, *, campaign: str | None = None, role: str | None = None,
                search: str | None = None, status: str | None = None,
                library_digest: str | None = None) -> list[TrialRow]:
@@ -810,6 +852,7 @@ class TrialStore:
         identity check compares: :func:`cell_digests` of its info)."""
         return self._count_by("geometry_digest", role)
 
+    @_locked
     def _count_by(self, column: str, role: str) -> dict[str | None, int]:
         if column not in ("library_digest", "geometry_digest"):
             raise StoreError(f"cannot count trials by {column!r}")
@@ -822,6 +865,7 @@ class TrialStore:
         for r in self._query("SELECT * FROM trials ORDER BY id"):
             yield self._row(r)
 
+    @_locked
     def export_csv(self, path: str | Path) -> Path:
         p = Path(path)
         with p.open("w", newline="") as fh:
@@ -831,6 +875,7 @@ class TrialStore:
                 w.writerow(r)
         return p
 
+    @_locked
     def export_json(self, path: str | Path) -> Path:
         p = Path(path)
         rows = []

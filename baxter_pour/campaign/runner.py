@@ -91,6 +91,15 @@ class LinkRunner:
             self._info = describe_cell(self.session, self.cell)
         return self._info
 
+    #: How many pours this runner can have in flight at once (one cell: one).
+    concurrency = 1
+
+    @contextlib.contextmanager
+    def lease(self) -> Iterator[LinkRunner]:
+        """The cell for one pour: this runner itself (one cell, nothing to choose; a
+        :class:`~baxter_pour.campaign.pool.CellPool` leases one of its cells)."""
+        yield self
+
     def describe(self) -> dict[str, Any]:
         """The cell's description now, as JSON values (what the store records of each
         pour: asked afresh each time, one query, since a cell's details change from trial
