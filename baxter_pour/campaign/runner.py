@@ -11,7 +11,7 @@ import logging
 import uuid
 from collections import Counter
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol, cast
 
 import msgspec
 
@@ -41,6 +41,7 @@ from drivers.link.session import (
 )
 
 if TYPE_CHECKING:  # sim is imported when the cell starts
+    from baxter_pour.campaign.pool import CellPool
     from sim.config import SimConfig
 
 log = logging.getLogger(__name__)
@@ -52,6 +53,7 @@ __all__ = [
     "embedded_sim_cell",
     "expected_recording",
     "format_params",
+    "lease",
     "recorded_trial",
     "wait_for_cell",
 ]
@@ -195,10 +197,21 @@ def embedded_sim_cell(name: str = "sim", *, seed: int = 0,
         yield runner
 
 
+def lease(runner: TrialRunner) -> contextlib.AbstractContextManager[TrialRunner]:
+    """The runner that pours one pour of ``runner``: a cell it leases (a
+    :class:`~baxter_pour.campaign.pool.CellPool`'s, a :class:`LinkRunner` itself), or the
+    runner itself when it has no ``lease()`` (e.g. a test's fake cell)."""
+    leased = getattr(runner, "lease", None)
+    if leased is None:
+        return contextlib.nullcontext(runner)
+    return cast("contextlib.AbstractContextManager[TrialRunner]", leased())
+
+
 def recorded_trial(store: TrialStore, runner: TrialRunner, params: Sequence[float], *,
                    role: str, campaign: str, search: str | None, target_g: float | None,
                    tol_g: float | None, noise_seed: int | None = None) -> TrialOutcome:
-    """Record a ``started`` row (with the cell's description of this trial), run the pour,
+    """Lease a cell of ``runner`` (:func:`lease`), record a ``started`` row (with that
+    cell's description of this trial: its name in the row's ``cell``), run the pour,
     record its outcome (or the error).
 
     ``noise_seed``: the pour's noise (:mod:`~baxter_pour.campaign.seeds`), sent in the
@@ -208,10 +221,32 @@ def recorded_trial(store: TrialStore, runner: TrialRunner, params: Sequence[floa
     ``failure_kind`` of ``cell_lost`` when the cell stopped answering, ``link_lost``
     otherwise: a resume redoes it), and the campaign stops: no reply from the cell is a
     :class:`~baxter_pour.errors.CellUnreachable` (exit 3) naming the cell and the trial.
+    On a :class:`~baxter_pour.campaign.pool.CellPool` instead, a pour whose cell died,
+    left or stopped answering mid-trial is ``interrupted`` (never a measurement), the
+    cell dropped from the pool, and the pour poured again on another cell: the same
+    parameters and noise seed, a new trial id (so it is counted once).
 
     The row's ``recording`` is the path the cell will record the trial into, when its
     description advertises its recordings directory (:func:`expected_recording`), set
     before the request goes out; the result's path replaces it when it comes back."""
+    from baxter_pour.campaign.pool import CellPool  # the pool stands on this module
+
+    while True:
+        with lease(runner) as cell:
+            outcome = _recorded_pour(store, cell, params, role=role, campaign=campaign,
+                                     search=search, target_g=target_g, tol_g=tol_g,
+                                     noise_seed=noise_seed,
+                                     pool=runner if isinstance(runner, CellPool) else None)
+        if outcome is not None:
+            return outcome
+
+
+def _recorded_pour(store: TrialStore, runner: TrialRunner, params: Sequence[float], *,
+                   role: str, campaign: str, search: str | None, target_g: float | None,
+                   tol_g: float | None, noise_seed: int | None,
+                   pool: CellPool | None) -> TrialOutcome | None:
+    """One pour of :func:`recorded_trial` on one cell; None: a pool's cell was lost
+    mid-trial (the row interrupted), the pour is to be poured again."""
     trial_id = uuid.uuid4().hex
     info = runner.describe()
     store.begin(trial_id=trial_id, params=params, cell=info,
@@ -227,7 +262,18 @@ def recorded_trial(store: TrialStore, runner: TrialRunner, params: Sequence[floa
     except TrialExpired as exc:  # the cell never started it: nothing moved
         store.expire(trial_id, str(exc))
         raise
-    except SessionError as exc:
+    except (SessionError, CellUnreachable) as exc:
+        if pool is not None:
+            how = pool.cell_failed(runner.cell, exc)
+            store.interrupt(trial_id, f"interrupted: cell {runner.cell} {how}: {exc}")
+            log.warning("cell %s %s: trial %s interrupted (not a measurement); its pour "
+                        "is poured again on another cell of %s", runner.cell, how,
+                        trial_id, pool.cell)
+            return None
+        if isinstance(exc, CellUnreachable):
+            store.fail(trial_id, f"no result: the link was lost: {type(exc).__name__}: "
+                       f"{exc}", kind="link_lost")
+            raise
         store.fail(trial_id, f"no result: the cell stopped answering: {exc}",
                    kind="cell_lost")
         log.error("cell %s: no result of trial %s (%s); recorded as lost, a resume redoes "
@@ -236,7 +282,7 @@ def recorded_trial(store: TrialStore, runner: TrialRunner, params: Sequence[floa
             f"cell {runner.cell} gave no result of trial {trial_id} ({exc}): the cell or its "
             "link was lost; the trial is recorded as lost and a resume against a running "
             "cell redoes it") from exc
-    except (LinkError, CellUnreachable) as exc:
+    except LinkError as exc:
         store.fail(trial_id, f"no result: the link was lost: {type(exc).__name__}: {exc}",
                    kind="link_lost")
         raise
