@@ -274,18 +274,25 @@ class CellController:
         return Path(self.recording.directory)
 
     def close(self) -> None:
+        """Stop serving: new requests are refused at once (the cell is closing), the
+        trial and home services go, the running and waiting jobs finish, then the info
+        record goes last: until then it says ``closing``, so a dispatcher sends nothing
+        more (:attr:`state`)."""
+        with self._cv:
+            self._stopping = True
+            self._cv.notify_all()
         if self.session.is_open:
-            for entity in (self._qbl, self._info, self._home):
+            for entity in (self._qbl, self._home):
                 if entity is not None:
                     self.session.undeclare(entity)
-        self._qbl = self._info = self._home = None
+        self._qbl = self._home = None
         if self._thread is not None:
-            with self._cv:
-                self._stopping = True
-                self._cv.notify_all()
             self.cell.interrupt()  # a wait for the operator ends: the service closes
             self._thread.join(timeout=60.0)
             self._thread = None
+        if self.session.is_open and self._info is not None:
+            self.session.undeclare(self._info)
+        self._info = None
         if self._writer is not None:
             self._writer.close()
             self._writer = None

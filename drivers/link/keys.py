@@ -15,6 +15,11 @@
 | ``pour/<cell>/alive/<node>``       | liveliness token                 | every node         |
 | ``pour/<cell>/alive/<node>/<id>``  | liveliness token of one controller session | controller |
 
+Cell patterns (``baxter-pour cells --cells``, ``campaign --cells``): a chunk is a cell
+name, ``*`` (any cell) or a name with ``*`` inside (``sim*``), written ``sim$*`` in the
+key expression (:func:`cell_pattern`); :func:`controller_alive_pattern` is the key
+expression of the matching controllers' liveliness tokens.
+
 Cell and node names: 1–64 characters of ``[A-Za-z0-9_-]`` starting with a letter or a
 digit (no ``/``, ``*``, ``$``, ``?``, ``#``, which are key-expression syntax). Limbs are
 ``left`` or ``right``.
@@ -39,8 +44,12 @@ __all__ = [
     "cell_all",
     "cell_info",
     "cell_of_alive",
+    "cell_pattern",
+    "cell_pattern_root",
+    "cell_root",
     "controller_alive",
     "controller_alive_all",
+    "controller_alive_pattern",
     "home",
     "node_of_alive",
     "operator_confirm",
@@ -57,6 +66,12 @@ logger = logging.getLogger(__name__)
 PREFIX = "pour"
 LIMBS: tuple[str, ...] = ("left", "right")
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]{0,63}")
+#: A cell pattern chunk: a name's characters and ``*``, starting with a letter, a digit or
+#: ``*``, at most 64 characters (:func:`cell_pattern`).
+_PATTERN = re.compile(r"[A-Za-z0-9*][A-Za-z0-9_*-]{0,63}")
+#: The node whose token says a cell is served (``baxter-pour cell``); the same name as
+#: :data:`baxter_pour.cell.client.CONTROLLER_NODE`, which the application passes.
+_CONTROLLER_NODE = "controller"
 
 
 def validate_name(name: str, what: str = "name") -> str:
@@ -67,6 +82,41 @@ def validate_name(name: str, what: str = "name") -> str:
             "or digit"
         )
     return name
+
+
+def cell_pattern(text: str) -> str:
+    """One chunk of a cell pattern as a key-expression chunk: a cell name as it is, ``*``
+    (any cell) as ``*``, a name with ``*`` inside as zenoh's ``$*`` (``sim*`` →
+    ``sim$*``, ``*-a`` → ``$*-a``). :class:`KeyNameError` naming the chunk if it has
+    another character than ``[A-Za-z0-9_-*]``, starts with ``_`` or ``-``, is longer than
+    64 characters, or has ``**`` (several chunks: a cell name is one)."""
+    if not isinstance(text, str) or _PATTERN.fullmatch(text) is None:
+        raise KeyNameError(
+            f"cell pattern {text!r} is not 1-64 characters of [A-Za-z0-9_-*] starting with "
+            "a letter, a digit or *")
+    if "**" in text:
+        raise KeyNameError(f"cell pattern {text!r} has '**': a cell name is one chunk, "
+                           "write one * for any characters")
+    if text == "*" or "*" not in text:
+        return text
+    return text.replace("*", "$*")
+
+
+def cell_root(cell: str) -> str:
+    """The key of the cell itself, ``pour/<cell>`` (the prefix of all its keys)."""
+    return _cell(cell)
+
+
+def cell_pattern_root(pattern_chunk: str) -> str:
+    """``pour/<chunk>`` of a cell pattern chunk (:func:`cell_pattern`): it intersects
+    :func:`cell_root` of exactly the cells the chunk matches."""
+    return f"{PREFIX}/{cell_pattern(pattern_chunk)}"
+
+
+def controller_alive_pattern(pattern_chunk: str, node: str = _CONTROLLER_NODE) -> str:
+    """The liveliness tokens of the controllers of the cells a pattern chunk matches,
+    ``pour/<chunk>/alive/<node>`` (``sim*`` → ``pour/sim$*/alive/controller``)."""
+    return f"{cell_pattern_root(pattern_chunk)}/alive/{validate_name(node, 'node')}"
 
 
 def _limb(limb: str) -> str:

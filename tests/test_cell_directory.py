@@ -1,0 +1,293 @@
+"""Cells found, not named: cell patterns (``sim1,sim2``, ``sim*``, ``*``) as key
+expressions, :func:`find_cells` listing the live controllers with their info records,
+:class:`CellWatcher` seeing cells join and leave, the info record's ``state`` (idle, busy,
+preparing, closing), and the ``baxter-pour cells`` command."""
+
+from __future__ import annotations
+
+import json
+import math
+import queue
+import threading
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
+from typing import Any, Self
+
+import pytest
+
+from baxter_pour.cell import Cell, CellController, SimCell, Tilt
+from baxter_pour.cell.client import describe_cell, request_trial
+from baxter_pour.cell.directory import CellPattern, CellWatcher, find_cells, parse_cells
+from baxter_pour.errors import CommandError
+from baxter_pour.trial import TrialOutcome, TrialStatus
+from drivers.link import KeyNameError, keys
+from drivers.link.messages import TrialRequest
+from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
+from trajectories.cell import CellGeometry
+
+_WAIT_S = 30.0
+
+
+class _GatedCell(Cell):
+    """A simulated-looking cell whose pour waits for ``release`` (so a test sees it busy),
+    and that says it prepares the next pour while ``preparing`` is set."""
+
+    simulated = True
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.geometry = CellGeometry()
+        self.started = threading.Event()
+        self.release = threading.Event()
+        self.interrupted = threading.Event()
+        self.preparing = threading.Event()
+
+    def start(self) -> Self:
+        return self
+
+    def close(self) -> None:
+        return None
+
+    def busy(self) -> str:
+        return "preparing the next pour (test)" if self.preparing.is_set() else ""
+
+    def interrupt(self) -> None:
+        self.interrupted.set()
+
+    def run_trial(self, tilt: Tilt, **_: Any) -> TrialOutcome:
+        self.started.set()
+        assert self.release.wait(_WAIT_S), "the test never released the pour"
+        return TrialOutcome(status=TrialStatus.FAILED, reason="gated test cell",
+                            params=tuple(tilt), measured_g=None, scale_state="",
+                            tracking_error_rad=math.nan, plan_digest="",
+                            plan_duration_s=math.nan, started_ns=0, finished_ns=0,
+                            timings_s={}, simulated=True)
+
+
+def _server_config(port: int) -> SessionConfig:
+    return SessionConfig(listen=(loopback_endpoint(port),))
+
+
+@contextmanager
+def _serve(stack: ExitStack, cell: Cell, port: int) -> Iterator[CellController]:
+    with LinkSession(_server_config(port), cell=cell.name, node="controller") as server, \
+            cell, CellController(cell, server) as controller:
+        yield controller
+
+
+class _Cells:
+    """In-process cells, each a controller on its own loopback peer session."""
+
+    def __init__(self, stack: ExitStack) -> None:
+        self.stack = stack
+        self.ports: dict[str, int] = {}
+        self.controllers: dict[str, CellController] = {}
+        self.closers: dict[str, ExitStack] = {}
+
+    def add(self, cell: Cell) -> CellController:
+        port = free_port()
+        own = ExitStack()
+        self.stack.callback(own.close)
+        controller = own.enter_context(_serve(self.stack, cell, port))
+        self.ports[cell.name] = port
+        self.controllers[cell.name] = controller
+        self.closers[cell.name] = own
+        return controller
+
+    def stop(self, name: str) -> None:
+        self.closers.pop(name).close()
+
+    def endpoints(self) -> list[str]:
+        return [loopback_endpoint(p) for p in self.ports.values()]
+
+    def client(self, *endpoints: str) -> LinkSession:
+        connect = tuple(endpoints) or tuple(self.endpoints())
+        return self.stack.enter_context(LinkSession(
+            SessionConfig(listen=(loopback_endpoint(free_port()),), connect=connect),
+            cell="directory", node="probe"))
+
+
+@pytest.fixture
+def cells() -> Iterator[_Cells]:
+    with ExitStack() as stack:
+        yield _Cells(stack)
+
+
+def _wait_served(session: LinkSession, names: list[str]) -> None:
+    """Until each named cell's controller is found (the peers' routes settle)."""
+    seen: queue.Queue[str] = queue.Queue()
+    with CellWatcher(session, ",".join(names), on_join=seen.put):
+        pending = set(names)
+        while pending:
+            pending.discard(seen.get(timeout=_WAIT_S))
+
+
+# -- patterns ----------------------------------------------------------------------------
+
+def test_a_pattern_chunk_is_a_key_expression_chunk() -> None:
+    assert keys.cell_pattern("sim1") == "sim1"
+    assert keys.cell_pattern("*") == "*"
+    assert keys.cell_pattern("sim*") == "sim$*"
+    assert keys.cell_pattern("*-b") == "$*-b"
+    assert keys.controller_alive_pattern("sim*") == "pour/sim$*/alive/controller"
+    assert keys.controller_alive_pattern("*", "arm") == "pour/*/alive/arm"
+    for bad in ("", "si/m", "sim$", "a?b", "-x", "s**", "x" * 65):
+        with pytest.raises(KeyNameError, match="cell pattern"):
+            keys.cell_pattern(bad)
+
+
+def test_parse_cells_reads_lists_and_globs_and_matches_as_zenoh_does() -> None:
+    listed = parse_cells("sim1, sim2,sim1")
+    assert listed.chunks == ("sim1", "sim2")
+    assert listed.alive_keys() == ("pour/sim1/alive/controller",
+                                   "pour/sim2/alive/controller")
+    assert listed.matches("sim2") and not listed.matches("sim3")
+    glob = parse_cells("sim*")
+    assert glob.matches("sim") and glob.matches("sim12") and not glob.matches("lab1")
+    assert glob.alive_keys() == ("pour/sim$*/alive/controller",)
+    both = parse_cells("*-a,lab9")
+    assert both.matches("x-a") and both.matches("lab9") and not both.matches("x-b")
+    anything = parse_cells("*")
+    assert anything.is_any and anything.matches("lab9") and anything.matches("s")
+    assert not anything.matches("not/a/name")
+    assert str(glob) == "sim*"
+    assert parse_cells("sim*") == glob
+
+
+@pytest.mark.parametrize(("text", "says"), [
+    ("", "is empty"), ("  ", "is empty"), ("sim1,,sim2", "empty part"),
+    ("sim1,", "empty part"), ("si/m", "'si/m'"), ("sim**", "'**'"), ("a$b", "'a$b'"),
+])
+def test_a_bad_pattern_is_a_usage_error_naming_it(text: str, says: str) -> None:
+    with pytest.raises(CommandError, match="cell pattern") as info:
+        parse_cells(text)
+    assert says in str(info.value)
+    assert repr(text) in str(info.value)
+    assert info.value.exit_code == 2
+    with pytest.raises(CommandError, match="names no cell"):
+        CellPattern(text="x", chunks=())
+
+
+# -- find_cells --------------------------------------------------------------------------
+
+def test_find_cells_lists_the_live_controllers_matching_a_pattern(cells: _Cells) -> None:
+    for name in ("sim1", "sim2", "lab3"):
+        cells.add(SimCell(name))
+    client = cells.client()
+    _wait_served(client, ["sim1", "sim2", "lab3"])
+
+    everything = find_cells(client)
+    assert [i.name for i in everything] == ["lab3", "sim1", "sim2"]
+    assert all(i.simulated and i.state == "idle" for i in everything)
+    assert {i.geometry_digest for i in everything} == {CellGeometry().digest()}
+    assert [i.name for i in find_cells(client, "*")] == ["lab3", "sim1", "sim2"]
+    assert [i.name for i in find_cells(client, parse_cells("sim*"))] == ["sim1", "sim2"]
+    assert [i.name for i in find_cells(client, "sim2,lab3")] == ["lab3", "sim2"]
+    assert [i.name for i in find_cells(client, "lab*,sim1", timeout_s=2.0)] == [
+        "lab3", "sim1"]
+    assert find_cells(client, "robot*") == []
+    assert find_cells(client, "sim") == []  # a name is exact: sim is not sim1
+
+
+def test_a_cell_alive_without_info_is_left_out_with_a_log_line(
+        cells: _Cells, caplog: pytest.LogCaptureFixture) -> None:
+    cells.add(SimCell("sim1"))
+    port = free_port()
+    # A controller token with nothing serving its info (a cell still starting, or hung).
+    with LinkSession(_server_config(port), cell="mute", node="controller"):
+        client = cells.client(*cells.endpoints(), loopback_endpoint(port))
+        _wait_served(client, ["sim1", "mute"])
+        found = find_cells(client, timeout_s=0.5)
+    assert [i.name for i in found] == ["sim1"]
+    assert "cell mute is alive but its info did not answer" in caplog.text
+
+
+def test_with_no_cell_find_cells_is_empty() -> None:
+    with LinkSession(SessionConfig(listen=(loopback_endpoint(free_port()),)),
+                     cell="directory", node="probe") as alone:
+        assert find_cells(alone, timeout_s=0.2) == []
+
+
+# -- CellWatcher -------------------------------------------------------------------------
+
+def test_the_watcher_sees_cells_there_at_its_start_join_and_leave(cells: _Cells) -> None:
+    cells.add(SimCell("sim1"))
+    port2 = free_port()
+    client = cells.client(*cells.endpoints(), loopback_endpoint(port2))
+    events: queue.Queue[tuple[str, str]] = queue.Queue()
+    other: queue.Queue[str] = queue.Queue()
+    with CellWatcher(client, "sim*", on_join=lambda n: events.put(("join", n)),
+                     on_leave=lambda n: events.put(("leave", n))) as watcher, \
+            CellWatcher(client, "lab*", on_join=other.put):
+        assert events.get(timeout=_WAIT_S) == ("join", "sim1")  # alive at the start
+        cells.ports["sim2"] = port2  # the client already connects to its port
+        cells.controllers["sim2"] = cells.stack.enter_context(
+            _serve(cells.stack, SimCell("sim2"), port2))
+        assert events.get(timeout=_WAIT_S) == ("join", "sim2")
+        assert watcher.alive() == {"sim1", "sim2"}
+        cells.stop("sim1")
+        assert events.get(timeout=_WAIT_S) == ("leave", "sim1")
+        assert watcher.alive() == {"sim2"}
+    assert other.empty()  # no lab cell: the other pattern saw nothing
+    assert events.empty()  # each once
+
+
+def test_overlapping_chunks_report_a_cell_once_and_close_undeclares(cells: _Cells) -> None:
+    cells.add(SimCell("sim1"))
+    client = cells.client()
+    joined: queue.Queue[str] = queue.Queue()
+    left: queue.Queue[str] = queue.Queue()
+    watcher = CellWatcher(client, "sim1,sim*,*", on_join=joined.put, on_leave=left.put)
+    with watcher:
+        assert len(watcher._subscribers) == 3
+        assert joined.get(timeout=_WAIT_S) == "sim1"
+        # A second watcher's history arrives after this one's: every chunk's sample is in.
+        _wait_served(client, ["sim1"])
+    assert watcher._subscribers == []
+    cells.stop("sim1")  # closed: no callback any more
+    assert joined.empty() and left.empty()
+
+
+# -- the info record's state -------------------------------------------------------------
+
+def test_the_info_state_is_idle_busy_preparing_and_closing(cells: _Cells) -> None:
+    gated = _GatedCell("gate")
+    controller = cells.add(gated)
+    client = cells.client()
+    _wait_served(client, ["gate"])
+    assert describe_cell(client, "gate").state == "idle"
+    gated.preparing.set()
+    assert describe_cell(client, "gate").state == "preparing"
+    assert find_cells(client, "gate")[0].state == "preparing"
+    gated.preparing.clear()
+
+    results: queue.Queue[object] = queue.Queue()
+
+    def pour() -> None:
+        try:
+            results.put(request_trial(client, "gate", TrialRequest(
+                trial_id="t1", tilt=(1.88, 0.97, 0.34, 1.77, 0.98), target_g=100.0), timeout_s=_WAIT_S))
+        except Exception as exc:
+            results.put(exc)
+
+    t = threading.Thread(target=pour, name="gated-pour")
+    t.start()
+    closer = threading.Thread(target=controller.close, name="gated-close")
+    try:
+        assert gated.started.wait(_WAIT_S), results.queue
+        assert describe_cell(client, "gate").state == "busy"
+        assert controller.state == "busy"
+        closer.start()
+        # close() stops taking work first, then waits for the running pour: meanwhile
+        # the info record says so.
+        assert gated.interrupted.wait(_WAIT_S)
+        assert describe_cell(client, "gate").state == "closing"
+        assert find_cells(client, "gate")[0].state == "closing"
+    finally:
+        gated.release.set()
+        t.join(timeout=_WAIT_S)
+        if closer.is_alive() or closer.ident is not None:
+            closer.join(timeout=_WAIT_S)
+    result = results.get(timeout=1.0)
+    assert getattr(result, "trial_id", None) == "t1", result  # the pour still answered
+    assert controller.state == "closing"
