@@ -152,6 +152,9 @@ class CellPool:
         self.leave_grace_s = leave_grace_s
         #: Every lease so far, in the order they ended.
         self.dispatch: list[DispatchRecord] = []
+        #: The cells seen and not used, with why (another library digest, or ``admit``
+        #: refused them).
+        self.refused: dict[str, str] = {}
         self._cv = threading.Condition(threading.RLock())
         self._members: dict[str, _Member] = {}
         self._first: CellInfo | None = None
@@ -358,7 +361,7 @@ class CellPool:
         _, digest = cell_digests(dict(msgspec.to_builtins(info)))
         if self._first is not None and digest != self._digest:
             member.status = "refused"
-            self._warn_once(name, "digest", f"cell pool {self.cell}: cell {name} is not "
+            self._refuse(name, "digest", f"cell pool {self.cell}: cell {name} is not "
                             f"used: its library digest {str(digest)[:8]}… (geometry "
                             f"{info.geometry_digest[:8]}…) is not the pool's "
                             f"{str(self._digest)[:8]}… (cell {self._first.name}, geometry "
@@ -376,7 +379,7 @@ class CellPool:
                 self._cv.acquire()
             if refusal:
                 member.status = "refused"
-                self._warn_once(name, "admit", f"cell pool {self.cell}: cell {name} is "
+                self._refuse(name, "admit", f"cell pool {self.cell}: cell {name} is "
                                 f"not used: {refusal}")
                 return
             if self._members.get(name) is not member:
@@ -414,6 +417,10 @@ class CellPool:
         member.checked_at = time.monotonic()
         member.state = state
         self._cv.notify_all()
+
+    def _refuse(self, name: str, what: str, message: str) -> None:
+        self.refused[name] = message
+        self._warn_once(name, what, message)
 
     def _warn_once(self, name: str, what: str, message: str) -> None:
         if (name, what) not in self._warned:
