@@ -24,6 +24,7 @@ import pytest
 from baxter_pour.campaign.pool import CellPool, DispatchRecord
 from baxter_pour.campaign.runner import LinkRunner, recorded_trial
 from baxter_pour.cell import NOISE_SEED_OPTION, CellController, SimCell, Tilt
+from baxter_pour.cli import main
 from baxter_pour.store import TrialStore
 from baxter_pour.trial import TrialOutcome
 from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
@@ -65,14 +66,16 @@ class _Cells:
             SessionConfig(listen=(loopback_endpoint(self.client_port),)),
             cell="pool-test", node="campaign"))
         self.sessions: dict[str, LinkSession] = {}
+        self.ports: dict[str, int] = {}
         self.closers: dict[str, ExitStack] = {}
         self.starts: queue.Queue[str] = queue.Queue()
 
     def add(self, name: str, **kwargs: Any) -> None:
         own = ExitStack()
         self.stack.callback(own.close)
+        self.ports[name] = free_port()
         session = own.enter_context(LinkSession(
-            SessionConfig(listen=(loopback_endpoint(free_port()),),
+            SessionConfig(listen=(loopback_endpoint(self.ports[name]),),
                           connect=(loopback_endpoint(self.client_port),)),
             cell=name, node="controller"))
         cell = own.enter_context(_GatedSim(name, self.starts, session=session, **kwargs))
@@ -282,3 +285,42 @@ def test_a_cell_of_another_geometry_is_never_leased(cells: _Cells) -> None:
             second.join(timeout=_WAIT_S)
     assert got.get(timeout=1.0) == "sim1"  # the second lease got sim1 once it was free
     assert {r.cell for r in pool.dispatch} == {"sim1"}
+
+
+@pytest.mark.parametrize(("extra", "says"), [
+    (["--cell", "sim1"], "--cells sim* and --cell sim1: give one"),
+    (["--view"], "--view shows one cell"),
+    (["--sim-config", "x.toml"], "the cells of --cells sim* have their own"),
+])
+def test_cells_refuses_what_is_for_one_cell(extra: list[str], says: str, tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["learn", "--target", "200", "--cells", "sim*", *extra,
+                 "--store", str(tmp_path / "t.db")]) == 2
+    assert says in capsys.readouterr().err
+
+
+def test_a_bad_cells_pattern_is_a_usage_error(tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["campaign", "--protocol", "fig2", "--cells", "sim1,,sim2",
+                 "--store", str(tmp_path / "t.db")]) == 2
+    assert "'sim1,,sim2'" in capsys.readouterr().err
+
+
+def test_learn_pours_on_the_cells_of_a_pattern(cells: _Cells, tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    cells.add("sim1")
+    cells.add("sim2")
+    store = tmp_path / "t.db"
+    code = main(["learn", "--target", "250", "--tol", "30", "--cells", "sim1,sim2",
+                 *(f"--connect={loopback_endpoint(p)}" for p in cells.ports.values()),
+                 "--library-pours", "7", "--max-pours", "1", "--store", str(store),
+                 "--no-record"])
+    assert code in (0, 1)  # hit or not: the pours are the point
+    err = capsys.readouterr().err
+    assert "sim1" in err
+    assert "sim2" in err  # both admitted: their identities said
+    with TrialStore(store, read_only=True) as st:
+        rows = st.trials()
+    assert len(rows) >= 7  # the library, and the learner's pour unless a library pour hit
+    assert {r["cell"] for r in rows} == {"sim1", "sim2"}  # the idle one longest pours next
+    assert all(r["status"] == "measured" for r in rows)

@@ -122,6 +122,7 @@ class _Member:
     leased: bool = False
     checking: bool = False
     checked_at: float = 0.0  # monotonic time of its last info
+    released_at: float = 0.0  # monotonic time its last lease ended
     retry_at: float = 0.0  # an unanswered info: when to ask again
 
 
@@ -253,6 +254,7 @@ class CellPool:
             with self._cv:
                 self.dispatch.append(record)
                 member.leased = False
+                member.released_at = time.monotonic()
                 if member.status == "admitted":
                     # Its pour is done: the controller takes the next one (a request that
                     # arrives while it still finishes this one waits in its queue).
@@ -298,10 +300,12 @@ class CellPool:
     def _acquire(self) -> _Member:
         with self._cv:
             while True:
-                for m in self._members.values():
-                    if m.status == "admitted" and not m.leased and m.state == "idle":
-                        m.leased = True
-                        return m
+                idle = [m for m in self._members.values()
+                        if m.status == "admitted" and not m.leased and m.state == "idle"]
+                if idle:  # the one idle longest: work spreads over the cells
+                    m = min(idle, key=lambda m: m.released_at)
+                    m.leased = True
+                    return m
                 self._step(None)
 
     def _step(self, done: Callable[[], bool] | None) -> None:

@@ -16,9 +16,12 @@ from baxter_pour import options
 from baxter_pour.campaign import (
     LibraryConfig,
     LinkRunner,
+    check_cell_matches_library,
     embedded_sim_cell,
     wait_for_cell,
 )
+from baxter_pour.campaign.pool import CellPool
+from baxter_pour.cell.directory import parse_cells
 from baxter_pour.cell.recordings import recording_config, recordings_beside
 from baxter_pour.cell.simulated import load_sim_recording
 from baxter_pour.errors import CommandError, ExitCode
@@ -32,7 +35,7 @@ log = logging.getLogger(__name__)
 
 __all__ = ["DEFAULT_SIM_CELL", "DEFAULT_STORE", "EXIT_CODES", "add_library_args",
            "add_real_argument", "add_runner_args", "add_timeouts", "admit",
-           "client_session", "embedded_recording", "library_config", "link_runner",
+           "cell_pool", "client_session", "embedded_recording", "library_config", "link_runner",
            "live_view", "runner"]
 
 #: The exit codes of a command that pours, for its ``--help`` epilog.
@@ -72,13 +75,54 @@ def link_runner(args: argparse.Namespace, cell: str, node: str) -> Iterator[Link
         yield runner
 
 
+#: The cell name of a pool's client session (its token ``pour/pool/alive/<node>``; no
+#: controller: never a cell of a pattern).
+POOL_SESSION_CELL = "pool"
+
+
+@contextlib.contextmanager
+def cell_pool(args: argparse.Namespace, node: str,
+              store: TrialStore | None = None) -> Iterator[CellPool]:
+    """The live, idle cells matching ``--cells`` over Zenoh (through ``--router`` or
+    ``--connect``), each admitted as :func:`link_runner` admits its cell (its identity on
+    stderr, a real robot only with ``--real``) and, with ``store``, checked against its
+    library there (:func:`~baxter_pour.campaign.check_cell_matches_library`); a cell
+    refused is warned of and not used. Waits for the first cell, saying why, as long as
+    it takes (no ``--connect-timeout``: a campaign waits for its cells)."""
+    pattern = parse_cells(args.cells)
+    if args.cell:
+        raise CommandError(f"--cells {args.cells} and --cell {args.cell}: give one (--cells "
+                           "pours on every matching cell, --cell on one)")
+    if getattr(args, "sim_config", None) is not None:
+        raise CommandError(f"--sim-config {args.sim_config} configures the embedded sim "
+                           f"cell; the cells of --cells {args.cells} have their own")
+    if getattr(args, "view", None) is not None:
+        raise CommandError(f"--view shows one cell; with --cells {args.cells}, pour with "
+                           "--cell NAME --view to watch one cell")
+
+    def admitted(info: CellInfo) -> None:
+        admit(info, args)
+        if store is not None:
+            check_cell_matches_library(info, store)
+
+    with client_session(args, POOL_SESSION_CELL, node) as session, \
+            CellPool(session, pattern, admit=admitted,
+                     trial_timeout_s=args.trial_timeout) as pool:
+        yield pool
+
+
 @contextlib.contextmanager
 def runner(args: argparse.Namespace, node: str,
-           store: TrialStore | None = None) -> Iterator[LinkRunner]:
-    """The cell named by ``--cell`` over Zenoh, or an embedded simulated cell (configured
-    by ``--sim-config``, which a running cell refuses: it has its own); with ``--view``,
-    its live view (:func:`live_view`; ``store``: its library pours are shown from the
-    start) while the command runs."""
+           store: TrialStore | None = None) -> Iterator[LinkRunner | CellPool]:
+    """The cells matching ``--cells`` (:func:`cell_pool`), the cell named by ``--cell``
+    over Zenoh, or an embedded simulated cell (configured by ``--sim-config``, which a
+    running cell refuses: it has its own); with ``--view``, its live view
+    (:func:`live_view`; ``store``: its library pours are shown from the start) while the
+    command runs."""
+    if getattr(args, "cells", None):
+        with cell_pool(args, node, store) as pool:
+            yield pool
+        return
     view = view_config_from_args(args)
     if args.cell:
         if getattr(args, "sim_config", None) is not None:
@@ -169,6 +213,10 @@ def add_runner_args(p: argparse.ArgumentParser) -> None:
         p, required=False,
         help="a running cell (baxter-pour cell ...) to pour with over Zenoh; default: a "
              "simulated cell embedded in this process")
+    p.add_argument("--cells", metavar="PATTERN", default=None,
+                   help="pour on every live, idle cell matching PATTERN (sim1,sim2 or "
+                        "'sim*') through --router/--connect; several cells pour independent "
+                        "work at once (instead of --cell)")
     options.add_client_session_arguments(p)
     add_timeouts(p)
     add_real_argument(p)
