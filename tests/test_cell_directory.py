@@ -7,7 +7,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import queue
+import socket
 import threading
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
@@ -15,13 +17,15 @@ from typing import Any, Self
 
 import pytest
 
+from baxter_pour import __version__
 from baxter_pour.cell import Cell, CellController, SimCell, Tilt
 from baxter_pour.cell.client import describe_cell, request_trial
 from baxter_pour.cell.directory import CellPattern, CellWatcher, find_cells, parse_cells
+from baxter_pour.cli import main
 from baxter_pour.errors import CommandError
 from baxter_pour.trial import TrialOutcome, TrialStatus
 from drivers.link import KeyNameError, keys
-from drivers.link.messages import TrialRequest
+from drivers.link.messages import CellInfo, TrialRequest, decode_json, encode_json
 from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 from trajectories.cell import CellGeometry
 
@@ -69,7 +73,7 @@ def _server_config(port: int) -> SessionConfig:
 
 
 @contextmanager
-def _serve(stack: ExitStack, cell: Cell, port: int) -> Iterator[CellController]:
+def _serve(cell: Cell, port: int) -> Iterator[CellController]:
     with LinkSession(_server_config(port), cell=cell.name, node="controller") as server, \
             cell, CellController(cell, server) as controller:
         yield controller
@@ -88,7 +92,7 @@ class _Cells:
         port = free_port()
         own = ExitStack()
         self.stack.callback(own.close)
-        controller = own.enter_context(_serve(self.stack, cell, port))
+        controller = own.enter_context(_serve(cell, port))
         self.ports[cell.name] = port
         self.controllers[cell.name] = controller
         self.closers[cell.name] = own
@@ -141,14 +145,21 @@ def test_parse_cells_reads_lists_and_globs_and_matches_as_zenoh_does() -> None:
     assert listed.chunks == ("sim1", "sim2")
     assert listed.alive_keys() == ("pour/sim1/alive/controller",
                                    "pour/sim2/alive/controller")
-    assert listed.matches("sim2") and not listed.matches("sim3")
+    assert listed.matches("sim2")
+    assert not listed.matches("sim3")
     glob = parse_cells("sim*")
-    assert glob.matches("sim") and glob.matches("sim12") and not glob.matches("lab1")
+    assert glob.matches("sim")
+    assert glob.matches("sim12")
+    assert not glob.matches("lab1")
     assert glob.alive_keys() == ("pour/sim$*/alive/controller",)
     both = parse_cells("*-a,lab9")
-    assert both.matches("x-a") and both.matches("lab9") and not both.matches("x-b")
+    assert both.matches("x-a")
+    assert both.matches("lab9")
+    assert not both.matches("x-b")
     anything = parse_cells("*")
-    assert anything.is_any and anything.matches("lab9") and anything.matches("s")
+    assert anything.is_any
+    assert anything.matches("lab9")
+    assert anything.matches("s")
     assert not anything.matches("not/a/name")
     assert str(glob) == "sim*"
     assert parse_cells("sim*") == glob
@@ -222,7 +233,7 @@ def test_the_watcher_sees_cells_there_at_its_start_join_and_leave(cells: _Cells)
         assert events.get(timeout=_WAIT_S) == ("join", "sim1")  # alive at the start
         cells.ports["sim2"] = port2  # the client already connects to its port
         cells.controllers["sim2"] = cells.stack.enter_context(
-            _serve(cells.stack, SimCell("sim2"), port2))
+            _serve(SimCell("sim2"), port2))
         assert events.get(timeout=_WAIT_S) == ("join", "sim2")
         assert watcher.alive() == {"sim1", "sim2"}
         cells.stop("sim1")
@@ -245,7 +256,8 @@ def test_overlapping_chunks_report_a_cell_once_and_close_undeclares(cells: _Cell
         _wait_served(client, ["sim1"])
     assert watcher._subscribers == []
     cells.stop("sim1")  # closed: no callback any more
-    assert joined.empty() and left.empty()
+    assert joined.empty()
+    assert left.empty()
 
 
 # -- the info record's state -------------------------------------------------------------
@@ -265,8 +277,9 @@ def test_the_info_state_is_idle_busy_preparing_and_closing(cells: _Cells) -> Non
 
     def pour() -> None:
         try:
-            results.put(request_trial(client, "gate", TrialRequest(
-                trial_id="t1", tilt=(1.88, 0.97, 0.34, 1.77, 0.98), target_g=100.0), timeout_s=_WAIT_S))
+            req = TrialRequest(trial_id="t1", tilt=(1.88, 0.97, 0.34, 1.77, 0.98),
+                               target_g=100.0)
+            results.put(request_trial(client, "gate", req, timeout_s=_WAIT_S))
         except Exception as exc:
             results.put(exc)
 
@@ -291,3 +304,73 @@ def test_the_info_state_is_idle_busy_preparing_and_closing(cells: _Cells) -> Non
     result = results.get(timeout=1.0)
     assert getattr(result, "trial_id", None) == "t1", result  # the pour still answered
     assert controller.state == "closing"
+
+
+# -- baxter-pour cells -------------------------------------------------------------------
+
+def _connect(cells: _Cells) -> list[str]:
+    return [arg for ep in cells.endpoints() for arg in ("--connect", ep)]
+
+
+def test_the_cells_command_lists_them_as_a_table_and_as_json(
+        cells: _Cells, capsys: pytest.CaptureFixture[str]) -> None:
+    for name in ("sim2", "sim1", "lab3"):
+        cells.add(SimCell(name))
+    gate = _GatedCell("gate")
+    cells.add(gate)
+    gate.preparing.set()
+    _wait_served(cells.client(), ["sim1", "sim2", "lab3", "gate"])
+
+    assert main(["cells", *_connect(cells), "--timeout", "5"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[0].split() == ["name", "kind", "geometry", "version", "state", "host", "pid"]
+    assert set(lines[1]) == {"-", " "}
+    rows = [line.split() for line in lines[2:]]
+    assert [r[0] for r in rows] == ["gate", "lab3", "sim1", "sim2"]
+    digest = CellGeometry().digest()[:8]
+    assert rows[2] == ["sim1", "simulated", digest, __version__, "idle",
+                       socket.gethostname(), str(os.getpid())]
+    assert rows[0][4] == "preparing"
+
+    assert main(["cells", *_connect(cells), "--cells", "sim*", "--json"]) == 0
+    listed = json.loads(capsys.readouterr().out)
+    assert [c["name"] for c in listed] == ["sim1", "sim2"]
+    assert [decode_json(encode_json(CellInfo(**c)), CellInfo).name for c in listed] == [
+        "sim1", "sim2"]
+    assert {c["state"] for c in listed} == {"idle"}
+    assert listed[0]["geometry_digest"] == CellGeometry().digest()
+    assert listed[0]["simulated"] is True
+
+
+def test_the_cells_command_with_no_match_exits_3_naming_pattern_and_endpoints(
+        cells: _Cells, capsys: pytest.CaptureFixture[str]) -> None:
+    cells.add(SimCell("sim1"))
+    _wait_served(cells.client(), ["sim1"])
+    assert main(["cells", *_connect(cells), "--cells", "robot*", "--timeout", "0.5"]) == 3
+    err = capsys.readouterr().err
+    assert f"no cell matching 'robot*' at {cells.endpoints()[0]} within 0.5 s" in err
+    dead = loopback_endpoint(free_port())
+    assert main(["cells", "--connect", dead, "--timeout", "0.3", "--json"]) == 3
+    captured = capsys.readouterr()
+    assert f"no cell at {dead} within 0.3 s" in captured.err
+    assert captured.out == ""
+
+
+@pytest.mark.parametrize(("pattern", "says"), [
+    ("sim1,,sim2", "has an empty part"), ("si/m", "'si/m'"), ("sim**", "'**'"),
+])
+def test_the_cells_command_refuses_a_bad_pattern_with_exit_2(
+        pattern: str, says: str, capsys: pytest.CaptureFixture[str]) -> None:
+    dead = loopback_endpoint(free_port())
+    assert main(["cells", "--connect", dead, "--cells", pattern]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"baxter-pour cells: error: cell pattern {pattern!r}")
+    assert says in err
+
+
+def test_the_cells_command_refuses_a_timeout_that_is_not_positive(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as info:
+        main(["cells", "--timeout", "0"])
+    assert info.value.code == 2
+    assert "not a positive, finite number of seconds" in capsys.readouterr().err
