@@ -39,6 +39,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "baxter_pour.commands.learn",
     "baxter_pour.commands.trial",
     "baxter_pour.commands.cell",
+    "baxter_pour.commands.router",
     "baxter_pour.commands.home",
     "baxter_pour.commands.trials",
     "baxter_pour.commands.doctor",

@@ -11,8 +11,11 @@ takes it (``baxter-pour trial``, ``plan``, ``sim render``, ``learn``, ``campaign
   ``--zenoh-config FILE``, :func:`add_zenoh_config_argument`) with
   :func:`client_session_config` (a client: a free loopback port of its own, connecting to
   a local cell on :data:`DEFAULT_CELL_PORT` unless told otherwise) and
-  :func:`server_session_config` (a node others connect to, listening on its port). Every
-  command that opens a session has them. A ``--zenoh-config`` file is the session's base
+  :func:`server_session_config` (a node others connect to, listening on its port), and
+  ``--router ENDPOINT`` (repeatable): client mode, connecting to those Zenoh routers
+  only and listening on nothing (docs/topologies.md). Every command that opens a
+  session has them; ``baxter-pour router`` has its own (:func:`router_session_config`).
+  A ``--zenoh-config`` file is the session's base
   (TLS, usrpwd credentials, access control); its endpoints stand in for the defaults; the
   session stays on loopback unless the file gives this node usrpwd credentials (then it
   is the lab network's profile, see :func:`~drivers.link.session.lab_profile`);
@@ -27,9 +30,12 @@ takes it (``baxter-pour trial``, ``plan``, ``sim render``, ``learn``, ``campaign
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import errno
 import logging
 import math
 import re
+import socket
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -38,8 +44,10 @@ from baxter_pour.errors import CommandError
 from drivers.link.errors import SessionError
 from drivers.link.session import (
     SessionConfig,
+    file_authenticates,
     file_endpoints,
     file_has_credentials,
+    file_mode,
     free_port,
     load_zenoh_config,
     loopback_endpoint,
@@ -54,6 +62,7 @@ log = logging.getLogger(__name__)
 
 __all__ = [
     "DEFAULT_CELL_PORT",
+    "DEFAULT_ROUTER_PORT",
     "DEFAULT_SCALE_PORT",
     "DEFAULT_TURNTABLE_PORT",
     "ENDPOINT_EXAMPLE",
@@ -68,10 +77,13 @@ __all__ = [
     "add_sim_config_argument",
     "add_tilt_arguments",
     "add_zenoh_config_argument",
+    "check_listen_free",
     "client_session_config",
     "endpoint",
     "format_default",
     "geometry_from_args",
+    "route",
+    "router_session_config",
     "server_session_config",
     "sim_config_from_args",
     "tilt_from_args",
@@ -86,6 +98,9 @@ DEFAULT_CELL_PORT = 7460
 DEFAULT_SCALE_PORT = 7448
 #: The loopback port ``baxter-pour turntable`` listens on by default.
 DEFAULT_TURNTABLE_PORT = 7449
+#: The loopback port ``baxter-pour router`` listens on by default (Zenoh's own default
+#: router port, as ``zenohd`` listens on).
+DEFAULT_ROUTER_PORT = 7447
 
 #: The five tilt parameters' options: (option, args attribute, what it is, unit), in
 #: :data:`TILT_PARAM_NAMES` order.
@@ -210,16 +225,27 @@ def endpoint(text: str) -> str:
 endpoint.__name__ = "endpoint"
 
 
+#: What a router's endpoint looks like, for help and error messages.
+ROUTER_EXAMPLE = f"tcp/127.0.0.1:{DEFAULT_ROUTER_PORT}"
+#: Help of ``--router``.
+ROUTER_HELP = (f"Zenoh router to connect to, e.g. {ROUTER_EXAMPLE} (repeatable): client "
+               "mode, everything through the router(s), listening on nothing; instead of "
+               "--listen/--connect (see docs/topologies.md)")
+
+
 def add_session_arguments(parser: argparse.ArgumentParser, *, listen_help: str,
                           connect_help: str | None = None) -> None:
-    """``--listen ENDPOINT`` and ``--connect ENDPOINT`` (both repeatable, checked with
-    :func:`endpoint`) and ``--zenoh-config FILE`` (:func:`add_zenoh_config_argument`)."""
+    """``--listen ENDPOINT``, ``--connect ENDPOINT`` and ``--router ENDPOINT`` (each
+    repeatable, checked with :func:`endpoint`) and ``--zenoh-config FILE``
+    (:func:`add_zenoh_config_argument`)."""
     parser.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
                         type=endpoint, help=listen_help)
     parser.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
                         type=endpoint,
                         help=connect_help or "Zenoh endpoint of a peer to connect to, e.g. "
                         f"{ENDPOINT_EXAMPLE} (repeatable)")
+    parser.add_argument("--router", action="append", default=None, metavar="ENDPOINT",
+                        type=endpoint, help=ROUTER_HELP)
     add_zenoh_config_argument(parser)
 
 
@@ -254,13 +280,14 @@ def add_client_session_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _session_config(listen: tuple[str, ...], connect: tuple[str, ...],
                     zenoh_config: Path | None = None, *, loopback_only: bool = True,
-                    labels: tuple[str, str] = ("--listen", "--connect")) -> SessionConfig:
+                    labels: tuple[str, str] = ("--listen", "--connect"),
+                    mode: str = "peer") -> SessionConfig:
     """A :class:`SessionConfig` (loopback-only unless told otherwise), or a
     :class:`CommandError` naming the option and endpoint that leaves the host, or what is
     wrong with the ``--zenoh-config`` file."""
     try:
         return SessionConfig(listen=listen, connect=connect, zenoh_config=zenoh_config,
-                             loopback_only=loopback_only)
+                             loopback_only=loopback_only, mode=mode)
     except SessionError as exc:
         for flag, eps in zip(labels, (listen, connect), strict=True):
             for ep in eps:
@@ -276,12 +303,31 @@ def _session_config(listen: tuple[str, ...], connect: tuple[str, ...],
         raise CommandError(f"no usable Zenoh session: {exc}") from exc
 
 
+def _routers(args: argparse.Namespace) -> tuple[str, ...]:
+    """``--router`` endpoints given (none: not a router's client by the command line),
+    refused beside ``--listen``/``--connect`` (:class:`CommandError`)."""
+    routers = tuple(getattr(args, "router", None) or ())
+    if routers:
+        if getattr(args, "listen", None):
+            raise CommandError(f"--listen {args.listen[0]} with --router: a router's client "
+                               "listens on nothing (drop --listen)")
+        if getattr(args, "connect", None):
+            raise CommandError(f"--connect {args.connect[0]} with --router: a router's "
+                               "client connects to its routers only (give each as --router)")
+    return routers
+
+
 def _with_file(args: argparse.Namespace, listen: tuple[str, ...], connect: tuple[str, ...]
                ) -> SessionConfig:
     """The session of ``--listen``/``--connect`` (else the file's endpoints, else the
-    given defaults) on top of ``--zenoh-config`` if given."""
+    given defaults) on top of ``--zenoh-config`` if given; with ``--router``, or a file
+    whose mode is ``client``, a client of the router(s) listening on nothing."""
     path: Path | None = getattr(args, "zenoh_config", None)
+    routers = _routers(args)
     if path is None:
+        if routers:
+            return _session_config((), routers, labels=("--listen", "--router"),
+                                   mode="client")
         return _session_config(tuple(args.listen or listen), tuple(args.connect or connect))
     try:
         cfg = load_zenoh_config(path)
@@ -289,14 +335,107 @@ def _with_file(args: argparse.Namespace, listen: tuple[str, ...], connect: tuple
         raise CommandError(f"--zenoh-config: {exc}") from None
     file_listen, file_connect = file_endpoints(cfg)
     lab = file_has_credentials(cfg)
+    mode = file_mode(cfg)
+    if routers and mode not in (None, "client"):
+        raise CommandError(f"--router {routers[0]} makes this node a client of a router but "
+                           f"--zenoh-config {path} sets mode {mode!r}: set mode \"client\" "
+                           "in the file (or remove it), or drop --router")
     log.info("session on top of %s (%s)", path,
              "usrpwd credentials: the lab profile" if lab else "loopback only")
+    if routers or mode == "client":
+        if args.listen:
+            raise CommandError(f"--listen {args.listen[0]}: --zenoh-config {path} makes "
+                               "this node a client of a router (mode \"client\"), which "
+                               "listens on nothing (drop --listen)")
+        flag = "--router" if routers else ("--connect" if args.connect else
+                                           f"--zenoh-config {path}: connect endpoint")
+        return _session_config((), tuple(routers or args.connect or file_connect
+                                         or (loopback_endpoint(DEFAULT_ROUTER_PORT),)),
+                               path, loopback_only=not lab, labels=("--listen", flag),
+                               mode="client")
     labels = tuple(flag if given else f"--zenoh-config {path}: {name} endpoint"
                    for flag, name, given in (("--listen", "listen", args.listen),
                                              ("--connect", "connect", args.connect)))
     return _session_config(tuple(args.listen or file_listen or listen),
                            tuple(args.connect or file_connect or connect), path,
-                           loopback_only=not lab, labels=(labels[0], labels[1]))
+                           loopback_only=not lab, labels=(labels[0], labels[1]),
+                           mode=mode or "peer")
+
+
+def route(config: SessionConfig, args: argparse.Namespace) -> SessionConfig:
+    """``config`` (a node's own, e.g. a robot TOML's) made a client of ``--router``'s
+    routers when given (listening on nothing), else ``config`` as it is. Access control
+    belongs at the router then (a client's own ACL would deny the router's link, whose
+    user it never learns): a ``config`` with its own is refused."""
+    routers = _routers(args)
+    if not routers:
+        return config
+    if config.access_control is not None:
+        raise CommandError(f"--router {routers[0]}: this node's config has its own access "
+                           "control; behind a router the router enforces it (move the "
+                           "rules to the router's --zenoh-config, see docs/topologies.md)")
+    try:
+        return dataclasses.replace(config, mode="client", listen=(), connect=routers,
+                                   dictionary_file=None)
+    except SessionError as exc:
+        raise CommandError(f"--router: {exc}") from exc
+
+
+def router_session_config(args: argparse.Namespace) -> SessionConfig:
+    """``baxter-pour router``'s session: mode ``router``, ``--listen`` (else the file's,
+    else loopback :data:`DEFAULT_ROUTER_PORT`), ``--connect`` other routers (else the
+    file's, else none), on top of ``--zenoh-config``. Loopback only unless the file
+    authenticates (a usrpwd ``dictionary_file``) or gives this router credentials."""
+    default_listen = (loopback_endpoint(DEFAULT_ROUTER_PORT),)
+    path: Path | None = getattr(args, "zenoh_config", None)
+    if path is None:
+        return _session_config(tuple(args.listen or default_listen),
+                               tuple(args.connect or ()), mode="router")
+    try:
+        cfg = load_zenoh_config(path)
+    except SessionError as exc:
+        raise CommandError(f"--zenoh-config: {exc}") from None
+    file_listen, file_connect = file_endpoints(cfg)
+    lab = file_has_credentials(cfg) or file_authenticates(cfg)
+    labels = tuple(flag if given else f"--zenoh-config {path}: {name} endpoint"
+                   for flag, name, given in (("--listen", "listen", args.listen),
+                                             ("--connect", "connect", args.connect)))
+    return _session_config(tuple(args.listen or file_listen or default_listen),
+                           tuple(args.connect or file_connect or ()), path,
+                           loopback_only=not lab, labels=(labels[0], labels[1]),
+                           mode="router")
+
+
+def _tcp_host_port(endpoint: str) -> tuple[str, int] | None:
+    """``(host, port)`` of a ``tcp/host:port[#...]`` endpoint, None for other protocols."""
+    proto, _, rest = endpoint.split("#", 1)[0].partition("/")
+    host, _, port = rest.rpartition(":")
+    if proto != "tcp" or not port.isdigit():
+        return None
+    return host.strip("[]"), int(port)
+
+
+def check_listen_free(config: SessionConfig, *, what: str = "another cell?") -> None:
+    """Refuse (:class:`CommandError`, exit 2) a TCP listen endpoint whose port another
+    process already listens on, in one line, before Zenoh tries (its error is a Rust
+    trace). Probed with SO_REUSEADDR, as Zenoh binds: only a live listener clashes.
+    ``what``: the likely other listener, for the message."""
+    for ep in config.listen:
+        hp = _tcp_host_port(ep)
+        if hp is None or hp[1] == 0:
+            continue
+        host, port = hp
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        with socket.socket(family, socket.SOCK_STREAM) as probe:
+            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                probe.bind((host, port))
+            except OSError as exc:
+                if exc.errno != errno.EADDRINUSE:
+                    raise CommandError(f"cannot listen on {ep}: {exc.strerror}") from None
+                log.info("port %d on %s is in use; not listening", port, host)
+                raise CommandError(f"port {port} on {host} is in use ({what}): pass "
+                                   f"--listen tcp/{host}:PORT") from None
 
 
 def client_session_config(args: argparse.Namespace) -> SessionConfig:

@@ -5,10 +5,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import errno
 import logging
 import signal
-import socket
 import sys
 import threading
 from pathlib import Path
@@ -34,35 +32,8 @@ log = logging.getLogger(__name__)
 __all__ = ["check_listen_free", "register"]
 
 
-def _tcp_host_port(endpoint: str) -> tuple[str, int] | None:
-    """``(host, port)`` of a ``tcp/host:port[#...]`` endpoint, None for other protocols."""
-    proto, _, rest = endpoint.split("#", 1)[0].partition("/")
-    host, _, port = rest.rpartition(":")
-    if proto != "tcp" or not port.isdigit():
-        return None
-    return host.strip("[]"), int(port)
-
-
-def check_listen_free(config: SessionConfig) -> None:
-    """Refuse (:class:`CommandError`, exit 2) a TCP listen endpoint whose port another
-    process already listens on, in one line, before Zenoh tries (its error is a Rust
-    trace). Probed with SO_REUSEADDR, as Zenoh binds: only a live listener clashes."""
-    for endpoint in config.listen:
-        hp = _tcp_host_port(endpoint)
-        if hp is None or hp[1] == 0:
-            continue
-        host, port = hp
-        family = socket.AF_INET6 if ":" in host else socket.AF_INET
-        with socket.socket(family, socket.SOCK_STREAM) as probe:
-            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            try:
-                probe.bind((host, port))
-            except OSError as exc:
-                if exc.errno != errno.EADDRINUSE:
-                    raise CommandError(f"cannot listen on {endpoint}: {exc.strerror}") from None
-                log.info("cell: port %d on %s is in use; not serving", port, host)
-                raise CommandError(f"port {port} on {host} is in use (another cell?): pass "
-                                   f"--listen tcp/{host}:PORT") from None
+#: Moved to :mod:`baxter_pour.options` (the router's command refuses a port in use too).
+check_listen_free = options.check_listen_free
 
 
 def _open_session(config: SessionConfig, cell: str) -> LinkSession:
@@ -95,10 +66,10 @@ def run_cell(args: argparse.Namespace) -> int:
             if args.cell is not None and args.cell != rc.name:
                 raise CommandError(f"--cell {args.cell!r} is not the name in {args.config} "
                                    f"({rc.name!r})")
-            scfg = dataclasses.replace(rc.session_config(),
-                                       listen=tuple(args.listen or rc.listen),
-                                       connect=tuple(args.connect or rc.connect),
-                                       zenoh_config=args.zenoh_config or rc.zenoh_config)
+            scfg = options.route(dataclasses.replace(
+                rc.session_config(), listen=tuple(args.listen or rc.listen),
+                connect=tuple(args.connect or rc.connect),
+                zenoh_config=args.zenoh_config or rc.zenoh_config), args)
             session = stack.enter_context(_open_session(scfg, rc.name))
             # The operator confirms each step between pours with Enter here (when this runs
             # in a terminal) or with `baxter-pour confirm` over Zenoh.
@@ -125,8 +96,10 @@ def run_cell(args: argparse.Namespace) -> int:
             cell, session, store, max_request_bytes=args.max_request_bytes,
             max_waiting=args.max_waiting, recording=recording))
         kind = "simulated" if cell.simulated else "robot"
-        print(f"cell {cell.name} ({kind}) serving pour/{cell.name}/trial on "
-              f"{', '.join(session.config.listen)}", flush=True)
+        where = (", ".join(session.config.listen) if session.config.mode != "client"
+                 else "router " + ", ".join(session.config.connect))
+        print(f"cell {cell.name} ({kind}) serving pour/{cell.name}/trial on {where}",
+              flush=True)
         print(f"cell {cell.name}: " + (f"recording each trial into "
                                        f"{controller.recordings_dir}/<trial_id>.mcap"
                                        if controller.recordings_dir is not None

@@ -878,10 +878,10 @@ def run_doctor(args: argparse.Namespace) -> int:
     except (TypeError, DriverError) as exc:
         raise CellError(f"{args.robot}: [baxter] section: {exc}") from exc
     # Its own loopback port: the cell's listen endpoint is the running cell's.
-    scfg = dataclasses.replace(
+    scfg = options.route(dataclasses.replace(
         rc.session_config(), listen=tuple(args.listen or [loopback_endpoint(free_port())]),
         connect=tuple(args.connect or rc.connect),
-        zenoh_config=args.zenoh_config or rc.zenoh_config)
+        zenoh_config=args.zenoh_config or rc.zenoh_config), args)
     with LinkSession(scfg, cell=rc.name, node=f"doctor-{os.getpid()}") as session:
         doctor = Doctor(args, session, rc, baxter, _ask)
         results = doctor.run()

@@ -21,10 +21,17 @@ it off, that names another mode, other credentials, or its own access control be
 ``SessionConfig.access_control``. Endpoints are the exception: ``listen``/``connect``,
 where given, replace the file's (the command line's and the TOML's endpoints win), and
 the loopback-only check then runs on the effective config.
+
+Modes (``SessionConfig.mode``): ``peer`` (the default: one host, nodes connect to a cell
+that listens), ``client`` (connect to one or more Zenoh routers, listen on nothing:
+everything goes through the router) and ``router``. A router is no node of any cell: it
+is opened with :func:`open_router` (no liveliness token), tracked like a
+:class:`LinkSession`. See docs/topologies.md.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import queue
@@ -55,13 +62,16 @@ __all__ = [
     "Qos",
     "SessionConfig",
     "effective_settings",
+    "file_authenticates",
     "file_conflicts",
     "file_endpoints",
     "file_has_credentials",
+    "file_mode",
     "free_port",
     "lab_profile",
     "load_zenoh_config",
     "loopback_endpoint",
+    "open_router",
     "wait_matching",
 ]
 
@@ -128,6 +138,20 @@ def file_has_credentials(cfg: zenoh.Config) -> bool:
     """Whether a loaded Zenoh config gives this node a usrpwd identity (user + password)."""
     auth = _json(cfg, USRPWD) or {}
     return bool(auth.get("user")) and bool(auth.get("password"))
+
+
+def file_mode(cfg: zenoh.Config) -> str | None:
+    """The mode a loaded Zenoh config sets (``peer``, ``client``, ``router``), None where
+    it leaves it unset."""
+    mode = _json(cfg, "mode")
+    return None if mode is None else str(mode)
+
+
+def file_authenticates(cfg: zenoh.Config) -> bool:
+    """Whether a loaded Zenoh config makes this node authenticate whoever connects to it
+    (a usrpwd ``dictionary_file``): a router's share of the lab profile."""
+    auth = _json(cfg, USRPWD) or {}
+    return bool(auth.get("dictionary_file"))
 
 
 def _host(endpoint: str) -> str:
@@ -342,9 +366,11 @@ class SessionConfig:
             "scouting/multicast/enabled": self.multicast_scouting,
             "transport/link/tx/queue/size/real_time": self.realtime_queue_batches,
         }
-        # Endpoints given replace the file's; where none are given, the file's stand.
+        # Endpoints given replace the file's; where none are given, the file's stand
+        # (but a client listens on nothing, whatever its file says).
         for path, eps in (("listen/endpoints", self.listen), ("connect/endpoints", self.connect)):
-            if eps or self.zenoh_config is None:
+            if (eps or self.zenoh_config is None
+                    or (path == "listen/endpoints" and self.mode == "client")):
                 entries[path] = list(eps)
         # Field by field: a file's other usrpwd fields stay (e.g. its dictionary_file).
         if self.credentials is not None:
@@ -452,6 +478,41 @@ def loopback_endpoint(port: int) -> str:
     return f"tcp/127.0.0.1:{port}"
 
 
+@contextlib.contextmanager
+def open_router(config: SessionConfig, *, name: str = "router") -> Iterator[zenoh.Session]:
+    """A Zenoh router in this process: ``with open_router(cfg) as session: ...``.
+
+    ``config.mode`` must be ``"router"``. Unlike :class:`LinkSession` it declares no
+    liveliness token (a router belongs to no cell: its token would read as a node of a
+    cell named after it), but it is tracked in :mod:`drivers.resources` and its
+    settings audited the same way (kind ``zenoh-session``, description ``router/<name>``).
+    A listen endpoint already in use, or a refused config, is a :class:`SessionError`.
+    """
+    if config.mode != "router":
+        raise SessionError(f"open_router needs mode 'router', not {config.mode!r}")
+    zcfg = config.to_zenoh()
+    try:
+        session = zenoh.open(zcfg)
+    except zenoh.ZError as exc:
+        reason = _RUST_LOCATION.sub("", str(exc)).strip()
+        logger.error("cannot open Zenoh router %s: %s", name, reason)
+        raise SessionError(f"cannot open the Zenoh router {name!r} on "
+                           f"{', '.join(config.listen) or 'its file endpoints'}: "
+                           f"{reason}") from None
+    description = f"router/{name}"
+    settings = effective_settings(zcfg)
+    token = object()  # what the registry tracks: one per open router
+    resources.track(token, "zenoh-session", description)
+    resources.record_opened("zenoh-session", description, settings)
+    logger.info("zenoh router %s open (zid %s): %s", name, session.info.zid(), settings)
+    try:
+        yield session
+    finally:
+        session.close()
+        resources.untrack(token)
+        logger.info("zenoh router %s closed", name)
+
+
 class LinkSession:
     """A node's Zenoh session: ``with LinkSession(config, cell=..., node=...) as s: ...``.
 
@@ -475,8 +536,15 @@ class LinkSession:
         try:
             self._session = zenoh.open(zcfg)
         except zenoh.ZError as exc:
-            logger.error("cannot open the Zenoh session of %s/%s: %s", self.cell, self.node, exc)
-            raise SessionError(f"cannot open the Zenoh session of {self.node!r}: {exc}") from None
+            reason = _RUST_LOCATION.sub("", str(exc)).strip()
+            logger.error("cannot open the Zenoh session of %s/%s: %s", self.cell, self.node,
+                         reason)
+            if self.config.mode == "client":  # it connects to its routers or fails
+                reason = (f"no Zenoh router accepted it at {', '.join(self.config.connect)} "
+                          f"(is `baxter-pour router` running there, with these "
+                          f"credentials?): {reason}")
+            raise SessionError(f"cannot open the Zenoh session of {self.node!r}: "
+                               f"{reason}") from None
         description = f"{self.cell}/{self.node}"
         settings = effective_settings(zcfg)
         resources.track(self, "zenoh-session", description)
