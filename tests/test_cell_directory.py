@@ -26,7 +26,13 @@ from baxter_pour.errors import CommandError
 from baxter_pour.trial import TrialOutcome, TrialStatus
 from drivers.link import KeyNameError, keys
 from drivers.link.messages import CellInfo, TrialRequest, decode_json, encode_json
-from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
+from drivers.link.session import (
+    LinkSession,
+    SessionConfig,
+    free_port,
+    loopback_endpoint,
+    open_router,
+)
 from trajectories.cell import CellGeometry
 
 _WAIT_S = 30.0
@@ -374,3 +380,33 @@ def test_the_cells_command_refuses_a_timeout_that_is_not_positive(
         main(["cells", "--timeout", "0"])
     assert info.value.code == 2
     assert "not a positive, finite number of seconds" in capsys.readouterr().err
+
+
+def test_cells_are_found_and_followed_through_a_router(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    router_ep = loopback_endpoint(free_port())
+    via_router = SessionConfig(mode="client", listen=(), connect=(router_ep,))
+    with ExitStack() as stack:
+        stack.enter_context(open_router(SessionConfig(mode="router", listen=(router_ep,))))
+        client = stack.enter_context(LinkSession(via_router, cell="directory", node="probe"))
+        joined: queue.Queue[str] = queue.Queue()
+        left: queue.Queue[str] = queue.Queue()
+        stack.enter_context(CellWatcher(client, "sim*", on_join=joined.put,
+                                        on_leave=left.put))
+        own: dict[str, ExitStack] = {}
+        for name in ("sim1", "sim2"):
+            own[name] = stack.enter_context(ExitStack())
+            cell = own[name].enter_context(SimCell(name))
+            server = own[name].enter_context(
+                LinkSession(via_router, cell=name, node="controller"))
+            own[name].enter_context(CellController(cell, server))
+        assert {joined.get(timeout=_WAIT_S), joined.get(timeout=_WAIT_S)} == {"sim1", "sim2"}
+
+        assert main(["cells", "--router", router_ep, "--json", "--timeout", "5"]) == 0
+        assert [c["name"] for c in json.loads(capsys.readouterr().out)] == ["sim1", "sim2"]
+        own["sim1"].close()
+        assert left.get(timeout=_WAIT_S) == "sim1"
+        assert [i.name for i in find_cells(client, "sim*")] == ["sim2"]
+        assert main(["cells", "--router", router_ep, "--cells", "sim1",
+                     "--timeout", "0.5"]) == 3
+        assert f"no cell matching 'sim1' at {router_ep}" in capsys.readouterr().err

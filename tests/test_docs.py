@@ -189,6 +189,9 @@ RUNS: dict[str, Run] = {
         f"{_OWN_PORT}; {_SHORT}: a library of 8 kept pours, at most 6 learner pours",
         r"best parameters",
         exit_code=-1),
+    "baxter-pour cells": Run(
+        ("--connect", "{cell}", "--timeout", "5"), _OWN_PORT,
+        r"sim1 +simulated +[0-9a-f]{8} +\S+ +(idle|busy|preparing) "),
     "baxter-pour trials list": Run(expect=r"learn-local[\s\S]*\d+ trial\(s\)"),
     "baxter-pour trials show 1": Run(
         expect=r"status +measured[\s\S]*recording +\S+\.mcap[\s\S]*wrote \S+\.png"),
