@@ -214,7 +214,7 @@ def test_a_cell_alive_without_info_is_left_out_with_a_log_line(
     with LinkSession(_server_config(port), cell="mute", node="controller"):
         client = cells.client(*cells.endpoints(), loopback_endpoint(port))
         _wait_served(client, ["sim1", "mute"])
-        found = find_cells(client, timeout_s=0.5)
+        found = find_cells(client, timeout_s=5.0)  # nothing serves mute: it returns at once
     assert [i.name for i in found] == ["sim1"]
     assert "cell mute is alive but its info did not answer" in caplog.text
 
@@ -410,3 +410,9 @@ def test_cells_are_found_and_followed_through_a_router(
         assert main(["cells", "--router", router_ep, "--cells", "sim1",
                      "--timeout", "0.5"]) == 3
         assert f"no cell matching 'sim1' at {router_ep}" in capsys.readouterr().err
+        # A cell that comes back joins again.
+        cell = stack.enter_context(SimCell("sim1"))
+        server = stack.enter_context(LinkSession(via_router, cell="sim1", node="controller"))
+        stack.enter_context(CellController(cell, server))
+        assert joined.get(timeout=_WAIT_S) == "sim1"
+        assert [i.name for i in find_cells(client, "sim*")] == ["sim1", "sim2"]

@@ -194,7 +194,7 @@ class CellWatcher:
     history arrives asynchronously: :meth:`alive` right after :meth:`start` may not have
     every cell yet (wait on ``on_join``)."""
 
-    def __init__(self, session: LinkSession, pattern: CellPattern | str | None = None, *,
+    def __init__(self, session: LinkSession, pattern: CellPattern | str | None = None,
                  on_join: Callable[[str], Any] | None = None,
                  on_leave: Callable[[str], Any] | None = None) -> None:
         self.session = session
