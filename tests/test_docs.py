@@ -172,6 +172,8 @@ _SHORT = "shortened for CI"
 _LAB = "needs the lab; fails with a clear error without it"
 #: What a client says when no cell answers (exit 3).
 _NO_LAB1 = r"no cell lab1 at tcp/127\.0\.0\.1:\d+"
+#: What a router's client says when no router answers (exit 2).
+_NO_ROUTER = r"no Zenoh router accepted it at tcp/127\.0\.0\.1:7447"
 
 #: Every documented command (as written, without its comment) → how CI runs it.
 RUNS: dict[str, Run] = {
@@ -275,6 +277,31 @@ RUNS: dict[str, Run] = {
     "baxter-pour cell --sim --view 127.0.0.1:8766": Run(
         ("--view", "{view}", "--listen", "{free}", "--duration", "1"),
         f"{_SHORT}; {_OWN_PORT}", r"live view of cell sim: ws://127\.0\.0\.1:\d+"),
+    "baxter-pour router": Run(
+        ("--listen", "{free}", "--duration", "1"), f"{_SHORT}; {_OWN_PORT}",
+        r"router listening on tcp/127\.0\.0\.1:\d+"),
+    "baxter-pour cell --sim --cell sim1 --router tcp/127.0.0.1:7447": Run(
+        expect=_NO_ROUTER, exit_code=ExitCode.USAGE, kind="lab",
+        why="needs `baxter-pour router` on 7447 (the shared default): fails with a clear "
+            "error without it; tests/test_router.py runs it behind its own router"),
+    "baxter-pour status --cell sim1 --router tcp/127.0.0.1:7447": Run(
+        expect=_NO_ROUTER, exit_code=ExitCode.USAGE, kind="lab",
+        why="needs `baxter-pour router` on 7447: fails with a clear error without it"),
+    "baxter-pour router --listen tcp/0.0.0.0:7447 --zenoh-config lab-router.json5": Run(
+        expect=r"lab-router\.json5: no such file", exit_code=ExitCode.USAGE, kind="lab",
+        why=f"{_LAB}: the lab router's own config"),
+    "baxter-pour cell --sim --cell sim2 --router tcp/lab-router:7447 --zenoh-config "
+    "lab-cell.json5": Run(
+        expect=r"lab-cell\.json5: no such file", exit_code=ExitCode.USAGE, kind="lab",
+        why=f"{_LAB}: the cell host's own config"),
+    "baxter-pour status --cell sim2 --router tcp/lab-router:7447 --zenoh-config "
+    "lab-client.json5": Run(
+        expect=r"lab-client\.json5: no such file", exit_code=ExitCode.USAGE, kind="lab",
+        why=f"{_LAB}: the client host's own config"),
+    "baxter-pour router --zenoh-config site-b-router.json5 --connect "
+    "tcp/site-a-router:7447": Run(
+        expect=r"site-b-router\.json5: no such file", exit_code=ExitCode.USAGE, kind="lab",
+        why=f"{_LAB}: site B's router config"),
     "baxter-pour scale --interface virtual --emulate 120 --cell sim1 --duration 5": Run(
         ("--duration", "1", "--listen", "{free}"), f"{_SHORT}; {_OWN_PORT}",
         r"scale: ok 1(19\.[5-9]|20\.[0-4])\d* g"),
