@@ -252,7 +252,8 @@ def add_session_arguments(parser: argparse.ArgumentParser, *, listen_help: str,
 #: Help of ``--zenoh-config``.
 ZENOH_CONFIG_HELP = (
     "a Zenoh configuration file (JSON5, as Zenoh's own tools read -c FILE) the session "
-    "starts from: TLS, usrpwd credentials, access control; --listen/--connect and "
+    "starts from: TLS, usrpwd credentials, access control (mode \"client\": a router's "
+    "client, as with --router); --listen/--connect and "
     "multicast scouting off are applied on top and a contradicting setting is refused; "
     "endpoints on other hosts need usrpwd credentials in it, or a robot TOML's "
     "loopback_only = false (see docs/lab-robot.md)")

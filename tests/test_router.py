@@ -32,6 +32,7 @@ from baxter_pour.cell import CellController, SimCell
 from baxter_pour.cell.client import request_trial, wait_for_info
 from baxter_pour.cli import main
 from baxter_pour.errors import CommandError
+from drivers import resources
 from drivers.link import SessionError, keys
 from drivers.link.messages import TrialRequest
 from drivers.link.session import (
@@ -42,6 +43,7 @@ from drivers.link.session import (
     SessionConfig,
     free_port,
     loopback_endpoint,
+    open_router,
     wait_matching,
 )
 
@@ -199,6 +201,23 @@ def test_a_node_with_its_own_access_control_is_refused_behind_a_router() -> None
     plain = SessionConfig()
     assert options.route(plain, _ns()) is plain
     assert options.route(plain, _ns(router=[options.ROUTER_EXAMPLE])).mode == "client"
+
+
+def test_open_router_is_tracked_audited_and_only_a_router() -> None:
+    ep = loopback_endpoint(free_port())
+    with pytest.raises(SessionError, match="needs mode 'router', not 'peer'"), \
+            open_router(SessionConfig(listen=(ep,))):
+        pass
+    audited = len(resources.opened())
+    with open_router(SessionConfig(mode="router", listen=(ep,)), name="here"):
+        assert resources.OpenResource("zenoh-session", "router/here") in (
+            resources.open_resources())
+    assert resources.OpenResource("zenoh-session", "router/here") not in (
+        resources.open_resources())
+    (record,) = resources.opened()[audited:]
+    assert record.settings["mode"] == "router"
+    assert record.settings["listen/endpoints"] == [ep]
+    assert record.settings["scouting/multicast/enabled"] is False
 
 
 # -- through a router process ----------------------------------------------------------
