@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import errno
+import json
 import logging
 import math
 import re
@@ -371,7 +372,14 @@ def route(config: SessionConfig, args: argparse.Namespace) -> SessionConfig:
     routers = _routers(args)
     if not routers:
         return config
-    if config.access_control is not None:
+    own_acl = config.access_control is not None
+    if config.zenoh_config is not None and not own_acl:
+        try:
+            acl = load_zenoh_config(config.zenoh_config).get_json("access_control")
+        except SessionError as exc:
+            raise CommandError(f"--zenoh-config: {exc}") from None
+        own_acl = bool(acl) and bool((json.loads(acl) or {}).get("enabled"))
+    if own_acl:
         raise CommandError(f"--router {routers[0]}: this node's config has its own access "
                            "control; behind a router the router enforces it (move the "
                            "rules to the router's --zenoh-config, see docs/topologies.md)")

@@ -194,10 +194,16 @@ def test_the_router_session_listens_on_loopback_unless_its_file_authenticates(
     assert not cfg.loopback_only
 
 
-def test_a_node_with_its_own_access_control_is_refused_behind_a_router() -> None:
+def test_a_node_with_its_own_access_control_is_refused_behind_a_router(
+        tmp_path: Path) -> None:
     own = SessionConfig(access_control=AccessControl(), dictionary_file=Path("users.txt"))
     with pytest.raises(CommandError, match="the router enforces it"):
         options.route(own, _ns(router=[options.ROUTER_EXAMPLE]))
+    in_file = tmp_path / "acl.json5"
+    in_file.write_text('{ access_control: { enabled: true, default_permission: "deny" } }')
+    with pytest.raises(CommandError, match="the router enforces it"):
+        options.route(SessionConfig(zenoh_config=in_file),
+                      _ns(router=[options.ROUTER_EXAMPLE]))
     plain = SessionConfig()
     assert options.route(plain, _ns()) is plain
     assert options.route(plain, _ns(router=[options.ROUTER_EXAMPLE])).mode == "client"
