@@ -15,6 +15,7 @@ pours of another cell (another digest) are not used, and it says so.
 
 from __future__ import annotations
 
+import functools
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -22,12 +23,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from baxter_pour.campaign.dispatch import run_tasks, runner_concurrency
 from baxter_pour.campaign.runner import TrialRunner, format_params, recorded_trial
 from baxter_pour.campaign.seeds import library_noise_seed
 from baxter_pour.errors import CampaignError, ExitCode
 from baxter_pour.inputs import at_least
 from baxter_pour.progress import note, progress
 from baxter_pour.store import TrialRow, TrialStore, cell_digests
+from baxter_pour.trial import TrialOutcome
 from learner import min_samples
 from trajectories.tilt import TILT_PARAM_BOUNDS
 
@@ -160,6 +163,55 @@ def _stored_draws(store: TrialStore, digest: str | None,
     return found
 
 
+def _poured_row(store: TrialStore, campaign: str, i: int, draw: FloatArray) -> TrialRow | None:
+    """The row of draw ``i`` (parameters ``draw``) this campaign just poured: its latest
+    row of that draw (several seeds' libraries share the search key ``draw-<i>``, and
+    may pour at the same time)."""
+    rows = [row for row in store.trials(role="library", campaign=campaign,
+                                        search=f"draw-{i}")
+            if np.allclose(row.params, draw, rtol=0, atol=1e-12)]
+    return rows[-1] if rows else None
+
+
+def _kept(config: LibraryConfig, row: TrialRow) -> bool:
+    """Whether a finished library row stays in the library."""
+    if row["status"] != "measured" or row["measured_g"] is None:
+        return False
+    return config.kept(float(row["measured_g"]), row.values.get("bottle_left_g"))
+
+
+def _next_wave(config: LibraryConfig, draws: FloatArray, stored: dict[int, TrialRow],
+               done: dict[int, TrialRow | None], start: int, kept: int,
+               concurrency: int) -> tuple[list[int], int]:
+    """The next draws to account in order from ``start`` (``kept`` kept so far), and
+    where the one after starts: the stored ones, and the missing ones to pour, at most
+    ``concurrency`` of them with ``keep``, all the remaining ones without.
+
+    With ``keep`` a missing draw joins the wave only if the sequential run would surely
+    pour it: even if every earlier draw of the wave were kept, fewer than ``keep`` would
+    be kept before it. So no draw is poured that the sequential run would not pour."""
+    wave: list[int] = []
+    pours = 0
+    could_keep = kept  # the most that can be kept before draw i
+    i = start
+    while i < len(draws):
+        if i in done:
+            i += 1
+            continue
+        if config.keep is not None and could_keep >= config.keep:
+            break
+        if i in stored:
+            could_keep += _kept(config, stored[i])
+        else:
+            if config.keep is not None and pours >= concurrency:
+                break
+            pours += 1
+            could_keep += 1
+        wave.append(i)
+        i += 1
+    return wave, i
+
+
 def _say_other_libraries(store: TrialStore, digest: str | None,
                          say: Callable[[str], None]) -> None:
     others = {d: n for d, n in store.library_digests().items() if d != digest}
@@ -226,34 +278,47 @@ def ensure_library(store: TrialStore, runner: TrialRunner, config: LibraryConfig
     if not finished():
         total = config.keep if config.keep is not None else len(draws)
         unit = "kept" if config.keep is not None else "pours"
+
+        def pour(i: int) -> tuple[int, TrialOutcome, TrialRow | None]:
+            out = recorded_trial(store, runner, draws[i].tolist(), role="library",
+                                 campaign=campaign, search=f"draw-{i}", target_g=None,
+                                 tol_g=None, noise_seed=library_noise_seed(config.seed, i))
+            return i, out, _poured_row(store, campaign, i, draws[i])
+
         with progress(total=total, initial=len(X) if config.keep else len(done),
                       desc="library pours", unit=unit, leave=False) as bar:
-            for i in range(len(draws)):
-                if finished():
-                    break
-                if i in done:
-                    continue
-                if i in stored:
-                    account(i, stored[i])
-                    continue
-                out = recorded_trial(store, runner, draws[i].tolist(), role="library",
-                                     campaign=campaign, search=f"draw-{i}", target_g=None,
-                                     tol_g=None,
-                                     noise_seed=library_noise_seed(config.seed, i))
-                poured += 1
-                before = len(X)
-                rows = store.trials(role="library", campaign=campaign, search=f"draw-{i}")
-                account(i, rows[-1] if rows else None)
-                state = ("kept" if len(X) > before else
-                         f"failed: {out.reason}" if not out.ok else "dropped")
+
+            def told(i: int, out: TrialOutcome, row: TrialRow | None) -> None:
+                """A pour's progress line, as it comes back."""
+                kept = row is not None and _kept(config, row)
+                state = "kept" if kept else f"failed: {out.reason}" if not out.ok else "dropped"
                 if not out.ok:
                     log.warning("library pour %d failed (not retried; the next draw "
                                 "follows): %s", i + 1, out.reason)
                 note(f"library pour {i + 1:3d}: {format_params(draws[i].tolist())} -> "
                      + (f"{out.measured_g:6.1f} g" if out.ok and out.measured_g is not None
                         else "   --  ") + f"  {state}")
-                if config.keep is None or len(X) > before:
+                if config.keep is None or kept:
                     bar.update(1)
+
+            cursor = 0
+            while not finished():
+                wave, cursor = _next_wave(config, draws, stored, done, cursor, len(X),
+                                          runner_concurrency(runner))
+                pours = [i for i in wave if i not in stored]
+                outcomes = run_tasks(runner, [functools.partial(pour, i) for i in pours],
+                                     on_done=lambda _, r: told(*r),
+                                     what="library-draw")
+                poured += len(pours)
+                got = {i: row for i, _, row in outcomes}
+                # In draw order, as the sequential run: the wave poured no draw past the
+                # one that completes the library (see _next_wave).
+                for i in wave:
+                    if finished():
+                        break
+                    account(i, stored[i] if i in stored else got[i])
+                if not wave:
+                    break
     lib = Library(np.array(X).reshape(-1, draws.shape[1]), np.array(y), len(done), dropped,
                   failed, ids, poured, digest)
     summary = (f"library of cell {runner.cell}: {len(lib.y)} pours kept of {lib.drawn} drawn "

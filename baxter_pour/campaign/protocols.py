@@ -10,13 +10,16 @@ library rule pours exactly the same, where it does the library rule counts 0.
 
 from __future__ import annotations
 
+import functools
 import logging
+import threading
 from collections.abc import Sequence
 from dataclasses import asdict, replace
 from typing import Any
 
 import numpy as np
 
+from baxter_pour.campaign.dispatch import run_tasks
 from baxter_pour.campaign.library import Library, LibraryConfig, ensure_library
 from baxter_pour.campaign.runner import TrialRunner
 from baxter_pour.campaign.search import (
@@ -144,25 +147,36 @@ def run_fig2(store: TrialStore, runner: TrialRunner, library: LibraryConfig, *,
              rule: str = "library") -> dict[str, Any]:
     """The Fig. 2 protocol: every target at every tolerance, each from the same initial
     library, for each seed of ``seeds`` (default: the library's own seed): the library of
-    that seed and the noise stream of that seed, the same for every method."""
+    that seed and the noise stream of that seed, the same for every method.
+
+    On a runner that pours several at once (:func:`~baxter_pour.campaign.dispatch.
+    run_tasks`) the seeds' libraries are poured concurrently, then every (seed, method,
+    tolerance, target) search is a task of its own; the report is in the jobs' order
+    whatever order they finish in, the same as the sequential run's."""
     seeds = [library.seed] if seeds is None else list(seeds)
     libs = _libraries(store, runner, library, seeds, campaign)
-    searches: list[SearchOutcome] = []
     jobs = [(seed, m, tol, tg) for seed in seeds for m in methods for tol in tols_g
             for tg in targets_g]
+
+    def search(seed: int, method: str, tol: float, target: float) -> SearchOutcome:
+        lib = libs[seed]
+        return run_search(store, runner, lib.X, lib.y, target_g=target, tol_g=tol,
+                          method=method, campaign=campaign,
+                          search=f"fig2/{rule}/seed={seed}/{method}/tol={tol:g}/"
+                                 f"target={target:.1f}",
+                          max_pours=max_pours, ids0=lib.trial_ids, rule=rule,
+                          stream=seed, seed=seed)
+
     with progress(total=len(jobs), desc="fig2 searches", unit="target") as bar:
-        for seed, method, tol, target in jobs:
-            lib = libs[seed]
+
+        def finished(k: int, s: SearchOutcome) -> None:
+            seed, method, tol, target = jobs[k]
             bar.set_postfix_str(f"seed {seed} {method} tol={tol:g} target={target:.0f}")
-            s = run_search(store, runner, lib.X, lib.y, target_g=target, tol_g=tol,
-                           method=method, campaign=campaign,
-                           search=f"fig2/{rule}/seed={seed}/{method}/tol={tol:g}/"
-                                  f"target={target:.1f}",
-                           max_pours=max_pours, ids0=lib.trial_ids, rule=rule,
-                           stream=seed, seed=seed)
-            searches.append(s)
             bar.update(1)
             note(f"seed {seed} {method} tol {tol:g} g target {target:.1f} g: {s.summary()}")
+
+        searches = run_tasks(runner, [functools.partial(search, *job) for job in jobs],
+                             on_done=finished, what="fig2-search")
     return {"protocol": "fig2", "campaign": campaign, "library": asdict(library),
             **_library_report(libs), "rule": rule, "rules": rules_told(rule),
             "targets_g": list(targets_g), "tols_g": list(tols_g), "methods": list(methods),
@@ -172,10 +186,14 @@ def run_fig2(store: TrialStore, runner: TrialRunner, library: LibraryConfig, *,
 
 def _libraries(store: TrialStore, runner: TrialRunner, library: LibraryConfig,
                seeds: Sequence[int], campaign: str) -> dict[int, Library]:
+    """Each seed's library (concurrently where the runner can: each seed's draws are its
+    own rows), in the seeds' order."""
     if not seeds or len(set(seeds)) != len(seeds):
         raise CampaignError(f"seeds {list(seeds)}: give one or more distinct seeds")
-    return {s: ensure_library(store, runner, replace(library, seed=s), campaign=campaign)
-            for s in seeds}
+    libs = run_tasks(runner, [functools.partial(ensure_library, store, runner,
+                                                replace(library, seed=s), campaign=campaign)
+                              for s in seeds], what="library")
+    return dict(zip(seeds, libs, strict=True))
 
 
 def _library_report(libs: dict[int, Library]) -> dict[str, Any]:
@@ -195,16 +213,23 @@ def run_fig3(store: TrialStore, runner: TrialRunner, library: LibraryConfig, *,
     """The long-term variant: the targets in turn, every earlier pour kept in the
     library; ``repeats`` times from the initial library again, for each seed of ``seeds``
     (its library and noise stream; each repeat its own stream). Reported by its own rule
-    only: under the other rule the libraries would have grown otherwise."""
+    only: under the other rule the libraries would have grown otherwise.
+
+    Each (seed, method, repeat) chain is a task (:func:`~baxter_pour.campaign.dispatch.
+    run_tasks`: concurrent on a runner that pours several at once), its targets in turn
+    inside it; the report is in the chains' order, the same as the sequential run's."""
     seeds = [library.seed] if seeds is None else list(seeds)
     libs = _libraries(store, runner, library, seeds, campaign)
-    searches: list[dict[str, Any]] = []
     jobs = [(seed, m, r) for seed in seeds for m in methods for r in range(repeats)]
+    shown = threading.Lock()  # chains report each target from their own threads
+
     with progress(total=len(jobs) * len(targets_g), desc="fig3 searches",
                   unit="target") as bar:
-        for seed, method, rep in jobs:
+
+        def chain(seed: int, method: str, rep: int) -> list[dict[str, Any]]:
             lib = libs[seed]
             X, Y, ids = lib.X.copy(), lib.y.copy(), list(lib.trial_ids)
+            done: list[dict[str, Any]] = []
             for target in targets_g:
                 key = f"fig3/{rule}/seed={seed}/{method}/rep={rep}/target={target:.1f}"
                 s = run_search(store, runner, X, Y, target_g=target, tol_g=tol_g,
@@ -213,16 +238,22 @@ def run_fig3(store: TrialStore, runner: TrialRunner, library: LibraryConfig, *,
                                stream=f"{seed}/rep={rep}", seed=seed)
                 d = s.to_dict()
                 d["repeat"] = rep
-                searches.append(d)
+                done.append(d)
                 # Keep every pour of this search (measured ones) for the next target.
                 for row in store.trials(campaign=campaign, role="search", search=key,
                                         status="measured", library_digest=lib.digest):
                     X = np.vstack([X, row.params])
                     Y = np.append(Y, float(row["measured_g"]))
                     ids.append(str(row["trial_id"]))
-                bar.update(1)
-                note(f"seed {seed} {method} rep {rep} target {target:.1f} g (library "
-                     f"{s.library_size}): {s.summary()}")
+                with shown:
+                    bar.update(1)
+                    note(f"seed {seed} {method} rep {rep} target {target:.1f} g (library "
+                         f"{s.library_size}): {s.summary()}")
+            return done
+
+        chains = run_tasks(runner, [functools.partial(chain, *job) for job in jobs],
+                           what="fig3-chain")
+    searches = [d for c in chains for d in c]
     summary = fig3_bins(searches, tol_g=tol_g)
     return {"protocol": "fig3", "campaign": campaign, "library": asdict(library),
             **_library_report(libs), "rule": rule, "rules": [rule], "tol_g": tol_g,

@@ -3,7 +3,13 @@ of that search already in the store."""
 
 from __future__ import annotations
 
+import contextlib
+import functools
+import itertools
 import logging
+import math
+import types
+import typing
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -20,13 +26,14 @@ from baxter_pour.store import TrialStore, cell_digests
 from learner import Learner, LearnerError, LocalModelLearner
 from learner.benchmark import GPR_METHODS
 from learner.benchmark import METHODS as LEARNER_METHODS
+from learner.local_models import ModelOptions
 from trajectories.tilt import TILT_PARAM_BOUNDS
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ASSUMED_SPREAD_G", "DEFAULT_METHODS", "METHODS", "RULES", "STEP_ERROR",
-           "SearchOutcome", "counted_under", "make_learner", "parse_methods", "run_search",
-           "warn_if_unreachable"]
+__all__ = ["ASSUMED_SPREAD_G", "DEFAULT_METHODS", "LOCAL_METHODS", "METHODS", "RULES",
+           "STEP_ERROR", "SearchOutcome", "counted_under", "make_learner", "parse_methods",
+           "run_search", "split_variant", "sweep_methods", "warn_if_unreachable"]
 
 FloatArray = NDArray[np.float64]
 
@@ -68,8 +75,12 @@ def parse_methods(text: str) -> list[str]:
     return names
 
 
-def make_learner(method: str, tol_g: float) -> Learner:
-    """The learner of ``method`` (one of :data:`METHODS`) for a tolerance of ``tol_g``."""
+#: The methods of the local learner, the ones ``campaign --sweep`` varies.
+LOCAL_METHODS: tuple[str, ...] = ("local", "local-noise")
+
+
+def _local_kwargs(method: str, tol_g: float) -> dict[str, Any]:
+    """The keyword options of :class:`~learner.LocalModelLearner` of a local method."""
     if method == "local":
         # e_max = tol: a move is saturated where its error bound reaches the tolerance.
         # The bound also covers the neighbourhood's leave-one-out errors: on the simulated
@@ -78,15 +89,168 @@ def make_learner(method: str, tol_g: float) -> Learner:
         # synthetic Schwefel benchmark better; see LocalModelLearner).
         # The issue-15 selection rule, pinned: issue 16's "probability" default was measured
         # on Schwefel only, and step_error (local-noise) belongs to this rule.
-        return LocalModelLearner(TILT_PARAM_BOUNDS, e_max=tol_g, bound_data="annulus+loo",
-                                 selection="bound_plus_miss")
-    if method == "local-noise":
-        return LocalModelLearner(TILT_PARAM_BOUNDS, e_max=tol_g, bound_data="annulus+loo",
-                                 noise_std=ASSUMED_SPREAD_G, step_error=STEP_ERROR,
-                                 selection="bound_plus_miss")
-    if method in GPR_METHODS:
-        return LEARNER_METHODS[method](TILT_PARAM_BOUNDS, tol_g, 0)
+        return {"e_max": tol_g, "bound_data": "annulus+loo", "selection": "bound_plus_miss"}
+    return {"e_max": tol_g, "bound_data": "annulus+loo", "noise_std": ASSUMED_SPREAD_G,
+            "step_error": STEP_ERROR, "selection": "bound_plus_miss"}
+
+
+def make_learner(method: str, tol_g: float) -> Learner:
+    """The learner of ``method`` for a tolerance of ``tol_g``: one of :data:`METHODS`, or
+    a variant of a local method named by :func:`sweep_methods`
+    (``local[step_error=0.1]``: the method's options with those replaced)."""
+    base, overrides = split_variant(method)
+    if base in LOCAL_METHODS:
+        kwargs = _local_kwargs(base, tol_g)
+        fields = _sweep_keys()
+        kwargs.update({k: v for k, v in overrides.items() if fields[k][0] == "learner"})
+        options = {k: v for k, v in overrides.items() if fields[k][0] == "options"}
+        try:
+            if options:
+                kwargs["options"] = ModelOptions(**options)
+            return LocalModelLearner(TILT_PARAM_BOUNDS, **kwargs)
+        except (LearnerError, ValueError, TypeError) as exc:
+            raise CampaignError(f"method {method!r}: {exc}") from exc
+    if base in GPR_METHODS:
+        return LEARNER_METHODS[base](TILT_PARAM_BOUNDS, tol_g, 0)
     raise CampaignError(f"unknown method {method!r}: use one of {', '.join(METHODS)}")
+
+
+# -- --sweep: variants of the local methods -------------------------------------------
+
+#: Characters a swept value's text may not hold (they delimit the variant's name, the
+#: search keys it is part of, or the --sweep text).
+_SWEEP_RESERVED = frozenset("[]=,;/ ")
+
+
+@functools.cache
+def _sweep_keys() -> dict[str, tuple[str, Any]]:
+    """The options a sweep may set, each with where it goes (``learner``: a keyword of
+    :class:`~learner.LocalModelLearner`; ``options``: a field of
+    :class:`~learner.local_models.ModelOptions` only) and its type."""
+    keys: dict[str, tuple[str, Any]] = {
+        name: ("options", hint) for name, hint in typing.get_type_hints(ModelOptions).items()}
+    init = typing.get_type_hints(LocalModelLearner.__init__)
+    for name in ("return", "bounds", "options"):
+        init.pop(name, None)
+    keys.update({name: ("learner", hint) for name, hint in init.items()})
+    return keys
+
+
+def _allowed(hint: Any) -> list[Any]:
+    """A type hint's accepted types and literal values, flattened."""
+    origin = typing.get_origin(hint)
+    if origin is typing.Literal:
+        return list(typing.get_args(hint))
+    if origin in (typing.Union, types.UnionType):
+        return [a for arg in typing.get_args(hint) for a in _allowed(arg)]
+    return [hint]
+
+
+def _parse_value(key: str, text: str, hint: Any) -> Any:
+    """A swept value from its text, as the option's type says: none, true/false, an
+    integer, a number or a word (:class:`CampaignError` naming it otherwise)."""
+    allowed = _allowed(hint)
+    t = text.strip()
+    words = [a for a in allowed if isinstance(a, str)]
+    if type(None) in allowed and t.lower() in ("none", "null"):
+        return None
+    if words and t in words:
+        return t
+    if bool in allowed and t.lower() in ("true", "false"):
+        return t.lower() == "true"
+    if int in allowed:
+        with contextlib.suppress(ValueError):
+            return int(t)
+    if float in allowed:
+        with contextlib.suppress(ValueError):
+            v = float(t)
+            if math.isfinite(v):
+                return v
+    if str in allowed and t and not _SWEEP_RESERVED & set(t):
+        return t
+    kinds = [f"{a!r}" for a in words] + [
+        {bool: "true/false", int: "an integer", float: "a finite number",
+         str: "a word", type(None): "none"}.get(a, str(a))
+        for a in allowed if not isinstance(a, str)]
+    raise CampaignError(f"--sweep {key}={text!r}: {key} takes {' or '.join(kinds)}")
+
+
+def _value_text(value: Any) -> str:
+    """A swept value in a variant's name (parsed back to the same value)."""
+    if value is None:
+        return "none"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+def split_variant(method: str) -> tuple[str, dict[str, Any]]:
+    """A method's base name and its swept options: ``local[step_error=0.1,noise_std=3.0]``
+    is ``("local", {"step_error": 0.1, "noise_std": 3.0})``; a plain name has none."""
+    if not method.endswith("]") or "[" not in method:
+        return method, {}
+    base, _, inner = method[:-1].partition("[")
+    if base not in LOCAL_METHODS:
+        raise CampaignError(f"method {method!r}: only {', '.join(LOCAL_METHODS)} have "
+                            "variants")
+    keys = _sweep_keys()
+    overrides: dict[str, Any] = {}
+    for part in inner.split(","):
+        key, eq, text = part.partition("=")
+        if not eq or key not in keys or key in overrides:
+            raise CampaignError(f"method {method!r}: {part!r} is not an option=value of "
+                                "the local learner")
+        overrides[key] = _parse_value(key, text, keys[key][1])
+    return base, overrides
+
+
+def sweep_methods(text: str, methods: Sequence[str]) -> list[str]:
+    """``--sweep KEY=V1,V2[;KEY2=W1,W2]``: ``methods`` with, after each local method of
+    them (:data:`LOCAL_METHODS`), one variant per combination of the values, named
+    ``local[KEY=V1,KEY2=W1]``: the method's learner with those options replaced
+    (:func:`make_learner`). A KEY is a keyword of :class:`~learner.LocalModelLearner` or
+    a field of :class:`~learner.local_models.ModelOptions`; values are parsed by its
+    type. Checked before anything pours: an unknown key, a bad or repeated value, a key
+    given twice or no local method is a :class:`CampaignError` naming it; so is a value
+    the learner refuses."""
+    keys = _sweep_keys()
+    swept: dict[str, list[Any]] = {}
+    for part in (p.strip() for p in str(text).split(";")):
+        key, eq, values = part.partition("=")
+        key = key.strip()
+        if not part or not eq:
+            raise CampaignError(f"--sweep {text!r}: {part!r} is not KEY=V1,V2 (several "
+                                "keys: KEY=V1,V2;KEY2=W1,W2)")
+        if key not in keys:
+            raise CampaignError(f"--sweep {text!r}: unknown option {key!r}; the local "
+                                f"learner's options are {', '.join(sorted(keys))}")
+        if key in swept:
+            raise CampaignError(f"--sweep {text!r}: {key} is given twice")
+        parsed = [_parse_value(key, v, keys[key][1]) for v in values.split(",") if v.strip()]
+        texts = [_value_text(v) for v in parsed]
+        if not parsed or len(set(texts)) != len(texts):
+            raise CampaignError(f"--sweep {text!r}: give {key} one or more distinct values")
+        swept[key] = parsed
+    bases = [m for m in methods if m in LOCAL_METHODS]
+    if not bases:
+        raise CampaignError(f"--sweep {text!r}: it varies the local learner: name "
+                            f"{' or '.join(LOCAL_METHODS)} in --methods")
+    combos = [",".join(f"{k}={_value_text(v)}" for k, v in zip(swept, combo, strict=True))
+              for combo in itertools.product(*swept.values())]
+    out: list[str] = []
+    for m in methods:
+        out.append(m)
+        if m in LOCAL_METHODS:
+            for c in combos:
+                variant = f"{m}[{c}]"
+                try:  # the learner's own checks, before anything pours
+                    make_learner(variant, 10.0)
+                except CampaignError as exc:
+                    raise CampaignError(f"--sweep {text!r}: {exc}") from exc
+                out.append(variant)
+    return out
 
 
 def warn_if_unreachable(target_g: float, y: FloatArray, *, what: str = "the library") -> bool:

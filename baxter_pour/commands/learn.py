@@ -29,6 +29,7 @@ from baxter_pour.campaign import (
     warn_if_unreachable,
     write_report,
 )
+from baxter_pour.campaign.search import sweep_methods
 from baxter_pour.commands import common
 from baxter_pour.inputs import at_least, positive_grams
 from baxter_pour.progress import note
@@ -85,6 +86,8 @@ FIG3_COLUMNS = ("method", "tol_g", "library_from", "library_to", "targets", "hit
 
 def run_campaign(args: argparse.Namespace) -> int:
     methods = parse_methods(args.methods)
+    if args.sweep is not None:
+        methods = sweep_methods(args.sweep, methods)
     targets = fig2_targets(args.targets, args.low, args.high)
     at_least("--max-pours", args.max_pours, 1)
     if args.protocol == "fig2":
@@ -162,6 +165,11 @@ def register(subparsers: Any) -> None:
                    help=f"comma-separated, of {', '.join(METHODS)} (default "
                         f"{','.join(DEFAULT_METHODS)}: the report compares against the best GP "
                         "baseline)")
+    p.add_argument("--sweep", default=None, metavar="KEY=V1,V2[;KEY2=W1,W2]",
+                   help="variants of the local methods of --methods: one per combination "
+                        "of the values, named e.g. local[step_error=0.1], each an option of "
+                        "the local learner (a LocalModelLearner keyword or ModelOptions "
+                        "field) set to that value; compared as more methods")
     p.add_argument("--rule", choices=RULES, default="library",
                    help="what reaches a target: library (the paper's: a library pour "
                         "within tolerance counts as 0 pours; the default) or new-pour "
