@@ -12,6 +12,7 @@ import json
 import logging
 import threading
 from collections.abc import Callable, Iterator, Sequence
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
@@ -21,11 +22,15 @@ from campaign_cell import FakeCell
 from baxter_pour.campaign import LibraryConfig, ensure_library, make_learner, run_fig2, run_fig3
 from baxter_pour.campaign.dispatch import run_tasks, runs_concurrently, task_threads
 from baxter_pour.campaign.library import _next_wave
+from baxter_pour.campaign.pool import CellPool
+from baxter_pour.campaign.runner import LinkRunner, wait_for_cell
 from baxter_pour.campaign.search import split_variant, sweep_methods
+from baxter_pour.cell import CellController, SimCell
 from baxter_pour.cli import main
 from baxter_pour.errors import CampaignError
 from baxter_pour.store import TrialRow, TrialStore
 from baxter_pour.trial import TrialOutcome
+from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 from learner import LocalModelLearner
 
 #: Waits in these tests are bounded: a broken dispatcher fails them, never hangs them.
@@ -63,31 +68,6 @@ class FakePool(FakeCell):
             finally:
                 with self._changed:
                     self.in_flight -= 1
-
-
-class LockedStore:
-    """A :class:`TrialStore` whose every call holds one lock (until the store has its
-    own), so that several threads may record pours."""
-
-    def __init__(self, store: TrialStore) -> None:
-        self._store = store
-        self._lock = threading.RLock()
-
-    def __getattr__(self, name: str) -> Any:
-        value = getattr(self._store, name)
-        if not callable(value):
-            return value
-
-        def locked(*args: Any, **kwargs: Any) -> Any:
-            with self._lock:
-                return value(*args, **kwargs)
-        return locked
-
-
-@contextlib.contextmanager
-def open_store(path: Path) -> Iterator[Any]:
-    with TrialStore(path) as store:
-        yield LockedStore(store)
 
 
 def _without_ids(report: dict[str, Any]) -> dict[str, Any]:
@@ -154,7 +134,8 @@ def test_run_tasks_stops_on_an_error_lets_the_running_finish_and_raises_the_firs
     assert finished_second == [True]  # the running task finished before the raise
     assert set(ran) <= {0, 1, 2}  # no new task after the errors (one may have slipped in)
     other = "pour 1 broke too" if isinstance(err.value, ValueError) else "pour 0 broke"
-    assert other in caplog.text and "also failed" in caplog.text
+    assert other in caplog.text
+    assert "also failed" in caplog.text
     assert not [t for t in threading.enumerate() if t.name.startswith("probe-")]
 
 
@@ -210,14 +191,15 @@ def test_the_library_in_waves_pours_the_sequential_draws_and_no_more(tmp_path: P
     seq, pool = FakeCell(), FakePool(cells=4)
     libs: dict[str, list[Any]] = {}
     for name, runner in (("seq", seq), ("pool", pool)):
-        with open_store(tmp_path / f"{name}.db") as store:
+        with TrialStore(tmp_path / f"{name}.db") as store:
             first = ensure_library(store, runner, small, campaign="c", say=lambda _: None)
             second = ensure_library(store, runner, big, campaign="c", say=lambda _: None)
             libs[name] = [first, second]
     assert len(pool.calls) == len(seq.calls)  # not one draw more than sequentially
     assert sorted(pool.calls, key=repr) == sorted(seq.calls, key=repr)
     for a, b in zip(libs["seq"], libs["pool"], strict=True):
-        assert (a.X == b.X).all() and (a.y == b.y).all()
+        assert (a.X == b.X).all()
+        assert (a.y == b.y).all()
         assert (a.drawn, a.dropped, a.failed, a.poured) == (b.drawn, b.dropped, b.failed,
                                                              b.poured)
     assert libs["seq"][0].dropped > 0  # the waves had drops to get right
@@ -234,9 +216,9 @@ FIG2: dict[str, Any] = {"methods": ["local", "local-noise"], "tols_g": [10.0],
 
 def test_fig2_on_a_pool_reports_what_the_single_cell_reports(tmp_path: Path) -> None:
     seq, pool = FakeCell(), FakePool(cells=3)
-    with open_store(tmp_path / "seq.db") as store:
+    with TrialStore(tmp_path / "seq.db") as store:
         one = run_fig2(store, seq, LIB, campaign="c", **FIG2)
-    with open_store(tmp_path / "pool.db") as store:
+    with TrialStore(tmp_path / "pool.db") as store:
         many = run_fig2(store, pool, LIB, campaign="c", **FIG2)
         rows = store.trials()
     assert _without_ids(many) == _without_ids(one)
@@ -250,15 +232,50 @@ def test_fig3_on_a_pool_reports_what_the_single_cell_reports(tmp_path: Path) -> 
                             "targets_g": [150.0, 300.0], "repeats": 2, "max_pours": 4,
                             "seeds": [0, 1], "rule": "new-pour"}
     seq, pool = FakeCell(), FakePool(cells=3)
-    with open_store(tmp_path / "seq.db") as store:
+    with TrialStore(tmp_path / "seq.db") as store:
         one = run_fig3(store, seq, LIB, campaign="c3", **args)
-    with open_store(tmp_path / "pool.db") as store:
+    with TrialStore(tmp_path / "pool.db") as store:
         many = run_fig3(store, pool, LIB, campaign="c3", **args)
     assert _without_ids(many) == _without_ids(one)
     assert [(s["seed"], s["repeat"], s["target_g"]) for s in many["searches"]] == [
         (seed, rep, t) for seed in (0, 1) for rep in (0, 1) for t in (150.0, 300.0)]
     assert len(pool.calls) == len(seq.calls)
     assert pool.max_in_flight >= 2
+
+
+def test_fig2_on_two_simulated_cells_reports_what_one_reports(tmp_path: Path) -> None:
+    # Two simulated cells of the same geometry in this process, each on its own loopback
+    # session connected to the campaign's: the same pours give the same grams on either.
+    small = LibraryConfig(pours=7, nothing_g=0.0)
+    args: dict[str, Any] = {"methods": ["local"], "tols_g": [30.0],
+                            "targets_g": [200.0, 300.0], "max_pours": 3, "seeds": [0],
+                            "rule": "new-pour"}
+    with ExitStack() as stack:
+        port = free_port()
+        client = stack.enter_context(LinkSession(
+            SessionConfig(listen=(loopback_endpoint(port),)), cell="dispatch-test",
+            node="campaign"))
+        for name in ("sim1", "sim2"):
+            session = stack.enter_context(LinkSession(
+                SessionConfig(listen=(loopback_endpoint(free_port()),),
+                              connect=(loopback_endpoint(port),)), cell=name,
+                node="controller"))
+            cell = stack.enter_context(SimCell(name, session=session))
+            stack.enter_context(CellController(cell, session))
+        one = LinkRunner(client, "sim1")
+        wait_for_cell(one, timeout_s=WAIT_S)
+        with TrialStore(tmp_path / "one.db") as store:
+            single = run_fig2(store, one, small, campaign="c", **args)
+        pool = stack.enter_context(CellPool(client, "sim*", trial_timeout_s=60.0))
+        with TrialStore(tmp_path / "two.db") as store:
+            double = run_fig2(store, pool, small, campaign="c", **args)
+            rows = store.trials(status="measured")
+    assert _without_ids(double) == _without_ids(single)
+    assert {r["cell"] for r in rows} == {"sim1", "sim2"}  # both cells poured
+    overlapped = [(a, b) for a in pool.dispatch for b in pool.dispatch
+                  if a.cell < b.cell and a.leased_ns < b.released_ns
+                  and b.leased_ns < a.released_ns]
+    assert overlapped  # pours of the two cells overlapped in time
 
 
 # -- --sweep ---------------------------------------------------------------------------------
@@ -275,7 +292,8 @@ def test_sweep_names_a_variant_per_combination_after_each_local_method() -> None
     assert isinstance(learner, LocalModelLearner)
     assert (learner.step_error, learner.max_repeats, learner.noise_std) == (0.1, 3, 5.0)
     plain = make_learner("local-noise", 10.0)
-    assert isinstance(plain, LocalModelLearner) and plain.step_error == 0.25
+    assert isinstance(plain, LocalModelLearner)
+    assert plain.step_error == 0.25
 
 
 @pytest.mark.parametrize(("text", "methods", "why"), [
