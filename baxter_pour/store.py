@@ -739,7 +739,7 @@ class TrialStore:
         store's recovery marks the rows of a process that ended. Never a measurement, never
         a pour of a search or a library: the campaign pours it again (a new trial) on
         another cell."""
-        log.warning("trial %s interrupted: %s", trial_id, reason)
+        log.warning("trial %s: %s", trial_id, reason)
         self._finish(trial_id, {"status": "interrupted", "reason": reason})
 
     def _flush_journal(self) -> None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import time
 import uuid
 from collections import Counter
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -253,6 +254,7 @@ def _recorded_pour(store: TrialStore, runner: TrialRunner, params: Sequence[floa
                 simulated=bool(info.get("simulated", False)), role=role, campaign=campaign,
                 search=search, target_g=target_g, tol_g=tol_g,
                 recording=expected_recording(info, trial_id))
+    requested = time.monotonic()
     try:
         options: Options = {"campaign": campaign, "role": role}
         if noise_seed is not None:
@@ -265,10 +267,13 @@ def _recorded_pour(store: TrialStore, runner: TrialRunner, params: Sequence[floa
     except (SessionError, CellUnreachable) as exc:
         if pool is not None:
             how = pool.cell_failed(runner.cell, exc)
-            store.interrupt(trial_id, f"interrupted: cell {runner.cell} {how}: {exc}")
-            log.warning("cell %s %s: trial %s interrupted (not a measurement); its pour "
-                        "is poured again on another cell of %s", runner.cell, how,
-                        trial_id, pool.cell)
+            after_s = time.monotonic() - requested
+            # Zenoh ends a query whose queryable vanished at once: "no reply within" the
+            # timeout is then not what happened.
+            what = (f"its query ended without a reply after {after_s:.1f} s"
+                    if "no reply within" in str(exc) else f"{exc} (after {after_s:.1f} s)")
+            store.interrupt(trial_id, f"interrupted: cell {runner.cell} {how}: {what}; "
+                            f"poured again on another cell of {pool.cell}")
             return None
         if isinstance(exc, CellUnreachable):
             store.fail(trial_id, f"no result: the link was lost: {type(exc).__name__}: "
