@@ -246,6 +246,7 @@ def test_with_no_matching_cell_a_lease_waits_and_says_why(cells: _Cells) -> None
         assert "waiting for a live idle cell matching 'sim*'" in message
         assert "none alive" in message
         assert "baxter-pour cell --sim --cell NAME" in message
+        assert loopback_endpoint(cells.client_port) in message  # where a cell connects
         assert got.empty()
         cells.add("sim7")
         assert got.get(timeout=_WAIT_S) == "sim7"

@@ -438,8 +438,14 @@ class CellPool:
         members = list(self._members.values())
         usable = [m for m in members if m.status == "admitted"]
         if not usable:
-            via = " ".join(f"--router {e}" for e in self.session.config.connect) \
-                or "--router ENDPOINT"
+            config = self.session.config
+            if config.mode == "client":  # through a router
+                via = " ".join(f"--router {e}" for e in config.connect) or "--router ENDPOINT"
+            else:  # peers: a cell this campaign connects to
+                via = ("--listen ENDPOINT (one of this campaign's --connect: "
+                       f"{', '.join(config.connect)})" if config.connect
+                       else "--connect ENDPOINT (one this campaign listens on: "
+                       f"{', '.join(config.listen)})")
             refused = [m.name for m in members if m.status in ("refused", "failed")]
             asking = [m.name for m in members if m.status in ("joined", "asking")]
             why = ("none alive" if not members else
