@@ -41,14 +41,18 @@ class _GatedSim(SimCell):
 
     def __init__(self, name: str, starts: queue.Queue[str], *,
                  gate: threading.Event | None = None,
-                 release: threading.Event | None = None, **kwargs: Any) -> None:
+                 release: threading.Event | None = None, broken: bool = False,
+                 **kwargs: Any) -> None:
         super().__init__(name, **kwargs)
         self.starts = starts
         self.gate = gate
         self.release = release
+        self.broken = broken
 
     def run_trial(self, tilt: Tilt, **kwargs: Any) -> TrialOutcome:
         self.starts.put(self.name)
+        if self.broken:
+            raise RuntimeError(f"cell {self.name} is broken (test)")
         if self.gate is not None and self.release is not None and self.gate.is_set():
             self.gate.clear()  # only the first pour is held
             assert self.release.wait(_WAIT_S), "the test never released the pour"
@@ -211,6 +215,41 @@ def test_a_cell_lost_mid_trial_is_interrupted_and_its_pour_poured_again(
     assert alone.ok
     assert outcome.measured_g == alone.measured_g
     assert pool.concurrency == 1
+
+
+def test_a_live_cell_that_gives_no_result_is_dropped_and_the_pour_poured_again(
+        cells: _Cells, tmp_path: Path) -> None:
+    cells.add("sim1", broken=True)
+    pool = _pool(cells)
+    assert pool.describe()["name"] == "sim1"  # sim1 is the only cell: it gets the pour
+    result: queue.Queue[TrialOutcome | BaseException] = queue.Queue()
+    with TrialStore(tmp_path / "t.db") as store:
+
+        def pour() -> None:
+            try:
+                result.put(recorded_trial(store, pool, _TILT, role="library", campaign="c",
+                                          search=None, target_g=None, tol_g=None,
+                                          noise_seed=7))
+            except BaseException as exc:  # the assertion below names it
+                result.put(exc)
+
+        t = threading.Thread(target=pour, name="pour")
+        t.start()
+        try:
+            assert cells.starts.get(timeout=_WAIT_S) == "sim1"
+            cells.add("sim2")  # the pour waits for it: sim1 is dropped
+        finally:
+            t.join(timeout=_WAIT_S * 2)
+        outcome = result.get(timeout=1.0)
+        assert isinstance(outcome, TrialOutcome), outcome
+        rows = store.trials(campaign="c")
+    assert [(r["status"], r["cell"]) for r in rows] == [("interrupted", "sim1"),
+                                                          ("measured", "sim2")]
+    assert "cell sim1 is alive but gave no result" in rows[0]["reason"]
+    assert "broken (test)" in rows[0]["reason"]
+    assert pool.concurrency == 1  # sim1 is alive, never leased again
+    with pool.lease() as runner:
+        assert runner.cell == "sim2"
 
 
 def test_a_cell_joining_later_gets_leases(cells: _Cells) -> None:
