@@ -17,16 +17,16 @@ import uuid
 from collections.abc import Iterator
 from contextlib import ExitStack
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import pytest
 
 from baxter_pour.campaign.pool import CellPool, DispatchRecord
 from baxter_pour.campaign.runner import LinkRunner, recorded_trial
-from baxter_pour.cell import NOISE_SEED_OPTION, CellController, SimCell, Tilt
+from baxter_pour.cell import NOISE_SEED_OPTION, Cell, CellController, SimCell, Tilt
 from baxter_pour.cli import main
 from baxter_pour.store import TrialStore
-from baxter_pour.trial import TrialOutcome
+from baxter_pour.trial import TrialOutcome, TrialStatus
 from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 from trajectories.cell import CellGeometry
 
@@ -59,6 +59,37 @@ class _GatedSim(SimCell):
         return super().run_trial(tilt, **kwargs)
 
 
+class _LabCell(Cell):
+    """A real-looking cell (not simulated) that pours at once and then prepares the next
+    pour (``busy()`` says so) until the test sets ``ready``."""
+
+    simulated = False
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.geometry = CellGeometry()
+        self.ready = threading.Event()
+        self.ready.set()
+
+    def start(self) -> Self:
+        return self
+
+    def close(self) -> None:
+        return None
+
+    def busy(self) -> str:
+        return "" if self.ready.is_set() else f"cell {self.name} is preparing (test)"
+
+    def after_trial(self) -> None:
+        self.ready.clear()
+
+    def run_trial(self, tilt: Tilt, **_: Any) -> TrialOutcome:
+        return TrialOutcome(status=TrialStatus.OK, reason="", params=tuple(tilt),
+                            measured_g=100.0, scale_state="ok", tracking_error_rad=0.0,
+                            plan_digest="", plan_duration_s=1.0, started_ns=0,
+                            finished_ns=0, timings_s={}, simulated=False)
+
+
 class _Cells:
     """In-process cells that connect to the test's client session (so a cell may join at
     any time)."""
@@ -74,7 +105,7 @@ class _Cells:
         self.closers: dict[str, ExitStack] = {}
         self.starts: queue.Queue[str] = queue.Queue()
 
-    def add(self, name: str, **kwargs: Any) -> None:
+    def add(self, name: str, cell: Cell | None = None, **kwargs: Any) -> None:
         own = ExitStack()
         self.stack.callback(own.close)
         self.ports[name] = free_port()
@@ -82,8 +113,9 @@ class _Cells:
             SessionConfig(listen=(loopback_endpoint(self.ports[name]),),
                           connect=(loopback_endpoint(self.client_port),)),
             cell=name, node="controller"))
-        cell = own.enter_context(_GatedSim(name, self.starts, session=session, **kwargs))
-        own.enter_context(CellController(cell, session))
+        served = own.enter_context(cell if cell is not None else
+                                   _GatedSim(name, self.starts, session=session, **kwargs))
+        own.enter_context(CellController(served, session))
         self.sessions[name] = session
         self.closers[name] = own
 
@@ -250,6 +282,37 @@ def test_a_live_cell_that_gives_no_result_is_dropped_and_the_pour_poured_again(
     assert pool.concurrency == 1  # sim1 is alive, never leased again
     with pool.lease() as runner:
         assert runner.cell == "sim2"
+
+
+def test_a_real_cell_preparing_its_next_pour_waits_while_an_idle_one_pours(
+        cells: _Cells) -> None:
+    labs = {name: _LabCell(name) for name in ("lab1", "lab2")}
+    for name, cell in labs.items():
+        cells.add(name, cell)
+    pool = _pool(cells, "lab*", poll_s=0.05)
+    assert not pool.describe()["simulated"]
+
+    def pour() -> str:
+        with pool.lease() as runner:
+            assert runner.run(uuid.uuid4().hex, _TILT, 0.0, {}).ok
+            return runner.cell
+
+    first = pour()
+    assert not labs[first].ready.is_set()  # it prepares its next pour now
+    second = pour()
+    assert second != first  # the idle cell, not the preparing one
+    got: queue.Queue[str] = queue.Queue()
+    t = threading.Thread(target=lambda: got.put(pour()), name="pool-pour")
+    t.start()
+    try:
+        with pytest.raises(queue.Empty):
+            got.get(timeout=0.5)  # both prepare: the lease waits
+        labs[second].ready.set()
+        assert got.get(timeout=_WAIT_S) == second
+    finally:
+        for cell in labs.values():
+            cell.ready.set()
+        t.join(timeout=_WAIT_S)
 
 
 def test_a_cell_joining_later_gets_leases(cells: _Cells) -> None:

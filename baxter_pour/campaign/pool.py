@@ -256,9 +256,13 @@ class CellPool:
                 member.leased = False
                 member.released_at = time.monotonic()
                 if member.status == "admitted":
-                    # Its pour is done: the controller takes the next one (a request that
-                    # arrives while it still finishes this one waits in its queue).
-                    member.state = "idle"
+                    # Its pour is done. A simulated cell takes the next one at once (a
+                    # request that arrives while it still finishes this one waits in its
+                    # queue); a real one prepares the next pour (home, the operator):
+                    # asked again before it is used, so that an idle cell goes first.
+                    simulated = member.info is not None and member.info.simulated
+                    member.state = "idle" if simulated else "released"
+                    member.checked_at = 0.0
                 self._cv.notify_all()
 
     def cell_failed(self, name: str, error: BaseException) -> str:
