@@ -70,6 +70,7 @@ class _LabCell(Cell):
         self.geometry = CellGeometry()
         self.ready = threading.Event()
         self.ready.set()
+        self.preparing = threading.Event()  # set once it prepares (after its reply)
 
     def start(self) -> Self:
         return self
@@ -82,6 +83,7 @@ class _LabCell(Cell):
 
     def after_trial(self) -> None:
         self.ready.clear()
+        self.preparing.set()
 
     def run_trial(self, tilt: Tilt, **_: Any) -> TrialOutcome:
         return TrialOutcome(status=TrialStatus.OK, reason="", params=tuple(tilt),
@@ -298,9 +300,10 @@ def test_a_real_cell_preparing_its_next_pour_waits_while_an_idle_one_pours(
             return runner.cell
 
     first = pour()
-    assert not labs[first].ready.is_set()  # it prepares its next pour now
+    assert labs[first].preparing.wait(_WAIT_S)  # it prepares its next pour now
     second = pour()
     assert second != first  # the idle cell, not the preparing one
+    assert labs[second].preparing.wait(_WAIT_S)
     got: queue.Queue[str] = queue.Queue()
     t = threading.Thread(target=lambda: got.put(pour()), name="pool-pour")
     t.start()
