@@ -156,7 +156,8 @@ class CellPool:
         #: The cells seen and not used, with why (another library digest, or ``admit``
         #: refused them).
         self.refused: dict[str, str] = {}
-        self._cv = threading.Condition(threading.RLock())
+        # A plain lock: a waiting lease releases it around its queries (one level).
+        self._cv = threading.Condition(threading.Lock())
         self._members: dict[str, _Member] = {}
         self._first: CellInfo | None = None
         self._digest: str | None = None
