@@ -11,6 +11,7 @@ import os
 import queue
 import socket
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
 from typing import Any, Self
@@ -18,7 +19,7 @@ from typing import Any, Self
 import pytest
 
 from baxter_pour import __version__
-from baxter_pour.cell import Cell, CellController, SimCell, Tilt
+from baxter_pour.cell import Cell, CellController, SimCell, Tilt, cell_info
 from baxter_pour.cell.client import describe_cell, request_trial
 from baxter_pour.cell.directory import CellPattern, CellWatcher, find_cells, parse_cells
 from baxter_pour.cli import main
@@ -141,6 +142,10 @@ def test_a_pattern_chunk_is_a_key_expression_chunk() -> None:
     assert keys.cell_pattern("*-b") == "$*-b"
     assert keys.controller_alive_pattern("sim*") == "pour/sim$*/alive/controller"
     assert keys.controller_alive_pattern("*", "arm") == "pour/*/alive/arm"
+    assert keys.cell_info_pattern("sim*") == "pour/sim$*/info"
+    assert keys.cell_of_info("pour/sim1/info") == "sim1"
+    with pytest.raises(KeyNameError, match="not an info key"):
+        keys.cell_of_info("pour/sim1/trial")
     for bad in ("", "si/m", "sim$", "a?b", "-x", "s**", "x" * 65):
         with pytest.raises(KeyNameError, match="cell pattern"):
             keys.cell_pattern(bad)
@@ -214,9 +219,71 @@ def test_a_cell_alive_without_info_is_left_out_with_a_log_line(
     with LinkSession(_server_config(port), cell="mute", node="controller"):
         client = cells.client(*cells.endpoints(), loopback_endpoint(port))
         _wait_served(client, ["sim1", "mute"])
-        found = find_cells(client, timeout_s=5.0)  # nothing serves mute: it returns at once
+        t0 = time.monotonic()
+        found = find_cells(client, timeout_s=1.0)
+        waited_s = time.monotonic() - t0
     assert [i.name for i in found] == ["sim1"]
-    assert "cell mute is alive but its info did not answer" in caplog.text
+    assert waited_s >= 1.0  # mute was given its time to start serving
+    assert "cell mute is alive but nothing served pour/mute/info within 1.0 s" in caplog.text
+
+
+def test_a_cell_found_while_it_starts_is_waited_for(cells: _Cells) -> None:
+    port = free_port()
+    late = _GatedCell("late")
+    with LinkSession(_server_config(port), cell="late", node="controller") as server:
+        client = cells.client(loopback_endpoint(port))
+        _wait_served(client, ["late"])  # its token, before its controller serves anything
+        found: queue.Queue[list[str]] = queue.Queue()
+        t = threading.Thread(target=lambda: found.put(
+            [i.name for i in find_cells(client, "late", timeout_s=_WAIT_S)]),
+            name="find-late")
+        t.start()
+        try:
+            with CellController(late, server):
+                assert found.get(timeout=_WAIT_S) == ["late"]
+        finally:
+            t.join(timeout=_WAIT_S)
+
+
+def test_an_info_record_under_another_cells_key_is_left_out(
+        cells: _Cells, caplog: pytest.LogCaptureFixture) -> None:
+    cells.add(SimCell("sim1"))
+    port = free_port()
+    impostor = encode_json(cell_info(SimCell("other")))
+    with LinkSession(_server_config(port), cell="sim2", node="controller") as server:
+        server.queryable(keys.cell_info("sim2"), lambda q: (
+            q.reply(keys.cell_info("sim2"), impostor), q.drop()))
+        client = cells.client(*cells.endpoints(), loopback_endpoint(port))
+        _wait_served(client, ["sim1", "sim2"])
+        assert [i.name for i in find_cells(client, "sim*", timeout_s=1.0)] == ["sim1"]
+    assert "pour/sim2/info answered as cell 'other'" in caplog.text
+
+
+def test_behind_a_router_a_watching_session_still_finds_every_cell_while_others_churn(
+        ) -> None:
+    """zenoh 1.10, client mode: a liveliness query from a session that also holds a
+    liveliness subscriber sometimes misses tokens just after another one came or went;
+    find_cells's info query makes up for it."""
+    router_ep = loopback_endpoint(free_port())
+    via_router = SessionConfig(mode="client", listen=(), connect=(router_ep,))
+    with ExitStack() as stack:
+        stack.enter_context(open_router(SessionConfig(mode="router", listen=(router_ep,))))
+        client = stack.enter_context(LinkSession(via_router, cell="directory", node="probe"))
+        seen: queue.Queue[str] = queue.Queue()
+        stack.enter_context(CellWatcher(client, "*", on_join=seen.put, on_leave=seen.put))
+        gate = _GatedCell("steady")
+        server = stack.enter_context(LinkSession(via_router, cell="steady", node="controller"))
+        stack.enter_context(CellController(gate, server))
+        assert seen.get(timeout=_WAIT_S) == "steady"
+        missed = []
+        for k in range(40):
+            with LinkSession(via_router, cell="churn", node="controller"):
+                assert seen.get(timeout=_WAIT_S) == "churn"  # joined
+                names = [i.name for i in find_cells(client, "steady", timeout_s=2.0)]
+                if names != ["steady"]:
+                    missed.append((k, names))
+            assert seen.get(timeout=_WAIT_S) == "churn"  # left
+        assert missed == []
 
 
 def test_with_no_cell_find_cells_is_empty() -> None:

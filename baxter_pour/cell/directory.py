@@ -9,7 +9,8 @@ session); who it is and what it is doing is its info record (``pour/<cell>/info`
 - :func:`parse_cells` turns ``--cells`` text (``sim1,sim2``, ``sim*``, ``*``: key-expression
   style, one chunk per cell name) into a :class:`CellPattern`;
 - :func:`find_cells`: the live controllers matching a pattern, each with its info record,
-  sorted by name (one liveliness query, then the info queries at once);
+  sorted by name (per chunk a liveliness query and one query for every matching cell's
+  info, all at once); :func:`live_cells`: their names only (the tokens);
 - :class:`CellWatcher`: ``on_join(name)`` for every matching cell alive at the start and
   every one that appears, ``on_leave(name)`` when its token goes (a liveliness subscriber
   with history; the callbacks run on Zenoh's thread and must be cheap).
@@ -30,15 +31,15 @@ from typing import Any, Self
 
 import zenoh
 
-from baxter_pour.cell.client import CONTROLLER_NODE, describe_cell
+from baxter_pour.cell.client import CONTROLLER_NODE, describe_cell, wait_for_queryable
 from baxter_pour.errors import CellError, CommandError
-from drivers.link import KeyNameError, LinkError, keys
-from drivers.link.messages import CellInfo
+from drivers.link import KeyNameError, LinkError, MessageError, keys
+from drivers.link.messages import CellInfo, decode_json
 from drivers.link.session import LinkSession
 
 log = logging.getLogger(__name__)
 
-__all__ = ["ANY_CELL", "CellPattern", "CellWatcher", "find_cells", "parse_cells"]
+__all__ = ["ANY_CELL", "CellPattern", "CellWatcher", "find_cells", "live_cells", "parse_cells"]
 
 #: The pattern of every cell.
 ANY_CELL = "*"
@@ -130,38 +131,94 @@ def _cell_of_token(key: str) -> str | None:
         return None
 
 
-def live_cells(session: LinkSession, pattern: CellPattern | str | None = None, *,
-               timeout_s: float = 1.0) -> list[str]:
-    """The names of the cells matching ``pattern`` (None: every cell) whose controller is
-    alive among what ``session`` reaches, sorted (no info queries)."""
-    pat = _pattern(pattern)
-    # Every chunk's query goes out before any is read: they run at once.
-    handlers = [session.raw.liveliness().get(key, timeout=timeout_s)
-                for key in pat.alive_keys()]
+def _alive_names(handlers: list[Any], pattern: CellPattern) -> set[str]:
     found: set[str] = set()
     for handler in handlers:
         for reply in handler:
             if reply.ok is None:
                 continue
             name = _cell_of_token(str(reply.ok.key_expr))
-            if name is not None and pat.matches(name):
+            if name is not None and pattern.matches(name):
                 found.add(name)
-    return sorted(found)
+    return found
+
+
+def live_cells(session: LinkSession, pattern: CellPattern | str | None = None, *,
+               timeout_s: float = 1.0) -> list[str]:
+    """The names of the cells matching ``pattern`` (None: every cell) whose controller's
+    token is alive among what ``session`` reaches, sorted (one liveliness query per
+    chunk, no info queries; see :func:`find_cells` for what it may miss)."""
+    pat = _pattern(pattern)
+    # Every chunk's query goes out before any is read: they run at once.
+    handlers = [session.raw.liveliness().get(key, timeout=timeout_s)
+                for key in pat.alive_keys()]
+    return sorted(_alive_names(handlers, pat))
+
+
+def _infos(handlers: list[Any], pattern: CellPattern) -> dict[str, CellInfo]:
+    """The info records among the replies of the chunks' info queries, by cell (a reply
+    that does not decode, or names another cell than its key, is logged and dropped)."""
+    infos: dict[str, CellInfo] = {}
+    for handler in handlers:
+        for reply in handler:
+            if reply.ok is None:
+                err = reply.err
+                log.warning("a cell's info query failed: %s",
+                            err.payload.to_string() if err is not None else "?")
+                continue
+            key = str(reply.ok.key_expr)
+            try:
+                name = keys.cell_of_info(key)
+                info = decode_json(bytes(reply.ok.payload.to_bytes()), CellInfo)
+            except (KeyNameError, MessageError) as exc:
+                log.warning("%s: not a cell's info record: %s (left out)", key, exc)
+                continue
+            if info.name != name:
+                log.error("%s answered as cell %r (%s) (left out)", key, info.name,
+                          info.summary())
+                continue
+            if pattern.matches(name):
+                infos[name] = info
+    return infos
 
 
 def find_cells(session: LinkSession, pattern: CellPattern | str | None = None, *,
                timeout_s: float = 1.0) -> list[CellInfo]:
     """The live controllers matching ``pattern`` (None: every cell), each with its info
-    record (:func:`~baxter_pour.cell.client.describe_cell`), sorted by name.
+    record (``state`` included), sorted by name.
 
-    ``timeout_s`` bounds the liveliness query and then each info query (they run at
-    once): a cell whose info does not answer in time, answers with an error or as another
-    cell is left out, with a log line saying why."""
-    names = live_cells(session, pattern, timeout_s=timeout_s)
-    if not names:
-        return []
+    Per chunk of the pattern, all at once: a liveliness query for the controllers'
+    tokens and one query for every matching cell's info (``pour/<chunk>/info``; each
+    controller replies under its own key). A cell that serves its info is live. A cell
+    whose token is alive but whose info is not among the replies (it is starting: the
+    token comes with its session, the info queryable with its controller) is waited for
+    (:func:`~baxter_pour.cell.client.wait_for_queryable`) and asked
+    (:func:`~baxter_pour.cell.client.describe_cell`), those cells at once.
+    ``timeout_s`` bounds each of these steps: a cell whose info is not served or does not
+    answer in time, answers with an error or as another cell is left out, with a log line
+    saying why.
+
+    Why both queries: in client mode, behind a router, a liveliness query from a session
+    that also holds a liveliness subscriber (a :class:`CellWatcher`) sometimes misses
+    tokens for a few ms after another token came or went (zenoh 1.10; seen 5-7 times in
+    300 queries here, the plain queries never), so the info replies make up for it."""
+    pat = _pattern(pattern)
+    alive_handlers = [session.raw.liveliness().get(key, timeout=timeout_s)
+                      for key in pat.alive_keys()]
+    info_handlers = [session.raw.get(keys.cell_info_pattern(chunk), timeout=timeout_s,
+                                     consolidation=zenoh.ConsolidationMode.NONE)
+                     for chunk in pat.chunks]
+    alive = _alive_names(alive_handlers, pat)
+    infos = _infos(info_handlers, pat)
+    starting = sorted(alive - infos.keys())
 
     def describe(name: str) -> CellInfo | None:
+        # A controller's token comes with its session, its info queryable a moment later
+        # (when the controller starts): a cell found starting is waited for, not missed.
+        if not wait_for_queryable(session, keys.cell_info(name), timeout_s):
+            log.warning("cell %s is alive but nothing served %s within %.1f s (left out)",
+                        name, keys.cell_info(name), timeout_s)
+            return None
         try:
             return describe_cell(session, name, timeout_s=timeout_s)
         except (LinkError, CellError) as exc:
@@ -169,14 +226,19 @@ def find_cells(session: LinkSession, pattern: CellPattern | str | None = None, *
                         name, exc)
             return None
 
-    if len(names) == 1:
-        infos = [describe(names[0])]
-    else:
-        with ThreadPoolExecutor(max_workers=min(len(names), MAX_PARALLEL_INFO_QUERIES),
+    if len(starting) == 1:
+        late = [describe(starting[0])]
+    elif starting:
+        with ThreadPoolExecutor(max_workers=min(len(starting), MAX_PARALLEL_INFO_QUERIES),
                                 thread_name_prefix="find-cells") as pool:
-            infos = list(pool.map(describe, names))
-    found = [info for info in infos if info is not None]
-    log.debug("found %d cell(s) matching %s: %s", len(found), pattern or ANY_CELL,
+            late = list(pool.map(describe, starting))
+    else:
+        late = []
+    for info in late:
+        if info is not None:
+            infos[info.name] = info
+    found = [infos[name] for name in sorted(infos)]
+    log.debug("found %d cell(s) matching %s: %s", len(found), pat,
               ", ".join(i.name for i in found) or "none")
     return found
 

@@ -261,8 +261,10 @@ class CellController:
         except Exception as exc:  # the client reports it; the cell goes on serving
             self._refuse(query, exc, logging.ERROR, "cannot describe itself")
         else:
+            # Its own key, not the query's: a query for many cells' info (pour/sim$*/info,
+            # find_cells) gets each cell's reply under that cell's key.
             with contextlib.suppress(zenoh.ZError):
-                query.reply(query.key_expr, payload)
+                query.reply(keys.cell_info(self.cell.name), payload)
         finally:
             query.drop()
 

@@ -43,7 +43,9 @@ __all__ = [
     "arm_state",
     "cell_all",
     "cell_info",
+    "cell_info_pattern",
     "cell_of_alive",
+    "cell_of_info",
     "cell_pattern",
     "cell_pattern_root",
     "cell_root",
@@ -111,6 +113,20 @@ def cell_pattern_root(pattern_chunk: str) -> str:
     """``pour/<chunk>`` of a cell pattern chunk (:func:`cell_pattern`): it intersects
     :func:`cell_root` of exactly the cells the chunk matches."""
     return f"{PREFIX}/{cell_pattern(pattern_chunk)}"
+
+
+def cell_info_pattern(pattern_chunk: str) -> str:
+    """The info queryables of the cells a pattern chunk matches, ``pour/<chunk>/info``
+    (one query gets every matching cell's :class:`~.messages.CellInfo`)."""
+    return f"{cell_pattern_root(pattern_chunk)}/info"
+
+
+def cell_of_info(key: str) -> str:
+    """The cell name of an info key ``pour/<cell>/info``."""
+    parts = str(key).split("/")
+    if len(parts) != 3 or parts[0] != PREFIX or parts[2] != "info":
+        raise KeyNameError(f"{key!r} is not an info key pour/<cell>/info")
+    return validate_name(parts[1], "cell")
 
 
 def controller_alive_pattern(pattern_chunk: str, node: str = _CONTROLLER_NODE) -> str:
