@@ -476,7 +476,9 @@ def test_cells_are_found_and_followed_through_a_router(
         assert [i.name for i in find_cells(client, "sim*")] == ["sim2"]
         assert main(["cells", "--router", router_ep, "--cells", "sim1",
                      "--timeout", "0.5"]) == 3
-        assert f"no cell matching 'sim1' at {router_ep}" in capsys.readouterr().err
+        err = capsys.readouterr().err
+        assert f"no cell matching 'sim1' at {router_ep} within 0.5 s" in err
+        assert f"`baxter-pour cell --sim --cell sim1 --router {router_ep}`" in err
         # A cell that comes back joins again.
         cell = stack.enter_context(SimCell("sim1"))
         server = stack.enter_context(LinkSession(via_router, cell="sim1", node="controller"))

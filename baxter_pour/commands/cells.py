@@ -64,9 +64,12 @@ def run_cells(args: argparse.Namespace) -> int:
         endpoints = ", ".join(config.connect) or "no --connect endpoint"
         which = "no cell" if pattern.is_any else f"no cell matching {pattern.text!r}"
         log.info("%s at %s within %.1f s", which, endpoints, args.timeout)
+        start = ("baxter-pour cell --sim --cell sim1"
+                 + (f" --router {config.connect[0]}" if config.mode == "client"
+                    and config.connect else ""))
         raise CellUnreachable(
             f"{which} at {endpoints} within {args.timeout:g} s (start one with "
-            "`baxter-pour cell --sim --cell sim1`, or wait longer with --timeout S)")
+            f"`{start}`, or wait longer with --timeout S)")
     if args.json:
         print(json.dumps([msgspec.to_builtins(info) for info in found], indent=2))
     else:
