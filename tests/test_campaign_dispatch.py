@@ -20,7 +20,13 @@ import pytest
 from campaign_cell import FakeCell
 
 from baxter_pour.campaign import LibraryConfig, ensure_library, make_learner, run_fig2, run_fig3
-from baxter_pour.campaign.dispatch import run_tasks, runs_concurrently, task_threads
+from baxter_pour.campaign.dispatch import (
+    TasksInterrupted,
+    run_tasks,
+    runs_concurrently,
+    stop_point,
+    task_threads,
+)
 from baxter_pour.campaign.library import _next_wave
 from baxter_pour.campaign.pool import CellPool
 from baxter_pour.campaign.runner import LinkRunner, wait_for_cell
@@ -136,6 +142,53 @@ def test_run_tasks_stops_on_an_error_lets_the_running_finish_and_raises_the_firs
     other = "pour 1 broke too" if isinstance(err.value, ValueError) else "pour 0 broke"
     assert other in caplog.text
     assert "also failed" in caplog.text
+    assert not [t for t in threading.enumerate() if t.name.startswith("probe-")]
+
+
+class _Told(logging.Handler):
+    """Sets ``event`` when a record containing ``text`` is logged."""
+
+    def __init__(self, text: str, event: threading.Event) -> None:
+        super().__init__()
+        self.text, self.event = text, event
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if self.text in record.getMessage():
+            self.event.set()
+
+
+def test_ctrl_c_stops_the_running_tasks_at_their_next_pour() -> None:
+    warned = threading.Event()
+    handler = _Told("stop before their next pour", warned)
+    logging.getLogger("baxter_pour.campaign.dispatch").addHandler(handler)
+    ran: list[int] = []
+    stopped: list[int] = []
+
+    def task(k: int) -> int:
+        ran.append(k)
+        if k > 0:  # searches still pouring when Ctrl-C comes
+            assert warned.wait(WAIT_S), "the interrupt was never told"
+            try:
+                stop_point()
+            except TasksInterrupted:
+                stopped.append(k)
+                raise
+        return k
+
+    def ctrl_c(i: int, result: int) -> None:
+        raise KeyboardInterrupt
+
+    tasks: list[Callable[[], int]] = [lambda k=k: task(k) for k in range(2)]  # type: ignore[misc]
+    tasks += [lambda: task(99)] * 8
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            run_tasks(_Runner(concurrency=2), tasks, on_done=ctrl_c, what="probe")
+    finally:
+        logging.getLogger("baxter_pour.campaign.dispatch").removeHandler(handler)
+    assert 1 in stopped
+    assert sorted(stopped) == sorted(k for k in ran if k > 0)  # each stopped at its pour
+    assert ran.count(99) <= 1  # no task started after Ctrl-C (one may have before)
+    stop_point()  # the calling thread is never stopped by it
     assert not [t for t in threading.enumerate() if t.name.startswith("probe-")]
 
 

@@ -27,8 +27,8 @@ from baxter_pour.campaign.runner import LinkRunner
 
 log = logging.getLogger(__name__)
 
-__all__ = ["MAX_TASK_THREADS", "run_tasks", "runner_concurrency", "runs_concurrently",
-           "task_threads"]
+__all__ = ["MAX_TASK_THREADS", "TasksInterrupted", "run_tasks", "runner_concurrency",
+           "runs_concurrently", "stop_point", "task_threads"]
 
 T = TypeVar("T")
 
@@ -40,6 +40,26 @@ MAX_TASK_THREADS = 64
 
 #: How often the calling thread wakes while waiting for tasks (so that Ctrl-C is seen).
 _POLL_S = 0.5
+
+
+class TasksInterrupted(Exception):
+    """Raised by :func:`stop_point` in a task whose :func:`run_tasks` was interrupted
+    (Ctrl-C in the calling thread): the task stops before its next pour (what it poured
+    is in the store; a rerun resumes from there)."""
+
+
+#: The interrupt events of the run_tasks calls whose worker this thread is (nested calls:
+#: the outer ones' too).
+_context = threading.local()
+
+
+def stop_point() -> None:
+    """Where a task may stop when its :func:`run_tasks` is interrupted: before each pour
+    (:class:`TasksInterrupted`); nothing in the calling thread or when not interrupted."""
+    for event in getattr(_context, "interrupts", ()):
+        if event.is_set():
+            raise TasksInterrupted("interrupted: the campaign is stopping; what was poured "
+                                   "is in the store")
 
 
 def runner_concurrency(runner: Any) -> int:
@@ -82,14 +102,16 @@ def run_tasks(runner: Any, tasks: Sequence[Callable[[], T]], *,
 
     Concurrently in threads named ``<what>-<k>`` when ``runner`` can pour several at once
     (:func:`runs_concurrently`; at most :func:`task_threads` of them), else one after the
-    other in the calling thread. ``on_done(index, result)`` is called in the calling
+    other in the calling thread (and thus stopped by Ctrl-C at once). ``on_done(index,
+    result)`` is called in the calling
     thread as each task finishes (in the order they finish): the place for progress bars
     and notes, which then never race.
 
     On an error no new task is started, the running ones finish, and the first error
-    (the first to happen) is raised; each other error is logged. Every thread is joined
-    before this returns or raises (also on Ctrl-C in the calling thread, which waits for
-    the running tasks: each is at most one pour of a cell)."""
+    (the first to happen) is raised; each other error is logged. On Ctrl-C (any
+    exception in the calling thread) no new task starts and the running ones stop at
+    their next :func:`stop_point` (before a pour: the pours in flight finish and are
+    recorded). Every thread is joined before this returns or raises."""
     tasks = list(tasks)
     threads = task_threads(runner, len(tasks), limit=limit)
     if threads <= 1:
@@ -111,10 +133,13 @@ def _run_threads(tasks: list[Callable[[], T]], n_threads: int,
     finished: queue.SimpleQueue[tuple[int, BaseException | None] | None] = queue.SimpleQueue()
     lock = threading.Lock()
     stop = threading.Event()
+    interrupted = threading.Event()
+    interrupts = (*getattr(_context, "interrupts", ()), interrupted)
     next_task = 0
 
     def worker() -> None:
         nonlocal next_task
+        _context.interrupts = interrupts
         try:
             while True:
                 with lock:
@@ -132,7 +157,9 @@ def _run_threads(tasks: list[Callable[[], T]], n_threads: int,
         finally:
             finished.put(None)
 
-    workers = [threading.Thread(target=worker, name=f"{what}-{k}", daemon=False)
+    # Daemons: a second Ctrl-C while the running pours finish exits at once (their rows
+    # stay started, and are recovered as interrupted when the store is next opened).
+    workers = [threading.Thread(target=worker, name=f"{what}-{k}", daemon=True)
                for k in range(n_threads)]
     errors: list[tuple[int, BaseException]] = []
     try:
@@ -159,9 +186,10 @@ def _run_threads(tasks: list[Callable[[], T]], n_threads: int,
                     errors.append((i, done_exc))
     except BaseException:
         stop.set()
+        interrupted.set()
         busy = sum(t.is_alive() for t in workers)
-        log.warning("%s(s) interrupted: no new one starts; waiting for the %d running",
-                    what, busy)
+        log.warning("%s(s) interrupted: no new one starts; the %d running stop before "
+                    "their next pour", what, busy)
         raise
     finally:
         for t in workers:

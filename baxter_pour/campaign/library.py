@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from baxter_pour.campaign.dispatch import run_tasks, runner_concurrency
+from baxter_pour.campaign.dispatch import run_tasks, runner_concurrency, stop_point
 from baxter_pour.campaign.runner import TrialRunner, format_params, recorded_trial
 from baxter_pour.campaign.seeds import library_noise_seed
 from baxter_pour.errors import CampaignError, ExitCode
@@ -230,6 +230,13 @@ def ensure_library(store: TrialStore, runner: TrialRunner, config: LibraryConfig
     """The cell's library in the store, drawing (or resuming) the missing pours; the new
     pours are recorded under ``campaign``.
 
+    On a runner that pours several at once (:mod:`~baxter_pour.campaign.dispatch`) the
+    missing draws pour concurrently in waves: with ``keep``, at most as many as the runner
+    pours at once and only draws the sequential run would surely pour (see
+    :func:`_next_wave`); without, all the remaining ones. Each pour's line is shown as it
+    comes back; the library is then accounted in draw order, as the sequential run does:
+    the same :class:`Library` and the same rows (but trial ids and cells).
+
     ``say``: where the summary lines go (default: the progress display)."""
     draws = config.draws()
     _, digest = cell_digests(runner.describe())
@@ -280,6 +287,7 @@ def ensure_library(store: TrialStore, runner: TrialRunner, config: LibraryConfig
         unit = "kept" if config.keep is not None else "pours"
 
         def pour(i: int) -> tuple[int, TrialOutcome, TrialRow | None]:
+            stop_point()
             out = recorded_trial(store, runner, draws[i].tolist(), role="library",
                                  campaign=campaign, search=f"draw-{i}", target_g=None,
                                  tol_g=None, noise_seed=library_noise_seed(config.seed, i))

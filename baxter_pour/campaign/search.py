@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from baxter_pour.campaign.dispatch import stop_point
 from baxter_pour.campaign.runner import TrialRunner, format_params, recorded_trial
 from baxter_pour.campaign.seeds import search_noise_seed
 from baxter_pour.errors import CampaignError
@@ -412,6 +413,7 @@ def run_search(store: TrialStore, runner: TrialRunner, X0: FloatArray, y0: Float
                 log.warning("search %s: no pour within %g g after %d pours", search, tol_g,
                             max_pours)
                 return result(False, f"no pour within {tol_g} g after {max_pours} pours")
+            stop_point()  # a campaign interrupted in another thread stops here
             try:
                 x = [float(v) for v in np.asarray(learner.propose(X, Y, target_g),
                                                   dtype=float)]
