@@ -103,9 +103,8 @@ def run_tasks(runner: Any, tasks: Sequence[Callable[[], T]], *,
     Concurrently in threads named ``<what>-<k>`` when ``runner`` can pour several at once
     (:func:`runs_concurrently`; at most :func:`task_threads` of them), else one after the
     other in the calling thread (and thus stopped by Ctrl-C at once). ``on_done(index,
-    result)`` is called in the calling
-    thread as each task finishes (in the order they finish): the place for progress bars
-    and notes, which then never race.
+    result)`` is called in the calling thread as each task finishes (in the order they
+    finish): the place for progress bars and notes, which then never race.
 
     On an error no new task is started, the running ones finish, and the first error
     (the first to happen) is raised; each other error is logged. On Ctrl-C (any
@@ -193,7 +192,8 @@ def _run_threads(tasks: list[Callable[[], T]], n_threads: int,
         raise
     finally:
         for t in workers:
-            t.join()
+            if t.ident is not None:  # started
+                t.join()
     if errors:
         (first_i, first), others = errors[0], errors[1:]
         for i, exc in others:
