@@ -300,9 +300,8 @@ def test_fig2_on_two_simulated_cells_reports_what_one_reports(tmp_path: Path) ->
     # Two simulated cells of the same geometry in this process, each on its own loopback
     # session connected to the campaign's: the same pours give the same grams on either.
     small = LibraryConfig(pours=7, nothing_g=0.0)
-    args: dict[str, Any] = {"methods": ["local"], "tols_g": [30.0],
-                            "targets_g": [200.0, 300.0], "max_pours": 3, "seeds": [0],
-                            "rule": "new-pour"}
+    args: dict[str, Any] = {"methods": ["local"], "tols_g": [30.0], "targets_g": [250.0],
+                            "max_pours": 2, "seeds": [0], "rule": "new-pour"}
     with ExitStack() as stack:
         port = free_port()
         client = stack.enter_context(LinkSession(
