@@ -20,7 +20,9 @@ SIGTERM (cells and the router stop cleanly on it), SIGKILL after ``stop_timeout_
 every pipe is closed and every reader thread joined.
 
 Without a router (``router=False``) each cell listens on its own loopback port as a peer
-and a client connects to all of them (``client_arguments()``: ``--connect`` each).
+and a client connects to all of them (``client_arguments()``: ``--connect`` each); a
+cell restarted there (same port) is reached by the sessions opened after it, while through
+a router every client sees it join.
 """
 
 from __future__ import annotations
