@@ -50,6 +50,9 @@ directory."""
 #: What ``--quick`` sets (for the docs' test: a minute or so).
 QUICK: dict[str, Any] = {"seeds": "1", "targets": 3, "tols": "10", "library_pours": 8,
                          "library_keep": 8, "max_pours": 4}
+#: What ``--cells`` sets where an option was left at its default (a campaign poured for
+#: real on cell processes, once per count: some 5 minutes at 1 cell on 2 cores).
+CELLS_DEFAULTS: dict[str, Any] = {"seeds": "2", "methods": "local", "library_pours": 20}
 
 
 def register(subparsers: Any) -> None:
@@ -91,6 +94,14 @@ def register(subparsers: Any) -> None:
     p.add_argument("--quick", action="store_true",
                    help="1 seed, 3 targets, tolerance 10 g, a library of 8 kept pours, at "
                         "most 4 pours per target")
+    p.add_argument("--cells", default=None, metavar="N1,N2",
+                   help="instead: the same seeded campaign on a fleet of N `cell --sim` "
+                        "processes behind a `baxter-pour router`, for each N listed (e.g. "
+                        "1,2), poured by this process as the campaign's client: wall time, "
+                        "speed-up, dispatch overhead per trial, reports compared; options "
+                        "left at their defaults become " + " ".join(
+                            f"--{k.replace('_', '-')} {v}" for k, v in CELLS_DEFAULTS.items())
+                        + " (the record: campaign-cells.json)")
     record.add_out_argument(p, "campaign")
     p.set_defaults(func=run)
 
@@ -212,6 +223,10 @@ def _table(figures: dict[str, Any], echo: Callable[[str], None]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.cells is not None:
+        from baxter_pour.bench import campaign_cells
+
+        return campaign_cells.run(args)
     from baxter_pour.campaign import (
         LibraryConfig,
         fig2_targets,

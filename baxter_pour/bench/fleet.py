@@ -48,7 +48,7 @@ from drivers.link.session import SessionConfig, free_port, loopback_endpoint
 
 log = logging.getLogger(__name__)
 
-__all__ = ["FleetError", "FleetProcess", "LocalFleet", "cell_names"]
+__all__ = ["FleetError", "FleetProcess", "LocalFleet", "cell_names", "cpu_seconds"]
 
 #: The router's ready line starts so (``baxter-pour router``).
 ROUTER_READY = "router listening on"
@@ -315,6 +315,11 @@ class LocalFleet:
             raise FleetError(f"no fleet process {name!r} (cells: {', '.join(self.names)})")
         return p
 
+    def cpu_s(self, name: str) -> float | None:
+        """CPU seconds process ``name`` (a cell or ``"router"``) used so far
+        (:func:`cpu_seconds`)."""
+        return cpu_seconds(self.process(name).pid)
+
     def running(self) -> list[str]:
         """The cells whose process runs now, in start order."""
         with self._lock:
@@ -341,3 +346,16 @@ class LocalFleet:
             return SessionConfig(mode="client", listen=(), connect=self.endpoints)
         return SessionConfig(listen=(loopback_endpoint(free_port()),),
                              connect=self.endpoints)
+
+
+def cpu_seconds(pid: int | None) -> float | None:
+    """User + system CPU time of process ``pid`` so far, seconds (Linux's
+    ``/proc/<pid>/stat``); None where it cannot be read (no such process, not Linux)."""
+    if pid is None:
+        return None
+    try:
+        with open(f"/proc/{pid}/stat", encoding="ascii") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
