@@ -57,6 +57,8 @@ ROUTER_READY = "router listening on"
 START_TIMEOUT_S = 90.0
 #: How long a process may take to stop after SIGTERM before it is killed, seconds.
 STOP_TIMEOUT_S = 20.0
+#: How long a process whose stdout closed may take to exit, seconds.
+_EXIT_AFTER_EOF_S = 10.0
 #: Lines of a failed process's stderr its FleetError quotes.
 _TAIL_LINES = 15
 #: The repository root: children import this checkout's packages.
@@ -137,19 +139,23 @@ class FleetProcess:
         """The ready line, once printed; FleetError if the process exits first or the
         timeout passes."""
         deadline = time.monotonic() + timeout_s
-        while True:
-            left = deadline - time.monotonic()
+        eof = False
+        while (left := deadline - time.monotonic()) > 0:
             try:
-                line = self.lines.get(timeout=max(left, 0.0)) if left > 0 else None
+                line = self.lines.get(timeout=left)
             except queue.Empty:
-                line = None
+                break
             if line is None:
+                eof = True
                 break
             self.seen.append(line)
             if line.startswith(self.ready):
                 log.info("fleet: %s ready: %s", self.name, line)
                 return line
-        rc = None if self.proc is None else self.proc.poll()
+        rc = None
+        if self.proc is not None and eof:  # its stdout closed: it is exiting
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                rc = self.proc.wait(timeout=_EXIT_AFTER_EOF_S)
         what = (f"exited with code {rc}" if rc is not None
                 else f"did not print {self.ready!r} within {timeout_s:g} s")
         raise FleetError(f"fleet process {self.name} (pid {self.pid}) {what}; "
