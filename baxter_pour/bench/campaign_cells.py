@@ -40,7 +40,7 @@ from baxter_pour.bench import record
 from baxter_pour.bench.fleet import LocalFleet, cpu_seconds
 from baxter_pour.errors import CampaignError, CommandError
 from drivers.link.messages import CellInfo
-from drivers.link.session import LinkSession
+from drivers.link.session import STATE_QOS, LinkSession, Qos
 
 log = logging.getLogger(__name__)
 
@@ -202,9 +202,9 @@ def _delta(now: float | None, before: float | None) -> float | None:
 def router_probe(fleet: LocalFleet, *, duration_s: float = 2.0,
                  payload_bytes: int = 200) -> dict[str, Any]:
     """Small express messages (``payload_bytes``, as a state sample) through the fleet's
-    router process for ``duration_s``: with no subscriber (the router's CPU: a client
-    sends nothing no one subscribed to), then with one: messages received per second and
-    the router's CPU per message, microseconds."""
+    router process for ``duration_s``, as fast as they go: with no subscriber (the
+    router's CPU: a client sends nothing no one subscribed to), then with one: messages
+    received per second and the router's CPU per message forwarded, microseconds."""
     router_pid = fleet.process("router").pid
     cfg = fleet.client_config()
     key = "pour/bench-probe/probe"
@@ -212,7 +212,10 @@ def router_probe(fleet: LocalFleet, *, duration_s: float = 2.0,
     out: dict[str, Any] = {"payload_bytes": payload_bytes, "duration_s": duration_s}
     with LinkSession(cfg, cell="bench-probe", node="pub") as pub, \
             LinkSession(cfg, cell="bench-probe", node="sub") as sub:
-        publisher = pub.publisher(key)
+        # A state sample's priority and express flag, but blocking, not dropping: every
+        # message reaches the subscriber, so the rate is what the path carries.
+        publisher = pub.publisher(key, Qos(STATE_QOS.priority, zenoh.CongestionControl.BLOCK,
+                                           express=True))
         got = [0]
         lock = threading.Lock()
 
@@ -239,8 +242,9 @@ def router_probe(fleet: LocalFleet, *, duration_s: float = 2.0,
                 received, got[0] = got[0], 0
             out[phase] = {"sent_per_s": sent / dt, "received_per_s": received / dt,
                           "router_cpu_s_per_s": None if cpu is None else cpu / dt,
-                          "router_cpu_us_per_message": (None if cpu is None or not sent
-                                                        else 1e6 * cpu / sent)}
+                          "router_cpu_us_per_message": (
+                              None if cpu is None or not (received or sent)
+                              else 1e6 * cpu / (received or sent))}
     return out
 
 
