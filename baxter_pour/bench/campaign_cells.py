@@ -113,18 +113,18 @@ def _quantiles_ms(values_ns: list[int]) -> dict[str, float | None]:
 def dispatch_overhead(records: list[Any]) -> dict[str, Any]:
     """Request → cell start and result → next request on the same cell, from the pool's
     dispatch records (those with a result)."""
-    done = [r for r in records if r.result_ns is not None]
+    done = [r for r in records if r.result_ns]  # 0: did not happen
     to_start = [r.started_ns - r.requested_ns for r in done
-                if r.started_ns is not None and r.requested_ns is not None]
+                if r.started_ns and r.requested_ns]
     gaps: list[int] = []
     by_cell: dict[str, list[Any]] = {}
     for r in records:
-        if r.requested_ns is not None:
+        if r.requested_ns:
             by_cell.setdefault(r.cell, []).append(r)
     for rs in by_cell.values():
         rs.sort(key=lambda r: r.requested_ns)
         gaps += [b.requested_ns - a.result_ns for a, b in itertools.pairwise(rs)
-                 if a.result_ns is not None]
+                 if a.result_ns]
     per_cell = Counter(r.cell for r in done)
     return {"request_to_start": _quantiles_ms(to_start),
             "result_to_next_request": _quantiles_ms(gaps),
@@ -154,12 +154,15 @@ def _one_count(n: int, spec: dict[str, Any], work: Path, *, probe: bool) -> dict
     from baxter_pour.store import TrialStore
 
     t_start = time.perf_counter()
-    with LocalFleet(n, workdir=work / "fleet") as fleet, \
-            LinkSession(fleet.client_config(), cell="bench", node="campaign") as session, \
-            TrialStore(work / "store.db") as store:
+    with contextlib.ExitStack() as stack:
+        fleet = stack.enter_context(LocalFleet(n, workdir=work / "fleet"))
+        session = stack.enter_context(LinkSession(fleet.client_config(), cell="bench",
+                                                  node="campaign"))
+        store = stack.enter_context(TrialStore(work / "store.db"))
         _wait_for_cells(session, n)
         startup_s = time.perf_counter() - t_start
-        pool = CellPool(session, parse_cells("sim*"), admit=_simulated_only)
+        pool = stack.enter_context(CellPool(session, parse_cells("sim*"),
+                                            admit=_simulated_only))
         router0 = fleet.cpu_s("router")
         cells0 = [fleet.cpu_s(c) for c in fleet.names]
         t0, cpu0 = time.perf_counter(), time.process_time()
