@@ -91,3 +91,46 @@ def test_cell_names_are_counted_or_given_never_repeated() -> None:
         cell_names(0)
     with pytest.raises(FleetError, match=r"repeat: \['a', 'a'\]"):
         cell_names(["a", "a"])
+
+
+def test_bench_cell_counts_are_distinct_and_positive() -> None:
+    from baxter_pour.bench.campaign_cells import parse_cell_counts
+    from baxter_pour.errors import CommandError
+
+    assert parse_cell_counts("1,2") == [1, 2]
+    assert parse_cell_counts("4") == [4]
+    for bad in ("", "0,1", "1,1", "one"):
+        with pytest.raises(CommandError, match="--cells"):
+            parse_cell_counts(bad)
+
+
+def test_comparable_report_drops_only_ids_timing_and_cells() -> None:
+    from baxter_pour.bench.campaign_cells import comparable_report
+
+    a = {"searches": [{"best_trial_id": "x1", "pours": 2, "history_g": [1.0, 2.0],
+                       "cell": "sim1"}], "store": "a.db", "wall_s": 3.0, "t_ns": 5,
+         "summary": [{"mean_pours": 2.0}]}
+    b = {"searches": [{"best_trial_id": "y9", "pours": 2, "history_g": [1.0, 2.0],
+                       "cell": "sim2"}], "store": "b.db", "wall_s": 9.0, "t_ns": 7,
+         "summary": [{"mean_pours": 2.0}]}
+    assert comparable_report(a) == comparable_report(b)
+    b["searches"][0]["history_g"] = [1.0, 2.5]  # a gram differs: not equal
+    assert comparable_report(a) != comparable_report(b)
+
+
+def test_dispatch_overhead_per_trial_and_per_cell() -> None:
+    from baxter_pour.bench.campaign_cells import dispatch_overhead
+    from baxter_pour.campaign.pool import DispatchRecord
+
+    ms = 1_000_000
+    records = [DispatchRecord("sim1", "a", 0, 10 * ms, 12 * ms, 100 * ms, 101 * ms),
+               DispatchRecord("sim2", "b", 0, 11 * ms, 15 * ms, 90 * ms, 91 * ms),
+               DispatchRecord("sim1", "c", 0, 130 * ms, 131 * ms, 200 * ms, 201 * ms),
+               DispatchRecord("sim2", "d", 0, 95 * ms, 0, 0, 96 * ms)]  # no result
+    d = dispatch_overhead(records)
+    assert d["request_to_start"]["n"] == 3
+    assert d["request_to_start"]["median_ms"] == pytest.approx(2.0)
+    # result -> next request on the same cell: sim1 100 -> 130, sim2 90 -> 95
+    assert d["result_to_next_request"]["n"] == 2
+    assert d["result_to_next_request"]["median_ms"] == pytest.approx(17.5)
+    assert d["trials_per_cell"] == {"sim1": 2, "sim2": 1}

@@ -194,7 +194,8 @@ def _one_count(n: int, spec: dict[str, Any], work: Path, *, probe: bool) -> dict
         }
         if probe:
             figures["router_probe"] = router_probe(fleet)
-            figures["streams"] = stream_fanout(fleet, session, spec)
+            figures["streams"], outcome, cell = stream_fanout(fleet, session, spec)
+            figures["store_probe"] = store_probe(work / "store-probe.db", outcome, cell)
     return {"figures": figures, "report": report}
 
 
@@ -251,11 +252,12 @@ def router_probe(fleet: LocalFleet, *, duration_s: float = 2.0,
     return out
 
 
-def stream_fanout(fleet: LocalFleet, session: LinkSession,
-                  spec: dict[str, Any]) -> dict[str, Any]:
+def stream_fanout(fleet: LocalFleet, session: LinkSession, spec: dict[str, Any]
+                  ) -> tuple[dict[str, Any], Any, dict[str, Any]]:
     """What the cells send while a client subscribes to ``pour/**`` (a live view of
     every cell): samples per second of the fleet idle, and during one trial on its first
-    cell (by key class: the arm's state, the turntable's, the scale's)."""
+    cell (by key class: the arm's state, the turntable's, the scale's); with that trial's
+    outcome and the cell's description."""
     from baxter_pour.campaign.runner import LinkRunner
 
     counts: Counter[str] = Counter()
@@ -283,7 +285,7 @@ def stream_fanout(fleet: LocalFleet, session: LinkSession,
         cell = fleet.names[0]
         runner = LinkRunner(session, cell)
         t0 = time.perf_counter()
-        runner.run("fanout-probe", list(_PROBE_TILT), 0.0, {"campaign": "probe"})
+        outcome = runner.run("fanout-probe", list(_PROBE_TILT), 0.0, {"campaign": "probe"})
         trial_s = time.perf_counter() - t0
         during = take()
     finally:
@@ -291,7 +293,31 @@ def stream_fanout(fleet: LocalFleet, session: LinkSession,
     return {"idle_cells": len(fleet.names), "idle_s": idle_s,
             "idle_per_s": {k: v / idle_s for k, v in sorted(idle.items())},
             "trial_s": trial_s, "during_trial": dict(sorted(during.items())),
-            "during_trial_total": sum(during.values())}
+            "during_trial_total": sum(during.values())}, outcome, runner.describe()
+
+
+def store_probe(path: Path, outcome: Any, cell: dict[str, Any], *,
+                trials: int = 200) -> dict[str, Any]:
+    """What a campaign's store writes per pour, timed: ``trials`` begin + complete pairs
+    (a ``started`` row with the cell's real description, then its real outcome) into a
+    fresh store at ``path``, one after the other as one writer does."""
+    import uuid
+
+    from baxter_pour.store import TrialStore
+
+    with TrialStore(path) as store:
+        t0, cpu0 = time.perf_counter(), time.process_time()
+        for _ in range(trials):
+            tid = uuid.uuid4().hex
+            store.begin(trial_id=tid, params=list(_PROBE_TILT), cell=cell, simulated=True,
+                        role="search", campaign="store-probe", search="probe",
+                        target_g=250.0, tol_g=10.0)
+            store.complete(tid, outcome)
+        wall_s = time.perf_counter() - t0
+        cpu_s = time.process_time() - cpu0
+    return {"trials": trials, "ms_per_trial": 1e3 * wall_s / trials,
+            "cpu_ms_per_trial": 1e3 * cpu_s / trials,
+            "bytes_per_trial": path.stat().st_size / trials}
 
 
 @contextlib.contextmanager
@@ -339,12 +365,13 @@ def run(args: argparse.Namespace) -> int:
         per_n.append(f)
     probe = per_n[-1].pop("router_probe", None)
     streams = per_n[-1].pop("streams", None)
+    store_figures = per_n[-1].pop("store_probe", None)
     figures = {"protocol": "fig2", "seeds": seeds, "methods": spec["methods"],
                "tols_g": spec["tols_g"], "targets_g": spec["targets_g"],
                "max_pours": spec["max_pours"], "library": spec["library"],
                "rule": spec["rule"], "runs": per_n, "reports_equal": all(
                    f["report_equal"] for f in per_n),
-               "router_probe": probe, "streams": streams,
+               "router_probe": probe, "streams": streams, "store_probe": store_figures,
                "summary": first["report"]["summary"]}
     _table(figures, print)
     path = _write(args, figures)
@@ -381,6 +408,14 @@ def _table(figures: dict[str, Any], echo: Any) -> None:
              f" B through the router, {one['router_cpu_us_per_message'] or 0:.1f} µs of "
              "router CPU each; with no subscriber the router used "
              f"{probe['no_subscriber']['router_cpu_s_per_s'] or 0:.3f} CPU-s/s")
+    streams = figures.get("streams")
+    if streams:
+        echo(f"streams to a subscriber of pour/**: {sum(streams['idle_per_s'].values()):.0f}"
+             f" samples/s per idle cell, {streams['during_trial_total']} during one trial")
+    store = figures.get("store_probe")
+    if store:
+        echo(f"store: {store['ms_per_trial']:.2f} ms per pour's begin + complete "
+             f"({store['bytes_per_trial'] / 1e3:.1f} kB)")
 
 
 def _write(args: argparse.Namespace, figures: dict[str, Any]) -> Path:
