@@ -17,15 +17,16 @@ import uuid
 from collections.abc import Iterator
 from contextlib import ExitStack
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 import pytest
 
 from baxter_pour.campaign.pool import CellPool, DispatchRecord
 from baxter_pour.campaign.runner import LinkRunner, recorded_trial
-from baxter_pour.cell import NOISE_SEED_OPTION, CellController, SimCell, Tilt
+from baxter_pour.cell import NOISE_SEED_OPTION, Cell, CellController, SimCell, Tilt
+from baxter_pour.cli import main
 from baxter_pour.store import TrialStore
-from baxter_pour.trial import TrialOutcome
+from baxter_pour.trial import TrialOutcome, TrialStatus
 from drivers.link.session import LinkSession, SessionConfig, free_port, loopback_endpoint
 from trajectories.cell import CellGeometry
 
@@ -40,18 +41,53 @@ class _GatedSim(SimCell):
 
     def __init__(self, name: str, starts: queue.Queue[str], *,
                  gate: threading.Event | None = None,
-                 release: threading.Event | None = None, **kwargs: Any) -> None:
+                 release: threading.Event | None = None, broken: bool = False,
+                 **kwargs: Any) -> None:
         super().__init__(name, **kwargs)
         self.starts = starts
         self.gate = gate
         self.release = release
+        self.broken = broken
 
     def run_trial(self, tilt: Tilt, **kwargs: Any) -> TrialOutcome:
         self.starts.put(self.name)
+        if self.broken:
+            raise RuntimeError(f"cell {self.name} is broken (test)")
         if self.gate is not None and self.release is not None and self.gate.is_set():
             self.gate.clear()  # only the first pour is held
             assert self.release.wait(_WAIT_S), "the test never released the pour"
         return super().run_trial(tilt, **kwargs)
+
+
+class _LabCell(Cell):
+    """A real-looking cell (not simulated) that pours at once and then prepares the next
+    pour (``busy()`` says so) until the test sets ``ready``."""
+
+    simulated = False
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.geometry = CellGeometry()
+        self.ready = threading.Event()
+        self.ready.set()
+
+    def start(self) -> Self:
+        return self
+
+    def close(self) -> None:
+        return None
+
+    def busy(self) -> str:
+        return "" if self.ready.is_set() else f"cell {self.name} is preparing (test)"
+
+    def after_trial(self) -> None:
+        self.ready.clear()
+
+    def run_trial(self, tilt: Tilt, **_: Any) -> TrialOutcome:
+        return TrialOutcome(status=TrialStatus.OK, reason="", params=tuple(tilt),
+                            measured_g=100.0, scale_state="ok", tracking_error_rad=0.0,
+                            plan_digest="", plan_duration_s=1.0, started_ns=0,
+                            finished_ns=0, timings_s={}, simulated=False)
 
 
 class _Cells:
@@ -65,18 +101,21 @@ class _Cells:
             SessionConfig(listen=(loopback_endpoint(self.client_port),)),
             cell="pool-test", node="campaign"))
         self.sessions: dict[str, LinkSession] = {}
+        self.ports: dict[str, int] = {}
         self.closers: dict[str, ExitStack] = {}
         self.starts: queue.Queue[str] = queue.Queue()
 
-    def add(self, name: str, **kwargs: Any) -> None:
+    def add(self, name: str, cell: Cell | None = None, **kwargs: Any) -> None:
         own = ExitStack()
         self.stack.callback(own.close)
+        self.ports[name] = free_port()
         session = own.enter_context(LinkSession(
-            SessionConfig(listen=(loopback_endpoint(free_port()),),
+            SessionConfig(listen=(loopback_endpoint(self.ports[name]),),
                           connect=(loopback_endpoint(self.client_port),)),
             cell=name, node="controller"))
-        cell = own.enter_context(_GatedSim(name, self.starts, session=session, **kwargs))
-        own.enter_context(CellController(cell, session))
+        served = own.enter_context(cell if cell is not None else
+                                   _GatedSim(name, self.starts, session=session, **kwargs))
+        own.enter_context(CellController(served, session))
         self.sessions[name] = session
         self.closers[name] = own
 
@@ -210,6 +249,72 @@ def test_a_cell_lost_mid_trial_is_interrupted_and_its_pour_poured_again(
     assert pool.concurrency == 1
 
 
+def test_a_live_cell_that_gives_no_result_is_dropped_and_the_pour_poured_again(
+        cells: _Cells, tmp_path: Path) -> None:
+    cells.add("sim1", broken=True)
+    pool = _pool(cells)
+    assert pool.describe()["name"] == "sim1"  # sim1 is the only cell: it gets the pour
+    result: queue.Queue[TrialOutcome | BaseException] = queue.Queue()
+    with TrialStore(tmp_path / "t.db") as store:
+
+        def pour() -> None:
+            try:
+                result.put(recorded_trial(store, pool, _TILT, role="library", campaign="c",
+                                          search=None, target_g=None, tol_g=None,
+                                          noise_seed=7))
+            except BaseException as exc:  # the assertion below names it
+                result.put(exc)
+
+        t = threading.Thread(target=pour, name="pour")
+        t.start()
+        try:
+            assert cells.starts.get(timeout=_WAIT_S) == "sim1"
+            cells.add("sim2")  # the pour waits for it: sim1 is dropped
+        finally:
+            t.join(timeout=_WAIT_S * 2)
+        outcome = result.get(timeout=1.0)
+        assert isinstance(outcome, TrialOutcome), outcome
+        rows = store.trials(campaign="c")
+    assert [(r["status"], r["cell"]) for r in rows] == [("interrupted", "sim1"),
+                                                          ("measured", "sim2")]
+    assert "cell sim1 is alive but gave no result" in rows[0]["reason"]
+    assert "broken (test)" in rows[0]["reason"]
+    assert pool.concurrency == 1  # sim1 is alive, never leased again
+    with pool.lease() as runner:
+        assert runner.cell == "sim2"
+
+
+def test_a_real_cell_preparing_its_next_pour_waits_while_an_idle_one_pours(
+        cells: _Cells) -> None:
+    labs = {name: _LabCell(name) for name in ("lab1", "lab2")}
+    for name, cell in labs.items():
+        cells.add(name, cell)
+    pool = _pool(cells, "lab*", poll_s=0.05)
+    assert not pool.describe()["simulated"]
+
+    def pour() -> str:
+        with pool.lease() as runner:
+            assert runner.run(uuid.uuid4().hex, _TILT, 0.0, {}).ok
+            return runner.cell
+
+    first = pour()
+    assert not labs[first].ready.is_set()  # it prepares its next pour now
+    second = pour()
+    assert second != first  # the idle cell, not the preparing one
+    got: queue.Queue[str] = queue.Queue()
+    t = threading.Thread(target=lambda: got.put(pour()), name="pool-pour")
+    t.start()
+    try:
+        with pytest.raises(queue.Empty):
+            got.get(timeout=0.5)  # both prepare: the lease waits
+        labs[second].ready.set()
+        assert got.get(timeout=_WAIT_S) == second
+    finally:
+        for cell in labs.values():
+            cell.ready.set()
+        t.join(timeout=_WAIT_S)
+
+
 def test_a_cell_joining_later_gets_leases(cells: _Cells) -> None:
     cells.add("sim1")
     pool = _pool(cells)
@@ -243,6 +348,7 @@ def test_with_no_matching_cell_a_lease_waits_and_says_why(cells: _Cells) -> None
         assert "waiting for a live idle cell matching 'sim*'" in message
         assert "none alive" in message
         assert "baxter-pour cell --sim --cell NAME" in message
+        assert loopback_endpoint(cells.client_port) in message  # where a cell connects
         assert got.empty()
         cells.add("sim7")
         assert got.get(timeout=_WAIT_S) == "sim7"
@@ -282,3 +388,42 @@ def test_a_cell_of_another_geometry_is_never_leased(cells: _Cells) -> None:
             second.join(timeout=_WAIT_S)
     assert got.get(timeout=1.0) == "sim1"  # the second lease got sim1 once it was free
     assert {r.cell for r in pool.dispatch} == {"sim1"}
+
+
+@pytest.mark.parametrize(("extra", "says"), [
+    (["--cell", "sim1"], "--cells sim* and --cell sim1: give one"),
+    (["--view"], "--view shows one cell"),
+    (["--sim-config", "x.toml"], "the cells of --cells sim* have their own"),
+])
+def test_cells_refuses_what_is_for_one_cell(extra: list[str], says: str, tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["learn", "--target", "200", "--cells", "sim*", *extra,
+                 "--store", str(tmp_path / "t.db")]) == 2
+    assert says in capsys.readouterr().err
+
+
+def test_a_bad_cells_pattern_is_a_usage_error(tmp_path: Path,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["campaign", "--protocol", "fig2", "--cells", "sim1,,sim2",
+                 "--store", str(tmp_path / "t.db")]) == 2
+    assert "'sim1,,sim2'" in capsys.readouterr().err
+
+
+def test_learn_pours_on_the_cells_of_a_pattern(cells: _Cells, tmp_path: Path,
+                                               capsys: pytest.CaptureFixture[str]) -> None:
+    cells.add("sim1")
+    cells.add("sim2")
+    store = tmp_path / "t.db"
+    code = main(["learn", "--target", "250", "--tol", "30", "--cells", "sim1,sim2",
+                 *(f"--connect={loopback_endpoint(p)}" for p in cells.ports.values()),
+                 "--library-pours", "7", "--max-pours", "1", "--store", str(store),
+                 "--no-record"])
+    assert code in (0, 1)  # hit or not: the pours are the point
+    err = capsys.readouterr().err
+    assert "sim1" in err
+    assert "sim2" in err  # both admitted: their identities said
+    with TrialStore(store, read_only=True) as st:
+        rows = st.trials()
+    assert len(rows) >= 7  # the library, and the learner's pour unless a library pour hit
+    assert {r["cell"] for r in rows} == {"sim1", "sim2"}  # the idle one longest pours next
+    assert all(r["status"] == "measured" for r in rows)

@@ -122,6 +122,7 @@ class _Member:
     leased: bool = False
     checking: bool = False
     checked_at: float = 0.0  # monotonic time of its last info
+    released_at: float = 0.0  # monotonic time its last lease ended
     retry_at: float = 0.0  # an unanswered info: when to ask again
 
 
@@ -253,10 +254,15 @@ class CellPool:
             with self._cv:
                 self.dispatch.append(record)
                 member.leased = False
+                member.released_at = time.monotonic()
                 if member.status == "admitted":
-                    # Its pour is done: the controller takes the next one (a request that
-                    # arrives while it still finishes this one waits in its queue).
-                    member.state = "idle"
+                    # Its pour is done. A simulated cell takes the next one at once (a
+                    # request that arrives while it still finishes this one waits in its
+                    # queue); a real one prepares the next pour (home, the operator):
+                    # asked again before it is used, so that an idle cell goes first.
+                    simulated = member.info is not None and member.info.simulated
+                    member.state = "idle" if simulated else "released"
+                    member.checked_at = 0.0
                 self._cv.notify_all()
 
     def cell_failed(self, name: str, error: BaseException) -> str:
@@ -298,10 +304,12 @@ class CellPool:
     def _acquire(self) -> _Member:
         with self._cv:
             while True:
-                for m in self._members.values():
-                    if m.status == "admitted" and not m.leased and m.state == "idle":
-                        m.leased = True
-                        return m
+                idle = [m for m in self._members.values()
+                        if m.status == "admitted" and not m.leased and m.state == "idle"]
+                if idle:  # the one idle longest: work spreads over the cells
+                    m = min(idle, key=lambda m: m.released_at)
+                    m.leased = True
+                    return m
                 self._step(None)
 
     def _step(self, done: Callable[[], bool] | None) -> None:
@@ -434,8 +442,14 @@ class CellPool:
         members = list(self._members.values())
         usable = [m for m in members if m.status == "admitted"]
         if not usable:
-            via = " ".join(f"--router {e}" for e in self.session.config.connect) \
-                or "--router ENDPOINT"
+            config = self.session.config
+            if config.mode == "client":  # through a router
+                via = " ".join(f"--router {e}" for e in config.connect) or "--router ENDPOINT"
+            else:  # peers: a cell this campaign connects to
+                via = ("--listen ENDPOINT (one of this campaign's --connect: "
+                       f"{', '.join(config.connect)})" if config.connect
+                       else "--connect ENDPOINT (one this campaign listens on: "
+                       f"{', '.join(config.listen)})")
             refused = [m.name for m in members if m.status in ("refused", "failed")]
             asking = [m.name for m in members if m.status in ("joined", "asking")]
             why = ("none alive" if not members else
