@@ -22,11 +22,11 @@ from baxter_pour.bench.fleet import LocalFleet
 from baxter_pour.bench.record import REPO_ROOT
 from baxter_pour.store import PARAM_COLUMNS
 
-#: A small seeded Fig. 2 campaign: a library of 8 kept pours, 3 targets at 10 g, at most
-#: 4 pours each (some 20 pours).
+#: A small seeded Fig. 2 campaign: a library of 7 kept pours (the fewest the learners
+#: take), 3 targets at 10 g, at most 3 pours each (some 15 pours).
 CAMPAIGN = ["campaign", "--protocol", "fig2", "--methods", "local", "--targets", "3",
-            "--tols", "10", "--library-pours", "8", "--library-keep", "8", "--max-pours",
-            "4", "--seeds", "1", "--rule", "new-pour", "--no-record"]
+            "--tols", "10", "--library-pours", "7", "--library-keep", "7", "--max-pours",
+            "3", "--seeds", "1", "--rule", "new-pour", "--no-record"]
 #: The killed cell's pour is one begun this recently (a pour takes over a second on the
 #: simulated cell): it is still running on the cell, its result far from sent.
 _FRESH_NS = 400_000_000
@@ -59,14 +59,17 @@ def _rows(store: Path) -> list[dict[str, Any]]:
 
 
 def _kill_mid_trial(fleet: LocalFleet, cell: str, store: Path,
-                    campaign: subprocess.Popen[str]) -> dict[str, Any]:
+                    campaign: subprocess.Popen[str], log: Path) -> dict[str, Any]:
     """SIGKILL ``cell`` while a pour just begun on it runs, once the campaign measured a
     few pours; that pour's row. Polls the store file (read-only) every 20 ms."""
     deadline = time.monotonic() + _TIMEOUT_S
     tick = threading.Event()  # never set: a wait with a timeout between two looks
     while time.monotonic() < deadline:
-        assert campaign.poll() is None, "the campaign ended before the kill"
-        rows = _rows(store) if store.exists() else []
+        assert campaign.poll() is None, f"campaign ended before the kill:\n{log.read_text()}"
+        try:
+            rows = _rows(store)
+        except sqlite3.OperationalError:  # not there yet, or its schema not yet
+            rows = []
         measured = sum(r["status"] == "measured" for r in rows)
         now = time.time_ns()
         fresh = [r for r in rows if r["status"] == "started" and r["cell"] == cell
@@ -93,7 +96,8 @@ def test_campaign_on_two_cells_survives_one_killed_and_reports_as_one_cell(
         campaign = _campaign(["--cells", "sim*", *fleet.client_arguments()], multi_store,
                              multi_out, tmp_path / "cells.log")
         try:
-            killed = _kill_mid_trial(fleet, "sim2", multi_store, campaign)
+            killed = _kill_mid_trial(fleet, "sim2", multi_store, campaign,
+                                     tmp_path / "cells.log")
             rc = campaign.wait(timeout=_TIMEOUT_S)
         finally:
             if campaign.poll() is None:

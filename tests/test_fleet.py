@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -107,10 +108,10 @@ def test_bench_cell_counts_are_distinct_and_positive() -> None:
 def test_comparable_report_drops_only_ids_timing_and_cells() -> None:
     from baxter_pour.bench.campaign_cells import comparable_report
 
-    a = {"searches": [{"best_trial_id": "x1", "pours": 2, "history_g": [1.0, 2.0],
+    a: dict[str, Any] = {"searches": [{"best_trial_id": "x1", "pours": 2, "history_g": [1.0, 2.0],
                        "cell": "sim1"}], "store": "a.db", "wall_s": 3.0, "t_ns": 5,
          "summary": [{"mean_pours": 2.0}]}
-    b = {"searches": [{"best_trial_id": "y9", "pours": 2, "history_g": [1.0, 2.0],
+    b: dict[str, Any] = {"searches": [{"best_trial_id": "y9", "pours": 2, "history_g": [1.0, 2.0],
                        "cell": "sim2"}], "store": "b.db", "wall_s": 9.0, "t_ns": 7,
          "summary": [{"mean_pours": 2.0}]}
     assert comparable_report(a) == comparable_report(b)
