@@ -15,7 +15,8 @@ from baxter_pour.cli import build_parser, main
 ROOT = record.REPO_ROOT
 DOC = ROOT / report.BENCHMARKS_MD
 #: Every registered benchmark but the report itself: each must have a record and a table.
-BENCHES = tuple(m.rsplit(".", 1)[1] for m in BENCH_MODULES if not m.endswith(".report"))
+BENCHES = (*(m.rsplit(".", 1)[1] for m in BENCH_MODULES if not m.endswith(".report")),
+           "campaign-cells")  # bench campaign --cells writes its own record
 
 
 def _records() -> dict[str, dict]:
@@ -60,7 +61,8 @@ def test_the_documented_commands_made_the_committed_records() -> None:
     assert listed is not None
     commands = [c for c in listed.group(1).splitlines() if c.strip()]
     assert commands[-1] == "baxter-pour bench report"
-    by_bench = {shlex.split(c)[2]: c for c in commands[:-1]}
+    by_bench = {shlex.split(c)[2] + ("-cells" if "--cells" in shlex.split(c) else ""): c
+                for c in commands[:-1]}
     records = _records()
     assert set(by_bench) == set(records)
     for bench, doc in records.items():

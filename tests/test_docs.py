@@ -235,6 +235,10 @@ RUNS: dict[str, Run] = {
     "baxter-pour bench campaign --out docs/benchmarks": Run(
         ("--quick", "--methods", "local", "--jobs", "1", "--out", "{tmp}/bench"),
         f"{_SHORT}: the local learner only, in this process", r"wrote .*campaign.json"),
+    "baxter-pour bench campaign --cells 1,2 --seeds 2 --methods local --library-pours 20 "
+    "--out docs/benchmarks": Run(
+        ("--quick", "--cells", "2", "--out", "{tmp}/bench"),
+        f"{_SHORT}: one fleet of two cell processes", r"wrote .*campaign-cells.json"),
     "baxter-pour bench report": Run(
         ("--check",), "checks the committed tables instead of rewriting them",
         r"tables up to date"),

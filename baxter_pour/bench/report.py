@@ -276,10 +276,51 @@ def _campaign(f: dict[str, Any]) -> list[str]:
         f"{f['rule']} rule. Best GP baseline: {best or '–'}.")]
 
 
+def _ms_pair(q: dict[str, Any]) -> str:
+    return f"{_f(q.get('median_ms'), '.1f')} / {_f(q.get('p90_ms'), '.1f')}"
+
+
+def _campaign_cells(f: dict[str, Any]) -> list[str]:
+    rows = [[str(r["cells"]), f"{r['wall_s']:.1f}", str(r["pours"]), _f(r["s_per_pour"]),
+             f"{r['speedup']:.2f}", _ms_pair(r["dispatch"]["request_to_start"]),
+             _ms_pair(r["dispatch"]["result_to_next_request"]),
+             _f(r["router_cpu_ms_per_pour"], ".1f"), _f(r["client_cpu_ms_per_pour"], ".1f"),
+             _f(r["cells_cpu_ms_per_pour"], ".0f"), "yes" if r["report_equal"] else "NO"]
+            for r in f["runs"]]
+    out = [_table(["cells", "wall s", "pours", "s per pour", "speed-up",
+                   "request → cell start ms (median / p90)",
+                   "result → next request ms (median / p90)", "router CPU ms per pour",
+                   "client CPU ms per pour", "cells' CPU ms per pour", "report equal"], rows),
+           f"Fig. 2 on {len(f['targets_g'])} targets × {len(f['seeds'])} seed(s), methods "
+           f"{', '.join(f['methods'])}, tolerances {', '.join(f'{t:g}' for t in f['tols_g'])} "
+           f"g, libraries of {f['library']['pours']} random pours, at most {f['max_pours']} "
+           f"pours per target; reports equal to the first run's (all but ids, timing and "
+           f"cell names): **{'yes' if f['reports_equal'] else 'no'}**."]
+    probe, streams, store = f.get("router_probe"), f.get("streams"), f.get("store_probe")
+    notes = []
+    if probe:
+        one = probe["one_subscriber"]
+        notes.append(f"Router probe: {one['received_per_s']:.0f} express messages/s of "
+                     f"{probe['payload_bytes']} B forwarded, "
+                     f"{_f(one['router_cpu_us_per_message'], '.1f')} µs of router CPU each; "
+                     f"with no subscriber {_f(probe['no_subscriber']['router_cpu_s_per_s'], '.3f')}"
+                     " CPU-s/s (a client sends nothing no one subscribed to).")
+    if streams:
+        notes.append(f"Streams to one subscriber of `pour/**`: "
+                     f"{sum(streams['idle_per_s'].values()) / streams['idle_cells']:.0f} "
+                     f"samples/s per idle cell, {streams['during_trial_total']} during one "
+                     f"{streams['trial_s']:.1f} s trial (with the other cells idle).")
+    if store:
+        notes.append(f"Store: {store['ms_per_trial']:.2f} ms per pour's begin + complete "
+                     f"({store['bytes_per_trial'] / 1e3:.1f} kB per row).")
+    return out + ([" ".join(notes)] if notes else [])
+
+
 #: One renderer per bench: the figures → Markdown blocks (tables, notes), in order.
 RENDERERS: dict[str, Callable[[dict[str, Any]], list[str]]] = {
     "plan": _plan, "sim": _sim, "link": _link, "trial": _trial, "learner": _learner,
     "batch": _batch, "scale": _scale, "campaign": _campaign,
+    "campaign-cells": _campaign_cells,
 }
 
 
