@@ -24,6 +24,7 @@ import contextlib
 import dataclasses
 import itertools
 import logging
+import os
 import tempfile
 import threading
 import time
@@ -165,6 +166,7 @@ def _one_count(n: int, spec: dict[str, Any], work: Path, *, probe: bool) -> dict
                                             admit=_simulated_only))
         router0 = fleet.cpu_s("router")
         cells0 = [fleet.cpu_s(c) for c in fleet.names]
+        load0 = _load_avg()
         t0, cpu0 = time.perf_counter(), time.process_time()
         report = run_fig2(store, pool, LibraryConfig(**spec["library"]),
                           campaign="bench-campaign-cells", methods=spec["methods"],
@@ -191,12 +193,20 @@ def _one_count(n: int, spec: dict[str, Any], work: Path, *, probe: bool) -> dict
             "cells_cpu_s": cells_cpu_s,
             "cells_cpu_ms_per_pour": 1e3 * cells_cpu_s / pours if pours else None,
             "store_bytes": (work / "store.db").stat().st_size,
+            "load_avg_1m": [load0, _load_avg()],  # at the campaign's start and end
         }
         if probe:
             figures["router_probe"] = router_probe(fleet)
             figures["streams"], outcome, cell = stream_fanout(fleet, session, spec)
             figures["store_probe"] = store_probe(work / "store-probe.db", outcome, cell)
     return {"figures": figures, "report": report}
+
+
+def _load_avg() -> float | None:
+    try:
+        return round(os.getloadavg()[0], 2)
+    except OSError:
+        return None
 
 
 def _delta(now: float | None, before: float | None) -> float | None:
@@ -410,8 +420,9 @@ def _table(figures: dict[str, Any], echo: Any) -> None:
              f"{probe['no_subscriber']['router_cpu_s_per_s'] or 0:.3f} CPU-s/s")
     streams = figures.get("streams")
     if streams:
-        echo(f"streams to a subscriber of pour/**: {sum(streams['idle_per_s'].values()):.0f}"
-             f" samples/s per idle cell, {streams['during_trial_total']} during one trial")
+        per_cell = sum(streams["idle_per_s"].values()) / streams["idle_cells"]
+        echo(f"streams to a subscriber of pour/**: {per_cell:.0f} samples/s per idle cell, "
+             f"{streams['during_trial_total']} during one trial")
     store = figures.get("store_probe")
     if store:
         echo(f"store: {store['ms_per_trial']:.2f} ms per pour's begin + complete "
