@@ -273,8 +273,12 @@ def stream_fanout(fleet: LocalFleet, session: LinkSession, spec: dict[str, Any]
     counts: Counter[str] = Counter()
     lock = threading.Lock()
 
+    cells = set(fleet.names)
+
     def on_sample(sample: zenoh.Sample) -> None:
         parts = str(sample.key_expr).split("/")
+        if len(parts) < 3 or parts[1] not in cells:  # e.g. the router probe's own key
+            return
         with lock:
             counts["/".join(parts[2:3] + parts[-1:])] += 1
 
