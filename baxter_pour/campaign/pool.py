@@ -336,8 +336,14 @@ class CellPool:
         if now - self._said_at >= self.say_every_s:
             self._said_at = now
             message = self._waiting_message()
-            log.warning("%s", message)
-            self.say(message)
+            members = list(self._members.values())
+            if members and all(m.status == "admitted" and m.leased for m in members):
+                # Every cell pours for this campaign: more work than cells, as it should
+                # be, not something to warn the operator about.
+                log.debug("%s", message)
+            else:
+                log.warning("%s", message)
+                self.say(message)
         wakes = [self._said_at + self.say_every_s]
         wakes += [m.retry_at for m in self._members.values() if m.status == "joined"]
         wakes += [m.checked_at + self.poll_s for m in self._members.values()
