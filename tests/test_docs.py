@@ -291,6 +291,25 @@ RUNS: dict[str, Run] = {
         expect=_NO_ROUTER, exit_code=ExitCode.USAGE, kind="lab",
         why="needs `baxter-pour router` on 7447 (the shared default): fails with a clear "
             "error without it; tests/test_router.py runs it behind its own router"),
+    "baxter-pour cell --sim --cell sim2 --router tcp/127.0.0.1:7447": Run(
+        expect=_NO_ROUTER, exit_code=ExitCode.USAGE, kind="lab",
+        why="needs `baxter-pour router` on 7447: fails with a clear error without it; "
+            "tests/test_campaign_cells_e2e.py runs two cells behind their own router"),
+    "baxter-pour cells --router tcp/127.0.0.1:7447": Run(
+        expect=_NO_ROUTER, exit_code=ExitCode.USAGE, kind="lab",
+        why="needs `baxter-pour router` on 7447: fails with a clear error without it; "
+            "tests/test_cell_directory.py lists cells through its own router"),
+    "baxter-pour campaign --protocol fig2 --cells 'sim*' --router tcp/127.0.0.1:7447": Run(
+        ("--store", "{tmp}/cells.db"), expect=_NO_ROUTER, exit_code=ExitCode.USAGE,
+        kind="lab",
+        why="needs `baxter-pour router` on 7447 and its cells: fails with a clear error "
+            "without them; tests/test_campaign_cells_e2e.py runs it behind its own router"),
+    "baxter-pour campaign --protocol fig2 --methods local-noise --sweep "
+    "'step_error=0.1,0.25' --cells 'sim*' --router tcp/127.0.0.1:7447": Run(
+        ("--store", "{tmp}/sweep.db"), expect=_NO_ROUTER, exit_code=ExitCode.USAGE,
+        kind="lab",
+        why="needs `baxter-pour router` on 7447 and its cells: fails with a clear error "
+            "without them; tests/test_campaign_dispatch.py runs a sweep campaign"),
     "baxter-pour status --cell sim1 --router tcp/127.0.0.1:7447": Run(
         expect=_NO_ROUTER, exit_code=ExitCode.USAGE, kind="lab",
         why="needs `baxter-pour router` on 7447: fails with a clear error without it"),
