@@ -36,14 +36,14 @@ from typing import Any
 import msgspec
 
 from baxter_pour.campaign.runner import LinkRunner, Options
-from baxter_pour.cell import describe_cell, outcome_from_result, request_trial
+from baxter_pour.cell import describe_cell
 from baxter_pour.cell.directory import CellPattern, CellWatcher, parse_cells
 from baxter_pour.errors import CampaignError, CellError, CommandError
 from baxter_pour.progress import note
 from baxter_pour.store import cell_digests
 from baxter_pour.trial import TrialOutcome
 from drivers.link.errors import LinkError, SessionError
-from drivers.link.messages import CellInfo, TrialRequest
+from drivers.link.messages import CellInfo, TrialRequest, TrialResult
 from drivers.link.session import LinkSession
 
 log = logging.getLogger(__name__)
@@ -86,25 +86,16 @@ class _CellRunner(LinkRunner):
 
     record: DispatchRecord | None = None
 
-    def run(self, trial_id: str, params: Sequence[float], target_g: float,
-            options: Options) -> TrialOutcome:
+    def _request(self, req: TrialRequest) -> TrialResult:
         record = self.record
-        req = TrialRequest(trial_id=trial_id, tilt=[float(v) for v in params],
-                           target_g=float(target_g), options=options)
         if record is not None:
-            record.trial_id = trial_id
+            record.trial_id = req.trial_id
             record.requested_ns = time.time_ns()
-        result = request_trial(self.session, self.cell, req, timeout_s=self.timeout_s)
+        result = super()._request(req)
         if record is not None:
             record.result_ns = time.time_ns()
             record.started_ns = result.started_wall_ns
-        outcome = outcome_from_result(result, params)
-        if self.on_outcome is not None:
-            try:
-                self.on_outcome(trial_id, params, outcome)
-            except Exception:
-                log.exception("cell %s: the pour's on_outcome hook failed", self.cell)
-        return outcome
+        return result
 
 
 @dataclasses.dataclass

@@ -33,7 +33,7 @@ from baxter_pour.recording.writer import RecordingConfig
 from baxter_pour.store import TrialStore, cell_digests
 from baxter_pour.trial import ExecutorConfig, TrialOutcome
 from drivers.link.errors import LinkError, SessionError
-from drivers.link.messages import CellInfo, TrialRequest
+from drivers.link.messages import CellInfo, TrialRequest, TrialResult
 from drivers.link.session import (
     LinkSession,
     SessionConfig,
@@ -122,14 +122,18 @@ class LinkRunner:
             options: Options) -> TrialOutcome:
         req = TrialRequest(trial_id=trial_id, tilt=[float(v) for v in params],
                            target_g=float(target_g), options=options)
-        result = request_trial(self.session, self.cell, req, timeout_s=self.timeout_s)
-        outcome = outcome_from_result(result, params)
+        outcome = outcome_from_result(self._request(req), params)
         if self.on_outcome is not None:
             try:
                 self.on_outcome(trial_id, params, outcome)
             except Exception:
                 log.exception("cell %s: the pour's on_outcome hook failed", self.cell)
         return outcome
+
+
+    def _request(self, req: TrialRequest) -> TrialResult:
+        """The request's round trip (a subclass may time it: the pool's cells do)."""
+        return request_trial(self.session, self.cell, req, timeout_s=self.timeout_s)
 
 
 def wait_for_cell(runner: LinkRunner, timeout_s: float = 10.0) -> CellInfo:
