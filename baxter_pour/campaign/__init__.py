@@ -4,6 +4,9 @@ recorded in the :class:`~baxter_pour.store.TrialStore` before it is requested.
 
 - :mod:`.runner`: where pours run (:class:`TrialRunner`, :class:`LinkRunner`, the
   embedded simulated cell) and :func:`recorded_trial`;
+- :mod:`.pool`: many cells as one runner (:class:`CellPool`: the live, idle cells that
+  match a pattern, one leased per pour; a pour whose cell died poured again elsewhere);
+- :mod:`.dispatch`: independent work run at once on a pool (:func:`run_tasks`);
 - :mod:`.library`: the initial random library (:class:`LibraryConfig`,
   :func:`ensure_library`);
 - :mod:`.search`: one target's search (:func:`run_search`) under a counting rule
@@ -37,6 +40,7 @@ from __future__ import annotations
 
 import logging
 
+from baxter_pour.campaign.dispatch import run_tasks
 from baxter_pour.campaign.library import (
     LEARNER_MIN_POURS,
     Library,
@@ -45,6 +49,7 @@ from baxter_pour.campaign.library import (
     check_library_size,
     ensure_library,
 )
+from baxter_pour.campaign.pool import CellPool, DispatchRecord
 from baxter_pour.campaign.protocols import (
     CONFIDENCE,
     fig2_targets,
@@ -106,6 +111,8 @@ __all__ = [
     "STEP_ERROR",
     "SUMMARY_COLUMNS",
     "CampaignError",
+    "CellPool",
+    "DispatchRecord",
     "Library",
     "LibraryConfig",
     "LibraryTooSmall",
@@ -134,6 +141,7 @@ __all__ = [
     "run_fig2",
     "run_fig3",
     "run_search",
+    "run_tasks",
     "search_noise_seed",
     "summary_table",
     "wait_for_cell",
