@@ -355,13 +355,19 @@ def _with_file(args: argparse.Namespace, listen: tuple[str, ...], connect: tuple
                                          or (loopback_endpoint(DEFAULT_ROUTER_PORT),)),
                                path, loopback_only=not lab, labels=("--listen", flag),
                                mode="client")
-    labels = tuple(flag if given else f"--zenoh-config {path}: {name} endpoint"
-                   for flag, name, given in (("--listen", "listen", args.listen),
-                                             ("--connect", "connect", args.connect)))
     return _session_config(tuple(args.listen or file_listen or listen),
                            tuple(args.connect or file_connect or connect), path,
-                           loopback_only=not lab, labels=(labels[0], labels[1]),
+                           loopback_only=not lab, labels=_labels(args, path),
                            mode=mode or "peer")
+
+
+def _labels(args: argparse.Namespace, path: Path) -> tuple[str, str]:
+    """How an error names the listen and connect endpoints: the option that gave them,
+    else the ``--zenoh-config`` file's entry."""
+    listen, connect = (flag if given else f"--zenoh-config {path}: {name} endpoint"
+                       for flag, name, given in (("--listen", "listen", args.listen),
+                                                 ("--connect", "connect", args.connect)))
+    return listen, connect
 
 
 def route(config: SessionConfig, args: argparse.Namespace) -> SessionConfig:
@@ -406,12 +412,9 @@ def router_session_config(args: argparse.Namespace) -> SessionConfig:
         raise CommandError(f"--zenoh-config: {exc}") from None
     file_listen, file_connect = file_endpoints(cfg)
     lab = file_has_credentials(cfg) or file_authenticates(cfg)
-    labels = tuple(flag if given else f"--zenoh-config {path}: {name} endpoint"
-                   for flag, name, given in (("--listen", "listen", args.listen),
-                                             ("--connect", "connect", args.connect)))
     return _session_config(tuple(args.listen or file_listen or default_listen),
                            tuple(args.connect or file_connect or ()), path,
-                           loopback_only=not lab, labels=(labels[0], labels[1]),
+                           loopback_only=not lab, labels=_labels(args, path),
                            mode="router")
 
 

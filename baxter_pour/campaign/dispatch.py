@@ -71,11 +71,14 @@ def runner_concurrency(runner: Any) -> int:
         return 1
 
 
+def _is_pool(runner: Any) -> bool:
+    """A pool of cells: it leases cells and is not one cell's :class:`LinkRunner`."""
+    return callable(getattr(runner, "lease", None)) and not isinstance(runner, LinkRunner)
+
+
 def runs_concurrently(runner: Any) -> bool:
     """Whether independent tasks on ``runner`` run in threads (see the module doc)."""
-    if runner_concurrency(runner) > 1:
-        return True
-    return callable(getattr(runner, "lease", None)) and not isinstance(runner, LinkRunner)
+    return runner_concurrency(runner) > 1 or _is_pool(runner)
 
 
 def task_threads(runner: Any, tasks: int, *, limit: int = MAX_TASK_THREADS) -> int:
@@ -84,8 +87,8 @@ def task_threads(runner: Any, tasks: int, *, limit: int = MAX_TASK_THREADS) -> i
     runner that can pour several at once."""
     if tasks <= 1 or not runs_concurrently(runner):
         return 1
-    pooled = callable(getattr(runner, "lease", None)) and not isinstance(runner, LinkRunner)
-    return max(1, min(tasks, limit if pooled else runner_concurrency(runner), limit))
+    return max(1, min(tasks, limit if _is_pool(runner) else runner_concurrency(runner),
+                      limit))
 
 
 class _Missing:

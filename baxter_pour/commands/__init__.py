@@ -14,6 +14,24 @@ The ``bench`` commands are in :mod:`baxter_pour.bench`.
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import signal
+import threading
 
 log = logging.getLogger(__name__)
+
+__all__ = ["serve_until_stopped"]
+
+
+def serve_until_stopped(duration_s: float | None) -> None:
+    """Wait until Ctrl-C, SIGTERM or ``duration_s`` seconds (None: no limit): how a
+    serving command (``cell``, ``router``) runs; SIGTERM's previous handler comes back
+    afterwards."""
+    stop = threading.Event()
+    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        with contextlib.suppress(KeyboardInterrupt):
+            stop.wait(duration_s)
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -6,9 +6,7 @@ import argparse
 import contextlib
 import dataclasses
 import logging
-import signal
 import sys
-import threading
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +19,7 @@ from baxter_pour.cell.recordings import (
 )
 from baxter_pour.cell.service import MAX_REQUEST_BYTES, MAX_WAITING
 from baxter_pour.cell.simulated import SIM_STREAM_RATE_HZ, load_sim_recording
-from baxter_pour.commands import common
+from baxter_pour.commands import common, serve_until_stopped
 from baxter_pour.errors import CommandError, ExitCode
 from baxter_pour.store import TrialStore
 from baxter_pour.view import add_view_argument, view_config_from_args
@@ -29,22 +27,17 @@ from drivers.link.session import LinkSession, SessionConfig
 
 log = logging.getLogger(__name__)
 
-__all__ = ["check_listen_free", "register"]
-
-
-#: Moved to :mod:`baxter_pour.options` (the router's command refuses a port in use too).
-check_listen_free = options.check_listen_free
+__all__ = ["register"]
 
 
 def _open_session(config: SessionConfig, cell: str) -> LinkSession:
-    check_listen_free(config)
+    options.check_listen_free(config)
     return LinkSession(config, cell=cell, node="controller")
 
 
 def run_cell(args: argparse.Namespace) -> int:
     from baxter_pour.cell import Cell, CellController, RobotCell, RobotCellConfig, SimCell
 
-    stop = threading.Event()
     if args.max_request_bytes < 1:
         raise CommandError(f"--max-request-bytes {args.max_request_bytes}: must be at least 1")
     if args.max_waiting < 0:
@@ -112,12 +105,7 @@ def run_cell(args: argparse.Namespace) -> int:
                                                 geometry=cell.geometry))
             print(f"live view of cell {cell.name}: {view.url} (Foxglove: Open connection "
                   "→ Foxglove WebSocket)", flush=True)
-        previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
-        try:
-            with contextlib.suppress(KeyboardInterrupt):
-                stop.wait(args.duration)
-        finally:
-            signal.signal(signal.SIGTERM, previous)
+        serve_until_stopped(args.duration)
         print(f"cell {cell.name}: served {controller.served} trial(s)", flush=True)
         if controller.error_count:
             log.error("cell %s: %d request(s) ended in an error (each logged above)",

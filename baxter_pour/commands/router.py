@@ -9,14 +9,12 @@ the same (see docs/topologies.md).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import logging
-import signal
-import threading
 from pathlib import Path
 from typing import Any
 
 from baxter_pour import options
+from baxter_pour.commands import serve_until_stopped
 from baxter_pour.errors import CommandError, ExitCode
 from drivers.link.session import open_router
 
@@ -30,18 +28,12 @@ def run_router(args: argparse.Namespace) -> int:
         raise CommandError(f"--duration {args.duration}: must be a positive number of seconds")
     config = options.router_session_config(args)
     options.check_listen_free(config, what="another router?")
-    stop = threading.Event()
-    previous = signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    try:
-        with open_router(config):
-            print(f"router listening on {', '.join(config.listen)}", flush=True)
-            if config.connect:
-                log.info("router: connecting to the router(s) %s", ", ".join(config.connect))
-            with contextlib.suppress(KeyboardInterrupt):
-                stop.wait(args.duration)
-            log.info("router: stopping")
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    with open_router(config):
+        print(f"router listening on {', '.join(config.listen)}", flush=True)
+        if config.connect:
+            log.info("router: connecting to the router(s) %s", ", ".join(config.connect))
+        serve_until_stopped(args.duration)
+        log.info("router: stopping")
     return 0
 
 
