@@ -153,6 +153,24 @@ def _lease_in_thread(pool: CellPool, got: queue.Queue[str],
     return t
 
 
+def _pour_in_thread(store: TrialStore, pool: CellPool, noise_seed: int,
+                    result: queue.Queue[TrialOutcome | BaseException]) -> threading.Thread:
+    """A thread that pours one library pour through ``pool`` and puts its outcome (or
+    its error, which the test's assertion then names) on ``result``."""
+
+    def pour() -> None:
+        try:
+            result.put(recorded_trial(store, pool, _TILT, role="library", campaign="c",
+                                      search=None, target_g=None, tol_g=None,
+                                      noise_seed=noise_seed))
+        except BaseException as exc:  # the assertion below names it
+            result.put(exc)
+
+    t = threading.Thread(target=pour, name="pour")
+    t.start()
+    return t
+
+
 def _check_record(r: DispatchRecord) -> None:
     assert r.leased_ns <= r.requested_ns <= r.started_ns <= r.result_ns <= r.released_ns, r
     assert r.trial_id
@@ -213,16 +231,7 @@ def test_a_cell_lost_mid_trial_is_interrupted_and_its_pour_poured_again(
     result: queue.Queue[TrialOutcome | BaseException] = queue.Queue()
     with TrialStore(tmp_path / "t.db") as store:
 
-        def pour() -> None:
-            try:
-                result.put(recorded_trial(store, pool, _TILT, role="library", campaign="c",
-                                          search=None, target_g=None, tol_g=None,
-                                          noise_seed=seed))
-            except BaseException as exc:  # the assertion below names it
-                result.put(exc)
-
-        t = threading.Thread(target=pour, name="pour")
-        t.start()
+        t = _pour_in_thread(store, pool, seed, result)
         try:
             lost = cells.starts.get(timeout=_WAIT_S)  # its trial runs, held at the gate
             assert store.trials()[0]["status"] == "started"
@@ -259,16 +268,7 @@ def test_a_live_cell_that_gives_no_result_is_dropped_and_the_pour_poured_again(
     result: queue.Queue[TrialOutcome | BaseException] = queue.Queue()
     with TrialStore(tmp_path / "t.db") as store:
 
-        def pour() -> None:
-            try:
-                result.put(recorded_trial(store, pool, _TILT, role="library", campaign="c",
-                                          search=None, target_g=None, tol_g=None,
-                                          noise_seed=7))
-            except BaseException as exc:  # the assertion below names it
-                result.put(exc)
-
-        t = threading.Thread(target=pour, name="pour")
-        t.start()
+        t = _pour_in_thread(store, pool, 7, result)
         try:
             assert cells.starts.get(timeout=_WAIT_S) == "sim1"
             cells.add("sim2")  # the pour waits for it: sim1 is dropped
