@@ -3,11 +3,18 @@ reason, the progress of an aborted stream."""
 
 from __future__ import annotations
 
+import gc
+
 import msgspec
 import pytest
 
 from drivers.arm.kinematic import KinematicArm
-from drivers.arm.stream import StreamAborted, StreamProgress, stream_joint_trajectory
+from drivers.arm.stream import (
+    StreamAborted,
+    StreamProgress,
+    gc_paused,
+    stream_joint_trajectory,
+)
 from drivers.link.messages import ArmStatus, JointState
 
 JOINTS = ("a", "b")
@@ -119,3 +126,35 @@ def test_a_hardware_state_mid_stream_aborts_naming_it() -> None:
         stream_joint_trajectory(arm, ManualClock(), [0.0, 0.01, 0.02, 0.03], [[0.0, 0.0]] * 4,
                                 [[0.0, 0.0]] * 4, t_start_s=10.0, period_s=0.01)
     assert len(arm.sent) == 2
+
+
+def test_the_cyclic_collector_is_paused_while_a_stream_runs_and_resumes_after() -> None:
+    assert gc.isenabled()
+    arm, clock = _arm(), ManualClock()
+    during: list[bool] = []
+    stream_joint_trajectory(arm, clock, [0.0, 0.01], [[0.0, 0.0], [0.01, 0.0]],
+                            [[0.0, 0.0]] * 2, t_start_s=10.0, period_s=0.01,
+                            after_send=lambda k, st: during.append(gc.isenabled()))
+    assert during == [False, False]
+    assert gc.isenabled()
+    # An aborted stream resumes it too.
+    with pytest.raises(StreamAborted):
+        stream_joint_trajectory(arm, clock, [0.0, 0.01], [[0.0, 0.0], [0.0, 0.9]],
+                                [[0.0, 0.0]] * 2, t_start_s=20.0, period_s=0.01,
+                                tracking_error_max_rad=0.2)
+    assert gc.isenabled()
+
+
+def test_overlapping_pauses_resume_the_collector_when_the_last_ends_and_only_if_it_ran() -> None:
+    with gc_paused():
+        with gc_paused():  # another stream, e.g. a second cell in this process
+            assert not gc.isenabled()
+        assert not gc.isenabled()
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        with gc_paused():
+            pass
+        assert not gc.isenabled()  # it was off before: it stays off
+    finally:
+        gc.enable()

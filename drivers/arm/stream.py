@@ -15,14 +15,23 @@ sample the stream ends (the arm then holds on its own after its command timeout)
 
 Anything that stops the stream raises :class:`StreamAborted` with the reason;
 :class:`StreamProgress` (passed in, updated in place) tells how far it got.
+
+While a stream runs, Python's cyclic garbage collector is paused (:func:`gc_paused`): a
+full collection of a large heap stops every thread of the process for a long time (in a
+long-lived process such as the test suite, stalls past Baxter's 0.2 s command timeout
+made the arm endpoint hold mid-pour), and a stream allocates little that only the cyclic
+collector frees. Reference counting frees everything else as usual.
 """
 
 from __future__ import annotations
 
+import contextlib
+import gc
 import logging
 import math
 import operator
-from collections.abc import Callable, Sequence
+import threading
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 from drivers.arm.interface import ArmInterface
@@ -30,9 +39,33 @@ from drivers.clock import Clock
 from drivers.errors import ArmError, DriverError
 from drivers.link.messages import HARDWARE_STATES, ArmStatus, JointState
 
-__all__ = ["StreamAborted", "StreamProgress", "stream_joint_trajectory"]
+__all__ = ["StreamAborted", "StreamProgress", "gc_paused", "stream_joint_trajectory"]
 
 logger = logging.getLogger(__name__)
+
+_gc_lock = threading.Lock()
+_gc_holders = 0  # streams running now (several cells may stream in one process)
+_gc_was_enabled = False
+
+
+@contextlib.contextmanager
+def gc_paused() -> Iterator[None]:
+    """Python's cyclic garbage collector paused while the block runs (nested or in
+    several threads at once: it resumes when the last block ends, and only if it was on
+    when the first began)."""
+    global _gc_holders, _gc_was_enabled
+    with _gc_lock:
+        if _gc_holders == 0:
+            _gc_was_enabled = gc.isenabled()
+            gc.disable()
+        _gc_holders += 1
+    try:
+        yield
+    finally:
+        with _gc_lock:
+            _gc_holders -= 1
+            if _gc_holders == 0 and _gc_was_enabled:
+                gc.enable()
 
 
 class StreamAborted(ArmError):
@@ -86,54 +119,55 @@ def stream_joint_trajectory(
     last_st_t = clock.now_s()
     sleep_until, now_s, read_state, send = clock.sleep_until, clock.now_s, arm.read_state, arm.send
     sub, holding, hardware = operator.sub, ArmStatus.HOLDING, HARDWARE_STATES
-    for k, (q_k, qd_k, t_k) in enumerate(zip(q_rad, qd_rad_s, t_s, strict=True)):
-        try:
-            sleep_until(t_start_s + t_k)
-        except DriverError as exc:  # a simulated cell's clock is its arm
-            raise _aborted(f"arm endpoint lost: {exc}") from exc
-        now = now_s()
-        # The latest state, and the clock time it was last seen to change.
-        try:
-            st = read_state(timeout_s=0.0)
-        except DriverError as exc:
-            raise _aborted(f"arm endpoint lost: {exc}") from exc
-        if last_st is None or st.seq != last_st.seq or st.stamp_ns != last_st.stamp_ns:
-            last_st_t = now
-        elif now - last_st_t > arm_state_timeout_s:
-            raise _aborted(
-                f"arm endpoint lost: no new joint state for {now - last_st_t:.3f} s "
-                f"(> arm_state_timeout_s = {arm_state_timeout_s} s)"
-            )
-        last_st = st
-        if k > 0:
-            if st.status == holding:
-                raise _aborted("arm endpoint holds" + (f": {st.reason}" if st.reason else ""))
-            if st.status in hardware:
-                raise _aborted(f"arm {st.status} during the pour"
-                               + (f": {st.reason}" if st.reason else ""))
-        if st.names != arm_names:
-            raise _aborted(f"arm state joints {st.names} are not in the plan's order "
-                           f"{arm_names}")
-        diff = list(map(abs, map(sub, st.positions_rad, q_k)))
-        err = max(diff)
-        if err > err_max:
-            err_max = err
-            prog.max_tracking_error_rad = err_max
-        errs[:] = map(max, errs, diff)
-        if not err <= tracking_error_max_rad:  # NaN too
-            raise _aborted(
-                f"tracking error {err:.4f} rad at t = {t_k:.2f} s exceeds "
-                f"tracking_error_max_rad = {tracking_error_max_rad}"
-            )
-        if before_send is not None:
-            before_send(k, now)
-        try:
-            send(q_k, qd_k)
-        except DriverError as exc:
-            raise _aborted(f"arm refused a set point: {exc}") from exc
-        prog.samples_sent = k + 1
-        if after_send is not None:
-            after_send(k, st)
-    if len(t_s):
-        sleep_until(t_start_s + t_s[-1] + period_s)
+    with gc_paused():
+        for k, (q_k, qd_k, t_k) in enumerate(zip(q_rad, qd_rad_s, t_s, strict=True)):
+            try:
+                sleep_until(t_start_s + t_k)
+            except DriverError as exc:  # a simulated cell's clock is its arm
+                raise _aborted(f"arm endpoint lost: {exc}") from exc
+            now = now_s()
+            # The latest state, and the clock time it was last seen to change.
+            try:
+                st = read_state(timeout_s=0.0)
+            except DriverError as exc:
+                raise _aborted(f"arm endpoint lost: {exc}") from exc
+            if last_st is None or st.seq != last_st.seq or st.stamp_ns != last_st.stamp_ns:
+                last_st_t = now
+            elif now - last_st_t > arm_state_timeout_s:
+                raise _aborted(
+                    f"arm endpoint lost: no new joint state for {now - last_st_t:.3f} s "
+                    f"(> arm_state_timeout_s = {arm_state_timeout_s} s)"
+                )
+            last_st = st
+            if k > 0:
+                if st.status == holding:
+                    raise _aborted("arm endpoint holds" + (f": {st.reason}" if st.reason else ""))
+                if st.status in hardware:
+                    raise _aborted(f"arm {st.status} during the pour"
+                                   + (f": {st.reason}" if st.reason else ""))
+            if st.names != arm_names:
+                raise _aborted(f"arm state joints {st.names} are not in the plan's order "
+                               f"{arm_names}")
+            diff = list(map(abs, map(sub, st.positions_rad, q_k)))
+            err = max(diff)
+            if err > err_max:
+                err_max = err
+                prog.max_tracking_error_rad = err_max
+            errs[:] = map(max, errs, diff)
+            if not err <= tracking_error_max_rad:  # NaN too
+                raise _aborted(
+                    f"tracking error {err:.4f} rad at t = {t_k:.2f} s exceeds "
+                    f"tracking_error_max_rad = {tracking_error_max_rad}"
+                )
+            if before_send is not None:
+                before_send(k, now)
+            try:
+                send(q_k, qd_k)
+            except DriverError as exc:
+                raise _aborted(f"arm refused a set point: {exc}") from exc
+            prog.samples_sent = k + 1
+            if after_send is not None:
+                after_send(k, st)
+        if len(t_s):
+            sleep_until(t_start_s + t_s[-1] + period_s)
     return prog
